@@ -1,0 +1,636 @@
+//! Scaramuzza intrinsics from checkerboard views: linear initialisation (Scaramuzza 2006)
+//! with every sign candidate pruned, a centre search, then one joint robust refinement of
+//! centre, stretch, polynomial and all board poses, with outlier rejection.
+
+use anyhow::{Result, bail, ensure};
+use nalgebra::{
+    DMatrix, DVector, Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion,
+    Vector3,
+};
+use serde::Serialize;
+
+use super::model::{self, POLY_SCALE, POLY_START};
+use crate::camera::Scaramuzza;
+use crate::solve::{Factor, Problem};
+
+/// Observed corners of one view, in the target's canonical order.
+#[derive(Debug, Clone)]
+pub struct View {
+    pub name: String,
+    pub corners_px: Vec<Point2<f64>>,
+}
+
+/// Settings of the intrinsic calibration.
+#[derive(Debug, Clone, Serialize)]
+pub struct IntrinsicsOptions {
+    /// Degree of `f(ρ)` (≥ 2).
+    pub degree: usize,
+    /// Keep the stretch at the identity.
+    pub fix_stretch: bool,
+    /// Huber scale of the robust loss, pixels.
+    pub huber_px: f64,
+    /// A corner is an outlier above `max(outlier_min_px, outlier_sigmas × σ)`.
+    pub outlier_sigmas: f64,
+    pub outlier_min_px: f64,
+    /// A view is rejected when more than this fraction of its corners are outliers.
+    pub view_outlier_fraction: f64,
+    /// Iteration limit of each refinement.
+    pub max_iterations: usize,
+}
+
+impl Default for IntrinsicsOptions {
+    fn default() -> Self {
+        Self {
+            degree: 4,
+            fix_stretch: false,
+            huber_px: 1.0,
+            outlier_sigmas: 6.0,
+            outlier_min_px: 1.0,
+            view_outlier_fraction: 0.25,
+            max_iterations: 60,
+        }
+    }
+}
+
+/// Reprojection figures of one view.
+#[derive(Debug, Clone, Serialize)]
+pub struct ViewReport {
+    pub name: String,
+    /// Whether the view took part in the final solve.
+    pub used: bool,
+    /// Corners kept (not outliers).
+    pub inlier_corners: usize,
+    /// Mean and RMS Euclidean reprojection error over the kept corners, and the largest.
+    pub mean_error_px: f64,
+    pub rms_error_px: f64,
+    pub max_error_px: f64,
+    /// Why the view was rejected, if it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rejected_because: Option<String>,
+}
+
+/// Standard deviations of the intrinsic parameters.
+#[derive(Debug, Clone, Serialize)]
+pub struct IntrinsicsStd {
+    pub centre: [f64; 2],
+    pub stretch: [Option<f64>; 3],
+    /// Of `[a0, a2, a3, …]`.
+    pub poly: Vec<f64>,
+}
+
+/// Result of an intrinsic calibration.
+#[derive(Debug, Clone)]
+pub struct Intrinsics {
+    pub camera: Scaramuzza,
+    /// `T_camera_from_board` of each view (identity for rejected ones).
+    pub poses: Vec<Isometry3<f64>>,
+    pub views: Vec<ViewReport>,
+    /// Mean / RMS / max Euclidean reprojection error over the kept corners of the used views.
+    pub mean_error_px: f64,
+    pub rms_error_px: f64,
+    pub max_error_px: f64,
+    /// The same over every corner of the used views, outliers included.
+    pub mean_error_all_px: f64,
+    pub rms_error_all_px: f64,
+    pub corners_used: usize,
+    pub corners_rejected: usize,
+    pub std: IntrinsicsStd,
+    /// Largest error of the fitted inverse polynomial over the field of view, pixels.
+    pub inverse_poly_max_error_px: f64,
+    /// Per-corner residuals `(view, corner, du, dv, inlier)` for reports.
+    pub residuals: Vec<(usize, usize, f64, f64, bool)>,
+}
+
+/// One corner's reprojection residual, for the least-squares core.
+struct CornerFactor {
+    board: [f64; 3],
+    observed: [f64; 2],
+    rho_lim: f64,
+}
+
+impl<T: nalgebra::RealField> Factor<T> for CornerFactor {
+    fn residual_func(&self, params: &[DVector<T>]) -> DVector<T> {
+        let intr = model::to_t(&params[0]);
+        let pose = &params[1];
+        let b: [T; 3] = std::array::from_fn(|i| T::from_f64(self.board[i]).expect("f64"));
+        let w = [pose[0].clone(), pose[1].clone(), pose[2].clone()];
+        let mut p = model::rotate(w, b);
+        for i in 0..3 {
+            p[i] += pose[3 + i].clone();
+        }
+        match model::project(&intr, &p, self.rho_lim) {
+            Some(px) => DVector::from_vec(vec![
+                px[0].clone() - T::from_f64(self.observed[0]).expect("f64"),
+                px[1].clone() - T::from_f64(self.observed[1]).expect("f64"),
+            ]),
+            None => DVector::from_vec(vec![
+                T::from_f64(1e3).expect("f64"),
+                T::from_f64(1e3).expect("f64"),
+            ]),
+        }
+    }
+}
+
+fn pose_vec(t: &Isometry3<f64>) -> DVector<f64> {
+    let w = t.rotation.scaled_axis();
+    let p = t.translation.vector;
+    DVector::from_vec(vec![w.x, w.y, w.z, p.x, p.y, p.z])
+}
+
+fn vec_pose(v: &DVector<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(v[3], v[4], v[5]),
+        UnitQuaternion::from_scaled_axis(Vector3::new(v[0], v[1], v[2])),
+    )
+}
+
+/// Linear estimate for a fixed centre: polynomial `[a0, a2, …]` and a pose per view.
+struct Linear {
+    poly: Vec<f64>,
+    poses: Vec<Isometry3<f64>>,
+    max_tilt_deg: f64,
+}
+
+/// Scaramuzza's linear solution with the centre at `centre` and no stretch.
+fn linear_init(
+    views: &[View],
+    board: &[Point3<f64>],
+    centre: [f64; 2],
+    degree: usize,
+) -> Option<Linear> {
+    struct Partial {
+        r11: f64,
+        r12: f64,
+        r21: f64,
+        r22: f64,
+        r31: f64,
+        r32: f64,
+        t1: f64,
+        t2: f64,
+    }
+    let centred = |v: &View| -> Vec<(f64, f64)> {
+        v.corners_px
+            .iter()
+            .map(|p| (p.x - centre[0], p.y - centre[1]))
+            .collect()
+    };
+    // Solve the unknown t3's and polynomial for given partial poses (scaled columns).
+    let solve_poly =
+        |parts: &[&Partial], obs: &[Vec<(f64, f64)>]| -> Option<(Vec<f64>, Vec<f64>, f64)> {
+            let k = parts.len();
+            let nc = degree; // a0, a2..a_deg
+            let rows: usize = obs.iter().map(|o| 2 * o.len()).sum();
+            let mut a = DMatrix::<f64>::zeros(rows, nc + k);
+            let mut b = DVector::<f64>::zeros(rows);
+            let mut row = 0;
+            for (vi, (p, o)) in parts.iter().zip(obs).enumerate() {
+                for (&(u, v), q) in o.iter().zip(board) {
+                    let (x, y) = (q.x, q.y);
+                    let aa = p.r21 * x + p.r22 * y + p.t2;
+                    let cc = p.r11 * x + p.r12 * y + p.t1;
+                    let dd = p.r31 * x + p.r32 * y;
+                    let rho = (u * u + v * v).sqrt() / POLY_SCALE;
+                    for (j, (coef, side)) in [(aa, v), (cc, u)].into_iter().enumerate() {
+                        let r = row + j;
+                        a[(r, 0)] = coef;
+                        for e in 2..=degree {
+                            a[(r, e - 1)] = coef * rho.powi(e as i32);
+                        }
+                        a[(r, nc + vi)] = -side;
+                        b[r] = side * dd;
+                    }
+                    row += 2;
+                }
+            }
+            let svd = a.clone().svd(true, true);
+            let smax = svd.singular_values.max();
+            let smin = svd.singular_values.min();
+            if smin.is_nan() || smin <= 1e-10 * smax {
+                return None;
+            }
+            let x = svd.solve(&b, 1e-14).ok()?;
+            let res = (&a * &x - &b).norm();
+            let poly: Vec<f64> = (0..nc)
+                .map(|i| {
+                    if i == 0 {
+                        x[0]
+                    } else {
+                        x[i] / POLY_SCALE.powi(i as i32 + 1)
+                    }
+                })
+                .collect();
+            let t3: Vec<f64> = (0..k).map(|i| x[nc + i]).collect();
+            Some((poly, t3, res))
+        };
+
+    let mut chosen: Vec<Partial> = Vec::with_capacity(views.len());
+    let mut max_tilt: f64 = 0.0;
+    for view in views {
+        let o = centred(view);
+        // u (r21 X + r22 Y + t2) − v (r11 X + r12 Y + t1) = 0.
+        let mut m = DMatrix::<f64>::zeros(o.len(), 6);
+        for (i, (&(u, v), q)) in o.iter().zip(board).enumerate() {
+            let (x, y) = (q.x, q.y);
+            m.row_mut(i)
+                .copy_from_slice(&[-v * x, -v * y, u * x, u * y, -v, u]);
+        }
+        let svd = m.svd(false, true);
+        let vt = svd.v_t?;
+        let (imin, _) = svd.singular_values.argmin();
+        let h = vt.row(imin);
+        let (r11, r12, r21, r22, t1, t2) = (h[0], h[1], h[2], h[3], h[4], h[5]);
+        let aa = (r12 * r12 + r22 * r22) - (r11 * r11 + r21 * r21);
+        let bb = -(r11 * r12 + r21 * r22);
+        let r32sq = 0.5 * (-aa + (aa * aa + 4.0 * bb * bb).sqrt());
+        let (r31a, r32a) = if r32sq > 1e-14 {
+            let r32 = r32sq.sqrt();
+            (bb / r32, r32)
+        } else {
+            (aa.max(0.0).sqrt(), 0.0)
+        };
+        let mut best: Option<(Partial, f64)> = None;
+        for sgn in [1.0, -1.0] {
+            let (r31, r32) = (sgn * r31a, sgn * r32a);
+            let lam0 = 1.0 / (r11 * r11 + r21 * r21 + r31 * r31).sqrt();
+            // The ray's xy direction must point the same way as the pixel's.
+            let test: f64 = o
+                .iter()
+                .zip(board)
+                .map(|(&(u, v), q)| {
+                    u * (r11 * q.x + r12 * q.y + t1) + v * (r21 * q.x + r22 * q.y + t2)
+                })
+                .sum();
+            let lam = if test >= 0.0 { lam0 } else { -lam0 };
+            let p = Partial {
+                r11: lam * r11,
+                r12: lam * r12,
+                r21: lam * r21,
+                r22: lam * r22,
+                r31: lam * r31,
+                r32: lam * r32,
+                t1: lam * t1,
+                t2: lam * t2,
+            };
+            if let Some((poly, _t3, res)) = solve_poly(&[&p], std::slice::from_ref(&o))
+                && poly[0] > 0.0
+                && best.as_ref().is_none_or(|b| res < b.1)
+            {
+                best = Some((p, res));
+            }
+        }
+        let (p, _) = best?;
+        let r3z = p.r11 * p.r22 - p.r21 * p.r12;
+        max_tilt = max_tilt.max(r3z.abs().min(1.0).acos().to_degrees());
+        chosen.push(p);
+    }
+    let obs: Vec<Vec<(f64, f64)>> = views.iter().map(centred).collect();
+    let parts: Vec<&Partial> = chosen.iter().collect();
+    let (poly, t3, _) = solve_poly(&parts, &obs)?;
+    if poly[0].is_nan() || poly[0] <= 0.0 {
+        return None;
+    }
+    let poses = chosen
+        .iter()
+        .zip(&t3)
+        .map(|(p, &t3)| {
+            let r1 = Vector3::new(p.r11, p.r21, p.r31);
+            let r2 = Vector3::new(p.r12, p.r22, p.r32);
+            let m = Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]);
+            let svd = m.svd(true, true);
+            let mut r = svd.u.unwrap() * svd.v_t.unwrap();
+            if r.determinant() < 0.0 {
+                r = -r;
+            }
+            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+            Isometry3::from_parts(Translation3::new(p.t1, p.t2, t3), rot)
+        })
+        .collect();
+    Some(Linear {
+        poly,
+        poses,
+        max_tilt_deg: max_tilt,
+    })
+}
+
+fn intr_vec(centre: [f64; 2], stretch: [f64; 3], poly_a0_a2: &[f64]) -> Vec<f64> {
+    let mut v = vec![
+        centre[0],
+        centre[1],
+        stretch[0],
+        stretch[1],
+        stretch[2],
+        poly_a0_a2[0],
+    ];
+    v.extend(
+        poly_a0_a2
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(i, a)| a * POLY_SCALE.powi(i as i32 + 1)),
+    );
+    v
+}
+
+fn reprojection_errors(
+    intr: &[f64],
+    poses: &[Isometry3<f64>],
+    views: &[View],
+    board: &[Point3<f64>],
+    rho_lim: f64,
+) -> Vec<Vec<f64>> {
+    views
+        .iter()
+        .zip(poses)
+        .map(|(v, t)| {
+            v.corners_px
+                .iter()
+                .zip(board)
+                .map(|(o, q)| {
+                    let p = t * q;
+                    match model::project_f64(intr, [p.x, p.y, p.z], rho_lim) {
+                        Some(px) => (px[0] - o.x).hypot(px[1] - o.y),
+                        None => 1e3,
+                    }
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+fn rms(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
+    }
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() { 0.0 } else { s[s.len() / 2] }
+}
+
+/// Calibrate a Scaramuzza camera of `width x height` from board views.
+pub fn calibrate(
+    views: &[View],
+    board: &[Point3<f64>],
+    width: u32,
+    height: u32,
+    opts: &IntrinsicsOptions,
+) -> Result<Intrinsics> {
+    ensure!(
+        opts.degree >= 2 && opts.degree <= 8,
+        "polynomial degree must be 2..8, got {}",
+        opts.degree
+    );
+    ensure!(
+        views.len() >= 3,
+        "{} usable view(s): at least 3 are needed",
+        views.len()
+    );
+    for v in views {
+        ensure!(
+            v.corners_px.len() == board.len(),
+            "{}: {} corners for a board of {}",
+            v.name,
+            v.corners_px.len(),
+            board.len()
+        );
+    }
+    let rho_lim = 1.5 * (width as f64).hypot(height as f64);
+
+    // Centre search on the linear solution, coarse to fine.
+    let mut best_c = [0.5 * (width as f64 - 1.0), 0.5 * (height as f64 - 1.0)];
+    let mut best: Option<(f64, Linear)> = None;
+    let mut span = 0.1 * width.min(height) as f64;
+    for _level in 0..4 {
+        let base = best_c;
+        for i in -2..=2 {
+            for j in -2..=2 {
+                let c = [
+                    base[0] + i as f64 * span / 2.0,
+                    base[1] + j as f64 * span / 2.0,
+                ];
+                let Some(lin) = linear_init(views, board, c, opts.degree) else {
+                    continue;
+                };
+                let intr = intr_vec(c, [1.0, 0.0, 0.0], &lin.poly);
+                let errs: Vec<f64> =
+                    reprojection_errors(&intr, &lin.poses, views, board, rho_lim).concat();
+                let e = mean(&errs);
+                if e.is_finite() && best.as_ref().is_none_or(|b| e < b.0) {
+                    best_c = c;
+                    best = Some((e, lin));
+                }
+            }
+        }
+        span /= 3.0;
+    }
+    let Some((_, lin)) = best else {
+        bail!(
+            "the linear initialisation failed for every centre tried: the views do not constrain the model"
+        );
+    };
+    if lin.max_tilt_deg < 5.0 {
+        bail!(
+            "all views are fronto-parallel (largest board tilt {:.1} deg): tilt the board in some views",
+            lin.max_tilt_deg
+        );
+    }
+
+    let mut intr = intr_vec(best_c, [1.0, 0.0, 0.0], &lin.poly);
+    let mut poses = lin.poses.clone();
+    let mut inlier: Vec<Vec<bool>> = views
+        .iter()
+        .map(|v| vec![true; v.corners_px.len()])
+        .collect();
+    let mut used = vec![true; views.len()];
+    let mut rejected_because: Vec<Option<String>> = vec![None; views.len()];
+    let mut std_devs = None;
+
+    for pass in 0..3 {
+        let mut problem = Problem::new();
+        problem.add_parameter("intr", DVector::from_vec(intr.clone()));
+        for (k, t) in poses.iter().enumerate() {
+            if used[k] {
+                problem.add_parameter(&format!("pose{k:04}"), pose_vec(t));
+            }
+        }
+        for (k, view) in views.iter().enumerate() {
+            if !used[k] {
+                continue;
+            }
+            let name = format!("pose{k:04}");
+            for (i, (o, q)) in view.corners_px.iter().zip(board).enumerate() {
+                if !inlier[k][i] {
+                    continue;
+                }
+                let f = CornerFactor {
+                    board: [q.x, q.y, q.z],
+                    observed: [o.x, o.y],
+                    rho_lim,
+                };
+                problem.add_residual(2, &["intr", &name], Box::new(f), Some(opts.huber_px));
+            }
+        }
+        if opts.fix_stretch {
+            for i in 2..5 {
+                problem.fix("intr", i);
+            }
+        }
+        problem.solve(opts.max_iterations)?;
+        intr = problem.values["intr"].iter().copied().collect();
+        for (k, t) in poses.iter_mut().enumerate() {
+            if used[k] {
+                *t = vec_pose(&problem.values[&format!("pose{k:04}")]);
+            }
+        }
+        std_devs = Some(problem.standard_deviations()?);
+        if pass == 2 {
+            break;
+        }
+        // Outliers: corners far beyond the robust spread; views with many of them.
+        let errs = reprojection_errors(&intr, &poses, views, board, rho_lim);
+        let kept: Vec<f64> = (0..views.len())
+            .filter(|&k| used[k])
+            .flat_map(|k| {
+                errs[k]
+                    .iter()
+                    .zip(&inlier[k])
+                    .filter(|(_, ok)| **ok)
+                    .map(|(e, _)| *e)
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let sigma = median(&kept) / 1.1774;
+        let thr = (opts.outlier_sigmas * sigma).max(opts.outlier_min_px);
+        let mut changed = false;
+        for k in 0..views.len() {
+            if !used[k] {
+                continue;
+            }
+            for (i, e) in errs[k].iter().enumerate() {
+                let ok = *e <= thr;
+                if ok != inlier[k][i] {
+                    inlier[k][i] = ok;
+                    changed = true;
+                }
+            }
+            let bad = inlier[k].iter().filter(|x| !**x).count();
+            if bad as f64 > opts.view_outlier_fraction * inlier[k].len() as f64 {
+                used[k] = false;
+                rejected_because[k] = Some(format!(
+                    "{bad} of {} corners above {thr:.2} px",
+                    inlier[k].len()
+                ));
+                changed = true;
+            }
+        }
+        ensure!(
+            used.iter().filter(|u| **u).count() >= 3,
+            "fewer than 3 views remain after rejecting inconsistent ones: {}",
+            rejected_because
+                .iter()
+                .zip(views)
+                .filter_map(|(r, v)| r.as_ref().map(|r| format!("{} ({r})", v.name)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        if !changed {
+            break;
+        }
+    }
+
+    let poly = model::poly_of(&intr);
+    let camera = Scaramuzza::with_inverse(
+        width,
+        height,
+        [intr[0], intr[1]],
+        [intr[2], intr[3], intr[4]],
+        poly,
+        Vec::new(),
+    )?;
+    let (inv, inv_err) =
+        camera.fit_inverse_poly(crate::camera::scaramuzza::INVERSE_POLY_TOLERANCE_PX)?;
+    let mut camera = camera;
+    camera.inv_poly = inv;
+
+    let errs = reprojection_errors(&intr, &poses, views, board, rho_lim);
+    let mut kept = Vec::new();
+    let mut all = Vec::new();
+    let mut reports = Vec::new();
+    let mut residuals = Vec::new();
+    for (k, view) in views.iter().enumerate() {
+        let ek: Vec<f64> = errs[k]
+            .iter()
+            .zip(&inlier[k])
+            .filter(|(_, ok)| **ok)
+            .map(|(e, _)| *e)
+            .collect();
+        if used[k] {
+            kept.extend(&ek);
+            all.extend(&errs[k]);
+            for (i, (o, q)) in view.corners_px.iter().zip(board).enumerate() {
+                let p = poses[k] * q;
+                if let Some(px) = model::project_f64(&intr, [p.x, p.y, p.z], rho_lim) {
+                    residuals.push((k, i, px[0] - o.x, px[1] - o.y, inlier[k][i]));
+                }
+            }
+        }
+        reports.push(ViewReport {
+            name: view.name.clone(),
+            used: used[k],
+            inlier_corners: if used[k] { ek.len() } else { 0 },
+            mean_error_px: mean(&ek),
+            rms_error_px: rms(&ek),
+            max_error_px: ek.iter().copied().fold(0.0, f64::max),
+            rejected_because: rejected_because[k].clone(),
+        });
+    }
+    let sd = std_devs.expect("at least one pass ran");
+    let si = &sd["intr"];
+    let std = IntrinsicsStd {
+        centre: [si[0].unwrap_or(0.0), si[1].unwrap_or(0.0)],
+        stretch: [si[2], si[3], si[4]],
+        poly: si[POLY_START..]
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                s.unwrap_or(0.0)
+                    / if i == 0 {
+                        1.0
+                    } else {
+                        POLY_SCALE.powi(i as i32 + 1)
+                    }
+            })
+            .collect(),
+    };
+    let corners_used = kept.len();
+    let corners_rejected: usize = (0..views.len())
+        .map(|k| inlier[k].iter().filter(|x| !**x).count())
+        .sum();
+    Ok(Intrinsics {
+        camera,
+        poses,
+        views: reports,
+        mean_error_px: mean(&kept),
+        rms_error_px: rms(&kept),
+        max_error_px: kept.iter().copied().fold(0.0, f64::max),
+        mean_error_all_px: mean(&all),
+        rms_error_all_px: rms(&all),
+        corners_used,
+        corners_rejected,
+        std,
+        inverse_poly_max_error_px: inv_err,
+        residuals,
+    })
+}

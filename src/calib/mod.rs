@@ -1,0 +1,10 @@
+//! Calibration: the differentiable projection, intrinsics, and comparison with the truth.
+
+pub mod compare;
+pub mod intrinsics;
+pub mod model;
+pub mod pipeline;
+pub mod report;
+
+pub use compare::{ModelComparison, compare_models};
+pub use intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};

@@ -1,0 +1,134 @@
+//! Pinhole camera with OpenCV's distortion `(k1, k2, p1, p2, k3)`, for the RGB cameras.
+
+use anyhow::{Result, bail};
+use nalgebra::{Point2, Vector2, Vector3};
+
+use super::CameraModel;
+
+/// Pinhole camera with OpenCV's five-coefficient distortion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pinhole {
+    pub width: u32,
+    pub height: u32,
+    /// Focal lengths `(fx, fy)` in pixels.
+    pub focal: [f64; 2],
+    /// Principal point `(cx, cy)`, 0-based pixels.
+    pub principal: [f64; 2],
+    /// `(k1, k2, p1, p2, k3)`.
+    pub dist: [f64; 5],
+}
+
+impl Pinhole {
+    /// A checked pinhole camera.
+    pub fn new(
+        width: u32,
+        height: u32,
+        focal: [f64; 2],
+        principal: [f64; 2],
+        dist: [f64; 5],
+    ) -> Result<Self> {
+        if focal
+            .iter()
+            .chain(&principal)
+            .chain(&dist)
+            .any(|x| !x.is_finite())
+        {
+            bail!("camera parameters contain a non-finite number (NaN or infinity)");
+        }
+        if focal[0] <= 0.0 || focal[1] <= 0.0 {
+            bail!("focal lengths must be positive, got {focal:?}");
+        }
+        Ok(Self {
+            width,
+            height,
+            focal,
+            principal,
+            dist,
+        })
+    }
+
+    /// Apply the distortion to normalised coordinates.
+    pub fn distort(&self, x: Vector2<f64>) -> Vector2<f64> {
+        let [k1, k2, p1, p2, k3] = self.dist;
+        let r2 = x.norm_squared();
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        Vector2::new(
+            x.x * radial + 2.0 * p1 * x.x * x.y + p2 * (r2 + 2.0 * x.x * x.x),
+            x.y * radial + p1 * (r2 + 2.0 * x.y * x.y) + 2.0 * p2 * x.x * x.y,
+        )
+    }
+
+    /// Invert [`Self::distort`] by Newton's method (numerical Jacobian).
+    pub fn undistort(&self, xd: Vector2<f64>) -> Option<Vector2<f64>> {
+        let mut x = xd;
+        for _ in 0..50 {
+            let r = self.distort(x) - xd;
+            if r.norm() < 1e-15 {
+                return Some(x);
+            }
+            let h = 1e-7;
+            let jx = (self.distort(x + Vector2::new(h, 0.0)) - self.distort(x)) / h;
+            let jy = (self.distort(x + Vector2::new(0.0, h)) - self.distort(x)) / h;
+            let j = nalgebra::Matrix2::from_columns(&[jx, jy]);
+            x -= j.try_inverse()? * r;
+        }
+        ((self.distort(x) - xd).norm() < 1e-10).then_some(x)
+    }
+}
+
+impl CameraModel for Pinhole {
+    fn image_size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    fn project(&self, p: &Vector3<f64>) -> Option<Point2<f64>> {
+        if p.z <= 0.0 {
+            return None;
+        }
+        let d = self.distort(Vector2::new(p.x / p.z, p.y / p.z));
+        Some(Point2::new(
+            self.focal[0] * d.x + self.principal[0],
+            self.focal[1] * d.y + self.principal[1],
+        ))
+    }
+
+    fn unproject(&self, px: &Point2<f64>) -> Option<Vector3<f64>> {
+        let xd = Vector2::new(
+            (px.x - self.principal[0]) / self.focal[0],
+            (px.y - self.principal[1]) / self.focal[1],
+        );
+        let x = self.undistort(xd)?;
+        Some(Vector3::new(x.x, x.y, 1.0).normalize())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_inside_image() {
+        let cam = Pinhole::new(
+            1920,
+            1080,
+            [1400.0, 1395.0],
+            [955.0, 545.0],
+            [-0.21, 0.08, 0.0007, -0.0004, -0.01],
+        )
+        .unwrap();
+        for v in (0..1080).step_by(40) {
+            for u in (0..1920).step_by(40) {
+                let px = Point2::new(u as f64, v as f64);
+                let ray = cam.unproject(&px).unwrap();
+                let back = cam.project(&ray).unwrap();
+                assert!((back - px).norm() < 1e-6, "{px:?} {back:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn behind_camera_is_not_imaged() {
+        let cam = Pinhole::new(640, 480, [500.0, 500.0], [320.0, 240.0], [0.0; 5]).unwrap();
+        assert!(cam.project(&Vector3::new(0.0, 0.0, -1.0)).is_none());
+    }
+}

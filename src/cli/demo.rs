@@ -1,0 +1,94 @@
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+
+use crate::calib::pipeline::{calibrate_folder, camera_meta};
+use crate::calib::{IntrinsicsOptions, compare_models, report::write_report};
+use crate::camera::Camera;
+use crate::camera::formats::{read_camera, write_camera};
+use crate::synth::events::SlideOptions;
+use crate::synth::{BoardSetOptions, RenderOptions, write_board_set};
+use crate::target::Target;
+
+/// Run the pipeline on the bundled fixtures and compare with the truth.
+#[derive(clap::Args)]
+#[command(after_help = "Example:\n  hmdkit demo --out out/demo\n\n\
+Renders checkerboard views through the authors' headset model (fixtures/cameras), once as plain \
+frames and once reconstructed from simulated event slides, calibrates both, and prints how far \
+each result is from the truth.")]
+pub struct Args {
+    /// Output folder.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Views per set.
+    #[arg(long, default_value_t = 40)]
+    views: usize,
+    /// Folder holding `fixtures/` and `calib_targets/` (default: the source tree).
+    #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
+    root: PathBuf,
+}
+
+pub fn run(a: Args, quiet: bool) -> Result<()> {
+    let cam_path = a.root.join("fixtures/cameras/eventego3d-intrinsics.json");
+    let target = Target::load(&a.root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?;
+    let Camera::Scaramuzza(truth) = read_camera(&cam_path, None)?.0 else {
+        bail!("demo camera must be Scaramuzza")
+    };
+    let camera = Camera::Scaramuzza(truth.clone());
+    println!(
+        "demo: camera {} ({}x{}, {:.1} deg field of view)",
+        cam_path.display(),
+        truth.width,
+        truth.height,
+        2.0 * truth.max_off_axis().to_degrees()
+    );
+    for (label, events) in [("plain", false), ("events", true)] {
+        let dir = a.out.join(format!("boards_{label}"));
+        let opts = BoardSetOptions {
+            count: a.views,
+            seed: 7,
+            max_off_axis_deg: 78.0,
+            render: RenderOptions::default(),
+            from_events: events.then(SlideOptions::default),
+            poses: None,
+        };
+        let t = std::time::Instant::now();
+        let set = write_board_set(&camera, &target, &opts, &dir, quiet)?;
+        println!(
+            "[{label}] rendered {} views in {:.1} s -> {}",
+            set.views.len(),
+            t.elapsed().as_secs_f64(),
+            dir.display()
+        );
+        let iopts = IntrinsicsOptions::default();
+        let (det, cal) = calibrate_folder(&dir, &target, &iopts, None, quiet)?;
+        let out = a.out.join(format!("camera_{label}.yaml"));
+        write_camera(
+            &out,
+            &Camera::Scaramuzza(cal.camera.clone()),
+            &camera_meta(&det, &cal, &iopts, &dir.display().to_string())?,
+            None,
+        )?;
+        write_report(
+            &a.out.join(format!("camera_{label}_report.png")),
+            &cal,
+            &det.views,
+        )?;
+        let cmp = compare_models(&truth, &cal.camera, 90.0)?;
+        println!(
+            "[{label}] board in {}/{} frames; mean reprojection error {:.3} px, RMS {:.3} px; detect {:.2} s, calibrate {:.2} s",
+            det.views.len(),
+            set.views.len(),
+            cal.mean_error_px,
+            cal.rms_error_px,
+            det.timings.detect_s,
+            det.timings.calibrate_s
+        );
+        println!(
+            "[{label}] vs truth (rays to {:.0} deg): mean {:.3} px, max {:.3} px after best rotation; raw mean {:.3} px, max {:.3} px",
+            cmp.max_off_axis_deg, cmp.mean_px, cmp.max_px, cmp.raw_mean_px, cmp.raw_max_px
+        );
+    }
+    println!("demo outputs in {}", a.out.display());
+    Ok(())
+}

@@ -1,0 +1,52 @@
+//! The `hmdkit` command line: one file per subcommand, each a thin layer over the library.
+
+mod camera;
+mod demo;
+mod intrinsics;
+mod synth;
+
+use clap::{Parser, Subcommand};
+
+/// Calibration, ground truth and real-time pose tools for head-mounted fisheye event cameras.
+#[derive(Parser)]
+#[command(name = "hmdkit", version, propagate_version = true)]
+#[command(after_help = "Start with `hmdkit demo`, then see `hmdkit <command> --help`.")]
+struct Cli {
+    /// No progress bars.
+    #[arg(long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Calibrate Scaramuzza fisheye intrinsics from checkerboard images.
+    Intrinsics(intrinsics::Args),
+    /// Render synthetic scenes with known truth.
+    #[command(subcommand)]
+    Synth(synth::Command),
+    /// Convert camera files, view fisheye images through a calibration, project points.
+    #[command(subcommand)]
+    Camera(camera::Command),
+    /// Run the pipeline end to end on the bundled fixtures and compare with the truth.
+    Demo(demo::Args),
+}
+
+/// Run the CLI; returns the process exit code. Errors are printed as one chain, no backtrace.
+pub fn main() -> i32 {
+    let cli = Cli::parse();
+    let res = match cli.command {
+        Command::Intrinsics(a) => intrinsics::run(a, cli.quiet),
+        Command::Synth(c) => synth::run(c, cli.quiet),
+        Command::Camera(c) => camera::run(c),
+        Command::Demo(a) => demo::run(a, cli.quiet),
+    };
+    match res {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            1
+        }
+    }
+}

@@ -1,0 +1,104 @@
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+
+use crate::camera::formats::read_camera;
+use crate::synth::events::SlideOptions;
+use crate::synth::{
+    BoardSetOptions, BoardSetTruth, RenderOptions, poses_of_truth, write_board_set,
+};
+use crate::target::Target;
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Render a calibration target through a camera model, with the truth.
+    #[command(
+        after_help = "Examples:\n  hmdkit synth board --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --target calib_targets/fisheye2-6x8-117mm.yaml --count 40 --out synth/\n  hmdkit synth board ... --from-events   # frames reconstructed from simulated slides\n\n\
+Writes frame_NNNN.png, camera.yaml (the true camera) and truth.json (board poses \
+T_camera_from_board, corner pixels, visibility)."
+    )]
+    Board(BoardArgs),
+}
+
+#[derive(clap::Args)]
+pub struct BoardArgs {
+    /// Camera file (any format `hmdkit camera convert` reads).
+    #[arg(long)]
+    camera: PathBuf,
+    /// Target file.
+    #[arg(long)]
+    target: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of random views.
+    #[arg(long, default_value_t = 40)]
+    count: usize,
+    /// Random seed (the output is a function of the arguments).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Largest off-axis angle of a board centre, degrees.
+    #[arg(long, default_value_t = 78.0)]
+    max_off_axis: f64,
+    /// Re-use the poses of an earlier truth.json.
+    #[arg(long)]
+    poses: Option<PathBuf>,
+    /// Samples per pixel along each axis.
+    #[arg(long, default_value_t = 3)]
+    supersample: u32,
+    /// Gaussian blur sigma, pixels.
+    #[arg(long, default_value_t = 0.7)]
+    blur: f64,
+    /// Noise sigma, in units of full scale.
+    #[arg(long, default_value_t = 0.01)]
+    noise: f64,
+    /// Contrast: white minus black reflectance (0..1).
+    #[arg(long, default_value_t = 0.76)]
+    contrast: f64,
+    /// Reconstruct each frame from the events of a diagonal slide ending at the pose.
+    #[arg(long)]
+    from_events: bool,
+}
+
+pub fn run(c: Command, quiet: bool) -> Result<()> {
+    match c {
+        Command::Board(a) => {
+            let (camera, _) = read_camera(&a.camera, None)?;
+            let target = Target::load(&a.target)?;
+            let poses = match &a.poses {
+                Some(p) => {
+                    let text = std::fs::read_to_string(p)
+                        .with_context(|| format!("{}: cannot read", p.display()))?;
+                    let t: BoardSetTruth = serde_json::from_str(&text)
+                        .with_context(|| format!("{}: not a truth.json", p.display()))?;
+                    Some(poses_of_truth(&t))
+                }
+                None => None,
+            };
+            let mid = 0.5;
+            let render = RenderOptions {
+                supersample: a.supersample,
+                blur_sigma_px: a.blur,
+                noise_sigma: a.noise,
+                black: mid - a.contrast / 2.0,
+                white: mid + a.contrast / 2.0,
+                ..Default::default()
+            };
+            let opts = BoardSetOptions {
+                count: a.count,
+                seed: a.seed,
+                max_off_axis_deg: a.max_off_axis,
+                render,
+                from_events: a.from_events.then(SlideOptions::default),
+                poses,
+            };
+            let truth = write_board_set(&camera, &target, &opts, &a.out, quiet)?;
+            println!(
+                "wrote {} view(s), camera.yaml and truth.json to {}",
+                truth.views.len(),
+                a.out.display()
+            );
+            Ok(())
+        }
+    }
+}

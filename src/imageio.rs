@@ -1,0 +1,138 @@
+//! Grey images: reading, PNG writing and remapping through OpenCV.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail, ensure};
+use opencv::core::{Mat, Scalar, Size, Vector};
+use opencv::prelude::*;
+use opencv::{imgcodecs, imgproc};
+
+use crate::camera::views::ViewMap;
+
+/// An 8-bit grey image, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrayImage {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<u8>,
+}
+
+impl GrayImage {
+    /// OpenCV view of the pixels (a copy).
+    pub fn to_mat(&self) -> Result<Mat> {
+        let m = Mat::new_rows_cols_with_data(self.height as i32, self.width as i32, &self.data)?;
+        Ok(m.try_clone()?)
+    }
+
+    /// From a single-channel 8-bit OpenCV matrix.
+    pub fn from_mat(m: &Mat) -> Result<Self> {
+        ensure!(
+            m.typ() == opencv::core::CV_8UC1,
+            "expected an 8-bit grey image"
+        );
+        let m = if m.is_continuous() {
+            m.try_clone()?
+        } else {
+            m.clone()
+        };
+        Ok(Self {
+            width: m.cols() as u32,
+            height: m.rows() as u32,
+            data: m.data_bytes()?.to_vec(),
+        })
+    }
+
+    /// From intensities in `[0, 1]` (clamped, rounded).
+    pub fn from_unit_f32(width: u32, height: u32, v: &[f32]) -> Self {
+        Self {
+            width,
+            height,
+            data: v
+                .iter()
+                .map(|x| (x.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect(),
+        }
+    }
+}
+
+/// Read an image file as grey; names the file in every error.
+pub fn read_gray(path: &Path) -> Result<GrayImage> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let buf = Vector::<u8>::from_slice(&bytes);
+    let m = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_GRAYSCALE)
+        .with_context(|| format!("{}: cannot decode image", path.display()))?;
+    if m.empty() {
+        bail!(
+            "{}: not a readable image (corrupt or unsupported format)",
+            path.display()
+        );
+    }
+    GrayImage::from_mat(&m).with_context(|| path.display().to_string())
+}
+
+/// Encode an OpenCV matrix as PNG bytes.
+pub fn encode_png(m: &Mat) -> Result<Vec<u8>> {
+    let mut buf = Vector::<u8>::new();
+    ensure!(
+        imgcodecs::imencode(".png", m, &mut buf, &Vector::new())?,
+        "PNG encoding failed"
+    );
+    Ok(buf.to_vec())
+}
+
+/// Write an OpenCV matrix as a PNG, atomically.
+pub fn write_png_mat(path: &Path, m: &Mat) -> Result<()> {
+    crate::util::write_atomic(path, &encode_png(m)?)
+}
+
+/// Write a grey image as a PNG, atomically.
+pub fn write_png(path: &Path, img: &GrayImage) -> Result<()> {
+    write_png_mat(path, &img.to_mat()?)
+}
+
+/// Gaussian blur of float intensities (sigma in pixels; 0 leaves them as they are).
+pub fn blur_f32(width: u32, height: u32, v: &mut [f32], sigma: f64) -> Result<()> {
+    if sigma <= 0.0 {
+        return Ok(());
+    }
+    let src = Mat::new_rows_cols_with_data(height as i32, width as i32, v)?.try_clone()?;
+    let mut dst = Mat::default();
+    imgproc::gaussian_blur(
+        &src,
+        &mut dst,
+        Size::new(0, 0),
+        sigma,
+        sigma,
+        opencv::core::BORDER_REFLECT,
+    )?;
+    v.copy_from_slice(dst.data_typed::<f32>()?);
+    Ok(())
+}
+
+/// Sample an image through a view map (bilinear; black where the map has no source).
+pub fn remap(img: &GrayImage, map: &ViewMap) -> Result<GrayImage> {
+    let (w, h) = (map.width as i32, map.height as i32);
+    let xs: Vec<f32> = map
+        .src
+        .iter()
+        .map(|p| if p[0].is_nan() { -1e4 } else { p[0] })
+        .collect();
+    let ys: Vec<f32> = map
+        .src
+        .iter()
+        .map(|p| if p[1].is_nan() { -1e4 } else { p[1] })
+        .collect();
+    let mx = Mat::new_rows_cols_with_data(h, w, &xs)?.try_clone()?;
+    let my = Mat::new_rows_cols_with_data(h, w, &ys)?.try_clone()?;
+    let mut dst = Mat::default();
+    imgproc::remap(
+        &img.to_mat()?,
+        &mut dst,
+        &mx,
+        &my,
+        imgproc::INTER_LINEAR,
+        opencv::core::BORDER_CONSTANT,
+        Scalar::all(0.0),
+    )?;
+    GrayImage::from_mat(&dst)
+}

@@ -1,0 +1,139 @@
+//! Synthetic scenes with known truth: checkerboards rendered through any camera model,
+//! and frames reconstructed from simulated events of a sliding board.
+
+pub mod board;
+pub mod events;
+
+pub use board::{BoardView, RenderOptions, random_board_poses, render_board};
+
+use std::path::Path;
+
+use anyhow::{Result, bail};
+use nalgebra::Isometry3;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::camera::formats::{CameraMeta, Provenance, format_camera};
+use crate::camera::{Camera, CameraModel};
+use crate::target::Target;
+use board::{RayCache, board_truth, rows_to_iso};
+use events::{SlideOptions, render_from_slide, slide_direction};
+
+/// A rendered set of board views.
+#[derive(Debug, Clone)]
+pub struct BoardSetOptions {
+    pub count: usize,
+    pub seed: u64,
+    /// Largest off-axis angle of a board centre, degrees.
+    pub max_off_axis_deg: f64,
+    pub render: RenderOptions,
+    /// Simulate event slides instead of plain frames.
+    pub from_events: Option<SlideOptions>,
+    /// Use these poses instead of random ones.
+    pub poses: Option<Vec<Isometry3<f64>>>,
+}
+
+/// The truth file written beside the frames (`truth.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BoardSetTruth {
+    /// Camera file (hmdkit YAML) beside this one.
+    pub camera: String,
+    pub target: Target,
+    /// `plain` or `events`.
+    pub mode: String,
+    pub render: RenderOptions,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub slide: Option<SlideOptions>,
+    pub views: Vec<BoardView>,
+    /// Slide direction per view in the board frame (events mode).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub slide_directions: Vec<[f64; 2]>,
+}
+
+/// Poses stored in a truth file.
+pub fn poses_of_truth(t: &BoardSetTruth) -> Vec<Isometry3<f64>> {
+    t.views
+        .iter()
+        .map(|v| rows_to_iso(&v.t_camera_from_board))
+        .collect()
+}
+
+/// Render a set of board views into `out_dir` (frames, `camera.yaml`, `truth.json`).
+pub fn write_board_set(
+    camera: &Camera,
+    target: &Target,
+    opts: &BoardSetOptions,
+    out_dir: &Path,
+    quiet: bool,
+) -> Result<BoardSetTruth> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
+    let poses = match &opts.poses {
+        Some(p) => p.clone(),
+        None => random_board_poses(camera, target, opts.count, opts.max_off_axis_deg, &mut rng),
+    };
+    if poses.len() < opts.count.min(1) {
+        bail!(
+            "could not place any board view inside the image: the camera or target is unsuitable"
+        );
+    }
+    let rays = RayCache::new(camera, opts.render.supersample);
+    let slide_rays = opts.from_events.as_ref().map(|_| RayCache::new(camera, 2));
+    let pb = crate::util::progress(poses.len() as u64, "rendering", quiet);
+    let mut views = Vec::new();
+    let mut dirs = Vec::new();
+    for (k, pose) in poses.iter().enumerate() {
+        let name = format!("frame_{k:04}.png");
+        let img = match &opts.from_events {
+            None => {
+                render_board(
+                    camera,
+                    &rays,
+                    target,
+                    pose,
+                    &opts.render,
+                    &mut rng,
+                    name.clone(),
+                )?
+                .0
+            }
+            Some(slide) => {
+                let d = slide_direction(k);
+                dirs.push(d);
+                let sr = slide_rays.as_ref().expect("built for events mode");
+                render_from_slide(sr, target, pose, d, slide, &opts.render, &mut rng)?
+            }
+        };
+        crate::imageio::write_png(&out_dir.join(&name), &img)?;
+        views.push(board_truth(camera, target, pose, name));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let meta = CameraMeta {
+        fit: None,
+        provenance: Some(Provenance::hmdkit("hmdkit synth board (the true camera)")),
+    };
+    crate::util::write_atomic(
+        &out_dir.join("camera.yaml"),
+        format_camera(camera, &meta, crate::camera::formats::CameraFormat::Hmdkit)?.as_bytes(),
+    )?;
+    let truth = BoardSetTruth {
+        camera: "camera.yaml".into(),
+        target: target.clone(),
+        mode: if opts.from_events.is_some() {
+            "events"
+        } else {
+            "plain"
+        }
+        .into(),
+        render: opts.render.clone(),
+        slide: opts.from_events.clone(),
+        views,
+        slide_directions: dirs,
+    };
+    crate::util::write_atomic(
+        &out_dir.join("truth.json"),
+        serde_json::to_string_pretty(&truth)?.as_bytes(),
+    )?;
+    let _ = camera.image_size();
+    Ok(truth)
+}

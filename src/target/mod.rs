@@ -1,0 +1,126 @@
+//! Calibration targets (`calib_targets/*.yaml`) and their detection in images.
+
+pub mod detect;
+
+use std::path::Path;
+
+use anyhow::{Context, Result, ensure};
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+/// A checkerboard target.
+///
+/// Board frame: origin at the first inner corner, x along a row of inner corners (columns),
+/// y down the columns (rows), z = x × y (into the board, away from a camera that sees the
+/// printed side). Corner `(i, j)` (row `i`, column `j`) is at `(j s, i s, 0)`, index `i * cols + j`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Target {
+    /// A short name for reports.
+    pub name: String,
+    /// Only `checkerboard` for now.
+    pub kind: String,
+    /// Inner corners.
+    pub inner_corners: InnerCorners,
+    /// Edge of one square, metres.
+    pub square_size_m: f64,
+    /// White border around the outer squares, in squares (for rendering).
+    #[serde(default = "default_margin")]
+    pub margin_squares: f64,
+    /// Free-text note on markers or origin conventions of the physical board.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origin_note: Option<String>,
+}
+
+fn default_margin() -> f64 {
+    0.6
+}
+
+/// Inner-corner counts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct InnerCorners {
+    pub rows: usize,
+    pub cols: usize,
+}
+
+impl Target {
+    /// A checkerboard with `rows x cols` inner corners.
+    pub fn checkerboard(name: &str, rows: usize, cols: usize, square_size_m: f64) -> Self {
+        Self {
+            name: name.into(),
+            kind: "checkerboard".into(),
+            inner_corners: InnerCorners { rows, cols },
+            square_size_m,
+            margin_squares: default_margin(),
+            origin_note: None,
+        }
+    }
+
+    /// Read and check a target file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let t: Target = serde_yaml_ng::from_str(&text)
+            .with_context(|| format!("{}: not a valid target file", path.display()))?;
+        t.validate()
+            .with_context(|| format!("{}: invalid target", path.display()))?;
+        Ok(t)
+    }
+
+    /// Check the numbers.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            self.kind == "checkerboard",
+            "kind '{}' is not supported (only checkerboard)",
+            self.kind
+        );
+        ensure!(
+            self.inner_corners.rows >= 2 && self.inner_corners.cols >= 2,
+            "needs at least 2x2 inner corners"
+        );
+        ensure!(
+            self.square_size_m.is_finite() && self.square_size_m > 0.0,
+            "square_size_m must be positive"
+        );
+        ensure!(
+            self.margin_squares.is_finite() && self.margin_squares >= 0.0,
+            "margin_squares must be >= 0"
+        );
+        Ok(())
+    }
+
+    /// Number of inner corners.
+    pub fn corner_count(&self) -> usize {
+        self.inner_corners.rows * self.inner_corners.cols
+    }
+
+    /// Inner corners in the board frame, metres, row-major.
+    pub fn corners_board(&self) -> Vec<Point3<f64>> {
+        let s = self.square_size_m;
+        (0..self.inner_corners.rows)
+            .flat_map(|i| {
+                (0..self.inner_corners.cols)
+                    .map(move |j| Point3::new(j as f64 * s, i as f64 * s, 0.0))
+            })
+            .collect()
+    }
+
+    /// Board reflectance at board-frame `(x, y)` metres: `Some(true)` white, `Some(false)`
+    /// black, `None` off the board.
+    pub fn is_white(&self, x: f64, y: f64) -> Option<bool> {
+        let s = self.square_size_m;
+        let (gx, gy) = (x / s + 1.0, y / s + 1.0); // outer squares start one square before corner 0
+        let (nx, ny) = (
+            (self.inner_corners.cols + 1) as f64,
+            (self.inner_corners.rows + 1) as f64,
+        );
+        let m = self.margin_squares;
+        if gx < -m || gy < -m || gx > nx + m || gy > ny + m {
+            return None;
+        }
+        if gx < 0.0 || gy < 0.0 || gx >= nx || gy >= ny {
+            return Some(true);
+        }
+        Some((gx.floor() as i64 + gy.floor() as i64) % 2 == 1)
+    }
+}

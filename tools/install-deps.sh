@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Install the Debian 12 packages hmdkit builds against (OpenCV headers, libclang for the
+# opencv crate's binding generator). Safe to run again: it installs only what is missing.
+set -euo pipefail
+PKGS="libopencv-dev clang libclang-dev pkg-config"
+missing=""
+for p in $PKGS; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq $missing
+fi
+command -v cargo >/dev/null || { echo "cargo not found: install Rust (rustup) first" >&2; exit 1; }
+rustup component list --installed 2>/dev/null | grep -q rustfmt || rustup component add rustfmt clippy 2>/dev/null || true
