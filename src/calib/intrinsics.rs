@@ -7,6 +7,7 @@ use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion,
     Vector3,
 };
+use rayon::prelude::*;
 use serde::Serialize;
 
 use super::model::{self, POLY_SCALE, POLY_START};
@@ -64,6 +65,9 @@ pub struct ViewReport {
     pub mean_error_px: f64,
     pub rms_error_px: f64,
     pub max_error_px: f64,
+    /// Indices (target order) of the corners rejected as outliers.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rejected_corners: Vec<usize>,
     /// Why the view was rejected, if it was.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rejected_because: Option<String>,
@@ -202,13 +206,23 @@ fn linear_init(
                     row += 2;
                 }
             }
-            let svd = a.clone().svd(true, true);
-            let smax = svd.singular_values.max();
-            let smin = svd.singular_values.min();
-            if smin.is_nan() || smin <= 1e-10 * smax {
+            // Normal equations on equilibrated columns (fast; the system is small and dense).
+            let ncol = a.ncols();
+            let d: Vec<f64> = (0..ncol).map(|j| a.column(j).norm().max(1e-300)).collect();
+            let mut ata = a.tr_mul(&a);
+            let mut atb = a.tr_mul(&b);
+            for i in 0..ncol {
+                atb[i] /= d[i];
+                for j in 0..ncol {
+                    ata[(i, j)] /= d[i] * d[j];
+                }
+            }
+            let eig = ata.clone().symmetric_eigenvalues();
+            if eig.min().is_nan() || eig.min() <= 1e-12 * eig.max() {
                 return None;
             }
-            let x = svd.solve(&b, 1e-14).ok()?;
+            let y = ata.cholesky()?.solve(&atb);
+            let x = DVector::from_iterator(ncol, (0..ncol).map(|i| y[i] / d[i]));
             let res = (&a * &x - &b).norm();
             let poly: Vec<f64> = (0..nc)
                 .map(|i| {
@@ -408,29 +422,38 @@ pub fn calibrate(
     }
     let rho_lim = 1.5 * (width as f64).hypot(height as f64);
 
+    let clock = std::time::Instant::now();
+    let debug = std::env::var_os("HMDKIT_DEBUG").is_some();
     // Centre search on the linear solution, coarse to fine.
     let mut best_c = [0.5 * (width as f64 - 1.0), 0.5 * (height as f64 - 1.0)];
     let mut best: Option<(f64, Linear)> = None;
     let mut span = 0.1 * width.min(height) as f64;
     for _level in 0..4 {
         let base = best_c;
-        for i in -2..=2 {
-            for j in -2..=2 {
-                let c = [
-                    base[0] + i as f64 * span / 2.0,
-                    base[1] + j as f64 * span / 2.0,
-                ];
-                let Some(lin) = linear_init(views, board, c, opts.degree) else {
-                    continue;
-                };
+        let cands: Vec<[f64; 2]> = (-2..=2)
+            .flat_map(|i| {
+                (-2..=2).map(move |j| {
+                    [
+                        base[0] + i as f64 * span / 2.0,
+                        base[1] + j as f64 * span / 2.0,
+                    ]
+                })
+            })
+            .collect();
+        let scored: Vec<Option<(f64, [f64; 2], Linear)>> = cands
+            .par_iter()
+            .map(|&c| {
+                let lin = linear_init(views, board, c, opts.degree)?;
                 let intr = intr_vec(c, [1.0, 0.0, 0.0], &lin.poly);
-                let errs: Vec<f64> =
-                    reprojection_errors(&intr, &lin.poses, views, board, rho_lim).concat();
-                let e = mean(&errs);
-                if e.is_finite() && best.as_ref().is_none_or(|b| e < b.0) {
-                    best_c = c;
-                    best = Some((e, lin));
-                }
+                let e =
+                    mean(&reprojection_errors(&intr, &lin.poses, views, board, rho_lim).concat());
+                e.is_finite().then_some((e, c, lin))
+            })
+            .collect();
+        for (e, c, lin) in scored.into_iter().flatten() {
+            if best.as_ref().is_none_or(|b| e < b.0) {
+                best_c = c;
+                best = Some((e, lin));
             }
         }
         span /= 3.0;
@@ -447,6 +470,9 @@ pub fn calibrate(
         );
     }
 
+    if debug {
+        eprintln!("centre search {:.3} s", clock.elapsed().as_secs_f64());
+    }
     let mut intr = intr_vec(best_c, [1.0, 0.0, 0.0], &lin.poly);
     let mut poses = lin.poses.clone();
     let mut inlier: Vec<Vec<bool>> = views
@@ -482,12 +508,17 @@ pub fn calibrate(
                 problem.add_residual(2, &["intr", &name], Box::new(f), Some(opts.huber_px));
             }
         }
+        // e = 0 is a gauge, not a restriction: the rotation part of a general stretch is a
+        // rotation of the camera about its axis, which the board poses absorb.
+        problem.fix("intr", 4);
         if opts.fix_stretch {
-            for i in 2..5 {
-                problem.fix("intr", i);
-            }
+            problem.fix("intr", 2);
+            problem.fix("intr", 3);
         }
         problem.solve(opts.max_iterations)?;
+        if debug {
+            eprintln!("pass {pass} solved {:.3} s", clock.elapsed().as_secs_f64());
+        }
         intr = problem.values["intr"].iter().copied().collect();
         for (k, t) in poses.iter_mut().enumerate() {
             if used[k] {
@@ -495,6 +526,9 @@ pub fn calibrate(
             }
         }
         std_devs = Some(problem.standard_deviations()?);
+        if debug {
+            eprintln!("pass {pass} std {:.3} s", clock.elapsed().as_secs_f64());
+        }
         if pass == 2 {
             break;
         }
@@ -594,6 +628,7 @@ pub fn calibrate(
             rms_error_px: rms(&ek),
             max_error_px: ek.iter().copied().fold(0.0, f64::max),
             rejected_because: rejected_because[k].clone(),
+            rejected_corners: (0..inlier[k].len()).filter(|&i| !inlier[k][i]).collect(),
         });
     }
     let sd = std_devs.expect("at least one pass ran");

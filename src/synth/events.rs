@@ -2,9 +2,10 @@
 //!
 //! The board slides diagonally in its own plane and stops at the final pose. Sub-frames are
 //! rendered along the slide; each pixel fires an event whenever its log intensity moves by
-//! the contrast threshold from its last event; the frame at the end of the slide is a leaky
-//! integration of those events. Edges the board crossed recently are strong, older ones
-//! fade: the frame shows the board at its final pose with trails along the slide.
+//! the contrast threshold from its last event. The reconstruction integrates the events
+//! (starting from the first sub-frame) through a leaky first-order lag of time constant
+//! `leak_tau`, so it trails the true intensity: the frame at the end of the slide shows the
+//! board at its final pose with trailing edges along the slide, quantised by the threshold.
 
 use anyhow::Result;
 use nalgebra::{Isometry3, Translation3, Vector3};
@@ -25,17 +26,20 @@ pub struct SlideOptions {
     pub slide_squares: f64,
     /// Log-intensity contrast threshold of the event camera.
     pub threshold: f64,
-    /// Leak time constant, as a fraction of the slide duration.
+    /// Time constant of the reconstruction's lag, as a fraction of the slide duration.
     pub leak_tau: f64,
+    /// Contrast of the reconstruction around mid-grey (E2VID frames are flat), 0..1.
+    pub contrast: f64,
 }
 
 impl Default for SlideOptions {
     fn default() -> Self {
         Self {
-            sub_frames: 24,
-            slide_squares: 1.3,
+            sub_frames: 32,
+            slide_squares: 1.5,
             threshold: 0.12,
-            leak_tau: 0.6,
+            leak_tau: 0.08,
+            contrast: 0.7,
         }
     }
 }
@@ -72,7 +76,6 @@ pub fn render_from_slide<R: Rng>(
     render: &RenderOptions,
     rng: &mut R,
 ) -> Result<GrayImage> {
-    let n_px = (rays.width * rays.height) as usize;
     let length = slide.slide_squares * target.square_size_m;
     let eps = 0.02f32;
     let log_img = |tau: f64| -> Vec<f32> {
@@ -83,41 +86,36 @@ pub fn render_from_slide<R: Rng>(
             .collect()
     };
     let mut prev = log_img(0.0);
-    let mut reference = prev.clone();
-    let mut acc = vec![0f32; n_px];
+    // Per pixel: the event integral (the last event's level) and the lagging reconstruction.
+    let mut level = prev.clone();
+    let mut recon = prev.clone();
     let c = slide.threshold as f32;
-    let tau_leak = slide.leak_tau as f32;
     let steps = slide.sub_frames.max(2);
+    let dt = 1.0 / (steps - 1) as f32;
+    let follow = 1.0 - (-dt / slide.leak_tau as f32).exp();
     for k in 1..steps {
-        let t0 = (k - 1) as f32 / (steps - 1) as f32;
-        let t1 = k as f32 / (steps - 1) as f32;
-        let cur = log_img(t1 as f64);
-        acc.par_iter_mut()
-            .zip(reference.par_iter_mut())
-            .zip(prev.par_iter().zip(cur.par_iter()))
-            .for_each(|((a, r), (&lp, &lc))| {
-                let fire = |level: f32| {
-                    let frac = if lc != lp {
-                        ((level - lp) / (lc - lp)).clamp(0.0, 1.0)
-                    } else {
-                        1.0
-                    };
-                    let t = t0 + frac * (t1 - t0);
-                    (-(1.0 - t) / tau_leak).exp()
-                };
-                while lc - *r >= c {
-                    *r += c;
-                    *a += c * fire(*r);
+        let cur = log_img(k as f64 * dt as f64);
+        recon
+            .par_iter_mut()
+            .zip(level.par_iter_mut())
+            .zip(cur.par_iter())
+            .for_each(|((rec, lev), &lc)| {
+                // Events: one per threshold crossing since the last event.
+                while lc - *lev >= c {
+                    *lev += c;
                 }
-                while *r - lc >= c {
-                    *r -= c;
-                    *a -= c * fire(*r);
+                while *lev - lc >= c {
+                    *lev -= c;
                 }
+                *rec += (*lev - *rec) * follow;
             });
         prev = cur;
     }
-    let span = ((render.white as f32 + eps) / (render.black as f32 + eps)).ln();
-    let gain = 0.4 / span;
-    let img: Vec<f32> = acc.into_iter().map(|a| 0.5 + gain * a).collect();
+    let _ = prev;
+    let k = slide.contrast as f32;
+    let img: Vec<f32> = recon
+        .into_iter()
+        .map(|a| 0.5 + k * (a.exp() - eps - 0.5))
+        .collect();
     finish_image(rays.width, rays.height, img, render, rng)
 }

@@ -33,18 +33,24 @@ pub fn detect_board(img: &GrayImage, target: &Target) -> Result<Option<Detection
     let mat = img.to_mat()?;
     let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
     let size = Size::new(cols as i32, rows as i32);
-    let mut found = Vector::<Point2f>::new();
-    let flags = calib3d::CALIB_CB_EXHAUSTIVE
-        | calib3d::CALIB_CB_ACCURACY
-        | calib3d::CALIB_CB_NORMALIZE_IMAGE;
-    if calib3d::find_chessboard_corners_sb(&mat, size, &mut found, flags)?
-        && found.len() == rows * cols
-    {
-        let pts = to_points(&found);
-        return Ok(Some(Detection {
-            corners: canonical_order(&pts, rows, cols),
-            detector: Detector::Sb,
-        }));
+    // SB: the quick search, then the exhaustive one. Both are refined by `cornerSubPix` with
+    // a window scaled to the local square size, which measured more accurate on blurred
+    // frames than SB's own accuracy mode and about 3x faster (docs/benchmarks.md).
+    let base = calib3d::CALIB_CB_NORMALIZE_IMAGE;
+    for flags in [
+        base,
+        base | calib3d::CALIB_CB_EXHAUSTIVE | calib3d::CALIB_CB_ACCURACY,
+    ] {
+        let mut found = Vector::<Point2f>::new();
+        if calib3d::find_chessboard_corners_sb(&mat, size, &mut found, flags)?
+            && found.len() == rows * cols
+        {
+            let refined = refine_subpix(&mat, &to_points(&found), rows, cols, 0.15)?;
+            return Ok(Some(Detection {
+                corners: canonical_order(&refined, rows, cols),
+                detector: Detector::Sb,
+            }));
+        }
     }
     let mut found = Vector::<Point2f>::new();
     let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE;
@@ -52,7 +58,7 @@ pub fn detect_board(img: &GrayImage, target: &Target) -> Result<Option<Detection
         && found.len() == rows * cols
     {
         let coarse = to_points(&found);
-        let refined = refine_subpix(&mat, &coarse, rows, cols)?;
+        let refined = refine_subpix(&mat, &coarse, rows, cols, 0.3)?;
         return Ok(Some(Detection {
             corners: canonical_order(&refined, rows, cols),
             detector: Detector::Classic,
@@ -81,11 +87,15 @@ fn local_spacing(pts: &[Point2<f64>], rows: usize, cols: usize, i: usize) -> f64
 }
 
 /// `cornerSubPix` per corner, with a window of about 40 % of the local square size.
+///
+/// A refinement that moves a corner by more than `max_move` of the local spacing is taken as
+/// a failure (the window caught another edge) and the detector's corner is kept.
 fn refine_subpix(
     mat: &Mat,
     pts: &[Point2<f64>],
     rows: usize,
     cols: usize,
+    max_move: f64,
 ) -> Result<Vec<Point2<f64>>> {
     let crit = TermCriteria::new(
         TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
@@ -94,9 +104,8 @@ fn refine_subpix(
     )?;
     let mut out = Vec::with_capacity(pts.len());
     for (i, p) in pts.iter().enumerate() {
-        let half = (0.4 * local_spacing(pts, rows, cols, i))
-            .clamp(2.0, 15.0)
-            .round() as i32;
+        let spacing = local_spacing(pts, rows, cols, i);
+        let half = (0.4 * spacing).clamp(2.0, 15.0).round() as i32;
         let mut one = Vector::<Point2f>::from_slice(&[Point2f::new(p.x as f32, p.y as f32)]);
         imgproc::corner_sub_pix(
             mat,
@@ -106,7 +115,12 @@ fn refine_subpix(
             crit,
         )?;
         let q = one.get(0)?;
-        out.push(Point2::new(q.x as f64, q.y as f64));
+        let q = Point2::new(q.x as f64, q.y as f64);
+        out.push(if (q - p).norm() <= (max_move * spacing).max(1.5) {
+            q
+        } else {
+            *p
+        });
     }
     Ok(out)
 }
