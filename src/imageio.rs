@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result, ensure};
 use opencv::core::{Mat, Scalar, Size, Vector};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc};
@@ -55,19 +55,24 @@ impl GrayImage {
     }
 }
 
-/// Read an image file as grey; names the file in every error.
+/// Read an image file as grey (PNG, JPEG, BMP, TIFF); names the file in every error.
 pub fn read_gray(path: &Path) -> Result<GrayImage> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let buf = Vector::<u8>::from_slice(&bytes);
-    let m = imgcodecs::imdecode(&buf, imgcodecs::IMREAD_GRAYSCALE)
-        .with_context(|| format!("{}: cannot decode image", path.display()))?;
-    if m.empty() {
-        bail!(
+    let reader = image::ImageReader::open(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let img = reader.decode().with_context(|| {
+        format!(
             "{}: not a readable image (corrupt or unsupported format)",
             path.display()
-        );
-    }
-    GrayImage::from_mat(&m).with_context(|| path.display().to_string())
+        )
+    })?;
+    let g = img.to_luma8();
+    Ok(GrayImage {
+        width: g.width(),
+        height: g.height(),
+        data: g.into_raw(),
+    })
 }
 
 /// Encode an OpenCV matrix as PNG bytes.

@@ -14,6 +14,9 @@ use super::model::{self, POLY_SCALE, POLY_START};
 use crate::camera::Scaramuzza;
 use crate::solve::{Factor, Problem};
 
+/// Below this largest board tilt (degrees) a view set is taken as all fronto-parallel.
+pub const FRONTO_PARALLEL_DEG: f64 = 12.0;
+
 /// Observed corners of one view, in the target's canonical order.
 #[derive(Debug, Clone)]
 pub struct View {
@@ -152,7 +155,6 @@ fn vec_pose(v: &DVector<f64>) -> Isometry3<f64> {
 struct Linear {
     poly: Vec<f64>,
     poses: Vec<Isometry3<f64>>,
-    max_tilt_deg: f64,
 }
 
 /// Scaramuzza's linear solution with the centre at `centre` and no stretch.
@@ -238,30 +240,9 @@ fn linear_init(
         };
 
     let mut chosen: Vec<Partial> = Vec::with_capacity(views.len());
-    let mut max_tilt: f64 = 0.0;
     for view in views {
         let o = centred(view);
-        // u (r21 X + r22 Y + t2) − v (r11 X + r12 Y + t1) = 0.
-        let mut m = DMatrix::<f64>::zeros(o.len(), 6);
-        for (i, (&(u, v), q)) in o.iter().zip(board).enumerate() {
-            let (x, y) = (q.x, q.y);
-            m.row_mut(i)
-                .copy_from_slice(&[-v * x, -v * y, u * x, u * y, -v, u]);
-        }
-        let svd = m.svd(false, true);
-        let vt = svd.v_t?;
-        let (imin, _) = svd.singular_values.argmin();
-        let h = vt.row(imin);
-        let (r11, r12, r21, r22, t1, t2) = (h[0], h[1], h[2], h[3], h[4], h[5]);
-        let aa = (r12 * r12 + r22 * r22) - (r11 * r11 + r21 * r21);
-        let bb = -(r11 * r12 + r21 * r22);
-        let r32sq = 0.5 * (-aa + (aa * aa + 4.0 * bb * bb).sqrt());
-        let (r31a, r32a) = if r32sq > 1e-14 {
-            let r32 = r32sq.sqrt();
-            (bb / r32, r32)
-        } else {
-            (aa.max(0.0).sqrt(), 0.0)
-        };
+        let [r11, r12, r21, r22, t1, t2, r31a, r32a] = first_rows(&o, board)?;
         let mut best: Option<(Partial, f64)> = None;
         for sgn in [1.0, -1.0] {
             let (r31, r32) = (sgn * r31a, sgn * r32a);
@@ -293,8 +274,6 @@ fn linear_init(
             }
         }
         let (p, _) = best?;
-        let r3z = p.r11 * p.r22 - p.r21 * p.r12;
-        max_tilt = max_tilt.max(r3z.abs().min(1.0).acos().to_degrees());
         chosen.push(p);
     }
     let obs: Vec<Vec<(f64, f64)>> = views.iter().map(centred).collect();
@@ -319,11 +298,58 @@ fn linear_init(
             Isometry3::from_parts(Translation3::new(p.t1, p.t2, t3), rot)
         })
         .collect();
-    Some(Linear {
-        poly,
-        poses,
-        max_tilt_deg: max_tilt,
-    })
+    Some(Linear { poly, poses })
+}
+
+/// The scale-free first step of Scaramuzza's linear solution for one view (centred pixels):
+/// `[r11, r12, r21, r22, t1, t2]` up to scale from `u (r21 X + r22 Y + t2) = v (r11 X + r12 Y + t1)`,
+/// and `(r31, r32)` from orthonormality, up to a common sign.
+fn first_rows(o: &[(f64, f64)], board: &[Point3<f64>]) -> Option<[f64; 8]> {
+    let mut m = DMatrix::<f64>::zeros(o.len(), 6);
+    for (i, (&(u, v), q)) in o.iter().zip(board).enumerate() {
+        let (x, y) = (q.x, q.y);
+        m.row_mut(i)
+            .copy_from_slice(&[-v * x, -v * y, u * x, u * y, -v, u]);
+    }
+    let svd = m.svd(false, true);
+    let vt = svd.v_t?;
+    let (imin, _) = svd.singular_values.argmin();
+    let h = vt.row(imin);
+    let (r11, r12, r21, r22, t1, t2) = (h[0], h[1], h[2], h[3], h[4], h[5]);
+    let aa = (r12 * r12 + r22 * r22) - (r11 * r11 + r21 * r21);
+    let bb = -(r11 * r12 + r21 * r22);
+    let r32sq = 0.5 * (-aa + (aa * aa + 4.0 * bb * bb).sqrt());
+    let (r31, r32) = if r32sq > 1e-14 {
+        let r32 = r32sq.sqrt();
+        (bb / r32, r32)
+    } else {
+        (aa.max(0.0).sqrt(), 0.0)
+    };
+    Some([r11, r12, r21, r22, t1, t2, r31, r32])
+}
+
+/// Largest board tilt (angle between board normal and optical axis) over the views, degrees,
+/// from the first linear step with the centre at `centre`.
+fn max_board_tilt_deg(views: &[View], board: &[Point3<f64>], centre: [f64; 2]) -> f64 {
+    views
+        .iter()
+        .filter_map(|v| {
+            let o: Vec<(f64, f64)> = v
+                .corners_px
+                .iter()
+                .map(|p| (p.x - centre[0], p.y - centre[1]))
+                .collect();
+            let [r11, r12, r21, r22, _, _, r31, _] = first_rows(&o, board)?;
+            let lam2 = 1.0 / (r11 * r11 + r21 * r21 + r31 * r31);
+            Some(
+                (lam2 * (r11 * r22 - r21 * r12))
+                    .abs()
+                    .min(1.0)
+                    .acos()
+                    .to_degrees(),
+            )
+        })
+        .fold(0.0, f64::max)
 }
 
 fn intr_vec(centre: [f64; 2], stretch: [f64; 3], poly_a0_a2: &[f64]) -> Vec<f64> {
@@ -422,6 +448,18 @@ pub fn calibrate(
     }
     let rho_lim = 1.5 * (width as f64).hypot(height as f64);
 
+    let image_centre = [0.5 * (width as f64 - 1.0), 0.5 * (height as f64 - 1.0)];
+    let tilt = max_board_tilt_deg(views, board, image_centre);
+    if std::env::var_os("HMDKIT_DEBUG").is_some() {
+        eprintln!("largest board tilt {tilt:.2} deg");
+    }
+    // The first linear step measures small tilts poorly (a few degrees of noise), so the
+    // threshold sits well above it; real calibration sets tilt boards by 30 deg or more.
+    if tilt < FRONTO_PARALLEL_DEG {
+        bail!(
+            "all views are fronto-parallel (largest board tilt about {tilt:.0} deg, needs {FRONTO_PARALLEL_DEG:.0}): tilt the board in some views"
+        );
+    }
     let clock = std::time::Instant::now();
     let debug = std::env::var_os("HMDKIT_DEBUG").is_some();
     // Centre search on the linear solution, coarse to fine.
@@ -463,12 +501,6 @@ pub fn calibrate(
             "the linear initialisation failed for every centre tried: the views do not constrain the model"
         );
     };
-    if lin.max_tilt_deg < 5.0 {
-        bail!(
-            "all views are fronto-parallel (largest board tilt {:.1} deg): tilt the board in some views",
-            lin.max_tilt_deg
-        );
-    }
 
     if debug {
         eprintln!("centre search {:.3} s", clock.elapsed().as_secs_f64());

@@ -366,7 +366,7 @@ fn to_ocamcalib(cam: &Scaramuzza) -> String {
         .poly
         .iter()
         .enumerate()
-        .map(|(k, a)| -a * c.powi(1 - k as i32))
+        .map(|(k, a)| -a * c.powi(1 - k as i32) + 0.0)
         .collect();
     let inv: Vec<f64> = cam
         .inv_poly

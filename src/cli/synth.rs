@@ -58,6 +58,15 @@ pub struct BoardArgs {
     /// Reconstruct each frame from the events of a diagonal slide ending at the pose.
     #[arg(long)]
     from_events: bool,
+    /// Events: lag of the reconstruction, as a fraction of the slide duration.
+    #[arg(long, default_value_t = SlideOptions::default().leak_tau)]
+    leak_tau: f64,
+    /// Events: slide length along each board axis, squares.
+    #[arg(long, default_value_t = SlideOptions::default().slide_squares)]
+    slide_squares: f64,
+    /// Events: slide every view the same way instead of in alternating opposite directions.
+    #[arg(long)]
+    one_direction: bool,
 }
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
@@ -89,7 +98,12 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                 seed: a.seed,
                 max_off_axis_deg: a.max_off_axis,
                 render,
-                from_events: a.from_events.then(SlideOptions::default),
+                from_events: a.from_events.then(|| SlideOptions {
+                    leak_tau: a.leak_tau,
+                    slide_squares: a.slide_squares,
+                    one_direction: a.one_direction,
+                    ..SlideOptions::default()
+                }),
                 poses,
             };
             let truth = write_board_set(&camera, &target, &opts, &a.out, quiet)?;

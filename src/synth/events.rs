@@ -30,6 +30,10 @@ pub struct SlideOptions {
     pub leak_tau: f64,
     /// Contrast of the reconstruction around mid-grey (E2VID frames are flat), 0..1.
     pub contrast: f64,
+    /// Slide every view the same way (as a careless recording does) instead of in
+    /// alternating opposite directions.
+    #[serde(default)]
+    pub one_direction: bool,
 }
 
 impl Default for SlideOptions {
@@ -40,15 +44,17 @@ impl Default for SlideOptions {
             threshold: 0.12,
             leak_tau: 0.08,
             contrast: 0.7,
+            one_direction: false,
         }
     }
 }
 
-/// Slide direction (unit diagonal in the board plane) of view `k`: consecutive pairs of
-/// views slide in opposite directions, and the two diagonals alternate.
-pub fn slide_direction(k: usize) -> [f64; 2] {
+/// Slide direction (diagonal in the board plane, one square per axis) of view `k`:
+/// consecutive pairs of views slide in opposite directions and the two diagonals alternate,
+/// or all views slide along `(1, 1)` when `one_direction` is set.
+pub fn slide_direction(k: usize, one_direction: bool) -> [f64; 2] {
     const D: [[f64; 2]; 4] = [[1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0]];
-    D[k % 4]
+    if one_direction { D[0] } else { D[k % 4] }
 }
 
 /// Board pose at slide time `tau` in `[0, 1]`, ending at `final_pose`.

@@ -97,7 +97,7 @@ pub fn write_board_set(
                 .0
             }
             Some(slide) => {
-                let d = slide_direction(k);
+                let d = slide_direction(k, slide.one_direction);
                 dirs.push(d);
                 let sr = slide_rays.as_ref().expect("built for events mode");
                 render_from_slide(sr, target, pose, d, slide, &opts.render, &mut rng)?

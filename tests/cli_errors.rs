@@ -1,0 +1,320 @@
+//! Bad input gets a clear message naming the file, a non-zero exit, no panic, and no output.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use hmdkit::camera::Camera;
+use hmdkit::imageio::{GrayImage, write_png};
+use hmdkit::synth::board::{RayCache, render_board};
+use hmdkit::synth::{BoardSetOptions, RenderOptions, write_board_set};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+
+fn hmdkit(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(args)
+        .output()
+        .unwrap();
+    let code = out.status.code().unwrap_or(-1);
+    (
+        code,
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn target_path() -> String {
+    common::root()
+        .join("calib_targets/fisheye2-6x8-117mm.yaml")
+        .display()
+        .to_string()
+}
+
+/// Run `intrinsics` on `images` and check it fails cleanly with `needle` in the message.
+fn intrinsics_fails(images: &Path, needle: &str) {
+    let out = images.parent().unwrap().join("out_cam.yaml");
+    let (code, _, err) = hmdkit(&[
+        "intrinsics",
+        "--quiet",
+        "--target",
+        &target_path(),
+        "--images",
+        images.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(
+        !err.contains("panicked") && !err.contains("backtrace"),
+        "{err}"
+    );
+    assert!(err.contains(needle), "expected '{needle}' in: {err}");
+    assert!(!out.exists(), "no output on failure");
+    assert!(!images.parent().unwrap().join("out_cam_report.png").exists());
+}
+
+fn render_set(dir: &Path, count: usize) {
+    let opts = BoardSetOptions {
+        count,
+        seed: 2,
+        max_off_axis_deg: 60.0,
+        render: RenderOptions::default(),
+        from_events: None,
+        poses: None,
+    };
+    write_board_set(
+        &Camera::Scaramuzza(common::headset()),
+        &common::board6x8(),
+        &opts,
+        dir,
+        true,
+    )
+    .unwrap();
+}
+
+#[test]
+fn corrupt_image_is_named() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    render_set(&imgs, 3);
+    std::fs::write(imgs.join("frame_0001.png"), b"\x89PNG\r\n\x1a\n garbage").unwrap();
+    intrinsics_fails(&imgs, "frame_0001.png");
+}
+
+#[test]
+fn mixed_image_sizes_are_named() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    render_set(&imgs, 3);
+    write_png(
+        &imgs.join("small.png"),
+        &GrayImage {
+            width: 320,
+            height: 240,
+            data: vec![128; 320 * 240],
+        },
+    )
+    .unwrap();
+    intrinsics_fails(&imgs, "small.png");
+}
+
+#[test]
+fn no_board_in_any_image() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    std::fs::create_dir_all(&imgs).unwrap();
+    for i in 0..3 {
+        write_png(
+            &imgs.join(format!("blank{i}.png")),
+            &GrayImage {
+                width: 640,
+                height: 480,
+                data: vec![100 + i as u8; 640 * 480],
+            },
+        )
+        .unwrap();
+    }
+    intrinsics_fails(&imgs, "not found in any");
+}
+
+#[test]
+fn fewer_than_three_views() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    render_set(&imgs, 2);
+    intrinsics_fails(&imgs, "at least 3 views");
+}
+
+#[test]
+fn identical_images_are_deduplicated() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    render_set(&imgs, 2);
+    std::fs::copy(
+        imgs.join("frame_0000.png"),
+        imgs.join("frame_0000_copy.png"),
+    )
+    .unwrap();
+    intrinsics_fails(&imgs, "at least 3 views");
+}
+
+#[test]
+fn all_fronto_parallel_views() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    std::fs::create_dir_all(&imgs).unwrap();
+    let cam = common::headset();
+    let target = common::board6x8();
+    let rays = RayCache::new(&cam, 2);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    for (k, (x, y, z)) in [
+        (-0.9, -0.6, 2.0),
+        (0.3, -0.4, 1.6),
+        (-0.4, 0.0, 2.4),
+        (0.5, 0.2, 1.8),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let pose = Isometry3::from_parts(
+            Translation3::new(*x, *y, *z),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.2 * k as f64),
+        );
+        let (img, _) = render_board(
+            &cam,
+            &rays,
+            &target,
+            &pose,
+            &RenderOptions::default(),
+            &mut rng,
+            String::new(),
+        )
+        .unwrap();
+        write_png(&imgs.join(format!("f{k}.png")), &img).unwrap();
+    }
+    intrinsics_fails(&imgs, "fronto-parallel");
+}
+
+#[test]
+fn unreadable_folder_is_named() {
+    let t = common::tmp();
+    intrinsics_fails(&t.path().join("nope"), "nope");
+}
+
+#[test]
+fn camera_file_with_non_finite_numbers() {
+    let t = common::tmp();
+    let bad = t.path().join("cam.yaml");
+    let good = t.path().join("good.yaml");
+    let (code, _, _) = hmdkit(&[
+        "camera",
+        "convert",
+        common::root()
+            .join("fixtures/cameras/eventego3d-intrinsics.json")
+            .to_str()
+            .unwrap(),
+        good.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0);
+    let text = std::fs::read_to_string(&good).unwrap();
+    assert!(text.contains("- 161.14670546203945"));
+    std::fs::write(&bad, text.replace("- 161.14670546203945", "- .nan")).unwrap();
+    let out = t.path().join("out.txt");
+    let (code, _, err) = hmdkit(&[
+        "camera",
+        "convert",
+        bad.to_str().unwrap(),
+        out.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("cam.yaml") && err.contains("non-finite"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn truncated_calib_results() {
+    let t = common::tmp();
+    let txt = t.path().join("calib_results.txt");
+    let (code, _, _) = hmdkit(&[
+        "camera",
+        "convert",
+        common::root()
+            .join("fixtures/cameras/eventego3d-intrinsics.json")
+            .to_str()
+            .unwrap(),
+        txt.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0);
+    let full = std::fs::read_to_string(&txt).unwrap();
+    std::fs::write(&txt, &full[..full.find("#center").unwrap()]).unwrap();
+    let out = t.path().join("cam.yaml");
+    let (code, _, err) = hmdkit(&[
+        "camera",
+        "convert",
+        txt.to_str().unwrap(),
+        out.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("calib_results.txt") && err.contains("truncated"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn every_subcommand_help_has_an_example() {
+    for sub in [
+        vec!["intrinsics"],
+        vec!["synth", "board"],
+        vec!["camera", "convert"],
+        vec!["camera", "undistort"],
+        vec!["camera", "project"],
+        vec!["camera", "unproject"],
+        vec!["demo"],
+    ] {
+        let mut args = sub.clone();
+        args.push("--help");
+        let (code, out, _) = hmdkit(&args);
+        assert_eq!(code, 0, "{sub:?}");
+        assert!(
+            out.contains("Example"),
+            "{sub:?} --help has no example:\n{out}"
+        );
+    }
+}
+
+#[test]
+fn project_and_unproject_on_the_command_line() {
+    let cam = common::root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    let (code, out, err) = hmdkit(&[
+        "camera",
+        "unproject",
+        "--camera",
+        cam.to_str().unwrap(),
+        "600,240",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let ray: Vec<f64> = out
+        .split("-> ")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|t| t.parse().unwrap())
+        .collect();
+    let p = format!("{},{},{}", ray[0], ray[1], ray[2]);
+    let (code, out, _) = hmdkit(&["camera", "project", "--camera", cam.to_str().unwrap(), &p]);
+    assert_eq!(code, 0);
+    let px: Vec<f64> = out
+        .split("-> ")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|t| t.parse().unwrap())
+        .collect();
+    assert!(
+        (px[0] - 600.0).abs() < 1e-4 && (px[1] - 240.0).abs() < 1e-4,
+        "{out}"
+    );
+    let (code, _, err) = hmdkit(&[
+        "camera",
+        "project",
+        "--camera",
+        cam.to_str().unwrap(),
+        "1,2",
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("X,Y,Z"), "{err}");
+}

@@ -1,0 +1,59 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+use hmdkit::camera::formats::read_camera;
+use hmdkit::camera::{Camera, Scaramuzza};
+use hmdkit::target::Target;
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The authors' headset camera, read from the bundled fixture.
+pub fn headset() -> Scaramuzza {
+    match read_camera(
+        &root().join("fixtures/cameras/eventego3d-intrinsics.json"),
+        None,
+    )
+    .unwrap()
+    .0
+    {
+        Camera::Scaramuzza(c) => c,
+        Camera::Pinhole(_) => unreachable!(),
+    }
+}
+
+/// The 6x8 / 117 mm board.
+pub fn board6x8() -> Target {
+    Target::load(&root().join("calib_targets/fisheye2-6x8-117mm.yaml")).unwrap()
+}
+
+/// `../shared/data/<name>`, or `None` after a loud notice when it is missing.
+pub fn shared_data(name: &str) -> Option<PathBuf> {
+    let p = root().join("../shared/data").join(name);
+    if p.is_dir() {
+        Some(p)
+    } else {
+        eprintln!(
+            "\n*** SKIPPED: {} is missing; this test needs the shared real data ***\n",
+            p.display()
+        );
+        println!("SKIPPED: shared data {} missing", p.display());
+        None
+    }
+}
+
+/// A fresh temporary folder.
+pub fn tmp() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
+}
+
+/// Whether a folder holds no files.
+pub fn is_empty_dir(p: &Path) -> bool {
+    std::fs::read_dir(p)
+        .map(|mut d| d.next().is_none())
+        .unwrap_or(true)
+}

@@ -1,0 +1,79 @@
+//! Detection on rendered fisheye frames: accuracy against the truth and one corner order.
+
+mod common;
+
+use hmdkit::camera::CameraModel;
+use hmdkit::imageio::GrayImage;
+use hmdkit::synth::board::{RayCache, render_board};
+use hmdkit::synth::{RenderOptions, random_board_poses};
+use hmdkit::target::detect::{canonical_order, detect_board};
+use nalgebra::Point2;
+use rand::SeedableRng;
+
+#[test]
+fn detected_corners_match_the_truth_in_canonical_order() {
+    let cam = common::headset();
+    let target = common::board6x8();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let poses = random_board_poses(&cam, &target, 8, 70.0, &mut rng);
+    let rays = RayCache::new(&cam, 3);
+    let mut errs = Vec::new();
+    for pose in &poses {
+        let (img, truth) = render_board(
+            &cam,
+            &rays,
+            &target,
+            pose,
+            &RenderOptions::default(),
+            &mut rng,
+            String::new(),
+        )
+        .unwrap();
+        let det = detect_board(&img, &target).unwrap().expect("board found");
+        let truth: Vec<Point2<f64>> = truth
+            .corners_px
+            .iter()
+            .map(|p| Point2::new(p.unwrap()[0], p.unwrap()[1]))
+            .collect();
+        // The truth in canonical order must be the same labelling (up to the board's half-turn symmetry).
+        let canon = canonical_order(&truth, 6, 8);
+        for (a, b) in det.corners.iter().zip(&canon) {
+            errs.push((a - b).norm());
+        }
+    }
+    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+    let max = errs.iter().copied().fold(0.0, f64::max);
+    eprintln!("corner error vs truth: mean {mean:.3} px, max {max:.3} px");
+    assert!(mean < 0.15 && max < 0.8, "mean {mean}, max {max}");
+}
+
+#[test]
+fn canonical_order_does_not_depend_on_the_starting_corner() {
+    let grid: Vec<Point2<f64>> = (0..6)
+        .flat_map(|r| {
+            (0..8).map(move |c| {
+                Point2::new(100.0 + 20.0 * c as f64 + r as f64, 50.0 + 18.0 * r as f64)
+            })
+        })
+        .collect();
+    let reversed: Vec<Point2<f64>> = grid.iter().rev().copied().collect();
+    let mirrored: Vec<Point2<f64>> = (0..6)
+        .flat_map(|r| (0..8).rev().map(move |c| (r, c)))
+        .map(|(r, c)| grid[r * 8 + c])
+        .collect();
+    let a = canonical_order(&grid, 6, 8);
+    assert_eq!(a, canonical_order(&reversed, 6, 8));
+    assert_eq!(a, canonical_order(&mirrored, 6, 8));
+    assert_eq!(a[0], grid[0]);
+}
+
+#[test]
+fn blank_image_has_no_board() {
+    let img = GrayImage {
+        width: 640,
+        height: 480,
+        data: vec![90; 640 * 480],
+    };
+    assert!(detect_board(&img, &common::board6x8()).unwrap().is_none());
+    let _ = common::headset().image_size();
+}
