@@ -258,6 +258,7 @@ fn every_subcommand_help_has_an_example() {
         vec!["camera", "project"],
         vec!["camera", "unproject"],
         vec!["demo"],
+        vec!["bench", "intrinsics"],
     ] {
         let mut args = sub.clone();
         args.push("--help");

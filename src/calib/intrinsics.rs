@@ -180,52 +180,64 @@ fn linear_init(
             .map(|p| (p.x - centre[0], p.y - centre[1]))
             .collect()
     };
-    // Solve the unknown t3's and polynomial for given partial poses (scaled columns).
+    // Solve the unknown t3's and polynomial for given partial poses. Each equation row has
+    // nonzeros only in the polynomial columns and its own view's t3, so the normal equations
+    // are accumulated row by row instead of forming the tall matrix.
     let solve_poly =
         |parts: &[&Partial], obs: &[Vec<(f64, f64)>]| -> Option<(Vec<f64>, Vec<f64>, f64)> {
             let k = parts.len();
             let nc = degree; // a0, a2..a_deg
-            let rows: usize = obs.iter().map(|o| 2 * o.len()).sum();
-            let mut a = DMatrix::<f64>::zeros(rows, nc + k);
-            let mut b = DVector::<f64>::zeros(rows);
-            let mut row = 0;
+            let ncol = nc + k;
+            let mut ata = DMatrix::<f64>::zeros(ncol, ncol);
+            let mut atb = DVector::<f64>::zeros(ncol);
+            let mut btb = 0.0;
+            let mut row = vec![0.0; nc + 1];
             for (vi, (p, o)) in parts.iter().zip(obs).enumerate() {
+                let tcol = nc + vi;
                 for (&(u, v), q) in o.iter().zip(board) {
                     let (x, y) = (q.x, q.y);
                     let aa = p.r21 * x + p.r22 * y + p.t2;
                     let cc = p.r11 * x + p.r12 * y + p.t1;
                     let dd = p.r31 * x + p.r32 * y;
                     let rho = (u * u + v * v).sqrt() / POLY_SCALE;
-                    for (j, (coef, side)) in [(aa, v), (cc, u)].into_iter().enumerate() {
-                        let r = row + j;
-                        a[(r, 0)] = coef;
+                    for (coef, side) in [(aa, v), (cc, u)] {
+                        // Row: [coef, coef rho^2, .., coef rho^deg | -side at t3 of this view] = side dd.
+                        row[0] = coef;
                         for e in 2..=degree {
-                            a[(r, e - 1)] = coef * rho.powi(e as i32);
+                            row[e - 1] = coef * rho.powi(e as i32);
                         }
-                        a[(r, nc + vi)] = -side;
-                        b[r] = side * dd;
+                        row[nc] = -side;
+                        let rhs = side * dd;
+                        let col = |i: usize| if i < nc { i } else { tcol };
+                        for i in 0..=nc {
+                            atb[col(i)] += row[i] * rhs;
+                            for j in 0..=nc {
+                                ata[(col(i), col(j))] += row[i] * row[j];
+                            }
+                        }
+                        btb += rhs * rhs;
                     }
-                    row += 2;
                 }
             }
-            // Normal equations on equilibrated columns (fast; the system is small and dense).
-            let ncol = a.ncols();
-            let d: Vec<f64> = (0..ncol).map(|j| a.column(j).norm().max(1e-300)).collect();
-            let mut ata = a.tr_mul(&a);
-            let mut atb = a.tr_mul(&b);
+            // Equilibrate, check the conditioning, solve.
+            let d: Vec<f64> = (0..ncol).map(|j| ata[(j, j)].sqrt().max(1e-300)).collect();
+            let mut scaled = ata.clone();
             for i in 0..ncol {
-                atb[i] /= d[i];
                 for j in 0..ncol {
-                    ata[(i, j)] /= d[i] * d[j];
+                    scaled[(i, j)] /= d[i] * d[j];
                 }
             }
-            let eig = ata.clone().symmetric_eigenvalues();
+            let eig = scaled.clone().symmetric_eigenvalues();
             if eig.min().is_nan() || eig.min() <= 1e-12 * eig.max() {
                 return None;
             }
-            let y = ata.cholesky()?.solve(&atb);
+            let rhs = DVector::from_iterator(ncol, (0..ncol).map(|i| atb[i] / d[i]));
+            let y = scaled.cholesky()?.solve(&rhs);
             let x = DVector::from_iterator(ncol, (0..ncol).map(|i| y[i] / d[i]));
-            let res = (&a * &x - &b).norm();
+            // |A x - b|^2 = x'A'Ax - 2 x'A'b + b'b.
+            let res = (x.dot(&(&ata * &x)) - 2.0 * x.dot(&atb) + btb)
+                .max(0.0)
+                .sqrt();
             let poly: Vec<f64> = (0..nc)
                 .map(|i| {
                     if i == 0 {

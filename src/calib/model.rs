@@ -83,7 +83,7 @@ fn f_and_df_f64(alpha: &[f64], rho: f64) -> (f64, f64) {
 /// Smallest positive root of `f(ρ) r − z ρ` on `(0, rho_lim]`, in f64.
 pub fn root_f64(alpha: &[f64], r: f64, z: f64, rho_lim: f64) -> Option<f64> {
     let g = |rho: f64| f_and_df_f64(alpha, rho).0 * r - z * rho;
-    let steps = 256;
+    let steps = 64;
     let h = rho_lim / steps as f64;
     let mut lo = 0.0;
     let mut glo = g(0.0);

@@ -1,5 +1,6 @@
 //! The `hmdkit` command line: one file per subcommand, each a thin layer over the library.
 
+mod bench;
 mod camera;
 mod demo;
 mod intrinsics;
@@ -31,6 +32,9 @@ enum Command {
     Camera(camera::Command),
     /// Run the pipeline end to end on the bundled fixtures and compare with the truth.
     Demo(demo::Args),
+    /// Benchmarks (speed as medians, against a baseline in the same process).
+    #[command(subcommand)]
+    Bench(bench::Command),
 }
 
 /// Run the CLI; returns the process exit code. Errors are printed as one chain, no backtrace.
@@ -41,6 +45,7 @@ pub fn main() -> i32 {
         Command::Synth(c) => synth::run(c, cli.quiet),
         Command::Camera(c) => camera::run(c),
         Command::Demo(a) => demo::run(a, cli.quiet),
+        Command::Bench(c) => bench::run(c, cli.quiet),
     };
     match res {
         Ok(()) => 0,

@@ -33,9 +33,32 @@ pub fn detect_board(img: &GrayImage, target: &Target) -> Result<Option<Detection
     let mat = img.to_mat()?;
     let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
     let size = Size::new(cols as i32, rows as i32);
-    // SB: the quick search, then the exhaustive one. Both are refined by `cornerSubPix` with
-    // a window scaled to the local square size, which measured more accurate on blurred
-    // frames than SB's own accuracy mode and about 3x faster (docs/benchmarks.md).
+    if let Some(d) = detect_sb_refined(&mat, rows, cols)? {
+        return Ok(Some(d));
+    }
+    let mut found = Vector::<Point2f>::new();
+    // FAST_CHECK: without it OpenCV 4.6 spends about 10 s on a frame where the board is cut off.
+    let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH
+        | calib3d::CALIB_CB_NORMALIZE_IMAGE
+        | calib3d::CALIB_CB_FAST_CHECK;
+    if calib3d::find_chessboard_corners(&mat, size, &mut found, flags)?
+        && found.len() == rows * cols
+    {
+        let coarse = to_points(&found);
+        let refined = refine_subpix(&mat, &coarse, rows, cols, 0.3)?;
+        return Ok(Some(Detection {
+            corners: canonical_order(&refined, rows, cols),
+            detector: Detector::Classic,
+        }));
+    }
+    Ok(None)
+}
+
+/// SB: the quick search, then the exhaustive one. Both are refined by `cornerSubPix` with a
+/// window scaled to the local square size, which measured more accurate on blurred frames
+/// than SB's own accuracy mode and about 3x faster (docs/benchmarks.md).
+fn detect_sb_refined(mat: &Mat, rows: usize, cols: usize) -> Result<Option<Detection>> {
+    let size = Size::new(cols as i32, rows as i32);
     let base = calib3d::CALIB_CB_NORMALIZE_IMAGE;
     for flags in [
         base,
@@ -45,23 +68,34 @@ pub fn detect_board(img: &GrayImage, target: &Target) -> Result<Option<Detection
         if calib3d::find_chessboard_corners_sb(&mat, size, &mut found, flags)?
             && found.len() == rows * cols
         {
-            let refined = refine_subpix(&mat, &to_points(&found), rows, cols, 0.15)?;
+            let refined = refine_subpix(mat, &to_points(&found), rows, cols, 0.15)?;
             return Ok(Some(Detection {
                 corners: canonical_order(&refined, rows, cols),
                 detector: Detector::Sb,
             }));
         }
     }
+    Ok(None)
+}
+
+/// The baseline for benchmarks: SB in its own accuracy mode, no further refinement.
+pub fn detect_board_sb_accuracy(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
+    let mat = img.to_mat()?;
+    let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
     let mut found = Vector::<Point2f>::new();
-    let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH | calib3d::CALIB_CB_NORMALIZE_IMAGE;
-    if calib3d::find_chessboard_corners(&mat, size, &mut found, flags)?
-        && found.len() == rows * cols
+    let flags = calib3d::CALIB_CB_NORMALIZE_IMAGE
+        | calib3d::CALIB_CB_ACCURACY
+        | calib3d::CALIB_CB_EXHAUSTIVE;
+    if calib3d::find_chessboard_corners_sb(
+        &mat,
+        Size::new(cols as i32, rows as i32),
+        &mut found,
+        flags,
+    )? && found.len() == rows * cols
     {
-        let coarse = to_points(&found);
-        let refined = refine_subpix(&mat, &coarse, rows, cols, 0.3)?;
         return Ok(Some(Detection {
-            corners: canonical_order(&refined, rows, cols),
-            detector: Detector::Classic,
+            corners: canonical_order(&to_points(&found), rows, cols),
+            detector: Detector::Sb,
         }));
     }
     Ok(None)

@@ -1,0 +1,167 @@
+use anyhow::{Result, bail};
+use nalgebra::Point2;
+use rayon::prelude::*;
+
+use crate::calib::IntrinsicsOptions;
+use crate::calib::pipeline::{calibrate_folder, list_images};
+use crate::camera::Camera;
+use crate::camera::formats::read_camera;
+use crate::imageio::read_gray;
+use crate::synth::events::SlideOptions;
+use crate::synth::{BoardSetOptions, RenderOptions, write_board_set};
+use crate::target::Target;
+use crate::target::detect::{Detection, canonical_order, detect_board, detect_board_sb_accuracy};
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Time `intrinsics` end to end on synthetic frames, against a baseline detector.
+    #[command(
+        after_help = "Example:\n  hmdkit bench intrinsics --frames 40 --repeats 5\n\n\
+Renders the frames once (not timed), then calibrates them REPEATS times and prints medians: \
+read, detect, calibrate, total wall; and detection against the baseline (OpenCV's SB in its own \
+accuracy mode), in the same process, as a ratio, with each detector's corner error vs the truth."
+    )]
+    Intrinsics {
+        #[arg(long, default_value_t = 40)]
+        frames: usize,
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Frames reconstructed from event slides instead of plain renders.
+        #[arg(long)]
+        events: bool,
+        /// Folder holding `fixtures/` and `calib_targets/`.
+        #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
+        root: std::path::PathBuf,
+    },
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+pub fn run(c: Command, quiet: bool) -> Result<()> {
+    let Command::Intrinsics {
+        frames,
+        repeats,
+        events,
+        root,
+    } = c;
+    if repeats == 0 || frames < 3 {
+        bail!("--repeats must be at least 1 and --frames at least 3");
+    }
+    let (camera, _) = read_camera(
+        &root.join("fixtures/cameras/eventego3d-intrinsics.json"),
+        None,
+    )?;
+    let target = Target::load(&root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?;
+    let dir = tempfile::tempdir()?;
+    let opts = BoardSetOptions {
+        count: frames,
+        seed: 7,
+        max_off_axis_deg: 78.0,
+        render: RenderOptions::default(),
+        from_events: events.then(SlideOptions::default),
+        poses: None,
+    };
+    let truth = write_board_set(&camera, &target, &opts, dir.path(), quiet)?;
+    let Camera::Scaramuzza(_) = camera else {
+        bail!("bench camera must be Scaramuzza")
+    };
+    let (mut read, mut det, mut cal, mut wall) = (vec![], vec![], vec![], vec![]);
+    for _ in 0..repeats {
+        let t = std::time::Instant::now();
+        let (d, _) = calibrate_folder(
+            dir.path(),
+            &target,
+            &IntrinsicsOptions::default(),
+            None,
+            true,
+        )?;
+        wall.push(t.elapsed().as_secs_f64());
+        read.push(d.timings.read_s);
+        det.push(d.timings.detect_s);
+        cal.push(d.timings.calibrate_s);
+    }
+    // Detection alone, ours against the baseline, on the same decoded frames.
+    let files = list_images(dir.path())?;
+    let images: Vec<_> = files.iter().map(|p| read_gray(p)).collect::<Result<_>>()?;
+    type Detect = fn(&crate::imageio::GrayImage, &Target) -> Result<Option<Detection>>;
+    let mut rows = Vec::new();
+    for (name, f) in [
+        (
+            "hmdkit (SB quick + scaled cornerSubPix)",
+            detect_board as Detect,
+        ),
+        (
+            "baseline (SB accuracy mode)",
+            detect_board_sb_accuracy as Detect,
+        ),
+    ] {
+        let mut times = Vec::new();
+        let mut found = 0;
+        let mut errs = Vec::new();
+        for _ in 0..repeats {
+            let t = std::time::Instant::now();
+            let res: Vec<Option<Detection>> = images
+                .par_iter()
+                .map(|im| f(im, &target))
+                .collect::<Result<_>>()?;
+            times.push(t.elapsed().as_secs_f64());
+            found = res.iter().filter(|d| d.is_some()).count();
+            errs.clear();
+            for (d, v) in res.iter().zip(&truth.views) {
+                let (Some(d), false) = (d, events) else {
+                    continue;
+                };
+                let tp: Vec<Point2<f64>> = v
+                    .corners_px
+                    .iter()
+                    .map(|p| {
+                        p.map(|q| Point2::new(q[0], q[1]))
+                            .unwrap_or(Point2::origin())
+                    })
+                    .collect();
+                let canon =
+                    canonical_order(&tp, target.inner_corners.rows, target.inner_corners.cols);
+                errs.extend(d.corners.iter().zip(&canon).map(|(a, b)| (a - b).norm()));
+            }
+        }
+        let err = if errs.is_empty() {
+            f64::NAN
+        } else {
+            errs.iter().sum::<f64>() / errs.len() as f64
+        };
+        rows.push((name, median(times), found, err));
+    }
+    println!(
+        "intrinsics, {frames} {} 640x480 frames, {repeats} repeats, medians, {} threads",
+        if events { "event-slide" } else { "plain" },
+        rayon::current_num_threads()
+    );
+    println!("| stage | seconds |\n|---|---|");
+    println!(
+        "| read | {:.3} |\n| detect | {:.3} |\n| calibrate | {:.3} |\n| total wall | {:.3} |",
+        median(read),
+        median(det),
+        median(cal),
+        median(wall)
+    );
+    println!();
+    println!(
+        "| detector | detect s | ratio to baseline | boards found | mean corner error vs truth, px |\n|---|---|---|---|---|"
+    );
+    let base = rows[1].1;
+    for (name, t, found, err) in &rows {
+        println!(
+            "| {name} | {t:.3} | {:.2} | {found}/{frames} | {} |",
+            t / base,
+            if err.is_nan() {
+                "n/a (events)".to_string()
+            } else {
+                format!("{err:.3}")
+            }
+        );
+    }
+    Ok(())
+}
