@@ -35,12 +35,14 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         bail!("demo camera must be Scaramuzza")
     };
     let camera = Camera::Scaramuzza(truth.clone());
+    let v_fov =
+        truth.off_axis_of_rho(truth.centre[1].min(truth.height as f64 - 1.0 - truth.centre[1]));
     println!(
-        "demo: camera {} ({}x{}, {:.1} deg field of view)",
+        "demo: camera {} ({}x{}, {:.0} deg field of view across the sensor height)",
         cam_path.display(),
         truth.width,
         truth.height,
-        2.0 * truth.max_off_axis().to_degrees()
+        2.0 * v_fov.to_degrees()
     );
     for (label, events) in [("plain", false), ("events", true)] {
         let dir = a.out.join(format!("boards_{label}"));
