@@ -319,3 +319,57 @@ fn project_and_unproject_on_the_command_line() {
     assert_ne!(code, 0);
     assert!(err.contains("X,Y,Z"), "{err}");
 }
+
+#[test]
+fn synth_and_intrinsics_are_deterministic() {
+    let t = common::tmp();
+    let cam = common::root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    let mut outputs = Vec::new();
+    for run in 0..2 {
+        let imgs = t.path().join(format!("imgs{run}"));
+        let (code, _, err) = hmdkit(&[
+            "synth",
+            "board",
+            "--quiet",
+            "--camera",
+            cam.to_str().unwrap(),
+            "--target",
+            &target_path(),
+            "--count",
+            "6",
+            "--seed",
+            "3",
+            "--out",
+            imgs.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let out = t.path().join(format!("cam{run}.yaml"));
+        let (code, _, err) = hmdkit(&[
+            "intrinsics",
+            "--quiet",
+            "--target",
+            &target_path(),
+            "--images",
+            imgs.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        outputs.push((
+            std::fs::read(imgs.join("frame_0003.png")).unwrap(),
+            std::fs::read_to_string(&out).unwrap(),
+        ));
+    }
+    assert!(
+        outputs[0].0 == outputs[1].0,
+        "rendered frames differ between runs"
+    );
+    // The provenance names the input folder, which differs here; the rest must not.
+    let strip = |s: &str| {
+        s.lines()
+            .filter(|l| !l.contains("source:"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    assert_eq!(strip(&outputs[0].1), strip(&outputs[1].1));
+}

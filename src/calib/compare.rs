@@ -49,16 +49,7 @@ impl<T: nalgebra::RealField> Factor<T> for RayFactor {
             .iter()
             .map(|x| T::from_f64(*x).expect("f64"))
             .collect();
-        match model::project(&intr, &p, self.rho_lim) {
-            Some(px) => DVector::from_vec(vec![
-                px[0].clone() - T::from_f64(self.truth_px[0]).expect("f64"),
-                px[1].clone() - T::from_f64(self.truth_px[1]).expect("f64"),
-            ]),
-            None => DVector::from_vec(vec![
-                T::from_f64(1e3).expect("f64"),
-                T::from_f64(1e3).expect("f64"),
-            ]),
-        }
+        model::pixel_residual(model::project(&intr, &p, self.rho_lim), self.truth_px)
     }
 }
 

@@ -118,33 +118,20 @@ struct CornerFactor {
 impl<T: nalgebra::RealField> Factor<T> for CornerFactor {
     fn residual_func(&self, params: &[DVector<T>]) -> DVector<T> {
         let intr = model::to_t(&params[0]);
-        let pose = &params[1];
-        let b: [T; 3] = std::array::from_fn(|i| T::from_f64(self.board[i]).expect("f64"));
-        let w = [pose[0].clone(), pose[1].clone(), pose[2].clone()];
-        let mut p = model::rotate(w, b);
-        for i in 0..3 {
-            p[i] += pose[3 + i].clone();
-        }
-        match model::project(&intr, &p, self.rho_lim) {
-            Some(px) => DVector::from_vec(vec![
-                px[0].clone() - T::from_f64(self.observed[0]).expect("f64"),
-                px[1].clone() - T::from_f64(self.observed[1]).expect("f64"),
-            ]),
-            None => DVector::from_vec(vec![
-                T::from_f64(1e3).expect("f64"),
-                T::from_f64(1e3).expect("f64"),
-            ]),
-        }
+        let p = model::transform(&params[1], self.board);
+        model::pixel_residual(model::project(&intr, &p, self.rho_lim), self.observed)
     }
 }
 
-fn pose_vec(t: &Isometry3<f64>) -> DVector<f64> {
+/// Pose vector `[rotation vector, translation]` of an isometry.
+pub fn pose_vec(t: &Isometry3<f64>) -> DVector<f64> {
     let w = t.rotation.scaled_axis();
     let p = t.translation.vector;
     DVector::from_vec(vec![w.x, w.y, w.z, p.x, p.y, p.z])
 }
 
-fn vec_pose(v: &DVector<f64>) -> Isometry3<f64> {
+/// Isometry of a pose vector.
+pub fn vec_pose(v: &DVector<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(
         Translation3::new(v[3], v[4], v[5]),
         UnitQuaternion::from_scaled_axis(Vector3::new(v[0], v[1], v[2])),

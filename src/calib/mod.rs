@@ -4,6 +4,7 @@ pub mod compare;
 pub mod intrinsics;
 pub mod model;
 pub mod pipeline;
+pub mod pnp;
 pub mod report;
 
 pub use compare::{ModelComparison, compare_models};

@@ -192,3 +192,92 @@ pub fn project_f64(intr: &[f64], p: [f64; 3], rho_lim: f64) -> Option<[f64; 2]> 
 pub fn to_t<T: RealField>(v: &DVector<T>) -> Vec<T> {
     v.iter().cloned().collect()
 }
+
+/// `T_camera_from_board · b` for a pose vector `[wx, wy, wz, tx, ty, tz]` (rotation vector,
+/// metres), generic.
+pub fn transform<T: RealField>(pose: &DVector<T>, b: [f64; 3]) -> [T; 3] {
+    let bt: [T; 3] = std::array::from_fn(|i| c(b[i]));
+    let w = [pose[0].clone(), pose[1].clone(), pose[2].clone()];
+    let mut p = rotate(w, bt);
+    for (i, pi) in p.iter_mut().enumerate() {
+        *pi += pose[3 + i].clone();
+    }
+    p
+}
+
+/// Pinhole projection with OpenCV distortion, generic: `k = [fx, fy, cx, cy, k1, k2, p1, p2, k3]`.
+pub fn pinhole_project<T: RealField>(k: &[T], p: &[T; 3]) -> Option<[T; 2]> {
+    if val(&p[2]) <= 0.0 {
+        return None;
+    }
+    let x = p[0].clone() / p[2].clone();
+    let y = p[1].clone() / p[2].clone();
+    let r2 = x.clone() * x.clone() + y.clone() * y.clone();
+    let radial = T::one()
+        + r2.clone() * (k[4].clone() + r2.clone() * (k[5].clone() + r2.clone() * k[8].clone()));
+    let two: T = c(2.0);
+    let xd = x.clone() * radial.clone()
+        + two.clone() * k[6].clone() * x.clone() * y.clone()
+        + k[7].clone() * (r2.clone() + two.clone() * x.clone() * x.clone());
+    let yd = y.clone() * radial
+        + k[6].clone() * (r2 + two.clone() * y.clone() * y.clone())
+        + two * k[7].clone() * x * y;
+    Some([
+        k[0].clone() * xd + k[2].clone(),
+        k[1].clone() * yd + k[3].clone(),
+    ])
+}
+
+/// A fixed camera whose projection can be differentiated with respect to the point.
+#[derive(Debug, Clone)]
+pub enum DiffCamera {
+    Scaramuzza { intr: Vec<f64>, rho_lim: f64 },
+    Pinhole { k: [f64; 9] },
+}
+
+impl DiffCamera {
+    /// The differentiable form of a camera.
+    pub fn of(cam: &crate::camera::Camera) -> Self {
+        match cam {
+            crate::camera::Camera::Scaramuzza(s) => DiffCamera::Scaramuzza {
+                intr: intr_of(s),
+                rho_lim: 1.5 * (s.width as f64).hypot(s.height as f64),
+            },
+            crate::camera::Camera::Pinhole(p) => DiffCamera::Pinhole {
+                k: [
+                    p.focal[0],
+                    p.focal[1],
+                    p.principal[0],
+                    p.principal[1],
+                    p.dist[0],
+                    p.dist[1],
+                    p.dist[2],
+                    p.dist[3],
+                    p.dist[4],
+                ],
+            },
+        }
+    }
+
+    /// Pixel of a camera-frame point.
+    pub fn project<T: RealField>(&self, p: &[T; 3]) -> Option<[T; 2]> {
+        match self {
+            DiffCamera::Scaramuzza { intr, rho_lim } => {
+                let it: Vec<T> = intr.iter().map(|x| c(*x)).collect();
+                project(&it, p, *rho_lim)
+            }
+            DiffCamera::Pinhole { k } => {
+                let kt: Vec<T> = k.iter().map(|x| c(*x)).collect();
+                pinhole_project(&kt, p)
+            }
+        }
+    }
+}
+
+/// Residual `projected − observed`, or a large constant where the point is not imaged.
+pub fn pixel_residual<T: RealField>(px: Option<[T; 2]>, observed: [f64; 2]) -> DVector<T> {
+    match px {
+        Some([u, v]) => DVector::from_vec(vec![u - c::<T>(observed[0]), v - c::<T>(observed[1])]),
+        None => DVector::from_vec(vec![c(1e3), c(1e3)]),
+    }
+}

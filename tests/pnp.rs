@@ -1,0 +1,227 @@
+//! Board poses: beyond 90 deg off-axis on the fisheye (where pinhole-style solves fail), and
+//! on a pinhole RGB camera (cross-checked with OpenCV's solvePnP).
+
+mod common;
+
+use hmdkit::calib::pnp::board_pose;
+use hmdkit::camera::{Camera, CameraModel, Pinhole, off_axis_angle};
+use hmdkit::target::Target;
+use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
+use opencv::core::{Mat, Point2f, Point3f, Vector};
+use opencv::prelude::*;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    let d = a.inverse() * b;
+    (
+        d.translation.vector.norm() * 1e3,
+        d.rotation.angle().to_degrees(),
+    )
+}
+
+fn noisy_corners(
+    cam: &dyn CameraModel,
+    target: &Target,
+    pose: &Isometry3<f64>,
+    sigma: f64,
+    seed: u64,
+) -> Vec<Point2<f64>> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let n = Normal::new(0.0, sigma).unwrap();
+    target
+        .corners_board()
+        .iter()
+        .map(|p| {
+            let q = cam.project(&(pose * p).coords).expect("imaged");
+            Point2::new(q.x + n.sample(&mut rng), q.y + n.sample(&mut rng))
+        })
+        .collect()
+}
+
+/// A board centred 90 deg off-axis (to the right), facing the camera.
+/// A board in a plane that crosses the sensor plane beside the camera, seen at a grazing angle
+/// (like a floor board for a head-mounted camera looking ahead): its corners lie between about
+/// 80 and 95 deg off-axis, on both sides of 90 deg.
+fn grazing_pose(target: &Target) -> Isometry3<f64> {
+    let xb = Vector3::new(0.0, -1.0, 0.0);
+    let yb = Vector3::new(1.0, 0.0, -0.25).normalize();
+    let zb = xb.cross(&yb);
+    let rot = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[
+        xb, yb, zb,
+    ]));
+    let s = target.square_size_m;
+    let half_width = 0.5 * (target.inner_corners.cols - 1) as f64 * s;
+    // Corner 0 at x = 0.45 m, the board centred on y = 0.
+    let origin = Vector3::new(0.45, half_width, 0.075);
+    Isometry3::from_parts(Translation3::from(origin), rot)
+}
+
+#[test]
+fn fisheye_pose_with_corners_beyond_90_degrees() {
+    let cam = common::headset();
+    let target = Target::checkerboard("floor", 7, 10, 0.1);
+    let truth = grazing_pose(&target);
+    let offs: Vec<f64> = target
+        .corners_board()
+        .iter()
+        .map(|p| off_axis_angle(&(truth * p).coords).to_degrees())
+        .collect();
+    let (lo, hi) = (
+        offs.iter().copied().fold(180.0, f64::min),
+        offs.iter().copied().fold(0.0, f64::max),
+    );
+    assert!(
+        lo >= 79.0 && lo <= 82.0 && hi >= 92.0 && hi <= 100.0,
+        "corners span {lo:.1}..{hi:.1} deg"
+    );
+    assert!(
+        offs.iter().filter(|o| **o > 90.0).count() > 10,
+        "corners on both sides of 90 deg"
+    );
+    let corners = noisy_corners(&cam, &target, &truth, 0.3, 1);
+    let est = board_pose(
+        &Camera::Scaramuzza(cam.clone()),
+        &target.corners_board(),
+        &corners,
+    )
+    .unwrap();
+    let (mm, deg) = pose_error(&est.t_camera_from_board, &truth);
+    eprintln!(
+        "fisheye pose, corners {lo:.1}..{hi:.1} deg: {mm:.2} mm, {deg:.3} deg; rms {:.3} px; std {:?} deg {:?} mm",
+        est.rms_px, est.std_rotation_deg, est.std_translation_mm
+    );
+    assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm, {deg} deg");
+    assert!(est.rms_px < 0.5);
+
+    // A pinhole-style solve (normalised image coordinates x/z, y/z, OpenCV's solvePnP) fails.
+    let obj: Vector<Point3f> = target
+        .corners_board()
+        .iter()
+        .map(|p| Point3f::new(p.x as f32, p.y as f32, 0.0))
+        .collect();
+    let img: Vector<Point2f> = corners
+        .iter()
+        .map(|p| {
+            let b = cam.unproject(p).unwrap();
+            Point2f::new((b.x / b.z) as f32, (b.y / b.z) as f32)
+        })
+        .collect();
+    let k = Mat::eye(3, 3, opencv::core::CV_64F)
+        .unwrap()
+        .to_mat()
+        .unwrap();
+    let mut rvec = Mat::default();
+    let mut tvec = Mat::default();
+    let ok = opencv::calib3d::solve_pnp(
+        &obj,
+        &img,
+        &k,
+        &Mat::default(),
+        &mut rvec,
+        &mut tvec,
+        false,
+        opencv::calib3d::SOLVEPNP_ITERATIVE,
+    )
+    .unwrap_or(false);
+    if ok {
+        let t = Vector3::new(
+            *tvec.at::<f64>(0).unwrap(),
+            *tvec.at::<f64>(1).unwrap(),
+            *tvec.at::<f64>(2).unwrap(),
+        );
+        let w = Vector3::new(
+            *rvec.at::<f64>(0).unwrap(),
+            *rvec.at::<f64>(1).unwrap(),
+            *rvec.at::<f64>(2).unwrap(),
+        );
+        let cv = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(w));
+        let (mm, deg) = pose_error(&cv, &truth);
+        eprintln!("pinhole-style solve: {mm:.1} mm, {deg:.2} deg");
+        assert!(
+            mm > 50.0 || deg > 2.0,
+            "the pinhole-style solve should fail here, got {mm} mm {deg} deg"
+        );
+    }
+}
+
+#[test]
+fn pinhole_pose_agrees_with_opencv() {
+    let cam = Pinhole::new(
+        1920,
+        1080,
+        [1400.0, 1398.0],
+        [955.0, 545.0],
+        [-0.12, 0.05, 0.0005, -0.0003, 0.0],
+    )
+    .unwrap();
+    let target = common::board6x8();
+    let truth = Isometry3::from_parts(
+        Translation3::new(-0.3, -0.2, 3.0),
+        UnitQuaternion::from_euler_angles(0.4, -0.3, 0.2),
+    );
+    let corners = noisy_corners(&cam, &target, &truth, 0.3, 2);
+    let est = board_pose(
+        &Camera::Pinhole(cam.clone()),
+        &target.corners_board(),
+        &corners,
+    )
+    .unwrap();
+    let (mm, deg) = pose_error(&est.t_camera_from_board, &truth);
+    assert!(mm <= 5.0 && deg <= 0.2, "{mm} mm {deg} deg");
+    // OpenCV on the same input.
+    let obj: Vector<Point3f> = target
+        .corners_board()
+        .iter()
+        .map(|p| Point3f::new(p.x as f32, p.y as f32, 0.0))
+        .collect();
+    let img: Vector<Point2f> = corners
+        .iter()
+        .map(|p| Point2f::new(p.x as f32, p.y as f32))
+        .collect();
+    let k = Mat::from_slice_2d(&[
+        [1400.0f64, 0.0, 955.0],
+        [0.0, 1398.0, 545.0],
+        [0.0, 0.0, 1.0],
+    ])
+    .unwrap();
+    let d = Mat::from_slice(&[-0.12f64, 0.05, 0.0005, -0.0003, 0.0])
+        .unwrap()
+        .try_clone()
+        .unwrap();
+    let mut rvec = Mat::default();
+    let mut tvec = Mat::default();
+    assert!(
+        opencv::calib3d::solve_pnp(
+            &obj,
+            &img,
+            &k,
+            &d,
+            &mut rvec,
+            &mut tvec,
+            false,
+            opencv::calib3d::SOLVEPNP_ITERATIVE
+        )
+        .unwrap()
+    );
+    let t = Vector3::new(
+        *tvec.at::<f64>(0).unwrap(),
+        *tvec.at::<f64>(1).unwrap(),
+        *tvec.at::<f64>(2).unwrap(),
+    );
+    let w = Vector3::new(
+        *rvec.at::<f64>(0).unwrap(),
+        *rvec.at::<f64>(1).unwrap(),
+        *rvec.at::<f64>(2).unwrap(),
+    );
+    let cv = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(w));
+    let (mm, deg) = pose_error(&est.t_camera_from_board, &cv);
+    eprintln!(
+        "pinhole pose vs truth {:?}, vs OpenCV {mm:.3} mm {deg:.4} deg",
+        pose_error(&est.t_camera_from_board, &truth)
+    );
+    assert!(
+        mm < 0.5 && deg < 0.01,
+        "hmdkit and OpenCV disagree: {mm} mm {deg} deg"
+    );
+}
