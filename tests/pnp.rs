@@ -72,7 +72,7 @@ fn fisheye_pose_with_corners_beyond_90_degrees() {
         offs.iter().copied().fold(0.0, f64::max),
     );
     assert!(
-        lo >= 79.0 && lo <= 82.0 && hi >= 92.0 && hi <= 100.0,
+        (79.0..=82.0).contains(&lo) && (92.0..=100.0).contains(&hi),
         "corners span {lo:.1}..{hi:.1} deg"
     );
     assert!(
