@@ -1,6 +1,7 @@
 //! Calibration: the differentiable projection, intrinsics, and comparison with the truth.
 
 pub mod compare;
+pub mod handeye;
 pub mod intrinsics;
 pub mod model;
 pub mod pipeline;

@@ -3,7 +3,9 @@
 mod bench;
 mod camera;
 mod demo;
+mod handeye;
 mod intrinsics;
+mod pose;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -24,6 +26,10 @@ struct Cli {
 enum Command {
     /// Calibrate Scaramuzza fisheye intrinsics from checkerboard images.
     Intrinsics(intrinsics::Args),
+    /// Pose of a checkerboard in one image (any camera model, beyond 90 deg off-axis).
+    Pose(pose::Args),
+    /// Hand-eye chain of the headset: head board to event camera.
+    Handeye(handeye::Args),
     /// Render synthetic scenes with known truth.
     #[command(subcommand)]
     Synth(synth::Command),
@@ -42,6 +48,8 @@ pub fn main() -> i32 {
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Intrinsics(a) => intrinsics::run(a, cli.quiet),
+        Command::Pose(a) => pose::run(a),
+        Command::Handeye(a) => handeye::run(a),
         Command::Synth(c) => synth::run(c, cli.quiet),
         Command::Camera(c) => camera::run(c),
         Command::Demo(a) => demo::run(a, cli.quiet),

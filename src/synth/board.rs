@@ -138,11 +138,28 @@ pub fn render_reflectance(
     pose: &Isometry3<f64>,
     opts: &RenderOptions,
 ) -> Vec<f32> {
-    let inv = pose.inverse();
-    let r = inv.rotation.to_rotation_matrix();
-    let r = r.matrix();
-    // Camera centre in the board frame, and the board-frame direction of each camera ray.
-    let o = inv.translation.vector;
+    render_scene(rays, &[(target, pose)], opts)
+}
+
+/// Noise-free reflectance image of several boards (`T_camera_from_board` each); the nearest
+/// board along each ray is seen.
+pub fn render_scene(
+    rays: &RayCache,
+    boards: &[(&Target, &Isometry3<f64>)],
+    opts: &RenderOptions,
+) -> Vec<f32> {
+    // Per board: the camera centre and the rotation to the board frame.
+    let frames: Vec<(nalgebra::Matrix3<f64>, Vector3<f64>, &Target)> = boards
+        .iter()
+        .map(|(t, pose)| {
+            let inv = pose.inverse();
+            (
+                *inv.rotation.to_rotation_matrix().matrix(),
+                inv.translation.vector,
+                *t,
+            )
+        })
+        .collect();
     let n = (rays.supersample * rays.supersample) as usize;
     (0..(rays.width * rays.height) as usize)
         .into_par_iter()
@@ -150,23 +167,25 @@ pub fn render_reflectance(
             let mut acc = 0.0f64;
             for ray in &rays.rays[i * n..(i + 1) * n] {
                 let d = Vector3::new(ray[0] as f64, ray[1] as f64, ray[2] as f64);
-                let db = r * d;
-                let val = if db.z.abs() < 1e-12 || (ray[0] == 0.0 && ray[1] == 0.0 && ray[2] == 0.0)
-                {
-                    opts.background
-                } else {
-                    let lambda = -o.z / db.z;
-                    if lambda <= 0.0 {
-                        opts.background
-                    } else {
-                        match target.is_white(o.x + lambda * db.x, o.y + lambda * db.y) {
-                            Some(true) => opts.white,
-                            Some(false) => opts.black,
-                            None => opts.background,
+                let mut best = (f64::INFINITY, opts.background);
+                if d.norm_squared() > 0.0 {
+                    for (r, o, target) in &frames {
+                        let db = r * d;
+                        if db.z.abs() < 1e-12 {
+                            continue;
+                        }
+                        let lambda = -o.z / db.z;
+                        if lambda <= 0.0 || lambda >= best.0 {
+                            continue;
+                        }
+                        if let Some(white) =
+                            target.is_white(o.x + lambda * db.x, o.y + lambda * db.y)
+                        {
+                            best = (lambda, if white { opts.white } else { opts.black });
                         }
                     }
-                };
-                acc += val;
+                }
+                acc += best.1;
             }
             (acc / n as f64) as f32
         })

@@ -28,23 +28,70 @@ pub struct Detection {
     pub detector: Detector,
 }
 
-/// Detect the target; `Ok(None)` when no detector finds the whole board.
+/// Detect the target; `Ok(None)` when no detector finds the whole board. Corners come in the
+/// canonical order; for a board that a half turn does not map onto itself (one odd and one
+/// even square count), the square's colour fixes corner 0 as well (black outer square
+/// diagonally outside corner 0), so every view labels the board the same physical way.
 pub fn detect_board(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
+    let Some(mut d) = detect_board_unoriented(img, target)? else {
+        return Ok(None);
+    };
+    if !target.is_half_turn_symmetric() {
+        d.corners = orient_by_colour(img, &d.corners, target.inner_corners.cols);
+    }
+    Ok(Some(d))
+}
+
+/// Mean grey level of a 3x3 patch at `p` (clamped to the image).
+fn sample(img: &GrayImage, p: Point2<f64>) -> f64 {
+    let mut acc = 0.0;
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            let x = (p.x.round() as i64 + dx).clamp(0, img.width as i64 - 1) as usize;
+            let y = (p.y.round() as i64 + dy).clamp(0, img.height as i64 - 1) as usize;
+            acc += img.data[y * img.width as usize + x] as f64;
+        }
+    }
+    acc / 9.0
+}
+
+/// Of the canonical order and its half turn, the one whose corner 0 has the black square
+/// diagonally outside it.
+pub fn orient_by_colour(img: &GrayImage, pts: &[Point2<f64>], cols: usize) -> Vec<Point2<f64>> {
+    let outer = |g: &[Point2<f64>]| -> f64 {
+        let (p0, px, py) = (g[0], g[1], g[cols]);
+        sample(img, p0 - (px - p0) * 0.5 - (py - p0) * 0.5)
+    };
+    let turned: Vec<Point2<f64>> = pts.iter().rev().copied().collect();
+    if outer(&turned) < outer(pts) {
+        turned
+    } else {
+        pts.to_vec()
+    }
+}
+
+fn detect_board_unoriented(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
     let mat = img.to_mat()?;
     let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
-    let size = Size::new(cols as i32, rows as i32);
-    if let Some(d) = detect_sb_refined(&mat, rows, cols)? {
+    let (small, scale) = search_image(&mat)?;
+    if let Some(d) = detect_sb_refined(&mat, &small, scale, rows, cols)? {
         return Ok(Some(d));
     }
+    // The classic detector of OpenCV 4.6 measured 30 s (failing) on a 2 MP frame with two
+    // boards, even reduced to 0.6 MP: it is the fallback for images up to 0.5 MP only.
+    if small.rows() * small.cols() > 500_000 {
+        return Ok(None);
+    }
+    let size = Size::new(cols as i32, rows as i32);
     let mut found = Vector::<Point2f>::new();
     // FAST_CHECK: without it OpenCV 4.6 spends about 10 s on a frame where the board is cut off.
     let flags = calib3d::CALIB_CB_ADAPTIVE_THRESH
         | calib3d::CALIB_CB_NORMALIZE_IMAGE
         | calib3d::CALIB_CB_FAST_CHECK;
-    if calib3d::find_chessboard_corners(&mat, size, &mut found, flags)?
+    if calib3d::find_chessboard_corners(&small, size, &mut found, flags)?
         && found.len() == rows * cols
     {
-        let coarse = to_points(&found);
+        let coarse = to_full(&found, scale);
         let refined = refine_subpix(&mat, &coarse, rows, cols, 0.3)?;
         return Ok(Some(Detection {
             corners: canonical_order(&refined, rows, cols),
@@ -54,10 +101,47 @@ pub fn detect_board(img: &GrayImage, target: &Target) -> Result<Option<Detection
     Ok(None)
 }
 
+/// The image the detectors search: large images (RGB studio cameras) are reduced to about
+/// 0.6 MP, since the detectors' cost grows fast with the pixel count (minutes for SB's
+/// exhaustive mode and 15 s for the classic detector on a 2 MP frame with two boards).
+/// Corners are refined at full resolution afterwards.
+fn search_image(mat: &Mat) -> Result<(Mat, f64)> {
+    let pixels = (mat.rows() * mat.cols()) as f64;
+    if pixels <= 1.0e6 {
+        return Ok((mat.clone(), 1.0));
+    }
+    let scale = (0.6e6 / pixels).sqrt();
+    let mut m = Mat::default();
+    imgproc::resize(
+        mat,
+        &mut m,
+        Size::new(0, 0),
+        scale,
+        scale,
+        imgproc::INTER_AREA,
+    )?;
+    Ok((m, scale))
+}
+
+/// Corners found on the search image, in full-resolution pixels (pixel centres map as
+/// `(x + 0.5) / scale - 0.5`).
+fn to_full(found: &Vector<Point2f>, scale: f64) -> Vec<Point2<f64>> {
+    to_points(found)
+        .into_iter()
+        .map(|p| Point2::new((p.x + 0.5) / scale - 0.5, (p.y + 0.5) / scale - 0.5))
+        .collect()
+}
+
 /// SB: the quick search, then the exhaustive one. Both are refined by `cornerSubPix` with a
 /// window scaled to the local square size, which measured more accurate on blurred frames
 /// than SB's own accuracy mode and about 3x faster (docs/benchmarks.md).
-fn detect_sb_refined(mat: &Mat, rows: usize, cols: usize) -> Result<Option<Detection>> {
+fn detect_sb_refined(
+    mat: &Mat,
+    small: &Mat,
+    scale: f64,
+    rows: usize,
+    cols: usize,
+) -> Result<Option<Detection>> {
     let size = Size::new(cols as i32, rows as i32);
     let base = calib3d::CALIB_CB_NORMALIZE_IMAGE;
     for flags in [
@@ -65,10 +149,11 @@ fn detect_sb_refined(mat: &Mat, rows: usize, cols: usize) -> Result<Option<Detec
         base | calib3d::CALIB_CB_EXHAUSTIVE | calib3d::CALIB_CB_ACCURACY,
     ] {
         let mut found = Vector::<Point2f>::new();
-        if calib3d::find_chessboard_corners_sb(&mat, size, &mut found, flags)?
+        if calib3d::find_chessboard_corners_sb(small, size, &mut found, flags)?
             && found.len() == rows * cols
         {
-            let refined = refine_subpix(mat, &to_points(&found), rows, cols, 0.15)?;
+            let max_move = if scale < 1.0 { 0.3 } else { 0.15 };
+            let refined = refine_subpix(mat, &to_full(&found, scale), rows, cols, max_move)?;
             return Ok(Some(Detection {
                 corners: canonical_order(&refined, rows, cols),
                 detector: Detector::Sb,
@@ -231,4 +316,60 @@ pub fn overlay(img: &GrayImage, target: &Target, det: Option<&Detection>) -> Res
         }
     }
     Ok(colour)
+}
+
+/// Detect several different targets in one image: the one with the most corners first; each
+/// board found is painted over (outer squares and margin included) before the next search, so
+/// a smaller target is not found inside a larger one. Results are in the order given.
+pub fn detect_boards(img: &GrayImage, targets: &[&Target]) -> Result<Vec<Option<Detection>>> {
+    let mut order: Vec<usize> = (0..targets.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(targets[i].corner_count()));
+    let mut work = img.clone();
+    let mut out: Vec<Option<Detection>> = vec![None; targets.len()];
+    for i in order {
+        let t = targets[i];
+        let Some(d) = detect_board(&work, t)? else {
+            continue;
+        };
+        let (rows, cols) = (t.inner_corners.rows, t.inner_corners.cols);
+        let c = |r: usize, k: usize| d.corners[r * cols + k];
+        // Outer corners pushed out by just over one square: the checkered area, not the white
+        // margin, which a board in front may overlap.
+        let reach = 1.1;
+        let quad = [
+            (0, 0, -1.0, -1.0),
+            (0, cols - 1, -1.0, 1.0),
+            (rows - 1, cols - 1, 1.0, 1.0),
+            (rows - 1, 0, 1.0, -1.0),
+        ];
+        let pts: Vector<opencv::core::Point> = quad
+            .iter()
+            .map(|&(r, k, sr, sk)| {
+                let p = c(r, k);
+                let along_col = if k + 1 < cols {
+                    c(r, k + 1) - p
+                } else {
+                    p - c(r, k - 1)
+                };
+                let along_row = if r + 1 < rows {
+                    c(r + 1, k) - p
+                } else {
+                    p - c(r - 1, k)
+                };
+                let q = p + along_col * (sk * reach) + along_row * (sr * reach);
+                opencv::core::Point::new(q.x.round() as i32, q.y.round() as i32)
+            })
+            .collect();
+        let mut m = work.to_mat()?;
+        imgproc::fill_convex_poly(
+            &mut m,
+            &pts,
+            opencv::core::Scalar::all(128.0),
+            imgproc::LINE_8,
+            0,
+        )?;
+        work = GrayImage::from_mat(&m)?;
+        out[i] = Some(d);
+    }
+    Ok(out)
 }

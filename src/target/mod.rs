@@ -89,6 +89,12 @@ impl Target {
         Ok(())
     }
 
+    /// Whether a half turn maps the board onto itself, colours included (both square counts
+    /// odd or both even): then its corner labelling is defined only up to that turn.
+    pub fn is_half_turn_symmetric(&self) -> bool {
+        (self.inner_corners.rows + self.inner_corners.cols).is_multiple_of(2)
+    }
+
     /// Number of inner corners.
     pub fn corner_count(&self) -> usize {
         self.inner_corners.rows * self.inner_corners.cols
