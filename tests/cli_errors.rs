@@ -380,11 +380,29 @@ fn synth_and_intrinsics_are_deterministic() {
 fn pose_reports_a_board_that_is_not_found() {
     let t = common::tmp();
     let img = t.path().join("blank.png");
-    write_png(&img, &GrayImage { width: 640, height: 480, data: vec![90; 640 * 480] }).unwrap();
+    write_png(
+        &img,
+        &GrayImage {
+            width: 640,
+            height: 480,
+            data: vec![90; 640 * 480],
+        },
+    )
+    .unwrap();
     let cam = common::root().join("fixtures/cameras/eventego3d-intrinsics.json");
-    let (code, _, err) = hmdkit(&["pose", "--camera", cam.to_str().unwrap(), "--target", &target_path(), img.to_str().unwrap()]);
+    let (code, _, err) = hmdkit(&[
+        "pose",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--target",
+        &target_path(),
+        img.to_str().unwrap(),
+    ]);
     assert_ne!(code, 0);
-    assert!(err.contains("blank.png") && err.contains("not found") && err.contains("6x8"), "{err}");
+    assert!(
+        err.contains("blank.png") && err.contains("not found") && err.contains("6x8"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -392,18 +410,45 @@ fn pose_of_a_rendered_board() {
     let t = common::tmp();
     let imgs = t.path().join("imgs");
     render_set(&imgs, 1);
-    let truth: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(imgs.join("truth.json")).unwrap()).unwrap();
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(imgs.join("truth.json")).unwrap()).unwrap();
     let cam = imgs.join("camera.yaml");
-    let (code, out, err) = hmdkit(&["pose", "--json", "--camera", cam.to_str().unwrap(), "--target", &target_path(), imgs.join("frame_0000.png").to_str().unwrap()]);
+    let (code, out, err) = hmdkit(&[
+        "pose",
+        "--json",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--target",
+        &target_path(),
+        imgs.join("frame_0000.png").to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
-    let est: Vec<f64> = (0..3).map(|r| v["T_camera_from_board"][r][3].as_f64().unwrap()).collect();
-    let tru: Vec<f64> = (0..3).map(|r| truth["views"][0]["t_camera_from_board"][r][3].as_f64().unwrap()).collect();
+    let est: Vec<f64> = (0..3)
+        .map(|r| v["T_camera_from_board"][r][3].as_f64().unwrap())
+        .collect();
+    let tru: Vec<f64> = (0..3)
+        .map(|r| {
+            truth["views"][0]["t_camera_from_board"][r][3]
+                .as_f64()
+                .unwrap()
+        })
+        .collect();
     // The 7x9 board is symmetric under a half turn: compare the board centre, which is not.
     let centre = |m: &serde_json::Value| -> Vec<f64> {
-        (0..3).map(|r| (0..2).map(|c| m[r][c].as_f64().unwrap() * [0.5 * 7.0 * 0.117, 0.5 * 5.0 * 0.117][c]).sum::<f64>() + m[r][3].as_f64().unwrap()).collect()
+        (0..3)
+            .map(|r| {
+                (0..2)
+                    .map(|c| m[r][c].as_f64().unwrap() * [0.5 * 7.0 * 0.117, 0.5 * 5.0 * 0.117][c])
+                    .sum::<f64>()
+                    + m[r][3].as_f64().unwrap()
+            })
+            .collect()
     };
-    let (a, b) = (centre(&v["T_camera_from_board"]), centre(&truth["views"][0]["t_camera_from_board"]));
+    let (a, b) = (
+        centre(&v["T_camera_from_board"]),
+        centre(&truth["views"][0]["t_camera_from_board"]),
+    );
     let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
     assert!(d < 0.01, "board centre off by {d} m ({est:?} vs {tru:?})");
 }

@@ -5,80 +5,14 @@ mod common;
 
 use hmdkit::calib::handeye::{AverageOptions, handeye};
 use hmdkit::calib::pnp::board_pose;
-use hmdkit::camera::formats::{CameraMeta, write_camera};
-use hmdkit::camera::{Camera, CameraModel, Pinhole};
-use hmdkit::imageio::write_png;
-use hmdkit::synth::RenderOptions;
-use hmdkit::synth::board::{RayCache, finish_image, render_scene};
-use hmdkit::target::Target;
-use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+use hmdkit::camera::{Camera, CameraModel};
+use hmdkit::synth::studio::Studio;
+use nalgebra::{Isometry3, Point2, Point3};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-struct Studio {
-    floor: Target,
-    head: Target,
-    /// World = floor board frame (z into the floor).
-    t_world_from_event: Isometry3<f64>,
-    t_event_from_head: Isometry3<f64>,
-    rgb: Pinhole,
-    t_world_from_rgb: Vec<Isometry3<f64>>,
-}
-
-fn look_at(eye: Vector3<f64>, target: Vector3<f64>, down_hint: Vector3<f64>) -> Isometry3<f64> {
-    let z = (target - eye).normalize();
-    let x = down_hint.cross(&z).normalize();
-    let y = z.cross(&x);
-    let rot = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[
-        x, y, z,
-    ]));
-    Isometry3::from_parts(Translation3::from(eye), rot)
-}
-
 fn studio() -> Studio {
-    // 7 x 10 squares: one odd and one even count, so the colours fix the labelling.
-    let floor = Target::checkerboard("floor-6x9-100mm", 6, 9, 0.1);
-    // One odd and one even square count: the colours fix the corner labelling.
-    let head = Target::checkerboard("head-5x6-50mm", 5, 6, 0.05);
-    // The headset 0.7 m above the floor board, tilted, looking down at it.
-    let t_world_from_event = Isometry3::from_parts(
-        Translation3::new(0.35, 0.25, -0.7),
-        UnitQuaternion::from_euler_angles(0.3, -0.2, 0.4),
-    );
-    // The head board 11 cm behind the lens, printed side up (its z along the camera's z).
-    let t_event_from_head = Isometry3::from_parts(
-        Translation3::new(-0.12, -0.09, -0.11),
-        UnitQuaternion::from_euler_angles(0.05, -0.04, 0.1),
-    );
-    let rgb = Pinhole::new(
-        1920,
-        1080,
-        [1400.0, 1400.0],
-        [959.5, 539.5],
-        [-0.08, 0.03, 0.0, 0.0, 0.0],
-    )
-    .unwrap();
-    // RGB cameras around the scene, 1.5 to 2.2 m from it, at different heights.
-    let mid = Vector3::new(0.4, 0.3, -0.35);
-    let t_world_from_rgb = [
-        (2.0, 0.3, -1.6),
-        (0.4, 2.0, -1.8),
-        (1.7, 1.6, -1.2),
-        (-0.9, 1.4, -1.7),
-        (2.0, -0.8, -1.9),
-        (1.2, 1.9, -2.1),
-    ]
-    .iter()
-    .map(|&(x, y, z)| look_at(Vector3::new(x, y, z), mid, Vector3::new(0.0, 0.0, 1.0)))
-    .collect();
-    Studio {
-        floor,
-        head,
-        t_world_from_event,
-        t_event_from_head,
-        rgb,
-        t_world_from_rgb,
-    }
+    Studio::reference()
 }
 
 fn noisy(
@@ -210,67 +144,8 @@ fn handeye_command_on_rendered_images() {
     let s = studio();
     let t = common::tmp();
     let root = t.path();
-    let head_cam = common::headset();
-    let ev = Camera::Scaramuzza(head_cam.clone());
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let opts = RenderOptions::default();
-    std::fs::create_dir_all(root.join("ev")).unwrap();
-    std::fs::create_dir_all(root.join("rgb")).unwrap();
-    let t_event_from_floor = s.t_world_from_event.inverse();
-    let t_event_from_head = s.t_event_from_head;
-    let rays = RayCache::new(&ev, 3);
-    for k in 0..2 {
-        let refl = render_scene(
-            &rays,
-            &[
-                (&s.floor, &t_event_from_floor),
-                (&s.head, &t_event_from_head),
-            ],
-            &opts,
-        );
-        write_png(
-            &root.join(format!("ev/ev{k}.png")),
-            &finish_image(640, 480, refl, &opts, &mut rng).unwrap(),
-        )
+    s.write(&Camera::Scaramuzza(common::headset()), 2, root, 3)
         .unwrap();
-    }
-    let rgb_cam = Camera::Pinhole(s.rgb.clone());
-    let rgb_rays = RayCache::new(&rgb_cam, 2);
-    let t_world_from_head = s.t_world_from_event * s.t_event_from_head;
-    for (k, w) in s.t_world_from_rgb.iter().enumerate() {
-        let (tf, th) = (w.inverse(), w.inverse() * t_world_from_head);
-        let refl = render_scene(&rgb_rays, &[(&s.floor, &tf), (&s.head, &th)], &opts);
-        write_png(
-            &root.join(format!("rgb/rgb{k}.png")),
-            &finish_image(1920, 1080, refl, &opts, &mut rng).unwrap(),
-        )
-        .unwrap();
-    }
-    if let Ok(k) = std::env::var("KEEP_RENDER") {
-        std::process::Command::new("cp")
-            .args(["-r", root.join("rgb").to_str().unwrap(), &k])
-            .status()
-            .unwrap();
-        return;
-    }
-    write_camera(&root.join("event.yaml"), &ev, &CameraMeta::default(), None).unwrap();
-    write_camera(
-        &root.join("rgb.yaml"),
-        &rgb_cam,
-        &CameraMeta::default(),
-        None,
-    )
-    .unwrap();
-    std::fs::write(
-        root.join("head.yaml"),
-        serde_yaml_ng::to_string(&s.head).unwrap(),
-    )
-    .unwrap();
-    std::fs::write(
-        root.join("floor.yaml"),
-        serde_yaml_ng::to_string(&s.floor).unwrap(),
-    )
-    .unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
         .args([
             "handeye",
@@ -308,4 +183,20 @@ fn handeye_command_on_rendered_images() {
     eprintln!("{so}\nhandeye from rendered images: {mm:.3} mm, {deg:.4} deg");
     assert!(!so.contains("REJECTED"), "{so}");
     assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm {deg} deg");
+}
+
+#[test]
+fn same_size_targets_are_refused() {
+    let s = studio();
+    let ev = Camera::Scaramuzza(common::headset());
+    let err = hmdkit::calib::handeye::handeye_from_images(
+        &ev,
+        &[],
+        &Camera::Pinhole(s.rgb.clone()),
+        &[],
+        &s.floor,
+        &s.floor,
+    )
+    .unwrap_err();
+    assert!(format!("{err:#}").contains("same size"));
 }

@@ -186,3 +186,152 @@ pub fn handeye(
         rgb_table,
     })
 }
+
+// ---- from images -------------------------------------------------------------------------
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use crate::calib::pipeline::list_images;
+use crate::calib::pnp::board_pose;
+use crate::camera::Camera;
+use crate::camera::formats::Provenance;
+use crate::imageio::read_gray;
+use crate::synth::board::iso_to_rows;
+use crate::target::Target;
+use crate::target::detect::{detect_board, detect_boards};
+
+/// Image files of a folder, or the one file given.
+pub fn images_of(p: &Path) -> Result<Vec<PathBuf>> {
+    if p.is_file() {
+        Ok(vec![p.to_path_buf()])
+    } else {
+        list_images(p)
+    }
+}
+
+fn name(p: &Path) -> String {
+    p.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+fn check_size(cam: &Camera, img: &crate::imageio::GrayImage, p: &Path) -> Result<()> {
+    let (w, h) = crate::camera::CameraModel::image_size(cam);
+    if (w, h) != (0, 0) && (img.width, img.height) != (w, h) {
+        bail!(
+            "{}: image is {}x{} but the camera is {w}x{h}",
+            p.display(),
+            img.width,
+            img.height
+        );
+    }
+    Ok(())
+}
+
+/// Detect the boards, solve every pose and combine them. Images where a board is missing are
+/// skipped with a warning on stderr.
+pub fn handeye_from_images(
+    event_camera: &Camera,
+    event_images: &[PathBuf],
+    rgb_camera: &Camera,
+    rgb_images: &[PathBuf],
+    floor: &Target,
+    head: &Target,
+) -> Result<HandEye> {
+    if floor.inner_corners == head.inner_corners {
+        bail!(
+            "the floor and head targets have the same size ({}x{}): one image cannot tell them apart",
+            floor.inner_corners.rows,
+            floor.inner_corners.cols
+        );
+    }
+    let mut ev = Vec::new();
+    for p in event_images {
+        let img = read_gray(p)?;
+        check_size(event_camera, &img, p)?;
+        match detect_board(&img, floor)? {
+            Some(d) => {
+                let pose = board_pose(event_camera, &floor.corners_board(), &d.corners)
+                    .with_context(|| p.display().to_string())?;
+                ev.push((name(p), pose.t_camera_from_board));
+            }
+            None => eprintln!("warning: {}: floor board not found, skipped", p.display()),
+        }
+    }
+    if ev.is_empty() {
+        bail!(
+            "the floor board '{}' was not found in any of the {} event frame(s)",
+            floor.name,
+            event_images.len()
+        );
+    }
+    let mut rgb = Vec::new();
+    for p in rgb_images {
+        let img = read_gray(p)?;
+        check_size(rgb_camera, &img, p)?;
+        let found = detect_boards(&img, &[floor, head])?;
+        match (&found[0], &found[1]) {
+            (Some(f), Some(h)) => {
+                let pf = board_pose(rgb_camera, &floor.corners_board(), &f.corners)
+                    .with_context(|| p.display().to_string())?;
+                let ph = board_pose(rgb_camera, &head.corners_board(), &h.corners)
+                    .with_context(|| p.display().to_string())?;
+                rgb.push((name(p), pf.t_camera_from_board, ph.t_camera_from_board));
+            }
+            _ => eprintln!(
+                "warning: {}: {} not found, skipped",
+                p.display(),
+                if found[0].is_none() {
+                    "floor board"
+                } else {
+                    "head board"
+                }
+            ),
+        }
+    }
+    if rgb.is_empty() {
+        bail!(
+            "none of the {} RGB image(s) shows both boards",
+            rgb_images.len()
+        );
+    }
+    handeye(&ev, &rgb, &AverageOptions::default())
+}
+
+#[derive(Serialize)]
+struct HmdFile<'a> {
+    convention: &'static str,
+    #[serde(rename = "T_event_from_head")]
+    t_event_from_head: [[f64; 4]; 4],
+    #[serde(rename = "M_E_T_event_from_floor")]
+    m_e: [[f64; 4]; 4],
+    #[serde(rename = "M_F_T_rgb_from_floor")]
+    m_f: [[f64; 4]; 4],
+    #[serde(rename = "M_H_T_rgb_from_head")]
+    m_h: [[f64; 4]; 4],
+    #[serde(rename = "T_floor_from_head")]
+    t_floor_from_head: [[f64; 4]; 4],
+    event_frames: &'a [Consistency],
+    rgb_images: &'a [Consistency],
+    provenance: Provenance,
+}
+
+/// The `hmd.yaml` text of a result.
+pub fn hmd_yaml(he: &HandEye, source: &str) -> Result<String> {
+    let file = HmdFile {
+        convention: "T_a_from_b maps points of frame b to frame a (row-major 4x4, metres). \
+event: the event camera (x right, y down, z forward); head: the head board; floor: the floor board; \
+rgb: the external RGB camera. T_event_from_head = M_CE = M_E * M_F^-1 * M_H.",
+        t_event_from_head: iso_to_rows(&he.t_event_from_head),
+        m_e: iso_to_rows(&he.t_event_from_floor),
+        m_f: iso_to_rows(&he.t_rgb_from_floor),
+        m_h: iso_to_rows(&he.t_rgb_from_head),
+        t_floor_from_head: iso_to_rows(&he.t_floor_from_head),
+        event_frames: &he.event_table,
+        rgb_images: &he.rgb_table,
+        provenance: Provenance::hmdkit(source),
+    };
+    Ok(serde_yaml_ng::to_string(&file)?)
+}

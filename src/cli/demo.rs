@@ -15,7 +15,8 @@ use crate::target::Target;
 #[command(after_help = "Example:\n  hmdkit demo --out out/demo\n\n\
 Renders checkerboard views through the authors' headset model (fixtures/cameras), once as plain \
 frames and once reconstructed from simulated event slides, calibrates both, and prints how far \
-each result is from the truth.")]
+each result is from the truth; then renders a synthetic studio (floor board, head board, RGB \
+cameras), runs the hand-eye calibration and compares M_CE with the truth.")]
 pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
@@ -91,6 +92,31 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             cmp.max_off_axis_deg, cmp.mean_px, cmp.max_px, cmp.raw_mean_px, cmp.raw_max_px
         );
     }
+    // Hand-eye: the headset in a synthetic studio, head board to event camera.
+    let dir = a.out.join("handeye");
+    let studio = crate::synth::studio::Studio::reference();
+    studio.write(&camera, 3, &dir, 11)?;
+    let he = crate::calib::handeye::handeye_from_images(
+        &camera,
+        &crate::calib::handeye::images_of(&dir.join("ev"))?,
+        &Camera::Pinhole(studio.rgb.clone()),
+        &crate::calib::handeye::images_of(&dir.join("rgb"))?,
+        &studio.floor,
+        &studio.head,
+    )?;
+    crate::util::write_atomic(
+        &dir.join("hmd.yaml"),
+        crate::calib::handeye::hmd_yaml(&he, &dir.display().to_string())?.as_bytes(),
+    )?;
+    let d = studio.t_event_from_head.inverse() * he.t_event_from_head;
+    println!(
+        "[handeye] {} event frames, {} RGB images used; T_event_from_head vs truth: {:.2} mm, {:.3} deg -> {}",
+        he.event_table.iter().filter(|c| c.used).count(),
+        he.rgb_table.iter().filter(|c| c.used).count(),
+        d.translation.vector.norm() * 1e3,
+        d.rotation.angle().to_degrees(),
+        dir.join("hmd.yaml").display()
+    );
     println!("demo outputs in {}", a.out.display());
     Ok(())
 }

@@ -3,6 +3,7 @@
 
 pub mod board;
 pub mod events;
+pub mod studio;
 
 pub use board::{BoardView, RenderOptions, random_board_poses, render_board};
 

@@ -1,0 +1,152 @@
+//! A synthetic capture studio for the hand-eye chain: a floor board, a head board on the
+//! helmet, the headset's event camera above the floor board, and an external RGB camera at
+//! several places seeing both boards.
+
+use std::path::Path;
+
+use anyhow::Result;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+
+use super::RenderOptions;
+use super::board::{RayCache, finish_image, iso_to_rows, render_scene};
+use crate::camera::formats::{CameraFormat, CameraMeta, format_camera};
+use crate::camera::{Camera, Pinhole};
+use crate::imageio::write_png;
+use crate::target::Target;
+
+/// The studio's geometry. World = the floor board's frame (z into the floor), metres.
+#[derive(Debug, Clone)]
+pub struct Studio {
+    pub floor: Target,
+    pub head: Target,
+    pub t_world_from_event: Isometry3<f64>,
+    /// The truth the hand-eye calibration must recover (`M_CE`).
+    pub t_event_from_head: Isometry3<f64>,
+    pub rgb: Pinhole,
+    pub t_world_from_rgb: Vec<Isometry3<f64>>,
+}
+
+/// Camera pose at `eye` looking at `target`, image rows along `down_hint`.
+pub fn look_at(eye: Vector3<f64>, target: Vector3<f64>, down_hint: Vector3<f64>) -> Isometry3<f64> {
+    let z = (target - eye).normalize();
+    let x = down_hint.cross(&z).normalize();
+    let y = z.cross(&x);
+    let rot = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[
+        x, y, z,
+    ]));
+    Isometry3::from_parts(Translation3::from(eye), rot)
+}
+
+impl Studio {
+    /// The reference studio of the tests and the demo. Both boards have one odd and one even
+    /// number of squares, so their colours fix the corner labelling in every view.
+    pub fn reference() -> Self {
+        let floor = Target::checkerboard("floor-6x9-100mm", 6, 9, 0.1);
+        let head = Target::checkerboard("head-5x6-50mm", 5, 6, 0.05);
+        // The headset 0.7 m above the floor board, tilted, looking down at it.
+        let t_world_from_event = Isometry3::from_parts(
+            Translation3::new(0.35, 0.25, -0.7),
+            UnitQuaternion::from_euler_angles(0.3, -0.2, 0.4),
+        );
+        // The head board 11 cm behind the lens, printed side up (its z along the camera's z).
+        let t_event_from_head = Isometry3::from_parts(
+            Translation3::new(-0.12, -0.09, -0.11),
+            UnitQuaternion::from_euler_angles(0.05, -0.04, 0.1),
+        );
+        let rgb = Pinhole::new(
+            1920,
+            1080,
+            [1400.0, 1400.0],
+            [959.5, 539.5],
+            [-0.08, 0.03, 0.0, 0.0, 0.0],
+        )
+        .expect("valid camera");
+        // RGB camera places around the scene, 1.5 to 2.2 m from it, at different heights.
+        let mid = Vector3::new(0.4, 0.3, -0.35);
+        let t_world_from_rgb = [
+            (2.0, 0.3, -1.6),
+            (0.4, 2.0, -1.8),
+            (1.7, 1.6, -1.2),
+            (-0.9, 1.4, -1.7),
+            (2.0, -0.8, -1.9),
+            (1.2, 1.9, -2.1),
+        ]
+        .iter()
+        .map(|&(x, y, z)| look_at(Vector3::new(x, y, z), mid, Vector3::new(0.0, 0.0, 1.0)))
+        .collect();
+        Self {
+            floor,
+            head,
+            t_world_from_event,
+            t_event_from_head,
+            rgb,
+            t_world_from_rgb,
+        }
+    }
+
+    /// Render the capture into `dir`: `ev/evN.png` (event camera), `rgb/rgbN.png`,
+    /// `event.yaml`, `rgb.yaml`, `floor.yaml`, `head.yaml` and `truth.yaml` (`T_event_from_head`).
+    pub fn write(
+        &self,
+        event_camera: &Camera,
+        event_frames: usize,
+        dir: &Path,
+        seed: u64,
+    ) -> Result<()> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let opts = RenderOptions::default();
+        let (w, h) = crate::camera::CameraModel::image_size(event_camera);
+        let rays = RayCache::new(event_camera, 3);
+        let t_event_from_floor = self.t_world_from_event.inverse();
+        for k in 0..event_frames {
+            let refl = render_scene(
+                &rays,
+                &[
+                    (&self.floor, &t_event_from_floor),
+                    (&self.head, &self.t_event_from_head),
+                ],
+                &opts,
+            );
+            write_png(
+                &dir.join(format!("ev/ev{k}.png")),
+                &finish_image(w, h, refl, &opts, &mut rng)?,
+            )?;
+        }
+        let rgb_cam = Camera::Pinhole(self.rgb.clone());
+        let rgb_rays = RayCache::new(&rgb_cam, 2);
+        let t_world_from_head = self.t_world_from_event * self.t_event_from_head;
+        for (k, wr) in self.t_world_from_rgb.iter().enumerate() {
+            let (tf, th) = (wr.inverse(), wr.inverse() * t_world_from_head);
+            let refl = render_scene(&rgb_rays, &[(&self.floor, &tf), (&self.head, &th)], &opts);
+            write_png(
+                &dir.join(format!("rgb/rgb{k}.png")),
+                &finish_image(self.rgb.width, self.rgb.height, refl, &opts, &mut rng)?,
+            )?;
+        }
+        let meta = CameraMeta::default();
+        crate::util::write_atomic(
+            &dir.join("event.yaml"),
+            format_camera(event_camera, &meta, CameraFormat::Hmdkit)?.as_bytes(),
+        )?;
+        crate::util::write_atomic(
+            &dir.join("rgb.yaml"),
+            format_camera(&rgb_cam, &meta, CameraFormat::Hmdkit)?.as_bytes(),
+        )?;
+        crate::util::write_atomic(
+            &dir.join("floor.yaml"),
+            serde_yaml_ng::to_string(&self.floor)?.as_bytes(),
+        )?;
+        crate::util::write_atomic(
+            &dir.join("head.yaml"),
+            serde_yaml_ng::to_string(&self.head)?.as_bytes(),
+        )?;
+        let truth =
+            serde_json::json!({ "T_event_from_head": iso_to_rows(&self.t_event_from_head) });
+        crate::util::write_atomic(
+            &dir.join("truth.yaml"),
+            serde_yaml_ng::to_string(&truth)?.as_bytes(),
+        )?;
+        Ok(())
+    }
+}
