@@ -20,6 +20,46 @@ fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
     )
 }
 
+/// OpenCV's solvePnP (iterative) on a board's corners; `None` when it reports failure.
+fn opencv_pnp(
+    target: &Target,
+    img: &Vector<Point2f>,
+    k: &Mat,
+    dist: &Mat,
+) -> Option<Isometry3<f64>> {
+    let obj: Vector<Point3f> = target
+        .corners_board()
+        .iter()
+        .map(|p| Point3f::new(p.x as f32, p.y as f32, 0.0))
+        .collect();
+    let mut rvec = Mat::default();
+    let mut tvec = Mat::default();
+    let ok = opencv::calib3d::solve_pnp(
+        &obj,
+        img,
+        k,
+        dist,
+        &mut rvec,
+        &mut tvec,
+        false,
+        opencv::calib3d::SOLVEPNP_ITERATIVE,
+    )
+    .unwrap_or(false);
+    let v = |m: &Mat| {
+        Vector3::new(
+            *m.at::<f64>(0).unwrap(),
+            *m.at::<f64>(1).unwrap(),
+            *m.at::<f64>(2).unwrap(),
+        )
+    };
+    ok.then(|| {
+        Isometry3::from_parts(
+            Translation3::from(v(&tvec)),
+            UnitQuaternion::from_scaled_axis(v(&rvec)),
+        )
+    })
+}
+
 fn noisy_corners(
     cam: &dyn CameraModel,
     target: &Target,
@@ -95,11 +135,6 @@ fn fisheye_pose_with_corners_beyond_90_degrees() {
     assert!(est.rms_px < 0.5);
 
     // A pinhole-style solve (normalised image coordinates x/z, y/z, OpenCV's solvePnP) fails.
-    let obj: Vector<Point3f> = target
-        .corners_board()
-        .iter()
-        .map(|p| Point3f::new(p.x as f32, p.y as f32, 0.0))
-        .collect();
     let img: Vector<Point2f> = corners
         .iter()
         .map(|p| {
@@ -111,31 +146,7 @@ fn fisheye_pose_with_corners_beyond_90_degrees() {
         .unwrap()
         .to_mat()
         .unwrap();
-    let mut rvec = Mat::default();
-    let mut tvec = Mat::default();
-    let ok = opencv::calib3d::solve_pnp(
-        &obj,
-        &img,
-        &k,
-        &Mat::default(),
-        &mut rvec,
-        &mut tvec,
-        false,
-        opencv::calib3d::SOLVEPNP_ITERATIVE,
-    )
-    .unwrap_or(false);
-    if ok {
-        let t = Vector3::new(
-            *tvec.at::<f64>(0).unwrap(),
-            *tvec.at::<f64>(1).unwrap(),
-            *tvec.at::<f64>(2).unwrap(),
-        );
-        let w = Vector3::new(
-            *rvec.at::<f64>(0).unwrap(),
-            *rvec.at::<f64>(1).unwrap(),
-            *rvec.at::<f64>(2).unwrap(),
-        );
-        let cv = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(w));
+    if let Some(cv) = opencv_pnp(&target, &img, &k, &Mat::default()) {
         let (mm, deg) = pose_error(&cv, &truth);
         eprintln!("pinhole-style solve: {mm:.1} mm, {deg:.2} deg");
         assert!(
@@ -170,11 +181,6 @@ fn pinhole_pose_agrees_with_opencv() {
     let (mm, deg) = pose_error(&est.t_camera_from_board, &truth);
     assert!(mm <= 5.0 && deg <= 0.2, "{mm} mm {deg} deg");
     // OpenCV on the same input.
-    let obj: Vector<Point3f> = target
-        .corners_board()
-        .iter()
-        .map(|p| Point3f::new(p.x as f32, p.y as f32, 0.0))
-        .collect();
     let img: Vector<Point2f> = corners
         .iter()
         .map(|p| Point2f::new(p.x as f32, p.y as f32))
@@ -189,32 +195,7 @@ fn pinhole_pose_agrees_with_opencv() {
         .unwrap()
         .try_clone()
         .unwrap();
-    let mut rvec = Mat::default();
-    let mut tvec = Mat::default();
-    assert!(
-        opencv::calib3d::solve_pnp(
-            &obj,
-            &img,
-            &k,
-            &d,
-            &mut rvec,
-            &mut tvec,
-            false,
-            opencv::calib3d::SOLVEPNP_ITERATIVE
-        )
-        .unwrap()
-    );
-    let t = Vector3::new(
-        *tvec.at::<f64>(0).unwrap(),
-        *tvec.at::<f64>(1).unwrap(),
-        *tvec.at::<f64>(2).unwrap(),
-    );
-    let w = Vector3::new(
-        *rvec.at::<f64>(0).unwrap(),
-        *rvec.at::<f64>(1).unwrap(),
-        *rvec.at::<f64>(2).unwrap(),
-    );
-    let cv = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(w));
+    let cv = opencv_pnp(&target, &img, &k, &d).expect("OpenCV solves the pinhole case");
     let (mm, deg) = pose_error(&est.t_camera_from_board, &cv);
     eprintln!(
         "pinhole pose vs truth {:?}, vs OpenCV {mm:.3} mm {deg:.4} deg",
