@@ -261,6 +261,7 @@ fn every_subcommand_help_has_an_example() {
         vec!["bench", "intrinsics"],
         vec!["pose"],
         vec!["handeye"],
+        vec!["track"],
     ] {
         let mut args = sub.clone();
         args.push("--help");

@@ -7,6 +7,7 @@ pub mod model;
 pub mod pipeline;
 pub mod pnp;
 pub mod report;
+pub mod track;
 
 pub use compare::{ModelComparison, compare_models};
 pub use intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};

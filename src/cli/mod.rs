@@ -7,6 +7,7 @@ mod handeye;
 mod intrinsics;
 mod pose;
 mod synth;
+mod track;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +31,8 @@ enum Command {
     Pose(pose::Args),
     /// Hand-eye chain of the headset: head board to event camera.
     Handeye(handeye::Args),
+    /// Track the head board in a calibrated rig: per-frame headset poses.
+    Track(track::Args),
     /// Render synthetic scenes with known truth.
     #[command(subcommand)]
     Synth(synth::Command),
@@ -50,6 +53,7 @@ pub fn main() -> i32 {
         Command::Intrinsics(a) => intrinsics::run(a, cli.quiet),
         Command::Pose(a) => pose::run(a),
         Command::Handeye(a) => handeye::run(a),
+        Command::Track(a) => track::run(a, cli.quiet),
         Command::Synth(c) => synth::run(c, cli.quiet),
         Command::Camera(c) => camera::run(c),
         Command::Demo(a) => demo::run(a, cli.quiet),

@@ -150,3 +150,50 @@ impl Studio {
         Ok(())
     }
 }
+
+impl Studio {
+    /// The RGB camera places as a calibrated rig (cameras `01`, `02`, …).
+    pub fn rig(&self, cameras: usize) -> Vec<crate::camera::easymocap::RigCamera> {
+        self.t_world_from_rgb
+            .iter()
+            .take(cameras)
+            .enumerate()
+            .map(|(i, w)| crate::camera::easymocap::RigCamera {
+                name: format!("{:02}", i + 1),
+                camera: self.rig_camera(),
+                t_camera_from_world: w.inverse(),
+            })
+            .collect()
+    }
+
+    fn rig_camera(&self) -> Pinhole {
+        self.rgb.clone()
+    }
+
+    /// A recording of the rig in EasyMocap layout: `intri.yml`, `extri.yml` and
+    /// `images/<camera>/<frame:06>.png` of the head board at `t_world_from_head[k]` (alone:
+    /// a second board with at least as many corners would hold the head board's pattern).
+    /// Returns the rig.
+    pub fn write_capture(
+        &self,
+        cameras: usize,
+        t_world_from_head: &[Isometry3<f64>],
+        dir: &Path,
+        seed: u64,
+    ) -> Result<Vec<crate::camera::easymocap::RigCamera>> {
+        let rig = self.rig(cameras);
+        crate::camera::easymocap::write_rig(&dir.join("intri.yml"), &dir.join("extri.yml"), &rig)?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let opts = RenderOptions::default();
+        let rays = RayCache::new(&Camera::Pinhole(self.rgb.clone()), 2);
+        for (k, th) in t_world_from_head.iter().enumerate() {
+            for cam in &rig {
+                let tb = cam.t_camera_from_world * th;
+                let refl = render_scene(&rays, &[(&self.head, &tb)], &opts);
+                let img = finish_image(self.rgb.width, self.rgb.height, refl, &opts, &mut rng)?;
+                write_png(&dir.join(format!("images/{}/{k:06}.png", cam.name)), &img)?;
+            }
+        }
+        Ok(rig)
+    }
+}

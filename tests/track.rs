@@ -1,0 +1,248 @@
+//! Multi-view head-board tracking in a synthetic rig (0.3 px corner noise).
+
+mod common;
+
+use std::sync::Arc;
+
+use hmdkit::calib::model::DiffCamera;
+use hmdkit::calib::track::{TrackOptions, TrackedFrame, interpolate_gaps, solve_frame};
+use hmdkit::camera::easymocap::RigCamera;
+use hmdkit::camera::{Camera, CameraModel};
+use hmdkit::synth::studio::Studio;
+use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion};
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+fn rig(n: usize) -> Vec<RigCamera> {
+    let s = Studio::reference();
+    s.t_world_from_rgb
+        .iter()
+        .take(n)
+        .enumerate()
+        .map(|(i, w)| RigCamera {
+            name: format!("{:02}", i + 1),
+            camera: s.rgb.clone(),
+            t_camera_from_world: w.inverse(),
+        })
+        .collect()
+}
+
+/// The head board moving over the floor: frame `k` of a smooth trajectory.
+fn head_pose(k: usize) -> Isometry3<f64> {
+    let s = Studio::reference();
+    let t = k as f64 * 0.1;
+    let moved = Isometry3::from_parts(
+        Translation3::new(0.1 * t.sin(), 0.08 * t, -0.05 * t.cos()),
+        UnitQuaternion::from_euler_angles(0.1 * t.sin(), 0.05 * t, 0.2 * t),
+    );
+    moved * s.t_world_from_event * s.t_event_from_head
+}
+
+fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    let d = a.inverse() * b;
+    (
+        d.translation.vector.norm() * 1e3,
+        d.rotation.angle().to_degrees(),
+    )
+}
+
+#[test]
+fn four_camera_poses_within_1_mm_and_0_1_deg_on_every_frame() {
+    let rig = rig(4);
+    let cams: Vec<Arc<DiffCamera>> = rig
+        .iter()
+        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
+        .collect();
+    let head = Studio::reference().head;
+    let board = head.corners_board();
+    let noise = Normal::new(0.0, 0.3).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+    let (mut worst_mm, mut worst_deg): (f64, f64) = (0.0, 0.0);
+    for k in 0..20 {
+        let truth = head_pose(k);
+        let obs: Vec<(usize, Vec<Point2<f64>>)> = rig
+            .iter()
+            .enumerate()
+            .map(|(ci, r)| {
+                let t = r.t_camera_from_world * truth;
+                let c = board
+                    .iter()
+                    .map(|p| {
+                        let q = r.camera.project(&(t * p).coords).unwrap();
+                        assert!(r.camera.in_image(&q));
+                        Point2::new(q.x + noise.sample(&mut rng), q.y + noise.sample(&mut rng))
+                    })
+                    .collect();
+                (ci, c)
+            })
+            .collect();
+        let (est, used, rms) =
+            solve_frame(&rig, &cams, &board, &obs, &TrackOptions::default()).unwrap();
+        assert_eq!(used.len(), 4);
+        assert!(rms < 0.6, "rms {rms}");
+        let (mm, deg) = error(&est, &truth);
+        worst_mm = worst_mm.max(mm);
+        worst_deg = worst_deg.max(deg);
+    }
+    eprintln!("4-camera tracking, worst over 20 frames: {worst_mm:.3} mm, {worst_deg:.4} deg");
+    assert!(
+        worst_mm <= 1.0 && worst_deg <= 0.1,
+        "{worst_mm} mm {worst_deg} deg"
+    );
+}
+
+#[test]
+fn an_outlier_view_is_rejected() {
+    let rig = rig(4);
+    let cams: Vec<Arc<DiffCamera>> = rig
+        .iter()
+        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
+        .collect();
+    let board = Studio::reference().head.corners_board();
+    let truth = head_pose(3);
+    let obs: Vec<(usize, Vec<Point2<f64>>)> = rig
+        .iter()
+        .enumerate()
+        .map(|(ci, r)| {
+            let t = r.t_camera_from_world * truth;
+            // Camera 2 is 15 px off (a bumped camera).
+            let off = if ci == 2 { 15.0 } else { 0.0 };
+            (
+                ci,
+                board
+                    .iter()
+                    .map(|p| {
+                        let q = r.camera.project(&(t * p).coords).unwrap();
+                        Point2::new(q.x + off, q.y)
+                    })
+                    .collect(),
+            )
+        })
+        .collect();
+    let (est, used, _) = solve_frame(&rig, &cams, &board, &obs, &TrackOptions::default()).unwrap();
+    assert_eq!(used, vec![0, 1, 3]);
+    let (mm, deg) = error(&est, &truth);
+    assert!(mm < 0.01 && deg < 0.001, "{mm} {deg}");
+}
+
+#[test]
+fn too_few_views_and_gap_interpolation() {
+    let rig = rig(4);
+    let cams: Vec<Arc<DiffCamera>> = rig
+        .iter()
+        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
+        .collect();
+    let board = Studio::reference().head.corners_board();
+    let one = vec![(
+        0usize,
+        board
+            .iter()
+            .map(|p| {
+                let q = rig[0]
+                    .camera
+                    .project(&((rig[0].t_camera_from_world * head_pose(0)) * p).coords)
+                    .unwrap();
+                Point2::new(q.x, q.y)
+            })
+            .collect(),
+    )];
+    let err = solve_frame(&rig, &cams, &board, &one, &TrackOptions::default()).unwrap_err();
+    assert!(format!("{err:#}").contains("needs 2"));
+    let mut frames: Vec<TrackedFrame> = (0..6)
+        .map(|k| TrackedFrame {
+            frame: k,
+            t_world_from_board: [0, 4, 5].contains(&k).then(|| head_pose(k)),
+            views: vec![],
+            residual_px: 0.0,
+            status: if [0, 4, 5].contains(&k) {
+                "solved".into()
+            } else {
+                "too_few_views".into()
+            },
+        })
+        .collect();
+    interpolate_gaps(&mut frames, 5);
+    assert_eq!(frames[2].status, "interpolated");
+    let (mm, deg) = error(&frames[2].t_world_from_board.unwrap(), &head_pose(2));
+    // The trajectory is smooth: the interpolation is close to the truth.
+    assert!(mm < 5.0 && deg < 1.0, "{mm} {deg}");
+    let mut short = frames.clone();
+    for f in short.iter_mut().skip(1).take(3) {
+        f.t_world_from_board = None;
+        f.status = "too_few_views".into();
+    }
+    interpolate_gaps(&mut short, 2);
+    assert_eq!(
+        short[2].status, "too_few_views",
+        "a 3-frame gap is not filled with max_gap 2"
+    );
+}
+
+#[test]
+fn track_command_on_a_rendered_capture() {
+    let s = Studio::reference();
+    let t = common::tmp();
+    let root = t.path();
+    let truth: Vec<Isometry3<f64>> = (0..3).map(|k| head_pose(4 * k)).collect();
+    s.write_capture(3, &truth, root, 2).unwrap();
+    // Camera 03 lost frame 1: two views remain.
+    std::fs::remove_file(root.join("images/03/000001.png")).unwrap();
+    let hmd = format!(
+        "T_event_from_head: {:?}\n",
+        hmdkit::synth::board::iso_to_rows(&s.t_event_from_head)
+    );
+    std::fs::write(root.join("hmd.yaml"), hmd).unwrap();
+    std::fs::write(
+        root.join("head.yaml"),
+        serde_yaml_ng::to_string(&s.head).unwrap(),
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args([
+            "track",
+            "--quiet",
+            "--rig",
+            ".",
+            "--target",
+            "head.yaml",
+            "--hmd",
+            "hmd.yaml",
+            "-o",
+            "traj.json",
+        ])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    let (so, se) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{so}\n{se}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("traj.json")).unwrap()).unwrap();
+    // Camera 03 lost frame 1 and camera 01 does not find the board in it: one view left, so
+    // the frame is flagged and interpolated between its neighbours.
+    assert_eq!(v[1]["status"], "interpolated", "{}", v[1]);
+    assert_eq!(v[1]["views"], serde_json::json!(["02"]));
+    for (k, th) in truth.iter().enumerate() {
+        let f = &v[k];
+        let m: [[f64; 4]; 4] = serde_json::from_value(f["M_WE"].clone()).unwrap();
+        let we = hmdkit::synth::board::rows_to_iso(&m);
+        let truth_we = s.t_event_from_head * th.inverse();
+        let (mm, deg) = error(&we, &truth_we);
+        eprintln!(
+            "frame {k} ({}): M_WE off by {mm:.3} mm, {deg:.4} deg",
+            f["status"]
+        );
+        if k != 1 {
+            assert_eq!(f["status"], "solved", "{f}");
+            assert!(f["views"].as_array().unwrap().len() >= 2);
+            assert!(mm <= 1.0 && deg <= 0.1, "frame {k}: {mm} mm {deg} deg");
+        } else {
+            assert!(
+                mm <= 20.0 && deg <= 2.0,
+                "interpolated frame {k}: {mm} mm {deg} deg"
+            );
+        }
+    }
+}
