@@ -262,6 +262,7 @@ fn every_subcommand_help_has_an_example() {
         vec!["pose"],
         vec!["handeye"],
         vec!["track"],
+        vec!["bench", "track"],
     ] {
         let mut args = sub.clone();
         args.push("--help");

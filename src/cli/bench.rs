@@ -33,6 +33,19 @@ accuracy mode), in the same process, as a ratio, with each detector's corner err
         #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
         root: std::path::PathBuf,
     },
+    /// Time multi-view head-board tracking from detected corners (6 cameras).
+    #[command(
+        after_help = "Example:\n  hmdkit bench track --frames 300 --repeats 3\n\n\
+Synthetic corners (0.3 px noise) of the studio's head board in 6 cameras; prints the median \
+frames per second of the multi-view solve (parallel over frames), against single-view PnP of \
+the same frames in the same process as the baseline."
+    )]
+    Track {
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+    },
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -41,12 +54,15 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
-    let Command::Intrinsics {
-        frames,
-        repeats,
-        events,
-        root,
-    } = c;
+    let (frames, repeats, events, root) = match c {
+        Command::Intrinsics {
+            frames,
+            repeats,
+            events,
+            root,
+        } => (frames, repeats, events, root),
+        Command::Track { frames, repeats } => return bench_track(frames, repeats),
+    };
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");
     }
@@ -163,5 +179,92 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             }
         );
     }
+    Ok(())
+}
+
+fn bench_track(frames: usize, repeats: usize) -> Result<()> {
+    use crate::calib::model::DiffCamera;
+    use crate::calib::track::{TrackOptions, solve_frame};
+    use crate::camera::CameraModel;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    use std::sync::Arc;
+    if repeats == 0 || frames == 0 {
+        bail!("--frames and --repeats must be at least 1");
+    }
+    let studio = crate::synth::studio::Studio::reference();
+    let rig = studio.rig(6);
+    let cams: Vec<Arc<DiffCamera>> = rig
+        .iter()
+        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
+        .collect();
+    let board = studio.head.corners_board();
+    let noise = Normal::new(0.0, 0.3).expect("sigma");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let base = studio.t_world_from_event * studio.t_event_from_head;
+    let obs: Vec<Vec<(usize, Vec<Point2<f64>>)>> = (0..frames)
+        .map(|k| {
+            let t = k as f64 * 0.01;
+            let pose = Isometry3::from_parts(
+                Translation3::new(0.1 * t.sin(), 0.05 * t.cos(), 0.0),
+                UnitQuaternion::from_euler_angles(0.05 * t, 0.0, 0.1 * t.sin()),
+            ) * base;
+            rig.iter()
+                .enumerate()
+                .filter_map(|(ci, r)| {
+                    let tc = r.t_camera_from_world * pose;
+                    let c: Option<Vec<Point2<f64>>> = board
+                        .iter()
+                        .map(|p| {
+                            r.camera
+                                .project(&(tc * p).coords)
+                                .filter(|q| r.camera.in_image(q))
+                                .map(|q| {
+                                    Point2::new(
+                                        q.x + noise.sample(&mut rng),
+                                        q.y + noise.sample(&mut rng),
+                                    )
+                                })
+                        })
+                        .collect();
+                    c.map(|c| (ci, c))
+                })
+                .collect()
+        })
+        .collect();
+    let opts = TrackOptions::default();
+    let mut multi = Vec::new();
+    let mut single = Vec::new();
+    for _ in 0..repeats {
+        let t = std::time::Instant::now();
+        let n = obs
+            .par_iter()
+            .filter(|o| solve_frame(&rig, &cams, &board, o, &opts).is_ok())
+            .count();
+        multi.push(frames as f64 / t.elapsed().as_secs_f64());
+        if n != frames {
+            bail!("{} of {frames} frames failed", frames - n);
+        }
+        let t = std::time::Instant::now();
+        obs.par_iter().for_each(|o| {
+            let (ci, c) = &o[0];
+            let _ =
+                crate::calib::pnp::board_pose(&Camera::Pinhole(rig[*ci].camera.clone()), &board, c);
+        });
+        single.push(frames as f64 / t.elapsed().as_secs_f64());
+    }
+    let (m, s) = (median(multi), median(single));
+    println!(
+        "track, {frames} frames x 6 cameras ({} corners per view), {repeats} repeats, medians, {} threads",
+        board.len(),
+        rayon::current_num_threads()
+    );
+    println!("| solve | frames/s | ratio to baseline |\n|---|---|---|");
+    println!(
+        "| multi-view PnP, 6 views (hmdkit track) | {m:.0} | {:.2} |",
+        m / s
+    );
+    println!("| baseline: single-view PnP, 1 view | {s:.0} | 1.00 |");
     Ok(())
 }
