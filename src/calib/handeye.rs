@@ -63,11 +63,6 @@ fn mean_of(poses: &[&Isometry3<f64>]) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(t), rot)
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 /// Robust average of pose estimates: mean, reject outliers, mean of the rest.
 pub fn robust_average(
     named: &[(String, Isometry3<f64>)],
@@ -93,10 +88,10 @@ pub fn robust_average(
         .expect("not empty");
     for _ in 0..4 {
         let devs: Vec<(f64, f64)> = named.iter().map(|n| deviation(&mean, &n.1)).collect();
-        let mut tm: Vec<f64> = devs.iter().map(|d| d.0).collect();
-        let mut rm: Vec<f64> = devs.iter().map(|d| d.1).collect();
-        let thr_t = (opts.sigmas * median(&mut tm)).max(opts.min_translation_mm);
-        let thr_r = (opts.sigmas * median(&mut rm)).max(opts.min_rotation_deg);
+        let tm: Vec<f64> = devs.iter().map(|d| d.0).collect();
+        let rm: Vec<f64> = devs.iter().map(|d| d.1).collect();
+        let thr_t = (opts.sigmas * crate::util::median(&tm)).max(opts.min_translation_mm);
+        let thr_r = (opts.sigmas * crate::util::median(&rm)).max(opts.min_rotation_deg);
         let next: Vec<bool> = devs.iter().map(|d| d.0 <= thr_t && d.1 <= thr_r).collect();
         if next.iter().all(|u| !u) {
             bail!(

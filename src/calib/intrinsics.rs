@@ -13,6 +13,7 @@ use serde::Serialize;
 use super::model::{self, POLY_SCALE, POLY_START};
 use crate::camera::Scaramuzza;
 use crate::solve::{Factor, Problem};
+use crate::util::median;
 
 /// Below this largest board tilt (degrees) a view set is taken as all fronto-parallel.
 pub const FRONTO_PARALLEL_DEG: f64 = 12.0;
@@ -410,12 +411,6 @@ fn rms(v: &[f64]) -> f64 {
     } else {
         (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
     }
-}
-
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    if s.is_empty() { 0.0 } else { s[s.len() / 2] }
 }
 
 /// Calibrate a Scaramuzza camera of `width x height` from board views.

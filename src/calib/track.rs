@@ -132,9 +132,7 @@ pub fn solve_frame(
         problem.solve(30)?;
         pose = vec_pose(&problem.values["pose"]);
         let rms = view_rms(&problem, &counts);
-        let mut sorted = rms.clone();
-        sorted.sort_by(f64::total_cmp);
-        let thr = (4.0 * sorted[sorted.len() / 2]).max(opts.outlier_min_px);
+        let thr = (4.0 * crate::util::median(&rms)).max(opts.outlier_min_px);
         let keep: Vec<usize> = used
             .iter()
             .zip(&rms)

@@ -48,10 +48,7 @@ the same frames in the same process as the baseline."
     },
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+use crate::util::median;
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
     let (frames, repeats, events, root) = match c {
@@ -148,7 +145,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
         } else {
             errs.iter().sum::<f64>() / errs.len() as f64
         };
-        rows.push((name, median(times), found, err));
+        rows.push((name, median(&times), found, err));
     }
     println!(
         "intrinsics, {frames} {} 640x480 frames, {repeats} repeats, medians, {} threads",
@@ -158,10 +155,10 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
     println!("| stage | seconds |\n|---|---|");
     println!(
         "| read | {:.3} |\n| detect | {:.3} |\n| calibrate | {:.3} |\n| total wall | {:.3} |",
-        median(read),
-        median(det),
-        median(cal),
-        median(wall)
+        median(&read),
+        median(&det),
+        median(&cal),
+        median(&wall)
     );
     println!();
     println!(
@@ -254,7 +251,7 @@ fn bench_track(frames: usize, repeats: usize) -> Result<()> {
         });
         single.push(frames as f64 / t.elapsed().as_secs_f64());
     }
-    let (m, s) = (median(multi), median(single));
+    let (m, s) = (median(&multi), median(&single));
     println!(
         "track, {frames} frames x 6 cameras ({} corners per view), {repeats} repeats, medians, {} threads",
         board.len(),
