@@ -2,7 +2,6 @@
 
 mod common;
 
-use hmdkit::camera::CameraModel;
 use hmdkit::imageio::GrayImage;
 use hmdkit::synth::board::{RayCache, render_board};
 use hmdkit::synth::{RenderOptions, random_board_poses};
@@ -75,5 +74,4 @@ fn blank_image_has_no_board() {
         data: vec![90; 640 * 480],
     };
     assert!(detect_board(&img, &common::board6x8()).unwrap().is_none());
-    let _ = common::headset().image_size();
 }

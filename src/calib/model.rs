@@ -86,8 +86,7 @@ pub fn root_f64(alpha: &[f64], r: f64, z: f64, rho_lim: f64) -> Option<f64> {
     let steps = 64;
     let h = rho_lim / steps as f64;
     let mut lo = 0.0;
-    let mut glo = g(0.0);
-    if glo <= 0.0 {
+    if g(0.0) <= 0.0 {
         return None;
     }
     let mut hi = None;
@@ -99,10 +98,8 @@ pub fn root_f64(alpha: &[f64], r: f64, z: f64, rho_lim: f64) -> Option<f64> {
             break;
         }
         lo = x;
-        glo = gx;
     }
     let mut hi = hi?;
-    let _ = glo;
     let mut rho = 0.5 * (lo + hi);
     for _ in 0..80 {
         let (f, df) = f_and_df_f64(alpha, rho);

@@ -91,10 +91,10 @@ pub fn render_from_slide<R: Rng>(
             .map(|x| (x + eps).ln())
             .collect()
     };
-    let mut prev = log_img(0.0);
+    let first = log_img(0.0);
     // Per pixel: the event integral (the last event's level) and the lagging reconstruction.
-    let mut level = prev.clone();
-    let mut recon = prev.clone();
+    let mut level = first.clone();
+    let mut recon = first;
     let c = slide.threshold as f32;
     let steps = slide.sub_frames.max(2);
     let dt = 1.0 / (steps - 1) as f32;
@@ -115,9 +115,7 @@ pub fn render_from_slide<R: Rng>(
                 }
                 *rec += (*lev - *rec) * follow;
             });
-        prev = cur;
     }
-    let _ = prev;
     let k = slide.contrast as f32;
     let img: Vec<f32> = recon
         .into_iter()

@@ -15,7 +15,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::formats::{CameraMeta, Provenance, format_camera};
-use crate::camera::{Camera, CameraModel};
+use crate::camera::Camera;
 use crate::target::Target;
 use board::{RayCache, board_truth, rows_to_iso};
 use events::{SlideOptions, render_from_slide, slide_direction};
@@ -135,6 +135,5 @@ pub fn write_board_set(
         &out_dir.join("truth.json"),
         serde_json::to_string_pretty(&truth)?.as_bytes(),
     )?;
-    let _ = camera.image_size();
     Ok(truth)
 }
