@@ -14,8 +14,8 @@ use nalgebra::Isometry3;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::camera::formats::{CameraMeta, Provenance, format_camera};
 use crate::camera::Camera;
+use crate::camera::formats::{CameraMeta, Provenance, format_camera};
 use crate::target::Target;
 use board::{RayCache, board_truth, rows_to_iso};
 use events::{SlideOptions, render_from_slide, slide_direction};
