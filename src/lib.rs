@@ -4,6 +4,7 @@
 pub mod calib;
 pub mod camera;
 pub mod cli;
+pub mod export;
 pub mod imageio;
 pub mod solve;
 pub mod synth;

@@ -209,6 +209,8 @@ fn track_command_on_a_rendered_capture() {
             "hmd.yaml",
             "-o",
             "traj.json",
+            "--mcap",
+            "traj.mcap",
         ])
         .current_dir(root)
         .output()
@@ -220,6 +222,28 @@ fn track_command_on_a_rendered_capture() {
     assert!(out.status.success(), "{so}\n{se}");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("traj.json")).unwrap()).unwrap();
+    // The MCAP holds two transforms per frame, readable by the mcap crate's reader.
+    let bytes = std::fs::read(root.join("traj.mcap")).unwrap();
+    let msgs: Vec<mcap::Message> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(msgs.len(), 6);
+    assert_eq!(msgs[0].channel.topic, "/tf");
+    assert_eq!(
+        msgs[0].channel.schema.as_ref().unwrap().name,
+        "foxglove.FrameTransform"
+    );
+    let m0: serde_json::Value = serde_json::from_slice(&msgs[1].data).unwrap();
+    assert_eq!(m0["child_frame_id"], "event_camera");
+    let te = (s.t_event_from_head * truth[0].inverse())
+        .inverse()
+        .translation
+        .vector;
+    assert!(
+        (m0["translation"]["x"].as_f64().unwrap() - te.x).abs() < 1e-3,
+        "{m0}"
+    );
     // Camera 03 lost frame 1 and camera 01 does not find the board in it: one view left, so
     // the frame is flagged and interpolated between its neighbours.
     assert_eq!(v[1]["status"], "interpolated", "{}", v[1]);

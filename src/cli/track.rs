@@ -44,6 +44,10 @@ pub struct Args {
     /// Interpolate gaps of at most this many frames.
     #[arg(long, default_value_t = 5)]
     max_gap: usize,
+    /// Also write an MCAP file of foxglove.FrameTransform messages (world -> head_board,
+    /// world -> event_camera) for Foxglove.
+    #[arg(long)]
+    mcap: Option<PathBuf>,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<()> {
@@ -221,6 +225,28 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     } else {
         csv
     };
+    if let Some(path) = &a.mcap {
+        let mut tfs = Vec::new();
+        for f in &frames {
+            let Some(t_world_from_head) = f.t_world_from_board else {
+                continue;
+            };
+            let t_ns = (f.frame as f64 / a.fps * 1e9).round() as u64;
+            tfs.push(crate::export::mcap::Transform {
+                t_ns,
+                parent: "world",
+                child: "head_board",
+                t_parent_from_child: t_world_from_head,
+            });
+            tfs.push(crate::export::mcap::Transform {
+                t_ns,
+                parent: "world",
+                child: "event_camera",
+                t_parent_from_child: t_world_from_head * t_event_from_head.inverse(),
+            });
+        }
+        crate::export::mcap::write_transforms(path, &tfs)?;
+    }
     crate::util::write_atomic(&a.out, text.as_bytes())?;
     let solved = frames.iter().filter(|f| f.status == "solved").count();
     let interp = frames.iter().filter(|f| f.status == "interpolated").count();

@@ -1,0 +1,3 @@
+//! Files for viewers: MCAP with Foxglove schemas.
+
+pub mod mcap;
