@@ -27,6 +27,16 @@ fn rig(n: usize) -> Vec<RigCamera> {
         .collect()
 }
 
+/// The rig and the differentiable form of its cameras.
+fn rig_and_cameras(n: usize) -> (Vec<RigCamera>, Vec<Arc<DiffCamera>>) {
+    let rig = rig(n);
+    let cams = rig
+        .iter()
+        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
+        .collect();
+    (rig, cams)
+}
+
 /// The head board moving over the floor: frame `k` of a smooth trajectory.
 fn head_pose(k: usize) -> Isometry3<f64> {
     let s = Studio::reference();
@@ -48,11 +58,7 @@ fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
 
 #[test]
 fn four_camera_poses_within_1_mm_and_0_1_deg_on_every_frame() {
-    let rig = rig(4);
-    let cams: Vec<Arc<DiffCamera>> = rig
-        .iter()
-        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
-        .collect();
+    let (rig, cams) = rig_and_cameras(4);
     let head = Studio::reference().head;
     let board = head.corners_board();
     let noise = Normal::new(0.0, 0.3).unwrap();
@@ -93,11 +99,7 @@ fn four_camera_poses_within_1_mm_and_0_1_deg_on_every_frame() {
 
 #[test]
 fn an_outlier_view_is_rejected() {
-    let rig = rig(4);
-    let cams: Vec<Arc<DiffCamera>> = rig
-        .iter()
-        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
-        .collect();
+    let (rig, cams) = rig_and_cameras(4);
     let board = Studio::reference().head.corners_board();
     let truth = head_pose(3);
     let obs: Vec<(usize, Vec<Point2<f64>>)> = rig
@@ -127,11 +129,7 @@ fn an_outlier_view_is_rejected() {
 
 #[test]
 fn too_few_views_and_gap_interpolation() {
-    let rig = rig(4);
-    let cams: Vec<Arc<DiffCamera>> = rig
-        .iter()
-        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
-        .collect();
+    let (rig, cams) = rig_and_cameras(4);
     let board = Studio::reference().head.corners_board();
     let one = vec![(
         0usize,
