@@ -189,7 +189,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use crate::calib::pipeline::list_images;
-use crate::calib::pnp::board_pose;
+use crate::calib::pnp::board_pose_estimate;
 use crate::camera::Camera;
 use crate::camera::formats::Provenance;
 use crate::imageio::read_gray;
@@ -248,9 +248,9 @@ pub fn handeye_from_images(
         check_size(event_camera, &img, p)?;
         match detect_board(&img, floor)? {
             Some(d) => {
-                let pose = board_pose(event_camera, &floor.corners_board(), &d.corners)
+                let pose = board_pose_estimate(event_camera, &floor.corners_board(), &d.corners)
                     .with_context(|| p.display().to_string())?;
-                ev.push((name(p), pose.t_camera_from_board));
+                ev.push((name(p), pose));
             }
             None => eprintln!("warning: {}: floor board not found, skipped", p.display()),
         }
@@ -269,11 +269,11 @@ pub fn handeye_from_images(
         let found = detect_boards(&img, &[floor, head])?;
         match (&found[0], &found[1]) {
             (Some(f), Some(h)) => {
-                let pf = board_pose(rgb_camera, &floor.corners_board(), &f.corners)
+                let pf = board_pose_estimate(rgb_camera, &floor.corners_board(), &f.corners)
                     .with_context(|| p.display().to_string())?;
-                let ph = board_pose(rgb_camera, &head.corners_board(), &h.corners)
+                let ph = board_pose_estimate(rgb_camera, &head.corners_board(), &h.corners)
                     .with_context(|| p.display().to_string())?;
-                rgb.push((name(p), pf.t_camera_from_board, ph.t_camera_from_board));
+                rgb.push((name(p), pf, ph));
             }
             _ => eprintln!(
                 "warning: {}: {} not found, skipped",

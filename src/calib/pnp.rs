@@ -142,12 +142,9 @@ fn refine(
     Ok((problem, rep.final_cost))
 }
 
-/// Pose of a planar board (corners in target order) seen by `camera`.
-pub fn board_pose(
-    camera: &Camera,
-    board: &[Point3<f64>],
-    corners: &[Point2<f64>],
-) -> Result<BoardPose> {
+/// The refined pose problem of a planar board (corners in target order) seen by `camera`:
+/// both candidates of the planar ambiguity refined, the one with the lower cost kept.
+fn solve_pose(camera: &Camera, board: &[Point3<f64>], corners: &[Point2<f64>]) -> Result<Problem> {
     ensure!(
         board.len() == corners.len(),
         "{} corners for a board of {}",
@@ -182,7 +179,28 @@ pub fn board_pose(
             best = Some((p, cost));
         }
     }
-    let (problem, _) = best.expect("two candidates tried");
+    Ok(best.expect("two candidates tried").0)
+}
+
+/// `T_camera_from_board` alone, without the statistics of [`board_pose`] (for hot loops).
+pub fn board_pose_estimate(
+    camera: &Camera,
+    board: &[Point3<f64>],
+    corners: &[Point2<f64>],
+) -> Result<Isometry3<f64>> {
+    Ok(vec_pose(
+        &solve_pose(camera, board, corners)?.values["pose"],
+    ))
+}
+
+/// Pose of a planar board (corners in target order) seen by `camera`, with per-corner
+/// residuals and standard deviations.
+pub fn board_pose(
+    camera: &Camera,
+    board: &[Point3<f64>],
+    corners: &[Point2<f64>],
+) -> Result<BoardPose> {
+    let problem = solve_pose(camera, board, corners)?;
     let pose = vec_pose(&problem.values["pose"]);
     let r = problem.residuals();
     let residuals_px: Vec<f64> = r.chunks(2).map(|c| c[0].hypot(c[1])).collect();

@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use super::intrinsics::{pose_vec, vec_pose};
 use super::model::{self, DiffCamera};
-use super::pnp::board_pose;
+use super::pnp::board_pose_estimate;
 use crate::camera::Camera;
 use crate::camera::easymocap::RigCamera;
 use crate::solve::{Factor, Problem};
@@ -108,8 +108,8 @@ pub fn solve_frame(
         .max_by(|a, b| spread(&a.1.1).total_cmp(&spread(&b.1.1)))
         .expect("not empty");
     let (ci, corners) = &obs[best_i];
-    let single = board_pose(&Camera::Pinhole(rig[*ci].camera.clone()), board, corners)?;
-    let mut pose = rig[*ci].t_camera_from_world.inverse() * single.t_camera_from_board;
+    let single = board_pose_estimate(&Camera::Pinhole(rig[*ci].camera.clone()), board, corners)?;
+    let mut pose = rig[*ci].t_camera_from_world.inverse() * single;
     let mut used: Vec<usize> = (0..obs.len()).collect();
     for _ in 0..3 {
         let mut problem = Problem::new();
