@@ -25,6 +25,21 @@ fn hmdkit(args: &[&str]) -> (i32, String, String) {
     )
 }
 
+/// The bundled camera file of the authors' headset.
+fn fixture_camera() -> std::path::PathBuf {
+    common::root().join("fixtures/cameras/eventego3d-intrinsics.json")
+}
+
+/// `hmdkit camera convert` of the fixture camera into `dest`.
+fn convert_fixture(dest: &Path) -> (i32, String, String) {
+    hmdkit(&[
+        "camera",
+        "convert",
+        fixture_camera().to_str().unwrap(),
+        dest.to_str().unwrap(),
+    ])
+}
+
 fn target_path() -> String {
     common::root()
         .join("calib_targets/fisheye2-6x8-117mm.yaml")
@@ -189,15 +204,7 @@ fn camera_file_with_non_finite_numbers() {
     let t = common::tmp();
     let bad = t.path().join("cam.yaml");
     let good = t.path().join("good.yaml");
-    let (code, _, _) = hmdkit(&[
-        "camera",
-        "convert",
-        common::root()
-            .join("fixtures/cameras/eventego3d-intrinsics.json")
-            .to_str()
-            .unwrap(),
-        good.to_str().unwrap(),
-    ]);
+    let (code, _, _) = convert_fixture(&good);
     assert_eq!(code, 0);
     let text = std::fs::read_to_string(&good).unwrap();
     assert!(text.contains("- 161.14670546203945"));
@@ -221,15 +228,7 @@ fn camera_file_with_non_finite_numbers() {
 fn truncated_calib_results() {
     let t = common::tmp();
     let txt = t.path().join("calib_results.txt");
-    let (code, _, _) = hmdkit(&[
-        "camera",
-        "convert",
-        common::root()
-            .join("fixtures/cameras/eventego3d-intrinsics.json")
-            .to_str()
-            .unwrap(),
-        txt.to_str().unwrap(),
-    ]);
+    let (code, _, _) = convert_fixture(&txt);
     assert_eq!(code, 0);
     let full = std::fs::read_to_string(&txt).unwrap();
     std::fs::write(&txt, &full[..full.find("#center").unwrap()]).unwrap();
@@ -277,7 +276,7 @@ fn every_subcommand_help_has_an_example() {
 
 #[test]
 fn project_and_unproject_on_the_command_line() {
-    let cam = common::root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    let cam = fixture_camera();
     let (code, out, err) = hmdkit(&[
         "camera",
         "unproject",
@@ -327,7 +326,7 @@ fn project_and_unproject_on_the_command_line() {
 #[test]
 fn synth_and_intrinsics_are_deterministic() {
     let t = common::tmp();
-    let cam = common::root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    let cam = fixture_camera();
     let mut outputs = Vec::new();
     for run in 0..2 {
         let imgs = t.path().join(format!("imgs{run}"));
@@ -391,7 +390,7 @@ fn pose_reports_a_board_that_is_not_found() {
         },
     )
     .unwrap();
-    let cam = common::root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    let cam = fixture_camera();
     let (code, _, err) = hmdkit(&[
         "pose",
         "--camera",

@@ -146,8 +146,9 @@ fn handeye_command_on_rendered_images() {
     let root = t.path();
     s.write(&Camera::Scaramuzza(common::headset()), 2, root, 3)
         .unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
-        .args([
+    let so = common::hmdkit_ok_in(
+        root,
+        &[
             "handeye",
             "--event-camera",
             "event.yaml",
@@ -157,23 +158,14 @@ fn handeye_command_on_rendered_images() {
             "rgb.yaml",
             "--rgb-images",
             "rgb",
-        ])
-        .args([
             "--floor-target",
             "floor.yaml",
             "--head-target",
             "head.yaml",
             "-o",
             "hmd.yaml",
-        ])
-        .current_dir(root)
-        .output()
-        .unwrap();
-    let (so, se) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
+        ],
     );
-    assert!(out.status.success(), "{so}\n{se}");
     let v: serde_yaml_ng::Value =
         serde_yaml_ng::from_str(&std::fs::read_to_string(root.join("hmd.yaml")).unwrap()).unwrap();
     let m: Vec<Vec<f64>> = serde_yaml_ng::from_value(v["T_event_from_head"].clone()).unwrap();

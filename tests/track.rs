@@ -195,8 +195,9 @@ fn track_command_on_a_rendered_capture() {
         serde_yaml_ng::to_string(&s.head).unwrap(),
     )
     .unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
-        .args([
+    common::hmdkit_ok_in(
+        root,
+        &[
             "track",
             "--quiet",
             "--rig",
@@ -209,15 +210,8 @@ fn track_command_on_a_rendered_capture() {
             "traj.json",
             "--mcap",
             "traj.mcap",
-        ])
-        .current_dir(root)
-        .output()
-        .unwrap();
-    let (so, se) = (
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
+        ],
     );
-    assert!(out.status.success(), "{so}\n{se}");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("traj.json")).unwrap()).unwrap();
     // The MCAP holds two transforms per frame, readable by the mcap crate's reader.

@@ -57,3 +57,18 @@ pub fn is_empty_dir(p: &Path) -> bool {
         .map(|mut d| d.next().is_none())
         .unwrap_or(true)
 }
+
+/// Run the `hmdkit` binary in `dir`; panics with its output unless it succeeds. Returns stdout.
+pub fn hmdkit_ok_in(dir: &Path, args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let (so, se) = (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "hmdkit {args:?} failed:\n{so}\n{se}");
+    so
+}
