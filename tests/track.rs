@@ -5,7 +5,9 @@ mod common;
 use std::sync::Arc;
 
 use hmdkit::calib::model::DiffCamera;
-use hmdkit::calib::track::{TrackOptions, TrackedFrame, interpolate_gaps, solve_frame};
+use hmdkit::calib::track::{
+    TrackOptions, TrackedFrame, interpolate_gaps, solve_frame, solve_frame_lm,
+};
 use hmdkit::camera::easymocap::RigCamera;
 use hmdkit::camera::{Camera, CameraModel};
 use hmdkit::synth::studio::Studio;
@@ -63,7 +65,7 @@ fn four_camera_poses_within_1_mm_and_0_1_deg_on_every_frame() {
     let board = head.corners_board();
     let noise = Normal::new(0.0, 0.3).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
-    let (mut worst_mm, mut worst_deg): (f64, f64) = (0.0, 0.0);
+    let (mut worst_mm, mut worst_deg, mut fast_vs_lm): (f64, f64, f64) = (0.0, 0.0, 0.0);
     for k in 0..20 {
         let truth = head_pose(k);
         let obs: Vec<(usize, Vec<Point2<f64>>)> = rig
@@ -82,15 +84,25 @@ fn four_camera_poses_within_1_mm_and_0_1_deg_on_every_frame() {
                 (ci, c)
             })
             .collect();
-        let (est, used, rms) =
-            solve_frame(&rig, &cams, &board, &obs, &TrackOptions::default()).unwrap();
+        let (est, used, rms) = solve_frame(&rig, &board, &obs, &TrackOptions::default()).unwrap();
         assert_eq!(used.len(), 4);
         assert!(rms < 0.6, "rms {rms}");
         let (mm, deg) = error(&est, &truth);
         worst_mm = worst_mm.max(mm);
         worst_deg = worst_deg.max(deg);
+        // The fast path and the shared least-squares core reach the same minimum.
+        let (lm, used_lm, rms_lm) =
+            solve_frame_lm(&rig, &cams, &board, &obs, &TrackOptions::default()).unwrap();
+        assert_eq!(used, used_lm);
+        let (dmm, ddeg) = error(&est, &lm);
+        fast_vs_lm = fast_vs_lm.max(dmm);
+        assert!(dmm < 1e-4 && ddeg < 1e-5, "fast vs LM: {dmm} mm {ddeg} deg");
+        assert!((rms - rms_lm).abs() < 1e-6, "{rms} vs {rms_lm}");
     }
-    eprintln!("4-camera tracking, worst over 20 frames: {worst_mm:.3} mm, {worst_deg:.4} deg");
+    eprintln!(
+        "4-camera tracking, worst over 20 frames: {worst_mm:.3} mm, {worst_deg:.4} deg; \
+         fast vs LM core {fast_vs_lm:.2e} mm"
+    );
     assert!(
         worst_mm <= 1.0 && worst_deg <= 0.1,
         "{worst_mm} mm {worst_deg} deg"
@@ -99,7 +111,7 @@ fn four_camera_poses_within_1_mm_and_0_1_deg_on_every_frame() {
 
 #[test]
 fn an_outlier_view_is_rejected() {
-    let (rig, cams) = rig_and_cameras(4);
+    let (rig, _) = rig_and_cameras(4);
     let board = Studio::reference().head.corners_board();
     let truth = head_pose(3);
     let obs: Vec<(usize, Vec<Point2<f64>>)> = rig
@@ -121,7 +133,7 @@ fn an_outlier_view_is_rejected() {
             )
         })
         .collect();
-    let (est, used, _) = solve_frame(&rig, &cams, &board, &obs, &TrackOptions::default()).unwrap();
+    let (est, used, _) = solve_frame(&rig, &board, &obs, &TrackOptions::default()).unwrap();
     assert_eq!(used, vec![0, 1, 3]);
     let (mm, deg) = error(&est, &truth);
     assert!(mm < 0.01 && deg < 0.001, "{mm} {deg}");
@@ -129,7 +141,7 @@ fn an_outlier_view_is_rejected() {
 
 #[test]
 fn too_few_views_and_gap_interpolation() {
-    let (rig, cams) = rig_and_cameras(4);
+    let (rig, _) = rig_and_cameras(4);
     let board = Studio::reference().head.corners_board();
     let one = vec![(
         0usize,
@@ -144,7 +156,7 @@ fn too_few_views_and_gap_interpolation() {
             })
             .collect(),
     )];
-    let err = solve_frame(&rig, &cams, &board, &one, &TrackOptions::default()).unwrap_err();
+    let err = solve_frame(&rig, &board, &one, &TrackOptions::default()).unwrap_err();
     assert!(format!("{err:#}").contains("needs 2"));
     let mut frames: Vec<TrackedFrame> = (0..6)
         .map(|k| TrackedFrame {

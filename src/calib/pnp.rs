@@ -43,7 +43,7 @@ impl<T: nalgebra::RealField> Factor<T> for PoseFactor {
 }
 
 /// Linear pose from bearings of planar points (`z = 0`): `b × [r1 r2 t] (X, Y, 1) = 0`.
-fn linear_from_bearings(
+pub(crate) fn linear_from_bearings(
     board: &[Point3<f64>],
     bearings: &[Vector3<f64>],
 ) -> Option<Isometry3<f64>> {
@@ -108,7 +108,7 @@ fn linear_from_bearings(
 
 /// The other pose of the planar ambiguity: the board normal mirrored about the line of sight
 /// to the board centre, the centre kept.
-fn mirrored(t: &Isometry3<f64>, centre_board: &Point3<f64>) -> Isometry3<f64> {
+pub(crate) fn mirrored(t: &Isometry3<f64>, centre_board: &Point3<f64>) -> Isometry3<f64> {
     let c = t * centre_board;
     let v = c.coords.normalize();
     let n = t.rotation * Vector3::z();

@@ -5,14 +5,18 @@
 use std::sync::Arc;
 
 use anyhow::{Result, bail};
-use nalgebra::{DVector, Isometry3, Point2, Point3};
+use nalgebra::{
+    DVector, Isometry3, Matrix2, Matrix2x3, Matrix2x6, Matrix6, Point2, Point3, Translation3,
+    UnitQuaternion, Vector2, Vector3, Vector6,
+};
 use serde::Serialize;
 
 use super::intrinsics::{pose_vec, vec_pose};
 use super::model::{self, DiffCamera};
-use super::pnp::board_pose_estimate;
-use crate::camera::Camera;
+use super::pnp::{board_pose_estimate, linear_from_bearings, mirrored};
 use crate::camera::easymocap::RigCamera;
+use crate::camera::pinhole::Pinhole;
+use crate::camera::{Camera, CameraModel};
 use crate::solve::{Factor, Problem};
 
 /// Settings of the tracker.
@@ -89,8 +93,45 @@ fn view_rms(problem: &Problem, counts: &[usize]) -> Vec<f64> {
     out
 }
 
+/// One view of the board: camera, `T_camera_from_world`, corners in target order.
+type View<'a> = (&'a Pinhole, &'a Isometry3<f64>, &'a [Point2<f64>]);
+
+/// Per-view RMS after a refinement, and the pose.
+type Refined = (Isometry3<f64>, Vec<f64>);
+
 /// Multi-view pose of the board for one frame. `obs`: (camera index, corners in target order).
+/// Returns `T_world_from_board`, the camera indices used and the RMS reprojection error (px).
+///
+/// The fast path: a linear start in the view with the most spread corners (both candidates of
+/// the planar ambiguity), then a Gauss-Newton / Levenberg-Marquardt refinement of the 6-DoF pose
+/// over every view with analytic Jacobians of the pinhole + distortion model and Huber weights.
+/// [`solve_frame_lm`] solves the same problem with the shared least-squares core.
 pub fn solve_frame(
+    rig: &[RigCamera],
+    board: &[Point3<f64>],
+    obs: &[(usize, Vec<Point2<f64>>)],
+    opts: &TrackOptions,
+) -> Result<(Isometry3<f64>, Vec<usize>, f64)> {
+    let start = start_pose(rig, board, obs, opts)?;
+    reject_outliers(obs, opts, start, |used, pose| {
+        let views: Vec<View> = used
+            .iter()
+            .map(|&k| {
+                let (ci, c) = &obs[k];
+                (
+                    &rig[*ci].camera,
+                    &rig[*ci].t_camera_from_world,
+                    c.as_slice(),
+                )
+            })
+            .collect();
+        Ok(refine_rig_pose(&views, board, pose, 30))
+    })
+}
+
+/// [`solve_frame`] on the shared least-squares core (automatic differentiation); the
+/// reference the fast path is checked and benchmarked against.
+pub fn solve_frame_lm(
     rig: &[RigCamera],
     cams: &[Arc<DiffCamera>],
     board: &[Point3<f64>],
@@ -100,22 +141,14 @@ pub fn solve_frame(
     if obs.len() < opts.min_views {
         bail!("seen by {} view(s), needs {}", obs.len(), opts.min_views);
     }
-    // Start from the single-view pose in the view with the most spread corners.
-    let spread = |c: &[Point2<f64>]| c.iter().map(|p| (p - c[0]).norm()).fold(0.0, f64::max);
-    let (best_i, _) = obs
-        .iter()
-        .enumerate()
-        .max_by(|a, b| spread(&a.1.1).total_cmp(&spread(&b.1.1)))
-        .expect("not empty");
-    let (ci, corners) = &obs[best_i];
+    let (ci, corners) = &obs[most_spread(obs)];
     let single = board_pose_estimate(&Camera::Pinhole(rig[*ci].camera.clone()), board, corners)?;
-    let mut pose = rig[*ci].t_camera_from_world.inverse() * single;
-    let mut used: Vec<usize> = (0..obs.len()).collect();
-    for _ in 0..3 {
+    let start = rig[*ci].t_camera_from_world.inverse() * single;
+    reject_outliers(obs, opts, start, |used, pose| {
         let mut problem = Problem::new();
         problem.add_parameter("pose", pose_vec(&pose));
         let mut counts = Vec::new();
-        for &k in &used {
+        for &k in used {
             let (ci, corners) = &obs[k];
             let cw = pose_vec(&rig[*ci].t_camera_from_world);
             for (q, o) in board.iter().zip(corners) {
@@ -125,13 +158,84 @@ pub fn solve_frame(
                     board: [q.x, q.y, q.z],
                     observed: [o.x, o.y],
                 };
-                problem.add_residual(2, &["pose"], Box::new(f), Some(3.0));
+                problem.add_residual(2, &["pose"], Box::new(f), Some(HUBER_PX));
             }
             counts.push(corners.len());
         }
         problem.solve(30)?;
-        pose = vec_pose(&problem.values["pose"]);
-        let rms = view_rms(&problem, &counts);
+        Ok((
+            vec_pose(&problem.values["pose"]),
+            view_rms(&problem, &counts),
+        ))
+    })
+}
+
+/// Huber threshold of the multi-view refinement, pixels.
+const HUBER_PX: f64 = 3.0;
+
+/// Index of the observation whose corners spread the most in the image.
+fn most_spread(obs: &[(usize, Vec<Point2<f64>>)]) -> usize {
+    let spread = |c: &[Point2<f64>]| c.iter().map(|p| (p - c[0]).norm()).fold(0.0, f64::max);
+    obs.iter()
+        .enumerate()
+        .max_by(|a, b| spread(&a.1.1).total_cmp(&spread(&b.1.1)))
+        .map(|(i, _)| i)
+        .expect("not empty")
+}
+
+/// `T_world_from_board` to start from: the linear single-view pose in the most spread view,
+/// both planar candidates refined in that view, the better one kept.
+fn start_pose(
+    rig: &[RigCamera],
+    board: &[Point3<f64>],
+    obs: &[(usize, Vec<Point2<f64>>)],
+    opts: &TrackOptions,
+) -> Result<Isometry3<f64>> {
+    if obs.len() < opts.min_views {
+        bail!("seen by {} view(s), needs {}", obs.len(), opts.min_views);
+    }
+    let (ci, corners) = &obs[most_spread(obs)];
+    let r = &rig[*ci];
+    if corners.len() != board.len() || board.len() < 4 {
+        bail!(
+            "{} corners for a board of {} in camera {}",
+            corners.len(),
+            board.len(),
+            r.name
+        );
+    }
+    let bearings: Option<Vec<_>> = corners.iter().map(|p| r.camera.unproject(p)).collect();
+    let Some(bearings) = bearings else {
+        bail!("a corner lies outside camera {}'s model domain", r.name);
+    };
+    let Some(lin) = linear_from_bearings(board, &bearings) else {
+        bail!("the linear pose solve failed in camera {}", r.name);
+    };
+    let world_from_camera = r.t_camera_from_world.inverse();
+    let centre =
+        Point3::from(board.iter().map(|p| p.coords).sum::<Vector3<f64>>() / board.len() as f64);
+    let view = [(&r.camera, &r.t_camera_from_world, corners.as_slice())];
+    let best = [lin, mirrored(&lin, &centre)]
+        .into_iter()
+        .map(|c| refine_rig_pose(&view, board, world_from_camera * c, 15))
+        .min_by(|a, b| a.1[0].total_cmp(&b.1[0]))
+        .expect("two candidates");
+    Ok(best.0)
+}
+
+/// Refine with `refine(used views, start)`, drop views whose RMS exceeds
+/// `max(outlier_min_px, 4 × median)`, and repeat (at most three rounds).
+fn reject_outliers(
+    obs: &[(usize, Vec<Point2<f64>>)],
+    opts: &TrackOptions,
+    start: Isometry3<f64>,
+    mut refine: impl FnMut(&[usize], Isometry3<f64>) -> Result<Refined>,
+) -> Result<(Isometry3<f64>, Vec<usize>, f64)> {
+    let mut pose = start;
+    let mut used: Vec<usize> = (0..obs.len()).collect();
+    for _ in 0..3 {
+        let (p, rms) = refine(&used, pose)?;
+        pose = p;
         let thr = (4.0 * crate::util::median(&rms)).max(opts.outlier_min_px);
         let keep: Vec<usize> = used
             .iter()
@@ -140,6 +244,7 @@ pub fn solve_frame(
             .map(|(k, _)| *k)
             .collect();
         if keep.len() == used.len() || keep.len() < opts.min_views {
+            let counts: Vec<usize> = used.iter().map(|k| obs[*k].1.len()).collect();
             let total = (rms
                 .iter()
                 .zip(&counts)
@@ -152,6 +257,132 @@ pub fn solve_frame(
         used = keep;
     }
     bail!("views kept disagreeing after outlier rejection")
+}
+
+/// Pixel of a camera-frame point and its 2x3 Jacobian, pinhole with OpenCV distortion.
+fn project_jacobian(cam: &Pinhole, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+    if p.z <= 1e-9 {
+        return None;
+    }
+    let iz = 1.0 / p.z;
+    let (x, y) = (p.x * iz, p.y * iz);
+    let [k1, k2, p1, p2, k3] = cam.dist;
+    let r2 = x * x + y * y;
+    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    let drad = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3);
+    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+    // d(xd, yd) / d(x, y).
+    let cross = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y;
+    let d = Matrix2::new(
+        radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x,
+        cross,
+        cross,
+        radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x,
+    );
+    // d(x, y) / d(p).
+    let n = Matrix2x3::new(iz, 0.0, -x * iz, 0.0, iz, -y * iz);
+    let f = Matrix2::new(cam.focal[0], 0.0, 0.0, cam.focal[1]);
+    let px = Vector2::new(
+        cam.focal[0] * xd + cam.principal[0],
+        cam.focal[1] * yd + cam.principal[1],
+    );
+    Some((px, f * d * n))
+}
+
+/// Levenberg-Marquardt on `T_world_from_board` over `views` (camera, `T_camera_from_world`,
+/// corners): left-multiplied updates `exp(δ)`, analytic Jacobians, Huber weights. Returns the
+/// pose and the RMS of each view.
+fn refine_rig_pose(
+    views: &[View],
+    board: &[Point3<f64>],
+    start: Isometry3<f64>,
+    max_iterations: usize,
+) -> Refined {
+    // Robust cost, normal equations at `pose`; `None` for the Jacobians gives the cost alone.
+    let evaluate = |pose: &Isometry3<f64>,
+                    normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>| {
+        let mut cost = 0.0;
+        let mut acc = normal;
+        for (cam, cw, corners) in views {
+            let rot_cw = cw.rotation.to_rotation_matrix();
+            for (q, o) in board.iter().zip(corners.iter()) {
+                let pw = pose * q;
+                let pc = **cw * pw;
+                let Some((px, j)) = project_jacobian(cam, &pc.coords) else {
+                    cost += HUBER_PX * HUBER_PX * 50.0;
+                    continue;
+                };
+                let r = px - o.coords;
+                let e = r.norm();
+                let (rho, w) = if e <= HUBER_PX {
+                    (e * e, 1.0)
+                } else {
+                    (2.0 * HUBER_PX * e - HUBER_PX * HUBER_PX, HUBER_PX / e)
+                };
+                cost += rho;
+                if let Some((h, g)) = acc.as_mut() {
+                    // d pc / d(ω, v) = R_cw [-[pw]x | I].
+                    let jr = j * rot_cw.matrix();
+                    let mut jp = Matrix2x6::zeros();
+                    jp.fixed_view_mut::<2, 3>(0, 0)
+                        .copy_from(&(jr * -pw.coords.cross_matrix()));
+                    jp.fixed_view_mut::<2, 3>(0, 3).copy_from(&jr);
+                    **h += jp.transpose() * jp * w;
+                    **g += jp.transpose() * r * w;
+                }
+            }
+        }
+        cost
+    };
+    let mut pose = start;
+    let mut lambda = 1e-3;
+    for _ in 0..max_iterations {
+        let mut h = Matrix6::zeros();
+        let mut g = Vector6::zeros();
+        let cost = evaluate(&pose, Some((&mut h, &mut g)));
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut hd = h;
+            for i in 0..6 {
+                hd[(i, i)] *= 1.0 + lambda;
+            }
+            let Some(step) = hd.cholesky().map(|c| c.solve(&-g)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let turn = UnitQuaternion::from_scaled_axis(step.fixed_rows::<3>(0).into_owned());
+            let next = Isometry3::from_parts(
+                Translation3::from(step.fixed_rows::<3>(3).into_owned()),
+                turn,
+            ) * pose;
+            if evaluate(&next, None) <= cost {
+                pose = next;
+                lambda = (lambda * 0.1).max(1e-9);
+                improved = step.norm() > 1e-12;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    let rms = views
+        .iter()
+        .map(|(cam, cw, corners)| {
+            let s: f64 = board
+                .iter()
+                .zip(corners.iter())
+                .map(|(q, o)| {
+                    cam.project(&(*cw * (pose * q)).coords)
+                        .map_or(f64::INFINITY, |p| (p - o).norm_squared())
+                })
+                .sum();
+            (s / corners.len() as f64).sqrt()
+        })
+        .collect();
+    (pose, rms)
 }
 
 /// Fill gaps of at most `max_gap` frames between solved frames by SLERP + linear interpolation.

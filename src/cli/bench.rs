@@ -37,8 +37,9 @@ accuracy mode), in the same process, as a ratio, with each detector's corner err
     #[command(
         after_help = "Example:\n  hmdkit bench track --frames 300 --repeats 3\n\n\
 Synthetic corners (0.3 px noise) of the studio's head board in 6 cameras; prints the median \
-frames per second of the multi-view solve (parallel over frames), against single-view PnP of \
-the same frames in the same process as the baseline."
+frames per second of the multi-view solve (parallel over frames), against the same \
+multi-view solve on the shared least-squares core (the previous version) in the \
+same process as the baseline, and single-view PnP for scale."
     )]
     Track {
         #[arg(long, default_value_t = 300)]
@@ -181,7 +182,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
 
 fn bench_track(frames: usize, repeats: usize) -> Result<()> {
     use crate::calib::model::DiffCamera;
-    use crate::calib::track::{TrackOptions, solve_frame};
+    use crate::calib::track::{TrackOptions, solve_frame, solve_frame_lm};
     use crate::camera::CameraModel;
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     use rand::SeedableRng;
@@ -231,18 +232,22 @@ fn bench_track(frames: usize, repeats: usize) -> Result<()> {
         })
         .collect();
     let opts = TrackOptions::default();
-    let mut multi = Vec::new();
-    let mut single = Vec::new();
+    let (mut multi, mut multi_lm, mut single) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..repeats {
         let t = std::time::Instant::now();
         let n = obs
             .par_iter()
-            .filter(|o| solve_frame(&rig, &cams, &board, o, &opts).is_ok())
+            .filter(|o| solve_frame(&rig, &board, o, &opts).is_ok())
             .count();
         multi.push(frames as f64 / t.elapsed().as_secs_f64());
         if n != frames {
             bail!("{} of {frames} frames failed", frames - n);
         }
+        let t = std::time::Instant::now();
+        obs.par_iter().for_each(|o| {
+            let _ = solve_frame_lm(&rig, &cams, &board, o, &opts);
+        });
+        multi_lm.push(frames as f64 / t.elapsed().as_secs_f64());
         let t = std::time::Instant::now();
         obs.par_iter().for_each(|o| {
             let (ci, c) = &o[0];
@@ -251,7 +256,7 @@ fn bench_track(frames: usize, repeats: usize) -> Result<()> {
         });
         single.push(frames as f64 / t.elapsed().as_secs_f64());
     }
-    let (m, s) = (median(&multi), median(&single));
+    let (m, l, s) = (median(&multi), median(&multi_lm), median(&single));
     println!(
         "track, {frames} frames x 6 cameras ({} corners per view), {repeats} repeats, medians, {} threads",
         board.len(),
@@ -259,9 +264,15 @@ fn bench_track(frames: usize, repeats: usize) -> Result<()> {
     );
     println!("| solve | frames/s | ratio to baseline |\n|---|---|---|");
     println!(
-        "| multi-view PnP, 6 views (hmdkit track) | {m:.0} | {:.2} |",
-        m / s
+        "| multi-view PnP, 6 views, analytic Gauss-Newton (hmdkit track) | {m:.0} | {:.2} |",
+        m / l
     );
-    println!("| baseline: single-view PnP, 1 view | {s:.0} | 1.00 |");
+    println!(
+        "| baseline: multi-view PnP, 6 views, shared LM core (previous version) | {l:.0} | 1.00 |"
+    );
+    println!(
+        "| single-view PnP, 1 view, shared LM core | {s:.0} | {:.2} |",
+        s / l
+    );
     Ok(())
 }

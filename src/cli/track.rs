@@ -1,14 +1,11 @@
 use std::collections::BTreeSet;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use nalgebra::Point2;
 use rayon::prelude::*;
 
-use crate::calib::model::DiffCamera;
 use crate::calib::track::{TrackOptions, TrackedFrame, interpolate_gaps, solve_frame};
-use crate::camera::Camera;
 use crate::camera::easymocap::read_rig;
 use crate::imageio::read_gray;
 use crate::synth::board::{iso_to_rows, rows_to_iso};
@@ -130,10 +127,6 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
-    let cams: Vec<Arc<DiffCamera>> = rig
-        .iter()
-        .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
-        .collect();
     let board = target.corners_board();
     let opts = TrackOptions {
         min_views: a.min_views,
@@ -150,7 +143,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
                 .collect();
             let mut obs = obs;
             obs.sort_by_key(|o| o.0);
-            match solve_frame(&rig, &cams, &board, &obs, &opts) {
+            match solve_frame(&rig, &board, &obs, &opts) {
                 Ok((pose, used, rms)) => TrackedFrame {
                     frame: fi,
                     t_world_from_board: Some(pose),
