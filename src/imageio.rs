@@ -75,6 +75,99 @@ pub fn read_gray(path: &Path) -> Result<GrayImage> {
     })
 }
 
+/// Video file extensions the capture readers look for.
+pub const VIDEO_EXTENSIONS: [&str; 5] = ["mp4", "avi", "mkv", "mov", "webm"];
+
+/// Grey frames of a video file in decoding order (OpenCV videoio, FFmpeg backend).
+pub struct VideoReader {
+    capture: opencv::videoio::VideoCapture,
+    path: std::path::PathBuf,
+    decoded: usize,
+}
+
+impl VideoReader {
+    /// Open a video; a file that cannot be opened or whose first frame cannot be decoded is an
+    /// error naming the file.
+    pub fn open(path: &Path) -> Result<Self> {
+        use opencv::videoio::{CAP_ANY, VideoCapture};
+        ensure!(path.is_file(), "{}: no such video file", path.display());
+        let capture = VideoCapture::from_file(path, CAP_ANY)
+            .with_context(|| format!("{}: cannot open the video", path.display()))?;
+        ensure!(
+            capture.is_opened().unwrap_or(false),
+            "{}: cannot decode the video (not a video file, or a codec FFmpeg lacks)",
+            path.display()
+        );
+        Ok(Self {
+            capture,
+            path: path.to_path_buf(),
+            decoded: 0,
+        })
+    }
+
+    /// The next frame, `None` at the end. A video that yields no frame at all is an error.
+    pub fn next_frame(&mut self) -> Result<Option<GrayImage>> {
+        let mut m = Mat::default();
+        let ok = self
+            .capture
+            .read(&mut m)
+            .with_context(|| format!("{}: decoding failed", self.path.display()))?;
+        if !ok || m.empty() {
+            ensure!(
+                self.decoded > 0,
+                "{}: cannot decode the video (no frame could be read)",
+                self.path.display()
+            );
+            return Ok(None);
+        }
+        let grey = if m.channels() == 1 {
+            m
+        } else {
+            let mut g = Mat::default();
+            imgproc::cvt_color_def(&m, &mut g, imgproc::COLOR_BGR2GRAY)?;
+            g
+        };
+        self.decoded += 1;
+        Ok(Some(GrayImage::from_mat(&grey)?))
+    }
+
+    /// Frames decoded so far.
+    pub fn decoded(&self) -> usize {
+        self.decoded
+    }
+}
+
+/// Write grey frames as a Motion-JPEG AVI (for tests and synthetic captures).
+pub fn write_mjpeg_avi(path: &Path, frames: &[GrayImage], fps: f64) -> Result<()> {
+    use opencv::videoio::{VideoWriter, VideoWriterTrait};
+    let Some(first) = frames.first() else {
+        anyhow::bail!("{}: no frames to write", path.display());
+    };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+    }
+    // Written beside the target and renamed, so that no half-written video is left behind.
+    let tmp = path.with_extension("part.avi");
+    let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
+    let size = Size::new(first.width as i32, first.height as i32);
+    let mut w = VideoWriter::new(&tmp, fourcc, fps, size, false)?;
+    ensure!(
+        w.is_opened()?,
+        "{}: OpenCV cannot write MJPG video",
+        path.display()
+    );
+    // Highest JPEG quality: the frames are test inputs for sub-pixel detection.
+    w.set(opencv::videoio::VIDEOWRITER_PROP_QUALITY, 100.0)?;
+    for f in frames {
+        w.write(&f.to_mat()?)?;
+    }
+    w.release()?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("{}: cannot rename into place", path.display()))?;
+    Ok(())
+}
+
 /// Encode an OpenCV matrix as PNG bytes.
 pub fn encode_png(m: &Mat) -> Result<Vec<u8>> {
     let mut buf = Vector::<u8>::new();

@@ -144,6 +144,17 @@ fn fewer_than_three_views() {
 }
 
 #[test]
+fn a_single_image_where_a_folder_of_several_is_needed() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    render_set(&imgs, 1);
+    let one = hmdkit::calib::pipeline::list_images(&imgs)
+        .unwrap()
+        .remove(0);
+    intrinsics_fails(&one, "a single image where a folder of several is needed");
+}
+
+#[test]
 fn identical_images_are_deduplicated() {
     let t = common::tmp();
     let imgs = t.path().join("imgs");

@@ -8,10 +8,11 @@ use hmdkit::calib::model::DiffCamera;
 use hmdkit::calib::track::{
     TrackOptions, TrackedFrame, interpolate_gaps, solve_frame, solve_frame_lm,
 };
+use hmdkit::calib::trajectory::read_trajectory;
 use hmdkit::camera::easymocap::RigCamera;
 use hmdkit::camera::{Camera, CameraModel};
 use hmdkit::synth::studio::Studio;
-use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Point2};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
@@ -39,15 +40,9 @@ fn rig_and_cameras(n: usize) -> (Vec<RigCamera>, Vec<Arc<DiffCamera>>) {
     (rig, cams)
 }
 
-/// The head board moving over the floor: frame `k` of a smooth trajectory.
+/// The head board moving over the floor: frame `k` of the studio's trajectory.
 fn head_pose(k: usize) -> Isometry3<f64> {
-    let s = Studio::reference();
-    let t = k as f64 * 0.1;
-    let moved = Isometry3::from_parts(
-        Translation3::new(0.1 * t.sin(), 0.08 * t, -0.05 * t.cos()),
-        UnitQuaternion::from_euler_angles(0.1 * t.sin(), 0.05 * t, 0.2 * t),
-    );
-    moved * s.t_world_from_event * s.t_event_from_head
+    Studio::reference().head_trajectory(k)
 }
 
 fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
@@ -140,6 +135,32 @@ fn an_outlier_view_is_rejected() {
 }
 
 #[test]
+fn a_slipped_corner_leaves_the_fit_and_its_view_stays() {
+    let (rig, _) = rig_and_cameras(4);
+    let board = Studio::reference().head.corners_board();
+    let truth = head_pose(5);
+    let mut obs: Vec<(usize, Vec<Point2<f64>>)> = rig
+        .iter()
+        .enumerate()
+        .map(|(ci, r)| {
+            let t = r.t_camera_from_world * truth;
+            let c = board
+                .iter()
+                .map(|p| r.camera.project(&(t * p).coords).unwrap())
+                .collect();
+            (ci, c)
+        })
+        .collect();
+    // One corner of camera 1 slipped 9.5 px to the next edge (as seen on a JPEG frame).
+    obs[1].1[23].y += 9.5;
+    let (est, used, rms) = solve_frame(&rig, &board, &obs, &TrackOptions::default()).unwrap();
+    assert_eq!(used, vec![0, 1, 2, 3]);
+    assert!(rms < 1e-6, "rms over the kept corners {rms}");
+    let (mm, deg) = error(&est, &truth);
+    assert!(mm < 1e-6 && deg < 1e-6, "{mm} mm {deg} deg");
+}
+
+#[test]
 fn too_few_views_and_gap_interpolation() {
     let (rig, _) = rig_and_cameras(4);
     let board = Studio::reference().head.corners_board();
@@ -194,7 +215,7 @@ fn track_command_on_a_rendered_capture() {
     let t = common::tmp();
     let root = t.path();
     let truth: Vec<Isometry3<f64>> = (0..3).map(|k| head_pose(4 * k)).collect();
-    s.write_capture(3, &truth, root, 2).unwrap();
+    s.write_capture(3, &truth, root, 2, false).unwrap();
     // Camera 03 lost frame 1: two views remain.
     std::fs::remove_file(root.join("images/03/000001.png")).unwrap();
     let hmd = format!(
@@ -273,4 +294,120 @@ fn track_command_on_a_rendered_capture() {
             );
         }
     }
+}
+
+/// `hmd.yaml` with the true `T_event_from_head` and the head target, in `root`.
+fn write_truth_inputs(s: &Studio, root: &std::path::Path) {
+    let hmd = format!(
+        "T_event_from_head: {:?}\n",
+        hmdkit::synth::board::iso_to_rows(&s.t_event_from_head)
+    );
+    std::fs::write(root.join("hmd.yaml"), hmd).unwrap();
+    std::fs::write(
+        root.join("head.yaml"),
+        serde_yaml_ng::to_string(&s.head).unwrap(),
+    )
+    .unwrap();
+}
+
+const TRACK: [&str; 8] = [
+    "track",
+    "--quiet",
+    "--rig",
+    "capture",
+    "--target",
+    "head.yaml",
+    "--hmd",
+    "hmd.yaml",
+];
+
+#[test]
+fn track_command_on_a_video_capture_written_by_synth_studio() {
+    let t = common::tmp();
+    let root = t.path();
+    let cam = common::root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    common::hmdkit_ok_in(
+        root,
+        &[
+            "synth",
+            "studio",
+            "--camera",
+            cam.to_str().unwrap(),
+            "--out",
+            ".",
+            "--cameras",
+            "3",
+            "--frames",
+            "4",
+            "--event-frames",
+            "1",
+            "--video",
+        ],
+    );
+    assert!(root.join("capture/videos/01.avi").is_file());
+    assert!(!root.join("capture/images").exists());
+    write_truth_inputs(&Studio::reference(), root);
+    let mut args = TRACK.to_vec();
+    args.extend(["-o", "traj.csv"]);
+    common::hmdkit_ok_in(root, &args);
+    let got = read_trajectory(&root.join("traj.csv")).unwrap();
+    let truth = read_trajectory(&root.join("capture/truth.csv")).unwrap();
+    assert_eq!(got.len(), 4);
+    for (g, t) in got.iter().zip(&truth) {
+        assert_eq!(g.name, t.name);
+        assert_eq!(g.status, "solved", "{g:?}");
+        let (mm, deg) = error(
+            &g.t_event_from_world.unwrap(),
+            &t.t_event_from_world.unwrap(),
+        );
+        eprintln!(
+            "video frame {}: M_WE off by {mm:.3} mm, {deg:.4} deg, views {:?}, {:?} px",
+            g.name, g.views, g.residual_px
+        );
+        assert!(
+            mm <= 1.0 && deg <= 0.1,
+            "frame {}: {mm} mm {deg} deg",
+            g.name
+        );
+    }
+}
+
+#[test]
+fn undecodable_video_is_named_and_nothing_is_written() {
+    let t = common::tmp();
+    let root = t.path();
+    let s = Studio::reference();
+    let cap = root.join("capture");
+    hmdkit::camera::easymocap::write_rig(&cap.join("intri.yml"), &cap.join("extri.yml"), &s.rig(2))
+        .unwrap();
+    std::fs::create_dir_all(cap.join("videos")).unwrap();
+    std::fs::write(cap.join("videos/01.mp4"), b"this is not a video at all").unwrap();
+    std::fs::write(cap.join("videos/02.mp4"), b"").unwrap();
+    write_truth_inputs(&s, root);
+    let mut args = TRACK.to_vec();
+    args.extend(["-o", "traj.csv"]);
+    let err = common::hmdkit_fails_in(root, &args);
+    assert!(
+        err.contains("videos/0") && err.contains("cannot decode"),
+        "{err}"
+    );
+    assert!(!root.join("traj.csv").exists());
+}
+
+#[test]
+fn a_rig_with_fewer_cameras_than_views_needed() {
+    let t = common::tmp();
+    let root = t.path();
+    let s = Studio::reference();
+    let cap = root.join("capture");
+    hmdkit::camera::easymocap::write_rig(&cap.join("intri.yml"), &cap.join("extri.yml"), &s.rig(1))
+        .unwrap();
+    write_truth_inputs(&s, root);
+    let mut args = TRACK.to_vec();
+    args.extend(["-o", "traj.csv"]);
+    let err = common::hmdkit_fails_in(root, &args);
+    assert!(
+        err.contains("intri.yml") && err.contains("1 camera"),
+        "{err}"
+    );
 }

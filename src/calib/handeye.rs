@@ -330,3 +330,15 @@ rgb: the external RGB camera. T_event_from_head = M_CE = M_E * M_F^-1 * M_H.",
     };
     Ok(serde_yaml_ng::to_string(&file)?)
 }
+
+/// `T_event_from_head` (`M_CE`) from an `hmd.yaml` written by `hmdkit handeye`.
+pub fn read_hmd(path: &Path) -> Result<Isometry3<f64>> {
+    let p = path.display();
+    let hmd: serde_yaml_ng::Value = serde_yaml_ng::from_str(
+        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
+    )
+    .with_context(|| format!("{p}: not a YAML file"))?;
+    let m: [[f64; 4]; 4] = serde_yaml_ng::from_value(hmd["T_event_from_head"].clone())
+        .with_context(|| format!("{p}: no 4x4 T_event_from_head (write it with hmdkit handeye)"))?;
+    crate::calib::trajectory::rigid(&m, &|| format!("{p}: T_event_from_head"))
+}

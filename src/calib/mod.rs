@@ -1,5 +1,6 @@
 //! Calibration: the differentiable projection, intrinsics, and comparison with the truth.
 
+pub mod capture;
 pub mod compare;
 pub mod handeye;
 pub mod intrinsics;
@@ -8,6 +9,7 @@ pub mod pipeline;
 pub mod pnp;
 pub mod report;
 pub mod track;
+pub mod trajectory;
 
 pub use compare::{ModelComparison, compare_models};
 pub use intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};

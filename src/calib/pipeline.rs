@@ -43,6 +43,12 @@ pub struct Timings {
 
 /// Image files of a folder (png, jpg, jpeg, bmp, tif, tiff), sorted by name.
 pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    if dir.is_file() {
+        bail!(
+            "{}: a single image where a folder of several is needed; give the folder that holds the images",
+            dir.display()
+        );
+    }
     let rd =
         std::fs::read_dir(dir).with_context(|| format!("{}: cannot read folder", dir.display()))?;
     let mut files: Vec<PathBuf> = rd

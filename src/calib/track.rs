@@ -299,14 +299,82 @@ fn refine_rig_pose(
     start: Isometry3<f64>,
     max_iterations: usize,
 ) -> Refined {
+    // Corners taken part in the fit, per view.
+    let mut keep: Vec<Vec<bool>> = views.iter().map(|v| vec![true; v.2.len()]).collect();
+    let mut pose = lm_pose(views, board, start, max_iterations, &keep);
+    // Corners far off the fit (a detector slip) leave it, and the fit runs once more.
+    let errors = corner_errors(views, board, &pose);
+    let all: Vec<f64> = errors.iter().flatten().copied().collect();
+    let limit = (CORNER_OUTLIER_MEDIANS * crate::util::median(&all)).max(HUBER_PX);
+    let mut dropped = false;
+    for (k, e) in keep.iter_mut().zip(&errors) {
+        for (k, e) in k.iter_mut().zip(e) {
+            if *e > limit {
+                *k = false;
+                dropped = true;
+            }
+        }
+    }
+    if dropped {
+        pose = lm_pose(views, board, pose, max_iterations, &keep);
+    }
+    let rms = corner_errors(views, board, &pose)
+        .iter()
+        .zip(&keep)
+        .map(|(e, k)| {
+            let used: Vec<f64> = e
+                .iter()
+                .zip(k)
+                .filter(|(_, k)| **k)
+                .map(|(e, _)| *e)
+                .collect();
+            // A view that lost more than a fifth of its corners is not trusted at all.
+            if used.len() * 5 < e.len() * 4 {
+                return f64::INFINITY;
+            }
+            (used.iter().map(|e| e * e).sum::<f64>() / used.len() as f64).sqrt()
+        })
+        .collect();
+    (pose, rms)
+}
+
+/// A corner whose error exceeds this many times the median corner error (and the Huber
+/// threshold) is left out of the multi-view fit.
+const CORNER_OUTLIER_MEDIANS: f64 = 5.0;
+
+/// Reprojection error of every corner of every view, pixels (infinite behind a camera).
+fn corner_errors(views: &[View], board: &[Point3<f64>], pose: &Isometry3<f64>) -> Vec<Vec<f64>> {
+    views
+        .iter()
+        .map(|(cam, cw, corners)| {
+            board
+                .iter()
+                .zip(corners.iter())
+                .map(|(q, o)| {
+                    cam.project(&(*cw * (pose * q)).coords)
+                        .map_or(f64::INFINITY, |p| (p - o).norm())
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The Levenberg-Marquardt loop of [`refine_rig_pose`] over the corners marked in `keep`.
+fn lm_pose(
+    views: &[View],
+    board: &[Point3<f64>],
+    start: Isometry3<f64>,
+    max_iterations: usize,
+    keep: &[Vec<bool>],
+) -> Isometry3<f64> {
     // Robust cost, normal equations at `pose`; `None` for the Jacobians gives the cost alone.
     let evaluate = |pose: &Isometry3<f64>,
                     normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>| {
         let mut cost = 0.0;
         let mut acc = normal;
-        for (cam, cw, corners) in views {
+        for ((cam, cw, corners), keep) in views.iter().zip(keep) {
             let rot_cw = cw.rotation.to_rotation_matrix();
-            for (q, o) in board.iter().zip(corners.iter()) {
+            for ((q, o), _) in board.iter().zip(corners.iter()).zip(keep).filter(|x| *x.1) {
                 let pw = pose * q;
                 let pc = **cw * pw;
                 let Some((px, j)) = project_jacobian(cam, &pc.coords) else {
@@ -368,21 +436,44 @@ fn refine_rig_pose(
             break;
         }
     }
-    let rms = views
-        .iter()
-        .map(|(cam, cw, corners)| {
-            let s: f64 = board
-                .iter()
-                .zip(corners.iter())
-                .map(|(q, o)| {
-                    cam.project(&(*cw * (pose * q)).coords)
-                        .map_or(f64::INFINITY, |p| (p - o).norm_squared())
-                })
-                .sum();
-            (s / corners.len() as f64).sqrt()
+    pose
+}
+
+/// Solve every frame of a capture (in parallel) and interpolate short gaps. `observations[k]`
+/// holds frame `k`'s views.
+pub fn track_frames(
+    rig: &[RigCamera],
+    board: &[Point3<f64>],
+    observations: &[Vec<crate::calib::capture::Observation>],
+    opts: &TrackOptions,
+) -> Vec<TrackedFrame> {
+    use rayon::prelude::*;
+    let mut frames: Vec<TrackedFrame> = observations
+        .par_iter()
+        .enumerate()
+        .map(|(fi, obs)| match solve_frame(rig, board, obs, opts) {
+            Ok((pose, used, rms)) => TrackedFrame {
+                frame: fi,
+                t_world_from_board: Some(pose),
+                views: used.iter().map(|i| rig[*i].name.clone()).collect(),
+                residual_px: rms,
+                status: "solved".into(),
+            },
+            Err(e) => TrackedFrame {
+                frame: fi,
+                t_world_from_board: None,
+                views: obs.iter().map(|o| rig[o.0].name.clone()).collect(),
+                residual_px: f64::NAN,
+                status: if obs.len() < opts.min_views {
+                    "too_few_views".into()
+                } else {
+                    format!("failed: {e:#}")
+                },
+            },
         })
         .collect();
-    (pose, rms)
+    interpolate_gaps(&mut frames, opts.max_gap);
+    frames
 }
 
 /// Fill gaps of at most `max_gap` frames between solved frames by SLERP + linear interpolation.

@@ -47,6 +47,20 @@ same process as the baseline, and single-view PnP for scale."
         #[arg(long, default_value_t = 3)]
         repeats: usize,
     },
+    /// Time `track` end to end from images: reading, detection, solve (6 cameras, 1920x1080).
+    #[command(
+        after_help = "Example:\n  hmdkit bench capture --frames 30 --repeats 3\n\n\
+Renders a capture of the studio's head board moving in front of 6 RGB cameras (once, not \
+timed), then detects and tracks it REPEATS times and prints median frames per second end to \
+end: hmdkit's search (each frame first near the camera's previous board, quick mode after a \
+miss) against the same pipeline searching every frame whole (the baseline), in the same process."
+    )]
+    Capture {
+        #[arg(long, default_value_t = 30)]
+        frames: usize,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+    },
 }
 
 use crate::util::median;
@@ -60,6 +74,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             root,
         } => (frames, repeats, events, root),
         Command::Track { frames, repeats } => return bench_track(frames, repeats),
+        Command::Capture { frames, repeats } => return bench_capture(frames, repeats, quiet),
     };
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");
@@ -273,6 +288,63 @@ fn bench_track(frames: usize, repeats: usize) -> Result<()> {
     println!(
         "| single-view PnP, 1 view, shared LM core | {s:.0} | {:.2} |",
         s / l
+    );
+    Ok(())
+}
+
+fn bench_capture(frames: usize, repeats: usize, quiet: bool) -> Result<()> {
+    use crate::calib::capture::{CaptureOptions, detect_capture};
+    use crate::calib::track::{TrackOptions, track_frames};
+    if repeats == 0 || frames == 0 {
+        bail!("--frames and --repeats must be at least 1");
+    }
+    let studio = crate::synth::studio::Studio::reference();
+    let dir = tempfile::tempdir()?;
+    let truth: Vec<_> = (0..frames).map(|k| studio.head_trajectory(k)).collect();
+    let t = std::time::Instant::now();
+    let rig = studio.write_capture(6, &truth, dir.path(), 1, false)?;
+    if !quiet {
+        eprintln!(
+            "rendered {} images in {:.1} s",
+            6 * frames,
+            t.elapsed().as_secs_f64()
+        );
+    }
+    let board = studio.head.corners_board();
+    let mut rates = [Vec::new(), Vec::new()];
+    let mut posed = [0, 0];
+    for _ in 0..repeats {
+        for (i, roi) in [true, false].into_iter().enumerate() {
+            let t = std::time::Instant::now();
+            let c = detect_capture(
+                dir.path(),
+                &rig,
+                &studio.head,
+                &CaptureOptions { roi, quiet: true },
+            )?;
+            let f = track_frames(&rig, &board, &c.observations, &TrackOptions::default());
+            rates[i].push(frames as f64 / t.elapsed().as_secs_f64());
+            posed[i] = f.iter().filter(|f| f.t_world_from_board.is_some()).count();
+        }
+    }
+    let (a, b) = (median(&rates[0]), median(&rates[1]));
+    println!(
+        "capture, {frames} frames x 6 cameras (1920x1080 PNG), {repeats} repeats, medians, {} threads",
+        rayon::current_num_threads()
+    );
+    println!(
+        "| pipeline | frames/s | images/s | frames posed | ratio to baseline |\n|---|---|---|---|---|"
+    );
+    println!(
+        "| hmdkit track (search near the previous board) | {a:.2} | {:.1} | {} | {:.2} |",
+        6.0 * a,
+        posed[0],
+        a / b
+    );
+    println!(
+        "| baseline: every frame searched whole | {b:.2} | {:.1} | {} | 1.00 |",
+        6.0 * b,
+        posed[1]
     );
     Ok(())
 }

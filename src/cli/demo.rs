@@ -16,7 +16,8 @@ use crate::target::Target;
 Renders checkerboard views through the authors' headset model (fixtures/cameras), once as plain \
 frames and once reconstructed from simulated event slides, calibrates both, and prints how far \
 each result is from the truth; then renders a synthetic studio (floor board, head board, RGB \
-cameras), runs the hand-eye calibration and compares M_CE with the truth.")]
+cameras), runs the hand-eye calibration and compares M_CE with the truth, then tracks the head \
+board in a 4-camera capture and compares M_WE = M_CE M_WC with the truth on every frame.")]
 pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
@@ -93,20 +94,39 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         );
     }
     // Hand-eye: the headset in a synthetic studio, head board to event camera.
-    let dir = a.out.join("handeye");
+    let dir = a.out.join("studio");
     let studio = crate::synth::studio::Studio::reference();
-    studio.write(&camera, 3, &dir, 11)?;
+    let sopts = crate::synth::studio::StudioOptions {
+        event_frames: 3,
+        cameras: 4,
+        frames: 8,
+        video: false,
+        seed: 11,
+    };
+    let t = std::time::Instant::now();
+    let truth = studio.write_all(&camera, &dir, &sopts)?;
+    println!(
+        "[studio] rendered {} event frames, {} RGB images and a {}-camera x {}-frame capture in {:.1} s -> {}",
+        sopts.event_frames,
+        studio.t_world_from_rgb.len(),
+        sopts.cameras,
+        sopts.frames,
+        t.elapsed().as_secs_f64(),
+        dir.display()
+    );
+    let he_dir = dir.join("handeye");
     let he = crate::calib::handeye::handeye_from_images(
         &camera,
-        &crate::calib::handeye::images_of(&dir.join("ev"))?,
+        &crate::calib::handeye::images_of(&he_dir.join("ev"))?,
         &Camera::Pinhole(studio.rgb.clone()),
-        &crate::calib::handeye::images_of(&dir.join("rgb"))?,
+        &crate::calib::handeye::images_of(&he_dir.join("rgb"))?,
         &studio.floor,
         &studio.head,
     )?;
+    let hmd = dir.join("hmd.yaml");
     crate::util::write_atomic(
-        &dir.join("hmd.yaml"),
-        crate::calib::handeye::hmd_yaml(&he, &dir.display().to_string())?.as_bytes(),
+        &hmd,
+        crate::calib::handeye::hmd_yaml(&he, &he_dir.display().to_string())?.as_bytes(),
     )?;
     let d = studio.t_event_from_head.inverse() * he.t_event_from_head;
     println!(
@@ -115,7 +135,50 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         he.rgb_table.iter().filter(|c| c.used).count(),
         d.translation.vector.norm() * 1e3,
         d.rotation.angle().to_degrees(),
-        dir.join("hmd.yaml").display()
+        hmd.display()
+    );
+    // Tracking: the head board in the rig, then M_WE = M_CE M_WC with the calibrated M_CE.
+    let cap = dir.join("capture");
+    let rig = crate::camera::easymocap::read_rig(&cap.join("intri.yml"), &cap.join("extri.yml"))?;
+    let corners = crate::calib::capture::detect_capture(
+        &cap,
+        &rig,
+        &studio.head,
+        &crate::calib::capture::CaptureOptions { roi: true, quiet },
+    )?;
+    let frames = crate::calib::track::track_frames(
+        &rig,
+        &studio.head.corners_board(),
+        &corners.observations,
+        &crate::calib::track::TrackOptions::default(),
+    );
+    let rows =
+        crate::calib::trajectory::rows_of(&frames, &corners.frames, 30.0, &he.t_event_from_head);
+    let traj = dir.join("trajectory.csv");
+    crate::calib::trajectory::write_trajectory(&traj, &rows)?;
+    crate::export::mcap::write_trajectory(&dir.join("trajectory.mcap"), &rows)?;
+    let mut errs = Vec::new();
+    for (r, t) in rows.iter().zip(&truth) {
+        if let (Some(e), Some(te)) = (r.t_event_from_world, t.t_event_from_world) {
+            let d = te.inverse() * e;
+            errs.push((
+                d.translation.vector.norm() * 1e3,
+                d.rotation.angle().to_degrees(),
+            ));
+        }
+    }
+    let worst = errs
+        .iter()
+        .fold((0.0f64, 0.0f64), |w, e| (w.0.max(e.0), w.1.max(e.1)));
+    println!(
+        "[track] {} of {} frames posed ({} images, detection {:.2} s); M_WE vs truth: worst {:.2} mm, {:.3} deg -> {}",
+        errs.len(),
+        rows.len(),
+        corners.images,
+        corners.detect_s,
+        worst.0,
+        worst.1,
+        traj.display()
     );
     println!("demo outputs in {}", a.out.display());
     Ok(())

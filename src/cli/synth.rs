@@ -18,6 +18,41 @@ Writes frame_NNNN.png, camera.yaml (the true camera) and truth.json (board poses
 T_camera_from_board, corner pixels, visibility)."
     )]
     Board(BoardArgs),
+    /// Render a synthetic capture studio for the extrinsics, with the truth.
+    #[command(
+        after_help = "Example:\n  hmdkit synth studio --camera fixtures/cameras/eventego3d-intrinsics.json --out studio/\n  hmdkit handeye --event-camera studio/handeye/event.yaml --event-images studio/handeye/ev \\\n      --rgb-camera studio/handeye/rgb.yaml --rgb-images studio/handeye/rgb \\\n      --floor-target studio/handeye/floor.yaml --head-target studio/handeye/head.yaml -o studio/hmd.yaml\n  hmdkit track --rig studio/capture --target studio/handeye/head.yaml --hmd studio/hmd.yaml -o traj.csv\n\n\
+Writes handeye/ (ev/evN.png of the floor board seen by the headset, rgb/rgbN.png of both boards \
+from an external camera, event.yaml, rgb.yaml, floor.yaml, head.yaml, truth.yaml with \
+T_event_from_head) and capture/ (a rig in EasyMocap layout: intri.yml, extri.yml, \
+images/<camera>/NNNNNN.png or videos/<camera>.avi, and truth.csv, the true trajectory in \
+hmdkit track's format)."
+    )]
+    Studio(StudioArgs),
+}
+
+#[derive(clap::Args)]
+pub struct StudioArgs {
+    /// The headset's event camera (any format `hmdkit camera convert` reads).
+    #[arg(long)]
+    camera: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Event-camera frames of the floor board.
+    #[arg(long, default_value_t = 3)]
+    event_frames: usize,
+    /// RGB cameras in the tracking rig (1 to 6).
+    #[arg(long, default_value_t = 4)]
+    cameras: usize,
+    /// Frames of the tracked recording.
+    #[arg(long, default_value_t = 10)]
+    frames: usize,
+    /// Write the recording as Motion-JPEG videos (videos/<camera>.avi) instead of images.
+    #[arg(long)]
+    video: bool,
+    /// Random seed (the output is a function of the arguments).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(clap::Args)]
@@ -71,6 +106,29 @@ pub struct BoardArgs {
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
     match c {
+        Command::Studio(a) => {
+            let (camera, _) = read_camera(&a.camera, None)?;
+            let studio = crate::synth::studio::Studio::reference();
+            let opts = crate::synth::studio::StudioOptions {
+                event_frames: a.event_frames,
+                cameras: a.cameras,
+                frames: a.frames,
+                video: a.video,
+                seed: a.seed,
+            };
+            studio.write_all(&camera, &a.out, &opts)?;
+            println!(
+                "wrote {}/handeye ({} event frames, {} RGB images) and {}/capture ({} cameras x {} frames{})",
+                a.out.display(),
+                a.event_frames,
+                studio.t_world_from_rgb.len(),
+                a.out.display(),
+                a.cameras,
+                a.frames,
+                if a.video { ", videos" } else { "" }
+            );
+            Ok(())
+        }
         Command::Board(a) => {
             let (camera, _) = read_camera(&a.camera, None)?;
             let target = Target::load(&a.target)?;

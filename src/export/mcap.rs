@@ -77,3 +77,31 @@ pub fn write_transforms(path: &Path, transforms: &[Transform]) -> Result<()> {
         .with_context(|| format!("{}: cannot rename into place", path.display()))?;
     Ok(())
 }
+
+/// Write a headset trajectory as transforms world -> `head_board` and world -> `event_camera`
+/// at each posed frame's time.
+pub fn write_trajectory(
+    path: &Path,
+    rows: &[crate::calib::trajectory::TrajectoryRow],
+) -> Result<()> {
+    let mut tfs = Vec::new();
+    for f in rows {
+        let (Some(wc), Some(we)) = (f.t_head_from_world, f.t_event_from_world) else {
+            continue;
+        };
+        let t_ns = (f.time_s * 1e9).round() as u64;
+        tfs.push(Transform {
+            t_ns,
+            parent: "world",
+            child: "head_board",
+            t_parent_from_child: wc.inverse(),
+        });
+        tfs.push(Transform {
+            t_ns,
+            parent: "world",
+            child: "event_camera",
+            t_parent_from_child: we.inverse(),
+        });
+    }
+    write_transforms(path, &tfs)
+}

@@ -12,8 +12,9 @@ use super::RenderOptions;
 use super::board::{RayCache, finish_image, iso_to_rows, render_scene};
 use crate::camera::formats::{CameraFormat, CameraMeta, format_camera};
 use crate::camera::{Camera, Pinhole};
-use crate::imageio::write_png;
+use crate::imageio::{GrayImage, write_png};
 use crate::target::Target;
+use rayon::prelude::*;
 
 /// The studio's geometry. World = the floor board's frame (z into the floor), metres.
 #[derive(Debug, Clone)]
@@ -170,30 +171,131 @@ impl Studio {
         self.rgb.clone()
     }
 
+    /// `T_world_from_head` at frame `k` of a smooth synthetic trajectory: the wearer turns and
+    /// walks a little (about 8 mm, 1.1 deg yaw per frame).
+    pub fn head_trajectory(&self, k: usize) -> Isometry3<f64> {
+        let t = k as f64 * 0.1;
+        let moved = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.1 * t.sin(), 0.08 * t, -0.05 * t.cos()),
+            nalgebra::UnitQuaternion::from_euler_angles(0.1 * t.sin(), 0.05 * t, 0.2 * t),
+        );
+        moved * self.t_world_from_event * self.t_event_from_head
+    }
+
     /// A recording of the rig in EasyMocap layout: `intri.yml`, `extri.yml` and
-    /// `images/<camera>/<frame:06>.png` of the head board at `t_world_from_head[k]` (alone:
-    /// a second board with at least as many corners would hold the head board's pattern).
-    /// Returns the rig.
+    /// `images/<camera>/<frame:06>.png` (or `videos/<camera>.avi`, Motion-JPEG at 30 fps, with
+    /// `video`) of the head board at `t_world_from_head[k]` (alone: a second board with at least
+    /// as many corners would hold the head board's pattern). Returns the rig.
     pub fn write_capture(
         &self,
         cameras: usize,
         t_world_from_head: &[Isometry3<f64>],
         dir: &Path,
         seed: u64,
+        video: bool,
     ) -> Result<Vec<crate::camera::easymocap::RigCamera>> {
         let rig = self.rig(cameras);
         crate::camera::easymocap::write_rig(&dir.join("intri.yml"), &dir.join("extri.yml"), &rig)?;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let opts = RenderOptions::default();
         let rays = RayCache::new(&Camera::Pinhole(self.rgb.clone()), 2);
-        for (k, th) in t_world_from_head.iter().enumerate() {
-            for cam in &rig {
-                let tb = cam.t_camera_from_world * th;
-                let refl = render_scene(&rays, &[(&self.head, &tb)], &opts);
-                let img = finish_image(self.rgb.width, self.rgb.height, refl, &opts, &mut rng)?;
-                write_png(&dir.join(format!("images/{}/{k:06}.png", cam.name)), &img)?;
+        for (ci, cam) in rig.iter().enumerate() {
+            // Frames render in parallel, each with its own noise stream (deterministic).
+            let frames: Vec<GrayImage> = t_world_from_head
+                .par_iter()
+                .enumerate()
+                .map(|(k, th)| {
+                    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                        seed ^ ((ci as u64) << 32 | k as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+                    );
+                    let tb = cam.t_camera_from_world * th;
+                    let refl = render_scene(&rays, &[(&self.head, &tb)], &opts);
+                    finish_image(self.rgb.width, self.rgb.height, refl, &opts, &mut rng)
+                })
+                .collect::<Result<_>>()?;
+            if video {
+                crate::imageio::write_mjpeg_avi(
+                    &dir.join(format!("videos/{}.avi", cam.name)),
+                    &frames,
+                    30.0,
+                )?;
+            } else {
+                for (k, img) in frames.iter().enumerate() {
+                    write_png(&dir.join(format!("images/{}/{k:06}.png", cam.name)), img)?;
+                }
             }
         }
         Ok(rig)
+    }
+}
+
+/// What [`Studio::write_all`] renders.
+#[derive(Debug, Clone)]
+pub struct StudioOptions {
+    /// Event-camera frames of the floor board (hand-eye input).
+    pub event_frames: usize,
+    /// RGB cameras of the tracking rig (at most 6).
+    pub cameras: usize,
+    /// Frames of the tracked recording.
+    pub frames: usize,
+    /// Write the recording as videos instead of images.
+    pub video: bool,
+    pub seed: u64,
+}
+
+impl Studio {
+    /// Everything the extrinsics need, with the truth: `handeye/` (see [`Studio::write`]) and
+    /// `capture/` (see [`Studio::write_capture`]) with `capture/truth.csv`, the true trajectory
+    /// in `hmdkit track`'s format (status `truth`). Returns the truth rows.
+    pub fn write_all(
+        &self,
+        event_camera: &Camera,
+        dir: &Path,
+        opts: &StudioOptions,
+    ) -> Result<Vec<crate::calib::trajectory::TrajectoryRow>> {
+        anyhow::ensure!(
+            (1..=self.t_world_from_rgb.len()).contains(&opts.cameras),
+            "the studio has 1 to {} RGB cameras, {} asked",
+            self.t_world_from_rgb.len(),
+            opts.cameras
+        );
+        anyhow::ensure!(
+            opts.event_frames >= 1 && opts.frames >= 1,
+            "at least one event frame and one recording frame are needed"
+        );
+        self.write(
+            event_camera,
+            opts.event_frames,
+            &dir.join("handeye"),
+            opts.seed,
+        )?;
+        let truth: Vec<Isometry3<f64>> =
+            (0..opts.frames).map(|k| self.head_trajectory(k)).collect();
+        let rig = self.write_capture(
+            opts.cameras,
+            &truth,
+            &dir.join("capture"),
+            opts.seed.wrapping_add(1),
+            opts.video,
+        )?;
+        let names: Vec<String> = rig.iter().map(|r| r.name.clone()).collect();
+        let rows: Vec<crate::calib::trajectory::TrajectoryRow> = truth
+            .iter()
+            .enumerate()
+            .map(|(k, t_world_from_head)| {
+                let wc = t_world_from_head.inverse();
+                crate::calib::trajectory::TrajectoryRow {
+                    frame: k,
+                    name: format!("{k:06}"),
+                    time_s: k as f64 / 30.0,
+                    status: "truth".into(),
+                    views: names.clone(),
+                    residual_px: None,
+                    t_head_from_world: Some(wc),
+                    t_event_from_world: Some(self.t_event_from_head * wc),
+                }
+            })
+            .collect();
+        crate::calib::trajectory::write_trajectory(&dir.join("capture/truth.csv"), &rows)?;
+        Ok(rows)
     }
 }

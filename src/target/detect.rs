@@ -33,7 +33,38 @@ pub struct Detection {
 /// even square count), the square's colour fixes corner 0 as well (black outer square
 /// diagonally outside corner 0), so every view labels the board the same physical way.
 pub fn detect_board(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
-    let Some(mut d) = detect_board_unoriented(img, target)? else {
+    detect_board_with(img, target, &Search::default())
+}
+
+/// How [`detect_board_with`] searches.
+#[derive(Debug, Clone)]
+pub struct Search {
+    /// The detectors search a copy reduced by this factor (<= 1); `None`: large images are
+    /// reduced to about 0.6 MP. Corners are refined at full resolution either way, so a crop of
+    /// a large frame searched at the frame's scale gives the frame's corners at a fraction of
+    /// the cost.
+    pub scale: Option<f64>,
+    /// Fall back to SB's exhaustive search (and the classic detector) when the quick search
+    /// fails: more robust, but about 5 times the cost of a success on a frame without a board.
+    pub exhaustive: bool,
+}
+
+impl Default for Search {
+    fn default() -> Self {
+        Self {
+            scale: None,
+            exhaustive: true,
+        }
+    }
+}
+
+/// [`detect_board`] with the search chosen by `search`.
+pub fn detect_board_with(
+    img: &GrayImage,
+    target: &Target,
+    search: &Search,
+) -> Result<Option<Detection>> {
+    let Some(mut d) = detect_board_unoriented(img, target, search)? else {
         return Ok(None);
     };
     if !target.is_half_turn_symmetric() {
@@ -70,12 +101,19 @@ pub fn orient_by_colour(img: &GrayImage, pts: &[Point2<f64>], cols: usize) -> Ve
     }
 }
 
-fn detect_board_unoriented(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
+fn detect_board_unoriented(
+    img: &GrayImage,
+    target: &Target,
+    search: &Search,
+) -> Result<Option<Detection>> {
     let mat = img.to_mat()?;
     let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
-    let (small, scale) = search_image(&mat)?;
-    if let Some(d) = detect_sb_refined(&mat, &small, scale, rows, cols)? {
+    let (small, scale) = search_image(&mat, search.scale)?;
+    if let Some(d) = detect_sb_refined(&mat, &small, scale, rows, cols, search.exhaustive)? {
         return Ok(Some(d));
+    }
+    if !search.exhaustive {
+        return Ok(None);
     }
     // The classic detector of OpenCV 4.6 measured 30 s (failing) on a 2 MP frame with two
     // boards, even reduced to 0.6 MP: it is the fallback for images up to 0.5 MP only.
@@ -93,6 +131,7 @@ fn detect_board_unoriented(img: &GrayImage, target: &Target) -> Result<Option<De
     {
         let coarse = to_full(&found, scale);
         let refined = refine_subpix(&mat, &coarse, rows, cols, 0.3)?;
+        let refined = repair_grid(&mat, refined, rows, cols)?;
         return Ok(Some(Detection {
             corners: canonical_order(&refined, rows, cols),
             detector: Detector::Classic,
@@ -105,12 +144,14 @@ fn detect_board_unoriented(img: &GrayImage, target: &Target) -> Result<Option<De
 /// 0.6 MP, since the detectors' cost grows fast with the pixel count (minutes for SB's
 /// exhaustive mode and 15 s for the classic detector on a 2 MP frame with two boards).
 /// Corners are refined at full resolution afterwards.
-fn search_image(mat: &Mat) -> Result<(Mat, f64)> {
-    let pixels = (mat.rows() * mat.cols()) as f64;
-    if pixels <= 1.0e6 {
+fn search_image(mat: &Mat, search_scale: Option<f64>) -> Result<(Mat, f64)> {
+    let scale = search_scale.map_or_else(
+        || search_scale_of(mat.cols() as u32, mat.rows() as u32),
+        |s| s.clamp(0.05, 1.0),
+    );
+    if scale >= 1.0 {
         return Ok((mat.clone(), 1.0));
     }
-    let scale = (0.6e6 / pixels).sqrt();
     let mut m = Mat::default();
     imgproc::resize(
         mat,
@@ -121,6 +162,16 @@ fn search_image(mat: &Mat) -> Result<(Mat, f64)> {
         imgproc::INTER_AREA,
     )?;
     Ok((m, scale))
+}
+
+/// The scale at which a `width x height` image is searched: 1 up to 1 MP, else about 0.6 MP.
+pub fn search_scale_of(width: u32, height: u32) -> f64 {
+    let pixels = width as f64 * height as f64;
+    if pixels <= 1.0e6 {
+        1.0
+    } else {
+        (0.6e6 / pixels).sqrt()
+    }
 }
 
 /// Corners found on the search image, in full-resolution pixels (pixel centres map as
@@ -141,19 +192,23 @@ fn detect_sb_refined(
     scale: f64,
     rows: usize,
     cols: usize,
+    exhaustive: bool,
 ) -> Result<Option<Detection>> {
     let size = Size::new(cols as i32, rows as i32);
     let base = calib3d::CALIB_CB_NORMALIZE_IMAGE;
-    for flags in [
+    let modes = [
         base,
         base | calib3d::CALIB_CB_EXHAUSTIVE | calib3d::CALIB_CB_ACCURACY,
-    ] {
+    ];
+    for flags in &modes[..if exhaustive { 2 } else { 1 }] {
+        let flags = *flags;
         let mut found = Vector::<Point2f>::new();
         if calib3d::find_chessboard_corners_sb(small, size, &mut found, flags)?
             && found.len() == rows * cols
         {
             let max_move = if scale < 1.0 { 0.3 } else { 0.15 };
             let refined = refine_subpix(mat, &to_full(&found, scale), rows, cols, max_move)?;
+            let refined = repair_grid(mat, refined, rows, cols)?;
             return Ok(Some(Detection {
                 corners: canonical_order(&refined, rows, cols),
                 detector: Detector::Sb,
@@ -216,32 +271,140 @@ fn refine_subpix(
     cols: usize,
     max_move: f64,
 ) -> Result<Vec<Point2<f64>>> {
-    let crit = TermCriteria::new(
-        TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
-        40,
-        1e-3,
-    )?;
+    let crit = subpix_criteria()?;
     let mut out = Vec::with_capacity(pts.len());
     for (i, p) in pts.iter().enumerate() {
         let spacing = local_spacing(pts, rows, cols, i);
-        let half = (0.4 * spacing).clamp(2.0, 15.0).round() as i32;
-        let mut one = Vector::<Point2f>::from_slice(&[Point2f::new(p.x as f32, p.y as f32)]);
-        imgproc::corner_sub_pix(
-            mat,
-            &mut one,
-            Size::new(half, half),
-            Size::new(-1, -1),
-            crit,
-        )?;
-        let q = one.get(0)?;
-        let q = Point2::new(q.x as f64, q.y as f64);
-        out.push(if (q - p).norm() <= (max_move * spacing).max(1.5) {
-            q
-        } else {
-            *p
-        });
+        out.push(refine_one(mat, *p, spacing, max_move, crit)?.unwrap_or(*p));
     }
     Ok(out)
+}
+
+/// `cornerSubPix` of one corner; `None` when it moved more than `max_move` of `spacing`.
+fn refine_one(
+    mat: &Mat,
+    p: Point2<f64>,
+    spacing: f64,
+    max_move: f64,
+    crit: TermCriteria,
+) -> Result<Option<Point2<f64>>> {
+    let half = (0.4 * spacing).clamp(2.0, 15.0).round() as i32;
+    let mut one = Vector::<Point2f>::from_slice(&[Point2f::new(p.x as f32, p.y as f32)]);
+    imgproc::corner_sub_pix(
+        mat,
+        &mut one,
+        Size::new(half, half),
+        Size::new(-1, -1),
+        crit,
+    )?;
+    let q = one.get(0)?;
+    let q = Point2::new(q.x as f64, q.y as f64);
+    Ok(((q - p).norm() <= (max_move * spacing).max(1.5)).then_some(q))
+}
+
+fn subpix_criteria() -> Result<TermCriteria> {
+    Ok(TermCriteria::new(
+        TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+        40,
+        1e-3,
+    )?)
+}
+
+/// Homography from four grid points `(col, row)` to their pixels.
+fn homography4(grid: &[(f64, f64); 4], px: &[Point2<f64>; 4]) -> Option<nalgebra::Matrix3<f64>> {
+    let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
+    let mut b = nalgebra::SVector::<f64, 8>::zeros();
+    for k in 0..4 {
+        let ((x, y), (u, v)) = (grid[k], (px[k].x, px[k].y));
+        a.row_mut(2 * k)
+            .copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]);
+        a.row_mut(2 * k + 1)
+            .copy_from_slice(&[0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]);
+        b[2 * k] = u;
+        b[2 * k + 1] = v;
+    }
+    let h = a.lu().solve(&b)?;
+    Some(nalgebra::Matrix3::new(
+        h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0,
+    ))
+}
+
+/// Where corner `i` should be according to each grid cell (2x2 corners) next to it that does
+/// not contain it: the cell's homography extrapolated by one square.
+fn grid_predictions(pts: &[Point2<f64>], rows: usize, cols: usize, i: usize) -> Vec<Point2<f64>> {
+    let (r, c) = ((i / cols) as i64, (i % cols) as i64);
+    let mut out = Vec::new();
+    for r0 in (r - 2).max(0)..=(r + 1).min(rows as i64 - 2) {
+        for c0 in (c - 2).max(0)..=(c + 1).min(cols as i64 - 2) {
+            if (r0..=r0 + 1).contains(&r) && (c0..=c0 + 1).contains(&c) {
+                continue;
+            }
+            let cell = [(r0, c0), (r0, c0 + 1), (r0 + 1, c0), (r0 + 1, c0 + 1)];
+            let grid = cell.map(|(y, x)| (x as f64, y as f64));
+            let px = cell.map(|(y, x)| pts[y as usize * cols + x as usize]);
+            if let Some(h) = homography4(&grid, &px) {
+                let q = h * nalgebra::Vector3::new(c as f64, r as f64, 1.0);
+                if q.z.abs() > 1e-12 {
+                    out.push(Point2::new(q.x / q.z, q.y / q.z));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// A corner is inconsistent with the grid when every neighbouring cell predicts it more than
+/// `tol` of the local spacing away.
+const GRID_TOLERANCE: f64 = 0.25;
+
+fn grid_deviation(
+    pts: &[Point2<f64>],
+    rows: usize,
+    cols: usize,
+    i: usize,
+) -> (f64, Option<Point2<f64>>) {
+    let preds = grid_predictions(pts, rows, cols, i);
+    let best = preds
+        .iter()
+        .min_by(|a, b| (**a - pts[i]).norm().total_cmp(&(**b - pts[i]).norm()));
+    match best {
+        Some(q) => (
+            (q - pts[i]).norm() / local_spacing(pts, rows, cols, i),
+            Some(*q),
+        ),
+        None => (0.0, None),
+    }
+}
+
+/// Check every corner against its neighbours' cells: an inconsistent corner (a refinement
+/// that caught another edge, or a detector's slip) is refined again from the place its
+/// neighbours predict, and the new corner is kept when it agrees with the grid. Where it does
+/// not (strong distortion can bend a board beyond the cells' reach), the corner stays.
+fn repair_grid(
+    mat: &Mat,
+    mut pts: Vec<Point2<f64>>,
+    rows: usize,
+    cols: usize,
+) -> Result<Vec<Point2<f64>>> {
+    if rows < 3 || cols < 3 {
+        return Ok(pts);
+    }
+    let crit = subpix_criteria()?;
+    for i in 0..pts.len() {
+        let (dev, pred) = grid_deviation(&pts, rows, cols, i);
+        let Some(pred) = pred.filter(|_| dev > GRID_TOLERANCE) else {
+            continue;
+        };
+        let spacing = local_spacing(&pts, rows, cols, i);
+        if let Some(again) = refine_one(mat, pred, spacing, 0.3, crit)? {
+            let mut probe = pts.clone();
+            probe[i] = again;
+            if grid_deviation(&probe, rows, cols, i).0 <= GRID_TOLERANCE {
+                pts = probe;
+            }
+        }
+    }
+    Ok(pts)
 }
 
 /// Put a `rows x cols` grid of corners in one order whatever corner a detector started at:

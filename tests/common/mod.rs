@@ -72,3 +72,20 @@ pub fn hmdkit_ok_in(dir: &Path, args: &[&str]) -> String {
     assert!(out.status.success(), "hmdkit {args:?} failed:\n{so}\n{se}");
     so
 }
+
+/// Run `hmdkit` in `dir` and expect a clean failure: exit code 1, no panic; returns stderr.
+#[allow(dead_code)]
+pub fn hmdkit_fails_in(dir: &Path, args: &[&str]) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap();
+    let se = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(1), "hmdkit {args:?}: {se}");
+    assert!(
+        !se.contains("panicked") && !se.contains("RUST_BACKTRACE"),
+        "{se}"
+    );
+    se
+}
