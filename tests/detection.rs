@@ -75,3 +75,60 @@ fn blank_image_has_no_board() {
     };
     assert!(detect_board(&img, &common::board6x8()).unwrap().is_none());
 }
+
+/// A board larger than its target file says is never taken for the target: either it is not
+/// found, or the grid is seen to go on past an edge (an error naming the target).
+#[test]
+fn a_target_smaller_than_the_board_is_an_error_not_a_pose() {
+    use hmdkit::camera::{Camera, CameraModel};
+    use hmdkit::synth::RenderOptions;
+    use hmdkit::synth::board::{RayCache, render_board};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    use rand::SeedableRng;
+    let s = hmdkit::synth::studio::Studio::reference();
+    let cam = Camera::Pinhole(s.rgb.clone());
+    let rays = RayCache::new(&cam, 2);
+    let board = s.floor.clone();
+    let (rows, cols) = (board.inner_corners.rows, board.inner_corners.cols);
+    let pose = Isometry3::from_parts(
+        Translation3::new(-0.4, -0.3, 2.0),
+        UnitQuaternion::from_euler_angles(0.15, -0.1, 0.05),
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let (img, _) = render_board(
+        &cam as &dyn CameraModel,
+        &rays,
+        &board,
+        &pose,
+        &RenderOptions::default(),
+        &mut rng,
+        "board.png".into(),
+    )
+    .unwrap();
+    assert!(
+        detect_board(&img, &board).unwrap().is_some(),
+        "the true target"
+    );
+    let mut caught = 0;
+    // Not covered: a 3x4 target, for which OpenCV's SB returns a grid spanning the whole board
+    // whose points are not at checker corners (docs/extrinsics.md).
+    for (r, c) in [(rows - 1, cols), (rows, cols - 1), (rows - 2, cols - 3)] {
+        let mut t = board.clone();
+        t.name = format!("small-{r}x{c}");
+        t.inner_corners.rows = r;
+        t.inner_corners.cols = c;
+        match detect_board(&img, &t) {
+            Ok(None) => {}
+            Ok(Some(_)) => panic!("a {r}x{c} target was found on a {rows}x{cols} board"),
+            Err(e) => {
+                let e = format!("{e:#}");
+                assert!(
+                    e.contains("more inner corners") && e.contains(&t.name),
+                    "{e}"
+                );
+                caught += 1;
+            }
+        }
+    }
+    eprintln!("{caught} of 3 smaller targets caught as sub-grids, the others not found");
+}

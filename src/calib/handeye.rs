@@ -246,7 +246,7 @@ pub fn handeye_from_images(
     for p in event_images {
         let img = read_gray(p)?;
         check_size(event_camera, &img, p)?;
-        match detect_board(&img, floor)? {
+        match detect_board(&img, floor).with_context(|| p.display().to_string())? {
             Some(d) => {
                 let pose = board_pose_estimate(event_camera, &floor.corners_board(), &d.corners)
                     .with_context(|| p.display().to_string())?;
@@ -266,7 +266,7 @@ pub fn handeye_from_images(
     for p in rgb_images {
         let img = read_gray(p)?;
         check_size(rgb_camera, &img, p)?;
-        let found = detect_boards(&img, &[floor, head])?;
+        let found = detect_boards(&img, &[floor, head]).with_context(|| p.display().to_string())?;
         match (&found[0], &found[1]) {
             (Some(f), Some(h)) => {
                 let pf = board_pose_estimate(rgb_camera, &floor.corners_board(), &f.corners)

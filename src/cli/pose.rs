@@ -1,6 +1,6 @@
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 
 use crate::calib::pnp::board_pose;
 use crate::camera::formats::read_camera;
@@ -40,7 +40,8 @@ pub fn run(a: Args) -> Result<()> {
             a.camera.display()
         );
     }
-    let Some(det) = detect_board(&img, &target)? else {
+    let Some(det) = detect_board(&img, &target).with_context(|| a.image.display().to_string())?
+    else {
         bail!(
             "{}: the board '{}' ({}x{} inner corners) was not found; check the image and that the target matches the board",
             a.image.display(),

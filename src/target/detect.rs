@@ -1,7 +1,7 @@
 //! Checkerboard detection on fisheye frames: OpenCV's SB detector, the classic detector as
 //! a fallback with per-corner sub-pixel refinement, and one canonical corner order.
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use nalgebra::Point2;
 use opencv::core::{Point2f, Size, TermCriteria, TermCriteria_Type, Vector};
 use opencv::prelude::*;
@@ -67,10 +67,192 @@ pub fn detect_board_with(
     let Some(mut d) = detect_board_unoriented(img, target, search)? else {
         return Ok(None);
     };
+    let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
+    if let Some(side) = grid_continues(img, &d.corners, rows, cols)? {
+        bail!(
+            "the board has more inner corners than the target '{}' ({rows}x{cols}): there are checker corners past the grid ({side}); check the target file",
+            target.name
+        );
+    }
     if !target.is_half_turn_symmetric() {
         d.corners = orient_by_colour(img, &d.corners, target.inner_corners.cols);
     }
     Ok(Some(d))
+}
+
+/// Bilinear grey level at `p`; `None` outside the image.
+fn bilinear(img: &GrayImage, p: Point2<f64>) -> Option<f64> {
+    let (x0, y0) = (p.x.floor(), p.y.floor());
+    if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= img.width as f64 || y0 + 1.0 >= img.height as f64 {
+        return None;
+    }
+    let (fx, fy) = (p.x - x0, p.y - y0);
+    let at = |x: usize, y: usize| img.data[y * img.width as usize + x] as f64;
+    let (x, y) = (x0 as usize, y0 as usize);
+    Some(
+        (1.0 - fy) * ((1.0 - fx) * at(x, y) + fx * at(x + 1, y))
+            + fy * ((1.0 - fx) * at(x, y + 1) + fx * at(x + 1, y + 1)),
+    )
+}
+
+/// Checker-corner evidence at `p`: on a circle of `radius`, the number of sign changes of the
+/// grey level about its mean (4 at an X-corner) and the mean absolute deviation.
+fn saddle(img: &GrayImage, p: Point2<f64>, radius: f64) -> Option<(usize, f64)> {
+    const N: usize = 24;
+    let mut v = Vec::with_capacity(N);
+    for k in 0..N {
+        let a = std::f64::consts::TAU * k as f64 / N as f64;
+        v.push(bilinear(
+            img,
+            p + nalgebra::Vector2::new(a.cos(), a.sin()) * radius,
+        )?);
+    }
+    let m = v.iter().sum::<f64>() / N as f64;
+    let above: Vec<bool> = v.iter().map(|x| *x > m).collect();
+    let flips: Vec<usize> = (0..N).filter(|&k| above[k] != above[(k + 1) % N]).collect();
+    // An X-corner has four sectors of about 90 deg each; a run shorter than 60 deg (a thin
+    // white margin against a dark background, say) does not count as a sector.
+    let balanced =
+        flips.len() == 4 && (0..4).all(|j| (flips[(j + 1) % 4] + N - flips[j]) % N >= N / 6);
+    let changes = if balanced { 4 } else { flips.len().max(1) * 10 };
+    Some((
+        changes,
+        v.iter().map(|x| (x - m).abs()).sum::<f64>() / N as f64,
+    ))
+}
+
+/// Where a detected grid misses checker corners of the board: one step past an outer row or
+/// column (`top`, `bottom`, `left`, `right` in corner order), or half-way between neighbours
+/// (a grid that skips every other corner). Either means the board has more inner corners than
+/// the target says.
+pub fn grid_continues(
+    img: &GrayImage,
+    pts: &[Point2<f64>],
+    rows: usize,
+    cols: usize,
+) -> Result<Option<&'static str>> {
+    if rows < 3 || cols < 3 {
+        return Ok(None);
+    }
+    let mat = img.to_mat()?;
+    let crit = subpix_criteria()?;
+    let spacing = |i: usize| local_spacing(pts, rows, cols, i);
+    // The contrast to expect at a checker corner: the mean deviation on a circle through two
+    // black and two white sectors, half the black-white difference, taken from the spread of
+    // grey levels over the grid's bounding box (5th to 95th percentile).
+    let (mut lo, mut hi) = (
+        Point2::new(f64::MAX, f64::MAX),
+        Point2::new(f64::MIN, f64::MIN),
+    );
+    for p in pts {
+        lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+        hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+    }
+    let mut grey: Vec<f64> = Vec::new();
+    let (x0, x1) = (
+        lo.x.max(0.0) as u32,
+        (hi.x as u32).min(img.width.saturating_sub(1)),
+    );
+    let (y0, y1) = (
+        lo.y.max(0.0) as u32,
+        (hi.y as u32).min(img.height.saturating_sub(1)),
+    );
+    for y in (y0..=y1).step_by(2) {
+        for x in (x0..=x1).step_by(2) {
+            grey.push(img.data[(y * img.width + x) as usize] as f64);
+        }
+    }
+    if grey.len() < 16 {
+        return Ok(None);
+    }
+    grey.sort_by(f64::total_cmp);
+    let pct = |q: f64| grey[((grey.len() - 1) as f64 * q) as usize];
+    let contrast = 0.5 * (pct(0.95) - pct(0.05));
+    let cell = |r0: usize, c0: usize| {
+        let cell = [(r0, c0), (r0, c0 + 1), (r0 + 1, c0), (r0 + 1, c0 + 1)];
+        homography4(
+            &cell.map(|(y, x)| (x as f64, y as f64)),
+            &cell.map(|(y, x)| pts[y * cols + x]),
+        )
+    };
+    let beyond = |h: nalgebra::Matrix3<f64>, c: f64, r: f64| {
+        let q = h * nalgebra::Vector3::new(c, r, 1.0);
+        Point2::new(q.x / q.z, q.y / q.z)
+    };
+    let (ri, ci) = (rows as f64, cols as f64);
+    let sides: [(&'static str, Vec<(usize, usize, f64, f64)>); 4] = [
+        (
+            "top",
+            (0..cols - 1).map(|c| (0, c, c as f64, -1.0)).collect(),
+        ),
+        (
+            "bottom",
+            (0..cols - 1).map(|c| (rows - 2, c, c as f64, ri)).collect(),
+        ),
+        (
+            "left",
+            (0..rows - 1).map(|r| (r, 0, -1.0, r as f64)).collect(),
+        ),
+        (
+            "right",
+            (0..rows - 1).map(|r| (r, cols - 2, ci, r as f64)).collect(),
+        ),
+    ];
+    for (name, probes) in sides {
+        let mut hits = 0;
+        for &(r0, c0, c, r) in &probes {
+            let Some(h) = cell(r0, c0) else { continue };
+            let sp = spacing(r0 * cols + c0);
+            let q = beyond(h, c, r);
+            // Extrapolation under strong distortion can miss by a fraction of a square.
+            let q = if bilinear(img, q).is_some() {
+                refine_one(&mat, q, sp, 0.35, crit)?.unwrap_or(q)
+            } else {
+                q
+            };
+            let rad = 0.3 * sp;
+            if let Some((changes, dev)) = saddle(img, q, rad)
+                && changes == 4
+                && dev > 0.4 * contrast
+            {
+                hits += 1;
+            }
+        }
+        if std::env::var_os("HMDKIT_DEBUG").is_some() {
+            eprintln!("grid_continues: {name}: {hits} of {} probes", probes.len());
+        }
+        if hits * 4 >= probes.len() * 3 {
+            return Ok(Some(name));
+        }
+    }
+    // A grid that skips corners: half-way between neighbours there are checker corners too.
+    for (name, step) in [
+        ("between the corners of each row", 1),
+        ("between the rows", cols),
+    ] {
+        let pairs: Vec<usize> = (0..pts.len())
+            .filter(|&i| i + step < pts.len() && (step != 1 || (i + 1) % cols != 0))
+            .collect();
+        let hits = pairs
+            .iter()
+            .filter(|&&i| {
+                let (a, b) = (pts[i], pts[i + step]);
+                let q = Point2::from((a.coords + b.coords) / 2.0);
+                let rad = 0.15 * (b - a).norm();
+                saddle(img, q, rad).is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
+            })
+            .count();
+        if std::env::var_os("HMDKIT_DEBUG").is_some() {
+            eprintln!(
+                "grid_continues: {name}: {hits} of {} midpoints",
+                pairs.len()
+            );
+        }
+        if !pairs.is_empty() && hits * 4 >= pairs.len() * 3 {
+            return Ok(Some(name));
+        }
+    }
+    Ok(None)
 }
 
 /// Mean grey level of a 3x3 patch at `p` (clamped to the image).
