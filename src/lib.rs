@@ -1,10 +1,12 @@
 //! hmdkit: calibration, ground truth and real-time pose tools for head-mounted fisheye
 //! event cameras. One module per concern; the `hmdkit` binary is a thin CLI over them.
 
+pub mod body;
 pub mod calib;
 pub mod camera;
 pub mod cli;
 pub mod export;
+pub mod gt;
 pub mod imageio;
 pub mod solve;
 pub mod synth;

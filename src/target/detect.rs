@@ -180,7 +180,9 @@ pub fn grid_continues(
         Point2::new(q.x / q.z, q.y / q.z)
     };
     let (ri, ci) = (rows as f64, cols as f64);
-    let sides: [(&'static str, Vec<(usize, usize, f64, f64)>); 4] = [
+    // (cell row, cell column, grid column, grid row) of each probe.
+    type Probe = (usize, usize, f64, f64);
+    let sides: [(&'static str, Vec<Probe>); 4] = [
         (
             "top",
             (0..cols - 1).map(|c| (0, c, c as f64, -1.0)).collect(),

@@ -1,0 +1,3 @@
+//! Bodies: the 16-joint egocentric skeleton and the mappings from source skeletons to it.
+
+pub mod skeleton;

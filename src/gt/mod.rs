@@ -1,0 +1,3 @@
+//! Egocentric ground truth: world-frame joints to the headset camera frame and its pixels.
+
+pub mod transform;
