@@ -1,3 +1,5 @@
 //! Bodies: the 16-joint egocentric skeleton and the mappings from source skeletons to it.
 
+pub mod npz;
 pub mod skeleton;
+pub mod smpl;

@@ -2,6 +2,7 @@
 //! and frames reconstructed from simulated events of a sliding board.
 
 pub mod board;
+pub mod body;
 pub mod events;
 pub mod studio;
 
