@@ -1,3 +1,4 @@
 //! Egocentric ground truth: world-frame joints to the headset camera frame and its pixels.
 
 pub mod transform;
+pub mod visibility;

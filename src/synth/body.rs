@@ -52,25 +52,25 @@ const SEGMENTS: [Segment; 25] = [
         part: 0,
         a: 1,
         b: Some(2),
-        radius: 0.11,
+        radius: 0.12,
     },
     Segment {
         part: 3,
-        a: 0,
-        b: Some(3),
-        radius: 0.13,
+        a: 3,
+        b: Some(6),
+        radius: 0.12,
     },
     Segment {
         part: 6,
-        a: 3,
-        b: Some(6),
-        radius: 0.14,
+        a: 6,
+        b: Some(9),
+        radius: 0.13,
     },
     Segment {
         part: 9,
-        a: 6,
+        a: 9,
         b: Some(12),
-        radius: 0.15,
+        radius: 0.14,
     },
     Segment {
         part: 12,
@@ -239,6 +239,8 @@ pub fn procedural_body(opts: &BodyOptions) -> SmplModel {
                 let d = joints[b] - a;
                 (a + d / 2.0, d.normalize(), d.norm() / 2.0 + 0.5 * s.radius)
             }
+            // The head's sphere sits above the skull base.
+            None if s.part == 15 => (a + Vector3::new(0.0, 0.08, 0.0), Vector3::y(), s.radius),
             None => (a, Vector3::y(), s.radius),
         };
         // Ellipsoid frame: local z along the segment.
@@ -272,6 +274,12 @@ pub fn procedural_body(opts: &BodyOptions) -> SmplModel {
                 faces.push([ring(i, k), ring(i + 1, k + 1), ring(i, k + 1)]);
             }
             faces.push([ring(nr - 1, k), bottom, ring(nr - 1, k + 1)]);
+        }
+    }
+    // The torso is shallower than wide: depth (z) half the width.
+    for (v, p) in verts.iter_mut().zip(&part_of) {
+        if [0, 3, 6, 9].contains(p) {
+            v.z = -0.01 + (v.z + 0.01) * 0.5;
         }
     }
     // One vertex at each rest joint (in no face): the regressor picks it.
