@@ -7,31 +7,15 @@ use hmdkit::gt::visibility::{
     BodyMesh, BodyParts, first_hit_brute_force, nearest_vertex, serving_parts,
 };
 use hmdkit::synth::body::{BodyOptions, procedural_body, t_pose};
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Point3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
-
-/// The headset camera in the body frame: in front of the forehead, looking down and a little
-/// forward (x right in the image = the body's right).
-fn t_camera_from_body() -> Isometry3<f64> {
-    let eye = Vector3::new(0.0, 0.66, 0.30);
-    let z = Vector3::new(0.0, -1.0, 0.25).normalize();
-    let x = Vector3::new(-1.0, 0.0, 0.0);
-    let y = z.cross(&x);
-    let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_rows(&[
-        x.transpose(),
-        y.transpose(),
-        z.transpose(),
-    ]));
-    let q = UnitQuaternion::from_rotation_matrix(&r);
-    Isometry3::from_parts(Translation3::from(-(q * eye)), q)
-}
 
 /// Visibility of the 16 joints (parry and brute force) for one pose.
 fn visibility(pose: &[Vector3<f64>]) -> (Vec<bool>, Vec<bool>) {
     let m = procedural_body(&BodyOptions::default());
     let parts = BodyParts::from_weights(&m);
     let posed = m.forward(pose, &[]).unwrap();
-    let cam = t_camera_from_body();
+    let cam = hmdkit::synth::body::headset_view();
     let verts: Vec<Point3<f64>> = posed.vertices.iter().map(|v| cam * v).collect();
     let mapping = smpl24();
     let joints: Vec<(Option<Point3<f64>>, u32)> = mapping

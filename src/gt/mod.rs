@@ -1,4 +1,5 @@
 //! Egocentric ground truth: world-frame joints to the headset camera frame and its pixels.
 
+pub mod mask;
 pub mod transform;
 pub mod visibility;

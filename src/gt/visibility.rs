@@ -160,6 +160,15 @@ impl BodyMesh {
         Some((hit.subshape as usize, Point3::from(dir * t)))
     }
 
+    /// Whether the ray from the origin along `dir` hits the mesh at all.
+    pub fn hit_along(&self, dir: &nalgebra::Vector3<f64>) -> bool {
+        let d = dir.normalize();
+        let ray = Ray::new(PVec::ZERO, PVec::new(d.x as f32, d.y as f32, d.z as f32));
+        self.mesh
+            .cast_local_ray_and_get_normal(&ray, f32::MAX, false)
+            .is_some()
+    }
+
     /// Visibility of each camera-frame joint (`None` for missing joints) with its serving
     /// parts: see the module documentation. `vertices` are the mesh's current vertices.
     pub fn joint_visibility(

@@ -343,3 +343,19 @@ pub fn t_pose() -> Vec<Vector3<f64>> {
 pub fn rest_joint(k: usize) -> Point3<f64> {
     Point3::from(REST_JOINTS[k])
 }
+
+/// `T_camera_from_body` of a headset on the procedural body: the camera 30 cm in front of the
+/// face at eye height, looking down and a little forward, image x towards the body's right.
+pub fn headset_view() -> nalgebra::Isometry3<f64> {
+    let eye = Vector3::new(0.0, 0.66, 0.30);
+    let z = Vector3::new(0.0, -1.0, 0.25).normalize();
+    let x = Vector3::new(-1.0, 0.0, 0.0);
+    let y = z.cross(&x);
+    let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_rows(&[
+        x.transpose(),
+        y.transpose(),
+        z.transpose(),
+    ]));
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&r);
+    nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(-(q * eye)), q)
+}
