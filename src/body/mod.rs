@@ -1,5 +1,6 @@
 //! Bodies: the 16-joint egocentric skeleton and the mappings from source skeletons to it.
 
+pub mod easymocap;
 pub mod npz;
 pub mod skeleton;
 pub mod smpl;

@@ -316,6 +316,17 @@ mod tests {
     }
 
     #[test]
+    fn half_turns_read_back() {
+        let a = Isometry3::from_parts(
+            Translation3::new(0.0, 0.7, 1.5),
+            UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), 3.0),
+        ) * Isometry3::rotation(nalgebra::Vector3::new(0.0, 0.0, std::f64::consts::PI));
+        let back = rigid(&iso_to_rows(&a), &|| "m".into()).unwrap();
+        let d = a.inverse() * back;
+        assert!(d.rotation.angle() < 1e-12 && d.translation.vector.norm() < 1e-12);
+    }
+
+    #[test]
     fn non_rigid_and_non_finite_matrices_are_errors() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("t.csv");

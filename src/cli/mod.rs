@@ -3,6 +3,7 @@
 mod bench;
 mod camera;
 mod demo;
+mod gt;
 mod handeye;
 mod intrinsics;
 mod pose;
@@ -33,6 +34,9 @@ enum Command {
     Handeye(handeye::Args),
     /// Track the head board in a calibrated rig: per-frame headset poses.
     Track(track::Args),
+    /// Egocentric ground truth from mocap and the headset trajectory.
+    #[command(subcommand)]
+    Gt(gt::Command),
     /// Render synthetic scenes with known truth.
     #[command(subcommand)]
     Synth(synth::Command),
@@ -54,6 +58,7 @@ pub fn main() -> i32 {
         Command::Pose(a) => pose::run(a),
         Command::Handeye(a) => handeye::run(a),
         Command::Track(a) => track::run(a, cli.quiet),
+        Command::Gt(c) => gt::run(c, cli.quiet),
         Command::Synth(c) => synth::run(c, cli.quiet),
         Command::Camera(c) => camera::run(c),
         Command::Demo(a) => demo::run(a, cli.quiet),

@@ -28,6 +28,19 @@ images/<camera>/NNNNNN.png or videos/<camera>.avi, and truth.csv, the true traje
 hmdkit track's format)."
     )]
     Studio(StudioArgs),
+    /// Write a synthetic mocap sequence for `hmdkit gt`: a procedural SMPL-layout body.
+    #[command(
+        after_help = "Example:\n  hmdkit synth sequence --out seq/ --frames 30\n  hmdkit gt run --trajectory seq/trajectory.csv --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --smpl-model seq/model.npz --smpl seq/smpl --out seq/gt\n\n\
+Writes model.npz (a procedural body in the SMPL .npz layout: ellipsoid parts, one-hot \
+weights; not SMPL), smpl/NNNNNN.json (EasyMocap: Rh, Th, poses, shapes) of the body walking \
+in a z-up world, and trajectory.csv (M_WE of a headset camera rigid with the body)."
+    )]
+    Sequence {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 30)]
+        frames: usize,
+    },
 }
 
 #[derive(clap::Args)]
@@ -106,6 +119,15 @@ pub struct BoardArgs {
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
     match c {
+        Command::Sequence { out, frames } => {
+            anyhow::ensure!(frames >= 1, "--frames must be at least 1");
+            crate::synth::sequence::write_sequence(&out, frames, &[])?;
+            println!(
+                "wrote model.npz, smpl/ ({frames} frames) and trajectory.csv to {}",
+                out.display()
+            );
+            Ok(())
+        }
         Command::Studio(a) => {
             let (camera, _) = read_camera(&a.camera, None)?;
             let studio = crate::synth::studio::Studio::reference();

@@ -7,7 +7,7 @@ use serde::Serialize;
 use crate::camera::{CameraModel, off_axis_angle};
 
 /// Where a camera-frame joint lands on the sensor.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Imaged {
     /// Inside the sensor and inside the image circle.

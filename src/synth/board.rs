@@ -60,8 +60,16 @@ pub fn iso_to_rows(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
 
 /// Isometry from a row-major 4x4 (its rotation is re-orthonormalised).
 pub fn rows_to_iso(m: &[[f64; 4]; 4]) -> Isometry3<f64> {
+    // The nearest rotation by SVD (nalgebra's iterative `from_matrix` starts at the identity
+    // and does not reach rotations near 180 deg).
     let r = nalgebra::Matrix3::from_fn(|i, j| m[i][j]);
-    let rot = nalgebra::Rotation3::from_matrix(&r);
+    let svd = r.svd(true, true);
+    let (u, vt) = (svd.u.expect("u"), svd.v_t.expect("v_t"));
+    let mut d = nalgebra::Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(u * d * vt);
     Isometry3::from_parts(
         Translation3::new(m[0][3], m[1][3], m[2][3]),
         UnitQuaternion::from_rotation_matrix(&rot),

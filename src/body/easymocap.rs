@@ -1,0 +1,171 @@
+//! EasyMocap motion outputs: `smpl/%06d.json` (`[{"id", "Rh", "Th", "poses", "shapes"}]`) and
+//! `keypoints3d/%06d.json` (`[{"id", "keypoints3d": N x 4}]`, confidence in the last column).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// One person's SMPL parameters in one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SmplParams {
+    pub id: i64,
+    /// Global rotation (axis-angle, 1x3).
+    #[serde(rename = "Rh")]
+    pub rh: Vec<Vec<f64>>,
+    /// Global translation (1x3, metres).
+    #[serde(rename = "Th")]
+    pub th: Vec<Vec<f64>>,
+    /// Body pose (1x72: 24 axis-angle vectors, or 1x69 without the root, which Rh then holds).
+    pub poses: Vec<Vec<f64>>,
+    pub shapes: Vec<Vec<f64>>,
+}
+
+impl SmplParams {
+    fn vec3(v: &[Vec<f64>], what: &str) -> Result<Vector3<f64>> {
+        let r = v.first().map(Vec::as_slice).unwrap_or_default();
+        ensure!(r.len() == 3, "{what} has {} numbers, expected 3", r.len());
+        Ok(Vector3::new(r[0], r[1], r[2]))
+    }
+
+    pub fn rh(&self) -> Result<Vector3<f64>> {
+        Self::vec3(&self.rh, "Rh")
+    }
+
+    pub fn th(&self) -> Result<Vector3<f64>> {
+        Self::vec3(&self.th, "Th")
+    }
+
+    /// The 24 axis-angle vectors (a 69-number pose gets a zero root).
+    pub fn pose24(&self) -> Result<Vec<Vector3<f64>>> {
+        let p = self.poses.first().map(Vec::as_slice).unwrap_or_default();
+        let p: Vec<f64> = match p.len() {
+            72 => p.to_vec(),
+            69 => [&[0.0; 3][..], p].concat(),
+            n if n > 72 => p[..72].to_vec(),
+            n => bail!("poses has {n} numbers, expected 72 (or 69)"),
+        };
+        Ok(p.chunks(3)
+            .map(|c| Vector3::new(c[0], c[1], c[2]))
+            .collect())
+    }
+
+    pub fn betas(&self) -> Vec<f64> {
+        self.shapes.first().cloned().unwrap_or_default()
+    }
+
+    fn check_finite(&self) -> Result<()> {
+        for (name, v) in [
+            ("Rh", &self.rh),
+            ("Th", &self.th),
+            ("poses", &self.poses),
+            ("shapes", &self.shapes),
+        ] {
+            ensure!(
+                v.iter().flatten().all(|x| x.is_finite()),
+                "{name} holds NaN or infinity"
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The frame files of an EasyMocap output folder, sorted by name.
+pub fn frame_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let rd =
+        std::fs::read_dir(dir).with_context(|| format!("{}: cannot read folder", dir.display()))?;
+    let mut files: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    files.sort();
+    ensure!(!files.is_empty(), "{}: no .json frame files", dir.display());
+    Ok(files)
+}
+
+/// The person `id` (or the first person when `None`) of an `smpl/%06d.json` file.
+pub fn read_smpl(path: &Path, id: Option<i64>) -> Result<SmplParams> {
+    let p = path.display();
+    let v: Vec<SmplParams> = serde_json::from_str(
+        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
+    )
+    .with_context(|| {
+        format!("{p}: not an EasyMocap smpl file ([{{id, Rh, Th, poses, shapes}}])")
+    })?;
+    let person = match id {
+        Some(id) => v.into_iter().find(|s| s.id == id),
+        None => v.into_iter().next(),
+    };
+    let Some(s) = person else {
+        bail!(
+            "{p}: no person{}",
+            id.map(|i| format!(" with id {i}")).unwrap_or_default()
+        );
+    };
+    s.check_finite().with_context(|| p.to_string())?;
+    s.pose24().with_context(|| p.to_string())?;
+    s.rh().with_context(|| p.to_string())?;
+    s.th().with_context(|| p.to_string())?;
+    Ok(s)
+}
+
+/// Write one frame's SMPL parameters (for synthetic sequences), atomically.
+pub fn write_smpl(path: &Path, people: &[SmplParams]) -> Result<()> {
+    crate::util::write_atomic(path, serde_json::to_string(people)?.as_bytes())
+}
+
+#[derive(Deserialize, Serialize)]
+struct Keypoints {
+    id: i64,
+    keypoints3d: Vec<Vec<f64>>,
+}
+
+/// The 3D keypoints of person `id` (or the first) in a `keypoints3d/%06d.json` file: joints
+/// with confidence 0 (or non-finite coordinates) are `None`.
+pub fn read_keypoints3d(path: &Path, id: Option<i64>) -> Result<Vec<Option<Point3<f64>>>> {
+    let p = path.display();
+    let v: Vec<Keypoints> = serde_json::from_str(
+        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
+    )
+    .with_context(|| format!("{p}: not an EasyMocap keypoints3d file ([{{id, keypoints3d}}])"))?;
+    let person = match id {
+        Some(id) => v.into_iter().find(|k| k.id == id),
+        None => v.into_iter().next(),
+    };
+    let Some(k) = person else {
+        bail!(
+            "{p}: no person{}",
+            id.map(|i| format!(" with id {i}")).unwrap_or_default()
+        );
+    };
+    k.keypoints3d
+        .iter()
+        .enumerate()
+        .map(|(j, r)| {
+            ensure!(
+                r.len() >= 3,
+                "{p}: keypoint {j} has {} numbers, expected 4",
+                r.len()
+            );
+            let conf = r.get(3).copied().unwrap_or(1.0);
+            let ok = conf > 0.0 && r[..3].iter().all(|x| x.is_finite());
+            Ok(ok.then(|| Point3::new(r[0], r[1], r[2])))
+        })
+        .collect()
+}
+
+/// Write one frame's keypoints (confidence 1, or 0 for `None`), atomically.
+pub fn write_keypoints3d(path: &Path, id: i64, joints: &[Option<Point3<f64>>]) -> Result<()> {
+    let k = Keypoints {
+        id,
+        keypoints3d: joints
+            .iter()
+            .map(|j| match j {
+                Some(p) => vec![p.x, p.y, p.z, 1.0],
+                None => vec![0.0, 0.0, 0.0, 0.0],
+            })
+            .collect(),
+    };
+    crate::util::write_atomic(path, serde_json::to_string(&[k])?.as_bytes())
+}

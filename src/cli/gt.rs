@@ -1,0 +1,161 @@
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Result, bail};
+
+use crate::body::easymocap::frame_files;
+use crate::body::skeleton::{body25, smpl24};
+use crate::body::smpl::SmplModel;
+use crate::calib::trajectory::read_trajectory;
+use crate::camera::formats::read_camera;
+use crate::gt::sequence::{GtJob, merge, parse_shard, run_frames, shard_range};
+use crate::gt::visibility::BodyParts;
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Egocentric ground truth of one recording: joints, 2D joints, visibility, masks.
+    #[command(
+        after_help = "Example:\n  hmdkit gt run --trajectory trajectory.csv --camera event.yaml \\\n      --smpl-model SMPL_NEUTRAL.npz --smpl mocap/smpl --out gt/seq01\n  sbatch --array=0-15 --wrap 'hmdkit gt run ... --shard $SLURM_ARRAY_TASK_ID/16 --out gt/seq01'\n  hmdkit gt merge --out gt/seq01 gt/seq01\n\n\
+Trajectory frame k takes mocap frame k + --offset (files sorted by name). Writes \
+frames/NNNNNN.json per frame (j3d in the camera frame, m; j2d in pixels; imaged; visible; \
+valid) and masks/NNNNNN.png, then sequence.json with every frame (a --shard run leaves that \
+to `gt merge`). --resume skips frames already written. The SMPL model file is your own."
+    )]
+    Run(RunArgs),
+    /// Join the output folders of --shard runs into one sequence (deterministic).
+    #[command(
+        after_help = "Example:\n  hmdkit gt merge --out gt/seq01 shard0/ shard1/ shard2/\n\n\
+Copies frames and masks into --out (which may be one of the shards) and writes sequence.json \
+with every frame in order. Frames missing or present in two shards are errors."
+    )]
+    Merge {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+    },
+}
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Headset trajectory from `hmdkit track` (CSV or JSON; M_WE per frame).
+    #[arg(long)]
+    trajectory: PathBuf,
+    /// The event camera (any format `hmdkit camera convert` reads).
+    #[arg(long)]
+    camera: PathBuf,
+    /// Your SMPL model as .npz (v_template, shapedirs, posedirs, J_regressor, weights,
+    /// kintree_table, f).
+    #[arg(long)]
+    smpl_model: Option<PathBuf>,
+    /// EasyMocap smpl/ folder (one JSON per frame: Rh, Th, poses, shapes).
+    #[arg(long)]
+    smpl: Option<PathBuf>,
+    /// EasyMocap keypoints3d/ folder; the joints then come from it (BODY25 or SMPL-24,
+    /// detected by the joint count).
+    #[arg(long)]
+    keypoints3d: Option<PathBuf>,
+    /// Part segmentation (JSON part -> vertex list); default: argmax of the skinning weights.
+    #[arg(long)]
+    segmentation: Option<PathBuf>,
+    /// Person id in multi-person files (default: the first).
+    #[arg(long)]
+    person: Option<i64>,
+    /// Mocap frame = trajectory frame + offset.
+    #[arg(long, default_value_t = 0)]
+    offset: i64,
+    /// Lens field of view, degrees (joints further off-axis than half of it are outside the
+    /// image circle).
+    #[arg(long, default_value_t = 190.0)]
+    fov: f64,
+    /// No body masks.
+    #[arg(long)]
+    no_masks: bool,
+    /// Run shard I of N (0-based): a contiguous range of frames.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Skip frames already written.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(c: Command, quiet: bool) -> Result<()> {
+    match c {
+        Command::Merge { out, shards } => {
+            let n = merge(&shards, &out)?;
+            println!("{n} frames -> {}", out.join("sequence.json").display());
+            Ok(())
+        }
+        Command::Run(a) => run_sequence(a, quiet),
+    }
+}
+
+fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
+    let camera = read_camera(&a.camera, None)?.0;
+    let trajectory = read_trajectory(&a.trajectory)?;
+    let smpl = match (&a.smpl_model, &a.smpl) {
+        (Some(m), Some(d)) => Some((Arc::new(SmplModel::load(m)?), frame_files(d)?)),
+        (None, None) => None,
+        _ => bail!("--smpl-model and --smpl go together"),
+    };
+    let keypoints = match &a.keypoints3d {
+        Some(d) => {
+            let files = frame_files(d)?;
+            let n = crate::body::easymocap::read_keypoints3d(&files[0], a.person)?.len();
+            let mapping = match n {
+                25 => body25(),
+                24 => smpl24(),
+                n => bail!(
+                    "{}: {n} keypoints per person; BODY25 (25) and SMPL-24 (24) are supported",
+                    files[0].display()
+                ),
+            };
+            Some((files, mapping))
+        }
+        None => None,
+    };
+    let parts = match (&smpl, &a.segmentation) {
+        (Some((m, _)), Some(seg)) => Some(BodyParts::from_segmentation(seg, m.vertex_count())?),
+        (Some((m, _)), None) => Some(BodyParts::from_weights(m)),
+        (None, _) => None,
+    };
+    let job = GtJob {
+        camera,
+        trajectory,
+        smpl,
+        keypoints,
+        parts,
+        offset: a.offset,
+        max_off_axis_deg: a.fov / 2.0,
+        masks: !a.no_masks,
+        person: a.person,
+    };
+    job.check()?;
+    let n = job.trajectory.len();
+    let (range, sharded) = match &a.shard {
+        Some(s) => {
+            let (i, k) = parse_shard(s)?;
+            (shard_range(i, k, n), true)
+        }
+        None => (0..n, false),
+    };
+    let pb = crate::util::progress(range.len() as u64, "ground truth", quiet);
+    let t = std::time::Instant::now();
+    let (written, skipped) = run_frames(&job, range.clone(), &a.out, a.resume, &pb)?;
+    pb.finish_and_clear();
+    let dt = t.elapsed().as_secs_f64();
+    println!(
+        "frames {}..{} of {n}: {written} written, {skipped} already there, {:.1} frames/s -> {}",
+        range.start,
+        range.end,
+        written as f64 / dt.max(1e-9),
+        a.out.display()
+    );
+    if !sharded {
+        merge(std::slice::from_ref(&a.out), &a.out)?;
+        println!("wrote {}", a.out.join("sequence.json").display());
+    }
+    Ok(())
+}

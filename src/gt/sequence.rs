@@ -1,0 +1,335 @@
+//! One recording to egocentric ground truth, frame by frame: `M_WE` from the trajectory, the
+//! body (SMPL parameters through the user's model, and/or 3D keypoints) in the world, then the
+//! 16 joints in the camera frame, their pixels, visibility and the body mask.
+//!
+//! Time alignment: trajectory frame `k` takes mocap frame `k + offset` (both sorted by name;
+//! `offset` may be negative). Frames are processed in parallel in bounded chunks and written
+//! one file each, so a run can be resumed and split into shards.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail, ensure};
+use nalgebra::Point3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::mask::rasterize_mask;
+use super::transform::{Imaged, ego_joints};
+use super::visibility::{BodyMesh, BodyParts, serving_parts};
+use crate::body::easymocap::{read_keypoints3d, read_smpl};
+use crate::body::skeleton::{JOINTS, Mapping, Source, smpl24};
+use crate::body::smpl::{SmplModel, apply_rh_th};
+use crate::calib::trajectory::TrajectoryRow;
+use crate::camera::Camera;
+
+/// Everything one sequence needs.
+pub struct GtJob {
+    pub camera: Camera,
+    pub trajectory: Vec<TrajectoryRow>,
+    /// The user's SMPL model and the per-frame `smpl/*.json` files.
+    pub smpl: Option<(Arc<SmplModel>, Vec<PathBuf>)>,
+    /// Per-frame `keypoints3d/*.json` files and the mapping to the 16 joints.
+    pub keypoints: Option<(Vec<PathBuf>, Mapping)>,
+    pub parts: Option<BodyParts>,
+    pub offset: i64,
+    /// The image circle: half the lens's field of view, degrees.
+    pub max_off_axis_deg: f64,
+    pub masks: bool,
+    pub person: Option<i64>,
+}
+
+/// Ground truth of one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameGt {
+    pub frame: usize,
+    pub name: String,
+    pub time_s: f64,
+    /// `ok`, or why there is no ground truth (`no_pose`: no `M_WE` for the frame).
+    pub status: String,
+    /// The 16 joints in the camera frame (x right, y down, z forward), metres; null if missing.
+    pub j3d: Vec<Option<[f64; 3]>>,
+    /// Their pixels (u = column, v = row, 0-based) at sensor resolution; null if not imaged.
+    pub j2d: Vec<Option<[f64; 2]>>,
+    pub imaged: Vec<Imaged>,
+    /// Ray-cast visibility (null without a mesh or a joint).
+    pub visible: Vec<Option<bool>>,
+    /// Present, inside the image circle and the sensor, and not occluded (when known).
+    pub valid: Vec<bool>,
+}
+
+impl GtJob {
+    /// Check the inputs: at least one body source, lengths that match after the offset.
+    pub fn check(&self) -> Result<()> {
+        ensure!(
+            self.smpl.is_some() || self.keypoints.is_some(),
+            "no body input: give SMPL parameters (with a model) or 3D keypoints"
+        );
+        let n = self.trajectory.len() as i64;
+        let check_len = |what: &str, m: usize| -> Result<()> {
+            if n + self.offset != m as i64 {
+                bail!(
+                    "the trajectory has {n} frames but {what} has {m} (offset {}): the sequences have different lengths; set --offset or trim them",
+                    self.offset
+                );
+            }
+            Ok(())
+        };
+        if let Some((_, f)) = &self.smpl {
+            check_len("the SMPL folder", f.len())?;
+        }
+        if let Some((f, _)) = &self.keypoints {
+            check_len("the keypoints3d folder", f.len())?;
+        }
+        if self.offset < 0 {
+            bail!("--offset must be 0 or more (mocap frame = trajectory frame + offset)");
+        }
+        Ok(())
+    }
+
+    /// Ground truth (and mask) of trajectory frame `k`.
+    pub fn frame(
+        &self,
+        k: usize,
+        mesh: &mut Option<BodyMesh>,
+    ) -> Result<(FrameGt, Option<super::mask::Mask>)> {
+        let row = &self.trajectory[k];
+        let mocap = k + self.offset as usize;
+        let empty = |status: &str| FrameGt {
+            frame: row.frame,
+            name: row.name.clone(),
+            time_s: row.time_s,
+            status: status.into(),
+            j3d: vec![None; 16],
+            j2d: vec![None; 16],
+            imaged: vec![Imaged::Missing; 16],
+            visible: vec![None; 16],
+            valid: vec![false; 16],
+        };
+        let Some(m_we) = row.t_event_from_world else {
+            return Ok((empty("no_pose"), None));
+        };
+        // The body in the world.
+        let posed = match &self.smpl {
+            Some((model, files)) => {
+                let f = &files[mocap];
+                let s = read_smpl(f, self.person)?;
+                let mut posed = model
+                    .forward(&s.pose24()?, &s.betas())
+                    .with_context(|| f.display().to_string())?;
+                apply_rh_th(&mut posed, &s.rh()?, &s.th()?);
+                Some(posed)
+            }
+            None => None,
+        };
+        let world: [Option<Point3<f64>>; 16] = match (&self.keypoints, &posed) {
+            (Some((files, mapping)), _) => {
+                let f = &files[mocap];
+                mapping
+                    .apply(&read_keypoints3d(f, self.person)?)
+                    .with_context(|| f.display().to_string())?
+            }
+            (None, Some(p)) => {
+                smpl24().apply(&p.joints.iter().map(|j| Some(*j)).collect::<Vec<_>>())?
+            }
+            (None, None) => unreachable!("checked"),
+        };
+        let ego = ego_joints(&self.camera, &m_we, &world, self.max_off_axis_deg);
+        let mut visible = vec![None; 16];
+        let mut mask = None;
+        if let Some(p) = &posed {
+            let verts: Vec<Point3<f64>> = p.vertices.iter().map(|v| m_we * v).collect();
+            let model = &self.smpl.as_ref().expect("posed from SMPL").0;
+            match mesh {
+                Some(m) => m.set_vertices(&verts)?,
+                None => *mesh = Some(BodyMesh::new(&verts, &model.faces)?),
+            }
+            let mesh = mesh.as_ref().expect("just built");
+            let parts = self.parts.as_ref().expect("parts with a model");
+            let serving: Vec<u32> = smpl24()
+                .sources
+                .iter()
+                .map(|s| match s {
+                    Source::Joint(j) => serving_parts(*j),
+                    Source::Mean(ids) => {
+                        ids.iter().map(|j| serving_parts(*j)).fold(0, |a, b| a | b)
+                    }
+                })
+                .collect();
+            let joints: Vec<(Option<Point3<f64>>, u32)> = ego
+                .iter()
+                .zip(&serving)
+                .map(|(e, s)| (e.p_camera, *s))
+                .collect();
+            visible = mesh.joint_visibility(&verts, parts, &joints);
+            if self.masks {
+                mask = Some(rasterize_mask(&self.camera, &verts, &model.faces));
+            }
+        }
+        let valid = ego
+            .iter()
+            .zip(&visible)
+            .map(|(e, v)| e.imaged == Imaged::InImage && v.unwrap_or(true))
+            .collect();
+        Ok((
+            FrameGt {
+                frame: row.frame,
+                name: row.name.clone(),
+                time_s: row.time_s,
+                status: "ok".into(),
+                j3d: ego
+                    .iter()
+                    .map(|e| e.p_camera.map(|p| [p.x, p.y, p.z]))
+                    .collect(),
+                j2d: ego.iter().map(|e| e.pixel.map(|p| [p.x, p.y])).collect(),
+                imaged: ego.iter().map(|e| e.imaged).collect(),
+                visible,
+                valid,
+            },
+            mask,
+        ))
+    }
+}
+
+/// `I/N` of `--shard`: the contiguous frame range of shard `i` of `n` over `len` frames.
+pub fn shard_range(i: usize, n: usize, len: usize) -> std::ops::Range<usize> {
+    (i * len / n)..((i + 1) * len / n)
+}
+
+/// Parse `I/N` (0-based `I < N`).
+pub fn parse_shard(s: &str) -> Result<(usize, usize)> {
+    let bad = || anyhow::anyhow!("--shard {s:?}: expected I/N with 0 <= I < N, e.g. 0/4");
+    let (a, b) = s.split_once('/').ok_or_else(bad)?;
+    let (i, n): (usize, usize) = (
+        a.trim().parse().map_err(|_| bad())?,
+        b.trim().parse().map_err(|_| bad())?,
+    );
+    ensure!(n >= 1 && i < n, bad());
+    Ok((i, n))
+}
+
+fn frame_json(dir: &Path, k: usize) -> PathBuf {
+    dir.join(format!("frames/{k:06}.json"))
+}
+
+fn mask_png(dir: &Path, k: usize) -> PathBuf {
+    dir.join(format!("masks/{k:06}.png"))
+}
+
+/// Run frames `range` of `job` into `out` (hmdkit format: `frames/NNNNNN.json`,
+/// `masks/NNNNNN.png`). With `resume`, frames already written are skipped. Frames are
+/// processed in parallel in chunks, so memory stays bounded. Returns (written, skipped).
+pub fn run_frames(
+    job: &GtJob,
+    range: std::ops::Range<usize>,
+    out: &Path,
+    resume: bool,
+    pb: &indicatif::ProgressBar,
+) -> Result<(usize, usize)> {
+    let all = range.len();
+    let todo: Vec<usize> = range
+        .filter(|&k| {
+            !(resume
+                && frame_json(out, k).is_file()
+                && (!job.masks || mask_png(out, k).is_file() || job.smpl.is_none()))
+        })
+        .collect();
+    let skipped = all - todo.len();
+    pb.inc(skipped as u64);
+    for chunk in todo.chunks(256) {
+        chunk
+            .par_iter()
+            .map_init(
+                || None,
+                |mesh, &k| -> Result<()> {
+                    let (gt, mask) = job.frame(k, mesh)?;
+                    if let Some(m) = mask {
+                        crate::imageio::write_png(&mask_png(out, k), &m.to_image())?;
+                    }
+                    // The frame file comes last: its presence marks the frame done.
+                    crate::util::write_atomic(
+                        &frame_json(out, k),
+                        serde_json::to_string(&gt)?.as_bytes(),
+                    )?;
+                    pb.inc(1);
+                    Ok(())
+                },
+            )
+            .collect::<Result<Vec<()>>>()?;
+    }
+    Ok((todo.len(), skipped))
+}
+
+/// The sequence file of a finished output: every frame in order, with the joint names.
+#[derive(Serialize, Deserialize)]
+pub struct Sequence {
+    pub joints: Vec<String>,
+    pub frames: Vec<FrameGt>,
+}
+
+/// Join the frames of `shards` (output folders of `--shard` runs, or one full run) into `out`:
+/// frames and masks copied, `sequence.json` written with every frame in order. Frames must
+/// cover `0..n` exactly once.
+pub fn merge(shards: &[PathBuf], out: &Path) -> Result<usize> {
+    let mut found: std::collections::BTreeMap<usize, PathBuf> = Default::default();
+    for s in shards {
+        let dir = s.join("frames");
+        let rd = std::fs::read_dir(&dir)
+            .with_context(|| format!("{}: no frames/ folder", s.display()))?;
+        for e in rd.flatten() {
+            let p = e.path();
+            let Some(k) = p
+                .file_stem()
+                .and_then(|x| x.to_str())
+                .and_then(|x| x.parse::<usize>().ok())
+                .filter(|_| p.extension().is_some_and(|e| e == "json"))
+            else {
+                continue;
+            };
+            if let Some(prev) = found.insert(k, s.clone())
+                && &prev != s
+            {
+                bail!(
+                    "frame {k} is in both {} and {}",
+                    prev.display(),
+                    s.display()
+                );
+            }
+        }
+    }
+    ensure!(!found.is_empty(), "no frames in the shard folders");
+    let n = *found.keys().last().expect("not empty") + 1;
+    if found.len() != n {
+        let missing: Vec<usize> = (0..n).filter(|k| !found.contains_key(k)).take(5).collect();
+        bail!(
+            "{} of {n} frames are missing, first {missing:?}; run the missing shards (or --resume)",
+            n - found.len()
+        );
+    }
+    let mut frames = Vec::with_capacity(n);
+    for (k, s) in &found {
+        let src = frame_json(s, *k);
+        let text = std::fs::read_to_string(&src)
+            .with_context(|| format!("{}: cannot read", src.display()))?;
+        let f: FrameGt = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a frame file", src.display()))?;
+        if s.as_path() != out {
+            crate::util::write_atomic(&frame_json(out, *k), text.as_bytes())?;
+            let m = mask_png(s, *k);
+            if m.is_file() {
+                let bytes = std::fs::read(&m)?;
+                crate::util::write_atomic(&mask_png(out, *k), &bytes)?;
+            }
+        }
+        frames.push(f);
+    }
+    let seq = Sequence {
+        joints: JOINTS.iter().map(|s| s.to_string()).collect(),
+        frames,
+    };
+    crate::util::write_atomic(
+        &out.join("sequence.json"),
+        serde_json::to_string(&seq)?.as_bytes(),
+    )?;
+    Ok(n)
+}

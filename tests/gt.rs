@@ -1,0 +1,199 @@
+//! `hmdkit gt` on a synthetic sequence: exact joints and pixels, shards, resume, bad input.
+
+mod common;
+
+use std::path::Path;
+
+use hmdkit::body::skeleton::smpl24;
+use hmdkit::camera::CameraModel;
+use hmdkit::gt::sequence::{FrameGt, Sequence};
+use hmdkit::synth::body::{BodyOptions, headset_view, procedural_body};
+use hmdkit::synth::sequence::{body_at, write_sequence};
+
+fn camera_arg() -> String {
+    common::root()
+        .join("fixtures/cameras/eventego3d-intrinsics.json")
+        .display()
+        .to_string()
+}
+
+fn gt_args<'a>(cam: &'a str, out: &'a str) -> Vec<&'a str> {
+    vec![
+        "gt",
+        "run",
+        "--quiet",
+        "--trajectory",
+        "trajectory.csv",
+        "--camera",
+        cam,
+        "--smpl-model",
+        "model.npz",
+        "--smpl",
+        "smpl",
+        "--out",
+        out,
+    ]
+}
+
+fn sequence(dir: &Path) -> Sequence {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("sequence.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn joints_are_exact_pixels_follow_the_model_and_no_pose_frames_are_flagged() {
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 12, &[4]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
+    let seq = sequence(&root.join("gt"));
+    assert_eq!(seq.frames.len(), 12);
+    assert_eq!(seq.joints[0], "head");
+    let camera = common::headset();
+    let model = procedural_body(&BodyOptions::default());
+    let map = smpl24();
+    let (mut worst_m, mut worst_px): (f64, f64) = (0.0, 0.0);
+    for (k, f) in seq.frames.iter().enumerate() {
+        if k == 4 {
+            assert_eq!(f.status, "no_pose");
+            assert!(f.valid.iter().all(|v| !v) && f.j3d.iter().all(Option::is_none));
+            assert!(!root.join("gt/masks/000004.png").exists());
+            continue;
+        }
+        assert_eq!(f.status, "ok");
+        // Independent of the world detour: the body frame straight into the camera.
+        let (pose, _, _) = body_at(k);
+        let posed = model.forward(&pose, &[0.3, -0.2, 0.1]).unwrap();
+        for (j, src) in map.sources.iter().enumerate() {
+            let hmdkit::body::skeleton::Source::Joint(s) = src else {
+                unreachable!()
+            };
+            let want = headset_view() * posed.joints[*s];
+            let got = f.j3d[j].unwrap();
+            worst_m = worst_m.max((want.coords - nalgebra::Vector3::from(got)).norm());
+            if let Some(px) = f.j2d[j] {
+                let p = camera.project(&nalgebra::Vector3::from(got)).unwrap();
+                worst_px = worst_px.max((p - nalgebra::Point2::new(px[0], px[1])).norm());
+            }
+        }
+        assert!(root.join(format!("gt/masks/{k:06}.png")).is_file());
+    }
+    eprintln!("joints vs direct composition: {worst_m:.2e} m; pixels vs model {worst_px:.2e} px");
+    assert!(worst_m <= 1e-9 && worst_px <= 1e-6);
+    let visible: usize = seq
+        .frames
+        .iter()
+        .flat_map(|f| &f.visible)
+        .filter(|v| **v == Some(true))
+        .count();
+    let hidden: usize = seq
+        .frames
+        .iter()
+        .flat_map(|f| &f.visible)
+        .filter(|v| **v == Some(false))
+        .count();
+    assert!(
+        visible > 0 && hidden > 0,
+        "{visible} visible, {hidden} hidden"
+    );
+}
+
+#[test]
+fn shards_merge_to_the_single_run_and_resume_redoes_only_missing_frames() {
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 10, &[]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "full"));
+    for i in 0..3 {
+        let shard = format!("{i}/3");
+        let out = format!("s{i}");
+        let mut a = gt_args(&cam, &out);
+        a.extend(["--shard", &shard]);
+        common::hmdkit_ok_in(root, &a);
+        assert!(
+            !root.join(&out).join("sequence.json").exists(),
+            "a shard leaves the index to merge"
+        );
+    }
+    common::hmdkit_ok_in(root, &["gt", "merge", "--out", "merged", "s0", "s1", "s2"]);
+    let full = std::fs::read(root.join("full/sequence.json")).unwrap();
+    assert_eq!(
+        std::fs::read(root.join("merged/sequence.json")).unwrap(),
+        full,
+        "deterministic merge"
+    );
+    assert_eq!(
+        std::fs::read(root.join("merged/masks/000007.png")).unwrap(),
+        std::fs::read(root.join("full/masks/000007.png")).unwrap()
+    );
+    // A missing shard is named in the merge error.
+    let e = common::hmdkit_fails_in(root, &["gt", "merge", "--out", "m2", "s0", "s2"]);
+    assert!(e.contains("missing"), "{e}");
+    // Resume: two frames lost from an interrupted run are redone, the rest kept.
+    std::fs::remove_file(root.join("full/frames/000003.json")).unwrap();
+    std::fs::remove_file(root.join("full/frames/000008.json")).unwrap();
+    let mut a = gt_args(&cam, "full");
+    a.push("--resume");
+    let out = common::hmdkit_ok_in(root, &a);
+    assert!(out.contains("2 written, 8 already there"), "{out}");
+    assert_eq!(
+        std::fs::read(root.join("full/sequence.json")).unwrap(),
+        full
+    );
+    let f: FrameGt = serde_json::from_str(
+        &std::fs::read_to_string(root.join("full/frames/000003.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(f.frame, 3);
+}
+
+#[test]
+fn bad_inputs_are_named() {
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 6, &[]).unwrap();
+    let cam = camera_arg();
+    // Sequences of different lengths.
+    std::fs::remove_file(root.join("smpl/000005.json")).unwrap();
+    let e = common::hmdkit_fails_in(root, &gt_args(&cam, "gt"));
+    assert!(
+        e.contains("different lengths") && e.contains("6 frames") && e.contains("5"),
+        "{e}"
+    );
+    // NaN in a mocap frame.
+    write_sequence(root, 6, &[]).unwrap();
+    let p = root.join("smpl/000002.json");
+    let text = std::fs::read_to_string(&p)
+        .unwrap()
+        .replacen("0.3,", "NaN,", 1);
+    std::fs::write(&p, text).unwrap();
+    let e = common::hmdkit_fails_in(root, &gt_args(&cam, "gt2"));
+    assert!(e.contains("000002.json"), "{e}");
+    assert!(!root.join("gt2/sequence.json").exists());
+    // Missing keypoints (confidence 0) make the joint invalid, never a crash.
+    write_sequence(root, 6, &[]).unwrap();
+    let model = procedural_body(&BodyOptions::default());
+    for k in 0..6 {
+        let (pose, rh, th) = body_at(k);
+        let mut posed = model.forward(&pose, &[0.3, -0.2, 0.1]).unwrap();
+        hmdkit::body::smpl::apply_rh_th(&mut posed, &rh, &th);
+        let mut joints: Vec<Option<nalgebra::Point3<f64>>> =
+            posed.joints.iter().map(|j| Some(*j)).collect();
+        joints[21] = None; // right wrist lost
+        hmdkit::body::easymocap::write_keypoints3d(
+            &root.join(format!("kp/{k:06}.json")),
+            0,
+            &joints,
+        )
+        .unwrap();
+    }
+    let mut a = gt_args(&cam, "gt3");
+    a.extend(["--keypoints3d", "kp"]);
+    common::hmdkit_ok_in(root, &a);
+    let seq = sequence(&root.join("gt3"));
+    for f in &seq.frames {
+        assert!(f.j3d[4].is_none() && !f.valid[4], "right wrist invalid");
+        assert!(f.j3d[7].is_some());
+    }
+}
