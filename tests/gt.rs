@@ -197,3 +197,103 @@ fn bad_inputs_are_named() {
         assert!(f.j3d[7].is_some());
     }
 }
+
+#[test]
+fn ee3d_layout_reads_back_through_an_independent_reader() {
+    let Some(py) = common::python_with(&["numpy", "PIL"]) else {
+        eprintln!(
+            "\n*** SKIPPED: no python3 with numpy and PIL; the EE3D reader check needs them ***\n"
+        );
+        return;
+    };
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 5, &[2]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
+    common::hmdkit_ok_in(
+        root,
+        &[
+            "gt",
+            "ee3d",
+            "--gt",
+            "gt",
+            "--trajectory",
+            "trajectory.csv",
+            "--out",
+            "EE3D",
+            "--name",
+            "seq01",
+            "--split",
+            "test",
+        ],
+    );
+    let out = root.join("read.json");
+    let st = std::process::Command::new(&py)
+        .arg(common::root().join("tools/ee3d_reader.py"))
+        .arg(root.join("EE3D"))
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success(), "the reader failed");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(r["splits"]["test"], serde_json::json!(["seq01"]));
+    assert_eq!(r["splits"]["train"], serde_json::json!([]));
+    let s = &r["sequences"]["seq01"];
+    assert_eq!(s["meta"], serde_json::json!({"height": 480, "width": 640}));
+    let ce = hmdkit::synth::studio::Studio::reference().t_event_from_head;
+    let m: [[f64; 4]; 4] = serde_json::from_value(s["marker_to_fisheye_matrix"].clone()).unwrap();
+    let d = hmdkit::synth::board::rows_to_iso(&m).inverse() * ce;
+    assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
+    let seq = sequence(&root.join("gt"));
+    let rows = hmdkit::calib::trajectory::read_trajectory(&root.join("trajectory.csv")).unwrap();
+    for (k, f) in seq.frames.iter().enumerate() {
+        let e = &s["frames"][k];
+        assert_eq!(
+            e["valid_names"],
+            serde_json::json!(hmdkit::body::skeleton::JOINTS)
+        );
+        let valid: Vec<bool> = e["valid"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v == 1)
+            .collect();
+        assert_eq!(valid, f.valid, "frame {k}");
+        for j in 0..16 {
+            let got: Option<Vec<f64>> = serde_json::from_value(e["ego_j3d"][j].clone()).ok();
+            match (f.j3d[j], got) {
+                (Some(w), Some(g)) => assert!((0..3).all(|c| (w[c] - g[c]).abs() < 1e-12)),
+                (None, _) => assert!(e["ego_j3d"][j][0].is_null()),
+                (Some(_), None) => panic!("frame {k} joint {j} lost"),
+            }
+        }
+        match rows[k].t_head_from_world {
+            Some(wc) => {
+                let m: [[f64; 4]; 4] =
+                    serde_json::from_value(e["global_to_board_space"].clone()).unwrap();
+                let d = hmdkit::synth::board::rows_to_iso(&m).inverse() * wc;
+                assert!(d.translation.vector.norm() < 1e-9, "frame {k}");
+            }
+            None => assert!(e["global_to_board_space"][0][0].is_null()),
+        }
+        // The mask survives JPEG: the pixel count above 127 within 1 %.
+        let png = root.join(format!("gt/masks/{k:06}.png"));
+        let want = if png.is_file() {
+            hmdkit::imageio::read_gray(&png)
+                .unwrap()
+                .data
+                .iter()
+                .filter(|v| **v > 127)
+                .count()
+        } else {
+            0
+        };
+        let got = e["mask_pixels"].as_u64().unwrap() as usize;
+        assert!(
+            got.abs_diff(want) as f64 <= 0.01 * want as f64 + 1.0,
+            "frame {k}: {got} vs {want}"
+        );
+    }
+}

@@ -2,7 +2,7 @@
 # Install the Debian 12 packages hmdkit builds against (OpenCV headers, libclang for the
 # opencv crate's binding generator). Safe to run again: it installs only what is missing.
 set -euo pipefail
-PKGS="libopencv-dev clang libclang-dev pkg-config python3 python3-numpy"
+PKGS="libopencv-dev clang libclang-dev pkg-config python3 python3-numpy python3-pil"
 missing=""
 for p in $PKGS; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

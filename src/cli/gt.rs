@@ -1,7 +1,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 
 use crate::body::easymocap::frame_files;
 use crate::body::skeleton::{body25, smpl24};
@@ -33,6 +33,36 @@ with every frame in order. Frames missing or present in two shards are errors."
         out: PathBuf,
         #[arg(required = true)]
         shards: Vec<PathBuf>,
+    },
+    /// Write a finished sequence in the authors' EE3D layout (their loaders read it unchanged).
+    #[command(
+        after_help = "Example:\n  hmdkit gt ee3d --gt gt/seq01 --trajectory trajectory.csv --hmd hmd.yaml \\\n      --out EE3D-S/ --name seq01 --split train\n\n\
+Writes EE3D-S/seq01/: event_meta.json, synced_local_pose_gt.pickle (per frame ego_j3d 16x3 m, \
+ego_j2d 16x2 px, global_to_board_space = M_WC), synced_pose_gt.pickle, \
+marker_to_fisheye_matrix.pickle (M_CE), valid_joints/<frame>.json, \
+Blender_Segmentation/<frame>/Segmentation/Image0003.jpg; and adds seq01 to EE3D-S/train.txt. \
+M_CE comes from --hmd, or from the trajectory (M_WE M_WC^-1). No events.h5 yet."
+    )]
+    Ee3d {
+        /// hmdkit's ground truth folder (with sequence.json).
+        #[arg(long)]
+        gt: PathBuf,
+        #[arg(long)]
+        trajectory: PathBuf,
+        /// hmd.yaml from `hmdkit handeye` (M_CE).
+        #[arg(long)]
+        hmd: Option<PathBuf>,
+        /// Dataset root.
+        #[arg(long)]
+        out: PathBuf,
+        /// Sequence folder name.
+        #[arg(long)]
+        name: String,
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// Index of the first frame in the allocentric RGB recording.
+        #[arg(long, default_value_t = 0)]
+        frame_start_index: i64,
     },
 }
 
@@ -89,6 +119,62 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             Ok(())
         }
         Command::Run(a) => run_sequence(a, quiet),
+        Command::Ee3d {
+            gt,
+            trajectory,
+            hmd,
+            out,
+            name,
+            split,
+            frame_start_index,
+        } => {
+            let text = std::fs::read_to_string(gt.join("sequence.json")).with_context(|| {
+                format!(
+                    "{}: no sequence.json (run hmdkit gt run / merge first)",
+                    gt.display()
+                )
+            })?;
+            let seq: crate::gt::sequence::Sequence = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not an hmdkit sequence.json", gt.display()))?;
+            let rows = read_trajectory(&trajectory)?;
+            let ce = match &hmd {
+                Some(h) => crate::calib::handeye::read_hmd(h)?,
+                None => match rows
+                    .iter()
+                    .find_map(|r| Some(r.t_event_from_world? * r.t_head_from_world?.inverse()))
+                {
+                    Some(ce) => ce,
+                    None => bail!(
+                        "{}: no frame has both M_WE and M_WC; give --hmd",
+                        trajectory.display()
+                    ),
+                },
+            };
+            anyhow::ensure!(
+                !name.is_empty() && !name.contains('/') && !name.contains('\\'),
+                "--name must be a folder name"
+            );
+            let (width, height) = first_mask_size(&gt).unwrap_or((640, 480));
+            crate::gt::ee3d::write_sequence(
+                &crate::gt::ee3d::Ee3dSequence {
+                    seq: &seq,
+                    gt_dir: &gt,
+                    trajectory: &rows,
+                    t_event_from_head: ce,
+                    width,
+                    height,
+                    frame_start_index,
+                },
+                &out.join(&name),
+            )?;
+            crate::gt::ee3d::add_to_split(&out, &split, &name)?;
+            println!(
+                "{} frames -> {} ({split})",
+                seq.frames.len(),
+                out.join(&name).display()
+            );
+            Ok(())
+        }
     }
 }
 
@@ -158,4 +244,15 @@ fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
         println!("wrote {}", a.out.join("sequence.json").display());
     }
     Ok(())
+}
+
+/// Size of the first mask of a ground truth folder.
+fn first_mask_size(gt: &std::path::Path) -> Option<(u32, u32)> {
+    let mut masks: Vec<PathBuf> = std::fs::read_dir(gt.join("masks"))
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    masks.sort();
+    image::image_dimensions(masks.first()?).ok()
 }

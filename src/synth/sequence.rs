@@ -41,7 +41,8 @@ pub fn t_world_from_body(k: usize) -> Isometry3<f64> {
 }
 
 /// Write `dir/model.npz`, `dir/smpl/NNNNNN.json` and `dir/trajectory.csv` (`M_WE` with the
-/// headset camera rigid with the body; frames listed in `no_pose` get none).
+/// headset camera rigid with the body, `M_WC` through the studio's `M_CE`; frames listed in
+/// `no_pose` get none).
 pub fn write_sequence(dir: &Path, frames: usize, no_pose: &[usize]) -> Result<()> {
     let model = procedural_body(&BodyOptions::default());
     model.save(&dir.join("model.npz"))?;
@@ -57,6 +58,7 @@ pub fn write_sequence(dir: &Path, frames: usize, no_pose: &[usize]) -> Result<()
         };
         write_smpl(&dir.join(format!("smpl/{k:06}.json")), &[p])?;
         let we = headset_view() * t_world_from_body(k).inverse();
+        let ce = crate::synth::studio::Studio::reference().t_event_from_head;
         let posed = !no_pose.contains(&k);
         rows.push(TrajectoryRow {
             frame: k,
@@ -65,7 +67,7 @@ pub fn write_sequence(dir: &Path, frames: usize, no_pose: &[usize]) -> Result<()
             status: if posed { "solved" } else { "too_few_views" }.into(),
             views: vec![],
             residual_px: None,
-            t_head_from_world: None,
+            t_head_from_world: posed.then_some(ce.inverse() * we),
             t_event_from_world: posed.then_some(we),
         });
     }

@@ -89,3 +89,23 @@ pub fn hmdkit_fails_in(dir: &Path, args: &[&str]) -> String {
     );
     se
 }
+
+/// A Python interpreter (`python3` on the PATH, else Debian's `/usr/bin/python3`) that can
+/// import every module in `modules`; `None` (print a loud SKIPPED line) when there is none.
+pub fn python_with(modules: &[&str]) -> Option<String> {
+    let script = modules
+        .iter()
+        .map(|m| format!("import {m}"))
+        .collect::<Vec<_>>()
+        .join("; ");
+    for py in ["python3", "/usr/bin/python3"] {
+        let ok = std::process::Command::new(py)
+            .args(["-c", &script])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if ok {
+            return Some(py.to_string());
+        }
+    }
+    None
+}
