@@ -17,7 +17,9 @@ Renders checkerboard views through the authors' headset model (fixtures/cameras)
 frames and once reconstructed from simulated event slides, calibrates both, and prints how far \
 each result is from the truth; then renders a synthetic studio (floor board, head board, RGB \
 cameras), runs the hand-eye calibration and compares M_CE with the truth, then tracks the head \
-board in a 4-camera capture and compares M_WE = M_CE M_WC with the truth on every frame.")]
+board in a 4-camera capture and compares M_WE = M_CE M_WC with the truth on every frame; last, \
+ground truth (joints, 2D joints, visibility, masks) of a synthetic body seen through the tracked \
+trajectory, in hmdkit's format and the authors' EE3D layout.")]
 pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
@@ -180,6 +182,96 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         worst.1,
         traj.display()
     );
+    ground_truth_step(&camera, &a.out.join("sequence"), &truth, &rows)?;
     println!("demo outputs in {}", a.out.display());
+    Ok(())
+}
+
+/// Ground truth of a synthetic body rigid with the headset: the body placed by the true
+/// trajectory, the ground truth computed through the tracked one, in both formats.
+fn ground_truth_step(
+    camera: &Camera,
+    dir: &std::path::Path,
+    truth: &[crate::calib::trajectory::TrajectoryRow],
+    tracked: &[crate::calib::trajectory::TrajectoryRow],
+) -> Result<()> {
+    use crate::gt::sequence::{GtJob, merge, run_frames};
+    let true_we: Vec<_> = truth.iter().filter_map(|r| r.t_event_from_world).collect();
+    crate::synth::sequence::write_smpl_files(dir, &true_we)?;
+    let model = std::sync::Arc::new(crate::body::smpl::SmplModel::load(&dir.join("model.npz"))?);
+    let job = GtJob {
+        camera: camera.clone(),
+        trajectory: tracked.to_vec(),
+        smpl: Some((
+            model.clone(),
+            crate::body::easymocap::frame_files(&dir.join("smpl"))?,
+        )),
+        keypoints: None,
+        parts: Some(crate::gt::visibility::BodyParts::from_weights(&model)),
+        offset: 0,
+        max_off_axis_deg: 95.0,
+        masks: true,
+        person: None,
+    };
+    job.check()?;
+    let gt_dir = dir.join("gt");
+    let n = tracked.len();
+    let t = std::time::Instant::now();
+    run_frames(
+        &job,
+        0..n,
+        &gt_dir,
+        false,
+        &indicatif::ProgressBar::hidden(),
+    )?;
+    merge(std::slice::from_ref(&gt_dir), &gt_dir)?;
+    let secs = t.elapsed().as_secs_f64();
+    let seq: crate::gt::sequence::Sequence =
+        serde_json::from_str(&std::fs::read_to_string(gt_dir.join("sequence.json"))?)?;
+    let ee3d = dir.join("EE3D");
+    crate::gt::ee3d::write_sequence(
+        &crate::gt::ee3d::Ee3dSequence {
+            seq: &seq,
+            gt_dir: &gt_dir,
+            trajectory: tracked,
+            // The calibrated M_CE, as the tracked rows hold it: M_WE M_WC^-1.
+            t_event_from_head: tracked
+                .iter()
+                .find_map(|r| Some(r.t_event_from_world? * r.t_head_from_world?.inverse()))
+                .ok_or_else(|| anyhow::anyhow!("no tracked frame has a pose"))?,
+            width: 640,
+            height: 480,
+            frame_start_index: 0,
+        },
+        &ee3d.join("seq01"),
+    )?;
+    crate::gt::ee3d::add_to_split(&ee3d, "test", "seq01")?;
+    // The truth in the camera frame does not depend on any trajectory: the body seen from
+    // the headset view.
+    let map = crate::body::skeleton::smpl24();
+    let mut worst: f64 = 0.0;
+    for (k, f) in seq.frames.iter().enumerate() {
+        let (pose, _, _) = crate::synth::sequence::body_at(k);
+        let posed = model.forward(&pose, &crate::synth::sequence::SHAPE)?;
+        for (j, src) in map.sources.iter().enumerate() {
+            if let (crate::body::skeleton::Source::Joint(s), Some(g)) = (src, f.j3d[j]) {
+                let want = crate::synth::body::headset_view() * posed.joints[*s];
+                worst = worst.max((want.coords - nalgebra::Vector3::from(g)).norm());
+            }
+        }
+    }
+    let valid: usize = seq
+        .frames
+        .iter()
+        .flat_map(|f| &f.valid)
+        .filter(|v| **v)
+        .count();
+    println!(
+        "[gt] {n} frames of a procedural SMPL-layout body through the tracked M_WE in {secs:.2} s: {valid} of {} joints valid; joints vs truth worst {:.2} mm -> {} and {}",
+        16 * n,
+        worst * 1e3,
+        gt_dir.display(),
+        ee3d.display()
+    );
     Ok(())
 }

@@ -44,32 +44,53 @@ pub fn t_world_from_body(k: usize) -> Isometry3<f64> {
 /// headset camera rigid with the body, `M_WC` through the studio's `M_CE`; frames listed in
 /// `no_pose` get none).
 pub fn write_sequence(dir: &Path, frames: usize, no_pose: &[usize]) -> Result<()> {
+    let headsets: Vec<Isometry3<f64>> = (0..frames)
+        .map(|k| headset_view() * t_world_from_body(k).inverse())
+        .collect();
+    write_smpl_files(dir, &headsets)?;
+    let ce = crate::synth::studio::Studio::reference().t_event_from_head;
+    let rows: Vec<TrajectoryRow> = headsets
+        .iter()
+        .enumerate()
+        .map(|(k, we)| {
+            let posed = !no_pose.contains(&k);
+            TrajectoryRow {
+                frame: k,
+                name: format!("{k:06}"),
+                time_s: k as f64 / 30.0,
+                status: if posed { "solved" } else { "too_few_views" }.into(),
+                views: vec![],
+                residual_px: None,
+                t_head_from_world: posed.then_some(ce.inverse() * we),
+                t_event_from_world: posed.then_some(*we),
+            }
+        })
+        .collect();
+    write_trajectory(&dir.join("trajectory.csv"), &rows)
+}
+
+/// Write `dir/model.npz` and `dir/smpl/NNNNNN.json` of the procedural body moving as
+/// [`body_at`], placed so that the headset at `t_event_from_world[k]` sees it from
+/// [`headset_view`] (the body rigid with the headset).
+pub fn write_smpl_files(dir: &Path, t_event_from_world: &[Isometry3<f64>]) -> Result<()> {
     let model = procedural_body(&BodyOptions::default());
     model.save(&dir.join("model.npz"))?;
-    let mut rows = Vec::new();
-    for k in 0..frames {
-        let (pose, rh, th) = body_at(k);
+    for (k, we) in t_event_from_world.iter().enumerate() {
+        let (pose, _, _) = body_at(k);
+        let world_from_body = we.inverse() * headset_view();
+        let rh = world_from_body.rotation.scaled_axis();
+        let th = world_from_body.translation.vector;
         let p = SmplParams {
             id: 0,
             rh: vec![rh.as_slice().to_vec()],
             th: vec![th.as_slice().to_vec()],
             poses: vec![pose.iter().flat_map(|w| [w.x, w.y, w.z]).collect()],
-            shapes: vec![vec![0.3, -0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]],
+            shapes: vec![SHAPE.to_vec()],
         };
         write_smpl(&dir.join(format!("smpl/{k:06}.json")), &[p])?;
-        let we = headset_view() * t_world_from_body(k).inverse();
-        let ce = crate::synth::studio::Studio::reference().t_event_from_head;
-        let posed = !no_pose.contains(&k);
-        rows.push(TrajectoryRow {
-            frame: k,
-            name: format!("{k:06}"),
-            time_s: k as f64 / 30.0,
-            status: if posed { "solved" } else { "too_few_views" }.into(),
-            views: vec![],
-            residual_px: None,
-            t_head_from_world: posed.then_some(ce.inverse() * we),
-            t_event_from_world: posed.then_some(we),
-        });
     }
-    write_trajectory(&dir.join("trajectory.csv"), &rows)
+    Ok(())
 }
+
+/// The body shape of the synthetic sequences.
+pub const SHAPE: [f64; 10] = [0.3, -0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
