@@ -297,3 +297,70 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
         );
     }
 }
+
+#[test]
+fn vertex_sequences_give_the_same_ground_truth_and_a_wrong_count_is_named() {
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 4, &[]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "from_params"));
+    let model = procedural_body(&BodyOptions::default());
+    for k in 0..4 {
+        let s = hmdkit::body::easymocap::read_smpl(&root.join(format!("smpl/{k:06}.json")), None)
+            .unwrap();
+        let mut posed = model.forward(&s.pose24().unwrap(), &s.betas()).unwrap();
+        hmdkit::body::smpl::apply_rh_th(&mut posed, &s.rh().unwrap(), &s.th().unwrap());
+        hmdkit::body::easymocap::write_vertices(
+            &root.join(format!("vertices/{k:06}.json")),
+            0,
+            &posed.vertices,
+        )
+        .unwrap();
+    }
+    let args = [
+        "gt",
+        "run",
+        "--quiet",
+        "--trajectory",
+        "trajectory.csv",
+        "--camera",
+        &cam,
+        "--smpl-model",
+        "model.npz",
+        "--vertices",
+        "vertices",
+        "--out",
+        "from_vertices",
+    ];
+    common::hmdkit_ok_in(root, &args);
+    let (a, b) = (
+        sequence(&root.join("from_params")),
+        sequence(&root.join("from_vertices")),
+    );
+    for (x, y) in a.frames.iter().zip(&b.frames) {
+        assert_eq!(x.visible, y.visible);
+        assert_eq!(x.valid, y.valid);
+        for (p, q) in x.j3d.iter().zip(&y.j3d) {
+            let (p, q) = (p.unwrap(), q.unwrap());
+            assert!((0..3).all(|c| (p[c] - q[c]).abs() < 1e-9), "{p:?} {q:?}");
+        }
+    }
+    assert_eq!(
+        std::fs::read(root.join("from_params/masks/000002.png")).unwrap(),
+        std::fs::read(root.join("from_vertices/masks/000002.png")).unwrap()
+    );
+    // One vertex short.
+    let p = root.join("vertices/000001.json");
+    let mut v = hmdkit::body::easymocap::read_vertices(&p, None).unwrap();
+    v.pop();
+    hmdkit::body::easymocap::write_vertices(&p, 0, &v).unwrap();
+    let mut bad = args.to_vec();
+    let last = bad.len() - 1;
+    bad[last] = "bad";
+    let e = common::hmdkit_fails_in(root, &bad);
+    assert!(
+        e.contains("000001.json") && e.contains("vertices, but the model has"),
+        "{e}"
+    );
+}

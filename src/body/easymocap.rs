@@ -169,3 +169,49 @@ pub fn write_keypoints3d(path: &Path, id: i64, joints: &[Option<Point3<f64>>]) -
     };
     crate::util::write_atomic(path, serde_json::to_string(&[k])?.as_bytes())
 }
+
+#[derive(Deserialize, Serialize)]
+struct Vertices {
+    id: i64,
+    vertices: Vec<Vec<f64>>,
+}
+
+/// The world-frame vertices of person `id` (or the first) in an EasyMocap `vertices/%06d.json`
+/// file (`[{"id", "vertices": V x 3}]`).
+pub fn read_vertices(path: &Path, id: Option<i64>) -> Result<Vec<Point3<f64>>> {
+    let p = path.display();
+    let v: Vec<Vertices> = serde_json::from_str(
+        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
+    )
+    .with_context(|| format!("{p}: not an EasyMocap vertices file ([{{id, vertices}}])"))?;
+    let person = match id {
+        Some(id) => v.into_iter().find(|k| k.id == id),
+        None => v.into_iter().next(),
+    };
+    let Some(k) = person else {
+        bail!(
+            "{p}: no person{}",
+            id.map(|i| format!(" with id {i}")).unwrap_or_default()
+        );
+    };
+    k.vertices
+        .iter()
+        .enumerate()
+        .map(|(j, r)| {
+            ensure!(
+                r.len() == 3 && r.iter().all(|x| x.is_finite()),
+                "{p}: vertex {j} is not 3 finite numbers"
+            );
+            Ok(Point3::new(r[0], r[1], r[2]))
+        })
+        .collect()
+}
+
+/// Write one frame's vertices, atomically.
+pub fn write_vertices(path: &Path, id: i64, vertices: &[Point3<f64>]) -> Result<()> {
+    let v = Vertices {
+        id,
+        vertices: vertices.iter().map(|p| vec![p.x, p.y, p.z]).collect(),
+    };
+    crate::util::write_atomic(path, serde_json::to_string(&[v])?.as_bytes())
+}

@@ -206,6 +206,7 @@ fn ground_truth_step(
             model.clone(),
             crate::body::easymocap::frame_files(&dir.join("smpl"))?,
         )),
+        vertices: false,
         keypoints: None,
         parts: Some(crate::gt::visibility::BodyParts::from_weights(&model)),
         offset: 0,

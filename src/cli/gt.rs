@@ -81,6 +81,10 @@ pub struct RunArgs {
     /// EasyMocap smpl/ folder (one JSON per frame: Rh, Th, poses, shapes).
     #[arg(long)]
     smpl: Option<PathBuf>,
+    /// EasyMocap vertices/ folder (posed world-frame vertices per frame) instead of --smpl;
+    /// --smpl-model then gives faces, parts and the joint regressor.
+    #[arg(long, conflicts_with = "smpl")]
+    vertices: Option<PathBuf>,
     /// EasyMocap keypoints3d/ folder; the joints then come from it (BODY25 or SMPL-24,
     /// detected by the joint count).
     #[arg(long)]
@@ -181,10 +185,11 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
 fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
     let camera = read_camera(&a.camera, None)?.0;
     let trajectory = read_trajectory(&a.trajectory)?;
-    let smpl = match (&a.smpl_model, &a.smpl) {
+    let body_dir = a.smpl.as_ref().or(a.vertices.as_ref());
+    let smpl = match (&a.smpl_model, body_dir) {
         (Some(m), Some(d)) => Some((Arc::new(SmplModel::load(m)?), frame_files(d)?)),
         (None, None) => None,
-        _ => bail!("--smpl-model and --smpl go together"),
+        _ => bail!("--smpl-model goes with --smpl or --vertices"),
     };
     let keypoints = match &a.keypoints3d {
         Some(d) => {
@@ -211,6 +216,7 @@ fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
         camera,
         trajectory,
         smpl,
+        vertices: a.vertices.is_some(),
         keypoints,
         parts,
         offset: a.offset,

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::mask::rasterize_mask;
 use super::transform::{Imaged, ego_joints};
 use super::visibility::{BodyMesh, BodyParts, serving_parts};
-use crate::body::easymocap::{read_keypoints3d, read_smpl};
+use crate::body::easymocap::{read_keypoints3d, read_smpl, read_vertices};
 use crate::body::skeleton::{JOINTS, Mapping, Source, smpl24};
 use crate::body::smpl::{SmplModel, apply_rh_th};
 use crate::calib::trajectory::TrajectoryRow;
@@ -27,8 +27,11 @@ use crate::camera::Camera;
 pub struct GtJob {
     pub camera: Camera,
     pub trajectory: Vec<TrajectoryRow>,
-    /// The user's SMPL model and the per-frame `smpl/*.json` files.
+    /// The user's SMPL model and the per-frame `smpl/*.json` files (or `vertices/*.json`
+    /// files when `vertices` is set: posed world-frame vertices, the model giving faces,
+    /// parts and the joint regressor).
     pub smpl: Option<(Arc<SmplModel>, Vec<PathBuf>)>,
+    pub vertices: bool,
     /// Per-frame `keypoints3d/*.json` files and the mapping to the 16 joints.
     pub keypoints: Option<(Vec<PathBuf>, Mapping)>,
     pub parts: Option<BodyParts>,
@@ -111,6 +114,28 @@ impl GtJob {
         };
         // The body in the world.
         let posed = match &self.smpl {
+            Some((model, files)) if self.vertices => {
+                let f = &files[mocap];
+                let v = read_vertices(f, self.person)?;
+                if v.len() != model.vertex_count() {
+                    bail!(
+                        "{}: {} vertices, but the model has {}",
+                        f.display(),
+                        v.len(),
+                        model.vertex_count()
+                    );
+                }
+                let coords: Vec<nalgebra::Vector3<f64>> = v.iter().map(|p| p.coords).collect();
+                let joints = model
+                    .regress_joints(&coords)
+                    .into_iter()
+                    .map(Point3::from)
+                    .collect();
+                Some(crate::body::smpl::Posed {
+                    vertices: v,
+                    joints,
+                })
+            }
             Some((model, files)) => {
                 let f = &files[mocap];
                 let s = read_smpl(f, self.person)?;
