@@ -364,3 +364,57 @@ fn vertex_sequences_give_the_same_ground_truth_and_a_wrong_count_is_named() {
         "{e}"
     );
 }
+
+#[test]
+fn mcap_holds_skeletons_joints_and_masks_for_foxglove() {
+    use base64::Engine as _;
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 3, &[]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
+    common::hmdkit_ok_in(root, &["gt", "mcap", "--gt", "gt", "-o", "seq.mcap"]);
+    let bytes = std::fs::read(root.join("seq.mcap")).unwrap();
+    let msgs: Vec<mcap::Message> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    let topic = |t: &str| {
+        msgs.iter()
+            .filter(|m| m.channel.topic == t)
+            .collect::<Vec<_>>()
+    };
+    let (sk, j2, mk) = (
+        topic("/ego/skeleton"),
+        topic("/ego/joints2d"),
+        topic("/ego/mask"),
+    );
+    assert_eq!((sk.len(), j2.len(), mk.len()), (3, 3, 3));
+    assert_eq!(
+        sk[0].channel.schema.as_ref().unwrap().name,
+        "foxglove.SceneUpdate"
+    );
+    let seq = sequence(&root.join("gt"));
+    let v: serde_json::Value = serde_json::from_slice(&sk[1].data).unwrap();
+    let e = &v["entities"][0];
+    assert_eq!(e["frame_id"], "event_camera");
+    let spheres = e["spheres"].as_array().unwrap();
+    assert_eq!(spheres.len(), seq.frames[1].j3d.iter().flatten().count());
+    let x = spheres[0]["pose"]["position"]["x"].as_f64().unwrap();
+    assert!((x - seq.frames[1].j3d[0].unwrap()[0]).abs() < 1e-12);
+    assert_eq!(
+        e["lines"][0]["points"].as_array().unwrap().len(),
+        2 * 15,
+        "15 bones"
+    );
+    let m: serde_json::Value = serde_json::from_slice(&mk[2].data).unwrap();
+    let data = base64::engine::general_purpose::STANDARD
+        .decode(m["data"].as_str().unwrap())
+        .unwrap();
+    let png = hmdkit::imageio::read_gray(&root.join("gt/masks/000002.png")).unwrap();
+    assert_eq!(data, png.data);
+    assert_eq!(
+        (m["width"].as_u64(), m["encoding"].as_str()),
+        (Some(640), Some("mono8"))
+    );
+}

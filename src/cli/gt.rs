@@ -34,6 +34,19 @@ with every frame in order. Frames missing or present in two shards are errors."
         #[arg(required = true)]
         shards: Vec<PathBuf>,
     },
+    /// Write a finished sequence as MCAP for Foxglove: skeleton, 2D joints, masks.
+    #[command(
+        after_help = "Example:\n  hmdkit gt mcap --gt gt/seq01 -o seq01.mcap\n\n\
+Topics: /ego/skeleton (foxglove.SceneUpdate in frame event_camera: joints green when valid, red \
+otherwise, bones as lines), /ego/joints2d (foxglove.ImageAnnotations), /ego/mask \
+(foxglove.RawImage, mono8). JSON encoding; stamped time_s."
+    )]
+    Mcap {
+        #[arg(long)]
+        gt: PathBuf,
+        #[arg(short, long)]
+        out: PathBuf,
+    },
     /// Write a finished sequence in the authors' EE3D layout (their loaders read it unchanged).
     #[command(
         after_help = "Example:\n  hmdkit gt ee3d --gt gt/seq01 --trajectory trajectory.csv --hmd hmd.yaml \\\n      --out EE3D-S/ --name seq01 --split train\n\n\
@@ -123,6 +136,12 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             Ok(())
         }
         Command::Run(a) => run_sequence(a, quiet),
+        Command::Mcap { gt, out } => {
+            let seq = read_sequence(&gt)?;
+            crate::export::mcap::write_ground_truth(&out, &seq, &gt)?;
+            println!("{} frames -> {}", seq.frames.len(), out.display());
+            Ok(())
+        }
         Command::Ee3d {
             gt,
             trajectory,
@@ -132,14 +151,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             split,
             frame_start_index,
         } => {
-            let text = std::fs::read_to_string(gt.join("sequence.json")).with_context(|| {
-                format!(
-                    "{}: no sequence.json (run hmdkit gt run / merge first)",
-                    gt.display()
-                )
-            })?;
-            let seq: crate::gt::sequence::Sequence = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not an hmdkit sequence.json", gt.display()))?;
+            let seq = read_sequence(&gt)?;
             let rows = read_trajectory(&trajectory)?;
             let ce = match &hmd {
                 Some(h) => crate::calib::handeye::read_hmd(h)?,
@@ -261,4 +273,16 @@ fn first_mask_size(gt: &std::path::Path) -> Option<(u32, u32)> {
         .collect();
     masks.sort();
     image::image_dimensions(masks.first()?).ok()
+}
+
+/// `sequence.json` of a finished ground-truth folder.
+fn read_sequence(gt: &std::path::Path) -> Result<crate::gt::sequence::Sequence> {
+    let text = std::fs::read_to_string(gt.join("sequence.json")).with_context(|| {
+        format!(
+            "{}: no sequence.json (run hmdkit gt run / merge first)",
+            gt.display()
+        )
+    })?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an hmdkit sequence.json", gt.display()))
 }

@@ -32,50 +32,98 @@ pub fn frame_transform_json(t: &Transform) -> serde_json::Value {
     })
 }
 
-/// Write transforms to an MCAP file (atomically), on the topic `/tf`.
-pub fn write_transforms(path: &Path, transforms: &[Transform]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let tmp = tempfile::Builder::new()
-        .prefix(".hmdkit-")
-        .suffix(".part")
-        .tempfile_in(dir)
-        .with_context(|| format!("{}: cannot create a temporary file", dir.display()))?;
-    {
+/// An MCAP file being written (JSON-encoded messages with JSON Schemas), renamed into place
+/// by [`McapOut::finish`]; dropped unfinished, nothing is left behind.
+pub struct McapOut {
+    writer: mcap::Writer<BufWriter<std::fs::File>>,
+    tmp: tempfile::NamedTempFile,
+    path: std::path::PathBuf,
+    channels: BTreeMap<String, (u16, u32)>,
+}
+
+impl McapOut {
+    pub fn create(path: &Path) -> Result<Self> {
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+        let tmp = tempfile::Builder::new()
+            .prefix(".hmdkit-")
+            .suffix(".part")
+            .tempfile_in(dir)
+            .with_context(|| format!("{}: cannot create a temporary file", dir.display()))?;
         let file = tmp.as_file().try_clone()?;
-        let mut w = mcap::WriteOptions::new()
+        let writer = mcap::WriteOptions::new()
             .compression(None)
             .profile("")
             .create(BufWriter::new(file))
             .context("cannot start the MCAP file")?;
-        let schema = w.add_schema(
-            "foxglove.FrameTransform",
-            "jsonschema",
-            FRAME_TRANSFORM_SCHEMA.as_bytes(),
-        )?;
-        let channel = w.add_channel(schema, "/tf", "json", &BTreeMap::new())?;
-        for (seq, t) in transforms.iter().enumerate() {
-            let data = serde_json::to_vec(&frame_transform_json(t))?;
-            let header = mcap::records::MessageHeader {
-                channel_id: channel,
-                sequence: seq as u32,
-                log_time: t.t_ns,
-                publish_time: t.t_ns,
-            };
-            w.write_to_known_channel(&header, &data)?;
-        }
-        w.finish().context("cannot finish the MCAP file")?;
-        use std::io::Write as _;
-        w.into_inner()
-            .flush()
-            .with_context(|| format!("{}: write failed", path.display()))?;
+        Ok(Self {
+            writer,
+            tmp,
+            path: path.to_path_buf(),
+            channels: BTreeMap::new(),
+        })
     }
-    tmp.persist(path)
-        .map_err(|e| e.error)
-        .with_context(|| format!("{}: cannot rename into place", path.display()))?;
-    Ok(())
+
+    /// Add a topic whose messages follow `schema_name` (JSON Schema text `schema`).
+    pub fn channel(&mut self, topic: &str, schema_name: &str, schema: &str) -> Result<()> {
+        let sid = self
+            .writer
+            .add_schema(schema_name, "jsonschema", schema.as_bytes())?;
+        let cid = self
+            .writer
+            .add_channel(sid, topic, "json", &BTreeMap::new())?;
+        self.channels.insert(topic.to_string(), (cid, 0));
+        Ok(())
+    }
+
+    /// Write one message on `topic` at `t_ns`.
+    pub fn write(&mut self, topic: &str, t_ns: u64, msg: &serde_json::Value) -> Result<()> {
+        let (cid, seq) = self
+            .channels
+            .get_mut(topic)
+            .with_context(|| format!("no MCAP channel {topic}"))?;
+        let header = mcap::records::MessageHeader {
+            channel_id: *cid,
+            sequence: *seq,
+            log_time: t_ns,
+            publish_time: t_ns,
+        };
+        *seq += 1;
+        self.writer
+            .write_to_known_channel(&header, &serde_json::to_vec(msg)?)?;
+        Ok(())
+    }
+
+    /// Finish the file and rename it into place.
+    pub fn finish(mut self) -> Result<()> {
+        self.writer
+            .finish()
+            .context("cannot finish the MCAP file")?;
+        use std::io::Write as _;
+        self.writer
+            .into_inner()
+            .flush()
+            .with_context(|| format!("{}: write failed", self.path.display()))?;
+        self.tmp
+            .persist(&self.path)
+            .map_err(|e| e.error)
+            .with_context(|| format!("{}: cannot rename into place", self.path.display()))?;
+        Ok(())
+    }
+}
+
+/// Write transforms to an MCAP file (atomically), on the topic `/tf`.
+pub fn write_transforms(path: &Path, transforms: &[Transform]) -> Result<()> {
+    let mut out = McapOut::create(path)?;
+    out.channel("/tf", "foxglove.FrameTransform", FRAME_TRANSFORM_SCHEMA)?;
+    for t in transforms {
+        out.write("/tf", t.t_ns, &frame_transform_json(t))?;
+    }
+    out.finish()
 }
 
 /// Write a headset trajectory as transforms world -> `head_board` and world -> `event_camera`
@@ -104,4 +152,108 @@ pub fn write_trajectory(
         });
     }
     write_transforms(path, &tfs)
+}
+
+const SCENE_UPDATE_SCHEMA: &str = r#"{"title":"foxglove.SceneUpdate","type":"object","properties":{"deletions":{"type":"array"},"entities":{"type":"array"}}}"#;
+const RAW_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.RawImage","type":"object","properties":{"timestamp":{"type":"object"},"frame_id":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},"encoding":{"type":"string"},"step":{"type":"integer"},"data":{"type":"string","contentEncoding":"base64"}}}"#;
+const IMAGE_ANNOTATIONS_SCHEMA: &str = r#"{"title":"foxglove.ImageAnnotations","type":"object","properties":{"circles":{"type":"array"},"points":{"type":"array"},"texts":{"type":"array"}}}"#;
+
+fn stamp(t_ns: u64) -> serde_json::Value {
+    serde_json::json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000})
+}
+
+/// Write a ground-truth sequence for Foxglove: `/ego/skeleton` (`foxglove.SceneUpdate` in the
+/// `event_camera` frame: a sphere per joint, green when valid, red when occluded or outside
+/// the image, and the bones as a line list), `/ego/joints2d` (`foxglove.ImageAnnotations`) and
+/// `/ego/mask` (`foxglove.RawImage`, mono8) from `gt_dir/masks`.
+pub fn write_ground_truth(
+    path: &Path,
+    seq: &crate::gt::sequence::Sequence,
+    gt_dir: &Path,
+) -> Result<()> {
+    use crate::body::skeleton::BONE_PARENTS;
+    use base64::Engine as _;
+    let mut out = McapOut::create(path)?;
+    out.channel("/ego/skeleton", "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)?;
+    out.channel(
+        "/ego/joints2d",
+        "foxglove.ImageAnnotations",
+        IMAGE_ANNOTATIONS_SCHEMA,
+    )?;
+    out.channel("/ego/mask", "foxglove.RawImage", RAW_IMAGE_SCHEMA)?;
+    let identity = serde_json::json!({"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}});
+    let colour = |ok: bool| {
+        if ok {
+            serde_json::json!({"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0})
+        } else {
+            serde_json::json!({"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0})
+        }
+    };
+    for f in &seq.frames {
+        let t_ns = (f.time_s * 1e9).round().max(0.0) as u64;
+        let ts = stamp(t_ns);
+        let spheres: Vec<serde_json::Value> = f
+            .j3d
+            .iter()
+            .zip(&f.valid)
+            .filter_map(|(j, v)| {
+                let j = (*j)?;
+                Some(serde_json::json!({
+                    "pose": {"position": {"x": j[0], "y": j[1], "z": j[2]}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+                    "size": {"x": 0.04, "y": 0.04, "z": 0.04},
+                    "color": colour(*v),
+                }))
+            })
+            .collect();
+        let mut points = Vec::new();
+        for (j, p) in BONE_PARENTS.iter().enumerate() {
+            if let (Some(p), Some(a)) = (p, f.j3d[j])
+                && let Some(b) = f.j3d[*p]
+            {
+                points.push(serde_json::json!({"x": a[0], "y": a[1], "z": a[2]}));
+                points.push(serde_json::json!({"x": b[0], "y": b[1], "z": b[2]}));
+            }
+        }
+        let entity = serde_json::json!({
+            "timestamp": ts, "frame_id": "event_camera", "id": "ego_skeleton",
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
+            "arrows": [], "cubes": [], "cylinders": [], "triangles": [], "texts": [], "models": [],
+            "spheres": spheres,
+            "lines": [{"type": 2, "pose": identity, "thickness": 0.01, "scale_invariant": false,
+                       "points": points, "color": {"r": 0.8, "g": 0.8, "b": 0.8, "a": 1.0},
+                       "colors": [], "indices": []}],
+        });
+        out.write(
+            "/ego/skeleton",
+            t_ns,
+            &serde_json::json!({"deletions": [], "entities": [entity]}),
+        )?;
+        let pts: Vec<serde_json::Value> = f
+            .j2d
+            .iter()
+            .flatten()
+            .map(|p| serde_json::json!({"x": p[0], "y": p[1]}))
+            .collect();
+        out.write(
+            "/ego/joints2d",
+            t_ns,
+            &serde_json::json!({"circles": [], "texts": [], "points": [{
+                "timestamp": ts, "type": 1, "points": pts, "outline_color": colour(true),
+                "outline_colors": [], "fill_color": colour(true), "thickness": 4.0}]}),
+        )?;
+        let mask = gt_dir.join(format!("masks/{:06}.png", f.frame));
+        if mask.is_file() {
+            let img = crate::imageio::read_gray(&mask)?;
+            out.write(
+                "/ego/mask",
+                t_ns,
+                &serde_json::json!({
+                    "timestamp": ts, "frame_id": "event_camera", "width": img.width, "height": img.height,
+                    "encoding": "mono8", "step": img.width,
+                    "data": base64::engine::general_purpose::STANDARD.encode(&img.data),
+                }),
+            )?;
+        }
+    }
+    out.finish()
 }
