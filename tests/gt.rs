@@ -418,3 +418,61 @@ fn mcap_holds_skeletons_joints_and_masks_for_foxglove() {
         (Some(640), Some("mono8"))
     );
 }
+
+#[test]
+fn joints_from_a_y_up_millimetre_csv_match_the_smpl_joints() {
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 3, &[]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "params"));
+    // The same joints in a Captury-like table: y up, millimetres, 24 SMPL joints.
+    let model = procedural_body(&BodyOptions::default());
+    let mut csv = String::from("frame");
+    for j in 0..24 {
+        csv += &format!(",j{j}_x,j{j}_y,j{j}_z");
+    }
+    csv.push('\n');
+    for k in 0..3 {
+        let s = hmdkit::body::easymocap::read_smpl(&root.join(format!("smpl/{k:06}.json")), None)
+            .unwrap();
+        let mut posed = model.forward(&s.pose24().unwrap(), &s.betas()).unwrap();
+        hmdkit::body::smpl::apply_rh_th(&mut posed, &s.rh().unwrap(), &s.th().unwrap());
+        csv += &k.to_string();
+        for p in &posed.joints {
+            csv += &format!(",{},{},{}", 1000.0 * p.x, 1000.0 * p.z, -1000.0 * p.y);
+        }
+        csv.push('\n');
+    }
+    std::fs::write(root.join("joints.csv"), csv).unwrap();
+    let mut a = gt_args(&cam, "table");
+    a.extend([
+        "--joints",
+        "joints.csv",
+        "--joints-scale",
+        "0.001",
+        "--joints-y-up",
+    ]);
+    common::hmdkit_ok_in(root, &a);
+    let (x, y) = (
+        sequence(&root.join("params")),
+        sequence(&root.join("table")),
+    );
+    for (f, g) in x.frames.iter().zip(&y.frames) {
+        assert_eq!(f.valid, g.valid);
+        for (p, q) in f.j3d.iter().zip(&g.j3d) {
+            let (p, q) = (p.unwrap(), q.unwrap());
+            assert!((0..3).all(|c| (p[c] - q[c]).abs() < 1e-9), "{p:?} {q:?}");
+        }
+    }
+    // 7 source joints and no mapping file: named.
+    std::fs::write(
+        root.join("seven.csv"),
+        "frame,a_x,a_y,a_z\n0,1,2,3\n1,1,2,3\n2,1,2,3\n",
+    )
+    .unwrap();
+    let mut a = gt_args(&cam, "bad");
+    a.extend(["--joints", "seven.csv"]);
+    let e = common::hmdkit_fails_in(root, &a);
+    assert!(e.contains("seven.csv") && e.contains("--mapping"), "{e}");
+}

@@ -208,6 +208,7 @@ fn ground_truth_step(
         )),
         vertices: false,
         keypoints: None,
+        table: None,
         parts: Some(crate::gt::visibility::BodyParts::from_weights(&model)),
         offset: 0,
         max_off_axis_deg: 95.0,

@@ -102,6 +102,20 @@ pub struct RunArgs {
     /// detected by the joint count).
     #[arg(long)]
     keypoints3d: Option<PathBuf>,
+    /// World joints from a BVH (e.g. Captury), CSV or NPY file instead (one frame per mocap
+    /// frame); see --mapping, --joints-scale, --joints-y-up.
+    #[arg(long, conflicts_with = "keypoints3d")]
+    joints: Option<PathBuf>,
+    /// Mapping of the source joints to the 16 (JSON joint -> source name or index, or a list to
+    /// average). Default for 24 or 25 source joints: SMPL-24 or BODY25.
+    #[arg(long)]
+    mapping: Option<PathBuf>,
+    /// Scale of --joints coordinates to metres (0.001 for millimetres, as Captury exports).
+    #[arg(long, default_value_t = 1.0)]
+    joints_scale: f64,
+    /// --joints are y-up (Captury): turned to the z-up world.
+    #[arg(long)]
+    joints_y_up: bool,
     /// Part segmentation (JSON part -> vertex list); default: argmax of the skinning weights.
     #[arg(long)]
     segmentation: Option<PathBuf>,
@@ -219,6 +233,28 @@ fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
         }
         None => None,
     };
+    let table = match &a.joints {
+        Some(p) => {
+            let t = crate::body::joints::read_joints(
+                p,
+                crate::body::joints::Units {
+                    scale: a.joints_scale,
+                    y_up: a.joints_y_up,
+                },
+            )?;
+            let mapping = match (&a.mapping, t.names.len()) {
+                (Some(m), _) => crate::body::joints::load_mapping(m, &t.names)?,
+                (None, 24) => smpl24(),
+                (None, 25) => body25(),
+                (None, n) => bail!(
+                    "{}: {n} source joints; give --mapping (a JSON of the 16 joints)",
+                    p.display()
+                ),
+            };
+            Some((t, mapping))
+        }
+        None => None,
+    };
     let parts = match (&smpl, &a.segmentation) {
         (Some((m, _)), Some(seg)) => Some(BodyParts::from_segmentation(seg, m.vertex_count())?),
         (Some((m, _)), None) => Some(BodyParts::from_weights(m)),
@@ -230,6 +266,7 @@ fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
         smpl,
         vertices: a.vertices.is_some(),
         keypoints,
+        table,
         parts,
         offset: a.offset,
         max_off_axis_deg: a.fov / 2.0,

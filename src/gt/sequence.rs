@@ -34,6 +34,8 @@ pub struct GtJob {
     pub vertices: bool,
     /// Per-frame `keypoints3d/*.json` files and the mapping to the 16 joints.
     pub keypoints: Option<(Vec<PathBuf>, Mapping)>,
+    /// Joints from a BVH, CSV or NPY file (one row per mocap frame) and their mapping.
+    pub table: Option<(crate::body::joints::JointTable, Mapping)>,
     pub parts: Option<BodyParts>,
     pub offset: i64,
     /// The image circle: half the lens's field of view, degrees.
@@ -65,7 +67,7 @@ impl GtJob {
     /// Check the inputs: at least one body source, lengths that match after the offset.
     pub fn check(&self) -> Result<()> {
         ensure!(
-            self.smpl.is_some() || self.keypoints.is_some(),
+            self.smpl.is_some() || self.keypoints.is_some() || self.table.is_some(),
             "no body input: give SMPL parameters (with a model) or 3D keypoints"
         );
         let n = self.trajectory.len() as i64;
@@ -83,6 +85,9 @@ impl GtJob {
         }
         if let Some((f, _)) = &self.keypoints {
             check_len("the keypoints3d folder", f.len())?;
+        }
+        if let Some((t, _)) = &self.table {
+            check_len("the joints file", t.frames.len())?;
         }
         if self.offset < 0 {
             bail!("--offset must be 0 or more (mocap frame = trajectory frame + offset)");
@@ -148,6 +153,10 @@ impl GtJob {
             None => None,
         };
         let world: [Option<Point3<f64>>; 16] = match (&self.keypoints, &posed) {
+            _ if self.table.is_some() => {
+                let (t, mapping) = self.table.as_ref().expect("checked");
+                mapping.apply(&t.frames[mocap])?
+            }
             (Some((files, mapping)), _) => {
                 let f = &files[mocap];
                 mapping
