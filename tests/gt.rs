@@ -476,3 +476,56 @@ fn joints_from_a_y_up_millimetre_csv_match_the_smpl_joints() {
     let e = common::hmdkit_fails_in(root, &a);
     assert!(e.contains("seven.csv") && e.contains("--mapping"), "{e}");
 }
+
+#[test]
+fn alignment_by_frame_rate_and_by_sync_file() {
+    use hmdkit::calib::trajectory::{read_trajectory, write_trajectory};
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 10, &[]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "full"));
+    // Event frames at 15 Hz against 30 Hz mocap, one frame past its end.
+    let rows = read_trajectory(&root.join("trajectory.csv")).unwrap();
+    let half: Vec<_> = (0..6)
+        .map(|k| {
+            let mut r = rows[(2 * k).min(9)].clone();
+            r.frame = k;
+            r.name = format!("{k:06}");
+            r.time_s = k as f64 / 15.0;
+            r
+        })
+        .collect();
+    write_trajectory(&root.join("half.csv"), &half).unwrap();
+    let sync: String = (0..5).map(|k| format!("{k},{}\n", 2 * k)).collect();
+    std::fs::write(
+        root.join("sync.csv"),
+        format!("trajectory_frame,mocap_frame\n{sync}"),
+    )
+    .unwrap();
+    let full = sequence(&root.join("full"));
+    for (out, extra) in [
+        ("by_fps", vec!["--mocap-fps", "30"]),
+        ("by_sync", vec!["--sync", "sync.csv"]),
+    ] {
+        let mut a = gt_args(&cam, out);
+        a[4] = "half.csv";
+        a.extend(extra);
+        common::hmdkit_ok_in(root, &a);
+        let s = sequence(&root.join(out));
+        for k in 0..5 {
+            assert_eq!(s.frames[k].status, "ok");
+            for (p, q) in s.frames[k].j3d.iter().zip(&full.frames[2 * k].j3d) {
+                let (p, q) = (p.unwrap(), q.unwrap());
+                assert!(
+                    (0..3).all(|c| (p[c] - q[c]).abs() < 1e-9),
+                    "{out} frame {k}"
+                );
+            }
+        }
+        assert_eq!(
+            s.frames[5].status, "no_mocap",
+            "{out}: frame 5 needs mocap frame 10 of 0..9"
+        );
+    }
+}

@@ -199,7 +199,7 @@ fn ground_truth_step(
     let true_we: Vec<_> = truth.iter().filter_map(|r| r.t_event_from_world).collect();
     crate::synth::sequence::write_smpl_files(dir, &true_we)?;
     let model = std::sync::Arc::new(crate::body::smpl::SmplModel::load(&dir.join("model.npz"))?);
-    let job = GtJob {
+    let mut job = GtJob {
         camera: camera.clone(),
         trajectory: tracked.to_vec(),
         smpl: Some((
@@ -210,7 +210,8 @@ fn ground_truth_step(
         keypoints: None,
         table: None,
         parts: Some(crate::gt::visibility::BodyParts::from_weights(&model)),
-        offset: 0,
+        align: crate::gt::sequence::Alignment::Offset(0),
+        mocap_frames: 0,
         max_off_axis_deg: 95.0,
         masks: true,
         person: None,

@@ -16,12 +16,13 @@ pub enum Command {
     /// Egocentric ground truth of one recording: joints, 2D joints, visibility, masks.
     #[command(
         after_help = "Example:\n  hmdkit gt run --trajectory trajectory.csv --camera event.yaml \\\n      --smpl-model SMPL_NEUTRAL.npz --smpl mocap/smpl --out gt/seq01\n  sbatch --array=0-15 --wrap 'hmdkit gt run ... --shard $SLURM_ARRAY_TASK_ID/16 --out gt/seq01'\n  hmdkit gt merge --out gt/seq01 gt/seq01\n\n\
-Trajectory frame k takes mocap frame k + --offset (files sorted by name). Writes \
+Trajectory frame k takes mocap frame k + --offset (files sorted by name), or the mocap frame \
+at its time with --mocap-fps, or the one a --sync file names. Writes \
 frames/NNNNNN.json per frame (j3d in the camera frame, m; j2d in pixels; imaged; visible; \
 valid) and masks/NNNNNN.png, then sequence.json with every frame (a --shard run leaves that \
 to `gt merge`). --resume skips frames already written. The SMPL model file is your own."
     )]
-    Run(RunArgs),
+    Run(Box<RunArgs>),
     /// Join the output folders of --shard runs into one sequence (deterministic).
     #[command(
         after_help = "Example:\n  hmdkit gt merge --out gt/seq01 shard0/ shard1/ shard2/\n\n\
@@ -122,9 +123,24 @@ pub struct RunArgs {
     /// Person id in multi-person files (default: the first).
     #[arg(long)]
     person: Option<i64>,
-    /// Mocap frame = trajectory frame + offset.
-    #[arg(long, default_value_t = 0)]
+    /// Mocap frame = trajectory frame + offset (the lengths must then agree).
+    #[arg(long, default_value_t = 0, conflicts_with_all = ["mocap_fps", "sync"])]
     offset: i64,
+    /// Align by time instead: mocap frame = round((time_s + --time-offset) * fps), with the
+    /// trajectory's time_s.
+    #[arg(long, conflicts_with = "sync")]
+    mocap_fps: Option<f64>,
+    /// Seconds added to the trajectory's time_s before --mocap-fps.
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        requires = "mocap_fps",
+        allow_hyphen_values = true
+    )]
+    time_offset: f64,
+    /// Sync file: CSV trajectory_frame,mocap_frame.
+    #[arg(long)]
+    sync: Option<PathBuf>,
     /// Lens field of view, degrees (joints further off-axis than half of it are outside the
     /// image circle).
     #[arg(long, default_value_t = 190.0)]
@@ -149,7 +165,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             println!("{n} frames -> {}", out.join("sequence.json").display());
             Ok(())
         }
-        Command::Run(a) => run_sequence(a, quiet),
+        Command::Run(a) => run_sequence(*a, quiet),
         Command::Mcap { gt, out } => {
             let seq = read_sequence(&gt)?;
             crate::export::mcap::write_ground_truth(&out, &seq, &gt)?;
@@ -260,7 +276,7 @@ fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
         (Some((m, _)), None) => Some(BodyParts::from_weights(m)),
         (None, _) => None,
     };
-    let job = GtJob {
+    let mut job = GtJob {
         camera,
         trajectory,
         smpl,
@@ -268,7 +284,15 @@ fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
         keypoints,
         table,
         parts,
-        offset: a.offset,
+        align: match (&a.sync, a.mocap_fps) {
+            (Some(p), _) => crate::gt::sequence::Alignment::read_sync(p)?,
+            (None, Some(fps)) => crate::gt::sequence::Alignment::Fps {
+                fps,
+                offset_s: a.time_offset,
+            },
+            (None, None) => crate::gt::sequence::Alignment::Offset(a.offset),
+        },
+        mocap_frames: 0,
         max_off_axis_deg: a.fov / 2.0,
         masks: !a.no_masks,
         person: a.person,

@@ -2,8 +2,8 @@
 //! body (SMPL parameters through the user's model, and/or 3D keypoints) in the world, then the
 //! 16 joints in the camera frame, their pixels, visibility and the body mask.
 //!
-//! Time alignment: trajectory frame `k` takes mocap frame `k + offset` (both sorted by name;
-//! `offset` may be negative). Frames are processed in parallel in bounded chunks and written
+//! Time alignment ([`Alignment`]): by frame offset, by the mocap frame rate and a time offset, or
+//! by a sync file. Frames are processed in parallel in bounded chunks and written
 //! one file each, so a run can be resumed and split into shards.
 
 use std::path::{Path, PathBuf};
@@ -37,11 +37,58 @@ pub struct GtJob {
     /// Joints from a BVH, CSV or NPY file (one row per mocap frame) and their mapping.
     pub table: Option<(crate::body::joints::JointTable, Mapping)>,
     pub parts: Option<BodyParts>,
-    pub offset: i64,
+    pub align: Alignment,
     /// The image circle: half the lens's field of view, degrees.
     pub max_off_axis_deg: f64,
     pub masks: bool,
     pub person: Option<i64>,
+    /// Frames of the mocap recording (set by [`GtJob::check`]).
+    pub mocap_frames: usize,
+}
+
+/// Which mocap frame serves each trajectory frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Alignment {
+    /// Mocap frame = trajectory frame + offset; the lengths must then match.
+    Offset(i64),
+    /// Mocap frame = round((time_s + offset_s) * fps), with the trajectory's `time_s`.
+    Fps { fps: f64, offset_s: f64 },
+    /// Per trajectory frame index, its mocap frame (a sync file).
+    Sync(std::collections::BTreeMap<usize, usize>),
+}
+
+impl Alignment {
+    /// Read a sync file: CSV `trajectory_frame,mocap_frame` (header line optional).
+    pub fn read_sync(path: &Path) -> Result<Self> {
+        let p = path.display();
+        let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
+        let mut map = std::collections::BTreeMap::new();
+        for (i, l) in text.lines().enumerate() {
+            let l = l.trim();
+            if l.is_empty() || (i == 0 && l.starts_with(|c: char| c.is_alphabetic())) {
+                continue;
+            }
+            let (a, b) = l.split_once(',').with_context(|| {
+                format!("{p}: line {}: expected trajectory_frame,mocap_frame", i + 1)
+            })?;
+            let parse = |s: &str| {
+                s.trim()
+                    .parse::<usize>()
+                    .with_context(|| format!("{p}: line {}: {s:?} is not a frame index", i + 1))
+            };
+            map.insert(parse(a)?, parse(b)?);
+        }
+        ensure!(!map.is_empty(), "{p}: no frame pairs");
+        Ok(Alignment::Sync(map))
+    }
+
+    fn mocap_index(&self, k: usize, time_s: f64) -> Option<i64> {
+        match self {
+            Alignment::Offset(o) => Some(k as i64 + o),
+            Alignment::Fps { fps, offset_s } => Some(((time_s + offset_s) * fps).round() as i64),
+            Alignment::Sync(m) => m.get(&k).map(|v| *v as i64),
+        }
+    }
 }
 
 /// Ground truth of one frame.
@@ -50,7 +97,8 @@ pub struct FrameGt {
     pub frame: usize,
     pub name: String,
     pub time_s: f64,
-    /// `ok`, or why there is no ground truth (`no_pose`: no `M_WE` for the frame).
+    /// `ok`, or why there is no ground truth (`no_pose`: no `M_WE` for the frame; `no_mocap`: the
+    /// alignment gives no mocap frame).
     pub status: String,
     /// The 16 joints in the camera frame (x right, y down, z forward), metres; null if missing.
     pub j3d: Vec<Option<[f64; 3]>>,
@@ -64,20 +112,34 @@ pub struct FrameGt {
 }
 
 impl GtJob {
-    /// Check the inputs: at least one body source, lengths that match after the offset.
-    pub fn check(&self) -> Result<()> {
+    /// The mocap frame of trajectory frame `k`, if inside the mocap recording.
+    fn mocap_of(&self, k: usize) -> Option<usize> {
+        let i = self.align.mocap_index(k, self.trajectory[k].time_s)?;
+        (i >= 0 && (i as usize) < self.mocap_frames).then_some(i as usize)
+    }
+
+    /// Check the inputs: at least one body source, and lengths that agree (with a frame offset,
+    /// the trajectory's too).
+    pub fn check(&mut self) -> Result<()> {
         ensure!(
             self.smpl.is_some() || self.keypoints.is_some() || self.table.is_some(),
             "no body input: give SMPL parameters (with a model) or 3D keypoints"
         );
         let n = self.trajectory.len() as i64;
-        let check_len = |what: &str, m: usize| -> Result<()> {
-            if n + self.offset != m as i64 {
+        let offset = match &self.align {
+            Alignment::Offset(o) => Some(*o),
+            _ => None,
+        };
+        let mut lengths: Vec<(&str, usize)> = Vec::new();
+        let mut check_len = |what: &'static str, m: usize| -> Result<()> {
+            if let Some(o) = offset
+                && n + o != m as i64
+            {
                 bail!(
-                    "the trajectory has {n} frames but {what} has {m} (offset {}): the sequences have different lengths; set --offset or trim them",
-                    self.offset
+                    "the trajectory has {n} frames but {what} has {m} (offset {o}): the sequences have different lengths; set --offset, --mocap-fps or --sync, or trim them"
                 );
             }
+            lengths.push((what, m));
             Ok(())
         };
         if let Some((_, f)) = &self.smpl {
@@ -89,9 +151,30 @@ impl GtJob {
         if let Some((t, _)) = &self.table {
             check_len("the joints file", t.frames.len())?;
         }
-        if self.offset < 0 {
-            bail!("--offset must be 0 or more (mocap frame = trajectory frame + offset)");
+        if let Some(w) = lengths.windows(2).find(|w| w[0].1 != w[1].1) {
+            bail!(
+                "{} has {} frames but {} has {}: the sequences have different lengths",
+                w[0].0,
+                w[0].1,
+                w[1].0,
+                w[1].1
+            );
         }
+        if let Alignment::Fps { fps, offset_s } = &self.align {
+            ensure!(
+                fps.is_finite() && *fps > 0.0 && offset_s.is_finite(),
+                "--mocap-fps must be positive"
+            );
+        }
+        self.mocap_frames = lengths.first().map(|l| l.1).unwrap_or(0);
+        let served = (0..self.trajectory.len())
+            .filter(|&k| self.mocap_of(k).is_some())
+            .count();
+        ensure!(
+            served > 0,
+            "no trajectory frame falls inside the {} mocap frames with this alignment",
+            self.mocap_frames
+        );
         Ok(())
     }
 
@@ -102,7 +185,6 @@ impl GtJob {
         mesh: &mut Option<BodyMesh>,
     ) -> Result<(FrameGt, Option<super::mask::Mask>)> {
         let row = &self.trajectory[k];
-        let mocap = k + self.offset as usize;
         let empty = |status: &str| FrameGt {
             frame: row.frame,
             name: row.name.clone(),
@@ -116,6 +198,9 @@ impl GtJob {
         };
         let Some(m_we) = row.t_event_from_world else {
             return Ok((empty("no_pose"), None));
+        };
+        let Some(mocap) = self.mocap_of(k) else {
+            return Ok((empty("no_mocap"), None));
         };
         // The body in the world.
         let posed = match &self.smpl {
