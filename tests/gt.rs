@@ -317,6 +317,13 @@ fn vertex_sequences_give_the_same_ground_truth_and_a_wrong_count_is_named() {
             &posed.vertices,
         )
         .unwrap();
+        let obj: String = posed
+            .vertices
+            .iter()
+            .map(|v| format!("v {} {} {}\n", v.x, v.y, v.z))
+            .collect();
+        std::fs::create_dir_all(root.join("obj")).unwrap();
+        std::fs::write(root.join(format!("obj/{k:06}.obj")), obj).unwrap();
     }
     let args = [
         "gt",
@@ -334,6 +341,15 @@ fn vertex_sequences_give_the_same_ground_truth_and_a_wrong_count_is_named() {
         "from_vertices",
     ];
     common::hmdkit_ok_in(root, &args);
+    let mut obj_args = args.to_vec();
+    obj_args[10] = "obj";
+    obj_args[12] = "from_obj";
+    common::hmdkit_ok_in(root, &obj_args);
+    assert_eq!(
+        sequence(&root.join("from_obj")).frames,
+        sequence(&root.join("from_vertices")).frames,
+        "OBJ frames as JSON vertices"
+    );
     let (a, b) = (
         sequence(&root.join("from_params")),
         sequence(&root.join("from_vertices")),

@@ -73,14 +73,28 @@ impl SmplParams {
 
 /// The frame files of an EasyMocap output folder, sorted by name.
 pub fn frame_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    frame_files_with(dir, &["json"])
+}
+
+/// The files of `dir` with one of `extensions`, sorted by name.
+pub fn frame_files_with(dir: &Path, extensions: &[&str]) -> Result<Vec<PathBuf>> {
     let rd =
         std::fs::read_dir(dir).with_context(|| format!("{}: cannot read folder", dir.display()))?;
     let mut files: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| extensions.contains(&e.to_ascii_lowercase().as_str()))
+        })
         .collect();
     files.sort();
-    ensure!(!files.is_empty(), "{}: no .json frame files", dir.display());
+    ensure!(
+        !files.is_empty(),
+        "{}: no frame files ({})",
+        dir.display(),
+        extensions.join(", ")
+    );
     Ok(files)
 }
 

@@ -2,6 +2,7 @@
 
 pub mod easymocap;
 pub mod joints;
+pub mod mesh_io;
 pub mod npz;
 pub mod skeleton;
 pub mod smpl;

@@ -95,7 +95,8 @@ pub struct RunArgs {
     /// EasyMocap smpl/ folder (one JSON per frame: Rh, Th, poses, shapes).
     #[arg(long)]
     smpl: Option<PathBuf>,
-    /// EasyMocap vertices/ folder (posed world-frame vertices per frame) instead of --smpl;
+    /// Vertex sequence folder (posed world-frame vertices per frame: EasyMocap vertices JSON,
+    /// OBJ or PLY) instead of --smpl;
     /// --smpl-model then gives faces, parts and the joint regressor.
     #[arg(long, conflicts_with = "smpl")]
     vertices: Option<PathBuf>,
@@ -227,10 +228,13 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
 fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
     let camera = read_camera(&a.camera, None)?.0;
     let trajectory = read_trajectory(&a.trajectory)?;
-    let body_dir = a.smpl.as_ref().or(a.vertices.as_ref());
-    let smpl = match (&a.smpl_model, body_dir) {
-        (Some(m), Some(d)) => Some((Arc::new(SmplModel::load(m)?), frame_files(d)?)),
-        (None, None) => None,
+    let smpl = match (&a.smpl_model, &a.smpl, &a.vertices) {
+        (Some(m), Some(d), None) => Some((Arc::new(SmplModel::load(m)?), frame_files(d)?)),
+        (Some(m), None, Some(d)) => Some((
+            Arc::new(SmplModel::load(m)?),
+            crate::body::easymocap::frame_files_with(d, &["json", "obj", "ply"])?,
+        )),
+        (None, None, None) => None,
         _ => bail!("--smpl-model goes with --smpl or --vertices"),
     };
     let keypoints = match &a.keypoints3d {

@@ -206,7 +206,11 @@ impl GtJob {
         let posed = match &self.smpl {
             Some((model, files)) if self.vertices => {
                 let f = &files[mocap];
-                let v = read_vertices(f, self.person)?;
+                let v = if f.extension().is_some_and(|e| e == "json") {
+                    read_vertices(f, self.person)?
+                } else {
+                    crate::body::mesh_io::read_mesh_vertices(f)?
+                };
                 if v.len() != model.vertex_count() {
                     bail!(
                         "{}: {} vertices, but the model has {}",
