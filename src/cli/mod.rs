@@ -3,6 +3,7 @@
 mod bench;
 mod camera;
 mod demo;
+mod events;
 mod gt;
 mod handeye;
 mod intrinsics;
@@ -34,6 +35,9 @@ enum Command {
     Handeye(handeye::Args),
     /// Track the head board in a calibrated rig: per-frame headset poses.
     Track(track::Args),
+    /// Event recordings: what they hold.
+    #[command(subcommand)]
+    Events(events::Command),
     /// Egocentric ground truth from mocap and the headset trajectory.
     #[command(subcommand)]
     Gt(gt::Command),
@@ -58,6 +62,7 @@ pub fn main() -> i32 {
         Command::Pose(a) => pose::run(a),
         Command::Handeye(a) => handeye::run(a),
         Command::Track(a) => track::run(a, cli.quiet),
+        Command::Events(c) => events::run(c),
         Command::Gt(c) => gt::run(c, cli.quiet),
         Command::Synth(c) => synth::run(c, cli.quiet),
         Command::Camera(c) => camera::run(c),

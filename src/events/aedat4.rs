@@ -1,0 +1,327 @@
+//! AEDAT 4.0 (iniVation DV; the DVXplorer's native recording format), decoded as a stream:
+//! the `#!AER-DAT4.0` magic, a size-prefixed FlatBuffer `IOHeader` (compression, data table
+//! position, an XML info node naming the streams), then packets `{i32 stream id, i32 size}` +
+//! `size` bytes, one LZ4 or Zstandard frame each when compressed, holding a size-prefixed
+//! FlatBuffer `EventPacket` (`EVTS`: a vector of 16-byte `{i64 t_us, i16 x, i16 y, bool on}`).
+//! Packets of other streams (IMU, triggers, frames) are skipped. Memory holds one packet.
+//!
+//! Corrupt input never panics: a truncated or undecodable packet ends the stream with a
+//! message ([`Aedat4Reader::stopped`]).
+
+use std::io::Read;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail, ensure};
+
+use super::Event;
+
+/// The magic line every AEDAT 4 file starts with.
+pub const MAGIC: &[u8] = b"#!AER-DAT4.0\r\n";
+
+/// How packets are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compression {
+    None,
+    Lz4,
+    Zstd,
+}
+
+/// One stream of the file's info node.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamInfo {
+    pub id: i32,
+    /// FlatBuffer identifier: `EVTS`, `FRME`, `IMUS`, `TRIG`, ...
+    pub type_identifier: String,
+    pub size: Option<(u32, u32)>,
+    pub source: Option<String>,
+}
+
+/// A little FlatBuffers reader: enough for the tables hmdkit reads.
+struct Fb<'a>(&'a [u8]);
+
+impl<'a> Fb<'a> {
+    fn u32_at(&self, at: usize) -> Option<u32> {
+        Some(u32::from_le_bytes(self.0.get(at..at + 4)?.try_into().ok()?))
+    }
+    fn u16_at(&self, at: usize) -> Option<u16> {
+        Some(u16::from_le_bytes(self.0.get(at..at + 2)?.try_into().ok()?))
+    }
+    /// Root table position.
+    fn root(&self) -> Option<usize> {
+        self.u32_at(0).map(|o| o as usize)
+    }
+    /// Position of field `i` of the table at `t`, if present.
+    fn field(&self, t: usize, i: usize) -> Option<usize> {
+        let soff = i32::from_le_bytes(self.0.get(t..t + 4)?.try_into().ok()?) as i64;
+        let vt = usize::try_from(t as i64 - soff).ok()?;
+        let vsize = self.u16_at(vt)? as usize;
+        if 4 + 2 * i + 2 > vsize {
+            return None;
+        }
+        match self.u16_at(vt + 4 + 2 * i)? {
+            0 => None,
+            o => Some(t + o as usize),
+        }
+    }
+    /// The vector (or string) a field points to: its first element and length.
+    fn vector(&self, field: usize) -> Option<(usize, usize)> {
+        let v = field + self.u32_at(field)? as usize;
+        let n = self.u32_at(v)? as usize;
+        Some((v + 4, n))
+    }
+}
+
+/// A streaming AEDAT 4 reader over any byte source.
+pub struct Aedat4Reader<R: Read> {
+    src: R,
+    pub compression: Compression,
+    pub streams: Vec<StreamInfo>,
+    /// Set when the stream ended early: why (a truncated or corrupt packet).
+    pub stopped: Option<String>,
+    pub packets: usize,
+    /// Byte offset of the file's data table (the end of the packets), when the header has one.
+    pub data_table_position: Option<u64>,
+    pos: u64,
+    packet_buf: Vec<u8>,
+    body: Vec<u8>,
+}
+
+fn read_exact_or_eof<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match r.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
+}
+
+impl Aedat4Reader<std::io::BufReader<std::fs::File>> {
+    pub fn open(path: &Path) -> Result<Self> {
+        let f = std::fs::File::open(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        Self::new(std::io::BufReader::new(f)).with_context(|| path.display().to_string())
+    }
+}
+
+impl<R: Read> Aedat4Reader<R> {
+    /// Read the magic and the header.
+    pub fn new(mut src: R) -> Result<Self> {
+        let mut magic = [0u8; 14];
+        let n = read_exact_or_eof(&mut src, &mut magic)?;
+        ensure!(
+            n == 14 && magic == MAGIC,
+            "not an AEDAT 4 file (no #!AER-DAT4.0 line)"
+        );
+        let mut len = [0u8; 4];
+        ensure!(
+            read_exact_or_eof(&mut src, &mut len)? == 4,
+            "the header is truncated"
+        );
+        let len = u32::from_le_bytes(len) as usize;
+        ensure!(len <= 1 << 24, "the header claims {len} bytes");
+        let mut h = vec![0u8; len];
+        ensure!(
+            read_exact_or_eof(&mut src, &mut h)? == len,
+            "the header is truncated"
+        );
+        let fb = Fb(&h);
+        let root = fb.root().context("a corrupt header")?;
+        let compression = match fb.field(root, 0).and_then(|f| fb.u32_at(f)).unwrap_or(0) {
+            0 => Compression::None,
+            1 | 2 => Compression::Lz4,
+            3 | 4 => Compression::Zstd,
+            c => bail!("unknown compression {c} in the header"),
+        };
+        let data_table_position = fb
+            .field(root, 1)
+            .and_then(|f| Some(i64::from_le_bytes(h.get(f..f + 8)?.try_into().ok()?)))
+            .filter(|p| *p >= 0)
+            .map(|p| p as u64);
+        let info = fb
+            .field(root, 2)
+            .and_then(|f| fb.vector(f))
+            .and_then(|(at, n)| h.get(at..at + n))
+            .map(|b| String::from_utf8_lossy(b).into_owned())
+            .unwrap_or_default();
+        Ok(Self {
+            src,
+            compression,
+            streams: parse_info(&info)?,
+            stopped: None,
+            packets: 0,
+            data_table_position,
+            pos: (MAGIC.len() + 4 + len) as u64,
+            packet_buf: Vec::new(),
+            body: Vec::new(),
+        })
+    }
+
+    /// The event streams' ids.
+    fn event_streams(&self) -> Vec<i32> {
+        self.streams
+            .iter()
+            .filter(|s| s.type_identifier == "EVTS")
+            .map(|s| s.id)
+            .collect()
+    }
+
+    /// The sensor size of the (first) event stream, if the info node gives it.
+    pub fn sensor_size(&self) -> Option<(u32, u32)> {
+        self.streams
+            .iter()
+            .find(|s| s.type_identifier == "EVTS")
+            .and_then(|s| s.size)
+    }
+
+    /// Append the events of the next event packet to `out`; `false` at the end (or when the
+    /// stream stopped on a corrupt packet, see [`Self::stopped`]).
+    pub fn next_packet(&mut self, out: &mut Vec<Event>) -> Result<bool> {
+        let evts = self.event_streams();
+        loop {
+            if self.stopped.is_some() || self.data_table_position.is_some_and(|p| self.pos >= p) {
+                return Ok(false);
+            }
+            let mut head = [0u8; 8];
+            let n = read_exact_or_eof(&mut self.src, &mut head)?;
+            if n == 0 {
+                return Ok(false);
+            }
+            if n < 8 {
+                self.stopped = Some(format!(
+                    "truncated after packet {}: a partial packet header",
+                    self.packets
+                ));
+                return Ok(false);
+            }
+            let stream = i32::from_le_bytes(head[0..4].try_into().expect("4"));
+            let size = i32::from_le_bytes(head[4..8].try_into().expect("4"));
+            if !(0..=1 << 26).contains(&size) {
+                self.stopped = Some(format!("corrupt packet {} (size {size})", self.packets));
+                return Ok(false);
+            }
+            self.packet_buf.resize(size as usize, 0);
+            if read_exact_or_eof(&mut self.src, &mut self.packet_buf)? < size as usize {
+                self.stopped = Some(format!(
+                    "truncated in packet {} (of {size} bytes)",
+                    self.packets
+                ));
+                return Ok(false);
+            }
+            self.packets += 1;
+            self.pos += 8 + size as u64;
+            if !evts.contains(&stream) {
+                // The file's data table or another stream (IMU, triggers, frames).
+                continue;
+            }
+            if let Err(e) = self.decompress() {
+                self.stopped = Some(format!(
+                    "packet {} cannot be decompressed: {e}",
+                    self.packets - 1
+                ));
+                return Ok(false);
+            }
+            match parse_events(&self.body, out) {
+                Ok(()) => return Ok(true),
+                Err(e) => {
+                    self.stopped = Some(format!("packet {} is corrupt: {e}", self.packets - 1));
+                    return Ok(false);
+                }
+            }
+        }
+    }
+
+    fn decompress(&mut self) -> Result<()> {
+        self.body.clear();
+        match self.compression {
+            Compression::None => self.body.extend_from_slice(&self.packet_buf),
+            Compression::Lz4 => {
+                lz4_flex::frame::FrameDecoder::new(&self.packet_buf[..])
+                    .read_to_end(&mut self.body)?;
+            }
+            Compression::Zstd => {
+                let mut d = ruzstd::decoding::StreamingDecoder::new(&self.packet_buf[..])
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                d.read_to_end(&mut self.body)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Events of a size-prefixed `EventPacket` FlatBuffer.
+fn parse_events(body: &[u8], out: &mut Vec<Event>) -> Result<()> {
+    ensure!(body.len() >= 8, "too short");
+    let n = u32::from_le_bytes(body[0..4].try_into().expect("4")) as usize;
+    let buf = body.get(4..4 + n).context("shorter than its size prefix")?;
+    let fb = Fb(buf);
+    ensure!(
+        buf.get(4..8) == Some(b"EVTS".as_slice()),
+        "not an EVTS packet"
+    );
+    let root = fb.root().context("no root table")?;
+    let Some(field) = fb.field(root, 0) else {
+        return Ok(()); // an empty packet
+    };
+    let (at, count) = fb.vector(field).context("a bad element vector")?;
+    let bytes = buf
+        .get(
+            at..at
+                .checked_add(count.checked_mul(16).context("too many events")?)
+                .context("overflow")?,
+        )
+        .context("the element vector runs past the packet")?;
+    out.reserve(count);
+    for e in bytes.chunks_exact(16) {
+        out.push(Event {
+            t_us: i64::from_le_bytes(e[0..8].try_into().expect("8")),
+            x: i16::from_le_bytes(e[8..10].try_into().expect("2")),
+            y: i16::from_le_bytes(e[10..12].try_into().expect("2")),
+            on: e[12] != 0,
+        });
+    }
+    Ok(())
+}
+
+/// Streams named by the info node: `<node name="outInfo">` holds one `<node name="ID">` per
+/// stream with `typeIdentifier`, and an `info` child with `sizeX`/`sizeY` and `source`.
+fn parse_info(xml: &str) -> Result<Vec<StreamInfo>> {
+    if xml.trim().is_empty() {
+        return Ok(Vec::new());
+    }
+    let doc = roxmltree::Document::parse(xml).context("the header's info node is not XML")?;
+    let attr = |n: roxmltree::Node, key: &str| -> Option<String> {
+        n.children()
+            .find(|c| c.has_tag_name("attr") && c.attribute("key") == Some(key))
+            .and_then(|c| c.text())
+            .map(str::to_string)
+    };
+    let mut out = Vec::new();
+    for n in doc.descendants().filter(|n| n.has_tag_name("node")) {
+        let Some(id) = n.attribute("name").and_then(|s| s.parse::<i32>().ok()) else {
+            continue;
+        };
+        let Some(ty) = attr(n, "typeIdentifier") else {
+            continue;
+        };
+        let info = n
+            .children()
+            .find(|c| c.has_tag_name("node") && c.attribute("name") == Some("info"));
+        let size = info.and_then(|i| {
+            Some((
+                attr(i, "sizeX")?.parse().ok()?,
+                attr(i, "sizeY")?.parse().ok()?,
+            ))
+        });
+        out.push(StreamInfo {
+            id,
+            type_identifier: ty,
+            size,
+            source: info.and_then(|i| attr(i, "source")),
+        });
+    }
+    Ok(out)
+}

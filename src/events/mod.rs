@@ -1,0 +1,98 @@
+//! Event streams: decoders normalised to [`Event`] (t in microseconds, x, y, polarity), and the
+//! summary `hmdkit events info` prints.
+
+pub mod aedat4;
+
+use serde::Serialize;
+
+/// One event: time in microseconds (Unix time for AEDAT 4), pixel, polarity (`true` = ON).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Event {
+    pub t_us: i64,
+    pub x: i16,
+    pub y: i16,
+    pub on: bool,
+}
+
+/// What a recording holds.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct EventStats {
+    pub sensor: Option<(u32, u32)>,
+    /// Events inside the sensor.
+    pub events: u64,
+    pub on: u64,
+    /// First and last event `(t_us, x, y, on)`.
+    pub first: Option<(i64, i16, i16, bool)>,
+    pub last: Option<(i64, i16, i16, bool)>,
+    /// Events outside the declared sensor size (dropped, not counted in `events`).
+    pub out_of_bounds: u64,
+    /// Events earlier than the one before them.
+    pub non_monotonic: u64,
+    /// Gaps between consecutive events longer than `gap_us`, and the longest, microseconds.
+    pub gaps: u64,
+    pub gap_us: i64,
+    pub longest_gap_us: i64,
+    /// Why decoding stopped early, if it did.
+    pub stopped: Option<String>,
+}
+
+impl EventStats {
+    pub fn new(sensor: Option<(u32, u32)>, gap_us: i64) -> Self {
+        Self {
+            sensor,
+            gap_us,
+            ..Default::default()
+        }
+    }
+
+    /// Count `events`; returns the ones inside the sensor.
+    pub fn add(&mut self, events: &[Event]) {
+        for e in events {
+            if let Some((w, h)) = self.sensor
+                && (e.x < 0 || e.y < 0 || e.x as u32 >= w || e.y as u32 >= h)
+            {
+                self.out_of_bounds += 1;
+                continue;
+            }
+            if let Some(l) = self.last {
+                let dt = e.t_us - l.0;
+                if dt < 0 {
+                    self.non_monotonic += 1;
+                } else {
+                    if dt > self.gap_us {
+                        self.gaps += 1;
+                    }
+                    self.longest_gap_us = self.longest_gap_us.max(dt);
+                }
+            }
+            let rec = (e.t_us, e.x, e.y, e.on);
+            self.first.get_or_insert(rec);
+            self.last = Some(rec);
+            self.events += 1;
+            self.on += e.on as u64;
+        }
+    }
+}
+
+/// Decode a recording (by extension: `.aedat4`) and summarise it, streaming.
+pub fn stats_of_file(path: &std::path::Path, gap_us: i64) -> anyhow::Result<EventStats> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .unwrap_or_default();
+    anyhow::ensure!(
+        ext == "aedat4",
+        "{}: event files as .aedat4 (AEDAT 4.0) for now",
+        path.display()
+    );
+    let mut r = aedat4::Aedat4Reader::open(path)?;
+    let mut stats = EventStats::new(r.sensor_size(), gap_us);
+    let mut buf = Vec::new();
+    while r.next_packet(&mut buf)? {
+        stats.add(&buf);
+        buf.clear();
+    }
+    stats.stopped = r.stopped.clone();
+    Ok(stats)
+}
