@@ -143,6 +143,44 @@ fn files_built_from_the_specification_in_every_compression() {
 }
 
 #[test]
+fn files_written_by_inivations_dv_processing() {
+    let Some(py) = common::python_with(&["dv_processing"]) else {
+        eprintln!(
+            "\n*** SKIPPED: dv-processing (pip install dv-processing) not found; this cross-check needs it ***\n"
+        );
+        return;
+    };
+    let ev = sample_events(3500, 1_700_000_000_000_000);
+    let t = common::tmp();
+    let json: Vec<[i64; 4]> = ev
+        .iter()
+        .map(|e| [e.t_us, e.x as i64, e.y as i64, e.on as i64])
+        .collect();
+    std::fs::write(
+        t.path().join("ev.json"),
+        serde_json::to_string(&json).unwrap(),
+    )
+    .unwrap();
+    for comp in ["NONE", "LZ4", "LZ4_HIGH", "ZSTD", "ZSTD_HIGH"] {
+        let f = t.path().join(format!("{comp}.aedat4"));
+        let st = std::process::Command::new(&py)
+            .arg(common::root().join("tools/aedat4_write.py"))
+            .arg(&f)
+            .arg(comp)
+            .arg(t.path().join("ev.json"))
+            .status()
+            .unwrap();
+        assert!(st.success(), "{comp}: the writer failed");
+        let mut r = Aedat4Reader::open(&f).unwrap();
+        assert_eq!(r.sensor_size(), Some((640, 480)), "{comp}");
+        let mut got = Vec::new();
+        while r.next_packet(&mut got).unwrap() {}
+        assert_eq!(r.stopped, None, "{comp}");
+        assert_eq!(got, ev, "{comp}");
+    }
+}
+
+#[test]
 fn truncated_files_end_at_the_last_good_packet_with_a_message() {
     let packets = vec![
         (0, sample_events(100, 0)),
