@@ -256,3 +256,89 @@ proptest! {
         let _ = decode(&g);
     }
 }
+
+/// LNES frames of non-overlapping windows against tools/lnes_reference.py (numpy).
+fn lnes_against_reference(events: &[Event], sensor: (u32, u32), py: &str) -> (usize, f32) {
+    use hmdkit::events::lnes::{LnesSpec, Stride, lnes_frame, windows};
+    let t = common::tmp();
+    let mut bin = Vec::with_capacity(events.len() * 13);
+    for e in events {
+        bin.extend(e.t_us.to_le_bytes());
+        bin.extend(e.x.to_le_bytes());
+        bin.extend(e.y.to_le_bytes());
+        bin.push(e.on as u8);
+    }
+    std::fs::write(t.path().join("ev.bin"), bin).unwrap();
+    let out = t.path().join("ref.npy");
+    let st = std::process::Command::new(py)
+        .arg(common::root().join("tools/lnes_reference.py"))
+        .arg(t.path().join("ev.bin"))
+        .args([sensor.0.to_string(), sensor.1.to_string(), "33000".into()])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success(), "the reference failed");
+    let bytes = std::fs::read(&out).unwrap();
+    let r = npyz::NpyFile::new(&bytes[..]).unwrap();
+    let want: Vec<f32> = r.into_vec().unwrap();
+    let spec = LnesSpec {
+        sensor,
+        ..LnesSpec::eventego3d()
+    };
+    let wins = windows(events, &spec, Stride::Window).unwrap();
+    assert_eq!(wins.len() * spec.len(), want.len(), "window count");
+    let mut frame = vec![0.0; spec.len()];
+    let mut worst: f32 = 0.0;
+    for (k, (_, range)) in wins.iter().enumerate() {
+        lnes_frame(&events[range.clone()], &spec, &mut frame);
+        for (a, b) in frame
+            .iter()
+            .zip(&want[k * spec.len()..(k + 1) * spec.len()])
+        {
+            worst = worst.max((a - b).abs());
+        }
+    }
+    (wins.len(), worst)
+}
+
+#[test]
+fn lnes_matches_an_independent_implementation_of_the_formula() {
+    let Some(py) = common::python_with(&["numpy"]) else {
+        eprintln!(
+            "\n*** SKIPPED: python3 with numpy not found; the LNES cross-check needs it ***\n"
+        );
+        return;
+    };
+    // Synthetic: a dense random stream with out-of-sensor events and repeated pixels.
+    let mut rng = 12345u64;
+    let mut next = || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        rng
+    };
+    let mut t = 0i64;
+    let events: Vec<Event> = (0..20_000)
+        .map(|_| {
+            t += (next() % 100) as i64;
+            Event {
+                t_us: t,
+                x: (next() % 650) as i16 - 5,
+                y: (next() % 40) as i16 + 200,
+                on: next() % 2 == 0,
+            }
+        })
+        .collect();
+    let (n, worst) = lnes_against_reference(&events, (640, 480), &py);
+    eprintln!("LNES synthetic: {n} windows, worst difference {worst:.2e}");
+    assert!(n >= 10 && worst <= 1e-6, "{worst}");
+    // The real DVXplorer recording (320x240).
+    if let Some(dir) = common::shared_data("events") {
+        let mut r = Aedat4Reader::open(&dir.join("dvxplorer_sample.aedat4")).unwrap();
+        let mut ev = Vec::new();
+        while r.next_packet(&mut ev).unwrap() {}
+        let (n, worst) = lnes_against_reference(&ev, (320, 240), &py);
+        eprintln!("LNES DVXplorer: {n} windows, worst difference {worst:.2e}");
+        assert!(n >= 17 && worst <= 1e-6, "{worst}");
+    }
+}

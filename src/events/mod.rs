@@ -96,3 +96,4 @@ pub fn stats_of_file(path: &std::path::Path, gap_us: i64) -> anyhow::Result<Even
     stats.stopped = r.stopped.clone();
     Ok(stats)
 }
+pub mod lnes;

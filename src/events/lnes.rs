@@ -1,0 +1,175 @@
+//! LNES frames (EventEgo3D++'s input): for the events of a window, channel `p` (0 = OFF,
+//! 1 = ON) at the resized pixel `(floor(x * W / width), floor(y * H / height))` holds
+//! `1 - (t_newest - t) / T`, the newest write winning, with `t_newest` the newest event of the
+//! window and `T` the window length. Frames are `2 x H x W`, channel first, `f32` in `[0, 1]`.
+
+use std::ops::Range;
+
+use anyhow::{Result, ensure};
+
+use super::Event;
+
+/// Sizes and window length of the LNES frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LnesSpec {
+    /// Sensor size.
+    pub sensor: (u32, u32),
+    /// Frame size `(W, H)`: 256x192 for EventEgo3D++.
+    pub frame: (u32, u32),
+    /// Window length `T`, microseconds (33 ms).
+    pub window_us: i64,
+}
+
+impl LnesSpec {
+    /// EventEgo3D++'s: a 640x480 sensor to 256x192, T = 33 ms.
+    pub fn eventego3d() -> Self {
+        Self {
+            sensor: (640, 480),
+            frame: (256, 192),
+            window_us: 33_000,
+        }
+    }
+
+    /// Values per frame (`2 x H x W`).
+    pub fn len(&self) -> usize {
+        2 * (self.frame.0 * self.frame.1) as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Fill `out` (`2 x H x W`) with the LNES frame of `events` (time-ordered); events outside the
+/// sensor are skipped. `false` for an empty window (the frame is then all zeros).
+pub fn lnes_frame(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    let Some(newest) = events.iter().map(|e| e.t_us).max() else {
+        return false;
+    };
+    let (w, h) = (spec.frame.0 as usize, spec.frame.1 as usize);
+    let (sw, sh) = (spec.sensor.0 as i64, spec.sensor.1 as i64);
+    let inv_t = 1.0 / spec.window_us as f64;
+    for e in events {
+        let (x, y) = (e.x as i64, e.y as i64);
+        if x < 0 || y < 0 || x >= sw || y >= sh {
+            continue;
+        }
+        let xo = (x * w as i64 / sw) as usize;
+        let yo = (y * h as i64 / sh) as usize;
+        let v = 1.0 - (newest - e.t_us) as f64 * inv_t;
+        out[(e.on as usize * h + yo) * w + xo] = v.clamp(0.0, 1.0) as f32;
+    }
+    true
+}
+
+/// How windows are cut from a stream.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Stride {
+    /// Non-overlapping windows `[t0 + kT, t0 + (k + 1)T)` from the first event `t0`.
+    Window,
+    /// A window of length `T` ending every `stride_us` (e.g. 7 ms for 140 Hz updates).
+    Time(i64),
+    /// A window of length `T` ending at every `n`-th event.
+    Events(usize),
+}
+
+/// The windows of a time-ordered event slice: `(end of the window in microseconds, the index
+/// range of its events)`. Windows with no events are included (empty ranges).
+pub fn windows(
+    events: &[Event],
+    spec: &LnesSpec,
+    stride: Stride,
+) -> Result<Vec<(i64, Range<usize>)>> {
+    ensure!(spec.window_us > 0, "the LNES window must be positive");
+    let Some(t0) = events.first().map(|e| e.t_us) else {
+        return Ok(Vec::new());
+    };
+    let t_last = events.last().map(|e| e.t_us).unwrap_or(t0);
+    // First index with t >= `t`.
+    let lower = |t: i64| events.partition_point(|e| e.t_us < t);
+    let mut out = Vec::new();
+    match stride {
+        Stride::Window => {
+            let mut k = 0i64;
+            loop {
+                let (a, b) = (t0 + k * spec.window_us, t0 + (k + 1) * spec.window_us);
+                if a > t_last {
+                    break;
+                }
+                out.push((b, lower(a)..lower(b)));
+                k += 1;
+            }
+        }
+        Stride::Time(s) => {
+            ensure!(s > 0, "the time stride must be positive");
+            let mut end = t0 + s;
+            while end <= t_last + s {
+                out.push((end, lower(end - spec.window_us)..lower(end)));
+                end += s;
+            }
+        }
+        Stride::Events(n) => {
+            ensure!(n > 0, "the event stride must be positive");
+            let mut i = n;
+            while i <= events.len() {
+                let end = events[i - 1].t_us + 1;
+                out.push((end, lower(end - spec.window_us)..i));
+                i += n;
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ev(t_us: i64, x: i16, y: i16, on: bool) -> Event {
+        Event { t_us, x, y, on }
+    }
+
+    #[test]
+    fn hand_computed_frame() {
+        let spec = LnesSpec::eventego3d();
+        let mut f = vec![0.0; spec.len()];
+        // Cells: (3, 3) -> (1, 1); (639, 479) -> (255, 191); (2, 2) -> (0, 0); (3, 2) -> (1, 0);
+        // (4, 4) -> (1, 1) again, overwriting the event at t = 1000.
+        let events = [
+            ev(1_000, 3, 3, true),
+            ev(12_000, 639, 479, false),
+            ev(23_500, 2, 2, true),
+            ev(34_000, 3, 2, true),
+            ev(34_000, 4, 4, true),
+        ];
+        assert!(lnes_frame(&events, &spec, &mut f));
+        let at = |c: usize, x: usize, y: usize| f[(c * 192 + y) * 256 + x];
+        assert_eq!(at(1, 1, 1), 1.0);
+        assert!((at(0, 255, 191) - (1.0 - 22_000.0 / 33_000.0) as f32).abs() < 1e-7);
+        assert!((at(1, 0, 0) - (1.0 - 10_500.0 / 33_000.0) as f32).abs() < 1e-7);
+        assert_eq!(at(1, 1, 0), 1.0);
+        assert_eq!(f.iter().filter(|v| **v != 0.0).count(), 4);
+        assert!(!lnes_frame(&[], &spec, &mut f));
+        assert!(f.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn windows_by_time_and_count() {
+        let spec = LnesSpec {
+            window_us: 10,
+            ..LnesSpec::eventego3d()
+        };
+        let events: Vec<Event> = [0, 3, 9, 10, 25, 26]
+            .iter()
+            .map(|t| ev(*t, 0, 0, true))
+            .collect();
+        let w = windows(&events, &spec, Stride::Window).unwrap();
+        assert_eq!(w, vec![(10, 0..3), (20, 3..4), (30, 4..6)]);
+        let w = windows(&events, &spec, Stride::Time(7)).unwrap();
+        assert_eq!(w[0], (7, 0..2));
+        assert_eq!(w[1], (14, 2..4)); // [4, 14)
+        let w = windows(&events, &spec, Stride::Events(2)).unwrap();
+        assert_eq!(w, vec![(4, 0..2), (11, 1..4), (27, 4..6)]);
+    }
+}
