@@ -5,6 +5,7 @@ pub mod body;
 pub mod calib;
 pub mod camera;
 pub mod cli;
+pub mod eval;
 pub mod events;
 pub mod export;
 pub mod gt;

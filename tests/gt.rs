@@ -545,3 +545,70 @@ fn alignment_by_frame_rate_and_by_sync_file() {
         );
     }
 }
+
+#[test]
+fn eval_of_shifted_predictions_on_the_command_line() {
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 4, &[]).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
+    let seq = sequence(&root.join("gt"));
+    // Predictions 10 mm off along x, as JSON lines; one joint missing in frame 2.
+    let mut lines = String::new();
+    for (k, f) in seq.frames.iter().enumerate() {
+        let j: Vec<Option<[f64; 3]>> = f
+            .j3d
+            .iter()
+            .enumerate()
+            .map(|(i, j)| {
+                if k == 2 && i == 3 {
+                    None
+                } else {
+                    j.map(|v| [v[0] + 0.01, v[1], v[2]])
+                }
+            })
+            .collect();
+        lines += &serde_json::json!({"t_us": k * 33_333, "j3d": j}).to_string();
+        lines.push('\n');
+    }
+    std::fs::write(root.join("pred.jsonl"), lines).unwrap();
+    std::fs::write(
+        root.join("actions.csv"),
+        "name,start,end\nstand,0,2\nwave,2,4\n",
+    )
+    .unwrap();
+    let out = common::hmdkit_ok_in(
+        root,
+        &[
+            "eval",
+            "--pred",
+            "pred.jsonl",
+            "--gt",
+            "gt/sequence.json",
+            "--actions",
+            "actions.csv",
+            "--json",
+        ],
+    );
+    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(
+        (r["all"]["mpjpe_mm"].as_f64().unwrap() - 10.0).abs() < 1e-6,
+        "{}",
+        r["all"]
+    );
+    assert!(r["all"]["pa_mpjpe_mm"].as_f64().unwrap() < 1e-6);
+    assert_eq!(r["per_action"][1][0], "wave");
+    assert_eq!(r["per_joint"][3][1]["frames"], 4);
+    let e = common::hmdkit_fails_in(
+        root,
+        &[
+            "eval",
+            "--pred",
+            "gt/frames/000000.json",
+            "--gt",
+            "gt/sequence.json",
+        ],
+    );
+    assert!(e.contains("000000.json"), "{e}");
+}

@@ -3,6 +3,7 @@
 mod bench;
 mod camera;
 mod demo;
+mod eval;
 mod events;
 mod gt;
 mod handeye;
@@ -35,6 +36,8 @@ enum Command {
     Handeye(handeye::Args),
     /// Track the head board in a calibrated rig: per-frame headset poses.
     Track(track::Args),
+    /// MPJPE and PA-MPJPE of predicted poses against ground truth, per joint and action.
+    Eval(eval::Args),
     /// Event recordings: what they hold.
     #[command(subcommand)]
     Events(events::Command),
@@ -62,6 +65,7 @@ pub fn main() -> i32 {
         Command::Pose(a) => pose::run(a),
         Command::Handeye(a) => handeye::run(a),
         Command::Track(a) => track::run(a, cli.quiet),
+        Command::Eval(a) => eval::run(a),
         Command::Events(c) => events::run(c),
         Command::Gt(c) => gt::run(c, cli.quiet),
         Command::Synth(c) => synth::run(c, cli.quiet),

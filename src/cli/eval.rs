@@ -1,0 +1,114 @@
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+
+/// MPJPE and PA-MPJPE of predictions against ground truth.
+#[derive(clap::Args)]
+#[command(
+    after_help = "Example:\n  hmdkit eval --pred poses.jsonl --gt gt/seq01/sequence.json --actions actions.csv\n\n\
+--gt: hmdkit's sequence.json (`hmdkit gt run`). --pred: the same format, or JSON lines with a \
+\"j3d\" (16 x 3, metres) per frame. --actions: CSV name,start,end (frame ranges, end exclusive); \
+the mean of the per-action means is printed as well (how EE3D-R/W are scored). Joints missing on \
+either side are left out. MPJPE in mm without root alignment; PA-MPJPE after a per-frame \
+similarity Procrustes."
+)]
+pub struct Args {
+    #[arg(long)]
+    pred: PathBuf,
+    #[arg(long)]
+    gt: PathBuf,
+    #[arg(long)]
+    actions: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+type Frames = Vec<Vec<Option<[f64; 3]>>>;
+
+fn read_poses(path: &Path) -> Result<Frames> {
+    let p = path.display();
+    let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
+    let frames: Frames = if path.extension().is_some_and(|e| e == "jsonl") {
+        text.lines()
+            .filter(|l| !l.trim().is_empty())
+            .enumerate()
+            .map(|(i, l)| {
+                let v: serde_json::Value = serde_json::from_str(l)
+                    .with_context(|| format!("{p}: line {} is not JSON", i + 1))?;
+                serde_json::from_value(v["j3d"].clone())
+                    .with_context(|| format!("{p}: line {} has no j3d (16 x 3)", i + 1))
+            })
+            .collect::<Result<_>>()?
+    } else {
+        let s: crate::gt::sequence::Sequence = serde_json::from_str(&text)
+            .with_context(|| format!("{p}: not an hmdkit sequence.json"))?;
+        s.frames.into_iter().map(|f| f.j3d).collect()
+    };
+    for (i, f) in frames.iter().enumerate() {
+        ensure!(
+            f.len() == 16,
+            "{p}: frame {i} has {} joints, expected 16",
+            f.len()
+        );
+        ensure!(
+            f.iter().flatten().flatten().all(|x| x.is_finite()),
+            "{p}: frame {i} holds NaN or infinity (use null for a missing joint)"
+        );
+    }
+    Ok(frames)
+}
+
+fn read_actions(path: &Path) -> Result<Vec<(String, std::ops::Range<usize>)>> {
+    let p = path.display();
+    let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
+    let mut out = Vec::new();
+    for (i, l) in text.lines().enumerate() {
+        let c: Vec<&str> = l.split(',').map(str::trim).collect();
+        if l.trim().is_empty() || (i == 0 && c.get(1).is_some_and(|x| x.parse::<usize>().is_err()))
+        {
+            continue;
+        }
+        if c.len() != 3 {
+            bail!("{p}: line {}: expected name,start,end", i + 1);
+        }
+        let n = |s: &str| {
+            s.parse::<usize>()
+                .with_context(|| format!("{p}: line {}: {s:?} is not a frame", i + 1))
+        };
+        out.push((c[0].to_string(), n(c[1])?..n(c[2])?));
+    }
+    Ok(out)
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let pred = read_poses(&a.pred)?;
+    let truth = read_poses(&a.gt)?;
+    let actions = match &a.actions {
+        Some(p) => read_actions(p)?,
+        None => Vec::new(),
+    };
+    let r = crate::eval::evaluate(&pred, &truth, &actions)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!("| set | frames | MPJPE mm | PA-MPJPE mm |\n|---|---|---|---|");
+    let row = |n: &str, s: &crate::eval::Scores| {
+        println!(
+            "| {n} | {} | {:.2} | {:.2} |",
+            s.frames, s.mpjpe_mm, s.pa_mpjpe_mm
+        )
+    };
+    row("all", &r.all);
+    for (n, s) in &r.per_action {
+        row(n, s);
+    }
+    if let Some(m) = &r.mean_of_actions {
+        row("mean of actions", m);
+    }
+    for (n, s) in &r.per_joint {
+        row(n, s);
+    }
+    Ok(())
+}
