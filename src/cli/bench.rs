@@ -61,6 +61,20 @@ miss) against the same pipeline searching every frame whole (the baseline), in t
         #[arg(long, default_value_t = 3)]
         repeats: usize,
     },
+    /// Time event decoding and LNES on one core.
+    #[command(
+        after_help = "Example:\n  hmdkit bench events --events 5000000 --repeats 5\n\n\
+A synthetic 640x480 stream (about 3 M events/s), written as LZ4 AEDAT 4 in memory (not timed), \
+then on one thread: decoding, LNES frames of every 33 ms window, and both; printed as median \
+million events per second, against LZ4 decompression of the same packets alone (the baseline: \
+the least any decoder must do), in the same process."
+    )]
+    Events {
+        #[arg(long, default_value_t = 5_000_000)]
+        events: usize,
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
     /// Time ground truth per frame: transform, 2D joints, 16-ray visibility, 640x480 masks.
     #[command(
         after_help = "Example:\n  hmdkit bench gt --frames 400 --repeats 3\n\n\
@@ -98,6 +112,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             repeats,
             root,
         } => return bench_gt(frames, repeats, &root),
+        Command::Events { events, repeats } => return bench_events(events, repeats),
     };
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");
@@ -495,5 +510,106 @@ fn bench_gt(frames: usize, repeats: usize, root: &std::path::Path) -> Result<()>
         "| baseline: + mask by per-pixel ray casting ({ref_frames} frames) | {:.1} | 1.00 |",
         m[3]
     );
+    Ok(())
+}
+
+fn bench_events(n: usize, repeats: usize) -> Result<()> {
+    use crate::events::Event;
+    use crate::events::aedat4::{Aedat4Reader, Compression, write_aedat4};
+    use crate::events::lnes::{LnesSpec, Stride, lnes_frame, windows};
+    use std::io::Read;
+    if repeats == 0 || n == 0 {
+        bail!("--events and --repeats must be at least 1");
+    }
+    let mut s = 0x9e37_79b9u64;
+    let mut t = 0i64;
+    let events: Vec<Event> = (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            t += (s % 3) as i64 / 2;
+            Event {
+                t_us: t,
+                x: (s % 640) as i16,
+                y: ((s >> 20) % 480) as i16,
+                on: (s >> 40) & 1 == 1,
+            }
+        })
+        .collect();
+    let file = write_aedat4(&events, (640, 480), Compression::Lz4, 8192)?;
+    // The packets' compressed bytes, for the baseline.
+    let mut packets = Vec::new();
+    let mut at = {
+        let h = u32::from_le_bytes(file[14..18].try_into().expect("4")) as usize;
+        18 + h
+    };
+    while at + 8 <= file.len() {
+        let size = i32::from_le_bytes(file[at + 4..at + 8].try_into().expect("4")) as usize;
+        packets.push(&file[at + 8..at + 8 + size]);
+        at += 8 + size;
+    }
+    let spec = LnesSpec::eventego3d();
+    let mut frame = vec![0.0f32; spec.len()];
+    let meps = |f: &mut dyn FnMut() -> usize| -> Vec<f64> {
+        (0..repeats)
+            .map(|_| {
+                let t = std::time::Instant::now();
+                let k = f();
+                std::hint::black_box(k);
+                n as f64 / t.elapsed().as_secs_f64() / 1e6
+            })
+            .collect()
+    };
+    let decode = |out: &mut Vec<Event>| -> usize {
+        let mut r = Aedat4Reader::new(&file[..]).expect("valid");
+        while r.next_packet(out).expect("valid") {}
+        out.len()
+    };
+    let base = meps(&mut || {
+        let mut buf = Vec::new();
+        packets
+            .iter()
+            .map(|p| {
+                buf.clear();
+                lz4_flex::frame::FrameDecoder::new(*p)
+                    .read_to_end(&mut buf)
+                    .expect("valid")
+            })
+            .sum()
+    });
+    let dec = meps(&mut || {
+        let mut out = Vec::with_capacity(n);
+        decode(&mut out)
+    });
+    let ws = windows(&events, &spec, Stride::Window)?;
+    let lnes = meps(&mut || {
+        ws.iter()
+            .map(|(_, r)| lnes_frame(&events[r.clone()], &spec, &mut frame) as usize)
+            .sum()
+    });
+    let both = meps(&mut || {
+        let mut out = Vec::with_capacity(n);
+        decode(&mut out);
+        let ws = windows(&out, &spec, Stride::Window).expect("positive window");
+        ws.iter()
+            .map(|(_, r)| lnes_frame(&out[r.clone()], &spec, &mut frame) as usize)
+            .sum()
+    });
+    println!(
+        "events, {n} events ({:.1} s at 640x480, {} windows of 33 ms), LZ4 AEDAT 4 in memory, {repeats} repeats, medians, 1 thread",
+        t as f64 * 1e-6,
+        ws.len()
+    );
+    println!("| stage | M events/s | ratio to baseline |\n|---|---|---|");
+    let b = median(&base);
+    for (name, v) in [
+        ("decode (AEDAT 4 -> events)", &dec),
+        ("LNES frames of every window", &lnes),
+        ("decode + LNES", &both),
+    ] {
+        println!("| {name} | {:.1} | {:.2} |", median(v), median(v) / b);
+    }
+    println!("| baseline: LZ4 decompression of the packets alone | {b:.1} | 1.00 |");
     Ok(())
 }

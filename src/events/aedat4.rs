@@ -325,3 +325,86 @@ fn parse_info(xml: &str) -> Result<Vec<StreamInfo>> {
     }
     Ok(out)
 }
+
+/// Write events as an AEDAT 4 file body (one event stream `0` of `sensor` size, packets of
+/// `per_packet` events, compressed as asked), for `events convert` and benchmarks. The data
+/// table is not written (readers scan the packets).
+pub fn write_aedat4(
+    events: &[Event],
+    sensor: (u32, u32),
+    compression: Compression,
+    per_packet: usize,
+) -> Result<Vec<u8>> {
+    ensure!(per_packet > 0, "packets need at least one event");
+    let info = format!(
+        r#"<dv version="2.0"><node name="outInfo" path="/outInfo/"><node name="0" path="/outInfo/0/"><attr key="compression" type="string">{}</attr><attr key="originalModuleName" type="string">hmdkit</attr><attr key="originalOutputName" type="string">events</attr><attr key="typeDescription" type="string">Array of events (polarity ON/OFF).</attr><attr key="typeIdentifier" type="string">EVTS</attr><node name="info" path="/outInfo/0/info/"><attr key="sizeX" type="int">{}</attr><attr key="sizeY" type="int">{}</attr><attr key="source" type="string">hmdkit</attr></node></node></node></dv>"#,
+        match compression {
+            Compression::None => "NONE",
+            Compression::Lz4 => "LZ4",
+            Compression::Zstd => "ZSTD",
+        },
+        sensor.0,
+        sensor.1
+    );
+    // IOHeader: root table at 16, vtable at 4 (compression, dataTablePosition, infoNode).
+    let mut h = Vec::new();
+    h.extend(16u32.to_le_bytes());
+    for v in [10u16, 20, 4, 8, 16] {
+        h.extend(v.to_le_bytes());
+    }
+    h.extend([0u8; 2]);
+    h.extend(12i32.to_le_bytes());
+    h.extend(
+        match compression {
+            Compression::None => 0i32,
+            Compression::Lz4 => 1,
+            Compression::Zstd => 3,
+        }
+        .to_le_bytes(),
+    );
+    h.extend((-1i64).to_le_bytes());
+    h.extend(4u32.to_le_bytes());
+    h.extend((info.len() as u32).to_le_bytes());
+    h.extend(info.as_bytes());
+    h.push(0);
+    let mut out = MAGIC.to_vec();
+    out.extend((h.len() as u32).to_le_bytes());
+    out.extend(h);
+    for chunk in events.chunks(per_packet) {
+        // EventPacket: root table at 16, identifier EVTS, vtable at 8, the vector 4 bytes on.
+        let mut b = Vec::with_capacity(28 + 16 * chunk.len());
+        b.extend(16u32.to_le_bytes());
+        b.extend(b"EVTS");
+        for v in [6u16, 8, 4] {
+            b.extend(v.to_le_bytes());
+        }
+        b.extend([0u8; 2]);
+        b.extend(8i32.to_le_bytes());
+        b.extend(4u32.to_le_bytes());
+        b.extend((chunk.len() as u32).to_le_bytes());
+        for e in chunk {
+            b.extend(e.t_us.to_le_bytes());
+            b.extend(e.x.to_le_bytes());
+            b.extend(e.y.to_le_bytes());
+            b.extend([e.on as u8, 0, 0, 0]);
+        }
+        let mut raw = (b.len() as u32).to_le_bytes().to_vec();
+        raw.extend(b);
+        let data = match compression {
+            Compression::None => raw,
+            Compression::Lz4 => {
+                let mut w = lz4_flex::frame::FrameEncoder::new(Vec::new());
+                std::io::Write::write_all(&mut w, &raw)?;
+                w.finish().map_err(|e| anyhow::anyhow!("LZ4: {e}"))?
+            }
+            Compression::Zstd => ruzstd::encoding::compress_to_vec(
+                &raw[..],
+                ruzstd::encoding::CompressionLevel::Fastest,
+            ),
+        };
+        out.extend(0i32.to_le_bytes());
+        out.extend((data.len() as i32).to_le_bytes());
+        out.extend(data);
+    }
+    Ok(out)
+}
