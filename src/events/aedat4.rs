@@ -408,3 +408,28 @@ pub fn write_aedat4(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn written_files_read_back_in_every_compression() {
+        let ev: Vec<Event> = (0..2500)
+            .map(|i| Event {
+                t_us: 1_000_000 + 3 * i as i64,
+                x: (i % 640) as i16,
+                y: (i % 480) as i16,
+                on: i % 2 == 0,
+            })
+            .collect();
+        for c in [Compression::None, Compression::Lz4, Compression::Zstd] {
+            let f = write_aedat4(&ev, (640, 480), c, 1000).unwrap();
+            let mut r = Aedat4Reader::new(&f[..]).unwrap();
+            assert_eq!((r.compression, r.sensor_size()), (c, Some((640, 480))));
+            let mut out = Vec::new();
+            while r.next_packet(&mut out).unwrap() {}
+            assert_eq!((out, r.stopped, r.packets), (ev.clone(), None, 3), "{c:?}");
+        }
+    }
+}
