@@ -125,7 +125,7 @@ pub struct RunArgs {
     #[arg(long)]
     person: Option<i64>,
     /// Mocap frame = trajectory frame + offset (the lengths must then agree).
-    #[arg(long, default_value_t = 0, conflicts_with_all = ["mocap_fps", "sync"])]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true, conflicts_with_all = ["mocap_fps", "sync"])]
     offset: i64,
     /// Align by time instead: mocap frame = round((time_s + --time-offset) * fps), with the
     /// trajectory's time_s.
