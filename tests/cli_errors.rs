@@ -260,29 +260,40 @@ fn truncated_calib_results() {
 
 #[test]
 fn every_subcommand_help_has_an_example() {
-    for sub in [
-        vec!["intrinsics"],
-        vec!["synth", "board"],
-        vec!["camera", "convert"],
-        vec!["camera", "undistort"],
-        vec!["camera", "project"],
-        vec!["camera", "unproject"],
-        vec!["demo"],
-        vec!["bench", "intrinsics"],
-        vec!["pose"],
-        vec!["handeye"],
-        vec!["track"],
-        vec!["bench", "track"],
-    ] {
-        let mut args = sub.clone();
+    /// Subcommands listed under "Commands:" in a help text.
+    fn commands(help: &str) -> Vec<String> {
+        help.lines()
+            .skip_while(|l| !l.starts_with("Commands:"))
+            .skip(1)
+            .take_while(|l| !l.trim().is_empty())
+            .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+            .filter(|c| c != "help")
+            .collect()
+    }
+    let (_, top, _) = hmdkit(&["--help"]);
+    let mut todo: Vec<Vec<String>> = commands(&top).into_iter().map(|c| vec![c]).collect();
+    let mut leaves = 0;
+    while let Some(sub) = todo.pop() {
+        let mut args: Vec<&str> = sub.iter().map(String::as_str).collect();
         args.push("--help");
         let (code, out, _) = hmdkit(&args);
         assert_eq!(code, 0, "{sub:?}");
-        assert!(
-            out.contains("Example"),
-            "{sub:?} --help has no example:\n{out}"
-        );
+        let children = commands(&out);
+        if children.is_empty() {
+            leaves += 1;
+            assert!(
+                out.contains("Example"),
+                "{sub:?} --help has no example:\n{out}"
+            );
+        } else {
+            todo.extend(
+                children
+                    .into_iter()
+                    .map(|c| [sub.clone(), vec![c]].concat()),
+            );
+        }
     }
+    assert!(leaves >= 23, "only {leaves} subcommands found");
 }
 
 #[test]
