@@ -8,7 +8,7 @@ use hmdkit::body::skeleton::smpl24;
 use hmdkit::camera::CameraModel;
 use hmdkit::gt::sequence::{FrameGt, Sequence};
 use hmdkit::synth::body::{BodyOptions, headset_view, procedural_body};
-use hmdkit::synth::sequence::{body_at, write_sequence};
+use hmdkit::synth::sequence::{SHAPE, body_at, write_sequence};
 
 fn camera_arg() -> String {
     common::root()
@@ -35,17 +35,41 @@ fn gt_args<'a>(cam: &'a str, out: &'a str) -> Vec<&'a str> {
     ]
 }
 
+/// The body of frame `k` of the sequence in `root`, posed in the world from its `smpl/` file.
+fn world_body(
+    model: &hmdkit::body::smpl::SmplModel,
+    root: &Path,
+    k: usize,
+) -> hmdkit::body::smpl::Posed {
+    let s =
+        hmdkit::body::easymocap::read_smpl(&root.join(format!("smpl/{k:06}.json")), None).unwrap();
+    let mut posed = model.forward(&s.pose24().unwrap(), &s.betas()).unwrap();
+    hmdkit::body::smpl::apply_rh_th(&mut posed, &s.rh().unwrap(), &s.th().unwrap());
+    posed
+}
+
+/// A synthetic sequence of `frames` frames (those in `no_pose` without `M_WE`) in a fresh
+/// folder, run through `hmdkit gt run` into `out`; the folder and the camera argument.
+fn ground_truth_of_sequence(
+    frames: usize,
+    no_pose: &[usize],
+    out: &str,
+) -> (tempfile::TempDir, String) {
+    let t = common::tmp();
+    write_sequence(t.path(), frames, no_pose).unwrap();
+    let cam = camera_arg();
+    common::hmdkit_ok_in(t.path(), &gt_args(&cam, out));
+    (t, cam)
+}
+
 fn sequence(dir: &Path) -> Sequence {
     serde_json::from_str(&std::fs::read_to_string(dir.join("sequence.json")).unwrap()).unwrap()
 }
 
 #[test]
 fn joints_are_exact_pixels_follow_the_model_and_no_pose_frames_are_flagged() {
-    let t = common::tmp();
+    let (t, _) = ground_truth_of_sequence(12, &[4], "gt");
     let root = t.path();
-    write_sequence(root, 12, &[4]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
     let seq = sequence(&root.join("gt"));
     assert_eq!(seq.frames.len(), 12);
     assert_eq!(seq.joints[0], "head");
@@ -63,7 +87,7 @@ fn joints_are_exact_pixels_follow_the_model_and_no_pose_frames_are_flagged() {
         assert_eq!(f.status, "ok");
         // Independent of the world detour: the body frame straight into the camera.
         let (pose, _, _) = body_at(k);
-        let posed = model.forward(&pose, &[0.3, -0.2, 0.1]).unwrap();
+        let posed = model.forward(&pose, &SHAPE).unwrap();
         for (j, src) in map.sources.iter().enumerate() {
             let hmdkit::body::skeleton::Source::Joint(s) = src else {
                 unreachable!()
@@ -100,11 +124,8 @@ fn joints_are_exact_pixels_follow_the_model_and_no_pose_frames_are_flagged() {
 
 #[test]
 fn shards_merge_to_the_single_run_and_resume_redoes_only_missing_frames() {
-    let t = common::tmp();
+    let (t, cam) = ground_truth_of_sequence(10, &[], "full");
     let root = t.path();
-    write_sequence(root, 10, &[]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "full"));
     for i in 0..3 {
         let shard = format!("{i}/3");
         let out = format!("s{i}");
@@ -175,9 +196,7 @@ fn bad_inputs_are_named() {
     write_sequence(root, 6, &[]).unwrap();
     let model = procedural_body(&BodyOptions::default());
     for k in 0..6 {
-        let (pose, rh, th) = body_at(k);
-        let mut posed = model.forward(&pose, &[0.3, -0.2, 0.1]).unwrap();
-        hmdkit::body::smpl::apply_rh_th(&mut posed, &rh, &th);
+        let posed = world_body(&model, root, k);
         let mut joints: Vec<Option<nalgebra::Point3<f64>>> =
             posed.joints.iter().map(|j| Some(*j)).collect();
         joints[21] = None; // right wrist lost
@@ -206,11 +225,8 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
         );
         return;
     };
-    let t = common::tmp();
+    let (t, _) = ground_truth_of_sequence(5, &[2], "gt");
     let root = t.path();
-    write_sequence(root, 5, &[2]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
     common::hmdkit_ok_in(
         root,
         &[
@@ -300,17 +316,11 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
 
 #[test]
 fn vertex_sequences_give_the_same_ground_truth_and_a_wrong_count_is_named() {
-    let t = common::tmp();
+    let (t, cam) = ground_truth_of_sequence(4, &[], "from_params");
     let root = t.path();
-    write_sequence(root, 4, &[]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "from_params"));
     let model = procedural_body(&BodyOptions::default());
     for k in 0..4 {
-        let s = hmdkit::body::easymocap::read_smpl(&root.join(format!("smpl/{k:06}.json")), None)
-            .unwrap();
-        let mut posed = model.forward(&s.pose24().unwrap(), &s.betas()).unwrap();
-        hmdkit::body::smpl::apply_rh_th(&mut posed, &s.rh().unwrap(), &s.th().unwrap());
+        let posed = world_body(&model, root, k);
         hmdkit::body::easymocap::write_vertices(
             &root.join(format!("vertices/{k:06}.json")),
             0,
@@ -384,11 +394,8 @@ fn vertex_sequences_give_the_same_ground_truth_and_a_wrong_count_is_named() {
 #[test]
 fn mcap_holds_skeletons_joints_and_masks_for_foxglove() {
     use base64::Engine as _;
-    let t = common::tmp();
+    let (t, _) = ground_truth_of_sequence(3, &[], "gt");
     let root = t.path();
-    write_sequence(root, 3, &[]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
     common::hmdkit_ok_in(root, &["gt", "mcap", "--gt", "gt", "-o", "seq.mcap"]);
     let bytes = std::fs::read(root.join("seq.mcap")).unwrap();
     let msgs: Vec<mcap::Message> = mcap::MessageStream::new(&bytes)
@@ -437,11 +444,8 @@ fn mcap_holds_skeletons_joints_and_masks_for_foxglove() {
 
 #[test]
 fn joints_from_a_y_up_millimetre_csv_match_the_smpl_joints() {
-    let t = common::tmp();
+    let (t, cam) = ground_truth_of_sequence(3, &[], "params");
     let root = t.path();
-    write_sequence(root, 3, &[]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "params"));
     // The same joints in a Captury-like table: y up, millimetres, 24 SMPL joints.
     let model = procedural_body(&BodyOptions::default());
     let mut csv = String::from("frame");
@@ -450,10 +454,7 @@ fn joints_from_a_y_up_millimetre_csv_match_the_smpl_joints() {
     }
     csv.push('\n');
     for k in 0..3 {
-        let s = hmdkit::body::easymocap::read_smpl(&root.join(format!("smpl/{k:06}.json")), None)
-            .unwrap();
-        let mut posed = model.forward(&s.pose24().unwrap(), &s.betas()).unwrap();
-        hmdkit::body::smpl::apply_rh_th(&mut posed, &s.rh().unwrap(), &s.th().unwrap());
+        let posed = world_body(&model, root, k);
         csv += &k.to_string();
         for p in &posed.joints {
             csv += &format!(",{},{},{}", 1000.0 * p.x, 1000.0 * p.z, -1000.0 * p.y);
@@ -496,11 +497,8 @@ fn joints_from_a_y_up_millimetre_csv_match_the_smpl_joints() {
 #[test]
 fn alignment_by_frame_rate_and_by_sync_file() {
     use hmdkit::calib::trajectory::{read_trajectory, write_trajectory};
-    let t = common::tmp();
+    let (t, cam) = ground_truth_of_sequence(10, &[], "full");
     let root = t.path();
-    write_sequence(root, 10, &[]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "full"));
     // Event frames at 15 Hz against 30 Hz mocap, one frame past its end.
     let rows = read_trajectory(&root.join("trajectory.csv")).unwrap();
     let half: Vec<_> = (0..6)
@@ -548,11 +546,8 @@ fn alignment_by_frame_rate_and_by_sync_file() {
 
 #[test]
 fn eval_of_shifted_predictions_on_the_command_line() {
-    let t = common::tmp();
+    let (t, _) = ground_truth_of_sequence(4, &[], "gt");
     let root = t.path();
-    write_sequence(root, 4, &[]).unwrap();
-    let cam = camera_arg();
-    common::hmdkit_ok_in(root, &gt_args(&cam, "gt"));
     let seq = sequence(&root.join("gt"));
     // Predictions 10 mm off along x, as JSON lines; one joint missing in frame 2.
     let mut lines = String::new();

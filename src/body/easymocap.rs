@@ -98,25 +98,36 @@ pub fn frame_files_with(dir: &Path, extensions: &[&str]) -> Result<Vec<PathBuf>>
     Ok(files)
 }
 
+/// A person of an EasyMocap frame file (a JSON list of people with an `id`).
+trait Person: serde::de::DeserializeOwned {
+    fn id(&self) -> i64;
+}
+
+/// Person `id` (or the first when `None`) of the frame file `path`; `layout` describes the
+/// file (e.g. `smpl file ([{id, ...}])`) in the error when it does not parse.
+fn read_person<T: Person>(path: &Path, id: Option<i64>, layout: &str) -> Result<T> {
+    let p = path.display();
+    let people: Vec<T> = serde_json::from_str(
+        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
+    )
+    .with_context(|| format!("{p}: not an EasyMocap {layout}"))?;
+    let person = match id {
+        Some(id) => people.into_iter().find(|k| k.id() == id),
+        None => people.into_iter().next(),
+    };
+    match person {
+        Some(k) => Ok(k),
+        None => bail!(
+            "{p}: no person{}",
+            id.map(|i| format!(" with id {i}")).unwrap_or_default()
+        ),
+    }
+}
+
 /// The person `id` (or the first person when `None`) of an `smpl/%06d.json` file.
 pub fn read_smpl(path: &Path, id: Option<i64>) -> Result<SmplParams> {
     let p = path.display();
-    let v: Vec<SmplParams> = serde_json::from_str(
-        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
-    )
-    .with_context(|| {
-        format!("{p}: not an EasyMocap smpl file ([{{id, Rh, Th, poses, shapes}}])")
-    })?;
-    let person = match id {
-        Some(id) => v.into_iter().find(|s| s.id == id),
-        None => v.into_iter().next(),
-    };
-    let Some(s) = person else {
-        bail!(
-            "{p}: no person{}",
-            id.map(|i| format!(" with id {i}")).unwrap_or_default()
-        );
-    };
+    let s: SmplParams = read_person(path, id, "smpl file ([{id, Rh, Th, poses, shapes}])")?;
     s.check_finite().with_context(|| p.to_string())?;
     s.pose24().with_context(|| p.to_string())?;
     s.rh().with_context(|| p.to_string())?;
@@ -139,20 +150,7 @@ struct Keypoints {
 /// with confidence 0 (or non-finite coordinates) are `None`.
 pub fn read_keypoints3d(path: &Path, id: Option<i64>) -> Result<Vec<Option<Point3<f64>>>> {
     let p = path.display();
-    let v: Vec<Keypoints> = serde_json::from_str(
-        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
-    )
-    .with_context(|| format!("{p}: not an EasyMocap keypoints3d file ([{{id, keypoints3d}}])"))?;
-    let person = match id {
-        Some(id) => v.into_iter().find(|k| k.id == id),
-        None => v.into_iter().next(),
-    };
-    let Some(k) = person else {
-        bail!(
-            "{p}: no person{}",
-            id.map(|i| format!(" with id {i}")).unwrap_or_default()
-        );
-    };
+    let k: Keypoints = read_person(path, id, "keypoints3d file ([{id, keypoints3d}])")?;
     k.keypoints3d
         .iter()
         .enumerate()
@@ -194,20 +192,7 @@ struct Vertices {
 /// file (`[{"id", "vertices": V x 3}]`).
 pub fn read_vertices(path: &Path, id: Option<i64>) -> Result<Vec<Point3<f64>>> {
     let p = path.display();
-    let v: Vec<Vertices> = serde_json::from_str(
-        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
-    )
-    .with_context(|| format!("{p}: not an EasyMocap vertices file ([{{id, vertices}}])"))?;
-    let person = match id {
-        Some(id) => v.into_iter().find(|k| k.id == id),
-        None => v.into_iter().next(),
-    };
-    let Some(k) = person else {
-        bail!(
-            "{p}: no person{}",
-            id.map(|i| format!(" with id {i}")).unwrap_or_default()
-        );
-    };
+    let k: Vertices = read_person(path, id, "vertices file ([{id, vertices}])")?;
     k.vertices
         .iter()
         .enumerate()
@@ -228,4 +213,22 @@ pub fn write_vertices(path: &Path, id: i64, vertices: &[Point3<f64>]) -> Result<
         vertices: vertices.iter().map(|p| vec![p.x, p.y, p.z]).collect(),
     };
     crate::util::write_atomic(path, serde_json::to_string(&[v])?.as_bytes())
+}
+
+impl Person for SmplParams {
+    fn id(&self) -> i64 {
+        self.id
+    }
+}
+
+impl Person for Keypoints {
+    fn id(&self) -> i64 {
+        self.id
+    }
+}
+
+impl Person for Vertices {
+    fn id(&self) -> i64 {
+        self.id
+    }
 }
