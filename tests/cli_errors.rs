@@ -31,13 +31,26 @@ fn fixture_camera() -> std::path::PathBuf {
 }
 
 /// `hmdkit camera convert` of the fixture camera into `dest`.
-fn convert_fixture(dest: &Path) -> (i32, String, String) {
+fn convert(src: &Path, dest: &Path) -> (i32, String, String) {
     hmdkit(&[
         "camera",
         "convert",
-        fixture_camera().to_str().unwrap(),
+        src.to_str().unwrap(),
         dest.to_str().unwrap(),
     ])
+}
+
+fn convert_fixture(dest: &Path) -> (i32, String, String) {
+    convert(&fixture_camera(), dest)
+}
+
+/// `camera convert src dest` fails naming `src`'s file and `what`, and writes nothing.
+fn convert_fails(src: &Path, dest: &Path, what: &str) {
+    let (code, _, err) = convert(src, dest);
+    assert_ne!(code, 0);
+    let name = src.file_name().unwrap().to_str().unwrap();
+    assert!(err.contains(name) && err.contains(what), "{err}");
+    assert!(!dest.exists());
 }
 
 fn target_path() -> String {
@@ -47,10 +60,9 @@ fn target_path() -> String {
         .to_string()
 }
 
-/// Run `intrinsics` on `images` and check it fails cleanly with `needle` in the message.
-fn intrinsics_fails(images: &Path, needle: &str) {
-    let out = images.parent().unwrap().join("out_cam.yaml");
-    let (code, _, err) = hmdkit(&[
+/// `hmdkit intrinsics` of `images` into `out` with the fisheye2 target.
+fn intrinsics(images: &Path, out: &Path) -> (i32, String, String) {
+    hmdkit(&[
         "intrinsics",
         "--quiet",
         "--target",
@@ -59,7 +71,13 @@ fn intrinsics_fails(images: &Path, needle: &str) {
         images.to_str().unwrap(),
         "-o",
         out.to_str().unwrap(),
-    ]);
+    ])
+}
+
+/// Run `intrinsics` on `images` and check it fails cleanly with `needle` in the message.
+fn intrinsics_fails(images: &Path, needle: &str) {
+    let out = images.parent().unwrap().join("out_cam.yaml");
+    let (code, _, err) = intrinsics(images, &out);
     assert_ne!(code, 0);
     assert!(err.starts_with("error: "), "{err}");
     assert!(
@@ -220,19 +238,7 @@ fn camera_file_with_non_finite_numbers() {
     let text = std::fs::read_to_string(&good).unwrap();
     assert!(text.contains("- 161.14670546203945"));
     std::fs::write(&bad, text.replace("- 161.14670546203945", "- .nan")).unwrap();
-    let out = t.path().join("out.txt");
-    let (code, _, err) = hmdkit(&[
-        "camera",
-        "convert",
-        bad.to_str().unwrap(),
-        out.to_str().unwrap(),
-    ]);
-    assert_ne!(code, 0);
-    assert!(
-        err.contains("cam.yaml") && err.contains("non-finite"),
-        "{err}"
-    );
-    assert!(!out.exists());
+    convert_fails(&bad, &t.path().join("out.txt"), "non-finite");
 }
 
 #[test]
@@ -243,19 +249,7 @@ fn truncated_calib_results() {
     assert_eq!(code, 0);
     let full = std::fs::read_to_string(&txt).unwrap();
     std::fs::write(&txt, &full[..full.find("#center").unwrap()]).unwrap();
-    let out = t.path().join("cam.yaml");
-    let (code, _, err) = hmdkit(&[
-        "camera",
-        "convert",
-        txt.to_str().unwrap(),
-        out.to_str().unwrap(),
-    ]);
-    assert_ne!(code, 0);
-    assert!(
-        err.contains("calib_results.txt") && err.contains("truncated"),
-        "{err}"
-    );
-    assert!(!out.exists());
+    convert_fails(&txt, &t.path().join("cam.yaml"), "truncated");
 }
 
 #[test]
@@ -369,16 +363,7 @@ fn synth_and_intrinsics_are_deterministic() {
         ]);
         assert_eq!(code, 0, "{err}");
         let out = t.path().join(format!("cam{run}.yaml"));
-        let (code, _, err) = hmdkit(&[
-            "intrinsics",
-            "--quiet",
-            "--target",
-            &target_path(),
-            "--images",
-            imgs.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ]);
+        let (code, _, err) = intrinsics(&imgs, &out);
         assert_eq!(code, 0, "{err}");
         outputs.push((
             std::fs::read(imgs.join("frame_0003.png")).unwrap(),

@@ -16,23 +16,9 @@ use nalgebra::{Isometry3, Point2};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-fn rig(n: usize) -> Vec<RigCamera> {
-    let s = Studio::reference();
-    s.t_world_from_rgb
-        .iter()
-        .take(n)
-        .enumerate()
-        .map(|(i, w)| RigCamera {
-            name: format!("{:02}", i + 1),
-            camera: s.rgb.clone(),
-            t_camera_from_world: w.inverse(),
-        })
-        .collect()
-}
-
 /// The rig and the differentiable form of its cameras.
 fn rig_and_cameras(n: usize) -> (Vec<RigCamera>, Vec<Arc<DiffCamera>>) {
-    let rig = rig(n);
+    let rig = Studio::reference().rig(n);
     let cams = rig
         .iter()
         .map(|r| Arc::new(DiffCamera::of(&Camera::Pinhole(r.camera.clone()))))
@@ -218,16 +204,7 @@ fn track_command_on_a_rendered_capture() {
     s.write_capture(3, &truth, root, 2, false).unwrap();
     // Camera 03 lost frame 1: two views remain.
     std::fs::remove_file(root.join("images/03/000001.png")).unwrap();
-    let hmd = format!(
-        "T_event_from_head: {:?}\n",
-        hmdkit::synth::board::iso_to_rows(&s.t_event_from_head)
-    );
-    std::fs::write(root.join("hmd.yaml"), hmd).unwrap();
-    std::fs::write(
-        root.join("head.yaml"),
-        serde_yaml_ng::to_string(&s.head).unwrap(),
-    )
-    .unwrap();
+    write_truth_inputs(&s, root);
     common::hmdkit_ok_in(
         root,
         &[
@@ -310,6 +287,21 @@ fn write_truth_inputs(s: &Studio, root: &std::path::Path) {
     .unwrap();
 }
 
+/// `root/capture` with the intri.yml/extri.yml of the studio's first `cameras` cameras and no
+/// recordings yet, plus the truth inputs in `root`; returns the capture folder.
+fn rig_without_recordings(root: &std::path::Path, cameras: usize) -> std::path::PathBuf {
+    let s = Studio::reference();
+    let cap = root.join("capture");
+    hmdkit::camera::easymocap::write_rig(
+        &cap.join("intri.yml"),
+        &cap.join("extri.yml"),
+        &s.rig(cameras),
+    )
+    .unwrap();
+    write_truth_inputs(&s, root);
+    cap
+}
+
 const TRACK: [&str; 8] = [
     "track",
     "--quiet",
@@ -376,14 +368,10 @@ fn track_command_on_a_video_capture_written_by_synth_studio() {
 fn undecodable_video_is_named_and_nothing_is_written() {
     let t = common::tmp();
     let root = t.path();
-    let s = Studio::reference();
-    let cap = root.join("capture");
-    hmdkit::camera::easymocap::write_rig(&cap.join("intri.yml"), &cap.join("extri.yml"), &s.rig(2))
-        .unwrap();
+    let cap = rig_without_recordings(root, 2);
     std::fs::create_dir_all(cap.join("videos")).unwrap();
     std::fs::write(cap.join("videos/01.mp4"), b"this is not a video at all").unwrap();
     std::fs::write(cap.join("videos/02.mp4"), b"").unwrap();
-    write_truth_inputs(&s, root);
     let mut args = TRACK.to_vec();
     args.extend(["-o", "traj.csv"]);
     let err = common::hmdkit_fails_in(root, &args);
@@ -398,11 +386,7 @@ fn undecodable_video_is_named_and_nothing_is_written() {
 fn a_rig_with_fewer_cameras_than_views_needed() {
     let t = common::tmp();
     let root = t.path();
-    let s = Studio::reference();
-    let cap = root.join("capture");
-    hmdkit::camera::easymocap::write_rig(&cap.join("intri.yml"), &cap.join("extri.yml"), &s.rig(1))
-        .unwrap();
-    write_truth_inputs(&s, root);
+    rig_without_recordings(root, 1);
     let mut args = TRACK.to_vec();
     args.extend(["-o", "traj.csv"]);
     let err = common::hmdkit_fails_in(root, &args);

@@ -147,29 +147,32 @@ impl NpzOut {
         {
             let mut w = npyz::npz::NpzWriter::new(&mut buf);
             for (name, a) in &self.f64s {
-                let shape: Vec<u64> = a.shape.iter().map(|s| *s as u64).collect();
-                let mut out = w
-                    .array::<f64>(name, Default::default())?
-                    .default_dtype()
-                    .shape(&shape)
-                    .begin_nd()?;
-                out.extend(a.data.iter().copied())?;
-                out.finish()?;
+                add_array(&mut w, name, a)?;
             }
             for (name, a) in &self.i64s {
-                let shape: Vec<u64> = a.shape.iter().map(|s| *s as u64).collect();
-                let mut out = w
-                    .array::<i64>(name, Default::default())?
-                    .default_dtype()
-                    .shape(&shape)
-                    .begin_nd()?;
-                out.extend(a.data.iter().copied())?;
-                out.finish()?;
+                add_array(&mut w, name, a)?;
             }
             w.zip_writer().finish()?;
         }
         crate::util::write_atomic(path, buf.get_ref())
     }
+}
+
+/// Write one array into an `.npz` being written.
+fn add_array<T, W>(w: &mut npyz::npz::NpzWriter<W>, name: &str, a: &Array<T>) -> Result<()>
+where
+    T: npyz::AutoSerialize + Copy,
+    W: std::io::Write + std::io::Seek,
+{
+    let shape: Vec<u64> = a.shape.iter().map(|s| *s as u64).collect();
+    let mut out = w
+        .array::<T>(name, Default::default())?
+        .default_dtype()
+        .shape(&shape)
+        .begin_nd()?;
+    out.extend(a.data.iter().copied())?;
+    out.finish()?;
+    Ok(())
 }
 
 #[cfg(test)]

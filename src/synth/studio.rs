@@ -161,14 +161,10 @@ impl Studio {
             .enumerate()
             .map(|(i, w)| crate::camera::easymocap::RigCamera {
                 name: format!("{:02}", i + 1),
-                camera: self.rig_camera(),
+                camera: self.rgb.clone(),
                 t_camera_from_world: w.inverse(),
             })
             .collect()
-    }
-
-    fn rig_camera(&self) -> Pinhole {
-        self.rgb.clone()
     }
 
     /// `T_world_from_head` at frame `k` of a smooth synthetic trajectory: the wearer turns and
