@@ -3,6 +3,8 @@
 
 mod common;
 
+use hmdkit::calib::pose_difference;
+
 use hmdkit::calib::handeye::{AverageOptions, handeye};
 use hmdkit::calib::pnp::board_pose;
 use hmdkit::camera::{Camera, CameraModel};
@@ -30,14 +32,6 @@ fn noisy(
             Point2::new(q.x + n.sample(rng), q.y + n.sample(rng))
         })
         .collect()
-}
-
-fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
-    let d = a.inverse() * b;
-    (
-        d.translation.vector.norm() * 1e3,
-        d.rotation.angle().to_degrees(),
-    )
 }
 
 #[test]
@@ -80,13 +74,13 @@ fn chain_from_noisy_corners_within_2_mm_and_0_2_deg() {
     let he = handeye(&events, &rgbs, &AverageOptions::default()).unwrap();
     eprintln!(
         "M_E error {:?}, T_floor_from_head error {:?}",
-        error(&he.t_event_from_floor, &s.t_world_from_event.inverse()),
-        error(
+        pose_difference(&he.t_event_from_floor, &s.t_world_from_event.inverse()),
+        pose_difference(
             &he.t_floor_from_head,
             &(s.t_world_from_event * s.t_event_from_head)
         )
     );
-    let (mm, deg) = error(&he.t_event_from_head, &s.t_event_from_head);
+    let (mm, deg) = pose_difference(&he.t_event_from_head, &s.t_event_from_head);
     eprintln!(
         "M_CE error: {mm:.3} mm, {deg:.4} deg; tables {:?} {:?}",
         he.event_table, he.rgb_table
@@ -135,7 +129,7 @@ fn an_inconsistent_rgb_image_is_rejected_and_named() {
         .map(|c| c.image.as_str())
         .collect();
     assert_eq!(rejected, vec!["rgb2.png"]);
-    let (mm, deg) = error(&he.t_event_from_head, &s.t_event_from_head);
+    let (mm, deg) = pose_difference(&he.t_event_from_head, &s.t_event_from_head);
     assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm {deg} deg");
 }
 
@@ -171,7 +165,7 @@ fn handeye_command_on_rendered_images() {
     let m: Vec<Vec<f64>> = serde_yaml_ng::from_value(v["T_event_from_head"].clone()).unwrap();
     let rows: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| m[i][j]));
     let est = hmdkit::synth::board::rows_to_iso(&rows);
-    let (mm, deg) = error(&est, &s.t_event_from_head);
+    let (mm, deg) = pose_difference(&est, &s.t_event_from_head);
     eprintln!("{so}\nhandeye from rendered images: {mm:.3} mm, {deg:.4} deg");
     assert!(!so.contains("REJECTED"), "{so}");
     assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm {deg} deg");

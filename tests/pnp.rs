@@ -3,6 +3,8 @@
 
 mod common;
 
+use hmdkit::calib::pose_difference;
+
 use hmdkit::calib::pnp::board_pose;
 use hmdkit::camera::{Camera, CameraModel, Pinhole, off_axis_angle};
 use hmdkit::target::Target;
@@ -11,14 +13,6 @@ use opencv::core::{Mat, Point2f, Point3f, Vector};
 use opencv::prelude::*;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
-
-fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
-    let d = a.inverse() * b;
-    (
-        d.translation.vector.norm() * 1e3,
-        d.rotation.angle().to_degrees(),
-    )
-}
 
 /// OpenCV's solvePnP (iterative) on a board's corners; `None` when it reports failure.
 fn opencv_pnp(
@@ -126,7 +120,7 @@ fn fisheye_pose_with_corners_beyond_90_degrees() {
         &corners,
     )
     .unwrap();
-    let (mm, deg) = pose_error(&est.t_camera_from_board, &truth);
+    let (mm, deg) = pose_difference(&est.t_camera_from_board, &truth);
     eprintln!(
         "fisheye pose, corners {lo:.1}..{hi:.1} deg: {mm:.2} mm, {deg:.3} deg; rms {:.3} px; std {:?} deg {:?} mm",
         est.rms_px, est.std_rotation_deg, est.std_translation_mm
@@ -147,7 +141,7 @@ fn fisheye_pose_with_corners_beyond_90_degrees() {
         .to_mat()
         .unwrap();
     if let Some(cv) = opencv_pnp(&target, &img, &k, &Mat::default()) {
-        let (mm, deg) = pose_error(&cv, &truth);
+        let (mm, deg) = pose_difference(&cv, &truth);
         eprintln!("pinhole-style solve: {mm:.1} mm, {deg:.2} deg");
         assert!(
             mm > 50.0 || deg > 2.0,
@@ -178,7 +172,7 @@ fn pinhole_pose_agrees_with_opencv() {
         &corners,
     )
     .unwrap();
-    let (mm, deg) = pose_error(&est.t_camera_from_board, &truth);
+    let (mm, deg) = pose_difference(&est.t_camera_from_board, &truth);
     assert!(mm <= 5.0 && deg <= 0.2, "{mm} mm {deg} deg");
     // OpenCV on the same input.
     let img: Vector<Point2f> = corners
@@ -196,10 +190,10 @@ fn pinhole_pose_agrees_with_opencv() {
         .try_clone()
         .unwrap();
     let cv = opencv_pnp(&target, &img, &k, &d).expect("OpenCV solves the pinhole case");
-    let (mm, deg) = pose_error(&est.t_camera_from_board, &cv);
+    let (mm, deg) = pose_difference(&est.t_camera_from_board, &cv);
     eprintln!(
         "pinhole pose vs truth {:?}, vs OpenCV {mm:.3} mm {deg:.4} deg",
-        pose_error(&est.t_camera_from_board, &truth)
+        pose_difference(&est.t_camera_from_board, &truth)
     );
     assert!(
         mm < 0.5 && deg < 0.01,

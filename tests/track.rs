@@ -2,6 +2,8 @@
 
 mod common;
 
+use hmdkit::calib::pose_difference;
+
 use std::sync::Arc;
 
 use hmdkit::calib::model::DiffCamera;
@@ -29,14 +31,6 @@ fn rig_and_cameras(n: usize) -> (Vec<RigCamera>, Vec<Arc<DiffCamera>>) {
 /// The head board moving over the floor: frame `k` of the studio's trajectory.
 fn head_pose(k: usize) -> Isometry3<f64> {
     Studio::reference().head_trajectory(k)
-}
-
-fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
-    let d = a.inverse() * b;
-    (
-        d.translation.vector.norm() * 1e3,
-        d.rotation.angle().to_degrees(),
-    )
 }
 
 #[test]
@@ -68,14 +62,14 @@ fn four_camera_poses_within_1_mm_and_0_1_deg_on_every_frame() {
         let (est, used, rms) = solve_frame(&rig, &board, &obs, &TrackOptions::default()).unwrap();
         assert_eq!(used.len(), 4);
         assert!(rms < 0.6, "rms {rms}");
-        let (mm, deg) = error(&est, &truth);
+        let (mm, deg) = pose_difference(&est, &truth);
         worst_mm = worst_mm.max(mm);
         worst_deg = worst_deg.max(deg);
         // The fast path and the shared least-squares core reach the same minimum.
         let (lm, used_lm, rms_lm) =
             solve_frame_lm(&rig, &cams, &board, &obs, &TrackOptions::default()).unwrap();
         assert_eq!(used, used_lm);
-        let (dmm, ddeg) = error(&est, &lm);
+        let (dmm, ddeg) = pose_difference(&est, &lm);
         fast_vs_lm = fast_vs_lm.max(dmm);
         assert!(dmm < 1e-4 && ddeg < 1e-5, "fast vs LM: {dmm} mm {ddeg} deg");
         assert!((rms - rms_lm).abs() < 1e-6, "{rms} vs {rms_lm}");
@@ -116,7 +110,7 @@ fn an_outlier_view_is_rejected() {
         .collect();
     let (est, used, _) = solve_frame(&rig, &board, &obs, &TrackOptions::default()).unwrap();
     assert_eq!(used, vec![0, 1, 3]);
-    let (mm, deg) = error(&est, &truth);
+    let (mm, deg) = pose_difference(&est, &truth);
     assert!(mm < 0.01 && deg < 0.001, "{mm} {deg}");
 }
 
@@ -142,7 +136,7 @@ fn a_slipped_corner_leaves_the_fit_and_its_view_stays() {
     let (est, used, rms) = solve_frame(&rig, &board, &obs, &TrackOptions::default()).unwrap();
     assert_eq!(used, vec![0, 1, 2, 3]);
     assert!(rms < 1e-6, "rms over the kept corners {rms}");
-    let (mm, deg) = error(&est, &truth);
+    let (mm, deg) = pose_difference(&est, &truth);
     assert!(mm < 1e-6 && deg < 1e-6, "{mm} mm {deg} deg");
 }
 
@@ -180,7 +174,7 @@ fn too_few_views_and_gap_interpolation() {
         .collect();
     interpolate_gaps(&mut frames, 5);
     assert_eq!(frames[2].status, "interpolated");
-    let (mm, deg) = error(&frames[2].t_world_from_board.unwrap(), &head_pose(2));
+    let (mm, deg) = pose_difference(&frames[2].t_world_from_board.unwrap(), &head_pose(2));
     // The trajectory is smooth: the interpolation is close to the truth.
     assert!(mm < 5.0 && deg < 1.0, "{mm} {deg}");
     let mut short = frames.clone();
@@ -255,7 +249,7 @@ fn track_command_on_a_rendered_capture() {
         let m: [[f64; 4]; 4] = serde_json::from_value(f["M_WE"].clone()).unwrap();
         let we = hmdkit::synth::board::rows_to_iso(&m);
         let truth_we = s.t_event_from_head * th.inverse();
-        let (mm, deg) = error(&we, &truth_we);
+        let (mm, deg) = pose_difference(&we, &truth_we);
         eprintln!(
             "frame {k} ({}): M_WE off by {mm:.3} mm, {deg:.4} deg",
             f["status"]
@@ -348,7 +342,7 @@ fn track_command_on_a_video_capture_written_by_synth_studio() {
     for (g, t) in got.iter().zip(&truth) {
         assert_eq!(g.name, t.name);
         assert_eq!(g.status, "solved", "{g:?}");
-        let (mm, deg) = error(
+        let (mm, deg) = pose_difference(
             &g.t_event_from_world.unwrap(),
             &t.t_event_from_world.unwrap(),
         );

@@ -36,14 +36,6 @@ impl Default for AverageOptions {
     }
 }
 
-fn deviation(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
-    let d = a.inverse() * b;
-    (
-        d.translation.vector.norm() * 1e3,
-        d.rotation.angle().to_degrees(),
-    )
-}
-
 fn mean_of(poses: &[&Isometry3<f64>]) -> Isometry3<f64> {
     // Translation: mean; rotation: the chordal L2 mean (principal eigenvector of Σ q qᵀ).
     let t = poses
@@ -76,7 +68,7 @@ pub fn robust_average(
         named
             .iter()
             .map(|n| {
-                let (t, r) = deviation(p, &n.1);
+                let (t, r) = super::pose_difference(p, &n.1);
                 t + 10.0 * r
             })
             .sum()
@@ -87,7 +79,10 @@ pub fn robust_average(
         .min_by(|a, b| score(a).total_cmp(&score(b)))
         .expect("not empty");
     for _ in 0..4 {
-        let devs: Vec<(f64, f64)> = named.iter().map(|n| deviation(&mean, &n.1)).collect();
+        let devs: Vec<(f64, f64)> = named
+            .iter()
+            .map(|n| super::pose_difference(&mean, &n.1))
+            .collect();
         let tm: Vec<f64> = devs.iter().map(|d| d.0).collect();
         let rm: Vec<f64> = devs.iter().map(|d| d.1).collect();
         let thr_t = (opts.sigmas * crate::util::median(&tm)).max(opts.min_translation_mm);
@@ -116,7 +111,7 @@ pub fn robust_average(
         .iter()
         .zip(&used)
         .map(|(n, u)| {
-            let (t, r) = deviation(&mean, &n.1);
+            let (t, r) = super::pose_difference(&mean, &n.1);
             Consistency {
                 image: n.0.clone(),
                 translation_mm: t,

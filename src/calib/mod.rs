@@ -13,3 +13,13 @@ pub mod trajectory;
 
 pub use compare::{ModelComparison, compare_models};
 pub use intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};
+
+/// How far pose `b` is from pose `a`: the translation (mm) and rotation angle (deg) of
+/// `a^-1 b`.
+pub fn pose_difference(a: &nalgebra::Isometry3<f64>, b: &nalgebra::Isometry3<f64>) -> (f64, f64) {
+    let d = a.inverse() * b;
+    (
+        d.translation.vector.norm() * 1e3,
+        d.rotation.angle().to_degrees(),
+    )
+}

@@ -130,13 +130,11 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         &hmd,
         crate::calib::handeye::hmd_yaml(&he, &he_dir.display().to_string())?.as_bytes(),
     )?;
-    let d = studio.t_event_from_head.inverse() * he.t_event_from_head;
+    let (mm, deg) = crate::calib::pose_difference(&studio.t_event_from_head, &he.t_event_from_head);
     println!(
-        "[handeye] {} event frames, {} RGB images used; T_event_from_head vs truth: {:.2} mm, {:.3} deg -> {}",
+        "[handeye] {} event frames, {} RGB images used; T_event_from_head vs truth: {mm:.2} mm, {deg:.3} deg -> {}",
         he.event_table.iter().filter(|c| c.used).count(),
         he.rgb_table.iter().filter(|c| c.used).count(),
-        d.translation.vector.norm() * 1e3,
-        d.rotation.angle().to_degrees(),
         hmd.display()
     );
     // Tracking: the head board in the rig, then M_WE = M_CE M_WC with the calibrated M_CE.
@@ -162,11 +160,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let mut errs = Vec::new();
     for (r, t) in rows.iter().zip(&truth) {
         if let (Some(e), Some(te)) = (r.t_event_from_world, t.t_event_from_world) {
-            let d = te.inverse() * e;
-            errs.push((
-                d.translation.vector.norm() * 1e3,
-                d.rotation.angle().to_degrees(),
-            ));
+            errs.push(crate::calib::pose_difference(&te, &e));
         }
     }
     let worst = errs
