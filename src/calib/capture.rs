@@ -269,9 +269,9 @@ impl Near {
         what: &dyn Fn() -> String,
         target: &Target,
     ) -> Result<Option<Vec<Point2<f64>>>> {
+        check_size(img, cam, what)?;
         if let Some(last) = self.last.as_ref().filter(|_| self.enabled) {
             let (x0, y0, crop) = crop_around(img, last);
-            check_size(img, cam, what)?;
             let search = Search {
                 scale: Some(search_scale_of(img.width, img.height)),
                 exhaustive: true,
@@ -292,7 +292,6 @@ impl Near {
             scale: None,
             exhaustive: !self.enabled || self.seen_before,
         };
-        check_size(img, cam, what)?;
         let c = detect_board_with(img, target, &search)
             .with_context(what)?
             .map(|d| d.corners);
@@ -304,14 +303,7 @@ impl Near {
 
 /// The crop of `img` around `corners` and its top-left pixel.
 fn crop_around(img: &GrayImage, corners: &[Point2<f64>]) -> (u32, u32, GrayImage) {
-    let (mut lo, mut hi) = (
-        Point2::new(f64::MAX, f64::MAX),
-        Point2::new(f64::MIN, f64::MIN),
-    );
-    for p in corners {
-        lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
-        hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
-    }
+    let (lo, hi) = crate::target::detect::bounding_box(corners);
     let grow = ROI_GROWTH * (hi.x - lo.x).max(hi.y - lo.y) + 16.0;
     let x0 = (lo.x - grow).floor().max(0.0) as u32;
     let y0 = (lo.y - grow).floor().max(0.0) as u32;

@@ -398,7 +398,7 @@ fn bench_gt(frames: usize, repeats: usize, root: &std::path::Path) -> Result<()>
     use crate::body::skeleton::{Source, smpl24};
     use crate::gt::mask::{mask_by_ray_casting, rasterize_mask};
     use crate::gt::transform::ego_joints;
-    use crate::gt::visibility::{BodyMesh, BodyParts, serving_parts};
+    use crate::gt::visibility::{BodyMesh, BodyParts, serving_parts_of_joints};
     use crate::synth::body::{BodyOptions, headset_view, procedural_body};
     use nalgebra::Point3;
     if repeats == 0 || frames == 0 {
@@ -435,14 +435,7 @@ fn bench_gt(frames: usize, repeats: usize, root: &std::path::Path) -> Result<()>
             (verts, joints, view * world.inverse())
         })
         .collect();
-    let serving: Vec<u32> = smpl24()
-        .sources
-        .iter()
-        .map(|s| match s {
-            Source::Joint(j) => serving_parts(*j),
-            Source::Mean(_) => 0,
-        })
-        .collect();
+    let serving = serving_parts_of_joints();
     // One frame's work; `mesh` is refitted when given, else rebuilt.
     let work = |k: usize, mesh: &mut Option<BodyMesh>, refit: bool, mask: u8| -> usize {
         let (verts, joints, m_we) = &bodies[k];

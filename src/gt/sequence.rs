@@ -16,9 +16,9 @@ use serde::{Deserialize, Serialize};
 
 use super::mask::rasterize_mask;
 use super::transform::{Imaged, ego_joints};
-use super::visibility::{BodyMesh, BodyParts, serving_parts};
+use super::visibility::{BodyMesh, BodyParts, serving_parts_of_joints};
 use crate::body::easymocap::{read_keypoints3d, read_smpl, read_vertices};
-use crate::body::skeleton::{JOINTS, Mapping, Source, smpl24};
+use crate::body::skeleton::{JOINTS, Mapping, smpl24};
 use crate::body::smpl::{SmplModel, apply_rh_th};
 use crate::calib::trajectory::TrajectoryRow;
 use crate::camera::Camera;
@@ -269,19 +269,9 @@ impl GtJob {
             }
             let mesh = mesh.as_ref().expect("just built");
             let parts = self.parts.as_ref().expect("parts with a model");
-            let serving: Vec<u32> = smpl24()
-                .sources
-                .iter()
-                .map(|s| match s {
-                    Source::Joint(j) => serving_parts(*j),
-                    Source::Mean(ids) => {
-                        ids.iter().map(|j| serving_parts(*j)).fold(0, |a, b| a | b)
-                    }
-                })
-                .collect();
             let joints: Vec<(Option<Point3<f64>>, u32)> = ego
                 .iter()
-                .zip(&serving)
+                .zip(&serving_parts_of_joints())
                 .map(|(e, s)| (e.p_camera, *s))
                 .collect();
             visible = mesh.joint_visibility(&verts, parts, &joints);

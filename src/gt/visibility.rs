@@ -106,6 +106,16 @@ pub fn serving_parts(j: usize) -> u32 {
     }
 }
 
+/// The parts serving each of the 16 joints (the SMPL-24 mapping's joints; see
+/// [`serving_parts`]).
+pub fn serving_parts_of_joints() -> [u32; 16] {
+    use crate::body::skeleton::{Source, smpl24};
+    smpl24().sources.map(|s| match s {
+        Source::Joint(j) => serving_parts(j),
+        Source::Mean(ids) => ids.iter().map(|j| serving_parts(*j)).fold(0, |a, b| a | b),
+    })
+}
+
 /// A mesh that follows the body from frame to frame (the BVH is refitted, not rebuilt).
 pub struct BodyMesh {
     mesh: TriMesh,

@@ -64,11 +64,12 @@ pub fn detect_board_with(
     target: &Target,
     search: &Search,
 ) -> Result<Option<Detection>> {
-    let Some(mut d) = detect_board_unoriented(img, target, search)? else {
+    let mat = img.to_mat()?;
+    let Some(mut d) = detect_board_unoriented(&mat, target, search)? else {
         return Ok(None);
     };
     let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
-    if let Some(side) = grid_continues(img, &d.corners, rows, cols)? {
+    if let Some(side) = grid_continues(img, &mat, &d.corners, rows, cols)? {
         bail!(
             "the board has more inner corners than the target '{}' ({rows}x{cols}): there are checker corners past the grid ({side}); check the target file",
             target.name
@@ -78,6 +79,22 @@ pub fn detect_board_with(
         d.corners = orient_by_colour(img, &d.corners, target.inner_corners.cols);
     }
     Ok(Some(d))
+}
+
+/// The corners of the axis-aligned box around `pts` (top-left, bottom-right).
+pub fn bounding_box(pts: &[Point2<f64>]) -> (Point2<f64>, Point2<f64>) {
+    pts.iter().fold(
+        (
+            Point2::new(f64::MAX, f64::MAX),
+            Point2::new(f64::MIN, f64::MIN),
+        ),
+        |(lo, hi), p| {
+            (
+                Point2::new(lo.x.min(p.x), lo.y.min(p.y)),
+                Point2::new(hi.x.max(p.x), hi.y.max(p.y)),
+            )
+        },
+    )
 }
 
 /// Bilinear grey level at `p`; `None` outside the image.
@@ -125,8 +142,9 @@ fn saddle(img: &GrayImage, p: Point2<f64>, radius: f64) -> Option<(usize, f64)> 
 /// column (`top`, `bottom`, `left`, `right` in corner order), or half-way between neighbours
 /// (a grid that skips every other corner). Either means the board has more inner corners than
 /// the target says.
-pub fn grid_continues(
+fn grid_continues(
     img: &GrayImage,
+    mat: &Mat,
     pts: &[Point2<f64>],
     rows: usize,
     cols: usize,
@@ -134,20 +152,12 @@ pub fn grid_continues(
     if rows < 3 || cols < 3 {
         return Ok(None);
     }
-    let mat = img.to_mat()?;
     let crit = subpix_criteria()?;
     let spacing = |i: usize| local_spacing(pts, rows, cols, i);
     // The contrast to expect at a checker corner: the mean deviation on a circle through two
     // black and two white sectors, half the black-white difference, taken from the spread of
     // grey levels over the grid's bounding box (5th to 95th percentile).
-    let (mut lo, mut hi) = (
-        Point2::new(f64::MAX, f64::MAX),
-        Point2::new(f64::MIN, f64::MIN),
-    );
-    for p in pts {
-        lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
-        hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
-    }
+    let (lo, hi) = bounding_box(pts);
     let mut grey: Vec<f64> = Vec::new();
     let (x0, x1) = (
         lo.x.max(0.0) as u32,
@@ -208,7 +218,7 @@ pub fn grid_continues(
             let q = beyond(h, c, r);
             // Extrapolation under strong distortion can miss by a fraction of a square.
             let q = if bilinear(img, q).is_some() {
-                refine_one(&mat, q, sp, 0.35, crit)?.unwrap_or(q)
+                refine_one(mat, q, sp, 0.35, crit)?.unwrap_or(q)
             } else {
                 q
             };
@@ -286,14 +296,13 @@ pub fn orient_by_colour(img: &GrayImage, pts: &[Point2<f64>], cols: usize) -> Ve
 }
 
 fn detect_board_unoriented(
-    img: &GrayImage,
+    mat: &Mat,
     target: &Target,
     search: &Search,
 ) -> Result<Option<Detection>> {
-    let mat = img.to_mat()?;
     let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
-    let (small, scale) = search_image(&mat, search.scale)?;
-    if let Some(d) = detect_sb_refined(&mat, &small, scale, rows, cols, search.exhaustive)? {
+    let (small, scale) = search_image(mat, search.scale)?;
+    if let Some(d) = detect_sb_refined(mat, &small, scale, rows, cols, search.exhaustive)? {
         return Ok(Some(d));
     }
     if !search.exhaustive {
@@ -314,8 +323,8 @@ fn detect_board_unoriented(
         && found.len() == rows * cols
     {
         let coarse = to_full(&found, scale);
-        let refined = refine_subpix(&mat, &coarse, rows, cols, 0.3)?;
-        let refined = repair_grid(&mat, refined, rows, cols)?;
+        let refined = refine_subpix(mat, &coarse, rows, cols, 0.3)?;
+        let refined = repair_grid(mat, refined, rows, cols)?;
         return Ok(Some(Detection {
             corners: canonical_order(&refined, rows, cols),
             detector: Detector::Classic,
