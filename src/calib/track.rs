@@ -266,26 +266,13 @@ fn project_jacobian(cam: &Pinhole, p: &Vector3<f64>) -> Option<(Vector2<f64>, Ma
     }
     let iz = 1.0 / p.z;
     let (x, y) = (p.x * iz, p.y * iz);
-    let [k1, k2, p1, p2, k3] = cam.dist;
-    let r2 = x * x + y * y;
-    let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-    let drad = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3);
-    let xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-    let yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-    // d(xd, yd) / d(x, y).
-    let cross = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y;
-    let d = Matrix2::new(
-        radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x,
-        cross,
-        cross,
-        radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x,
-    );
+    let (xd, d) = cam.distort_with_jacobian(Vector2::new(x, y));
     // d(x, y) / d(p).
     let n = Matrix2x3::new(iz, 0.0, -x * iz, 0.0, iz, -y * iz);
     let f = Matrix2::new(cam.focal[0], 0.0, 0.0, cam.focal[1]);
     let px = Vector2::new(
-        cam.focal[0] * xd + cam.principal[0],
-        cam.focal[1] * yd + cam.principal[1],
+        cam.focal[0] * xd.x + cam.principal[0],
+        cam.focal[1] * xd.y + cam.principal[1],
     );
     Some((px, f * d * n))
 }

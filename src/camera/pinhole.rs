@@ -1,7 +1,7 @@
 //! Pinhole camera with OpenCV's distortion `(k1, k2, p1, p2, k3)`, for the RGB cameras.
 
 use anyhow::{Result, bail};
-use nalgebra::{Point2, Vector2, Vector3};
+use nalgebra::{Matrix2, Point2, Vector2, Vector3};
 
 use super::CameraModel;
 
@@ -49,27 +49,39 @@ impl Pinhole {
 
     /// Apply the distortion to normalised coordinates.
     pub fn distort(&self, x: Vector2<f64>) -> Vector2<f64> {
-        let [k1, k2, p1, p2, k3] = self.dist;
-        let r2 = x.norm_squared();
-        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
-        Vector2::new(
-            x.x * radial + 2.0 * p1 * x.x * x.y + p2 * (r2 + 2.0 * x.x * x.x),
-            x.y * radial + p1 * (r2 + 2.0 * x.y * x.y) + 2.0 * p2 * x.x * x.y,
-        )
+        self.distort_with_jacobian(x).0
     }
 
-    /// Invert [`Self::distort`] by Newton's method (numerical Jacobian).
+    /// The distorted normalised coordinates and their 2x2 Jacobian `d(distorted) / d(x)`.
+    pub fn distort_with_jacobian(&self, x: Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
+        let [k1, k2, p1, p2, k3] = self.dist;
+        let (u, v) = (x.x, x.y);
+        let r2 = u * u + v * v;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let drad = k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3);
+        let d = Vector2::new(
+            u * radial + 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u),
+            v * radial + p1 * (r2 + 2.0 * v * v) + 2.0 * p2 * u * v,
+        );
+        let cross = 2.0 * u * v * drad + 2.0 * p1 * u + 2.0 * p2 * v;
+        let j = Matrix2::new(
+            radial + 2.0 * u * u * drad + 2.0 * p1 * v + 6.0 * p2 * u,
+            cross,
+            cross,
+            radial + 2.0 * v * v * drad + 6.0 * p1 * v + 2.0 * p2 * u,
+        );
+        (d, j)
+    }
+
+    /// Invert [`Self::distort`] by Newton's method.
     pub fn undistort(&self, xd: Vector2<f64>) -> Option<Vector2<f64>> {
         let mut x = xd;
         for _ in 0..50 {
-            let r = self.distort(x) - xd;
+            let (d, j) = self.distort_with_jacobian(x);
+            let r = d - xd;
             if r.norm() < 1e-15 {
                 return Some(x);
             }
-            let h = 1e-7;
-            let jx = (self.distort(x + Vector2::new(h, 0.0)) - self.distort(x)) / h;
-            let jy = (self.distort(x + Vector2::new(0.0, h)) - self.distort(x)) / h;
-            let j = nalgebra::Matrix2::from_columns(&[jx, jy]);
             x -= j.try_inverse()? * r;
         }
         ((self.distort(x) - xd).norm() < 1e-10).then_some(x)
