@@ -10,6 +10,7 @@ pub mod events;
 pub mod export;
 pub mod gt;
 pub mod imageio;
+pub mod infer;
 pub mod solve;
 pub mod synth;
 pub mod target;

@@ -19,7 +19,9 @@ each result is from the truth; then renders a synthetic studio (floor board, hea
 cameras), runs the hand-eye calibration and compares M_CE with the truth, then tracks the head \
 board in a 4-camera capture and compares M_WE = M_CE M_WC with the truth on every frame; last, \
 ground truth (joints, 2D joints, visibility, masks) of a synthetic body seen through the tracked \
-trajectory, in hmdkit's format and the authors' EE3D layout.")]
+trajectory, in hmdkit's format and the authors' EE3D layout; and a synthetic event stream of \
+that body run through the fixture model (seeded random weights, so its errors say nothing about \
+accuracy) into poses in JSON lines and MCAP, scored with eval against the ground truth.")]
 pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
@@ -177,6 +179,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         traj.display()
     );
     ground_truth_step(&camera, &a.out.join("sequence"), &truth, &rows)?;
+    run_step(&a.root, &a.out.join("sequence"))?;
     println!("demo outputs in {}", a.out.display());
     Ok(())
 }
@@ -269,6 +272,64 @@ fn ground_truth_step(
         worst * 1e3,
         gt_dir.display(),
         ee3d.display()
+    );
+    Ok(())
+}
+
+/// Events of the ground-truth body's silhouette, run through the fixture model with the
+/// recurrence, written as JSON lines and MCAP, and scored against the ground truth.
+fn run_step(root: &std::path::Path, dir: &std::path::Path) -> Result<()> {
+    use crate::infer::runner::{RunOptions, run_stream};
+    let gt_dir = dir.join("gt");
+    let seq: crate::gt::sequence::Sequence =
+        serde_json::from_str(&std::fs::read_to_string(gt_dir.join("sequence.json"))?)?;
+    let mut masks = Vec::new();
+    for f in &seq.frames {
+        let img = crate::imageio::read_gray(&gt_dir.join(format!("masks/{:06}.png", f.frame)))?;
+        masks.push(((f.time_s * 1e6).round() as i64, img));
+    }
+    let events = crate::synth::stream::events_from_masks(&masks, 20_000.0, 5);
+    let ev_path = dir.join("events.aedat4");
+    crate::util::write_atomic(
+        &ev_path,
+        &crate::events::aedat4::write_aedat4(
+            &events,
+            (640, 480),
+            crate::events::aedat4::Compression::Lz4,
+            2048,
+        )?,
+    )?;
+    let mut model =
+        crate::infer::tract::TractModel::load(&root.join("fixtures/model/eventego3d_random.onnx"))?;
+    let (poses, mcap) = (dir.join("poses.jsonl"), dir.join("poses.mcap"));
+    let mut out = crate::infer::output::PoseWriter::create(&poses, Some(&mcap), None)?;
+    let opts = RunOptions {
+        spec: crate::events::lnes::LnesSpec::eventego3d(),
+        stride: crate::events::lnes::Stride::Window,
+        reset_gap_us: 100_000,
+        realtime: false,
+        queue: 2,
+    };
+    let stats = run_stream(
+        crate::events::open(&ev_path)?,
+        &mut model,
+        opts,
+        &mut |w, o| out.write(w, o),
+    )?;
+    out.finish()?;
+    let truth = super::eval::read_poses(&gt_dir.join("sequence.json"))?;
+    let (pred, matched) = super::eval::pair(super::eval::read_poses(&poses)?, &truth, 20_000);
+    let r = crate::eval::evaluate(&pred, &truth.0, &[])?;
+    println!(
+        "[run] {} events -> {} poses ({:.2} ms median per step, tract); eval on {matched} of {} frames: MPJPE {:.1} mm, PA-MPJPE {:.1} mm (random weights: not an accuracy figure) -> {} and {}",
+        stats.events,
+        stats.steps,
+        crate::util::median(&stats.step_ms),
+        truth.0.len(),
+        r.all.mpjpe_mm,
+        r.all.pa_mpjpe_mm,
+        poses.display(),
+        mcap.display()
     );
     Ok(())
 }

@@ -7,7 +7,10 @@ use anyhow::{Context, Result, bail, ensure};
 #[command(
     after_help = "Example:\n  hmdkit eval --pred poses.jsonl --gt gt/seq01/sequence.json --actions actions.csv\n\n\
 --gt: hmdkit's sequence.json (`hmdkit gt run`). --pred: the same format, or JSON lines with a \
-\"j3d\" (16 x 3, metres) per frame. --actions: CSV name,start,end (frame ranges, end exclusive); \
+\"j3d\" (16 x 3, metres) per frame, as `hmdkit run` writes. When the predictions carry times \
+(\"t_us\") and the ground truth does too, each ground-truth frame is paired with the prediction \
+nearest in time within --max-dt-ms (frames with none count as missing); otherwise frames pair \
+by index. --actions: CSV name,start,end (frame ranges, end exclusive); \
 the mean of the per-action means is printed as well (how EE3D-R/W are scored). Joints missing on \
 either side are left out. MPJPE in mm without root alignment; PA-MPJPE after a per-frame \
 similarity Procrustes."
@@ -22,29 +25,41 @@ pub struct Args {
     /// Print JSON.
     #[arg(long)]
     json: bool,
+    /// Pair frames by time within this many milliseconds (when both sides carry times).
+    #[arg(long, default_value_t = 20.0)]
+    max_dt_ms: f64,
 }
 
 type Frames = Vec<Vec<Option<[f64; 3]>>>;
 
-fn read_poses(path: &Path) -> Result<Frames> {
+/// Poses and, when every frame has one, their times (microseconds).
+pub fn read_poses(path: &Path) -> Result<(Frames, Option<Vec<i64>>)> {
     let p = path.display();
     let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
-    let frames: Frames = if path.extension().is_some_and(|e| e == "jsonl") {
-        text.lines()
-            .filter(|l| !l.trim().is_empty())
-            .enumerate()
-            .map(|(i, l)| {
-                let v: serde_json::Value = serde_json::from_str(l)
-                    .with_context(|| format!("{p}: line {} is not JSON", i + 1))?;
-                serde_json::from_value(v["j3d"].clone())
-                    .with_context(|| format!("{p}: line {} has no j3d (16 x 3)", i + 1))
-            })
-            .collect::<Result<_>>()?
-    } else {
-        let s: crate::gt::sequence::Sequence = serde_json::from_str(&text)
-            .with_context(|| format!("{p}: not an hmdkit sequence.json"))?;
-        s.frames.into_iter().map(|f| f.j3d).collect()
-    };
+    let (frames, times): (Frames, Vec<Option<i64>>) =
+        if path.extension().is_some_and(|e| e == "jsonl") {
+            text.lines()
+                .filter(|l| !l.trim().is_empty())
+                .enumerate()
+                .map(|(i, l)| {
+                    let v: serde_json::Value = serde_json::from_str(l)
+                        .with_context(|| format!("{p}: line {} is not JSON", i + 1))?;
+                    let j = serde_json::from_value(v["j3d"].clone())
+                        .with_context(|| format!("{p}: line {} has no j3d (16 x 3)", i + 1))?;
+                    Ok((j, v["t_us"].as_i64()))
+                })
+                .collect::<Result<Vec<_>>>()?
+                .into_iter()
+                .unzip()
+        } else {
+            let s: crate::gt::sequence::Sequence = serde_json::from_str(&text)
+                .with_context(|| format!("{p}: not an hmdkit sequence.json"))?;
+            s.frames
+                .into_iter()
+                .map(|f| (f.j3d, Some((f.time_s * 1e6).round() as i64)))
+                .unzip()
+        };
+    let times: Option<Vec<i64>> = times.into_iter().collect();
     for (i, f) in frames.iter().enumerate() {
         ensure!(
             f.len() == 16,
@@ -56,7 +71,32 @@ fn read_poses(path: &Path) -> Result<Frames> {
             "{p}: frame {i} holds NaN or infinity (use null for a missing joint)"
         );
     }
-    Ok(frames)
+    Ok((frames, times))
+}
+
+/// Predictions paired with the ground-truth frames: by time within `max_dt_us` when both
+/// carry times (unmatched frames get no joints), else by index. Also returns how many
+/// ground-truth frames found a prediction.
+pub fn pair(
+    pred: (Frames, Option<Vec<i64>>),
+    truth: &(Frames, Option<Vec<i64>>),
+    max_dt_us: i64,
+) -> (Frames, usize) {
+    match (&pred.1, &truth.1) {
+        (Some(pt), Some(tt)) => {
+            let m = crate::eval::match_by_time(pt, tt, max_dt_us);
+            let n = m.iter().flatten().count();
+            let frames = m
+                .iter()
+                .map(|i| i.map_or_else(|| vec![None; 16], |i| pred.0[i].clone()))
+                .collect();
+            (frames, n)
+        }
+        _ => {
+            let n = pred.0.len().min(truth.0.len());
+            (pred.0, n)
+        }
+    }
 }
 
 fn read_actions(path: &Path) -> Result<Vec<(String, std::ops::Range<usize>)>> {
@@ -82,8 +122,19 @@ fn read_actions(path: &Path) -> Result<Vec<(String, std::ops::Range<usize>)>> {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let pred = read_poses(&a.pred)?;
+    ensure!(
+        a.max_dt_ms.is_finite() && a.max_dt_ms >= 0.0,
+        "--max-dt-ms must be >= 0"
+    );
     let truth = read_poses(&a.gt)?;
+    let (pred, matched) = pair(read_poses(&a.pred)?, &truth, (a.max_dt_ms * 1e3) as i64);
+    let truth = truth.0;
+    if !a.json {
+        println!(
+            "{matched} of {} ground-truth frames have a prediction",
+            truth.len()
+        );
+    }
     let actions = match &a.actions {
         Some(p) => read_actions(p)?,
         None => Vec::new(),

@@ -9,6 +9,7 @@ mod gt;
 mod handeye;
 mod intrinsics;
 mod pose;
+mod run;
 mod synth;
 mod track;
 
@@ -36,6 +37,8 @@ enum Command {
     Handeye(handeye::Args),
     /// Track the head board in a calibrated rig: per-frame headset poses.
     Track(track::Args),
+    /// 3D pose from an event recording through an ONNX model, in real time.
+    Run(run::Args),
     /// MPJPE and PA-MPJPE of predicted poses against ground truth, per joint and action.
     Eval(eval::Args),
     /// Event recordings: what they hold.
@@ -65,6 +68,7 @@ pub fn main() -> i32 {
         Command::Pose(a) => pose::run(a),
         Command::Handeye(a) => handeye::run(a),
         Command::Track(a) => track::run(a, cli.quiet),
+        Command::Run(a) => run::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Events(c) => events::run(c),
         Command::Gt(c) => gt::run(c, cli.quiet),

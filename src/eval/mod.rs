@@ -98,6 +98,22 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
+/// For each ground-truth time, the index of the prediction nearest in time, if one lies within
+/// `max_dt_us`. Times in microseconds; `pred_t` ascending.
+pub fn match_by_time(pred_t: &[i64], truth_t: &[i64], max_dt_us: i64) -> Vec<Option<usize>> {
+    truth_t
+        .iter()
+        .map(|t| {
+            let i = pred_t.partition_point(|p| p < t);
+            [i.checked_sub(1), (i < pred_t.len()).then_some(i)]
+                .into_iter()
+                .flatten()
+                .min_by_key(|j| (pred_t[*j] - t).abs())
+                .filter(|j| (pred_t[*j] - t).abs() <= max_dt_us)
+        })
+        .collect()
+}
+
 /// Evaluate `pred` against `truth` (frame by frame, 16 joints each). `actions`: name and
 /// frame range (end exclusive).
 pub fn evaluate(
@@ -174,6 +190,13 @@ pub fn evaluate(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn nearest_prediction_in_time() {
+        let m = super::match_by_time(&[0, 33, 66, 99], &[1, 50, 64, 200, -20], 10);
+        assert_eq!(m, vec![Some(0), None, Some(2), None, None]);
+        assert_eq!(super::match_by_time(&[], &[5], 10), vec![None]);
+    }
+
     use super::*;
     use nalgebra::UnitQuaternion;
 

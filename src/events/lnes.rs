@@ -122,6 +122,112 @@ pub fn windows(
     Ok(out)
 }
 
+/// Cuts windows from a stream of event batches, as [`windows`] does from a whole slice, with
+/// memory bounded by one window of events. Events that go back in time are dropped and
+/// counted.
+pub struct WindowCutter {
+    spec: LnesSpec,
+    stride: Stride,
+    buf: Vec<Event>,
+    start: usize,
+    /// End of the next window (time strides), microseconds.
+    next_end: Option<i64>,
+    seen: usize,
+    last_t: Option<i64>,
+    /// Events dropped because they were earlier than their predecessor.
+    pub non_monotonic: u64,
+}
+
+impl WindowCutter {
+    pub fn new(spec: LnesSpec, stride: Stride) -> Result<Self> {
+        ensure!(spec.window_us > 0, "the LNES window must be positive");
+        match stride {
+            Stride::Time(s) => ensure!(s > 0, "the time stride must be positive"),
+            Stride::Events(n) => ensure!(n > 0, "the event stride must be positive"),
+            Stride::Window => {}
+        }
+        Ok(Self {
+            spec,
+            stride,
+            buf: Vec::new(),
+            start: 0,
+            next_end: None,
+            seen: 0,
+            last_t: None,
+            non_monotonic: 0,
+        })
+    }
+
+    fn step_us(&self) -> i64 {
+        match self.stride {
+            Stride::Time(s) => s,
+            _ => self.spec.window_us,
+        }
+    }
+
+    /// The buffered events with `t >= from`.
+    fn since(&self, from: i64) -> &[Event] {
+        let live = &self.buf[self.start..];
+        &live[live.partition_point(|e| e.t_us < from)..]
+    }
+
+    fn drop_before(&mut self, t: i64) {
+        let live = &self.buf[self.start..];
+        self.start += live.partition_point(|e| e.t_us < t);
+        if self.start > 4096 && self.start * 2 > self.buf.len() {
+            self.buf.drain(..self.start);
+            self.start = 0;
+        }
+    }
+
+    /// Feed a batch; `emit(window end in microseconds, the window's events)` is called for
+    /// every window that is complete.
+    pub fn push(
+        &mut self,
+        events: &[Event],
+        emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
+    ) -> Result<()> {
+        let t_win = self.spec.window_us;
+        for e in events {
+            if self.last_t.is_some_and(|t| e.t_us < t) {
+                self.non_monotonic += 1;
+                continue;
+            }
+            self.last_t = Some(e.t_us);
+            if let Stride::Events(n) = self.stride {
+                self.buf.push(*e);
+                self.seen += 1;
+                if self.seen.is_multiple_of(n) {
+                    let end = e.t_us + 1;
+                    emit(end, self.since(end - t_win))?;
+                }
+                self.drop_before(e.t_us + 1 - t_win);
+                continue;
+            }
+            let step = self.step_us();
+            let mut end = *self.next_end.get_or_insert(e.t_us + step);
+            while e.t_us >= end {
+                emit(end, self.since(end - t_win))?;
+                end += step;
+                self.next_end = Some(end);
+                self.drop_before(end - t_win);
+            }
+            self.buf.push(*e);
+        }
+        Ok(())
+    }
+
+    /// Emit the last, partly filled window (time strides) at the end of the stream.
+    pub fn finish(&mut self, emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>) -> Result<()> {
+        if let Some(end) = self.next_end.take()
+            && !matches!(self.stride, Stride::Events(_))
+        {
+            emit(end, self.since(end - self.spec.window_us))?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,6 +258,50 @@ mod tests {
         assert_eq!(f.iter().filter(|v| **v != 0.0).count(), 4);
         assert!(!lnes_frame(&[], &spec, &mut f));
         assert!(f.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn streaming_cutter_equals_windows() {
+        let spec = LnesSpec {
+            window_us: 1_000,
+            ..LnesSpec::eventego3d()
+        };
+        // A stream with a long gap and repeated timestamps.
+        let mut t = 5_000i64;
+        let mut events = Vec::new();
+        for i in 0..5_000u32 {
+            t += [0, 1, 3, 17, 250][(i % 5) as usize] + if i == 2_500 { 7_777 } else { 0 };
+            events.push(ev(t, (i % 640) as i16, (i % 480) as i16, i % 3 == 0));
+        }
+        for stride in [
+            Stride::Window,
+            Stride::Time(333),
+            Stride::Time(2_500),
+            Stride::Events(97),
+        ] {
+            let want: Vec<(i64, Vec<Event>)> = windows(&events, &spec, stride)
+                .unwrap()
+                .into_iter()
+                .map(|(end, r)| (end, events[r].to_vec()))
+                .collect();
+            let mut got = Vec::new();
+            let mut cutter = WindowCutter::new(spec, stride).unwrap();
+            let mut emit = |end: i64, w: &[Event]| {
+                got.push((end, w.to_vec()));
+                Ok(())
+            };
+            for batch in events.chunks(313) {
+                cutter.push(batch, &mut emit).unwrap();
+            }
+            cutter.finish(&mut emit).unwrap();
+            assert_eq!(got.len(), want.len(), "{stride:?}");
+            assert!(got == want, "{stride:?}");
+        }
+        // Events that go back in time are dropped and counted.
+        let mut cutter = WindowCutter::new(spec, Stride::Window).unwrap();
+        let back = [ev(10, 0, 0, true), ev(5, 0, 0, true), ev(11, 0, 0, true)];
+        cutter.push(&back, &mut |_, _| Ok(())).unwrap();
+        assert_eq!(cutter.non_monotonic, 1);
     }
 
     #[test]

@@ -74,26 +74,54 @@ impl EventStats {
     }
 }
 
-/// Decode a recording (by extension: `.aedat4`) and summarise it, streaming.
-pub fn stats_of_file(path: &std::path::Path, gap_us: i64) -> anyhow::Result<EventStats> {
+/// A decoder that yields events in batches (a packet, a message, a block of bytes).
+pub trait EventSource: Send {
+    /// The sensor size the source declares, if any.
+    fn sensor_size(&self) -> Option<(u32, u32)>;
+    /// Append the next batch of events to `out`; `false` at the end.
+    fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool>;
+    /// Why the source ended early (truncated or corrupt input), if it did.
+    fn stopped(&self) -> Option<String>;
+}
+
+impl<R: std::io::Read + Send> EventSource for aedat4::Aedat4Reader<R> {
+    fn sensor_size(&self) -> Option<(u32, u32)> {
+        aedat4::Aedat4Reader::sensor_size(self)
+    }
+    fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool> {
+        self.next_packet(out)
+    }
+    fn stopped(&self) -> Option<String> {
+        self.stopped.clone()
+    }
+}
+
+/// Open a recording by its extension (`.aedat4`: AEDAT 4.0) as a streaming source.
+pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase)
         .unwrap_or_default();
-    anyhow::ensure!(
-        ext == "aedat4",
-        "{}: event files as .aedat4 (AEDAT 4.0) for now",
-        path.display()
-    );
-    let mut r = aedat4::Aedat4Reader::open(path)?;
+    match ext.as_str() {
+        "aedat4" => Ok(Box::new(aedat4::Aedat4Reader::open(path)?)),
+        _ => anyhow::bail!(
+            "{}: unknown event file type (expected .aedat4)",
+            path.display()
+        ),
+    }
+}
+
+/// Decode a recording (see [`open`]) and summarise it, streaming.
+pub fn stats_of_file(path: &std::path::Path, gap_us: i64) -> anyhow::Result<EventStats> {
+    let mut r = open(path)?;
     let mut stats = EventStats::new(r.sensor_size(), gap_us);
     let mut buf = Vec::new();
-    while r.next_packet(&mut buf)? {
+    while r.next_batch(&mut buf)? {
         stats.add(&buf);
         buf.clear();
     }
-    stats.stopped = r.stopped.clone();
+    stats.stopped = r.stopped();
     Ok(stats)
 }
 pub mod lnes;

@@ -43,17 +43,7 @@ pub struct McapOut {
 
 impl McapOut {
     pub fn create(path: &Path) -> Result<Self> {
-        let dir = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
-        let tmp = tempfile::Builder::new()
-            .prefix(".hmdkit-")
-            .suffix(".part")
-            .tempfile_in(dir)
-            .with_context(|| format!("{}: cannot create a temporary file", dir.display()))?;
+        let tmp = crate::util::temp_beside(path)?;
         let file = tmp.as_file().try_clone()?;
         let writer = mcap::WriteOptions::new()
             .compression(None)
@@ -162,6 +152,74 @@ fn stamp(t_ns: u64) -> serde_json::Value {
     serde_json::json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000})
 }
 
+fn joint_colour(ok: bool) -> serde_json::Value {
+    if ok {
+        serde_json::json!({"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0})
+    } else {
+        serde_json::json!({"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0})
+    }
+}
+
+/// A `foxglove.SceneUpdate` with one skeleton in the `event_camera` frame: a sphere per joint
+/// (green when `ok`, red otherwise) and the bones as a line list. Joints in metres.
+pub fn skeleton_entity(
+    t_ns: u64,
+    id: &str,
+    joints: &[Option<[f64; 3]>],
+    ok: &[bool],
+) -> serde_json::Value {
+    use crate::body::skeleton::BONE_PARENTS;
+    let identity = serde_json::json!({"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}});
+    let spheres: Vec<serde_json::Value> = joints
+        .iter()
+        .zip(ok)
+        .filter_map(|(j, v)| {
+            let j = (*j)?;
+            Some(serde_json::json!({
+                "pose": {"position": {"x": j[0], "y": j[1], "z": j[2]}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
+                "size": {"x": 0.04, "y": 0.04, "z": 0.04},
+                "color": joint_colour(*v),
+            }))
+        })
+        .collect();
+    let mut points = Vec::new();
+    for (j, p) in BONE_PARENTS.iter().enumerate() {
+        if let (Some(p), Some(Some(a))) = (p, joints.get(j))
+            && let Some(Some(b)) = joints.get(*p)
+        {
+            points.push(serde_json::json!({"x": a[0], "y": a[1], "z": a[2]}));
+            points.push(serde_json::json!({"x": b[0], "y": b[1], "z": b[2]}));
+        }
+    }
+    let entity = serde_json::json!({
+        "timestamp": stamp(t_ns), "frame_id": "event_camera", "id": id,
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
+        "arrows": [], "cubes": [], "cylinders": [], "triangles": [], "texts": [], "models": [],
+        "spheres": spheres,
+        "lines": [{"type": 2, "pose": identity, "thickness": 0.01, "scale_invariant": false,
+                   "points": points, "color": {"r": 0.8, "g": 0.8, "b": 0.8, "a": 1.0},
+                   "colors": [], "indices": []}],
+    });
+    serde_json::json!({"deletions": [], "entities": [entity]})
+}
+
+/// A `foxglove.RawImage` in the `event_camera` frame (rows packed, `data` base64).
+pub fn raw_image_json(
+    t_ns: u64,
+    width: u32,
+    height: u32,
+    encoding: &str,
+    data: &[u8],
+) -> serde_json::Value {
+    use base64::Engine as _;
+    let step = data.len() as u32 / height.max(1);
+    serde_json::json!({
+        "timestamp": stamp(t_ns), "frame_id": "event_camera", "width": width, "height": height,
+        "encoding": encoding, "step": step,
+        "data": base64::engine::general_purpose::STANDARD.encode(data),
+    })
+}
+
 /// Write a ground-truth sequence for Foxglove: `/ego/skeleton` (`foxglove.SceneUpdate` in the
 /// `event_camera` frame: a sphere per joint, green when valid, red when occluded or outside
 /// the image, and the bones as a line list), `/ego/joints2d` (`foxglove.ImageAnnotations`) and
@@ -171,8 +229,6 @@ pub fn write_ground_truth(
     seq: &crate::gt::sequence::Sequence,
     gt_dir: &Path,
 ) -> Result<()> {
-    use crate::body::skeleton::BONE_PARENTS;
-    use base64::Engine as _;
     let mut out = McapOut::create(path)?;
     out.channel("/ego/skeleton", "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)?;
     out.channel(
@@ -181,53 +237,11 @@ pub fn write_ground_truth(
         IMAGE_ANNOTATIONS_SCHEMA,
     )?;
     out.channel("/ego/mask", "foxglove.RawImage", RAW_IMAGE_SCHEMA)?;
-    let identity = serde_json::json!({"position": {"x": 0, "y": 0, "z": 0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}});
-    let colour = |ok: bool| {
-        if ok {
-            serde_json::json!({"r": 0.1, "g": 0.9, "b": 0.2, "a": 1.0})
-        } else {
-            serde_json::json!({"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0})
-        }
-    };
     for f in &seq.frames {
         let t_ns = (f.time_s * 1e9).round().max(0.0) as u64;
         let ts = stamp(t_ns);
-        let spheres: Vec<serde_json::Value> = f
-            .j3d
-            .iter()
-            .zip(&f.valid)
-            .filter_map(|(j, v)| {
-                let j = (*j)?;
-                Some(serde_json::json!({
-                    "pose": {"position": {"x": j[0], "y": j[1], "z": j[2]}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}},
-                    "size": {"x": 0.04, "y": 0.04, "z": 0.04},
-                    "color": colour(*v),
-                }))
-            })
-            .collect();
-        let mut points = Vec::new();
-        for (j, p) in BONE_PARENTS.iter().enumerate() {
-            if let (Some(p), Some(a)) = (p, f.j3d[j])
-                && let Some(b) = f.j3d[*p]
-            {
-                points.push(serde_json::json!({"x": a[0], "y": a[1], "z": a[2]}));
-                points.push(serde_json::json!({"x": b[0], "y": b[1], "z": b[2]}));
-            }
-        }
-        let entity = serde_json::json!({
-            "timestamp": ts, "frame_id": "event_camera", "id": "ego_skeleton",
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "metadata": [],
-            "arrows": [], "cubes": [], "cylinders": [], "triangles": [], "texts": [], "models": [],
-            "spheres": spheres,
-            "lines": [{"type": 2, "pose": identity, "thickness": 0.01, "scale_invariant": false,
-                       "points": points, "color": {"r": 0.8, "g": 0.8, "b": 0.8, "a": 1.0},
-                       "colors": [], "indices": []}],
-        });
-        out.write(
-            "/ego/skeleton",
-            t_ns,
-            &serde_json::json!({"deletions": [], "entities": [entity]}),
-        )?;
+        let entity = skeleton_entity(t_ns, "ego_skeleton", &f.j3d, &f.valid);
+        out.write("/ego/skeleton", t_ns, &entity)?;
         let pts: Vec<serde_json::Value> = f
             .j2d
             .iter()
@@ -238,8 +252,8 @@ pub fn write_ground_truth(
             "/ego/joints2d",
             t_ns,
             &serde_json::json!({"circles": [], "texts": [], "points": [{
-                "timestamp": ts, "type": 1, "points": pts, "outline_color": colour(true),
-                "outline_colors": [], "fill_color": colour(true), "thickness": 4.0}]}),
+                "timestamp": ts, "type": 1, "points": pts, "outline_color": joint_colour(true),
+                "outline_colors": [], "fill_color": joint_colour(true), "thickness": 4.0}]}),
         )?;
         let mask = gt_dir.join(format!("masks/{:06}.png", f.frame));
         if mask.is_file() {
@@ -247,13 +261,79 @@ pub fn write_ground_truth(
             out.write(
                 "/ego/mask",
                 t_ns,
-                &serde_json::json!({
-                    "timestamp": ts, "frame_id": "event_camera", "width": img.width, "height": img.height,
-                    "encoding": "mono8", "step": img.width,
-                    "data": base64::engine::general_purpose::STANDARD.encode(&img.data),
-                }),
+                &raw_image_json(t_ns, img.width, img.height, "mono8", &img.data),
             )?;
         }
     }
     out.finish()
+}
+
+/// MCAP output of `hmdkit run`: `/pose/skeleton` (`foxglove.SceneUpdate`), `/pose/lnes`
+/// (`foxglove.RawImage`, rgb8: ON red, OFF blue) and `/tf` (world -> `event_camera`, a fixed
+/// transform that shows the camera frame with z up).
+pub struct PoseMcap {
+    out: McapOut,
+}
+
+impl PoseMcap {
+    pub fn create(path: &Path) -> Result<Self> {
+        let mut out = McapOut::create(path)?;
+        out.channel(
+            "/pose/skeleton",
+            "foxglove.SceneUpdate",
+            SCENE_UPDATE_SCHEMA,
+        )?;
+        out.channel("/pose/lnes", "foxglove.RawImage", RAW_IMAGE_SCHEMA)?;
+        out.channel("/tf", "foxglove.FrameTransform", FRAME_TRANSFORM_SCHEMA)?;
+        Ok(Self { out })
+    }
+
+    /// Write one pose (16 joints, metres) and its LNES frame (`2 x h x w`).
+    pub fn write(
+        &mut self,
+        t_ns: u64,
+        j3d: &[[f64; 3]],
+        lnes: &[f32],
+        w: u32,
+        h: u32,
+    ) -> Result<()> {
+        let joints: Vec<Option<[f64; 3]>> = j3d.iter().map(|j| Some(*j)).collect();
+        let ok = vec![true; joints.len()];
+        self.out.write(
+            "/pose/skeleton",
+            t_ns,
+            &skeleton_entity(t_ns, "pose", &joints, &ok),
+        )?;
+        let n = (w * h) as usize;
+        let mut rgb = vec![0u8; 3 * n];
+        for i in 0..n.min(lnes.len() / 2) {
+            rgb[3 * i] = (lnes[n + i].clamp(0.0, 1.0) * 255.0).round() as u8;
+            rgb[3 * i + 2] = (lnes[i].clamp(0.0, 1.0) * 255.0).round() as u8;
+        }
+        self.out.write(
+            "/pose/lnes",
+            t_ns,
+            &raw_image_json(t_ns, w, h, "rgb8", &rgb),
+        )?;
+        // Camera frame (x right, y down, z forward) seen from a z-up world: x_w = x_c,
+        // y_w = z_c, z_w = -y_c.
+        let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0,
+        ));
+        let tf = Transform {
+            t_ns,
+            parent: "world",
+            child: "event_camera",
+            t_parent_from_child: Isometry3::from_parts(
+                nalgebra::Translation3::new(0.0, 0.0, 1.6),
+                nalgebra::UnitQuaternion::from_rotation_matrix(&r),
+            ),
+        };
+        self.out.write("/tf", t_ns, &frame_transform_json(&tf))?;
+        Ok(())
+    }
+
+    pub fn finish(self) -> Result<()> {
+        self.out.finish()
+    }
 }

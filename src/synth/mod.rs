@@ -5,6 +5,7 @@ pub mod board;
 pub mod body;
 pub mod events;
 pub mod sequence;
+pub mod stream;
 pub mod studio;
 
 pub use board::{BoardView, RenderOptions, random_board_poses, render_board};

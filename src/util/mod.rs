@@ -5,27 +5,70 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-/// Write a file so that it either appears whole or not at all: the bytes go to a temporary
-/// file beside `path`, which is then renamed over it.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+/// A temporary file beside `path` (same folder, created if needed), to be renamed over it.
+pub fn temp_beside(path: &Path) -> Result<tempfile::NamedTempFile> {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
     std::fs::create_dir_all(dir)
         .with_context(|| format!("{}: cannot create folder", dir.display()))?;
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".hmdkit-")
-        .suffix(".part")
-        .tempfile_in(dir)
-        .with_context(|| format!("{}: cannot create a temporary file", dir.display()))?;
-    tmp.write_all(bytes)
+    let mut b = tempfile::Builder::new();
+    b.prefix(".hmdkit-").suffix(".part");
+    // Readable like any other output (temporary files default to owner-only).
+    #[cfg(unix)]
+    b.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
+    b.tempfile_in(dir)
+        .with_context(|| format!("{}: cannot create a temporary file", dir.display()))
+}
+
+/// Write a file so that it either appears whole or not at all: the bytes go to a temporary
+/// file beside `path`, which is then renamed over it.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut out = AtomicFile::create(path)?;
+    out.write_all(bytes)
         .with_context(|| format!("{}: write failed", path.display()))?;
-    tmp.as_file().sync_all().ok();
-    tmp.persist(path)
-        .map_err(|e| e.error)
-        .with_context(|| format!("{}: cannot rename into place", path.display()))?;
-    Ok(())
+    out.finish()
+}
+
+/// A file written as a stream that appears at `path` only when [`AtomicFile::finish`]ed;
+/// dropped unfinished, nothing is left behind.
+pub struct AtomicFile {
+    out: std::io::BufWriter<tempfile::NamedTempFile>,
+    path: std::path::PathBuf,
+}
+
+impl AtomicFile {
+    pub fn create(path: &Path) -> Result<Self> {
+        Ok(Self {
+            out: std::io::BufWriter::new(temp_beside(path)?),
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Flush and rename into place.
+    pub fn finish(self) -> Result<()> {
+        let path = self.path;
+        let tmp = self
+            .out
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .with_context(|| format!("{}: write failed", path.display()))?;
+        tmp.as_file().sync_all().ok();
+        tmp.persist(&path)
+            .map_err(|e| e.error)
+            .with_context(|| format!("{}: cannot rename into place", path.display()))?;
+        Ok(())
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.out.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
 }
 
 /// A progress bar on stderr, hidden when stderr is not a terminal or `quiet` is set.

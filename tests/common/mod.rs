@@ -60,6 +60,11 @@ pub fn is_empty_dir(p: &Path) -> bool {
 
 /// Run the `hmdkit` binary in `dir`; panics with its output unless it succeeds. Returns stdout.
 pub fn hmdkit_ok_in(dir: &Path, args: &[&str]) -> String {
+    hmdkit_ok_both(dir, args).0
+}
+
+/// Run `hmdkit` in `dir`; panics unless it succeeds. Returns stdout and stderr.
+pub fn hmdkit_ok_both(dir: &Path, args: &[&str]) -> (String, String) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
         .args(args)
         .current_dir(dir)
@@ -67,10 +72,10 @@ pub fn hmdkit_ok_in(dir: &Path, args: &[&str]) -> String {
         .unwrap();
     let (so, se) = (
         String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
     );
     assert!(out.status.success(), "hmdkit {args:?} failed:\n{so}\n{se}");
-    so
+    (so, se)
 }
 
 /// Run `hmdkit` in `dir` and expect a clean failure: exit code 1, no panic; returns stderr.

@@ -1,0 +1,146 @@
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+
+use crate::events::lnes::{LnesSpec, Stride};
+use crate::infer::output::PoseWriter;
+use crate::infer::runner::{RunOptions, RunStats, quantile};
+
+/// 3D pose from an event recording through an ONNX model, window by window.
+#[derive(clap::Args)]
+#[command(
+    after_help = "Example:\n  hmdkit run --model fixtures/model/eventego3d_random.onnx \
+--events recording.aedat4 --out poses.jsonl --mcap poses.mcap --realtime\n\n\
+The model must follow hmdkit's contract (docs/model.md; export one with tools/export_onnx.py). \
+Windows of --window-ms (33 ms) are cut from the first event: non-overlapping by default, or one \
+every --stride-ms or every --stride-events events. Each window with events gives one line \
+{\"t_us\": end of the window, \"events\": n, \"j3d\": 16 x 3 metres} (plus \"j2d\" pixels with \
+--calib); windows with no events give none. The recurrent state is reset after a pause in the \
+events longer than --reset-gap-ms. --realtime replays the file at recorded speed and drops \
+windows (counted) when the model falls behind. --out - writes JSON lines to stdout. Rate, \
+latency percentiles and dropped windows are printed at the end (stderr)."
+)]
+pub struct Args {
+    /// ONNX model (hmdkit's contract).
+    #[arg(long)]
+    model: PathBuf,
+    /// Event recording (.aedat4).
+    #[arg(long)]
+    events: PathBuf,
+    /// Poses: .jsonl (JSON lines) or .csv; `-` for JSON lines on stdout.
+    #[arg(long)]
+    out: PathBuf,
+    /// Also write an MCAP file for Foxglove (skeleton, LNES image, transform).
+    #[arg(long)]
+    mcap: Option<PathBuf>,
+    /// Camera calibration: adds 2D joints (pixels, sensor resolution).
+    #[arg(long)]
+    calib: Option<PathBuf>,
+    /// LNES window length, milliseconds.
+    #[arg(long, default_value_t = 33.0)]
+    window_ms: f64,
+    /// A window every this many milliseconds (overlapping when shorter than the window).
+    #[arg(long, conflicts_with = "stride_events")]
+    stride_ms: Option<f64>,
+    /// A window every this many events (the authors cut one every 8192).
+    #[arg(long)]
+    stride_events: Option<usize>,
+    /// Reset the recurrent state after a pause in the events longer than this, milliseconds.
+    #[arg(long, default_value_t = 100.0)]
+    reset_gap_ms: f64,
+    /// Replay at recorded speed; drop windows when inference is behind.
+    #[arg(long)]
+    realtime: bool,
+    /// Sensor size WxH when the recording does not declare one.
+    #[arg(long, default_value = "640x480")]
+    sensor: String,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let (w, h) = s
+        .split_once('x')
+        .with_context(|| format!("--sensor {s:?}: expected WxH, e.g. 640x480"))?;
+    let p = |v: &str| {
+        v.parse::<u32>()
+            .ok()
+            .filter(|v| *v > 0)
+            .with_context(|| format!("--sensor {s:?}: expected WxH, e.g. 640x480"))
+    };
+    Ok((p(w)?, p(h)?))
+}
+
+pub fn print_stats(s: &RunStats, backend: &str) {
+    let ms = |v: &[f64], q: f64| quantile(v, q);
+    eprintln!(
+        "{} poses in {:.2} s: {:.1} poses/s ({backend}); model {:.2} ms median per step \
+         (p90 {:.2}, p99 {:.2})",
+        s.steps,
+        s.wall_s,
+        s.steps as f64 / s.wall_s.max(1e-9),
+        ms(&s.step_ms, 0.5),
+        ms(&s.step_ms, 0.9),
+        ms(&s.step_ms, 0.99)
+    );
+    eprintln!(
+        "latency (window complete -> pose written): p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms",
+        ms(&s.latency_ms, 0.5),
+        ms(&s.latency_ms, 0.9),
+        ms(&s.latency_ms, 0.99)
+    );
+    eprintln!(
+        "{} events; windows: {} dropped (behind real time), {} empty (no pose); {} state \
+         resets after gaps; events dropped: {} outside the sensor, {} non-monotonic",
+        s.events, s.dropped, s.empty, s.resets, s.out_of_sensor, s.non_monotonic
+    );
+    if let Some(why) = &s.stopped {
+        eprintln!("warning: the recording ended early: {why}");
+    }
+}
+
+pub fn run(a: Args) -> Result<()> {
+    ensure_positive(a.window_ms, "--window-ms")?;
+    let stride = match (a.stride_ms, a.stride_events) {
+        (Some(ms), _) => {
+            ensure_positive(ms, "--stride-ms")?;
+            Stride::Time((ms * 1e3).round() as i64)
+        }
+        (None, Some(0)) => bail!("--stride-events must be at least 1"),
+        (None, Some(n)) => Stride::Events(n),
+        (None, None) => Stride::Window,
+    };
+    let opts = RunOptions {
+        spec: LnesSpec {
+            sensor: parse_size(&a.sensor)?,
+            window_us: (a.window_ms * 1e3).round() as i64,
+            ..LnesSpec::eventego3d()
+        },
+        stride,
+        reset_gap_us: (a.reset_gap_ms * 1e3).round() as i64,
+        realtime: a.realtime,
+        queue: 2,
+    };
+    let camera = match &a.calib {
+        Some(p) => Some(crate::camera::formats::read_camera(p, None)?.0),
+        None => None,
+    };
+    let mut backend = crate::infer::tract::TractModel::load(&a.model)?;
+    let source = crate::events::open(&a.events)?;
+    let mut out = PoseWriter::create(&a.out, a.mcap.as_deref(), camera)?;
+    let stats =
+        crate::infer::runner::run_stream(source, &mut backend, opts, &mut |w, o| out.write(w, o))
+            .with_context(|| format!("{}", a.events.display()))?;
+    if stats.steps == 0 {
+        bail!(
+            "{}: no window held events; nothing was written",
+            a.events.display()
+        );
+    }
+    out.finish()?;
+    print_stats(&stats, "tract");
+    Ok(())
+}
+
+fn ensure_positive(v: f64, name: &str) -> Result<()> {
+    anyhow::ensure!(v.is_finite() && v > 0.0, "{name} must be positive, got {v}");
+    Ok(())
+}

@@ -1,0 +1,110 @@
+//! Pose inference: the model contract ([`contract`]), backends behind [`Backend`] (tract by
+//! default), the recurrence of EventEgo3D++ ([`Recurrence`]) and the streaming runner
+//! ([`runner`]) behind `hmdkit run`.
+
+pub mod contract;
+pub mod output;
+pub mod runner;
+pub mod tract;
+
+use anyhow::{Result, ensure};
+
+pub use contract::Contract;
+
+/// One step's inputs: the LNES frame and, for a recurrent model, `(buffer, key)`.
+pub struct StepInput<'a> {
+    pub lnes: &'a [f32],
+    pub state: Option<(&'a [f32], &'a [f32])>,
+}
+
+/// One step's outputs, flattened row-major in the contract's shapes.
+#[derive(Debug, Clone)]
+pub struct StepOutput {
+    /// 16 x 3, metres, camera frame.
+    pub j3d: Vec<f32>,
+    pub heatmaps: Option<Vec<f32>>,
+    pub seg: Option<Vec<f32>>,
+    /// `(buffer_out, key_out)` of a recurrent model.
+    pub state: Option<(Vec<f32>, Vec<f32>)>,
+}
+
+/// An inference engine holding one loaded model.
+pub trait Backend: Send {
+    fn contract(&self) -> &Contract;
+    fn name(&self) -> &'static str;
+    fn step(&mut self, input: StepInput) -> Result<StepOutput>;
+}
+
+/// The frame-buffer/confidence recurrence around a model: feeds the previous step's
+/// `buffer_out`/`key_out` back, starting from buffer zeros and key ones, and starts again
+/// after a pause in the events longer than `reset_gap_us`.
+pub struct Recurrence {
+    buffer: Vec<f32>,
+    key: Vec<f32>,
+    last_event_us: Option<i64>,
+    pub reset_gap_us: i64,
+    /// Times the state was reset after a gap.
+    pub resets: u64,
+}
+
+impl Recurrence {
+    pub fn new(reset_gap_us: i64) -> Self {
+        let mut r = Self {
+            buffer: Vec::new(),
+            key: Vec::new(),
+            last_event_us: None,
+            reset_gap_us,
+            resets: 0,
+        };
+        r.reset();
+        r
+    }
+
+    /// Back to the initial state: buffer zeros, key ones.
+    pub fn reset(&mut self) {
+        self.buffer = vec![0.0; contract::LNES_SHAPE.iter().product()];
+        self.key = vec![1.0; contract::KEY_SHAPE.iter().product()];
+    }
+
+    /// Run one step on the LNES frame of a window whose events span
+    /// `first_event_us..=last_event_us`.
+    pub fn step(
+        &mut self,
+        backend: &mut dyn Backend,
+        lnes: &[f32],
+        first_event_us: i64,
+        last_event_us: i64,
+    ) -> Result<StepOutput> {
+        ensure!(
+            lnes.len() == self.buffer.len(),
+            "an LNES frame of {} values, the model takes {}",
+            lnes.len(),
+            self.buffer.len()
+        );
+        if let Some(prev) = self.last_event_us
+            && first_event_us - prev > self.reset_gap_us
+        {
+            self.reset();
+            self.resets += 1;
+        }
+        self.last_event_us = Some(last_event_us);
+        let recurrent = backend.contract().is_recurrent();
+        let out = backend.step(StepInput {
+            lnes,
+            state: recurrent.then_some((&self.buffer[..], &self.key[..])),
+        })?;
+        ensure!(
+            out.j3d.len() == 48 && out.j3d.iter().all(|v| v.is_finite()),
+            "the model returned non-finite or misshaped joints (window ending after {last_event_us} us)"
+        );
+        if let Some((b, k)) = &out.state {
+            ensure!(
+                b.iter().chain(k).all(|v| v.is_finite()),
+                "the model returned a non-finite state (window ending after {last_event_us} us)"
+            );
+            self.buffer.copy_from_slice(b);
+            self.key.copy_from_slice(k);
+        }
+        Ok(out)
+    }
+}

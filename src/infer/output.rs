@@ -1,0 +1,111 @@
+//! Where `hmdkit run` writes poses: JSON lines (a file or stdout) or CSV, and optionally MCAP
+//! for Foxglove. Files appear whole when finished, or not at all.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+use super::StepOutput;
+use super::runner::Window;
+use crate::camera::{Camera, CameraModel};
+use crate::export::mcap::PoseMcap;
+use crate::util::AtomicFile;
+
+enum Lines {
+    Stdout(std::io::Stdout),
+    Jsonl(AtomicFile),
+    Csv(AtomicFile),
+}
+
+/// Pose output: one JSON line `{"t_us", "events", "j3d" (16 x 3, m)[, "j2d"]}` or one CSV row
+/// per window.
+pub struct PoseWriter {
+    lines: Lines,
+    name: String,
+    mcap: Option<PoseMcap>,
+    camera: Option<Camera>,
+}
+
+impl PoseWriter {
+    /// `out`: `.jsonl`, `.csv`, or `-` (JSON lines on stdout). With `camera`, JSON lines carry
+    /// the 2D joints (pixels, `null` where a joint does not project).
+    pub fn create(out: &Path, mcap: Option<&Path>, camera: Option<Camera>) -> Result<Self> {
+        let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("");
+        let lines = if out.as_os_str() == "-" {
+            Lines::Stdout(std::io::stdout())
+        } else if ext == "jsonl" {
+            Lines::Jsonl(AtomicFile::create(out)?)
+        } else if ext == "csv" {
+            let mut f = AtomicFile::create(out)?;
+            let mut head = vec!["t_us".to_string(), "events".to_string()];
+            for j in crate::body::skeleton::JOINTS {
+                for c in ["x", "y", "z"] {
+                    head.push(format!("{j}_{c}"));
+                }
+            }
+            writeln!(f, "{}", head.join(","))?;
+            Lines::Csv(f)
+        } else {
+            bail!(
+                "{}: poses go to .jsonl or .csv (or - for stdout)",
+                out.display()
+            );
+        };
+        Ok(Self {
+            lines,
+            name: out.display().to_string(),
+            mcap: mcap.map(PoseMcap::create).transpose()?,
+            camera,
+        })
+    }
+
+    pub fn write(&mut self, w: &Window, o: &StepOutput) -> Result<()> {
+        let j3d: Vec<[f64; 3]> = o
+            .j3d
+            .chunks(3)
+            .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+            .collect();
+        let json_line = || -> Result<String> {
+            let mut line = serde_json::json!({"t_us": w.t_end_us, "events": w.events, "j3d": j3d});
+            if let Some(cam) = &self.camera {
+                let j2d: Vec<Option<[f64; 2]>> = j3d
+                    .iter()
+                    .map(|j| {
+                        cam.project(&nalgebra::Vector3::from(*j))
+                            .map(|p| [p.x, p.y])
+                    })
+                    .collect();
+                line["j2d"] = serde_json::json!(j2d);
+            }
+            Ok(serde_json::to_string(&line)?)
+        };
+        let res = match &mut self.lines {
+            Lines::Stdout(s) => writeln!(s.lock(), "{}", json_line()?),
+            Lines::Jsonl(f) => writeln!(f, "{}", json_line()?),
+            Lines::Csv(f) => {
+                let mut row = vec![w.t_end_us.to_string(), w.events.to_string()];
+                row.extend(j3d.iter().flatten().map(|v| v.to_string()));
+                writeln!(f, "{}", row.join(","))
+            }
+        };
+        res.with_context(|| format!("{}: write failed", self.name))?;
+        if let Some(m) = &mut self.mcap {
+            let (fw, fh) = (256, 192);
+            m.write((w.t_end_us.max(0) as u64) * 1000, &j3d, &w.lnes, fw, fh)?;
+        }
+        Ok(())
+    }
+
+    /// Flush and rename the files into place.
+    pub fn finish(self) -> Result<()> {
+        match self.lines {
+            Lines::Stdout(s) => s.lock().flush()?,
+            Lines::Jsonl(f) | Lines::Csv(f) => f.finish()?,
+        }
+        if let Some(m) = self.mcap {
+            m.finish()?;
+        }
+        Ok(())
+    }
+}

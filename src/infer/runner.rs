@@ -1,0 +1,207 @@
+//! The streaming runner behind `hmdkit run`: a reader thread decodes events, cuts windows and
+//! builds LNES frames into a bounded queue; the calling thread runs the model. With
+//! `realtime`, the reader replays the recording at its recorded speed and never waits for
+//! inference: a window that finds the queue full is dropped and counted.
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+
+use super::{Backend, Recurrence, StepOutput};
+use crate::events::lnes::{LnesSpec, Stride, WindowCutter, lnes_frame};
+use crate::events::{Event, EventSource};
+
+/// How `hmdkit run` cuts and paces windows.
+#[derive(Debug, Clone, Copy)]
+pub struct RunOptions {
+    pub spec: LnesSpec,
+    pub stride: Stride,
+    /// Reset the recurrence after a pause in the events longer than this, microseconds.
+    pub reset_gap_us: i64,
+    /// Replay at recorded speed and drop windows when inference falls behind.
+    pub realtime: bool,
+    /// Windows the queue between reader and model holds.
+    pub queue: usize,
+}
+
+/// A window ready for the model.
+pub struct Window {
+    /// End of the window, microseconds (source clock).
+    pub t_end_us: i64,
+    pub events: usize,
+    pub first_event_us: i64,
+    pub last_event_us: i64,
+    /// `2 x 192 x 256` LNES frame.
+    pub lnes: Vec<f32>,
+    /// When the reader finished the window.
+    pub ready: Instant,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default)]
+pub struct RunStats {
+    /// Windows the model ran on.
+    pub steps: u64,
+    /// Windows with no events (no pose is written).
+    pub empty: u64,
+    /// Windows dropped because inference was behind (real time only).
+    pub dropped: u64,
+    /// Recurrence resets after a gap.
+    pub resets: u64,
+    /// Events dropped for going back in time.
+    pub non_monotonic: u64,
+    /// Events outside the sensor (dropped).
+    pub out_of_sensor: u64,
+    pub events: u64,
+    /// Why the source ended early, if it did.
+    pub stopped: Option<String>,
+    /// Model time per step and window-ready-to-pose latency, milliseconds.
+    pub step_ms: Vec<f64>,
+    pub latency_ms: Vec<f64>,
+    pub wall_s: f64,
+}
+
+/// The `q`-quantile (0..1) of `v` (nearest rank), `NaN` when empty.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((q * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)]
+}
+
+struct ReaderEnd {
+    empty: u64,
+    dropped: u64,
+    non_monotonic: u64,
+    out_of_sensor: u64,
+    events: u64,
+    stopped: Option<String>,
+}
+
+fn read_windows(
+    mut source: Box<dyn EventSource>,
+    opts: RunOptions,
+    tx: mpsc::SyncSender<Window>,
+) -> Result<ReaderEnd> {
+    let sensor = source.sensor_size().unwrap_or(opts.spec.sensor);
+    let spec = LnesSpec {
+        sensor,
+        ..opts.spec
+    };
+    let mut cutter = WindowCutter::new(spec, opts.stride)?;
+    let mut end = ReaderEnd {
+        empty: 0,
+        dropped: 0,
+        non_monotonic: 0,
+        out_of_sensor: 0,
+        events: 0,
+        stopped: None,
+    };
+    let mut clock: Option<(Instant, i64)> = None;
+    let mut closed = false;
+    let mut emit = |t_end_us: i64, events: &[Event]| -> Result<()> {
+        if closed {
+            return Ok(());
+        }
+        if events.is_empty() {
+            end.empty += 1;
+            return Ok(());
+        }
+        if opts.realtime {
+            let (t0, e0) = *clock.get_or_insert((Instant::now(), events[0].t_us));
+            let due = t0 + Duration::from_micros((t_end_us - e0).max(0) as u64);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let mut lnes = vec![0.0f32; spec.len()];
+        lnes_frame(events, &spec, &mut lnes);
+        let w = Window {
+            t_end_us,
+            events: events.len(),
+            first_event_us: events[0].t_us,
+            last_event_us: events[events.len() - 1].t_us,
+            lnes,
+            ready: Instant::now(),
+        };
+        if opts.realtime {
+            match tx.try_send(w) {
+                Ok(()) => {}
+                Err(mpsc::TrySendError::Full(_)) => end.dropped += 1,
+                Err(mpsc::TrySendError::Disconnected(_)) => closed = true,
+            }
+        } else if tx.send(w).is_err() {
+            closed = true;
+        }
+        Ok(())
+    };
+    let mut batch = Vec::new();
+    let (w, h) = (sensor.0 as i64, sensor.1 as i64);
+    while source.next_batch(&mut batch)? {
+        let before = batch.len();
+        batch.retain(|e| e.x >= 0 && e.y >= 0 && (e.x as i64) < w && (e.y as i64) < h);
+        end.out_of_sensor += (before - batch.len()) as u64;
+        end.events += batch.len() as u64;
+        cutter.push(&batch, &mut emit)?;
+        batch.clear();
+    }
+    cutter.finish(&mut emit)?;
+    end.non_monotonic = cutter.non_monotonic;
+    end.stopped = source.stopped();
+    Ok(end)
+}
+
+/// Run `backend` over `source`; `sink(window, output)` gets every pose in window order.
+pub fn run_stream(
+    source: Box<dyn EventSource>,
+    backend: &mut dyn Backend,
+    opts: RunOptions,
+    sink: &mut dyn FnMut(&Window, &StepOutput) -> Result<()>,
+) -> Result<RunStats> {
+    let started = Instant::now();
+    let (tx, rx) = mpsc::sync_channel::<Window>(opts.queue.max(1));
+    let reader = std::thread::Builder::new()
+        .name("hmdkit-events".into())
+        .spawn(move || read_windows(source, opts, tx))
+        .context("cannot start the event reader")?;
+    let mut rec = Recurrence::new(opts.reset_gap_us);
+    let mut stats = RunStats::default();
+    let mut failure = None;
+    for w in rx.iter() {
+        let t = Instant::now();
+        let out = match rec.step(backend, &w.lnes, w.first_event_us, w.last_event_us) {
+            Ok(o) => o,
+            Err(e) => {
+                failure = Some(e);
+                break;
+            }
+        };
+        stats.step_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        if let Err(e) = sink(&w, &out) {
+            failure = Some(e);
+            break;
+        }
+        stats.latency_ms.push(w.ready.elapsed().as_secs_f64() * 1e3);
+        stats.steps += 1;
+    }
+    drop(rx);
+    let end = reader
+        .join()
+        .map_err(|_| anyhow!("the event reader panicked"))?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let end = end?;
+    stats.empty = end.empty;
+    stats.dropped = end.dropped;
+    stats.non_monotonic = end.non_monotonic;
+    stats.out_of_sensor = end.out_of_sensor;
+    stats.events = end.events;
+    stats.stopped = end.stopped;
+    stats.resets = rec.resets;
+    stats.wall_s = started.elapsed().as_secs_f64();
+    Ok(stats)
+}

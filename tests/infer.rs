@@ -1,0 +1,451 @@
+//! The model contract and the tract backend, checked against onnxruntime's outputs on the
+//! committed fixture model (fixtures/model/, made by tools/export_onnx.py), and `hmdkit run`.
+
+mod common;
+
+use common::*;
+use hmdkit::body::npz::Npz;
+use hmdkit::infer::tract::TractModel;
+use hmdkit::infer::{Backend, Recurrence, StepInput};
+
+fn fixture_model() -> std::path::PathBuf {
+    root().join("fixtures/model/eventego3d_random.onnx")
+}
+
+fn max_diff(a: &[f32], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (*x as f64 - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// onnxruntime ran three recurrent steps on seeded LNES frames (tools/export_onnx.py
+/// --reference); tract, fed the same way by hmdkit's recurrence, must agree to 1e-4.
+#[test]
+fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
+    let mut model = TractModel::load(&fixture_model()).unwrap();
+    assert!(model.contract().is_recurrent());
+    let mut reference =
+        Npz::open(&root().join("fixtures/model/eventego3d_random_reference.npz")).unwrap();
+    let mut rec = Recurrence::new(i64::MAX);
+    let mut worst = 0.0f64;
+    for k in 0..3 {
+        let lnes: Vec<f32> = reference
+            .f64(&format!("lnes_{k}"))
+            .unwrap()
+            .data
+            .iter()
+            .map(|v| *v as f32)
+            .collect();
+        let out = rec
+            .step(&mut model, &lnes, 1000 * k, 1000 * k + 10)
+            .unwrap();
+        for (name, got) in [
+            ("j3d", &out.j3d),
+            ("heatmaps", out.heatmaps.as_ref().unwrap()),
+            ("seg", out.seg.as_ref().unwrap()),
+            ("buffer_out", &out.state.as_ref().unwrap().0),
+        ] {
+            let want = reference.f64(&format!("{name}_{k}")).unwrap();
+            let d = max_diff(got, &want.data);
+            assert!(
+                d <= 1e-4,
+                "step {k} {name}: max |tract - onnxruntime| = {d}"
+            );
+            worst = worst.max(d);
+        }
+    }
+    println!("tract vs onnxruntime, 3 recurrent steps: max |diff| {worst:.2e}");
+}
+
+/// The state starts at buffer zeros / key ones, and starts again after a gap: the step after a
+/// reset equals a first step.
+#[test]
+fn recurrence_resets_after_a_gap() {
+    let mut model = TractModel::load(&fixture_model()).unwrap();
+    let mut lnes = vec![0.0f32; 2 * 192 * 256];
+    for (i, v) in lnes.iter_mut().enumerate() {
+        if i % 37 == 0 {
+            *v = (i % 101) as f32 / 101.0;
+        }
+    }
+    let mut rec = Recurrence::new(100_000);
+    let first = rec.step(&mut model, &lnes, 0, 30_000).unwrap();
+    let second = rec.step(&mut model, &lnes, 33_000, 60_000).unwrap();
+    assert_ne!(first.j3d, second.j3d, "the state must carry over");
+    let after_gap = rec.step(&mut model, &lnes, 500_000, 530_000).unwrap();
+    assert_eq!(rec.resets, 1);
+    assert_eq!(first.j3d, after_gap.j3d);
+    // An all-zero (constant) frame does not give NaN: the export guards the min-max.
+    let mut fresh = Recurrence::new(100_000);
+    let zeros = vec![0.0f32; lnes.len()];
+    let out = fresh.step(&mut model, &zeros, 0, 1).unwrap();
+    assert!(out.j3d.iter().all(|v| v.is_finite()));
+    // A raw step with the wrong state length is refused, not a panic.
+    assert!(
+        model
+            .step(StepInput {
+                lnes: &lnes,
+                state: Some((&lnes[..10], &lnes[..10])),
+            })
+            .is_err()
+    );
+}
+
+#[test]
+fn models_that_break_the_contract_are_refused_with_expected_and_found() {
+    let dir = tmp();
+    let bad = dir.path().join("not-onnx.onnx");
+    std::fs::write(&bad, b"not a model").unwrap();
+    let e = format!("{:#}", TractModel::load(&bad).err().unwrap());
+    assert!(e.contains("not-onnx.onnx"), "{e}");
+    let wrong = root().join("fixtures/model/wrong_signature.onnx");
+    let e = format!("{:#}", TractModel::load(&wrong).err().unwrap());
+    assert!(e.contains("wrong_signature.onnx"), "{e}");
+    assert!(e.contains("expected inputs:  lnes [1,2,192,256]"), "{e}");
+    assert!(e.contains("found inputs:     input [1,2,256,256]"), "{e}");
+}
+
+#[test]
+fn stateless_models_run_without_state() {
+    let mut model = TractModel::load(&root().join("fixtures/model/stateless_tiny.onnx")).unwrap();
+    assert!(!model.contract().is_recurrent());
+    let mut lnes = vec![0.0f32; 2 * 192 * 256];
+    lnes[5] = 1.0;
+    let mut rec = Recurrence::new(100_000);
+    let a = rec.step(&mut model, &lnes, 0, 1).unwrap();
+    let b = rec.step(&mut model, &lnes, 2, 3).unwrap();
+    assert_eq!(a.j3d, b.j3d, "a stateless model has no memory");
+    // tiny model: j3d[i] = mean over channel (i % 2) of lnes times (i + 1).
+    let mean0 = 1.0 / (192.0 * 256.0);
+    assert!((a.j3d[0] - mean0).abs() < 1e-9);
+    assert!((a.j3d[2] - 3.0 * mean0).abs() < 1e-9);
+    assert_eq!(a.j3d[1], 0.0);
+}
+
+/// A recording of a bar sweeping across the sensor: `windows` windows of 33 ms, with a pause
+/// of `gap_ms` after the first half.
+fn sweep_recording(dir: &std::path::Path, windows: i64, gap_ms: i64) -> std::path::PathBuf {
+    use hmdkit::events::Event;
+    let mut ev = Vec::new();
+    for k in 0..windows {
+        let t0 = k * 33_000 + if k >= windows / 2 { gap_ms * 1000 } else { 0 };
+        for i in 0..600i64 {
+            ev.push(Event {
+                t_us: t0 + i * 50,
+                x: ((k * 20 + i % 20) % 640) as i16,
+                y: (i % 480) as i16,
+                on: i % 2 == 0,
+            });
+        }
+    }
+    let bytes = hmdkit::events::aedat4::write_aedat4(
+        &ev,
+        (640, 480),
+        hmdkit::events::aedat4::Compression::Lz4,
+        500,
+    )
+    .unwrap();
+    let p = dir.join("sweep.aedat4");
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn run_writes_a_pose_per_window_in_every_format() {
+    let dir = tmp();
+    let rec = sweep_recording(dir.path(), 6, 495);
+    let model = fixture_model();
+    let cam = root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    let (_, stderr) = hmdkit_ok_both(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            rec.to_str().unwrap(),
+            "--out",
+            "poses.jsonl",
+            "--mcap",
+            "poses.mcap",
+            "--calib",
+            cam.to_str().unwrap(),
+        ],
+    );
+    let text = std::fs::read_to_string(dir.path().join("poses.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // 6 windows with events; the 495 ms pause gives 15 empty windows and one state reset.
+    assert_eq!(lines.len(), 6, "{stderr}");
+    assert!(stderr.contains("1 state resets"), "{stderr}");
+    assert!(stderr.contains("15 empty"), "{stderr}");
+    for l in &lines {
+        assert_eq!(l["j3d"].as_array().unwrap().len(), 16);
+        assert_eq!(l["j2d"].as_array().unwrap().len(), 16);
+        assert_eq!(l["events"], 600);
+    }
+    assert!(lines[0]["t_us"].as_i64().unwrap() == 33_000);
+    // The joints are the model's: the first window equals a direct step of the model.
+    let mut model_direct = TractModel::load(&model).unwrap();
+    let mut ev = Vec::new();
+    let mut r = hmdkit::events::aedat4::Aedat4Reader::open(&rec).unwrap();
+    while r.next_packet(&mut ev).unwrap() {}
+    let spec = hmdkit::events::lnes::LnesSpec::eventego3d();
+    let mut lnes = vec![0.0; spec.len()];
+    hmdkit::events::lnes::lnes_frame(&ev[..600], &spec, &mut lnes);
+    let want = Recurrence::new(100_000)
+        .step(&mut model_direct, &lnes, 0, 0)
+        .unwrap();
+    let got: Vec<f64> = lines[0]["j3d"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|j| j.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()))
+        .collect();
+    for (g, w) in got.iter().zip(&want.j3d) {
+        assert!((g - *w as f64).abs() < 1e-6);
+    }
+    // MCAP: 3 topics, one message each per pose.
+    let mcap = std::fs::read(dir.path().join("poses.mcap")).unwrap();
+    let mut topics = std::collections::BTreeMap::new();
+    for m in mcap::MessageStream::new(&mcap).unwrap() {
+        *topics.entry(m.unwrap().channel.topic.clone()).or_insert(0) += 1;
+    }
+    assert_eq!(topics.get("/pose/skeleton"), Some(&6));
+    assert_eq!(topics.get("/pose/lnes"), Some(&6));
+    assert_eq!(topics.get("/tf"), Some(&6));
+    // CSV, and a time stride: a window ending every 11 ms.
+    hmdkit_ok_in(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            rec.to_str().unwrap(),
+            "--out",
+            "poses.csv",
+            "--stride-ms",
+            "11",
+        ],
+    );
+    let csv = std::fs::read_to_string(dir.path().join("poses.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert!(
+        rows[0].starts_with("t_us,events,head_x,head_y,head_z,neck_x"),
+        "{}",
+        rows[0]
+    );
+    assert_eq!(rows[1].split(',').count(), 2 + 48);
+    assert!(rows.len() > 6 * 3, "{} rows", rows.len());
+    // Poses score against a sequence through eval (here: the poses against themselves).
+    let out = hmdkit_ok_in(
+        dir.path(),
+        &["eval", "--pred", "poses.jsonl", "--gt", "poses.jsonl"],
+    );
+    assert!(out.contains("| all | 6 | 0.00 | 0.00 |"), "{out}");
+}
+
+#[test]
+fn realtime_replay_drops_windows_when_behind() {
+    let dir = tmp();
+    // 2 s of 1 ms windows: the model (tens of ms per step) cannot keep up in real time.
+    let rec = sweep_recording(dir.path(), 60, 0);
+    let (_, stderr) = hmdkit_ok_both(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            fixture_model().to_str().unwrap(),
+            "--events",
+            rec.to_str().unwrap(),
+            "--out",
+            "poses.jsonl",
+            "--window-ms",
+            "1",
+            "--realtime",
+        ],
+    );
+    let dropped: u64 = stderr
+        .split("windows: ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{stderr}"));
+    let written = std::fs::read_to_string(dir.path().join("poses.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(dropped > 0, "{stderr}");
+    // Every window with events is either written or dropped.
+    let windows_with_events = 60 * 30; // 30 ms of events per 33 ms, 1 ms windows
+    assert_eq!(written as u64 + dropped, windows_with_events, "{stderr}");
+    assert!(stderr.contains("latency"), "{stderr}");
+}
+
+#[test]
+fn run_refuses_bad_input_cleanly() {
+    let dir = tmp();
+    let rec = sweep_recording(dir.path(), 2, 0);
+    let model = fixture_model();
+    let wrong = root().join("fixtures/model/wrong_signature.onnx");
+    let e = hmdkit_fails_in(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            wrong.to_str().unwrap(),
+            "--events",
+            rec.to_str().unwrap(),
+            "--out",
+            "p.jsonl",
+        ],
+    );
+    assert!(e.contains("found inputs:     input [1,2,256,256]"), "{e}");
+    // An empty recording: nothing is written.
+    let empty = dir.path().join("empty.aedat4");
+    std::fs::write(
+        &empty,
+        hmdkit::events::aedat4::write_aedat4(
+            &[],
+            (640, 480),
+            hmdkit::events::aedat4::Compression::None,
+            10,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let e = hmdkit_fails_in(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            empty.to_str().unwrap(),
+            "--out",
+            "p.jsonl",
+        ],
+    );
+    assert!(e.contains("no window held events"), "{e}");
+    assert!(!dir.path().join("p.jsonl").exists());
+    let e = hmdkit_fails_in(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            rec.to_str().unwrap(),
+            "--out",
+            "p.txt",
+        ],
+    );
+    assert!(e.contains(".jsonl or .csv"), "{e}");
+    let e = hmdkit_fails_in(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            "missing.aedat4",
+            "--out",
+            "p.jsonl",
+        ],
+    );
+    assert!(e.contains("missing.aedat4"), "{e}");
+    assert!(!dir.path().join("p.jsonl").exists());
+}
+
+/// tools/export_onnx.py (needs torch, onnx and onnxruntime; SKIPPED without them): the key
+/// list and parameter count of the authors' checkpoints, strict checkpoint loading, and tract
+/// against onnxruntime on a fresh export with other weights.
+#[test]
+fn export_script_reproduces_the_checkpoint_layout_and_agrees_with_tract() {
+    let Some(py) = python_with(&["torch", "onnx", "onnxruntime"]) else {
+        return;
+    };
+    let dir = tmp();
+    let script = root().join("tools/export_onnx.py");
+    let keys = root().join("fixtures/model/eventego3d-checkpoint-keys.tsv");
+    let run = |args: &[&str]| {
+        std::process::Command::new(&py)
+            .arg(&script)
+            .args(args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap()
+    };
+    let out = run(&["--check-keys", keys.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("143 keys (expected 143), 1245779 trainable parameters"),
+        "{text}"
+    );
+    // A checkpoint wrapped under best_state_dict loads; one with a key missing does not.
+    let mk = format!(
+        "import sys, torch; sys.path.insert(0, {:?}); import export_onnx as e\n\
+         m = e.seeded_model(7); torch.save({{'best_state_dict': m.state_dict()}}, 'good.pth')\n\
+         s = m.state_dict(); s.pop('EROS.confidence_network.network.6.weight'); torch.save(s, 'bad.pth')",
+        root().join("tools").to_str().unwrap()
+    );
+    let o = std::process::Command::new(&py)
+        .args(["-c", &mk])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = run(&["bad.onnx", "--checkpoint", "bad.pth"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("EROS.confidence_network.network.6.weight"),
+        "{err}"
+    );
+    assert!(!dir.path().join("bad.onnx").exists());
+    let out = run(&[
+        "good.onnx",
+        "--checkpoint",
+        "good.pth",
+        "--reference",
+        "ref.npz",
+        "--steps",
+        "2",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut model = TractModel::load(&dir.path().join("good.onnx")).unwrap();
+    let mut reference = Npz::open(&dir.path().join("ref.npz")).unwrap();
+    let mut rec = Recurrence::new(i64::MAX);
+    for k in 0..2 {
+        let lnes: Vec<f32> = reference
+            .f64(&format!("lnes_{k}"))
+            .unwrap()
+            .data
+            .iter()
+            .map(|v| *v as f32)
+            .collect();
+        let out = rec.step(&mut model, &lnes, 0, 0).unwrap();
+        let d = max_diff(
+            out.heatmaps.as_ref().unwrap(),
+            &reference.f64(&format!("heatmaps_{k}")).unwrap().data,
+        )
+        .max(max_diff(
+            &out.j3d,
+            &reference.f64(&format!("j3d_{k}")).unwrap().data,
+        ));
+        assert!(d <= 1e-4, "step {k}: {d}");
+    }
+}
