@@ -219,19 +219,47 @@ fn bad_inputs_are_named() {
 
 #[test]
 fn ee3d_layout_reads_back_through_an_independent_reader() {
-    let Some(py) = common::python_with(&["numpy", "PIL"]) else {
+    let Some(py) = common::python_with(&["numpy", "PIL", "h5py"]) else {
         eprintln!(
-            "\n*** SKIPPED: no python3 with numpy and PIL; the EE3D reader check needs them ***\n"
+            "\n*** SKIPPED: no python3 with numpy, PIL and h5py; the EE3D reader check needs them ***\n"
         );
         return;
     };
     let (t, _) = ground_truth_of_sequence(5, &[2], "gt");
     let root = t.path();
+    // Events every 1 ms from before the first frame to after the last, one out of the sensor.
+    let frame_us: Vec<i64> = sequence(&root.join("gt"))
+        .frames
+        .iter()
+        .map(|f| (f.time_s * 1e6).round() as i64)
+        .collect();
+    let mut events: Vec<hmdkit::events::Event> = (-5..=(frame_us[4] / 1000 + 5))
+        .map(|k| hmdkit::events::Event {
+            t_us: k * 1000,
+            x: (k.rem_euclid(600)) as i16,
+            y: 7,
+            on: k % 3 == 0,
+        })
+        .collect();
+    events[3].x = 900;
+    std::fs::write(
+        root.join("events.aedat4"),
+        hmdkit::events::aedat4::write_aedat4(
+            &events,
+            (640, 480),
+            hmdkit::events::aedat4::Compression::Lz4,
+            64,
+        )
+        .unwrap(),
+    )
+    .unwrap();
     common::hmdkit_ok_in(
         root,
         &[
             "gt",
             "ee3d",
+            "--events",
+            "events.aedat4",
             "--gt",
             "gt",
             "--trajectory",
@@ -258,6 +286,22 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
     assert_eq!(r["splits"]["train"], serde_json::json!([]));
     let s = &r["sequences"]["seq01"];
     assert_eq!(s["meta"], serde_json::json!({"height": 480, "width": 640}));
+    // events.h5: every event in the sensor, each in the first frame at or after it.
+    let kept: Vec<&hmdkit::events::Event> = events.iter().filter(|e| e.x < 640).collect();
+    assert_eq!(s["events"]["count"], kept.len());
+    assert_eq!(s["events"]["first_t_us"], -5000);
+    for k in 0..5 {
+        let lo = if k == 0 { i64::MIN } else { frame_us[k - 1] };
+        let want = kept
+            .iter()
+            .filter(|e| e.t_us > lo && e.t_us <= frame_us[k])
+            .count();
+        assert_eq!(s["events"]["per_frame"][k], want, "frame {k}");
+    }
+    assert_eq!(
+        s["events"]["after_last_frame"],
+        kept.iter().filter(|e| e.t_us > frame_us[4]).count()
+    );
     let ce = hmdkit::synth::studio::Studio::reference().t_event_from_head;
     let m: [[f64; 4]; 4] = serde_json::from_value(s["marker_to_fisheye_matrix"].clone()).unwrap();
     let d = hmdkit::synth::board::rows_to_iso(&m).inverse() * ce;

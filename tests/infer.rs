@@ -127,10 +127,20 @@ fn stateless_models_run_without_state() {
 /// A recording of a bar sweeping across the sensor: `windows` windows of 33 ms, with a pause
 /// of `gap_ms` after the first half.
 fn sweep_recording(dir: &std::path::Path, windows: i64, gap_ms: i64) -> std::path::PathBuf {
+    sweep_recording_from(dir, windows, gap_ms, 0, "sweep.aedat4")
+}
+
+fn sweep_recording_from(
+    dir: &std::path::Path,
+    windows: i64,
+    gap_ms: i64,
+    start_us: i64,
+    name: &str,
+) -> std::path::PathBuf {
     use hmdkit::events::Event;
     let mut ev = Vec::new();
     for k in 0..windows {
-        let t0 = k * 33_000 + if k >= windows / 2 { gap_ms * 1000 } else { 0 };
+        let t0 = start_us + k * 33_000 + if k >= windows / 2 { gap_ms * 1000 } else { 0 };
         for i in 0..600i64 {
             ev.push(Event {
                 t_us: t0 + i * 50,
@@ -147,7 +157,7 @@ fn sweep_recording(dir: &std::path::Path, windows: i64, gap_ms: i64) -> std::pat
         500,
     )
     .unwrap();
-    let p = dir.join("sweep.aedat4");
+    let p = dir.join(name);
     std::fs::write(&p, bytes).unwrap();
     p
 }
@@ -447,5 +457,126 @@ fn export_script_reproduces_the_checkpoint_layout_and_agrees_with_tract() {
             &reference.f64(&format!("j3d_{k}")).unwrap().data,
         ));
         assert!(d <= 1e-4, "step {k}: {d}");
+    }
+}
+
+/// The sweep recording's bytes without the file's magic line: DV's network stream.
+fn network_stream(file: &[u8]) -> Vec<u8> {
+    file[hmdkit::events::aedat4::MAGIC.len()..].to_vec()
+}
+
+#[test]
+fn live_tcp_stream_runs_and_ends_cleanly_or_reconnects() {
+    use std::io::Write;
+    let dir = tmp();
+    // Three sessions of 4 windows (2400 events) each, 10 s apart on the camera's clock.
+    let sessions: Vec<Vec<u8>> = (0..3)
+        .map(|k| {
+            let rec =
+                sweep_recording_from(dir.path(), 4, 0, k * 10_000_000, &format!("s{k}.aedat4"));
+            network_stream(&std::fs::read(&rec).unwrap())
+        })
+        .collect();
+    // A server that sends one session per connection and closes it; then stops listening.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let server = std::thread::spawn(move || {
+        for b in &sessions {
+            let (mut s, _) = listener.accept().unwrap();
+            s.write_all(b).unwrap();
+        }
+    });
+    let addr = format!("tcp://127.0.0.1:{port}");
+    let model = fixture_model();
+    let (_, err) = hmdkit_ok_both(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            &addr,
+            "--out",
+            "a.jsonl",
+        ],
+    );
+    assert!(
+        err.contains("recording ended early") && err.contains(&addr),
+        "{err}"
+    );
+    let n = std::fs::read_to_string(dir.path().join("a.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!((1..=4).contains(&n), "{n} poses\n{err}");
+    // Reconnecting: the next connections' streams are read too.
+    let (_, err) = hmdkit_ok_both(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            &addr,
+            "--out",
+            "b.jsonl",
+            "--reconnect-s",
+            "1",
+        ],
+    );
+    // Both remaining sessions were read (windows may be dropped when the model is behind, so
+    // count events), and the 10 s pause reset the state.
+    assert!(err.contains("4800 events"), "{err}");
+    assert!(err.contains("1 state resets"), "{err}");
+    assert!(err.contains("no reconnection within 1 s"), "{err}");
+    server.join().unwrap();
+    // Nothing listening: a clear error.
+    let e = hmdkit_fails_in(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            &addr,
+            "--out",
+            "c.jsonl",
+        ],
+    );
+    assert!(e.contains("cannot connect"), "{e}");
+}
+
+#[test]
+fn stdin_stream_in_both_formats() {
+    use std::io::Write;
+    let dir = tmp();
+    let rec = sweep_recording(dir.path(), 3, 0);
+    let file = std::fs::read(&rec).unwrap();
+    for bytes in [file.clone(), network_stream(&file)] {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args([
+                "run",
+                "--model",
+                fixture_model().to_str().unwrap(),
+                "--events",
+                "-",
+                "--out",
+                "-",
+            ])
+            .current_dir(dir.path())
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        child.stdin.take().unwrap().write_all(&bytes).unwrap();
+        let out = child.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let lines = String::from_utf8_lossy(&out.stdout).lines().count();
+        assert!((1..=3).contains(&lines), "{lines}");
     }
 }

@@ -6,7 +6,8 @@ shared/reference/eventego3d-facts.md section 7 (not from their code), to check t
 Usage: ee3d_reader.py ROOT OUT.json
 Writes {split: [sequence names]} and, per sequence, its meta, frame start, marker matrix and
 per frame: ego_j3d, ego_j2d, global_to_board_space, valid joints (in key order) and the number
-of mask pixels > 127.
+of mask pixels > 127; with events.h5 (read with h5py), its event count, ON count, first time and
+events per frame_index.
 """
 import json
 import os
@@ -50,8 +51,22 @@ def main():
                 "valid": [int(v) for v in valid.values()],
                 "mask_pixels": int((mask > 127).sum()),
             })
-        res["sequences"][name] = {"meta": meta, "frame_start_index": int(start),
-                                  "marker_to_fisheye_matrix": nan_to_none(marker), "frames": frames}
+        seq = {"meta": meta, "frame_start_index": int(start),
+               "marker_to_fisheye_matrix": nan_to_none(marker), "frames": frames}
+        h5 = os.path.join(d, "events.h5")
+        if os.path.exists(h5):
+            import h5py  # only needed when the sequence has events
+            with h5py.File(h5, "r") as f:
+                ev = np.asarray(f["event"])
+            assert ev.ndim == 2 and ev.shape[1] in (4, 5, 6), ev.shape
+            x, y, t, p, fi = (ev[:, k] for k in range(5))
+            assert (x >= 0).all() and (x < meta["width"]).all() and (y >= 0).all() and (y < meta["height"]).all()
+            assert np.isin(p, [0, 1]).all() and (np.diff(t) >= 0).all()
+            seq["events"] = {"count": int(len(ev)), "on": int(p.sum()),
+                             "first_t_us": int(t[0]) if len(ev) else None,
+                             "per_frame": [int((fi == k).sum()) for k in range(len(frames))],
+                             "after_last_frame": int((fi == -1).sum())}
+        res["sequences"][name] = seq
     json.dump(res, open(out, "w"))
 
 

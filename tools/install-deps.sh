@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Install the Debian 12 packages hmdkit builds against (OpenCV headers, libclang for the
-# opencv crate's binding generator). Safe to run again: it installs only what is missing.
+# opencv crate's binding generator, HDF5 for events.h5) and the Python modules of the
+# cross-check tests. Safe to run again: it installs only what is missing.
 set -euo pipefail
-PKGS="libopencv-dev clang libclang-dev pkg-config python3 python3-numpy python3-pil"
+PKGS="libopencv-dev clang libclang-dev pkg-config libhdf5-dev python3 python3-numpy python3-pil python3-h5py"
 missing=""
 for p in $PKGS; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

@@ -75,6 +75,28 @@ the least any decoder must do), in the same process."
         #[arg(long, default_value_t = 5)]
         repeats: usize,
     },
+    /// Time `run`: the model per step (tract) against onnxruntime, and end to end.
+    #[command(
+        after_help = "Example:\n  hmdkit bench run --steps 100 --threads 1\n\n\
+The model (default: the fixture export of EventEgo3D++) runs the recurrence on seeded sparse \
+LNES frames: median milliseconds per step for tract with 1 and --threads threads, then end to \
+end (a synthetic AEDAT 4 recording: decoding, windows, LNES, model, JSON lines) as poses per \
+second. The baseline is onnxruntime on the same model (tools/ort_bench.py, through python3 in \
+the same command; skipped with a notice when onnxruntime is not importable), printed as a ratio."
+    )]
+    Run {
+        #[arg(long, default_value_t = 100)]
+        steps: usize,
+        /// Threads for tract's multithreaded matrix products (and onnxruntime's second run).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// ONNX model (hmdkit's contract).
+        #[arg(long)]
+        model: Option<std::path::PathBuf>,
+        /// Folder holding `fixtures/` and `tools/`.
+        #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
+        root: std::path::PathBuf,
+    },
     /// Time ground truth per frame: transform, 2D joints, 16-ray visibility, 640x480 masks.
     #[command(
         after_help = "Example:\n  hmdkit bench gt --frames 400 --repeats 3\n\n\
@@ -113,6 +135,12 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             root,
         } => return bench_gt(frames, repeats, &root),
         Command::Events { events, repeats } => return bench_events(events, repeats),
+        Command::Run {
+            steps,
+            threads,
+            model,
+            root,
+        } => return bench_run(steps, threads, model, &root),
     };
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");
@@ -604,5 +632,149 @@ fn bench_events(n: usize, repeats: usize) -> Result<()> {
         println!("| {name} | {:.1} | {:.2} |", median(v), median(v) / b);
     }
     println!("| baseline: LZ4 decompression of the packets alone | {b:.1} | 1.00 |");
+    Ok(())
+}
+
+fn bench_run(
+    steps: usize,
+    threads: usize,
+    model: Option<std::path::PathBuf>,
+    root: &std::path::Path,
+) -> Result<()> {
+    use crate::infer::Recurrence;
+    use crate::infer::tract::TractModel;
+    if steps < 3 || threads == 0 {
+        bail!("--steps must be at least 3 and --threads at least 1");
+    }
+    let model = model.unwrap_or_else(|| root.join("fixtures/model/eventego3d_random.onnx"));
+    let spec = crate::events::lnes::LnesSpec::eventego3d();
+    // Seeded sparse frames: about 5 % of the cells set, as in a busy 33 ms window.
+    let mut s = 0x2545_f491u64;
+    let frames: Vec<Vec<f32>> = (0..8)
+        .map(|_| {
+            (0..spec.len())
+                .map(|_| {
+                    s ^= s << 13;
+                    s ^= s >> 7;
+                    s ^= s << 17;
+                    if s.is_multiple_of(20) {
+                        (s >> 32) as f32 / u32::MAX as f32
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let mut tract = TractModel::load(&model)?;
+    let time_steps = |tract: &mut TractModel| -> Result<f64> {
+        let mut rec = Recurrence::new(i64::MAX);
+        let mut ms = Vec::new();
+        for k in 0..steps + 3 {
+            let t = std::time::Instant::now();
+            rec.step(tract, &frames[k % frames.len()], 0, 0)?;
+            if k >= 3 {
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok(median(&ms))
+    };
+    let one = time_steps(&mut tract)?;
+    let executor = tract_linalg::multithread::Executor::multithread(threads);
+    let many =
+        tract_linalg::multithread::multithread_tract_scope(executor, || time_steps(&mut tract))?;
+    println!("| engine | ms per step (median of {steps}) | steps/s |\n|---|---|---|");
+    println!("| tract, 1 thread | {one:.2} | {:.1} |", 1e3 / one);
+    println!(
+        "| tract, {threads} threads | {many:.2} | {:.1} |",
+        1e3 / many
+    );
+    let script = root.join("tools/ort_bench.py");
+    let ort = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&model)
+        .arg(steps.to_string())
+        .arg("1")
+        .arg(threads.to_string())
+        .output();
+    let mut best_ort = None;
+    match ort {
+        Ok(o) if o.status.success() => {
+            for line in String::from_utf8_lossy(&o.stdout).lines() {
+                let v: serde_json::Value = serde_json::from_str(line)?;
+                let (n, m) = (
+                    v["threads"].as_u64().unwrap_or(0),
+                    v["median_ms"].as_f64().unwrap_or(f64::NAN),
+                );
+                println!("| onnxruntime, {n} thread(s) | {m:.2} | {:.1} |", 1e3 / m);
+                best_ort = Some(best_ort.map_or(m, |b: f64| b.min(m)));
+            }
+        }
+        _ => println!(
+            "(onnxruntime baseline skipped: python3 cannot run {} with onnxruntime; pip install onnxruntime)",
+            script.display()
+        ),
+    }
+    let best = one.min(many);
+    if let Some(b) = best_ort {
+        println!(
+            "tract's best is {:.2}x onnxruntime's best time per step (below 1 is faster)",
+            best / b
+        );
+    }
+    // End to end: a synthetic recording of 300 windows of 33 ms, 20 000 events each.
+    let dir = tempfile::tempdir()?;
+    let mut events = Vec::new();
+    for k in 0..300i64 {
+        for i in 0..20_000i64 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            events.push(crate::events::Event {
+                t_us: k * 33_000 + i * 33_000 / 20_000,
+                x: (s % 640) as i16,
+                y: ((s >> 20) % 480) as i16,
+                on: (s >> 40) & 1 == 1,
+            });
+        }
+    }
+    let rec = dir.path().join("bench.aedat4");
+    crate::util::write_atomic(
+        &rec,
+        &crate::events::aedat4::write_aedat4(
+            &events,
+            (640, 480),
+            crate::events::aedat4::Compression::Lz4,
+            8192,
+        )?,
+    )?;
+    let opts = crate::infer::runner::RunOptions {
+        spec,
+        stride: crate::events::lnes::Stride::Window,
+        reset_gap_us: 100_000,
+        realtime: false,
+        live: false,
+        queue: 2,
+    };
+    let poses = dir.path().join("poses.jsonl");
+    let mut out = crate::infer::output::PoseWriter::create(&poses, None, None)?;
+    let executor =
+        tract_linalg::multithread::Executor::multithread(if best == many { threads } else { 1 });
+    let stats = tract_linalg::multithread::multithread_tract_scope(executor, || {
+        crate::infer::runner::run_stream(
+            crate::events::open(&rec)?,
+            &mut tract,
+            opts,
+            &mut |w, o| out.write(w, o),
+        )
+    })?;
+    out.finish()?;
+    println!(
+        "end to end (decode, LNES, model, JSON lines; {} events in {} windows): {:.1} poses/s, model {:.2} ms median per step",
+        stats.events,
+        stats.steps,
+        stats.steps as f64 / stats.wall_s,
+        median(&stats.step_ms)
+    );
     Ok(())
 }

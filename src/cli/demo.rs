@@ -299,6 +299,14 @@ fn run_step(root: &std::path::Path, dir: &std::path::Path) -> Result<()> {
             2048,
         )?,
     )?;
+    // The EE3D copy gets events.h5 with each event's ground-truth frame.
+    let times: Vec<i64> = masks.iter().map(|m| m.0).collect();
+    let h5 = crate::events::convert::convert(
+        &ev_path,
+        &dir.join("EE3D/seq01/events.h5"),
+        (640, 480),
+        Some(&times),
+    )?;
     let mut model =
         crate::infer::tract::TractModel::load(&root.join("fixtures/model/eventego3d_random.onnx"))?;
     let (poses, mcap) = (dir.join("poses.jsonl"), dir.join("poses.mcap"));
@@ -308,6 +316,7 @@ fn run_step(root: &std::path::Path, dir: &std::path::Path) -> Result<()> {
         stride: crate::events::lnes::Stride::Window,
         reset_gap_us: 100_000,
         realtime: false,
+        live: false,
         queue: 2,
     };
     let stats = run_stream(
@@ -321,8 +330,9 @@ fn run_step(root: &std::path::Path, dir: &std::path::Path) -> Result<()> {
     let (pred, matched) = super::eval::pair(super::eval::read_poses(&poses)?, &truth, 20_000);
     let r = crate::eval::evaluate(&pred, &truth.0, &[])?;
     println!(
-        "[run] {} events -> {} poses ({:.2} ms median per step, tract); eval on {matched} of {} frames: MPJPE {:.1} mm, PA-MPJPE {:.1} mm (random weights: not an accuracy figure) -> {} and {}",
+        "[run] {} events ({} in EE3D/seq01/events.h5) -> {} poses ({:.2} ms median per step, tract); eval on {matched} of {} frames: MPJPE {:.1} mm, PA-MPJPE {:.1} mm (random weights: not an accuracy figure) -> {} and {}",
         stats.events,
+        h5.written,
         stats.steps,
         crate::util::median(&stats.step_ms),
         truth.0.len(),

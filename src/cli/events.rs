@@ -1,6 +1,6 @@
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -21,10 +21,86 @@ packet with a message."
         #[arg(long, default_value_t = 100.0)]
         gap_ms: f64,
     },
+    /// Convert a recording to AEDAT 4 (.aedat4) or the authors' events.h5 (.h5).
+    #[command(
+        after_help = "Example:\n  hmdkit events convert recording.aedat4 seq01/events.h5 --gt gt/seq01/sequence.json\n\n\
+Reads any input hmdkit decodes (.aedat4, .raw EVT 3.0, .mcap ROS 2 bag, .h5) as a stream and \
+writes .aedat4 (LZ4 packets of 8192 events) or events.h5 (dataset `event`, int64 rows x, y, t us, \
+p, frame_index, plus event_meta.json beside it). frame_index is the ground-truth frame an event \
+belongs to: the first frame of --gt (hmdkit's sequence.json) whose time is at or after the \
+event, so frame k holds the events after frame k-1 up to frame k; -1 after the last frame or \
+without --gt. Events outside the sensor and events earlier than their predecessor are dropped \
+and counted. The output appears whole at the end, or not at all."
+    )]
+    Convert {
+        input: PathBuf,
+        output: PathBuf,
+        /// hmdkit sequence.json whose frame times give events.h5's frame_index.
+        #[arg(long)]
+        gt: Option<PathBuf>,
+        /// Sensor size WxH when the input does not declare one.
+        #[arg(long, default_value = "640x480")]
+        sensor: String,
+    },
 }
 
 pub fn run(c: Command) -> Result<()> {
     match c {
+        Command::Convert {
+            input,
+            output,
+            gt,
+            sensor,
+        } => {
+            let frame_times_us = match &gt {
+                Some(p) => {
+                    let seq: crate::gt::sequence::Sequence = serde_json::from_str(
+                        &std::fs::read_to_string(p)
+                            .with_context(|| format!("{}: cannot read", p.display()))?,
+                    )
+                    .with_context(|| format!("{}: not an hmdkit sequence.json", p.display()))?;
+                    Some(
+                        seq.frames
+                            .iter()
+                            .map(|f| (f.time_s * 1e6).round() as i64)
+                            .collect::<Vec<_>>(),
+                    )
+                }
+                None => None,
+            };
+            let fallback = super::run::parse_size(&sensor)?;
+            let r = crate::events::convert::convert(
+                &input,
+                &output,
+                fallback,
+                frame_times_us.as_deref(),
+            )?;
+            println!(
+                "{} -> {}: {} events written; dropped {} outside the {}x{} sensor, {} non-monotonic{}",
+                input.display(),
+                output.display(),
+                r.written,
+                r.out_of_sensor,
+                r.sensor.0,
+                r.sensor.1,
+                r.non_monotonic,
+                if frame_times_us.is_some() {
+                    format!(
+                        "; {} after the last ground-truth frame (frame_index -1)",
+                        r.after_last_frame
+                    )
+                } else {
+                    String::new()
+                }
+            );
+            if let Some(why) = r.stopped {
+                eprintln!(
+                    "warning: {}: decoding stopped early: {why}",
+                    input.display()
+                );
+            }
+            Ok(())
+        }
         Command::Info { file, json, gap_ms } => {
             let s = crate::events::stats_of_file(&file, (gap_ms * 1e3) as i64)?;
             if json {

@@ -55,7 +55,9 @@ Writes EE3D-S/seq01/: event_meta.json, synced_local_pose_gt.pickle (per frame eg
 ego_j2d 16x2 px, global_to_board_space = M_WC), synced_pose_gt.pickle, \
 marker_to_fisheye_matrix.pickle (M_CE), valid_joints/<frame>.json, \
 Blender_Segmentation/<frame>/Segmentation/Image0003.jpg; and adds seq01 to EE3D-S/train.txt. \
-M_CE comes from --hmd, or from the trajectory (M_WE M_WC^-1). No events.h5 yet."
+M_CE comes from --hmd, or from the trajectory (M_WE M_WC^-1). With --events, also events.h5 \
+(dataset `event`: x, y, t us, p, frame_index; see `hmdkit events convert --help` for the frame \
+rule)."
     )]
     Ee3d {
         /// hmdkit's ground truth folder (with sequence.json).
@@ -77,6 +79,10 @@ M_CE comes from --hmd, or from the trajectory (M_WE M_WC^-1). No events.h5 yet."
         /// Index of the first frame in the allocentric RGB recording.
         #[arg(long, default_value_t = 0)]
         frame_start_index: i64,
+        /// The sequence's event recording (any format `hmdkit events info` reads): written as
+        /// events.h5 with each event's ground-truth frame index.
+        #[arg(long)]
+        events: Option<PathBuf>,
     },
 }
 
@@ -181,6 +187,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             name,
             split,
             frame_start_index,
+            events,
         } => {
             let seq = read_sequence(&gt)?;
             let rows = read_trajectory(&trajectory)?;
@@ -214,6 +221,23 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                 },
                 &out.join(&name),
             )?;
+            if let Some(ev) = &events {
+                let times: Vec<i64> = seq
+                    .frames
+                    .iter()
+                    .map(|f| (f.time_s * 1e6).round() as i64)
+                    .collect();
+                let r = crate::events::convert::convert(
+                    ev,
+                    &out.join(&name).join("events.h5"),
+                    (width, height),
+                    Some(&times),
+                )?;
+                println!(
+                    "{} events -> events.h5 ({} after the last frame, {} outside the sensor)",
+                    r.written, r.after_last_frame, r.out_of_sensor
+                );
+            }
             crate::gt::ee3d::add_to_split(&out, &split, &name)?;
             println!(
                 "{} frames -> {} ({split})",

@@ -17,16 +17,27 @@ every --stride-ms or every --stride-events events. Each window with events gives
 {\"t_us\": end of the window, \"events\": n, \"j3d\": 16 x 3 metres} (plus \"j2d\" pixels with \
 --calib); windows with no events give none. The recurrent state is reset after a pause in the \
 events longer than --reset-gap-ms. --realtime replays the file at recorded speed and drops \
-windows (counted) when the model falls behind. --out - writes JSON lines to stdout. Rate, \
+windows (counted) when the model falls behind; live sources (tcp://host:port for DV's network \
+stream, - for stdin) are read on their own thread and drop windows the same way, never \
+waiting for the model. A live stream that disconnects ends the run cleanly (with a message), \
+or with --reconnect-s is reconnected. --out - writes JSON lines to stdout. Rate, \
 latency percentiles and dropped windows are printed at the end (stderr)."
 )]
 pub struct Args {
     /// ONNX model (hmdkit's contract).
     #[arg(long)]
     model: PathBuf,
-    /// Event recording (.aedat4).
+    /// Events: a recording (.aedat4, .raw, .mcap, .h5), `tcp://host:port` (DV's network
+    /// stream) or `-` (AEDAT 4 or EVT 3.0 bytes on stdin).
     #[arg(long)]
-    events: PathBuf,
+    events: String,
+    /// After a live TCP stream disconnects, keep trying to reconnect for this many seconds
+    /// (default: end cleanly at the disconnect).
+    #[arg(long)]
+    reconnect_s: Option<f64>,
+    /// Threads for tract's matrix products.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Poses: .jsonl (JSON lines) or .csv; `-` for JSON lines on stdout.
     #[arg(long)]
     out: PathBuf,
@@ -56,7 +67,7 @@ pub struct Args {
     sensor: String,
 }
 
-fn parse_size(s: &str) -> Result<(u32, u32)> {
+pub fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s
         .split_once('x')
         .with_context(|| format!("--sensor {s:?}: expected WxH, e.g. 640x480"))?;
@@ -117,6 +128,7 @@ pub fn run(a: Args) -> Result<()> {
         stride,
         reset_gap_us: (a.reset_gap_ms * 1e3).round() as i64,
         realtime: a.realtime,
+        live: false,
         queue: 2,
     };
     let camera = match &a.calib {
@@ -124,16 +136,22 @@ pub fn run(a: Args) -> Result<()> {
         None => None,
     };
     let mut backend = crate::infer::tract::TractModel::load(&a.model)?;
-    let source = crate::events::open(&a.events)?;
+    anyhow::ensure!(a.threads >= 1, "--threads must be at least 1");
+    let reconnect = match a.reconnect_s {
+        Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
+        Some(s) => bail!("--reconnect-s must be >= 0, got {s}"),
+        None => None,
+    };
+    let (source, live) = crate::events::open_source(&a.events, reconnect)?;
+    let opts = RunOptions { live, ..opts };
     let mut out = PoseWriter::create(&a.out, a.mcap.as_deref(), camera)?;
-    let stats =
+    let executor = tract_linalg::multithread::Executor::multithread(a.threads);
+    let stats = tract_linalg::multithread::multithread_tract_scope(executor, || {
         crate::infer::runner::run_stream(source, &mut backend, opts, &mut |w, o| out.write(w, o))
-            .with_context(|| format!("{}", a.events.display()))?;
+    })
+    .with_context(|| a.events.clone())?;
     if stats.steps == 0 {
-        bail!(
-            "{}: no window held events; nothing was written",
-            a.events.display()
-        );
+        bail!("{}: no window held events; nothing was written", a.events);
     }
     out.finish()?;
     print_stats(&stats, "tract");

@@ -121,6 +121,34 @@ impl<R: Read> Aedat4Reader<R> {
             read_exact_or_eof(&mut src, &mut len)? == 4,
             "the header is truncated"
         );
+        Self::after_magic(src, len, MAGIC.len())
+    }
+
+    /// A stream with or without the file's magic line: DV's network output starts directly
+    /// with the size-prefixed header.
+    pub fn new_stream(mut src: R) -> Result<Self> {
+        let mut first = [0u8; 4];
+        ensure!(
+            read_exact_or_eof(&mut src, &mut first)? == 4,
+            "the stream ended before its header"
+        );
+        if first == MAGIC[..4] {
+            let mut rest = [0u8; 10];
+            ensure!(
+                read_exact_or_eof(&mut src, &mut rest)? == 10 && rest == MAGIC[4..],
+                "not an AEDAT 4 stream (a broken #!AER-DAT4.0 line)"
+            );
+            let mut len = [0u8; 4];
+            ensure!(
+                read_exact_or_eof(&mut src, &mut len)? == 4,
+                "the header is truncated"
+            );
+            return Self::after_magic(src, len, MAGIC.len());
+        }
+        Self::after_magic(src, first, 0)
+    }
+
+    fn after_magic(mut src: R, len: [u8; 4], magic_len: usize) -> Result<Self> {
         let len = u32::from_le_bytes(len) as usize;
         ensure!(len <= 1 << 24, "the header claims {len} bytes");
         let mut h = vec![0u8; len];
@@ -154,7 +182,7 @@ impl<R: Read> Aedat4Reader<R> {
             stopped: None,
             packets: 0,
             data_table_position,
-            pos: (MAGIC.len() + 4 + len) as u64,
+            pos: (magic_len + 4 + len) as u64,
             packet_buf: Vec::new(),
             body: Vec::new(),
         })
@@ -326,53 +354,60 @@ fn parse_info(xml: &str) -> Result<Vec<StreamInfo>> {
     Ok(out)
 }
 
-/// Write events as an AEDAT 4 file body (one event stream `0` of `sensor` size, packets of
-/// `per_packet` events, compressed as asked), for `events convert` and benchmarks. The data
-/// table is not written (readers scan the packets).
-pub fn write_aedat4(
-    events: &[Event],
-    sensor: (u32, u32),
+/// A streaming AEDAT 4.0 writer: the header, then one EventPacket per [`Aedat4Writer::packet`]
+/// (no data table, as an interrupted recording; readers scan the packets).
+pub struct Aedat4Writer<W: std::io::Write> {
+    out: W,
     compression: Compression,
-    per_packet: usize,
-) -> Result<Vec<u8>> {
-    ensure!(per_packet > 0, "packets need at least one event");
-    let info = format!(
-        r#"<dv version="2.0"><node name="outInfo" path="/outInfo/"><node name="0" path="/outInfo/0/"><attr key="compression" type="string">{}</attr><attr key="originalModuleName" type="string">hmdkit</attr><attr key="originalOutputName" type="string">events</attr><attr key="typeDescription" type="string">Array of events (polarity ON/OFF).</attr><attr key="typeIdentifier" type="string">EVTS</attr><node name="info" path="/outInfo/0/info/"><attr key="sizeX" type="int">{}</attr><attr key="sizeY" type="int">{}</attr><attr key="source" type="string">hmdkit</attr></node></node></node></dv>"#,
-        match compression {
-            Compression::None => "NONE",
-            Compression::Lz4 => "LZ4",
-            Compression::Zstd => "ZSTD",
-        },
-        sensor.0,
-        sensor.1
-    );
-    // IOHeader: root table at 16, vtable at 4 (compression, dataTablePosition, infoNode).
-    let mut h = Vec::new();
-    h.extend(16u32.to_le_bytes());
-    for v in [10u16, 20, 4, 8, 16] {
-        h.extend(v.to_le_bytes());
-    }
-    h.extend([0u8; 2]);
-    h.extend(12i32.to_le_bytes());
-    h.extend(
-        match compression {
-            Compression::None => 0i32,
-            Compression::Lz4 => 1,
-            Compression::Zstd => 3,
+}
+
+impl<W: std::io::Write> Aedat4Writer<W> {
+    /// Write the magic and the header declaring one event stream of `sensor` size.
+    pub fn new(mut out: W, sensor: (u32, u32), compression: Compression) -> Result<Self> {
+        let info = format!(
+            r#"<dv version="2.0"><node name="outInfo" path="/outInfo/"><node name="0" path="/outInfo/0/"><attr key="compression" type="string">{}</attr><attr key="originalModuleName" type="string">hmdkit</attr><attr key="originalOutputName" type="string">events</attr><attr key="typeDescription" type="string">Array of events (polarity ON/OFF).</attr><attr key="typeIdentifier" type="string">EVTS</attr><node name="info" path="/outInfo/0/info/"><attr key="sizeX" type="int">{}</attr><attr key="sizeY" type="int">{}</attr><attr key="source" type="string">hmdkit</attr></node></node></node></dv>"#,
+            match compression {
+                Compression::None => "NONE",
+                Compression::Lz4 => "LZ4",
+                Compression::Zstd => "ZSTD",
+            },
+            sensor.0,
+            sensor.1
+        );
+        // IOHeader: root table at 16, vtable at 4 (compression, dataTablePosition, infoNode).
+        let mut h = Vec::new();
+        h.extend(16u32.to_le_bytes());
+        for v in [10u16, 20, 4, 8, 16] {
+            h.extend(v.to_le_bytes());
         }
-        .to_le_bytes(),
-    );
-    h.extend((-1i64).to_le_bytes());
-    h.extend(4u32.to_le_bytes());
-    h.extend((info.len() as u32).to_le_bytes());
-    h.extend(info.as_bytes());
-    h.push(0);
-    let mut out = MAGIC.to_vec();
-    out.extend((h.len() as u32).to_le_bytes());
-    out.extend(h);
-    for chunk in events.chunks(per_packet) {
+        h.extend([0u8; 2]);
+        h.extend(12i32.to_le_bytes());
+        h.extend(
+            match compression {
+                Compression::None => 0i32,
+                Compression::Lz4 => 1,
+                Compression::Zstd => 3,
+            }
+            .to_le_bytes(),
+        );
+        h.extend((-1i64).to_le_bytes());
+        h.extend(4u32.to_le_bytes());
+        h.extend((info.len() as u32).to_le_bytes());
+        h.extend(info.as_bytes());
+        h.push(0);
+        out.write_all(MAGIC)?;
+        out.write_all(&(h.len() as u32).to_le_bytes())?;
+        out.write_all(&h)?;
+        Ok(Self { out, compression })
+    }
+
+    /// Write `events` as one packet (nothing for an empty slice).
+    pub fn packet(&mut self, events: &[Event]) -> Result<()> {
+        if events.is_empty() {
+            return Ok(());
+        }
         // EventPacket: root table at 16, identifier EVTS, vtable at 8, the vector 4 bytes on.
-        let mut b = Vec::with_capacity(28 + 16 * chunk.len());
+        let mut b = Vec::with_capacity(28 + 16 * events.len());
         b.extend(16u32.to_le_bytes());
         b.extend(b"EVTS");
         for v in [6u16, 8, 4] {
@@ -381,8 +416,8 @@ pub fn write_aedat4(
         b.extend([0u8; 2]);
         b.extend(8i32.to_le_bytes());
         b.extend(4u32.to_le_bytes());
-        b.extend((chunk.len() as u32).to_le_bytes());
-        for e in chunk {
+        b.extend((events.len() as u32).to_le_bytes());
+        for e in events {
             b.extend(e.t_us.to_le_bytes());
             b.extend(e.x.to_le_bytes());
             b.extend(e.y.to_le_bytes());
@@ -390,7 +425,7 @@ pub fn write_aedat4(
         }
         let mut raw = (b.len() as u32).to_le_bytes().to_vec();
         raw.extend(b);
-        let data = match compression {
+        let data = match self.compression {
             Compression::None => raw,
             Compression::Lz4 => {
                 let mut w = lz4_flex::frame::FrameEncoder::new(Vec::new());
@@ -402,11 +437,30 @@ pub fn write_aedat4(
                 ruzstd::encoding::CompressionLevel::Fastest,
             ),
         };
-        out.extend(0i32.to_le_bytes());
-        out.extend((data.len() as i32).to_le_bytes());
-        out.extend(data);
+        self.out.write_all(&0i32.to_le_bytes())?;
+        self.out.write_all(&(data.len() as i32).to_le_bytes())?;
+        self.out.write_all(&data)?;
+        Ok(())
     }
-    Ok(out)
+
+    pub fn into_inner(self) -> W {
+        self.out
+    }
+}
+
+/// An AEDAT 4.0 file in memory: `per_packet` events per packet.
+pub fn write_aedat4(
+    events: &[Event],
+    sensor: (u32, u32),
+    compression: Compression,
+    per_packet: usize,
+) -> Result<Vec<u8>> {
+    ensure!(per_packet > 0, "packets need at least one event");
+    let mut w = Aedat4Writer::new(Vec::new(), sensor, compression)?;
+    for chunk in events.chunks(per_packet) {
+        w.packet(chunk)?;
+    }
+    Ok(w.into_inner())
 }
 
 #[cfg(test)]

@@ -2,6 +2,11 @@
 //! summary `hmdkit events info` prints.
 
 pub mod aedat4;
+pub mod convert;
+pub mod evt3;
+pub mod h5;
+pub mod live;
+pub mod ros2;
 
 use serde::Serialize;
 
@@ -82,6 +87,10 @@ pub trait EventSource: Send {
     fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool>;
     /// Why the source ended early (truncated or corrupt input), if it did.
     fn stopped(&self) -> Option<String>;
+    /// Events the decoder itself dropped for lying outside the declared sensor size.
+    fn out_of_sensor(&self) -> u64 {
+        0
+    }
 }
 
 impl<R: std::io::Read + Send> EventSource for aedat4::Aedat4Reader<R> {
@@ -96,7 +105,25 @@ impl<R: std::io::Read + Send> EventSource for aedat4::Aedat4Reader<R> {
     }
 }
 
-/// Open a recording by its extension (`.aedat4`: AEDAT 4.0) as a streaming source.
+/// Open an event source named on the command line: `-` (stdin), `tcp://host:port` (DV's
+/// network stream; with `reconnect`, keep trying that long after a disconnect), or a file (see
+/// [`open`]). Also says whether the source is live (its reader must never wait for inference).
+pub fn open_source(
+    name: &str,
+    reconnect: Option<std::time::Duration>,
+) -> anyhow::Result<(Box<dyn EventSource>, bool)> {
+    if name == "-" {
+        return Ok((live::stdin_source()?, true));
+    }
+    if let Some(addr) = name.strip_prefix("tcp://") {
+        return Ok((Box::new(live::TcpSource::connect(addr, reconnect)?), true));
+    }
+    Ok((open(std::path::Path::new(name))?, false))
+}
+
+/// Open a recording by its extension as a streaming source: `.aedat4` (AEDAT 4.0), `.raw`
+/// (Prophesee EVT 3.0), `.mcap` (ROS 2 bag with event_camera_msgs or dvs_msgs), `.h5` (the authors'
+/// `events.h5`).
 pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
     let ext = path
         .extension()
@@ -105,8 +132,11 @@ pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
         .unwrap_or_default();
     match ext.as_str() {
         "aedat4" => Ok(Box::new(aedat4::Aedat4Reader::open(path)?)),
+        "raw" => Ok(Box::new(evt3::RawReader::open(path)?)),
+        "mcap" => Ok(Box::new(ros2::Ros2McapReader::open(path)?)),
+        "h5" | "hdf5" => Ok(Box::new(h5::EventsH5Reader::open(path)?)),
         _ => anyhow::bail!(
-            "{}: unknown event file type (expected .aedat4)",
+            "{}: unknown event file type (expected .aedat4, .raw, .mcap or .h5)",
             path.display()
         ),
     }
@@ -122,6 +152,7 @@ pub fn stats_of_file(path: &std::path::Path, gap_us: i64) -> anyhow::Result<Even
         buf.clear();
     }
     stats.stopped = r.stopped();
+    stats.out_of_bounds += r.out_of_sensor();
     Ok(stats)
 }
 pub mod lnes;

@@ -1,7 +1,8 @@
 //! The streaming runner behind `hmdkit run`: a reader thread decodes events, cuts windows and
 //! builds LNES frames into a bounded queue; the calling thread runs the model. With
-//! `realtime`, the reader replays the recording at its recorded speed and never waits for
-//! inference: a window that finds the queue full is dropped and counted.
+//! `realtime`, the reader replays the recording at its recorded speed, and from a live source
+//! it reads as the data comes; in both it never waits for inference: a window that finds the
+//! queue full is dropped and counted.
 
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -19,8 +20,10 @@ pub struct RunOptions {
     pub stride: Stride,
     /// Reset the recurrence after a pause in the events longer than this, microseconds.
     pub reset_gap_us: i64,
-    /// Replay at recorded speed and drop windows when inference falls behind.
+    /// Replay a file at its recorded speed (and drop windows when inference falls behind).
     pub realtime: bool,
+    /// A live source: never pace, drop windows when inference falls behind.
+    pub live: bool,
     /// Windows the queue between reader and model holds.
     pub queue: usize,
 }
@@ -110,7 +113,7 @@ fn read_windows(
             end.empty += 1;
             return Ok(());
         }
-        if opts.realtime {
+        if opts.realtime && !opts.live {
             let (t0, e0) = *clock.get_or_insert((Instant::now(), events[0].t_us));
             let due = t0 + Duration::from_micros((t_end_us - e0).max(0) as u64);
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
@@ -127,7 +130,7 @@ fn read_windows(
             lnes,
             ready: Instant::now(),
         };
-        if opts.realtime {
+        if opts.realtime || opts.live {
             match tx.try_send(w) {
                 Ok(()) => {}
                 Err(mpsc::TrySendError::Full(_)) => end.dropped += 1,
@@ -151,6 +154,7 @@ fn read_windows(
     cutter.finish(&mut emit)?;
     end.non_monotonic = cutter.non_monotonic;
     end.stopped = source.stopped();
+    end.out_of_sensor += source.out_of_sensor();
     Ok(end)
 }
 

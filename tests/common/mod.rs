@@ -112,5 +112,10 @@ pub fn python_with(modules: &[&str]) -> Option<String> {
             return Some(py.to_string());
         }
     }
+    eprintln!(
+        "\n*** SKIPPED: no python3 can import {}; this cross-check needs them ***\n",
+        modules.join(", ")
+    );
+    println!("SKIPPED: python3 without {}", modules.join(", "));
     None
 }

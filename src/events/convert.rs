@@ -1,0 +1,126 @@
+//! `hmdkit events convert`: any decodable recording to AEDAT 4 or the authors' `events.h5`,
+//! streaming.
+
+use std::path::Path;
+
+use anyhow::{Result, bail};
+
+use super::aedat4::{Aedat4Writer, Compression};
+use super::h5::EventsH5Writer;
+
+/// What a conversion wrote and dropped.
+#[derive(Debug, Clone, Default)]
+pub struct Converted {
+    pub sensor: (u32, u32),
+    pub written: u64,
+    pub out_of_sensor: u64,
+    pub non_monotonic: u64,
+    /// Events after the last ground-truth frame (frame_index -1 in events.h5).
+    pub after_last_frame: u64,
+    pub stopped: Option<String>,
+}
+
+/// The ground-truth frame an event at `t_us` belongs to: the first frame at or after it
+/// (`frame_times_us` ascending), or -1 after the last.
+pub fn frame_index(t_us: i64, frame_times_us: &[i64]) -> i64 {
+    let k = frame_times_us.partition_point(|f| *f < t_us);
+    if k < frame_times_us.len() {
+        k as i64
+    } else {
+        -1
+    }
+}
+
+/// Convert `input` to `output` (`.aedat4` or `.h5`); `sensor` when the input declares none.
+/// For `.h5`, `event_meta.json` is written beside the output.
+pub fn convert(
+    input: &Path,
+    output: &Path,
+    sensor: (u32, u32),
+    frame_times_us: Option<&[i64]>,
+) -> Result<Converted> {
+    let ext = output
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .unwrap_or_default();
+    enum Out {
+        Aedat(Aedat4Writer<crate::util::AtomicFile>),
+        H5(EventsH5Writer),
+    }
+    let mut src = super::open(input)?;
+    let sensor = src.sensor_size().unwrap_or(sensor);
+    let mut out = match ext.as_str() {
+        "aedat4" => Out::Aedat(Aedat4Writer::new(
+            crate::util::AtomicFile::create(output)?,
+            sensor,
+            Compression::Lz4,
+        )?),
+        "h5" | "hdf5" => Out::H5(EventsH5Writer::create(output)?),
+        _ => bail!(
+            "{}: converts to .aedat4 or .h5 (events.h5)",
+            output.display()
+        ),
+    };
+    let mut r = Converted {
+        sensor,
+        ..Default::default()
+    };
+    let (mut batch, mut keep) = (Vec::new(), Vec::new());
+    let mut last = i64::MIN;
+    while src.next_batch(&mut batch)? {
+        for e in batch.drain(..) {
+            if e.x < 0 || e.y < 0 || e.x as u32 >= sensor.0 || e.y as u32 >= sensor.1 {
+                r.out_of_sensor += 1;
+            } else if e.t_us < last {
+                r.non_monotonic += 1;
+            } else {
+                last = e.t_us;
+                keep.push(e);
+            }
+        }
+        match &mut out {
+            Out::Aedat(w) => {
+                for p in keep.chunks(8192) {
+                    w.packet(p)?;
+                }
+            }
+            Out::H5(w) => {
+                for e in &keep {
+                    let f = frame_times_us.map_or(-1, |ft| frame_index(e.t_us, ft));
+                    r.after_last_frame += u64::from(frame_times_us.is_some() && f < 0);
+                    w.push(e, f)?;
+                }
+            }
+        }
+        r.written += keep.len() as u64;
+        keep.clear();
+    }
+    r.out_of_sensor += src.out_of_sensor();
+    r.stopped = src.stopped();
+    match out {
+        Out::Aedat(w) => w.into_inner().finish()?,
+        Out::H5(w) => {
+            w.finish()?;
+            let meta = output.with_file_name("event_meta.json");
+            crate::util::write_atomic(
+                &meta,
+                format!("{{\"height\": {}, \"width\": {}}}\n", sensor.1, sensor.0).as_bytes(),
+            )?;
+        }
+    }
+    Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn events_belong_to_the_next_frame() {
+        let ft = [100, 200, 300];
+        let f: Vec<i64> = [50, 100, 101, 200, 300, 301]
+            .iter()
+            .map(|t| super::frame_index(*t, &ft))
+            .collect();
+        assert_eq!(f, vec![0, 0, 1, 1, 2, -1]);
+    }
+}

@@ -1,0 +1,334 @@
+//! Event inputs besides AEDAT 4: ROS 2 MCAP bags (event_camera_msgs/EventPacket in its four
+//! encodings, dvs_msgs/EventArray) and Prophesee EVT 3.0 `.raw` files. Bags come from an
+//! independent writer (mcap-ros2-support, tools/ros2_events_write.py; SKIPPED without it) and
+//! from CDR built here byte by byte from the ROS 2 message definitions.
+
+mod common;
+
+use common::*;
+use hmdkit::events::{Event, EventSource};
+use proptest::prelude::*;
+
+fn read_all(path: &std::path::Path) -> (Vec<Event>, Box<dyn EventSource>) {
+    let mut src = hmdkit::events::open(path).unwrap();
+    let mut out = Vec::new();
+    while src.next_batch(&mut out).unwrap() {}
+    (out, src)
+}
+
+fn read_records(path: &std::path::Path) -> Vec<Event> {
+    let b = std::fs::read(path).unwrap();
+    b.chunks_exact(13)
+        .map(|r| Event {
+            t_us: i64::from_le_bytes(r[0..8].try_into().unwrap()),
+            x: i16::from_le_bytes(r[8..10].try_into().unwrap()),
+            y: i16::from_le_bytes(r[10..12].try_into().unwrap()),
+            on: r[12] == 1,
+        })
+        .collect()
+}
+
+#[test]
+fn bags_from_mcap_ros2_support_decode_exactly() {
+    let Some(py) = python_with(&["mcap_ros2", "numpy"]) else {
+        return;
+    };
+    let dir = tmp();
+    let ok = std::process::Command::new(&py)
+        .arg(root().join("tools/ros2_events_write.py"))
+        .arg(dir.path())
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let want = read_records(&dir.path().join("expected.bin"));
+    assert_eq!(want.len(), 6000);
+    for enc in ["mono", "libcaer", "libcaer_cmp", "dvs"] {
+        let (got, src) = read_all(&dir.path().join(format!("{enc}.mcap")));
+        assert_eq!(src.sensor_size(), Some((640, 480)), "{enc}");
+        assert!(src.stopped().is_none(), "{enc}: {:?}", src.stopped());
+        assert_eq!(got.len(), want.len(), "{enc}");
+        assert!(got == want, "{enc}: decoded events differ");
+    }
+    let want3 = read_records(&dir.path().join("expected_evt3.bin"));
+    let (got, _) = read_all(&dir.path().join("evt3.mcap"));
+    assert!(got == want3, "evt3: decoded events differ");
+}
+
+/// Little-endian CDR built from the message definitions (alignment from after the 4-byte
+/// encapsulation header).
+#[derive(Default)]
+struct CdrOut(Vec<u8>);
+
+impl CdrOut {
+    fn pad(&mut self, n: usize) {
+        while !self.0.len().is_multiple_of(n) {
+            self.0.push(0);
+        }
+    }
+    fn u16(&mut self, v: u16) {
+        self.pad(2);
+        self.0.extend(v.to_le_bytes());
+    }
+    fn u32(&mut self, v: u32) {
+        self.pad(4);
+        self.0.extend(v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.pad(8);
+        self.0.extend(v.to_le_bytes());
+    }
+    fn string(&mut self, s: &str) {
+        self.u32(s.len() as u32 + 1);
+        self.0.extend(s.as_bytes());
+        self.0.push(0);
+    }
+    fn header(&mut self, sec: u32, nsec: u32, frame: &str) {
+        self.u32(sec);
+        self.u32(nsec);
+        self.string(frame);
+    }
+    fn done(self) -> Vec<u8> {
+        let mut m = vec![0, 1, 0, 0];
+        m.extend(self.0);
+        m
+    }
+}
+
+fn packet(encoding: &str, time_base: u64, payload: &[u8], w: u32, h: u32) -> Vec<u8> {
+    let mut c = CdrOut::default();
+    c.header(1, 2, "cam");
+    c.u32(h);
+    c.u32(w);
+    c.u64(7);
+    c.u64(time_base);
+    c.string(encoding);
+    c.0.push(0);
+    c.u32(payload.len() as u32);
+    c.0.extend(payload);
+    c.done()
+}
+
+fn write_bag(path: &std::path::Path, schema: &str, messages: &[Vec<u8>], chunk: Option<u64>) {
+    let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .chunk_size(chunk)
+        .create(f)
+        .unwrap();
+    let sid = w.add_schema(schema, "ros2msg", b"(definition)").unwrap();
+    let cid = w
+        .add_channel(sid, "/events", "cdr", &Default::default())
+        .unwrap();
+    for (i, m) in messages.iter().enumerate() {
+        let h = mcap::records::MessageHeader {
+            channel_id: cid,
+            sequence: i as u32,
+            log_time: i as u64,
+            publish_time: i as u64,
+        };
+        w.write_to_known_channel(&h, m).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn spec_built_bags_decode_exactly() {
+    let dir = tmp();
+    let ev = |t_us, x, y, on| Event { t_us, x, y, on };
+    // mono: one 64-bit word per event, dt in ns after time_base.
+    let base = 5_000_000_000u64; // 5 s in ns
+    let mono_words = [(false, 10u64, 20u64, 1_000u64), (true, 639, 479, 2_500_000)];
+    let mut payload = Vec::new();
+    for (p, x, y, dt) in mono_words {
+        payload.extend(((p as u64) << 63 | y << 48 | x << 32 | dt).to_le_bytes());
+    }
+    // An event outside the declared 640x480: dropped.
+    payload.extend((700u64 << 32).to_le_bytes());
+    let bag = dir.path().join("mono.mcap");
+    write_bag(
+        &bag,
+        "event_camera_msgs/msg/EventPacket",
+        &[packet("mono", base, &payload, 640, 480)],
+        None,
+    );
+    let (got, _) = read_all(&bag);
+    assert_eq!(
+        got,
+        vec![ev(5_000_001, 10, 20, false), ev(5_002_500, 639, 479, true)]
+    );
+    // libcaer_cmp: TIME_HIGH, TIME_LOW, ADDR_X, ADDR_Y (emits), VECT_BASE_Y + VECT_8.
+    let w = |code: u16, v: u16| ((code << 12) | v).to_le_bytes();
+    let mut cmp = Vec::new();
+    for word in [
+        w(0, 1),
+        w(1, 3),
+        w(2, 100),
+        w(3, 0x0800 | 50),
+        w(4, 200),
+        w(5, 0b101),
+    ] {
+        cmp.extend(word);
+    }
+    let bag = dir.path().join("cmp.mcap");
+    write_bag(
+        &bag,
+        "event_camera_msgs/msg/EventPacket",
+        &[packet("libcaer_cmp", 2_000_000, &cmp, 640, 480)],
+        None,
+    );
+    let (got, src) = read_all(&bag);
+    let t = 2_000 + 4096 + 3;
+    assert_eq!(
+        got,
+        vec![
+            ev(t, 100, 50, true),
+            ev(t, 100, 200, false),
+            ev(t, 100, 202, false)
+        ]
+    );
+    assert_eq!(src.sensor_size(), Some((640, 480)));
+    // libcaer: {u32 data, i32 ts_us}, with the 2^31 us rollover inside a packet.
+    let mut lc = Vec::new();
+    for (x, y, p, ts) in [(3u32, 4u32, 1u32, 0x7fff_fff0u32), (5, 6, 0, 0x10)] {
+        lc.extend((x << 17 | y << 2 | p << 1).to_le_bytes());
+        lc.extend(ts.to_le_bytes());
+    }
+    let bag = dir.path().join("libcaer.mcap");
+    write_bag(
+        &bag,
+        "event_camera_msgs/msg/EventPacket",
+        &[packet("libcaer", 0, &lc, 640, 480)],
+        None,
+    );
+    let (got, _) = read_all(&bag);
+    assert_eq!(
+        got,
+        vec![
+            ev(0x7fff_fff0, 3, 4, true),
+            ev((1i64 << 31) + 0x10, 5, 6, false)
+        ]
+    );
+    // dvs_msgs/EventArray: per-event structs, u16 x/y aligned to 2, the stamp to 4.
+    let mut c = CdrOut::default();
+    c.header(0, 0, "dvs");
+    c.u32(480);
+    c.u32(640);
+    c.u32(2);
+    for (x, y, sec, nsec, p) in [(1u16, 2u16, 10u32, 500_000u32, 1u8), (3, 4, 11, 0, 0)] {
+        c.u16(x);
+        c.u16(y);
+        c.u32(sec);
+        c.u32(nsec);
+        c.0.push(p);
+    }
+    let bag = dir.path().join("dvs.mcap");
+    write_bag(&bag, "dvs_msgs/msg/EventArray", &[c.done()], None);
+    let (got, _) = read_all(&bag);
+    assert_eq!(
+        got,
+        vec![ev(10_000_500, 1, 2, true), ev(11_000_000, 3, 4, false)]
+    );
+    // An unknown encoding stops with a message naming it.
+    let bag = dir.path().join("bad.mcap");
+    write_bag(
+        &bag,
+        "event_camera_msgs/msg/EventPacket",
+        &[packet("evt4", 0, &[], 640, 480)],
+        None,
+    );
+    let (_, src) = read_all(&bag);
+    assert!(
+        src.stopped().unwrap().contains("evt4"),
+        "{:?}",
+        src.stopped()
+    );
+    // A bag with no event topic is refused.
+    let bag = dir.path().join("none.mcap");
+    write_bag(
+        &bag,
+        "std_msgs/msg/String",
+        &[vec![0, 1, 0, 0, 1, 0, 0, 0, 0]],
+        None,
+    );
+    let e = format!("{:#}", hmdkit::events::open(&bag).err().unwrap());
+    assert!(e.contains("none.mcap") && e.contains("EventPacket"), "{e}");
+}
+
+#[test]
+fn truncated_bag_keeps_the_complete_chunks() {
+    let dir = tmp();
+    let msgs: Vec<Vec<u8>> = (0..200u64)
+        .map(|k| {
+            let words: Vec<u8> = (0..50u64)
+                .flat_map(|i| ((i % 640) << 32 | (k * 1000 + i)).to_le_bytes())
+                .collect();
+            packet("mono", k * 1_000_000, &words, 640, 480)
+        })
+        .collect();
+    let bag = dir.path().join("full.mcap");
+    write_bag(&bag, "event_camera_msgs/msg/EventPacket", &msgs, Some(4096));
+    let bytes = std::fs::read(&bag).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let (got, src) = read_all(&cut);
+    assert!(src.stopped().is_some());
+    assert!(got.len() > 1000 && got.len() < 10_000, "{}", got.len());
+    assert_eq!(got.len() % 50, 0, "whole messages only");
+    let (_, err) = hmdkit_ok_both(dir.path(), &["events", "info", "cut.mcap"]);
+    assert!(err.contains("cut.mcap: decoding stopped early"), "{err}");
+}
+
+#[test]
+fn raw_evt3_file_through_events_info() {
+    let dir = tmp();
+    let w = |kind: u16, v: u16| ((kind << 12) | v).to_le_bytes();
+    let mut f = b"% date 2026-12-13\n% format EVT3;height=480;width=640\n% end\n".to_vec();
+    for k in 0..100u16 {
+        f.extend(w(0x8, k / 10));
+        f.extend(w(0x6, (k % 10) * 400));
+        f.extend(w(0x0, k));
+        f.extend(w(0x2, (0x0800 * (k % 2)) | k));
+    }
+    std::fs::write(dir.path().join("rec.raw"), &f).unwrap();
+    let out = hmdkit_ok_in(dir.path(), &["events", "info", "rec.raw", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["events"], 100);
+    assert_eq!(v["on"], 50);
+    assert_eq!(v["sensor"], serde_json::json!([640, 480]));
+    assert_eq!(v["last"][0], 9 * 4096 + 9 * 400);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// Random payloads in every encoding and random bytes as EVT 3.0: no panic.
+    #[test]
+    fn fuzzed_event_payloads_never_panic(
+        payload in proptest::collection::vec(any::<u8>(), 0..400),
+        enc in prop_oneof![Just("mono"), Just("libcaer"), Just("libcaer_cmp"), Just("evt3")],
+        cut in 0usize..64,
+    ) {
+        let dir = tmp();
+        let mut msg = packet(enc, 123, &payload, 640, 480);
+        let n = msg.len();
+        msg.truncate(n - cut.min(n - 1));
+        let bag = dir.path().join("f.mcap");
+        write_bag(&bag, "event_camera_msgs/msg/EventPacket", &[msg.clone()], None);
+        if let Ok(mut src) = hmdkit::events::open(&bag) {
+            let mut out = Vec::new();
+            while let Ok(true) = src.next_batch(&mut out) {}
+        }
+        write_bag(&bag, "dvs_msgs/msg/EventArray", &[msg], None);
+        if let Ok(mut src) = hmdkit::events::open(&bag) {
+            let mut out = Vec::new();
+            while let Ok(true) = src.next_batch(&mut out) {}
+        }
+        let raw = dir.path().join("f.raw");
+        std::fs::write(&raw, &payload).unwrap();
+        if let Ok(mut src) = hmdkit::events::open(&raw) {
+            let mut out = Vec::new();
+            while let Ok(true) = src.next_batch(&mut out) {}
+        }
+    }
+}
