@@ -651,3 +651,99 @@ fn eval_of_shifted_predictions_on_the_command_line() {
     );
     assert!(e.contains("000000.json"), "{e}");
 }
+
+/// Pickles written by numpy itself (protocols 2 to 5, float64 and float32, Fortran order,
+/// big-endian) read back exactly; and `hmdkit eval` scores an EE3D sequence folder.
+#[test]
+fn numpy_pickles_and_ee3d_folders_read_back() {
+    let Some(py) = common::python_with(&["numpy"]) else {
+        return;
+    };
+    let t = common::tmp();
+    let script = r#"
+import pickle, sys, numpy as np
+rng = np.random.default_rng(4)
+frames = []
+for i in range(3):
+    j = rng.normal(size=(16, 3))
+    j[5] = np.nan
+    frames.append({'ego_j3d': j, 'ego_j2d': rng.normal(size=(16, 2)).astype(np.float32),
+                   'global_to_board_space': np.asfortranarray(rng.normal(size=(4, 4)))})
+frames[2]['ego_j3d'] = frames[2]['ego_j3d'].astype('>f8')
+for proto in (2, 3, 4, 5):
+    pickle.dump(frames, open(f'{sys.argv[1]}/p{proto}.pickle', 'wb'), protocol=proto)
+flat = np.concatenate([f['ego_j3d'].astype('<f8').ravel() for f in frames] +
+                      [f['ego_j2d'].astype('<f8').ravel() for f in frames] +
+                      [f['global_to_board_space'].ravel(order='C') for f in frames])
+flat.tofile(f'{sys.argv[1]}/want.bin')
+"#;
+    let ok = std::process::Command::new(&py)
+        .args(["-c", script])
+        .arg(t.path())
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let want: Vec<f64> = std::fs::read(t.path().join("want.bin"))
+        .unwrap()
+        .chunks(8)
+        .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    let same = |a: f64, b: f64| (a.is_nan() && b.is_nan()) || a == b;
+    for proto in 2..=5 {
+        let path = t.path().join(format!("p{proto}.pickle"));
+        let v = hmdkit::util::pickle::unpickle(&std::fs::read(&path).unwrap()).unwrap();
+        let hmdkit::util::pickle::Value::List(items) = v else {
+            panic!("protocol {proto}: not a list")
+        };
+        let mut got = Vec::new();
+        for key in ["ego_j3d", "ego_j2d", "global_to_board_space"] {
+            for f in &items {
+                match f.get(key) {
+                    Some(hmdkit::util::pickle::Value::Array(_, d)) => got.extend(d),
+                    other => panic!("protocol {proto} {key}: {other:?}"),
+                }
+            }
+        }
+        assert_eq!(got.len(), want.len());
+        assert!(
+            got.iter().zip(&want).all(|(a, b)| same(*a, *b)),
+            "protocol {proto}"
+        );
+        let poses = hmdkit::gt::ee3d::read_poses(&path).unwrap();
+        assert_eq!(poses.len(), 3);
+        assert!(poses[0][5].is_none() && poses[0][4].is_some());
+    }
+    // eval with EE3D ground truth: the sequence against its own EE3D copy scores 0.
+    let (t2, _) = ground_truth_of_sequence(4, &[], "gt");
+    let root = t2.path();
+    common::hmdkit_ok_in(
+        root,
+        &[
+            "gt",
+            "ee3d",
+            "--gt",
+            "gt",
+            "--trajectory",
+            "trajectory.csv",
+            "--out",
+            "EE3D",
+            "--name",
+            "s1",
+        ],
+    );
+    let out = common::hmdkit_ok_in(
+        root,
+        &[
+            "eval",
+            "--pred",
+            "gt/sequence.json",
+            "--gt",
+            "EE3D/s1",
+            "--json",
+        ],
+    );
+    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(r["all"]["mpjpe_mm"].as_f64().unwrap() < 1e-9, "{out}");
+    assert_eq!(r["all"]["frames"], 4);
+}

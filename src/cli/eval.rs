@@ -6,7 +6,8 @@ use anyhow::{Context, Result, bail, ensure};
 #[derive(clap::Args)]
 #[command(
     after_help = "Example:\n  hmdkit eval --pred poses.jsonl --gt gt/seq01/sequence.json --actions actions.csv\n\n\
---gt: hmdkit's sequence.json (`hmdkit gt run`). --pred: the same format, or JSON lines with a \
+--gt: hmdkit's sequence.json (`hmdkit gt run`), or an EE3D sequence folder (its \
+synced_local_pose_gt.pickle, with valid_joints/) or pickle. --pred: any of these, or JSON lines with a \
 \"j3d\" (16 x 3, metres) per frame, as `hmdkit run` writes. When the predictions carry times \
 (\"t_us\") and the ground truth does too, each ground-truth frame is paired with the prediction \
 nearest in time within --max-dt-ms (frames with none count as missing); otherwise frames pair \
@@ -35,6 +36,14 @@ type Frames = Vec<Vec<Option<[f64; 3]>>>;
 /// Poses and, when every frame has one, their times (microseconds).
 pub fn read_poses(path: &Path) -> Result<(Frames, Option<Vec<i64>>)> {
     let p = path.display();
+    if path.is_dir()
+        || path
+            .extension()
+            .is_some_and(|e| e == "pickle" || e == "pkl")
+    {
+        let frames = crate::gt::ee3d::read_poses(path)?;
+        return Ok((frames, None));
+    }
     let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
     let (frames, times): (Frames, Vec<Option<i64>>) =
         if path.extension().is_some_and(|e| e == "jsonl") {

@@ -14,90 +14,7 @@ use super::sequence::Sequence;
 use crate::body::skeleton::JOINTS;
 use crate::calib::trajectory::TrajectoryRow;
 use crate::synth::board::iso_to_rows;
-
-/// A Python value for the pickle encoder.
-pub enum Py {
-    Int(i64),
-    Str(String),
-    List(Vec<Py>),
-    Dict(Vec<(String, Py)>),
-    /// A float64 numpy array in C order.
-    Array(Vec<usize>, Vec<f64>),
-}
-
-/// Encode `v` as a protocol-3 pickle.
-pub fn pickle(v: &Py) -> Vec<u8> {
-    let mut out = vec![0x80, 3];
-    encode(v, &mut out);
-    out.push(b'.');
-    out
-}
-
-fn str_op(s: &str, out: &mut Vec<u8>) {
-    out.push(b'X');
-    out.extend((s.len() as u32).to_le_bytes());
-    out.extend(s.as_bytes());
-}
-
-fn int_op(i: i64, out: &mut Vec<u8>) {
-    if let Ok(i) = i32::try_from(i) {
-        out.push(b'J');
-        out.extend(i.to_le_bytes());
-    } else {
-        // LONG1: little-endian two's complement.
-        out.push(0x8a);
-        out.push(8);
-        out.extend(i.to_le_bytes());
-    }
-}
-
-fn encode(v: &Py, out: &mut Vec<u8>) {
-    match v {
-        Py::Int(i) => int_op(*i, out),
-        Py::Str(s) => str_op(s, out),
-        Py::List(items) => {
-            out.push(b']');
-            if !items.is_empty() {
-                out.push(b'(');
-                for x in items {
-                    encode(x, out);
-                }
-                out.push(b'e');
-            }
-        }
-        Py::Dict(items) => {
-            out.push(b'}');
-            if !items.is_empty() {
-                out.push(b'(');
-                for (k, x) in items {
-                    str_op(k, out);
-                    encode(x, out);
-                }
-                out.push(b'u');
-            }
-        }
-        Py::Array(shape, data) => {
-            out.extend(b"cnumpy\narray\n");
-            out.extend(b"cnumpy\nndarray\n");
-            out.push(b'(');
-            out.push(b'(');
-            for s in shape {
-                int_op(*s as i64, out);
-            }
-            out.push(b't');
-            str_op("<f8", out);
-            out.push(b'B'); // BINBYTES
-            out.extend(((data.len() * 8) as u32).to_le_bytes());
-            for x in data {
-                out.extend(x.to_le_bytes());
-            }
-            out.push(b't');
-            out.push(b'R'); // numpy.ndarray(shape, '<f8', buffer)
-            out.push(0x85); // TUPLE1
-            out.push(b'R'); // numpy.array(...): a writable copy
-        }
-    }
-}
+use crate::util::pickle::{Py, pickle};
 
 fn mat4(m: &Isometry3<f64>) -> Py {
     Py::Array(
@@ -232,4 +149,65 @@ pub fn add_to_split(root: &Path, split: &str, name: &str) -> Result<()> {
         crate::util::write_atomic(&p, text.as_bytes())?;
     }
     Ok(())
+}
+
+/// The camera-frame joints of an EE3D sequence, per frame (metres; `None` where the joint is
+/// NaN or `valid_joints/<frame>.json` marks it 0). `path`: the sequence folder or a pickle
+/// holding a list of dicts with `ego_j3d` (or `pred_j3d`), or one `N x 16 x 3` array.
+pub fn read_poses(path: &Path) -> Result<Vec<Vec<Option<[f64; 3]>>>> {
+    use crate::util::pickle::{Value, unpickle};
+    let (pickle_path, dir) = if path.is_dir() {
+        (
+            path.join("synced_local_pose_gt.pickle"),
+            Some(path.to_path_buf()),
+        )
+    } else {
+        (path.to_path_buf(), path.parent().map(Path::to_path_buf))
+    };
+    let p = pickle_path.display();
+    let bytes = std::fs::read(&pickle_path).with_context(|| format!("{p}: cannot read"))?;
+    let v = unpickle(&bytes).with_context(|| format!("{p}: not a readable pickle"))?;
+    let joints = |a: &Value, i: usize| -> Result<Vec<Option<[f64; 3]>>> {
+        match a {
+            Value::Array(shape, d) if shape[..] == [16, 3] => Ok(d
+                .chunks(3)
+                .map(|c| c.iter().all(|x| x.is_finite()).then(|| [c[0], c[1], c[2]]))
+                .collect()),
+            other => anyhow::bail!("{p}: frame {i}: expected a 16 x 3 array, found {other:?}"),
+        }
+    };
+    let mut frames = match &v {
+        Value::List(items) => items
+            .iter()
+            .enumerate()
+            .map(
+                |(i, f)| match f.get("ego_j3d").or_else(|| f.get("pred_j3d")) {
+                    Some(a) => joints(a, i),
+                    None => joints(f, i),
+                },
+            )
+            .collect::<Result<Vec<_>>>()?,
+        Value::Array(shape, d) if shape.len() == 3 && shape[1..] == [16, 3] => d
+            .chunks(48)
+            .enumerate()
+            .map(|(i, c)| joints(&Value::Array(vec![16, 3], c.to_vec()), i))
+            .collect::<Result<Vec<_>>>()?,
+        _ => anyhow::bail!("{p}: expected a list of frames with ego_j3d (16 x 3)"),
+    };
+    if let Some(dir) = dir.filter(|d| d.join("valid_joints").is_dir()) {
+        for (i, f) in frames.iter_mut().enumerate() {
+            let vp = dir.join(format!("valid_joints/{i}.json"));
+            let Ok(text) = std::fs::read_to_string(&vp) else {
+                continue;
+            };
+            let valid: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a JSON object", vp.display()))?;
+            for (j, name) in JOINTS.iter().enumerate() {
+                if valid.get(*name).and_then(|v| v.as_i64()) == Some(0) {
+                    f[j] = None;
+                }
+            }
+        }
+    }
+    Ok(frames)
 }

@@ -1,4 +1,6 @@
-//! Small helpers shared by the modules: atomic file output and progress bars.
+//! Small helpers shared by the modules: atomic file output, progress bars, pickles.
+
+pub mod pickle;
 
 use std::io::Write;
 use std::path::Path;
