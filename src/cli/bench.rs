@@ -537,7 +537,7 @@ fn bench_gt(frames: usize, repeats: usize, root: &std::path::Path) -> Result<()>
 fn bench_events(n: usize, repeats: usize) -> Result<()> {
     use crate::events::Event;
     use crate::events::aedat4::{Aedat4Reader, Compression, write_aedat4};
-    use crate::events::lnes::{LnesSpec, Stride, lnes_frame, windows};
+    use crate::events::lnes::{LnesSpec, Stride, WindowCutter, lnes_frame, windows};
     use std::io::Read;
     if repeats == 0 || n == 0 {
         bail!("--events and --repeats must be at least 1");
@@ -582,11 +582,6 @@ fn bench_events(n: usize, repeats: usize) -> Result<()> {
             })
             .collect()
     };
-    let decode = |out: &mut Vec<Event>| -> usize {
-        let mut r = Aedat4Reader::new(&file[..]).expect("valid");
-        while r.next_packet(out).expect("valid") {}
-        out.len()
-    };
     let base = meps(&mut || {
         let mut buf = Vec::new();
         packets
@@ -599,9 +594,15 @@ fn bench_events(n: usize, repeats: usize) -> Result<()> {
             })
             .sum()
     });
+    // Streaming, as `hmdkit run`'s reader does: one packet's events at a time.
     let dec = meps(&mut || {
-        let mut out = Vec::with_capacity(n);
-        decode(&mut out)
+        let mut r = Aedat4Reader::new(&file[..]).expect("valid");
+        let (mut batch, mut k) = (Vec::new(), 0);
+        while r.next_packet(&mut batch).expect("valid") {
+            k += batch.len();
+            batch.clear();
+        }
+        k
     });
     let ws = windows(&events, &spec, Stride::Window)?;
     let lnes = meps(&mut || {
@@ -610,12 +611,19 @@ fn bench_events(n: usize, repeats: usize) -> Result<()> {
             .sum()
     });
     let both = meps(&mut || {
-        let mut out = Vec::with_capacity(n);
-        decode(&mut out);
-        let ws = windows(&out, &spec, Stride::Window).expect("positive window");
-        ws.iter()
-            .map(|(_, r)| lnes_frame(&out[r.clone()], &spec, &mut frame) as usize)
-            .sum()
+        let mut r = Aedat4Reader::new(&file[..]).expect("valid");
+        let mut cutter = WindowCutter::new(spec, Stride::Window).expect("positive window");
+        let (mut batch, mut k) = (Vec::new(), 0usize);
+        let mut emit = |_end: i64, w: &[Event]| {
+            k += lnes_frame(w, &spec, &mut frame) as usize;
+            Ok(())
+        };
+        while r.next_packet(&mut batch).expect("valid") {
+            cutter.push(&batch, &mut emit).expect("valid");
+            batch.clear();
+        }
+        cutter.finish(&mut emit).expect("valid");
+        k
     });
     println!(
         "events, {n} events ({:.1} s at 640x480, {} windows of 33 ms), LZ4 AEDAT 4 in memory, {repeats} repeats, medians, 1 thread",

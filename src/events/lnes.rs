@@ -43,22 +43,24 @@ impl LnesSpec {
 /// Fill `out` (`2 x H x W`) with the LNES frame of `events` (time-ordered); events outside the
 /// sensor are skipped. `false` for an empty window (the frame is then all zeros).
 pub fn lnes_frame(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
-    out.iter_mut().for_each(|v| *v = 0.0);
+    out.fill(0.0);
     let Some(newest) = events.iter().map(|e| e.t_us).max() else {
         return false;
     };
     let (w, h) = (spec.frame.0 as usize, spec.frame.1 as usize);
-    let (sw, sh) = (spec.sensor.0 as i64, spec.sensor.1 as i64);
+    let (sw, sh) = (spec.sensor.0 as usize, spec.sensor.1 as usize);
+    // floor(x * W / width) and floor(y * H / height) by table: no division per event.
+    let xs: Vec<usize> = (0..sw).map(|x| x * w / sw).collect();
+    let ys: Vec<usize> = (0..sh).map(|y| y * h / sh).collect();
     let inv_t = 1.0 / spec.window_us as f64;
     for e in events {
-        let (x, y) = (e.x as i64, e.y as i64);
-        if x < 0 || y < 0 || x >= sw || y >= sh {
+        let (x, y) = (e.x as usize, e.y as usize);
+        // Negative coordinates wrap to huge values and fail the bounds test too.
+        if e.x < 0 || e.y < 0 || x >= sw || y >= sh {
             continue;
         }
-        let xo = (x * w as i64 / sw) as usize;
-        let yo = (y * h as i64 / sh) as usize;
         let v = 1.0 - (newest - e.t_us) as f64 * inv_t;
-        out[(e.on as usize * h + yo) * w + xo] = v.clamp(0.0, 1.0) as f32;
+        out[(e.on as usize * h + ys[y]) * w + xs[x]] = v.clamp(0.0, 1.0) as f32;
     }
     true
 }
