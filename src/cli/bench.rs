@@ -100,7 +100,8 @@ the same command; skipped with a notice when onnxruntime is not importable), pri
     /// Time ground truth per frame: transform, 2D joints, 16-ray visibility, 640x480 masks.
     #[command(
         after_help = "Example:\n  hmdkit bench gt --frames 400 --repeats 3\n\n\
-Posed procedural bodies of about 6900 vertices and 13800 faces (posed once, not timed) through \
+Posed procedural bodies of SMPL's size, one closed surface of 6890 vertices and 13776 faces \
+(synth::body::smpl_sized_body; or your SMPL model with --smpl-model), posed once, not timed, through \
 the authors' headset model, in parallel over frames. Prints median frames per second of \
 transform + 2D + visibility (the mesh's BVH refitted per frame) against rebuilding the mesh \
 every frame, and of the same with masks by rasterisation against masks by per-pixel ray \
@@ -114,6 +115,10 @@ casting (the reference), in the same process."
         /// Folder holding `fixtures/`.
         #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
         root: std::path::PathBuf,
+        /// Your SMPL model (.npz) instead of the procedural body: SMPL's own 6890 vertices
+        /// and 13776 faces.
+        #[arg(long)]
+        smpl_model: Option<std::path::PathBuf>,
     },
 }
 
@@ -133,7 +138,8 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             frames,
             repeats,
             root,
-        } => return bench_gt(frames, repeats, &root),
+            smpl_model,
+        } => return bench_gt(frames, repeats, &root, smpl_model.as_deref()),
         Command::Events { events, repeats } => return bench_events(events, repeats),
         Command::Run {
             steps,
@@ -422,12 +428,17 @@ type PosedFrame = (
     nalgebra::Isometry3<f64>,
 );
 
-fn bench_gt(frames: usize, repeats: usize, root: &std::path::Path) -> Result<()> {
+fn bench_gt(
+    frames: usize,
+    repeats: usize,
+    root: &std::path::Path,
+    smpl_model: Option<&std::path::Path>,
+) -> Result<()> {
     use crate::body::skeleton::{Source, smpl24};
     use crate::gt::mask::{mask_by_ray_casting, rasterize_mask};
     use crate::gt::transform::ego_joints;
     use crate::gt::visibility::{BodyMesh, BodyParts, serving_parts_of_joints};
-    use crate::synth::body::{BodyOptions, headset_view, procedural_body};
+    use crate::synth::body::{headset_view, smpl_sized_body};
     use nalgebra::Point3;
     if repeats == 0 || frames == 0 {
         bail!("--frames and --repeats must be at least 1");
@@ -437,11 +448,10 @@ fn bench_gt(frames: usize, repeats: usize, root: &std::path::Path) -> Result<()>
         None,
     )?
     .0;
-    let model = procedural_body(&BodyOptions {
-        rings: 12,
-        meridians: 25,
-        ..Default::default()
-    });
+    let model = match smpl_model {
+        Some(p) => crate::body::smpl::SmplModel::load(p)?,
+        None => smpl_sized_body(),
+    };
     let parts = BodyParts::from_weights(&model);
     let view = headset_view();
     // World-frame bodies (the walking sequence), posed once.
