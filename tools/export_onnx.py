@@ -107,8 +107,31 @@ class JointRegressor(nn.Module):
         return self.j3d_regressor(heatmaps).view(-1, JOINTS, 3)
 
 
+RESIZE_AS_MATMUL = True
+
+
+def interp_matrix(n_out, n_in):
+    """Bilinear weights with align_corners=True, out = A @ in along one axis (a constant)."""
+    a = np.zeros((n_out, n_in), dtype=np.float32)
+    for i in range(n_out):
+        src = i * (n_in - 1) / (n_out - 1) if n_out > 1 else 0.0
+        lo = min(int(src), n_in - 1)
+        hi = min(lo + 1, n_in - 1)
+        w = src - lo
+        a[i, lo] += 1.0 - w
+        a[i, hi] += w
+    return torch.from_numpy(a)
+
+
 def up(x, size):
-    return F.interpolate(x, size=size, mode="bilinear", align_corners=True)
+    """Bilinear upsampling with align_corners=True, either as ONNX Resize or (exactly the same
+    interpolation) as two MatMuls with constant matrices, which tract runs faster."""
+    if not RESIZE_AS_MATMUL:
+        return F.interpolate(x, size=size, mode="bilinear", align_corners=True)
+    # All sizes are fixed by the contract: plain ints here, so the matrices export as constants.
+    ah = interp_matrix(int(size[0]), int(x.shape[2]))
+    aw = interp_matrix(int(size[1]), int(x.shape[3]))
+    return torch.matmul(torch.matmul(ah, x), aw.t())
 
 
 class BlazePose(nn.Module):
@@ -137,7 +160,7 @@ class BlazePose(nn.Module):
             outs.append(y)
             x = torch.cat([y, skips[3 - i]], dim=1)
             if i < 3:
-                x = F.interpolate(x, scale_factor=2.0, mode="bilinear", align_corners=True)
+                x = up(x, (x.shape[2] * 2, x.shape[3] * 2))
         return x, outs
 
     def forward(self, x):
@@ -311,7 +334,11 @@ def main():
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--check-keys")
     ap.add_argument("--opset", type=int, default=17)
+    ap.add_argument("--resize-op", action="store_true",
+                    help="export upsampling as ONNX Resize instead of two MatMuls")
     args = ap.parse_args()
+    global RESIZE_AS_MATMUL
+    RESIZE_AS_MATMUL = not args.resize_op
 
     model = seeded_model(args.seed)
     if args.check_keys:
