@@ -84,6 +84,8 @@ pub struct Aedat4Reader<R: Read> {
     pos: u64,
     packet_buf: Vec<u8>,
     body: Vec<u8>,
+    /// One LZ4 frame decoder for all packets, so that its buffers are allocated once.
+    lz4: Option<lz4_flex::frame::FrameDecoder<std::io::Cursor<Vec<u8>>>>,
 }
 
 fn read_exact_or_eof<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
@@ -185,6 +187,7 @@ impl<R: Read> Aedat4Reader<R> {
             pos: (magic_len + 4 + len) as u64,
             packet_buf: Vec::new(),
             body: Vec::new(),
+            lz4: None,
         })
     }
 
@@ -267,8 +270,20 @@ impl<R: Read> Aedat4Reader<R> {
         match self.compression {
             Compression::None => self.body.extend_from_slice(&self.packet_buf),
             Compression::Lz4 => {
-                lz4_flex::frame::FrameDecoder::new(&self.packet_buf[..])
-                    .read_to_end(&mut self.body)?;
+                let dec = self.lz4.get_or_insert_with(|| {
+                    lz4_flex::frame::FrameDecoder::new(std::io::Cursor::new(Vec::new()))
+                });
+                // Lend the packet to the decoder's source and take the buffer back after.
+                let src = dec.get_mut();
+                std::mem::swap(src.get_mut(), &mut self.packet_buf);
+                src.set_position(0);
+                let res = dec.read_to_end(&mut self.body);
+                std::mem::swap(dec.get_mut().get_mut(), &mut self.packet_buf);
+                if let Err(e) = res {
+                    // A corrupt frame leaves the decoder mid-frame: start afresh next time.
+                    self.lz4 = None;
+                    return Err(e.into());
+                }
             }
             Compression::Zstd => {
                 let mut d = ruzstd::decoding::StreamingDecoder::new(&self.packet_buf[..])
