@@ -234,3 +234,71 @@ pub fn remap(img: &GrayImage, map: &ViewMap) -> Result<GrayImage> {
     )?;
     GrayImage::from_mat(&dst)
 }
+
+/// An overlay image: the LNES frame (`2 x h x w`: ON red, OFF blue) scaled to the sensor size
+/// `(sw, sh)`, with 2D joints (sensor pixels) as green dots and the bones between them as
+/// lines; written as a PNG, atomically.
+pub fn write_pose_overlay(
+    path: &Path,
+    lnes: &[f32],
+    (w, h): (u32, u32),
+    (sw, sh): (u32, u32),
+    joints: &[Option<[f64; 2]>],
+    bones: &[(usize, usize)],
+) -> Result<()> {
+    use opencv::core::{CV_8UC3, Point, Scalar, Vec3b};
+    let n = (w * h) as usize;
+    anyhow::ensure!(
+        lnes.len() >= 2 * n,
+        "an LNES frame of {} values",
+        lnes.len()
+    );
+    let mut small = Mat::new_rows_cols_with_default(h as i32, w as i32, CV_8UC3, Scalar::all(0.0))?;
+    for y in 0..h as usize {
+        for x in 0..w as usize {
+            let (off, on) = (lnes[y * w as usize + x], lnes[n + y * w as usize + x]);
+            let px = small.at_2d_mut::<Vec3b>(y as i32, x as i32)?;
+            // BGR.
+            *px = Vec3b::from([
+                (off.clamp(0.0, 1.0) * 255.0) as u8,
+                0,
+                (on.clamp(0.0, 1.0) * 255.0) as u8,
+            ]);
+        }
+    }
+    let mut img = Mat::default();
+    imgproc::resize(
+        &small,
+        &mut img,
+        Size::new(sw as i32, sh as i32),
+        0.0,
+        0.0,
+        imgproc::INTER_NEAREST,
+    )?;
+    let pt = |j: &[f64; 2]| Point::new(j[0].round() as i32, j[1].round() as i32);
+    for (a, b) in bones {
+        if let (Some(Some(pa)), Some(Some(pb))) = (joints.get(*a), joints.get(*b)) {
+            imgproc::line(
+                &mut img,
+                pt(pa),
+                pt(pb),
+                Scalar::new(200.0, 200.0, 200.0, 0.0),
+                2,
+                imgproc::LINE_AA,
+                0,
+            )?;
+        }
+    }
+    for j in joints.iter().flatten() {
+        imgproc::circle(
+            &mut img,
+            pt(j),
+            5,
+            Scalar::new(40.0, 220.0, 40.0, 0.0),
+            -1,
+            imgproc::LINE_AA,
+            0,
+        )?;
+    }
+    write_png_mat(path, &img)
+}

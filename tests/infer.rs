@@ -182,8 +182,19 @@ fn run_writes_a_pose_per_window_in_every_format() {
             "poses.mcap",
             "--calib",
             cam.to_str().unwrap(),
+            "--overlay",
+            "overlay",
         ],
     );
+    // One overlay PNG per pose, at the sensor size.
+    let mut pngs: Vec<_> = std::fs::read_dir(dir.path().join("overlay"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    pngs.sort();
+    assert_eq!(pngs.len(), 6);
+    let img = hmdkit::imageio::read_gray(&pngs[0]).unwrap();
+    assert_eq!((img.width, img.height), (640, 480));
     let text = std::fs::read_to_string(dir.path().join("poses.jsonl")).unwrap();
     let lines: Vec<serde_json::Value> = text
         .lines()
@@ -343,6 +354,21 @@ fn run_refuses_bad_input_cleanly() {
     );
     assert!(e.contains("no window held events"), "{e}");
     assert!(!dir.path().join("p.jsonl").exists());
+    let e = hmdkit_fails_in(
+        dir.path(),
+        &[
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--events",
+            rec.to_str().unwrap(),
+            "--out",
+            "p.jsonl",
+            "--overlay",
+            "ov",
+        ],
+    );
+    assert!(e.contains("--calib"), "{e}");
     let e = hmdkit_fails_in(
         dir.path(),
         &[

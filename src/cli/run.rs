@@ -20,7 +20,8 @@ events longer than --reset-gap-ms. --realtime replays the file at recorded speed
 windows (counted) when the model falls behind; live sources (tcp://host:port for DV's network \
 stream, - for stdin) are read on their own thread and drop windows the same way, never \
 waiting for the model. A live stream that disconnects ends the run cleanly (with a message), \
-or with --reconnect-s is reconnected. --out - writes JSON lines to stdout. Rate, \
+or with --reconnect-s is reconnected. --out - writes JSON lines to stdout. --overlay DIR (with \
+--calib) renders each pose over its LNES frame as DIR/<window>.png. Rate, \
 latency percentiles and dropped windows are printed at the end (stderr)."
 )]
 pub struct Args {
@@ -47,6 +48,9 @@ pub struct Args {
     /// Camera calibration: adds 2D joints (pixels, sensor resolution).
     #[arg(long)]
     calib: Option<PathBuf>,
+    /// Render each pose over its LNES frame as PNGs into this folder (needs --calib).
+    #[arg(long)]
+    overlay: Option<PathBuf>,
     /// LNES window length, milliseconds.
     #[arg(long, default_value_t = 33.0)]
     window_ms: f64,
@@ -145,6 +149,9 @@ pub fn run(a: Args) -> Result<()> {
     let (source, live) = crate::events::open_source(&a.events, reconnect)?;
     let opts = RunOptions { live, ..opts };
     let mut out = PoseWriter::create(&a.out, a.mcap.as_deref(), camera)?;
+    if let Some(dir) = &a.overlay {
+        out = out.with_overlay(dir, source.sensor_size().unwrap_or(opts.spec.sensor))?;
+    }
     let executor = tract_linalg::multithread::Executor::multithread(a.threads);
     let stats = tract_linalg::multithread::multithread_tract_scope(executor, || {
         crate::infer::runner::run_stream(source, &mut backend, opts, &mut |w, o| out.write(w, o))

@@ -25,6 +25,9 @@ pub struct PoseWriter {
     name: String,
     mcap: Option<PoseMcap>,
     camera: Option<Camera>,
+    /// Folder of overlay PNGs (`<window>.png`), with the sensor size.
+    overlay: Option<(std::path::PathBuf, (u32, u32))>,
+    windows: u64,
 }
 
 impl PoseWriter {
@@ -57,7 +60,22 @@ impl PoseWriter {
             name: out.display().to_string(),
             mcap: mcap.map(PoseMcap::create).transpose()?,
             camera,
+            overlay: None,
+            windows: 0,
         })
+    }
+
+    /// Also render each pose over its LNES frame into `dir/<window>.png` (needs a camera for
+    /// the 2D joints; `sensor` is the image size).
+    pub fn with_overlay(mut self, dir: &Path, sensor: (u32, u32)) -> Result<Self> {
+        anyhow::ensure!(
+            self.camera.is_some(),
+            "an overlay needs the camera calibration (--calib) to place the joints"
+        );
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create folder", dir.display()))?;
+        self.overlay = Some((dir.to_path_buf(), sensor));
+        Ok(self)
     }
 
     pub fn write(&mut self, w: &Window, o: &StepOutput) -> Result<()> {
@@ -90,6 +108,29 @@ impl PoseWriter {
             }
         };
         res.with_context(|| format!("{}: write failed", self.name))?;
+        if let (Some((dir, sensor)), Some(cam)) = (&self.overlay, &self.camera) {
+            let j2d: Vec<Option<[f64; 2]>> = j3d
+                .iter()
+                .map(|j| {
+                    cam.project(&nalgebra::Vector3::from(*j))
+                        .map(|p| [p.x, p.y])
+                })
+                .collect();
+            let bones: Vec<(usize, usize)> = crate::body::skeleton::BONE_PARENTS
+                .iter()
+                .enumerate()
+                .filter_map(|(j, p)| p.map(|p| (j, p)))
+                .collect();
+            crate::imageio::write_pose_overlay(
+                &dir.join(format!("{:06}.png", self.windows)),
+                &w.lnes,
+                (256, 192),
+                *sensor,
+                &j2d,
+                &bones,
+            )?;
+        }
+        self.windows += 1;
         if let Some(m) = &mut self.mcap {
             let (fw, fh) = (256, 192);
             m.write((w.t_end_us.max(0) as u64) * 1000, &j3d, &w.lnes, fw, fh)?;
