@@ -606,3 +606,46 @@ fn stdin_stream_in_both_formats() {
         assert!((1..=3).contains(&lines), "{lines}");
     }
 }
+
+/// The optional onnxruntime backend (built with `--features ort`; needs ORT_DYLIB_PATH) agrees
+/// with onnxruntime's reference outputs, as tract does.
+#[cfg(feature = "ort")]
+#[test]
+fn ort_backend_agrees_with_the_reference() {
+    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
+        eprintln!(
+            "\n*** SKIPPED: ORT_DYLIB_PATH is not set; the ort backend test needs libonnxruntime ***\n"
+        );
+        return;
+    }
+    let mut model = hmdkit::infer::ort::OrtModel::load(&fixture_model(), 1).unwrap();
+    let mut reference =
+        Npz::open(&root().join("fixtures/model/eventego3d_random_reference.npz")).unwrap();
+    let mut rec = Recurrence::new(i64::MAX);
+    for k in 0..3 {
+        let lnes: Vec<f32> = reference
+            .f64(&format!("lnes_{k}"))
+            .unwrap()
+            .data
+            .iter()
+            .map(|v| *v as f32)
+            .collect();
+        let out = rec.step(&mut model, &lnes, 0, 0).unwrap();
+        let d = max_diff(
+            out.heatmaps.as_ref().unwrap(),
+            &reference.f64(&format!("heatmaps_{k}")).unwrap().data,
+        )
+        .max(max_diff(
+            &out.j3d,
+            &reference.f64(&format!("j3d_{k}")).unwrap().data,
+        ));
+        assert!(d <= 1e-5, "step {k}: {d}");
+    }
+    let e = format!(
+        "{:#}",
+        hmdkit::infer::ort::OrtModel::load(&root().join("fixtures/model/wrong_signature.onnx"), 1)
+            .err()
+            .unwrap()
+    );
+    assert!(e.contains("found inputs:     input [1,2,256,256]"), "{e}");
+}

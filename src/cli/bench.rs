@@ -733,6 +733,26 @@ fn bench_run(
             script.display()
         ),
     }
+    #[cfg(feature = "ort")]
+    if std::env::var_os("ORT_DYLIB_PATH").is_some() {
+        for n in [1, threads] {
+            let mut m = crate::infer::ort::OrtModel::load(&model, n)?;
+            let mut rec = Recurrence::new(i64::MAX);
+            let mut ms = Vec::new();
+            for k in 0..steps + 3 {
+                let t = std::time::Instant::now();
+                rec.step(&mut m, &frames[k % frames.len()], 0, 0)?;
+                if k >= 3 {
+                    ms.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            let m = median(&ms);
+            println!(
+                "| ort (Rust, hmdkit's backend), {n} thread(s) | {m:.2} | {:.1} |",
+                1e3 / m
+            );
+        }
+    }
     let best = one.min(many);
     if let Some(b) = best_ort {
         println!(
@@ -788,11 +808,28 @@ fn bench_run(
     })?;
     out.finish()?;
     println!(
-        "end to end (decode, LNES, model, JSON lines; {} events in {} windows): {:.1} poses/s, model {:.2} ms median per step",
+        "end to end, tract (decode, LNES, model, JSON lines; {} events in {} windows): {:.1} poses/s, model {:.2} ms median per step",
         stats.events,
         stats.steps,
         stats.steps as f64 / stats.wall_s,
         median(&stats.step_ms)
     );
+    #[cfg(feature = "ort")]
+    if std::env::var_os("ORT_DYLIB_PATH").is_some() {
+        let mut m = crate::infer::ort::OrtModel::load(&model, threads)?;
+        let mut out = crate::infer::output::PoseWriter::create(&poses, None, None)?;
+        let stats = crate::infer::runner::run_stream(
+            crate::events::open(&rec)?,
+            &mut m,
+            opts,
+            &mut |w, o| out.write(w, o),
+        )?;
+        out.finish()?;
+        println!(
+            "end to end, ort with {threads} threads: {:.1} poses/s, model {:.2} ms median per step",
+            stats.steps as f64 / stats.wall_s,
+            median(&stats.step_ms)
+        );
+    }
     Ok(())
 }

@@ -36,9 +36,13 @@ pub struct Args {
     /// (default: end cleanly at the disconnect).
     #[arg(long)]
     reconnect_s: Option<f64>,
-    /// Threads for tract's matrix products.
+    /// Threads for the model (tract's matrix products, or onnxruntime's intra-op pool).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Inference engine: tract (built in), or ort (onnxruntime; needs a build with
+    /// `--features ort` and ORT_DYLIB_PATH naming libonnxruntime.so).
+    #[arg(long, default_value = "tract")]
+    backend: String,
     /// Poses: .jsonl (JSON lines) or .csv; `-` for JSON lines on stdout.
     #[arg(long)]
     out: PathBuf,
@@ -139,8 +143,8 @@ pub fn run(a: Args) -> Result<()> {
         Some(p) => Some(crate::camera::formats::read_camera(p, None)?.0),
         None => None,
     };
-    let mut backend = crate::infer::tract::TractModel::load(&a.model)?;
     anyhow::ensure!(a.threads >= 1, "--threads must be at least 1");
+    let mut backend = crate::infer::load_backend(&a.backend, &a.model, a.threads)?;
     let reconnect = match a.reconnect_s {
         Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
         Some(s) => bail!("--reconnect-s must be >= 0, got {s}"),
@@ -154,14 +158,16 @@ pub fn run(a: Args) -> Result<()> {
     }
     let executor = tract_linalg::multithread::Executor::multithread(a.threads);
     let stats = tract_linalg::multithread::multithread_tract_scope(executor, || {
-        crate::infer::runner::run_stream(source, &mut backend, opts, &mut |w, o| out.write(w, o))
+        crate::infer::runner::run_stream(source, backend.as_mut(), opts, &mut |w, o| {
+            out.write(w, o)
+        })
     })
     .with_context(|| a.events.clone())?;
     if stats.steps == 0 {
         bail!("{}: no window held events; nothing was written", a.events);
     }
     out.finish()?;
-    print_stats(&stats, "tract");
+    print_stats(&stats, backend.name());
     Ok(())
 }
 

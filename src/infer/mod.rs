@@ -3,9 +3,30 @@
 //! ([`runner`]) behind `hmdkit run`.
 
 pub mod contract;
+#[cfg(feature = "ort")]
+pub mod ort;
 pub mod output;
 pub mod runner;
 pub mod tract;
+
+/// Load `path` with the named backend (`tract`, or `ort` when built with the `ort` feature).
+pub fn load_backend(
+    name: &str,
+    path: &std::path::Path,
+    threads: usize,
+) -> Result<Box<dyn Backend>> {
+    match name {
+        "tract" => Ok(Box::new(tract::TractModel::load(path)?)),
+        #[cfg(feature = "ort")]
+        "ort" => Ok(Box::new(ort::OrtModel::load(path, threads)?)),
+        #[cfg(not(feature = "ort"))]
+        "ort" => {
+            let _ = threads;
+            anyhow::bail!("this hmdkit was built without onnxruntime: cargo build --features ort")
+        }
+        other => anyhow::bail!("unknown backend {other:?} (tract or ort)"),
+    }
+}
 
 use anyhow::{Result, ensure};
 
