@@ -704,7 +704,8 @@ fn bench_run(
     println!("| engine | ms per step (median of {steps}) | steps/s |\n|---|---|---|");
     println!("| tract, 1 thread | {one:.2} | {:.1} |", 1e3 / one);
     println!(
-        "| tract, {threads} threads | {many:.2} | {:.1} |",
+        "| tract, {threads} thread{} | {many:.2} | {:.1} |",
+        if threads == 1 { "" } else { "s" },
         1e3 / many
     );
     let script = root.join("tools/ort_bench.py");
