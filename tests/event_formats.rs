@@ -332,3 +332,49 @@ proptest! {
         }
     }
 }
+
+/// events.h5 written by h5py (float64 with 6 columns, int64 with 4, as the authors' loaders
+/// accept both) decodes exactly, with the sensor size from event_meta.json.
+#[test]
+fn events_h5_from_h5py_decodes_exactly() {
+    let Some(py) = python_with(&["h5py", "numpy"]) else {
+        return;
+    };
+    let dir = tmp();
+    let script = r#"
+import sys, json, h5py, numpy as np
+d = sys.argv[1]
+rng = np.random.default_rng(2)
+n = 200_000
+t = 1_700_000_000_000_000 + np.cumsum(rng.integers(0, 5, n))
+x = rng.integers(0, 640, n); y = rng.integers(0, 480, n); p = rng.integers(0, 2, n)
+f = np.repeat(np.arange(n // 1000), 1000)
+with h5py.File(d + '/a.h5', 'w') as h:
+    h.create_dataset('event', data=np.stack([x, y, t, p, f, p * 3], 1).astype(np.float64), chunks=(4096, 6))
+with h5py.File(d + '/b.h5', 'w') as h:
+    h.create_dataset('event', data=np.stack([x, y, t, p], 1).astype(np.int64))
+json.dump({'height': 480, 'width': 640}, open(d + '/event_meta.json', 'w'))
+rec = np.zeros(n, dtype=[('t', '<i8'), ('x', '<i2'), ('y', '<i2'), ('on', 'u1')])
+rec['t'], rec['x'], rec['y'], rec['on'] = t, x, y, p
+rec.tofile(d + '/want.bin')
+"#;
+    let ok = std::process::Command::new(&py)
+        .args(["-c", script])
+        .arg(dir.path())
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let want = read_records(&dir.path().join("want.bin"));
+    for f in ["a.h5", "b.h5"] {
+        let (got, src) = read_all(&dir.path().join(f));
+        assert_eq!(src.sensor_size(), Some((640, 480)), "{f}");
+        assert_eq!(got.len(), want.len(), "{f}");
+        assert!(got == want, "{f}: decoded events differ");
+    }
+    // Not the layout: a clear message.
+    let bad = dir.path().join("bad.h5");
+    std::fs::write(&bad, b"not hdf5").unwrap();
+    let e = format!("{:#}", hmdkit::events::open(&bad).err().unwrap());
+    assert!(e.contains("bad.h5"), "{e}");
+}
