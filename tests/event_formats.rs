@@ -378,3 +378,51 @@ rec.tofile(d + '/want.bin')
     let e = format!("{:#}", hmdkit::events::open(&bad).err().unwrap());
     assert!(e.contains("bad.h5"), "{e}");
 }
+
+/// A live DV stream recorded with `events convert tcp://...`, and `events info -` on stdin.
+#[test]
+fn live_stream_recorded_by_convert_and_stdin_info() {
+    use std::io::Write;
+    let dir = tmp();
+    let events: Vec<Event> = (0..20_000i64)
+        .map(|i| Event {
+            t_us: 1_000_000 + i * 3,
+            x: (i % 640) as i16,
+            y: ((i / 7) % 480) as i16,
+            on: i % 5 < 2,
+        })
+        .collect();
+    let file = hmdkit::events::aedat4::write_aedat4(
+        &events,
+        (640, 480),
+        hmdkit::events::aedat4::Compression::Lz4,
+        1000,
+    )
+    .unwrap();
+    // DV's network stream: the file without its magic line.
+    let stream = file[hmdkit::events::aedat4::MAGIC.len()..].to_vec();
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let server = std::thread::spawn(move || {
+        let (mut s, _) = listener.accept().unwrap();
+        s.write_all(&stream).unwrap();
+    });
+    let addr = format!("tcp://127.0.0.1:{port}");
+    hmdkit_ok_both(dir.path(), &["events", "convert", &addr, "rec.aedat4"]);
+    server.join().unwrap();
+    let (got, _) = read_all(&dir.path().join("rec.aedat4"));
+    assert!(got == events, "{} events recorded", got.len());
+    // stdin.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(["events", "info", "-", "--json"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(&file).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["events"], 20_000);
+    assert_eq!(v["on"], 8_000);
+}

@@ -13,7 +13,8 @@ gaps longer than --gap-ms are counted. A truncated or corrupt file ends at the l
 packet with a message."
     )]
     Info {
-        file: PathBuf,
+        /// A recording, `tcp://host:port` (DV's network stream) or `-` (stdin).
+        file: String,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -23,7 +24,8 @@ packet with a message."
     },
     /// Convert a recording to AEDAT 4 (.aedat4) or the authors' events.h5 (.h5).
     #[command(
-        after_help = "Example:\n  hmdkit events convert recording.aedat4 seq01/events.h5 --gt gt/seq01/sequence.json\n\n\
+        after_help = "Example:\n  hmdkit events convert recording.aedat4 seq01/events.h5 --gt gt/seq01/sequence.json\n  \
+hmdkit events convert tcp://localhost:7777 live.aedat4   # record DV's network stream\n\n\
 Reads any input hmdkit decodes (.aedat4, .raw EVT 3.0, .mcap ROS 2 bag, .h5) as a stream and \
 writes .aedat4 (LZ4 packets of 8192 events) or events.h5 (dataset `event`, int64 rows x, y, t us, \
 p, frame_index, plus event_meta.json beside it). frame_index is the ground-truth frame an event \
@@ -33,7 +35,9 @@ without --gt. Events outside the sensor and events earlier than their predecesso
 and counted. The output appears whole at the end, or not at all."
     )]
     Convert {
-        input: PathBuf,
+        /// A recording, `tcp://host:port` (DV's network stream: records it until it closes) or
+        /// `-` (stdin).
+        input: String,
         output: PathBuf,
         /// hmdkit sequence.json whose frame times give events.h5's frame_index.
         #[arg(long)]
@@ -69,15 +73,15 @@ pub fn run(c: Command) -> Result<()> {
                 None => None,
             };
             let fallback = super::run::parse_size(&sensor)?;
-            let r = crate::events::convert::convert(
-                &input,
+            let r = crate::events::convert::convert_source(
+                crate::events::open_source(&input, None)?.0,
                 &output,
                 fallback,
                 frame_times_us.as_deref(),
             )?;
             println!(
                 "{} -> {}: {} events written; dropped {} outside the {}x{} sensor, {} non-monotonic{}",
-                input.display(),
+                input,
                 output.display(),
                 r.written,
                 r.out_of_sensor,
@@ -94,15 +98,15 @@ pub fn run(c: Command) -> Result<()> {
                 }
             );
             if let Some(why) = r.stopped {
-                eprintln!(
-                    "warning: {}: decoding stopped early: {why}",
-                    input.display()
-                );
+                eprintln!("warning: {}: decoding stopped early: {why}", input);
             }
             Ok(())
         }
         Command::Info { file, json, gap_ms } => {
-            let s = crate::events::stats_of_file(&file, (gap_ms * 1e3) as i64)?;
+            let s = crate::events::stats_of_source(
+                crate::events::open_source(&file, None)?.0,
+                (gap_ms * 1e3) as i64,
+            )?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&s)?);
                 return Ok(());
@@ -113,7 +117,7 @@ pub fn run(c: Command) -> Result<()> {
                 }
                 _ => "no events".into(),
             };
-            println!("{}", file.display());
+            println!("{}", file);
             println!(
                 "  sensor      {}",
                 s.sensor
@@ -154,7 +158,7 @@ pub fn run(c: Command) -> Result<()> {
                 s.out_of_bounds, s.non_monotonic
             );
             if let Some(why) = &s.stopped {
-                eprintln!("warning: {}: decoding stopped early: {why}", file.display());
+                eprintln!("warning: {}: decoding stopped early: {why}", file);
             }
             Ok(())
         }

@@ -39,6 +39,16 @@ pub fn convert(
     sensor: (u32, u32),
     frame_times_us: Option<&[i64]>,
 ) -> Result<Converted> {
+    convert_source(super::open(input)?, output, sensor, frame_times_us)
+}
+
+/// [`convert`] from any source (a file, a live TCP stream, stdin: see `events::open_source`).
+pub fn convert_source(
+    mut src: Box<dyn super::EventSource>,
+    output: &Path,
+    sensor: (u32, u32),
+    frame_times_us: Option<&[i64]>,
+) -> Result<Converted> {
     let ext = output
         .extension()
         .and_then(|e| e.to_str())
@@ -48,7 +58,6 @@ pub fn convert(
         Aedat(Aedat4Writer<crate::util::AtomicFile>),
         H5(EventsH5Writer),
     }
-    let mut src = super::open(input)?;
     let sensor = src.sensor_size().unwrap_or(sensor);
     let mut out = match ext.as_str() {
         "aedat4" => Out::Aedat(Aedat4Writer::new(

@@ -144,7 +144,11 @@ pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
 
 /// Decode a recording (see [`open`]) and summarise it, streaming.
 pub fn stats_of_file(path: &std::path::Path, gap_us: i64) -> anyhow::Result<EventStats> {
-    let mut r = open(path)?;
+    stats_of_source(open(path)?, gap_us)
+}
+
+/// Summarise any source (see [`open_source`]), streaming.
+pub fn stats_of_source(mut r: Box<dyn EventSource>, gap_us: i64) -> anyhow::Result<EventStats> {
     let mut stats = EventStats::new(r.sensor_size(), gap_us);
     let mut buf = Vec::new();
     while r.next_batch(&mut buf)? {
