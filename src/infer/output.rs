@@ -84,16 +84,23 @@ impl PoseWriter {
             .chunks(3)
             .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
             .collect();
+        // The LNES frame's size, from the model contract (2 x H x W).
+        let (fw, fh) = (
+            super::contract::LNES_SHAPE[3] as u32,
+            super::contract::LNES_SHAPE[2] as u32,
+        );
+        // 2D joints (sensor pixels), projected once for the JSON line and the overlay.
+        let j2d: Option<Vec<Option<[f64; 2]>>> = self.camera.as_ref().map(|cam| {
+            j3d.iter()
+                .map(|j| {
+                    cam.project(&nalgebra::Vector3::from(*j))
+                        .map(|p| [p.x, p.y])
+                })
+                .collect()
+        });
         let json_line = || -> Result<String> {
             let mut line = serde_json::json!({"t_us": w.t_end_us, "events": w.events, "j3d": j3d});
-            if let Some(cam) = &self.camera {
-                let j2d: Vec<Option<[f64; 2]>> = j3d
-                    .iter()
-                    .map(|j| {
-                        cam.project(&nalgebra::Vector3::from(*j))
-                            .map(|p| [p.x, p.y])
-                    })
-                    .collect();
+            if let Some(j2d) = &j2d {
                 line["j2d"] = serde_json::json!(j2d);
             }
             Ok(serde_json::to_string(&line)?)
@@ -108,14 +115,7 @@ impl PoseWriter {
             }
         };
         res.with_context(|| format!("{}: write failed", self.name))?;
-        if let (Some((dir, sensor)), Some(cam)) = (&self.overlay, &self.camera) {
-            let j2d: Vec<Option<[f64; 2]>> = j3d
-                .iter()
-                .map(|j| {
-                    cam.project(&nalgebra::Vector3::from(*j))
-                        .map(|p| [p.x, p.y])
-                })
-                .collect();
+        if let (Some((dir, sensor)), Some(j2d)) = (&self.overlay, &j2d) {
             let bones: Vec<(usize, usize)> = crate::body::skeleton::BONE_PARENTS
                 .iter()
                 .enumerate()
@@ -124,15 +124,14 @@ impl PoseWriter {
             crate::imageio::write_pose_overlay(
                 &dir.join(format!("{:06}.png", self.windows)),
                 &w.lnes,
-                (256, 192),
+                (fw, fh),
                 *sensor,
-                &j2d,
+                j2d,
                 &bones,
             )?;
         }
         self.windows += 1;
         if let Some(m) = &mut self.mcap {
-            let (fw, fh) = (256, 192);
             m.write((w.t_end_us.max(0) as u64) * 1000, &j3d, &w.lnes, fw, fh)?;
         }
         Ok(())
