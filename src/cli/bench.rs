@@ -544,6 +544,24 @@ fn bench_gt(
     Ok(())
 }
 
+/// The next state of a xorshift64 generator (the benchmarks' seeded synthetic data).
+fn xorshift(s: &mut u64) -> u64 {
+    *s ^= *s << 13;
+    *s ^= *s >> 7;
+    *s ^= *s << 17;
+    *s
+}
+
+/// A 640x480 event at `t_us` from random bits: x, y and polarity from different bit ranges.
+fn event_from_bits(r: u64, t_us: i64) -> crate::events::Event {
+    crate::events::Event {
+        t_us,
+        x: (r % 640) as i16,
+        y: ((r >> 20) % 480) as i16,
+        on: (r >> 40) & 1 == 1,
+    }
+}
+
 fn bench_events(n: usize, repeats: usize) -> Result<()> {
     use crate::events::Event;
     use crate::events::aedat4::{Aedat4Reader, Compression, write_aedat4};
@@ -556,16 +574,9 @@ fn bench_events(n: usize, repeats: usize) -> Result<()> {
     let mut t = 0i64;
     let events: Vec<Event> = (0..n)
         .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            t += (s % 3) as i64 / 2;
-            Event {
-                t_us: t,
-                x: (s % 640) as i16,
-                y: ((s >> 20) % 480) as i16,
-                on: (s >> 40) & 1 == 1,
-            }
+            let r = xorshift(&mut s);
+            t += (r % 3) as i64 / 2;
+            event_from_bits(r, t)
         })
         .collect();
     let file = write_aedat4(&events, (640, 480), Compression::Lz4, 8192)?;
@@ -672,11 +683,9 @@ fn bench_run(
         .map(|_| {
             (0..spec.len())
                 .map(|_| {
-                    s ^= s << 13;
-                    s ^= s >> 7;
-                    s ^= s << 17;
-                    if s.is_multiple_of(20) {
-                        (s >> 32) as f32 / u32::MAX as f32
+                    let r = xorshift(&mut s);
+                    if r.is_multiple_of(20) {
+                        (r >> 32) as f32 / u32::MAX as f32
                     } else {
                         0.0
                     }
@@ -685,12 +694,13 @@ fn bench_run(
         })
         .collect();
     let mut tract = TractModel::load(&model)?;
-    let time_steps = |tract: &mut TractModel| -> Result<f64> {
+    // Median milliseconds per recurrent step, after 3 warm-up steps.
+    let time_steps = |m: &mut dyn crate::infer::Backend| -> Result<f64> {
         let mut rec = Recurrence::new(i64::MAX);
         let mut ms = Vec::new();
         for k in 0..steps + 3 {
             let t = std::time::Instant::now();
-            rec.step(tract, &frames[k % frames.len()], 0, 0)?;
+            rec.step(m, &frames[k % frames.len()], 0, 0)?;
             if k >= 3 {
                 ms.push(t.elapsed().as_secs_f64() * 1e3);
             }
@@ -737,17 +747,7 @@ fn bench_run(
     #[cfg(feature = "ort")]
     if std::env::var_os("ORT_DYLIB_PATH").is_some() {
         for n in [1, threads] {
-            let mut m = crate::infer::ort::OrtModel::load(&model, n)?;
-            let mut rec = Recurrence::new(i64::MAX);
-            let mut ms = Vec::new();
-            for k in 0..steps + 3 {
-                let t = std::time::Instant::now();
-                rec.step(&mut m, &frames[k % frames.len()], 0, 0)?;
-                if k >= 3 {
-                    ms.push(t.elapsed().as_secs_f64() * 1e3);
-                }
-            }
-            let m = median(&ms);
+            let m = time_steps(&mut crate::infer::ort::OrtModel::load(&model, n)?)?;
             println!(
                 "| ort (Rust, hmdkit's backend), {n} thread(s) | {m:.2} | {:.1} |",
                 1e3 / m
@@ -766,15 +766,10 @@ fn bench_run(
     let mut events = Vec::new();
     for k in 0..300i64 {
         for i in 0..20_000i64 {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            events.push(crate::events::Event {
-                t_us: k * 33_000 + i * 33_000 / 20_000,
-                x: (s % 640) as i16,
-                y: ((s >> 20) % 480) as i16,
-                on: (s >> 40) & 1 == 1,
-            });
+            events.push(event_from_bits(
+                xorshift(&mut s),
+                k * 33_000 + i * 33_000 / 20_000,
+            ));
         }
     }
     let rec = dir.path().join("bench.aedat4");
@@ -787,50 +782,37 @@ fn bench_run(
             8192,
         )?,
     )?;
-    let opts = crate::infer::runner::RunOptions {
-        spec,
-        stride: crate::events::lnes::Stride::Window,
-        reset_gap_us: 100_000,
-        realtime: false,
-        live: false,
-        queue: 2,
-    };
+    // `run` end to end on it, printing poses per second and the model's time per step.
     let poses = dir.path().join("poses.jsonl");
-    let mut out = crate::infer::output::PoseWriter::create(&poses, None, None)?;
-    let executor =
-        tract_linalg::multithread::Executor::multithread(if best == many { threads } else { 1 });
-    let stats = tract_linalg::multithread::multithread_tract_scope(executor, || {
-        crate::infer::runner::run_stream(
-            crate::events::open(&rec)?,
-            &mut tract,
-            opts,
-            &mut |w, o| out.write(w, o),
-        )
-    })?;
-    out.finish()?;
-    println!(
-        "end to end, tract (decode, LNES, model, JSON lines; {} events in {} windows): {:.1} poses/s, model {:.2} ms median per step",
-        stats.events,
-        stats.steps,
-        stats.steps as f64 / stats.wall_s,
-        median(&stats.step_ms)
-    );
-    #[cfg(feature = "ort")]
-    if std::env::var_os("ORT_DYLIB_PATH").is_some() {
-        let mut m = crate::infer::ort::OrtModel::load(&model, threads)?;
+    let end_to_end = |m: &mut dyn crate::infer::Backend, what: &str| -> Result<()> {
         let mut out = crate::infer::output::PoseWriter::create(&poses, None, None)?;
         let stats = crate::infer::runner::run_stream(
             crate::events::open(&rec)?,
-            &mut m,
-            opts,
+            m,
+            crate::infer::runner::RunOptions::default(),
             &mut |w, o| out.write(w, o),
         )?;
         out.finish()?;
         println!(
-            "end to end, ort with {threads} threads: {:.1} poses/s, model {:.2} ms median per step",
+            "end to end, {what} (decode, LNES, model, JSON lines; {} events in {} windows): {:.1} poses/s, model {:.2} ms median per step",
+            stats.events,
+            stats.steps,
             stats.steps as f64 / stats.wall_s,
             median(&stats.step_ms)
         );
+        Ok(())
+    };
+    let n = if best == many { threads } else { 1 };
+    let executor = tract_linalg::multithread::Executor::multithread(n);
+    tract_linalg::multithread::multithread_tract_scope(executor, || {
+        end_to_end(&mut tract, &format!("tract with {n} thread(s)"))
+    })?;
+    #[cfg(feature = "ort")]
+    if std::env::var_os("ORT_DYLIB_PATH").is_some() {
+        end_to_end(
+            &mut crate::infer::ort::OrtModel::load(&model, threads)?,
+            &format!("ort with {threads} threads"),
+        )?;
     }
     Ok(())
 }

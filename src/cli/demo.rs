@@ -311,14 +311,7 @@ fn run_step(root: &std::path::Path, dir: &std::path::Path) -> Result<()> {
         crate::infer::tract::TractModel::load(&root.join("fixtures/model/eventego3d_random.onnx"))?;
     let (poses, mcap) = (dir.join("poses.jsonl"), dir.join("poses.mcap"));
     let mut out = crate::infer::output::PoseWriter::create(&poses, Some(&mcap), None)?;
-    let opts = RunOptions {
-        spec: crate::events::lnes::LnesSpec::eventego3d(),
-        stride: crate::events::lnes::Stride::Window,
-        reset_gap_us: 100_000,
-        realtime: false,
-        live: false,
-        queue: 2,
-    };
+    let opts = RunOptions::default();
     let stats = run_stream(
         crate::events::open(&ev_path)?,
         &mut model,

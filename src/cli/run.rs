@@ -136,8 +136,7 @@ pub fn run(a: Args) -> Result<()> {
         stride,
         reset_gap_us: (a.reset_gap_ms * 1e3).round() as i64,
         realtime: a.realtime,
-        live: false,
-        queue: 2,
+        ..RunOptions::default()
     };
     let camera = match &a.calib {
         Some(p) => Some(crate::camera::formats::read_camera(p, None)?.0),

@@ -49,6 +49,25 @@ pub struct StepOutput {
     pub state: Option<(Vec<f32>, Vec<f32>)>,
 }
 
+impl StepOutput {
+    /// Gather a step's outputs by their positions in the contract; `output(i)` reads the
+    /// model's `i`-th output as a flat `f32` vector.
+    pub fn from_outputs(
+        c: &Contract,
+        mut output: impl FnMut(usize) -> Result<Vec<f32>>,
+    ) -> Result<Self> {
+        Ok(Self {
+            j3d: output(c.j3d)?,
+            heatmaps: c.heatmaps.map(&mut output).transpose()?,
+            seg: c.seg.map(&mut output).transpose()?,
+            state: match c.state_outputs {
+                Some((b, k)) => Some((output(b)?, output(k)?)),
+                None => None,
+            },
+        })
+    }
+}
+
 /// An inference engine holding one loaded model.
 pub trait Backend: Send {
     fn contract(&self) -> &Contract;

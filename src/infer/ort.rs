@@ -128,14 +128,6 @@ impl Backend for OrtModel {
                 .map_err(|e| anyhow!("onnxruntime: {e}"))?;
             Ok(d.to_vec())
         };
-        Ok(StepOutput {
-            j3d: get(c.j3d)?,
-            heatmaps: c.heatmaps.map(get).transpose()?,
-            seg: c.seg.map(get).transpose()?,
-            state: c
-                .state_outputs
-                .map(|(b, k)| Ok::<_, anyhow::Error>((get(b)?, get(k)?)))
-                .transpose()?,
-        })
+        StepOutput::from_outputs(&c, get)
     }
 }

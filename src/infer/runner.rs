@@ -28,6 +28,21 @@ pub struct RunOptions {
     pub queue: usize,
 }
 
+impl Default for RunOptions {
+    /// EventEgo3D++'s LNES, non-overlapping windows, a reset after 100 ms without events, an
+    /// offline file read as fast as the model goes, a queue of two windows.
+    fn default() -> Self {
+        Self {
+            spec: LnesSpec::eventego3d(),
+            stride: Stride::Window,
+            reset_gap_us: 100_000,
+            realtime: false,
+            live: false,
+            queue: 2,
+        }
+    }
+}
+
 /// A window ready for the model.
 pub struct Window {
     /// End of the window, microseconds (source clock).

@@ -137,14 +137,6 @@ impl Backend for TractModel {
             .collect::<Result<_>>()?;
         let out = self.state.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
         let c = &self.contract;
-        Ok(StepOutput {
-            j3d: to_vec(&out[c.j3d])?,
-            heatmaps: c.heatmaps.map(|i| to_vec(&out[i])).transpose()?,
-            seg: c.seg.map(|i| to_vec(&out[i])).transpose()?,
-            state: c
-                .state_outputs
-                .map(|(b, k)| Ok::<_, anyhow::Error>((to_vec(&out[b])?, to_vec(&out[k])?)))
-                .transpose()?,
-        })
+        StepOutput::from_outputs(c, |i| to_vec(&out[i]))
     }
 }
