@@ -79,7 +79,7 @@ pub fn convert_source(
     let mut last = i64::MIN;
     while src.next_batch(&mut batch)? {
         for e in batch.drain(..) {
-            if e.x < 0 || e.y < 0 || e.x as u32 >= sensor.0 || e.y as u32 >= sensor.1 {
+            if !e.in_sensor(sensor) {
                 r.out_of_sensor += 1;
             } else if e.t_us < last {
                 r.non_monotonic += 1;

@@ -19,6 +19,14 @@ pub struct Event {
     pub on: bool,
 }
 
+impl Event {
+    /// Whether the pixel lies inside a sensor of `(width, height)`.
+    #[inline]
+    pub fn in_sensor(&self, (w, h): (u32, u32)) -> bool {
+        self.x >= 0 && self.y >= 0 && (self.x as u32) < w && (self.y as u32) < h
+    }
+}
+
 /// What a recording holds.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct EventStats {
@@ -53,8 +61,8 @@ impl EventStats {
     /// Count `events`; returns the ones inside the sensor.
     pub fn add(&mut self, events: &[Event]) {
         for e in events {
-            if let Some((w, h)) = self.sensor
-                && (e.x < 0 || e.y < 0 || e.x as u32 >= w || e.y as u32 >= h)
+            if let Some(sensor) = self.sensor
+                && !e.in_sensor(sensor)
             {
                 self.out_of_bounds += 1;
                 continue;

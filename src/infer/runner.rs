@@ -157,10 +157,9 @@ fn read_windows(
         Ok(())
     };
     let mut batch = Vec::new();
-    let (w, h) = (sensor.0 as i64, sensor.1 as i64);
     while source.next_batch(&mut batch)? {
         let before = batch.len();
-        batch.retain(|e| e.x >= 0 && e.y >= 0 && (e.x as i64) < w && (e.y as i64) < h);
+        batch.retain(|e| e.in_sensor(sensor));
         end.out_of_sensor += (before - batch.len()) as u64;
         end.events += batch.len() as u64;
         cutter.push(&batch, &mut emit)?;
