@@ -103,9 +103,7 @@ fn read_exact_or_eof<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usiz
 
 impl Aedat4Reader<std::io::BufReader<std::fs::File>> {
     pub fn open(path: &Path) -> Result<Self> {
-        let f = std::fs::File::open(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
-        Self::new(std::io::BufReader::new(f)).with_context(|| path.display().to_string())
+        Self::new(super::open_buffered(path)?).with_context(|| path.display().to_string())
     }
 }
 

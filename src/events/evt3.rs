@@ -140,9 +140,7 @@ pub fn header_geometry(lines: &[String]) -> Option<(u32, u32)> {
 
 impl RawReader<std::io::BufReader<std::fs::File>> {
     pub fn open(path: &Path) -> Result<Self> {
-        let f = std::fs::File::open(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
-        Self::new(std::io::BufReader::new(f)).with_context(|| path.display().to_string())
+        Self::new(super::open_buffered(path)?).with_context(|| path.display().to_string())
     }
 }
 

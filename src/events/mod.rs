@@ -19,6 +19,14 @@ pub struct Event {
     pub on: bool,
 }
 
+/// A recording opened for buffered reading; the error names the file.
+pub fn open_buffered(path: &std::path::Path) -> anyhow::Result<std::io::BufReader<std::fs::File>> {
+    use anyhow::Context as _;
+    let f =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    Ok(std::io::BufReader::new(f))
+}
+
 impl Event {
     /// Whether the pixel lies inside a sensor of `(width, height)`.
     #[inline]

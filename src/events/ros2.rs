@@ -255,10 +255,8 @@ pub struct Ros2McapReader {
 impl Ros2McapReader {
     /// Open `path` and read up to its first event message (for the sensor size).
     pub fn open(path: &Path) -> Result<Self> {
-        let f = std::fs::File::open(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
         let mut r = Self {
-            messages: mcap::io::MessageReader::new(BufReader::new(f)),
+            messages: mcap::io::MessageReader::new(super::open_buffered(path)?),
             topic: None,
             states: HashMap::new(),
             sensor: None,
