@@ -162,6 +162,13 @@ fn sweep_recording_from(
     p
 }
 
+/// `hmdkit run --model MODEL --events EVENTS --out OUT` followed by `extra`.
+fn run_args<'a>(model: &'a str, events: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut a = vec!["run", "--model", model, "--events", events, "--out", out];
+    a.extend_from_slice(extra);
+    a
+}
+
 #[test]
 fn run_writes_a_pose_per_window_in_every_format() {
     let dir = tmp();
@@ -170,21 +177,19 @@ fn run_writes_a_pose_per_window_in_every_format() {
     let cam = root().join("fixtures/cameras/eventego3d-intrinsics.json");
     let (_, stderr) = hmdkit_ok_both(
         dir.path(),
-        &[
-            "run",
-            "--model",
+        &run_args(
             model.to_str().unwrap(),
-            "--events",
             rec.to_str().unwrap(),
-            "--out",
             "poses.jsonl",
-            "--mcap",
-            "poses.mcap",
-            "--calib",
-            cam.to_str().unwrap(),
-            "--overlay",
-            "overlay",
-        ],
+            &[
+                "--mcap",
+                "poses.mcap",
+                "--calib",
+                cam.to_str().unwrap(),
+                "--overlay",
+                "overlay",
+            ],
+        ),
     );
     // One overlay PNG per pose, at the sensor size.
     let mut pngs: Vec<_> = std::fs::read_dir(dir.path().join("overlay"))
@@ -242,17 +247,12 @@ fn run_writes_a_pose_per_window_in_every_format() {
     // CSV, and a time stride: a window ending every 11 ms.
     hmdkit_ok_in(
         dir.path(),
-        &[
-            "run",
-            "--model",
+        &run_args(
             model.to_str().unwrap(),
-            "--events",
             rec.to_str().unwrap(),
-            "--out",
             "poses.csv",
-            "--stride-ms",
-            "11",
-        ],
+            &["--stride-ms", "11"],
+        ),
     );
     let csv = std::fs::read_to_string(dir.path().join("poses.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().collect();
@@ -278,18 +278,12 @@ fn realtime_replay_drops_windows_when_behind() {
     let rec = sweep_recording(dir.path(), 60, 0);
     let (_, stderr) = hmdkit_ok_both(
         dir.path(),
-        &[
-            "run",
-            "--model",
+        &run_args(
             fixture_model().to_str().unwrap(),
-            "--events",
             rec.to_str().unwrap(),
-            "--out",
             "poses.jsonl",
-            "--window-ms",
-            "1",
-            "--realtime",
-        ],
+            &["--window-ms", "1", "--realtime"],
+        ),
     );
     let dropped: u64 = stderr
         .split("windows: ")
@@ -316,15 +310,12 @@ fn run_refuses_bad_input_cleanly() {
     let wrong = root().join("fixtures/model/wrong_signature.onnx");
     let e = hmdkit_fails_in(
         dir.path(),
-        &[
-            "run",
-            "--model",
+        &run_args(
             wrong.to_str().unwrap(),
-            "--events",
             rec.to_str().unwrap(),
-            "--out",
             "p.jsonl",
-        ],
+            &[],
+        ),
     );
     assert!(e.contains("found inputs:     input [1,2,256,256]"), "{e}");
     // An empty recording: nothing is written.
@@ -342,57 +333,33 @@ fn run_refuses_bad_input_cleanly() {
     .unwrap();
     let e = hmdkit_fails_in(
         dir.path(),
-        &[
-            "run",
-            "--model",
+        &run_args(
             model.to_str().unwrap(),
-            "--events",
             empty.to_str().unwrap(),
-            "--out",
             "p.jsonl",
-        ],
+            &[],
+        ),
     );
     assert!(e.contains("no window held events"), "{e}");
     assert!(!dir.path().join("p.jsonl").exists());
     let e = hmdkit_fails_in(
         dir.path(),
-        &[
-            "run",
-            "--model",
+        &run_args(
             model.to_str().unwrap(),
-            "--events",
             rec.to_str().unwrap(),
-            "--out",
             "p.jsonl",
-            "--overlay",
-            "ov",
-        ],
+            &["--overlay", "ov"],
+        ),
     );
     assert!(e.contains("--calib"), "{e}");
     let e = hmdkit_fails_in(
         dir.path(),
-        &[
-            "run",
-            "--model",
-            model.to_str().unwrap(),
-            "--events",
-            rec.to_str().unwrap(),
-            "--out",
-            "p.txt",
-        ],
+        &run_args(model.to_str().unwrap(), rec.to_str().unwrap(), "p.txt", &[]),
     );
     assert!(e.contains(".jsonl or .csv"), "{e}");
     let e = hmdkit_fails_in(
         dir.path(),
-        &[
-            "run",
-            "--model",
-            model.to_str().unwrap(),
-            "--events",
-            "missing.aedat4",
-            "--out",
-            "p.jsonl",
-        ],
+        &run_args(model.to_str().unwrap(), "missing.aedat4", "p.jsonl", &[]),
     );
     assert!(e.contains("missing.aedat4"), "{e}");
     assert!(!dir.path().join("p.jsonl").exists());
@@ -516,15 +483,7 @@ fn live_tcp_stream_runs_and_ends_cleanly_or_reconnects() {
     let model = fixture_model();
     let (_, err) = hmdkit_ok_both(
         dir.path(),
-        &[
-            "run",
-            "--model",
-            model.to_str().unwrap(),
-            "--events",
-            &addr,
-            "--out",
-            "a.jsonl",
-        ],
+        &run_args(model.to_str().unwrap(), &addr, "a.jsonl", &[]),
     );
     assert!(
         err.contains("recording ended early") && err.contains(&addr),
@@ -538,17 +497,12 @@ fn live_tcp_stream_runs_and_ends_cleanly_or_reconnects() {
     // Reconnecting: the next connections' streams are read too.
     let (_, err) = hmdkit_ok_both(
         dir.path(),
-        &[
-            "run",
-            "--model",
+        &run_args(
             model.to_str().unwrap(),
-            "--events",
             &addr,
-            "--out",
             "b.jsonl",
-            "--reconnect-s",
-            "1",
-        ],
+            &["--reconnect-s", "1"],
+        ),
     );
     // Both remaining sessions were read (windows may be dropped when the model is behind, so
     // count events), and the 10 s pause reset the state.
@@ -559,15 +513,7 @@ fn live_tcp_stream_runs_and_ends_cleanly_or_reconnects() {
     // Nothing listening: a clear error.
     let e = hmdkit_fails_in(
         dir.path(),
-        &[
-            "run",
-            "--model",
-            model.to_str().unwrap(),
-            "--events",
-            &addr,
-            "--out",
-            "c.jsonl",
-        ],
+        &run_args(model.to_str().unwrap(), &addr, "c.jsonl", &[]),
     );
     assert!(e.contains("cannot connect"), "{e}");
 }
@@ -580,15 +526,7 @@ fn stdin_stream_in_both_formats() {
     let file = std::fs::read(&rec).unwrap();
     for bytes in [file.clone(), network_stream(&file)] {
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
-            .args([
-                "run",
-                "--model",
-                fixture_model().to_str().unwrap(),
-                "--events",
-                "-",
-                "--out",
-                "-",
-            ])
+            .args(run_args(fixture_model().to_str().unwrap(), "-", "-", &[]))
             .current_dir(dir.path())
             .stdin(std::process::Stdio::piped())
             .stdout(std::process::Stdio::piped())
