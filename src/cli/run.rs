@@ -4,7 +4,8 @@ use anyhow::{Context, Result, bail};
 
 use crate::events::lnes::{LnesSpec, Stride};
 use crate::infer::output::PoseWriter;
-use crate::infer::runner::{RunOptions, RunStats, quantile};
+use crate::infer::runner::{RunOptions, RunStats};
+use crate::util::quantile;
 
 /// 3D pose from an event recording through an ONNX model, window by window.
 #[derive(clap::Args)]
@@ -89,22 +90,21 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
 }
 
 pub fn print_stats(s: &RunStats, backend: &str) {
-    let ms = |v: &[f64], q: f64| quantile(v, q);
     eprintln!(
         "{} poses in {:.2} s: {:.1} poses/s ({backend}); model {:.2} ms median per step \
          (p90 {:.2}, p99 {:.2})",
         s.steps,
         s.wall_s,
         s.steps as f64 / s.wall_s.max(1e-9),
-        ms(&s.step_ms, 0.5),
-        ms(&s.step_ms, 0.9),
-        ms(&s.step_ms, 0.99)
+        quantile(&s.step_ms, 0.5),
+        quantile(&s.step_ms, 0.9),
+        quantile(&s.step_ms, 0.99)
     );
     eprintln!(
         "latency (window complete -> pose written): p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms",
-        ms(&s.latency_ms, 0.5),
-        ms(&s.latency_ms, 0.9),
-        ms(&s.latency_ms, 0.99)
+        quantile(&s.latency_ms, 0.5),
+        quantile(&s.latency_ms, 0.9),
+        quantile(&s.latency_ms, 0.99)
     );
     eprintln!(
         "{} events; windows: {} dropped (behind real time), {} empty (no pose); {} state \

@@ -80,16 +80,6 @@ pub struct RunStats {
     pub wall_s: f64,
 }
 
-/// The `q`-quantile (0..1) of `v` (nearest rank), `NaN` when empty.
-pub fn quantile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[((q * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)]
-}
-
 struct ReaderEnd {
     empty: u64,
     dropped: u64,

@@ -90,7 +90,30 @@ pub fn progress(len: u64, what: &str, quiet: bool) -> indicatif::ProgressBar {
 
 /// Upper median of a list (0 for an empty one).
 pub fn median(v: &[f64]) -> f64 {
+    if v.is_empty() { 0.0 } else { quantile(v, 0.5) }
+}
+
+/// The `q`-quantile (0..1) of `v` (nearest rank), `NaN` when empty.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
-    if s.is_empty() { 0.0 } else { s[s.len() / 2] }
+    s[((q * (s.len() - 1) as f64).round() as usize).min(s.len() - 1)]
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn median_is_the_upper_median_and_quantiles_are_nearest_rank() {
+        assert_eq!(super::median(&[]), 0.0);
+        assert_eq!(super::median(&[3.0, 1.0]), 3.0);
+        assert_eq!(super::median(&[5.0, 1.0, 4.0, 2.0]), 4.0);
+        assert_eq!(super::median(&[5.0, 1.0, 4.0]), 4.0);
+        let v: Vec<f64> = (0..101).map(f64::from).collect();
+        assert_eq!(super::quantile(&v, 0.9), 90.0);
+        assert_eq!(super::quantile(&v, 0.99), 99.0);
+        assert!(super::quantile(&[], 0.5).is_nan());
+    }
 }
