@@ -178,8 +178,8 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         worst.1,
         traj.display()
     );
-    ground_truth_step(&camera, &a.out.join("sequence"), &truth, &rows)?;
-    run_step(&a.root, &a.out.join("sequence"))?;
+    let seq = ground_truth_step(&camera, &a.out.join("sequence"), &truth, &rows)?;
+    run_step(&a.root, &a.out.join("sequence"), &seq)?;
     println!("demo outputs in {}", a.out.display());
     Ok(())
 }
@@ -191,7 +191,7 @@ fn ground_truth_step(
     dir: &std::path::Path,
     truth: &[crate::calib::trajectory::TrajectoryRow],
     tracked: &[crate::calib::trajectory::TrajectoryRow],
-) -> Result<()> {
+) -> Result<crate::gt::sequence::Sequence> {
     use crate::gt::sequence::{GtJob, merge, run_frames};
     let true_we: Vec<_> = truth.iter().filter_map(|r| r.t_event_from_world).collect();
     crate::synth::sequence::write_smpl_files(dir, &true_we)?;
@@ -226,8 +226,7 @@ fn ground_truth_step(
     )?;
     merge(std::slice::from_ref(&gt_dir), &gt_dir)?;
     let secs = t.elapsed().as_secs_f64();
-    let seq: crate::gt::sequence::Sequence =
-        serde_json::from_str(&std::fs::read_to_string(gt_dir.join("sequence.json"))?)?;
+    let seq = crate::gt::sequence::Sequence::read(&gt_dir.join("sequence.json"))?;
     let ee3d = dir.join("EE3D");
     crate::gt::ee3d::write_sequence(
         &crate::gt::ee3d::Ee3dSequence {
@@ -273,20 +272,23 @@ fn ground_truth_step(
         gt_dir.display(),
         ee3d.display()
     );
-    Ok(())
+    Ok(seq)
 }
 
 /// Events of the ground-truth body's silhouette, run through the fixture model with the
 /// recurrence, written as JSON lines and MCAP, and scored against the ground truth.
-fn run_step(root: &std::path::Path, dir: &std::path::Path) -> Result<()> {
+fn run_step(
+    root: &std::path::Path,
+    dir: &std::path::Path,
+    seq: &crate::gt::sequence::Sequence,
+) -> Result<()> {
     use crate::infer::runner::{RunOptions, run_stream};
     let gt_dir = dir.join("gt");
-    let seq: crate::gt::sequence::Sequence =
-        serde_json::from_str(&std::fs::read_to_string(gt_dir.join("sequence.json"))?)?;
+    let times = seq.frame_times_us();
     let mut masks = Vec::new();
-    for f in &seq.frames {
+    for (f, t) in seq.frames.iter().zip(&times) {
         let img = crate::imageio::read_gray(&gt_dir.join(format!("masks/{:06}.png", f.frame)))?;
-        masks.push(((f.time_s * 1e6).round() as i64, img));
+        masks.push((*t, img));
     }
     let events = crate::synth::stream::events_from_masks(&masks, 20_000.0, 5);
     let ev_path = dir.join("events.aedat4");
@@ -300,7 +302,6 @@ fn run_step(root: &std::path::Path, dir: &std::path::Path) -> Result<()> {
         )?,
     )?;
     // The EE3D copy gets events.h5 with each event's ground-truth frame.
-    let times: Vec<i64> = masks.iter().map(|m| m.0).collect();
     let h5 = crate::events::convert::convert(
         &ev_path,
         &dir.join("EE3D/seq01/events.h5"),

@@ -61,11 +61,12 @@ pub fn read_poses(path: &Path) -> Result<(Frames, Option<Vec<i64>>)> {
                 .into_iter()
                 .unzip()
         } else {
-            let s: crate::gt::sequence::Sequence = serde_json::from_str(&text)
-                .with_context(|| format!("{p}: not an hmdkit sequence.json"))?;
+            let s = crate::gt::sequence::Sequence::parse(&text, &p.to_string())?;
+            let times = s.frame_times_us();
             s.frames
                 .into_iter()
-                .map(|f| (f.j3d, Some((f.time_s * 1e6).round() as i64)))
+                .zip(times)
+                .map(|(f, t)| (f.j3d, Some(t)))
                 .unzip()
         };
     let times: Option<Vec<i64>> = times.into_iter().collect();

@@ -1,6 +1,6 @@
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -57,19 +57,7 @@ pub fn run(c: Command) -> Result<()> {
             sensor,
         } => {
             let frame_times_us = match &gt {
-                Some(p) => {
-                    let seq: crate::gt::sequence::Sequence = serde_json::from_str(
-                        &std::fs::read_to_string(p)
-                            .with_context(|| format!("{}: cannot read", p.display()))?,
-                    )
-                    .with_context(|| format!("{}: not an hmdkit sequence.json", p.display()))?;
-                    Some(
-                        seq.frames
-                            .iter()
-                            .map(|f| (f.time_s * 1e6).round() as i64)
-                            .collect::<Vec<_>>(),
-                    )
-                }
+                Some(p) => Some(crate::gt::sequence::Sequence::read(p)?.frame_times_us()),
                 None => None,
             };
             let fallback = super::run::parse_size(&sensor)?;

@@ -222,11 +222,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                 &out.join(&name),
             )?;
             if let Some(ev) = &events {
-                let times: Vec<i64> = seq
-                    .frames
-                    .iter()
-                    .map(|f| (f.time_s * 1e6).round() as i64)
-                    .collect();
+                let times = seq.frame_times_us();
                 let r = crate::events::convert::convert(
                     ev,
                     &out.join(&name).join("events.h5"),
@@ -372,6 +368,5 @@ fn read_sequence(gt: &std::path::Path) -> Result<crate::gt::sequence::Sequence> 
             gt.display()
         )
     })?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not an hmdkit sequence.json", gt.display()))
+    crate::gt::sequence::Sequence::parse(&text, &gt.display().to_string())
 }

@@ -380,6 +380,28 @@ pub struct Sequence {
     pub frames: Vec<FrameGt>,
 }
 
+impl Sequence {
+    /// Parse the text of a `sequence.json`; `what` names it in the error.
+    pub fn parse(text: &str, what: &str) -> Result<Self> {
+        serde_json::from_str(text).with_context(|| format!("{what}: not an hmdkit sequence.json"))
+    }
+
+    /// Read a `sequence.json`.
+    pub fn read(path: &Path) -> Result<Self> {
+        let what = path.display().to_string();
+        let text = std::fs::read_to_string(path).with_context(|| format!("{what}: cannot read"))?;
+        Self::parse(&text, &what)
+    }
+
+    /// The frames' times, microseconds.
+    pub fn frame_times_us(&self) -> Vec<i64> {
+        self.frames
+            .iter()
+            .map(|f| (f.time_s * 1e6).round() as i64)
+            .collect()
+    }
+}
+
 /// Join the frames of `shards` (output folders of `--shard` runs, or one full run) into `out`:
 /// frames and masks copied, `sequence.json` written with every frame in order. Frames must
 /// cover `0..n` exactly once.
