@@ -5,6 +5,7 @@ mod common;
 
 use common::*;
 use hmdkit::body::npz::Npz;
+use hmdkit::infer::tract::LoadOptions;
 use hmdkit::infer::tract::TractModel;
 use hmdkit::infer::{Backend, Recurrence, StepInput};
 
@@ -22,9 +23,30 @@ fn max_diff(a: &[f32], b: &[f64]) -> f64 {
 
 /// onnxruntime ran three recurrent steps on seeded LNES frames (tools/export_onnx.py
 /// --reference); tract, fed the same way by hmdkit's recurrence, must agree to 1e-4.
+/// Both with hmdkit's kernels in place of tract's (the default) and with tract's own.
 #[test]
 fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
-    let mut model = TractModel::load(&fixture_model()).unwrap();
+    let model = TractModel::load(&fixture_model()).unwrap();
+    // The fixture's 46 depthwise convolutions, 9 Resize and 4 MaxPool nodes all move.
+    let r = model.rewrites;
+    assert_eq!((r.depthwise, r.resize, r.maxpool), (46, 9, 4), "{r:?}");
+    let with = agreement_with_onnxruntime(model);
+    let without = agreement_with_onnxruntime(
+        TractModel::load_with(
+            &fixture_model(),
+            LoadOptions {
+                rewrite: false,
+                ..LoadOptions::default()
+            },
+        )
+        .unwrap(),
+    );
+    println!(
+        "tract vs onnxruntime, 3 recurrent steps: max |diff| {with:.2e} with hmdkit's kernels, {without:.2e} with tract's"
+    );
+}
+
+fn agreement_with_onnxruntime(mut model: TractModel) -> f64 {
     assert!(model.contract().is_recurrent());
     let mut reference =
         Npz::open(&root().join("fixtures/model/eventego3d_random_reference.npz")).unwrap();
@@ -56,7 +78,102 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             worst = worst.max(d);
         }
     }
-    println!("tract vs onnxruntime, 3 recurrent steps: max |diff| {worst:.2e}");
+    worst
+}
+
+/// Split in two for two threads, the model gives the outputs it gives whole, through both
+/// `step` and the pipelined `submit`/`receive`, over recurrent steps and a reset.
+#[test]
+fn the_split_model_matches_the_whole_model() {
+    let mut whole = TractModel::load(&fixture_model()).unwrap();
+    let mut split = TractModel::load_with(&fixture_model(), LoadOptions::for_threads(2)).unwrap();
+    let mut piped_model =
+        TractModel::load_with(&fixture_model(), LoadOptions::for_threads(2)).unwrap();
+    assert!(split.is_split() && !whole.is_split());
+    let frames: Vec<Vec<f32>> = (0..5).map(|k| sparse_lnes(0x9e37_79b9 + k)).collect();
+    let times = [
+        (0, 30_000),
+        (33_000, 60_000),
+        (66_000, 90_000),
+        (500_000, 530_000),
+        (533_000, 560_000),
+    ];
+    let (mut rw, mut rs, mut rp) = (
+        Recurrence::new(100_000),
+        Recurrence::new(100_000),
+        Recurrence::new(100_000),
+    );
+    let mut piped = Vec::new();
+    let mut worst = 0.0f64;
+    for (f, &(a, b)) in frames.iter().zip(&times) {
+        let w = rw.step(&mut whole, f, a, b).unwrap();
+        let s = rs.step(&mut split, f, a, b).unwrap();
+        assert!(
+            rp.submit(&mut piped_model, f, a, b).unwrap().is_none(),
+            "the split model pipelines"
+        );
+        if rp.pending() > 1 {
+            piped.push(rp.receive(&mut piped_model).unwrap());
+        }
+        for (x, y) in [
+            (&w.j3d, &s.j3d),
+            (w.heatmaps.as_ref().unwrap(), s.heatmaps.as_ref().unwrap()),
+            (&w.state.as_ref().unwrap().0, &s.state.as_ref().unwrap().0),
+            (&w.state.as_ref().unwrap().1, &s.state.as_ref().unwrap().1),
+        ] {
+            worst = worst.max(
+                x.iter()
+                    .zip(y)
+                    .map(|(a, b)| (a - b).abs() as f64)
+                    .fold(0.0, f64::max),
+            );
+        }
+    }
+    while rp.pending() > 0 {
+        piped.push(rp.receive(&mut piped_model).unwrap());
+    }
+    assert_eq!((rw.resets, rs.resets, rp.resets), (1, 1, 1));
+    assert_eq!(piped.len(), 5);
+    // The pipelined outputs, in order, are the outputs of the whole model's steps.
+    let mut rw = Recurrence::new(100_000);
+    let mut whole = TractModel::load(&fixture_model()).unwrap();
+    for ((f, &(a, b)), p) in frames.iter().zip(&times).zip(&piped) {
+        let w = rw.step(&mut whole, f, a, b).unwrap();
+        worst = worst.max(
+            w.j3d
+                .iter()
+                .zip(&p.j3d)
+                .map(|(a, b)| (a - b).abs() as f64)
+                .fold(0.0, f64::max),
+        );
+        assert_eq!(w.seg.as_ref().unwrap().len(), p.seg.as_ref().unwrap().len());
+    }
+    assert!(worst <= 1e-5, "split vs whole: max |diff| {worst}");
+    println!("split vs whole over 5 steps and a reset: max |diff| {worst:.2e}");
+    // A stateless model does not split and runs whole.
+    let tiny = TractModel::load_with(
+        &root().join("fixtures/model/stateless_tiny.onnx"),
+        LoadOptions::for_threads(2),
+    )
+    .unwrap();
+    assert!(!tiny.is_split());
+}
+
+/// Seeded sparse LNES frame: about 5 % of the cells set.
+fn sparse_lnes(seed: u64) -> Vec<f32> {
+    let mut s = seed;
+    (0..2 * 192 * 256)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            if s.is_multiple_of(20) {
+                (s >> 40) as f32 / (1u64 << 24) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect()
 }
 
 /// The state starts at buffer zeros / key ones, and starts again after a gap: the step after a

@@ -107,7 +107,7 @@ class JointRegressor(nn.Module):
         return self.j3d_regressor(heatmaps).view(-1, JOINTS, 3)
 
 
-RESIZE_AS_MATMUL = True
+RESIZE_AS_MATMUL = False
 
 
 def interp_matrix(n_out, n_in):
@@ -124,8 +124,8 @@ def interp_matrix(n_out, n_in):
 
 
 def up(x, size):
-    """Bilinear upsampling with align_corners=True, either as ONNX Resize or (exactly the same
-    interpolation) as two MatMuls with constant matrices, which tract runs faster."""
+    """Bilinear upsampling with align_corners=True, as ONNX Resize or (exactly the same
+    interpolation) as two MatMuls with constant matrices, for engines without a fast Resize."""
     if not RESIZE_AS_MATMUL:
         return F.interpolate(x, size=size, mode="bilinear", align_corners=True)
     # All sizes are fixed by the contract: plain ints here, so the matrices export as constants.
@@ -334,11 +334,11 @@ def main():
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--check-keys")
     ap.add_argument("--opset", type=int, default=17)
-    ap.add_argument("--resize-op", action="store_true",
-                    help="export upsampling as ONNX Resize instead of two MatMuls")
+    ap.add_argument("--matmul-upsample", action="store_true",
+                    help="export upsampling as two constant MatMuls instead of ONNX Resize")
     args = ap.parse_args()
     global RESIZE_AS_MATMUL
-    RESIZE_AS_MATMUL = not args.resize_op
+    RESIZE_AS_MATMUL = args.matmul_upsample
 
     model = seeded_model(args.seed)
     if args.check_keys:

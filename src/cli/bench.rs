@@ -79,10 +79,12 @@ the least any decoder must do), in the same process."
     #[command(
         after_help = "Example:\n  hmdkit bench run --steps 100 --threads 1\n\n\
 The model (default: the fixture export of EventEgo3D++) runs the recurrence on seeded sparse \
-LNES frames: median milliseconds per step for tract with 1 and --threads threads, then end to \
+LNES frames: median milliseconds per step for tract without hmdkit's kernels (the previous \
+version), with them on 1 and --threads threads, then end to \
 end (a synthetic AEDAT 4 recording: decoding, windows, LNES, model, JSON lines) as poses per \
 second. The baseline is onnxruntime on the same model (tools/ort_bench.py, through python3 in \
-the same command; skipped with a notice when onnxruntime is not importable), printed as a ratio."
+the same command; skipped with a notice when onnxruntime is not importable), printed as a ratio. \
+--profile prints tract's time per operator instead (HMDKIT_DEBUG=1: every node, on stderr)."
     )]
     Run {
         #[arg(long, default_value_t = 100)]
@@ -96,6 +98,9 @@ the same command; skipped with a notice when onnxruntime is not importable), pri
         /// Folder holding `fixtures/` and `tools/`.
         #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
         root: std::path::PathBuf,
+        /// Print tract's time per operator type (one thread) and the slowest nodes, then stop.
+        #[arg(long)]
+        profile: bool,
     },
     /// Time ground truth per frame: transform, 2D joints, 16-ray visibility, 640x480 masks.
     #[command(
@@ -146,7 +151,8 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             threads,
             model,
             root,
-        } => return bench_run(steps, threads, model, &root),
+            profile,
+        } => return bench_run(steps, threads, model, &root, profile),
     };
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");
@@ -669,6 +675,7 @@ fn bench_run(
     threads: usize,
     model: Option<std::path::PathBuf>,
     root: &std::path::Path,
+    profile: bool,
 ) -> Result<()> {
     use crate::infer::Recurrence;
     use crate::infer::tract::TractModel;
@@ -694,30 +701,79 @@ fn bench_run(
         })
         .collect();
     let mut tract = TractModel::load(&model)?;
-    // Median milliseconds per recurrent step, after 3 warm-up steps.
+    if profile {
+        return print_profile(&mut tract, &frames[0], steps);
+    }
+    // Median milliseconds between consecutive poses, after 3 warm-up steps: a step's time
+    // for a backend that runs whole, the pipeline's period for one that overlaps steps.
     let time_steps = |m: &mut dyn crate::infer::Backend| -> Result<f64> {
         let mut rec = Recurrence::new(i64::MAX);
-        let mut ms = Vec::new();
-        for k in 0..steps + 3 {
-            let t = std::time::Instant::now();
-            rec.step(m, &frames[k % frames.len()], 0, 0)?;
-            if k >= 3 {
-                ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let (mut ms, mut done, mut last) = (Vec::new(), 0usize, std::time::Instant::now());
+        let mut pose = |done: &mut usize, last: &mut std::time::Instant| {
+            if *done >= 3 {
+                ms.push(last.elapsed().as_secs_f64() * 1e3);
             }
+            *done += 1;
+            *last = std::time::Instant::now();
+        };
+        for k in 0..steps + 3 {
+            if rec.submit(m, &frames[k % frames.len()], 0, 0)?.is_some() {
+                pose(&mut done, &mut last);
+            }
+            if rec.pending() > 1 {
+                rec.receive(m)?;
+                pose(&mut done, &mut last);
+            }
+        }
+        while rec.pending() > 0 {
+            rec.receive(m)?;
+            pose(&mut done, &mut last);
         }
         Ok(median(&ms))
     };
+    let load = |rewrite: bool, pipeline: bool, threads: usize| {
+        TractModel::load_with(
+            &model,
+            crate::infer::tract::LoadOptions {
+                rewrite,
+                pipeline,
+                threads,
+            },
+        )
+    };
+    let plain = time_steps(&mut load(false, false, 1)?)?;
     let one = time_steps(&mut tract)?;
-    let executor = tract_linalg::multithread::Executor::multithread(threads);
-    let many =
-        tract_linalg::multithread::multithread_tract_scope(executor, || time_steps(&mut tract))?;
-    println!("| engine | ms per step (median of {steps}) | steps/s |\n|---|---|---|");
-    println!("| tract, 1 thread | {one:.2} | {:.1} |", 1e3 / one);
+    let many = time_steps(&mut load(true, false, threads)?)?;
+    let mut split = load(true, true, threads)?;
+    let piped = split
+        .is_split()
+        .then(|| time_steps(&mut split))
+        .transpose()?;
+    let r = tract.rewrites;
+    println!("| engine | ms per pose (median of {steps}) | poses/s |\n|---|---|---|");
     println!(
-        "| tract, {threads} thread{} | {many:.2} | {:.1} |",
+        "| tract without hmdkit's kernels, 1 thread | {plain:.2} | {:.1} |",
+        1e3 / plain
+    );
+    println!(
+        "| tract, 1 thread ({} depthwise, {} resize, {} max-pool nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
+        r.depthwise,
+        r.resize,
+        r.maxpool,
+        1e3 / one
+    );
+    println!(
+        "| tract, {threads} thread{} for matrix products | {many:.2} | {:.1} |",
         if threads == 1 { "" } else { "s" },
         1e3 / many
     );
+    match piped {
+        Some(p) => println!(
+            "| tract, 2 threads: the recurrent half of step t + 1 beside the pose half of step t | {p:.2} | {:.1} |",
+            1e3 / p
+        ),
+        None => println!("(the model does not split into a recurrent and a pose half)"),
+    }
     let script = root.join("tools/ort_bench.py");
     let ort = std::process::Command::new("python3")
         .arg(&script)
@@ -754,7 +810,7 @@ fn bench_run(
             );
         }
     }
-    let best = one.min(many);
+    let best = one.min(many).min(piped.unwrap_or(f64::INFINITY));
     if let Some(b) = best_ort {
         println!(
             "tract's best is {:.2}x onnxruntime's best time per step (below 1 is faster)",
@@ -802,17 +858,73 @@ fn bench_run(
         );
         Ok(())
     };
-    let n = if best == many { threads } else { 1 };
-    let executor = tract_linalg::multithread::Executor::multithread(n);
-    tract_linalg::multithread::multithread_tract_scope(executor, || {
-        end_to_end(&mut tract, &format!("tract with {n} thread(s)"))
-    })?;
+    if piped == Some(best) {
+        end_to_end(&mut split, "tract, 2 threads pipelined")?;
+    } else if best == many {
+        end_to_end(
+            &mut load(true, false, threads)?,
+            &format!("tract with {threads} threads"),
+        )?;
+    } else {
+        end_to_end(&mut tract, "tract with 1 thread")?;
+    }
     #[cfg(feature = "ort")]
     if std::env::var_os("ORT_DYLIB_PATH").is_some() {
         end_to_end(
             &mut crate::infer::ort::OrtModel::load(&model, threads)?,
             &format!("ort with {threads} threads"),
         )?;
+    }
+    Ok(())
+}
+
+/// Tract's time per operator type and its 12 slowest nodes, milliseconds per step.
+fn print_profile(
+    tract: &mut crate::infer::tract::TractModel,
+    lnes: &[f32],
+    steps: usize,
+) -> Result<()> {
+    let c = crate::infer::Backend::contract(tract).clone();
+    let mut inputs = vec![Vec::new(); if c.state_inputs.is_some() { 3 } else { 1 }];
+    inputs[c.lnes] = lnes.to_vec();
+    if let Some((b, k)) = c.state_inputs {
+        inputs[b] = lnes.to_vec();
+        inputs[k] = vec![1.0; crate::infer::contract::KEY_SHAPE.iter().product()];
+    }
+    tract.profile_nodes(&inputs, 3)?;
+    let nodes = tract.profile_nodes(&inputs, steps)?;
+    let per = |s: f64| s * 1e3 / steps as f64;
+    let total: f64 = nodes.iter().map(|n| n.2).sum();
+    let mut by_op: std::collections::BTreeMap<&str, (f64, usize)> = Default::default();
+    for (op, _, s) in &nodes {
+        let e = by_op.entry(op.as_str()).or_default();
+        e.0 += s;
+        e.1 += 1;
+    }
+    let mut ops: Vec<_> = by_op.into_iter().collect();
+    ops.sort_by(|a, b| b.1.0.total_cmp(&a.1.0));
+    println!(
+        "tract profile, 1 thread, mean of {steps} steps: {:.2} ms per step",
+        per(total)
+    );
+    println!("| operator | nodes | ms per step | share |\n|---|---|---|---|");
+    for (op, (s, n)) in ops {
+        println!(
+            "| {op} | {n} | {:.2} | {:.1} % |",
+            per(s),
+            100.0 * s / total
+        );
+    }
+    if std::env::var_os("HMDKIT_DEBUG").is_some() {
+        for (op, name, s) in &nodes {
+            eprintln!("{name}\t{op}\t{:.3}", per(*s));
+        }
+    }
+    let mut slow = nodes.clone();
+    slow.sort_by(|a, b| b.2.total_cmp(&a.2));
+    println!("| slowest nodes | operator | ms per step |\n|---|---|---|");
+    for (op, name, s) in slow.iter().take(12) {
+        println!("| {name} | {op} | {:.2} |", per(*s));
     }
     Ok(())
 }

@@ -37,8 +37,10 @@ pub struct Args {
     /// (default: end cleanly at the disconnect).
     #[arg(long)]
     reconnect_s: Option<f64>,
-    /// Threads for the model (tract's matrix products, or onnxruntime's intra-op pool).
-    #[arg(long, default_value_t = 1)]
+    /// Threads for the model. tract: 1 runs it whole; 2 or more run the recurrent half of
+    /// each window beside the pose half of the window before (a model that does not split
+    /// uses them for its matrix products). ort: the intra-op pool.
+    #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Inference engine: tract (built in), or ort (onnxruntime; needs a build with
     /// `--features ort` and ORT_DYLIB_PATH naming libonnxruntime.so).
@@ -155,11 +157,8 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(dir) = &a.overlay {
         out = out.with_overlay(dir, source.sensor_size().unwrap_or(opts.spec.sensor))?;
     }
-    let executor = tract_linalg::multithread::Executor::multithread(a.threads);
-    let stats = tract_linalg::multithread::multithread_tract_scope(executor, || {
-        crate::infer::runner::run_stream(source, backend.as_mut(), opts, &mut |w, o| {
-            out.write(w, o)
-        })
+    let stats = crate::infer::runner::run_stream(source, backend.as_mut(), opts, &mut |w, o| {
+        out.write(w, o)
     })
     .with_context(|| a.events.clone())?;
     if stats.steps == 0 {

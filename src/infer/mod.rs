@@ -8,6 +8,7 @@ pub mod ort;
 pub mod output;
 pub mod runner;
 pub mod tract;
+pub mod tract_ops;
 
 /// Load `path` with the named backend (`tract`, or `ort` when built with the `ort` feature).
 pub fn load_backend(
@@ -16,19 +17,21 @@ pub fn load_backend(
     threads: usize,
 ) -> Result<Box<dyn Backend>> {
     match name {
-        "tract" => Ok(Box::new(tract::TractModel::load(path)?)),
+        "tract" => Ok(Box::new(tract::TractModel::load_with(
+            path,
+            tract::LoadOptions::for_threads(threads),
+        )?)),
         #[cfg(feature = "ort")]
         "ort" => Ok(Box::new(ort::OrtModel::load(path, threads)?)),
         #[cfg(not(feature = "ort"))]
         "ort" => {
-            let _ = threads;
             anyhow::bail!("this hmdkit was built without onnxruntime: cargo build --features ort")
         }
         other => anyhow::bail!("unknown backend {other:?} (tract or ort)"),
     }
 }
 
-use anyhow::{Result, ensure};
+use anyhow::{Context, Result, ensure};
 
 pub use contract::Contract;
 
@@ -68,11 +71,30 @@ impl StepOutput {
     }
 }
 
+/// What [`Backend::submit`] did with a step.
+pub enum Submitted {
+    /// The whole step ran.
+    Done(StepOutput),
+    /// The part of the step that the next step needs ran: here is its recurrent state. The
+    /// whole output follows from [`Backend::receive`], in the order of submission.
+    Pending { state: Option<(Vec<f32>, Vec<f32>)> },
+}
+
 /// An inference engine holding one loaded model.
 pub trait Backend: Send {
     fn contract(&self) -> &Contract;
     fn name(&self) -> &'static str;
+    /// Run one whole step.
     fn step(&mut self, input: StepInput) -> Result<StepOutput>;
+    /// Start a step; a pipelined backend returns once the next step could start. By default
+    /// the whole step runs.
+    fn submit(&mut self, input: StepInput) -> Result<Submitted> {
+        self.step(input).map(Submitted::Done)
+    }
+    /// The output of the oldest step that [`Backend::submit`] left pending.
+    fn receive(&mut self) -> Result<StepOutput> {
+        anyhow::bail!("no step is pending")
+    }
 }
 
 /// The frame-buffer/confidence recurrence around a model: feeds the previous step's
@@ -85,6 +107,8 @@ pub struct Recurrence {
     pub reset_gap_us: i64,
     /// Times the state was reset after a gap.
     pub resets: u64,
+    /// The last event time of each submitted step not yet received.
+    pending: std::collections::VecDeque<i64>,
 }
 
 impl Recurrence {
@@ -95,6 +119,7 @@ impl Recurrence {
             last_event_us: None,
             reset_gap_us,
             resets: 0,
+            pending: Default::default(),
         };
         r.reset();
         r
@@ -115,6 +140,64 @@ impl Recurrence {
         first_event_us: i64,
         last_event_us: i64,
     ) -> Result<StepOutput> {
+        let recurrent = self.prepare(backend, lnes, first_event_us, last_event_us)?;
+        let out = backend.step(StepInput {
+            lnes,
+            state: recurrent.then_some((&self.buffer[..], &self.key[..])),
+        })?;
+        check_joints(&out, last_event_us)?;
+        self.take_state(out.state.as_ref(), last_event_us)?;
+        Ok(out)
+    }
+
+    /// [`Self::step`] through [`Backend::submit`]: a pipelined backend returns as soon as the
+    /// next step can start; the output then comes from [`Self::receive`], in order.
+    pub fn submit(
+        &mut self,
+        backend: &mut dyn Backend,
+        lnes: &[f32],
+        first_event_us: i64,
+        last_event_us: i64,
+    ) -> Result<Option<StepOutput>> {
+        let recurrent = self.prepare(backend, lnes, first_event_us, last_event_us)?;
+        match backend.submit(StepInput {
+            lnes,
+            state: recurrent.then_some((&self.buffer[..], &self.key[..])),
+        })? {
+            Submitted::Done(out) => {
+                check_joints(&out, last_event_us)?;
+                self.take_state(out.state.as_ref(), last_event_us)?;
+                Ok(Some(out))
+            }
+            Submitted::Pending { state } => {
+                self.take_state(state.as_ref(), last_event_us)?;
+                self.pending.push_back(last_event_us);
+                Ok(None)
+            }
+        }
+    }
+
+    /// The output of the oldest step [`Self::submit`] left pending.
+    pub fn receive(&mut self, backend: &mut dyn Backend) -> Result<StepOutput> {
+        let last_event_us = self.pending.pop_front().context("no step is pending")?;
+        let out = backend.receive()?;
+        check_joints(&out, last_event_us)?;
+        Ok(out)
+    }
+
+    /// Steps submitted and not yet received.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Check the frame, reset the state after a gap; returns whether the model is recurrent.
+    fn prepare(
+        &mut self,
+        backend: &dyn Backend,
+        lnes: &[f32],
+        first_event_us: i64,
+        last_event_us: i64,
+    ) -> Result<bool> {
         ensure!(
             lnes.len() == self.buffer.len(),
             "an LNES frame of {} values, the model takes {}",
@@ -128,16 +211,15 @@ impl Recurrence {
             self.resets += 1;
         }
         self.last_event_us = Some(last_event_us);
-        let recurrent = backend.contract().is_recurrent();
-        let out = backend.step(StepInput {
-            lnes,
-            state: recurrent.then_some((&self.buffer[..], &self.key[..])),
-        })?;
-        ensure!(
-            out.j3d.len() == 48 && out.j3d.iter().all(|v| v.is_finite()),
-            "the model returned non-finite or misshaped joints (window ending after {last_event_us} us)"
-        );
-        if let Some((b, k)) = &out.state {
+        Ok(backend.contract().is_recurrent())
+    }
+
+    fn take_state(
+        &mut self,
+        state: Option<&(Vec<f32>, Vec<f32>)>,
+        last_event_us: i64,
+    ) -> Result<()> {
+        if let Some((b, k)) = state {
             ensure!(
                 b.iter().chain(k).all(|v| v.is_finite()),
                 "the model returned a non-finite state (window ending after {last_event_us} us)"
@@ -145,6 +227,14 @@ impl Recurrence {
             self.buffer.copy_from_slice(b);
             self.key.copy_from_slice(k);
         }
-        Ok(out)
+        Ok(())
     }
+}
+
+fn check_joints(out: &StepOutput, last_event_us: i64) -> Result<()> {
+    ensure!(
+        out.j3d.len() == 48 && out.j3d.iter().all(|v| v.is_finite()),
+        "the model returned non-finite or misshaped joints (window ending after {last_event_us} us)"
+    );
+    Ok(())
 }

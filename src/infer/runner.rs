@@ -177,24 +177,38 @@ pub fn run_stream(
         .context("cannot start the event reader")?;
     let mut rec = Recurrence::new(opts.reset_gap_us);
     let mut stats = RunStats::default();
-    let mut failure = None;
-    for w in rx.iter() {
-        let t = Instant::now();
-        let out = match rec.step(backend, &w.lnes, w.first_event_us, w.last_event_us) {
-            Ok(o) => o,
-            Err(e) => {
-                failure = Some(e);
-                break;
-            }
-        };
-        stats.step_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        if let Err(e) = sink(&w, &out) {
-            failure = Some(e);
-            break;
-        }
+    // Windows submitted to a pipelined backend whose poses are not out yet, with the model
+    // time spent on them so far; at most two are in flight.
+    let mut waiting: std::collections::VecDeque<(Window, f64)> = Default::default();
+    let mut finish = |w: &Window, out: &StepOutput, ms: f64, stats: &mut RunStats| {
+        stats.step_ms.push(ms);
+        sink(w, out)?;
         stats.latency_ms.push(w.ready.elapsed().as_secs_f64() * 1e3);
         stats.steps += 1;
-    }
+        Ok::<(), anyhow::Error>(())
+    };
+    let mut run = || -> Result<()> {
+        for w in rx.iter() {
+            let t = Instant::now();
+            match rec.submit(backend, &w.lnes, w.first_event_us, w.last_event_us)? {
+                Some(out) => finish(&w, &out, t.elapsed().as_secs_f64() * 1e3, &mut stats)?,
+                None => waiting.push_back((w, t.elapsed().as_secs_f64() * 1e3)),
+            }
+            if waiting.len() > 1 {
+                let (w, ms) = waiting.pop_front().expect("two are waiting");
+                let t = Instant::now();
+                let out = rec.receive(backend)?;
+                finish(&w, &out, ms + t.elapsed().as_secs_f64() * 1e3, &mut stats)?;
+            }
+        }
+        while let Some((w, ms)) = waiting.pop_front() {
+            let t = Instant::now();
+            let out = rec.receive(backend)?;
+            finish(&w, &out, ms + t.elapsed().as_secs_f64() * 1e3, &mut stats)?;
+        }
+        Ok(())
+    };
+    let failure = run().err();
     drop(rx);
     let end = reader
         .join()

@@ -2,18 +2,250 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow};
+use std::collections::VecDeque;
+use std::sync::mpsc;
+
+use anyhow::{Context, Result, anyhow, bail, ensure};
 use tract_onnx::pb;
 use tract_onnx::prelude::*;
 
 use super::contract::{self, Contract, Signature, TensorSig};
-use super::{Backend, StepInput, StepOutput};
+use super::tract_ops::Rewrites;
+use super::{Backend, StepInput, StepOutput, Submitted};
 
 /// A loaded, optimised model with its reusable run state.
 pub struct TractModel {
-    state: TypedSimpleState,
+    engine: Engine,
     contract: Contract,
     input_shapes: Vec<Vec<usize>>,
+    /// The nodes hmdkit's own kernels replaced at load ([`super::tract_ops`]).
+    pub rewrites: Rewrites,
+}
+
+/// How [`TractModel::load_with`] prepares a model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoadOptions {
+    /// Replace tract's nodes with hmdkit's kernels where they apply.
+    pub rewrite: bool,
+    /// Split a recurrent model in two and run the halves of consecutive steps on two threads
+    /// ([`Split`]), one thread each; a model that does not split runs whole.
+    pub pipeline: bool,
+    /// Threads for the matrix products of a model that runs whole (tract-linalg's executor).
+    pub threads: usize,
+}
+
+impl Default for LoadOptions {
+    /// hmdkit's kernels, one thread.
+    fn default() -> Self {
+        Self {
+            rewrite: true,
+            pipeline: false,
+            threads: 1,
+        }
+    }
+}
+
+impl LoadOptions {
+    /// `hmdkit run --threads N`: one thread runs the model whole; two or more run the two
+    /// halves of a recurrent model side by side (or, where it does not split, the matrix
+    /// products on N threads).
+    pub fn for_threads(threads: usize) -> Self {
+        Self {
+            pipeline: threads >= 2,
+            threads: threads.max(1),
+            ..Self::default()
+        }
+    }
+}
+
+enum Engine {
+    Whole(TypedSimpleState),
+    Split(Split),
+}
+
+/// A recurrent model cut in two at load time. The head computes the recurrent state (and
+/// every output that needs nothing else: the segmentation); the tail computes the remaining
+/// outputs (heatmaps, joints) from tensors the head hands over. The tail runs on its own
+/// thread, so the tail of step t overlaps the head of step t + 1, which needs only the
+/// state of step t.
+struct Split {
+    head: TypedSimpleState,
+    /// The model's output index of each head output; the handed-over tensors follow them.
+    head_outputs: Vec<usize>,
+    tail_outputs: Vec<usize>,
+    jobs: Option<mpsc::SyncSender<Vec<Tensor>>>,
+    results: mpsc::Receiver<Result<Vec<Vec<f32>>>>,
+    worker: Option<std::thread::JoinHandle<()>>,
+    /// The head outputs of the steps whose tails are running or queued, oldest first.
+    pending: VecDeque<Vec<Vec<f32>>>,
+    outputs: usize,
+}
+
+impl Drop for Split {
+    fn drop(&mut self) {
+        self.jobs = None;
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+/// The nodes `targets` depend on, as a mask over node ids.
+fn ancestors(model: &TypedModel, targets: impl IntoIterator<Item = usize>) -> Vec<bool> {
+    let mut seen = vec![false; model.nodes().len()];
+    let mut stack: Vec<usize> = targets.into_iter().collect();
+    while let Some(n) = stack.pop() {
+        if !std::mem::replace(&mut seen[n], true) {
+            stack.extend(model.node(n).inputs.iter().map(|i| i.node));
+        }
+    }
+    seen
+}
+
+/// A model cut in two: each half with the model's output index of each of its outputs.
+struct Halves {
+    head: TypedModel,
+    head_outputs: Vec<usize>,
+    tail: TypedModel,
+    tail_outputs: Vec<usize>,
+}
+
+/// Cut `model` into head and tail, or `None` where it does not cut: a stateless model, or no
+/// output left for the tail, or a handed-over tensor that is not a node's only output.
+fn split_model(model: &TypedModel, contract: &Contract) -> TractResult<Option<Halves>> {
+    let Some((b, k)) = contract.state_outputs else {
+        return Ok(None);
+    };
+    let outs = model.output_outlets()?.to_vec();
+    let in_head = ancestors(model, [outs[b].node, outs[k].node]);
+    let (head_outputs, tail_outputs): (Vec<usize>, Vec<usize>) =
+        (0..outs.len()).partition(|&i| in_head[outs[i].node]);
+    if tail_outputs.is_empty() {
+        return Ok(None);
+    }
+    let in_tail = ancestors(model, tail_outputs.iter().map(|&i| outs[i].node));
+    // Head tensors the tail reads, constants aside (the tail keeps its own copy of those).
+    let mut cut = std::collections::BTreeSet::new();
+    for (id, node) in model.nodes().iter().enumerate() {
+        if in_tail[id] && !in_head[id] {
+            for i in &node.inputs {
+                if in_head[i.node] && model.outlet_fact(*i)?.konst.is_none() {
+                    cut.insert(*i);
+                }
+            }
+        }
+    }
+    let cut: Vec<OutletId> = cut.into_iter().collect();
+    if cut
+        .iter()
+        .any(|o| o.slot != 0 || model.node(o.node).outputs.len() != 1)
+    {
+        return Ok(None);
+    }
+    let mut head = model.clone();
+    let mut head_out: Vec<OutletId> = head_outputs.iter().map(|&i| outs[i]).collect();
+    head_out.extend(&cut);
+    head.select_output_outlets(&head_out)?;
+    let head = head.into_compact()?;
+    let mut tail = model.clone();
+    // Compaction turns the nodes listed as inputs into sources.
+    tail.set_input_outlets(&cut)?;
+    tail.select_output_outlets(&tail_outputs.iter().map(|&i| outs[i]).collect::<Vec<_>>())?;
+    let tail = tail.into_compact()?;
+    Ok(Some(Halves {
+        head,
+        head_outputs,
+        tail,
+        tail_outputs,
+    }))
+}
+
+/// Optimise and start `model`, its matrix products on `threads` threads.
+fn spawn_state(model: TypedModel, threads: usize) -> TractResult<TypedSimpleState> {
+    let options = tract_onnx::tract_core::runtime::RunOptions {
+        executor: (threads > 1).then(|| tract_linalg::multithread::Executor::multithread(threads)),
+        ..Default::default()
+    };
+    model
+        .into_optimized()?
+        .into_runnable_with_options(&options)?
+        .spawn()
+}
+
+impl Split {
+    fn start(halves: Halves) -> Result<Self> {
+        let Halves {
+            head,
+            head_outputs,
+            tail,
+            tail_outputs,
+        } = halves;
+        let outputs = head_outputs.len() + tail_outputs.len();
+        let head = spawn_state(head, 1).map_err(|e| anyhow!("{e:?}"))?;
+        let mut tail = spawn_state(tail, 1).map_err(|e| anyhow!("{e:?}"))?;
+        let (jobs, job_rx) = mpsc::sync_channel::<Vec<Tensor>>(1);
+        let (result_tx, results) = mpsc::channel();
+        let worker = std::thread::Builder::new()
+            .name("hmdkit-tract-tail".into())
+            .spawn(move || {
+                for job in job_rx {
+                    let r = tail
+                        .run(job.into_iter().map(|t| t.into_tvalue()).collect())
+                        .map_err(|e| anyhow!("{e:?}"))
+                        .and_then(|out| out.iter().map(to_vec).collect());
+                    if result_tx.send(r).is_err() {
+                        break;
+                    }
+                }
+            })
+            .context("cannot start the model's second thread")?;
+        Ok(Self {
+            head,
+            head_outputs,
+            tail_outputs,
+            jobs: Some(jobs),
+            results,
+            worker: Some(worker),
+            pending: VecDeque::new(),
+            outputs,
+        })
+    }
+
+    /// Run the head now and queue the tail; returns the head's outputs by model index.
+    fn submit(&mut self, inputs: TVec<TValue>) -> Result<Vec<Option<Vec<f32>>>> {
+        let out = self.head.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
+        let n = self.head_outputs.len();
+        let values: Vec<Vec<f32>> = out[..n].iter().map(to_vec).collect::<Result<_>>()?;
+        let handed: Vec<Tensor> = out.into_iter().skip(n).map(|v| v.into_tensor()).collect();
+        self.jobs
+            .as_ref()
+            .context("the model's second thread has stopped")?
+            .send(handed)
+            .map_err(|_| anyhow!("the model's second thread has stopped"))?;
+        let mut by_index = vec![None; self.outputs];
+        for (&i, v) in self.head_outputs.iter().zip(&values) {
+            by_index[i] = Some(v.clone());
+        }
+        self.pending.push_back(values);
+        Ok(by_index)
+    }
+
+    /// The outputs of the oldest submitted step, by model index, waiting for its tail.
+    fn receive(&mut self) -> Result<Vec<Vec<f32>>> {
+        let head = self.pending.pop_front().context("no step is pending")?;
+        let tail = self
+            .results
+            .recv()
+            .map_err(|_| anyhow!("the model's second thread has stopped"))??;
+        let mut by_index = vec![Vec::new(); self.outputs];
+        for (&i, v) in self.head_outputs.iter().zip(head) {
+            by_index[i] = v;
+        }
+        for (&i, v) in self.tail_outputs.iter().zip(tail) {
+            by_index[i] = v;
+        }
+        Ok(by_index)
+    }
 }
 
 fn tensor_sigs(values: &[pb::ValueInfoProto], skip: &[&str]) -> Vec<TensorSig> {
@@ -60,8 +292,14 @@ pub fn onnx_signature(proto: &pb::ModelProto) -> Result<Signature> {
 }
 
 impl TractModel {
-    /// Load `path`, check it against the contract and optimise it for the contract's shapes.
+    /// Load `path`, check it against the contract and optimise it for the contract's shapes,
+    /// with hmdkit's kernels in place of tract's where they apply.
     pub fn load(path: &Path) -> Result<Self> {
+        Self::load_with(path, LoadOptions::default())
+    }
+
+    /// [`Self::load`] with the choices of [`LoadOptions`].
+    pub fn load_with(path: &Path, opts: LoadOptions) -> Result<Self> {
         let what = || format!("{}", path.display());
         let onnx = tract_onnx::onnx();
         let proto = onnx
@@ -87,17 +325,77 @@ impl TractModel {
                 .with_input_fact(i, f32::fact(shape).into())
                 .map_err(|e| anyhow!("{e:?}"))?;
         }
-        let plan = model
-            .into_optimized()
-            .and_then(|m| m.into_runnable())
+        let mut rewrites = Rewrites::default();
+        let typed = model
+            .into_typed()
+            .and_then(|m| m.into_decluttered())
+            .and_then(|mut m| {
+                if opts.rewrite {
+                    rewrites = super::tract_ops::rewrite(&mut m)?;
+                }
+                Ok(m)
+            })
             .map_err(|e| anyhow!("{e:?}"))
-            .with_context(|| format!("{}: tract cannot optimise the model", what()))?;
-        let state = plan.spawn().map_err(|e| anyhow!("{e:?}"))?;
+            .with_context(|| format!("{}: tract cannot load the model", what()))?;
+        let split = if opts.pipeline {
+            split_model(&typed, &contract).map_err(|e| anyhow!("{e:?}"))?
+        } else {
+            None
+        };
+        let engine = match split {
+            Some(halves) => Split::start(halves).map(Engine::Split),
+            None => spawn_state(typed, opts.threads)
+                .map(Engine::Whole)
+                .map_err(|e| anyhow!("{e:?}")),
+        }
+        .with_context(|| format!("{}: tract cannot optimise the model", what()))?;
         Ok(Self {
-            state,
+            engine,
             contract,
             input_shapes,
+            rewrites,
         })
+    }
+
+    /// Whether the model runs as two pipelined halves ([`LoadOptions::pipeline`]).
+    pub fn is_split(&self) -> bool {
+        matches!(self.engine, Engine::Split(_))
+    }
+}
+
+impl TractModel {
+    /// Time every node of the optimised plan over `steps` runs on `inputs`; returns
+    /// (operator name, node name, total seconds) per node, in plan order.
+    pub fn profile_nodes(
+        &mut self,
+        inputs: &[Vec<f32>],
+        steps: usize,
+    ) -> Result<Vec<(String, String, f64)>> {
+        let tensors: TVec<TValue> = inputs
+            .iter()
+            .zip(&self.input_shapes)
+            .map(|(d, s)| Tensor::from_shape(s, d).map(|t| t.into_tvalue()))
+            .collect::<TractResult<_>>()
+            .map_err(|e| anyhow!("{e:?}"))?;
+        let mut times: std::collections::BTreeMap<usize, (String, String, f64)> =
+            Default::default();
+        let Engine::Whole(state) = &mut self.engine else {
+            bail!("profiling needs the model loaded whole, not split");
+        };
+        for _ in 0..steps {
+            state
+                .run_plan_with_eval(tensors.clone(), |ctx, st, node, input| {
+                    let t = std::time::Instant::now();
+                    let r = tract_onnx::tract_core::plan::eval(ctx, st, node, input);
+                    let e = times
+                        .entry(node.id)
+                        .or_insert_with(|| (node.op().name().to_string(), node.name.clone(), 0.0));
+                    e.2 += t.elapsed().as_secs_f64();
+                    r
+                })
+                .map_err(|e| anyhow!("{e:?}"))?;
+        }
+        Ok(times.into_values().collect())
     }
 }
 
@@ -118,6 +416,53 @@ impl Backend for TractModel {
     }
 
     fn step(&mut self, input: StepInput) -> Result<StepOutput> {
+        let inputs = self.inputs(input)?;
+        match &mut self.engine {
+            Engine::Whole(state) => {
+                let out = state.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
+                StepOutput::from_outputs(&self.contract, |i| to_vec(&out[i]))
+            }
+            Engine::Split(split) => {
+                ensure!(
+                    split.pending.is_empty(),
+                    "step called with submitted steps pending"
+                );
+                split.submit(inputs)?;
+                let mut out = split.receive()?;
+                StepOutput::from_outputs(&self.contract, |i| Ok(std::mem::take(&mut out[i])))
+            }
+        }
+    }
+
+    fn submit(&mut self, input: StepInput) -> Result<Submitted> {
+        let Engine::Split(_) = &self.engine else {
+            return self.step(input).map(Submitted::Done);
+        };
+        let inputs = self.inputs(input)?;
+        let (Engine::Split(split), Some((b, k))) = (&mut self.engine, self.contract.state_outputs)
+        else {
+            bail!("a split model is recurrent");
+        };
+        let mut head = split.submit(inputs)?;
+        let state = match (head[b].take(), head[k].take()) {
+            (Some(b), Some(k)) => Some((b, k)),
+            _ => bail!("the state outputs are not in the model's first half"),
+        };
+        Ok(Submitted::Pending { state })
+    }
+
+    fn receive(&mut self) -> Result<StepOutput> {
+        let Engine::Split(split) = &mut self.engine else {
+            bail!("no step is pending");
+        };
+        let mut out = split.receive()?;
+        StepOutput::from_outputs(&self.contract, |i| Ok(std::mem::take(&mut out[i])))
+    }
+}
+
+impl TractModel {
+    /// The step's input tensors in the model's input order.
+    fn inputs(&self, input: StepInput) -> Result<TVec<TValue>> {
         let c = &self.contract;
         let mut tensors: Vec<Option<Tensor>> = vec![None; self.input_shapes.len()];
         let mk = |i: usize, data: &[f32]| {
@@ -128,15 +473,12 @@ impl Backend for TractModel {
             tensors[b] = Some(mk(b, buffer)?);
             tensors[k] = Some(mk(k, key)?);
         }
-        let inputs: TVec<TValue> = tensors
+        tensors
             .into_iter()
             .map(|t| {
                 t.map(|t| t.into())
                     .context("a recurrent model needs its state")
             })
-            .collect::<Result<_>>()?;
-        let out = self.state.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
-        let c = &self.contract;
-        StepOutput::from_outputs(c, |i| to_vec(&out[i]))
+            .collect()
     }
 }

@@ -1,0 +1,694 @@
+//! Load-time rewrites of the tract graph: three operators that dominate the EventEgo3D++
+//! network's time in tract 0.23 are replaced by direct f32 kernels that compute the same
+//! function (docs/model.md, "Speed").
+//!
+//! - depthwise convolutions (`Conv` with one input channel per group, NCHW, OIHW kernel),
+//! - linear `Resize` of the two spatial axes of an NCHW tensor by integer factors,
+//! - 2x2 max pooling with stride 2 and no padding.
+//!
+//! Each rewrite checks the node's exact configuration and leaves every other node alone; the
+//! results differ from tract's own kernels by float rounding only (summation order), which
+//! `tests/infer.rs` bounds against onnxruntime.
+
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+use tract_onnx::tract_core::ops::cnn::conv::KernelFormat;
+use tract_onnx::tract_core::ops::cnn::{Conv, MaxPool, PaddingSpec};
+use tract_onnx::tract_core::ops::nn::DataFormat;
+use tract_onnx::tract_core::ops::nn::resize::{CoordTransformer, Interpolator, Resize};
+
+/// How many nodes of each kind [`rewrite`] replaced.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Rewrites {
+    pub depthwise: usize,
+    pub resize: usize,
+    pub maxpool: usize,
+}
+
+/// Depthwise convolution of an NCHW f32 tensor; inputs: data, kernel [C, 1, kh, kw], bias
+/// (one value or C).
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct DepthwiseConv {
+    pub kernel: [usize; 2],
+    pub stride: [usize; 2],
+    /// Zero padding before the first row and column.
+    pub pad_before: [usize; 2],
+    pub output_hw: [usize; 2],
+}
+
+/// Linear interpolation of the two spatial axes of an NCHW f32 tensor to `output_hw`.
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct SpatialLinearResize {
+    pub coord: CoordTransformer,
+    pub output_hw: [usize; 2],
+}
+
+/// 2x2 max pooling, stride 2, no padding, of an NCHW f32 tensor.
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct MaxPool2x2;
+
+impl Op for DepthwiseConv {
+    fn name(&self) -> StaticName {
+        "HmdkitDepthwiseConv".into()
+    }
+    fn validation(&self) -> Validation {
+        Validation::Rounding
+    }
+    op_as_typed_op!();
+}
+
+impl Op for SpatialLinearResize {
+    fn name(&self) -> StaticName {
+        "HmdkitLinearResize".into()
+    }
+    fn validation(&self) -> Validation {
+        Validation::Rounding
+    }
+    op_as_typed_op!();
+}
+
+impl Op for MaxPool2x2 {
+    fn name(&self) -> StaticName {
+        "HmdkitMaxPool2x2".into()
+    }
+    op_as_typed_op!();
+}
+
+/// [N, C, H, W] of an f32 NCHW (rank 4) or CHW (rank 3, N = 1) fact of known shape.
+fn nchw(fact: &TypedFact) -> Option<[usize; 4]> {
+    let s = fact.shape.as_concrete()?;
+    if fact.datum_type != f32::datum_type() {
+        return None;
+    }
+    match s.len() {
+        4 => Some([s[0], s[1], s[2], s[3]]),
+        3 => Some([1, s[0], s[1], s[2]]),
+        _ => None,
+    }
+}
+
+/// The data layouts the kernels read: channels, then rows, then columns, innermost last.
+fn channels_first(format: DataFormat, rank: usize) -> bool {
+    matches!((format, rank), (DataFormat::NCHW, 4) | (DataFormat::CHW, 3))
+}
+
+/// The input's fact with its last two axes set to `hw`.
+fn out_fact(input: &TypedFact, hw: [usize; 2]) -> TractResult<TVec<TypedFact>> {
+    nchw(input).context("an f32 NCHW or CHW input of known shape")?;
+    let mut shape: TVec<usize> = input.shape.as_concrete().context("known shape")?.into();
+    let r = shape.len();
+    shape[r - 2] = hw[0];
+    shape[r - 1] = hw[1];
+    Ok(tvec!(f32::fact(&*shape)))
+}
+
+fn plain_f32(v: &TValue) -> TractResult<&[f32]> {
+    v.try_as_plain_ram()?.as_slice::<f32>()
+}
+
+impl TypedOp for DepthwiseConv {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        out_fact(inputs[0], self.output_hw)
+    }
+    as_op!();
+}
+
+impl TypedOp for SpatialLinearResize {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        out_fact(inputs[0], self.output_hw)
+    }
+    as_op!();
+}
+
+impl TypedOp for MaxPool2x2 {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let s = nchw(inputs[0]).context("an f32 NCHW or CHW input of known shape")?;
+        out_fact(inputs[0], [s[2] / 2, s[3] / 2])
+    }
+    as_op!();
+}
+
+/// [C, H, W] of an NCHW or CHW value.
+fn chw(v: &TValue) -> [usize; 3] {
+    let s = v.shape();
+    let r = s.len();
+    [s[r - 3], s[r - 2], s[r - 1]]
+}
+
+/// Run `f(channel, input plane, output plane)` over every channel plane of `input`; the
+/// output has the input's shape with the last two axes set to `out_hw`.
+fn per_plane(
+    input: &TValue,
+    out_hw: [usize; 2],
+    mut f: impl FnMut(usize, &[f32], &mut [f32]),
+) -> TractResult<TVec<TValue>> {
+    let [c, h, w] = chw(input);
+    let x = plain_f32(input)?;
+    let out_len = out_hw[0] * out_hw[1];
+    let mut shape: TVec<usize> = input.shape().into();
+    let r = shape.len();
+    shape[r - 2] = out_hw[0];
+    shape[r - 1] = out_hw[1];
+    let mut out = Tensor::zero::<f32>(&shape)?;
+    {
+        let mut view = out.try_as_plain_ram_mut()?;
+        for (p, o) in view
+            .as_slice_mut::<f32>()?
+            .chunks_exact_mut(out_len)
+            .enumerate()
+        {
+            f(p % c, &x[p * h * w..(p + 1) * h * w], o);
+        }
+    }
+    Ok(tvec!(out.into_tvalue()))
+}
+
+impl EvalOp for DepthwiseConv {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let [_, h, w] = chw(&inputs[0]);
+        let kernel = plain_f32(&inputs[1])?;
+        let bias = plain_f32(&inputs[2])?;
+        let taps = self.kernel[0] * self.kernel[1];
+        let geometry = Plane {
+            in_hw: [h, w],
+            out_hw: self.output_hw,
+            kernel: self.kernel,
+            stride: self.stride,
+            pad: self.pad_before,
+        };
+        let mut padded = Vec::new();
+        per_plane(&inputs[0], self.output_hw, |c, x, o| {
+            let b = if bias.len() == 1 { bias[0] } else { bias[c] };
+            depthwise_plane(
+                &geometry,
+                x,
+                &kernel[c * taps..(c + 1) * taps],
+                b,
+                o,
+                &mut padded,
+            );
+        })
+    }
+}
+
+/// The geometry of one depthwise plane.
+struct Plane {
+    in_hw: [usize; 2],
+    out_hw: [usize; 2],
+    kernel: [usize; 2],
+    stride: [usize; 2],
+    pad: [usize; 2],
+}
+
+/// Output columns `x` with `0 <= x * stride + k - pad < len`.
+fn valid_range(k: usize, pad: usize, stride: usize, len: usize, out_len: usize) -> (usize, usize) {
+    let lo = pad.saturating_sub(k).div_ceil(stride);
+    let hi = if len + pad > k {
+        ((len + pad - k - 1) / stride + 1).min(out_len)
+    } else {
+        0
+    };
+    (lo, hi.max(lo))
+}
+
+/// 3x3, stride 1: one pass per output row over three rows of the zero-padded plane.
+#[inline(always)]
+fn depthwise3x3_plane_impl(
+    g: &Plane,
+    x: &[f32],
+    k: &[f32],
+    bias: f32,
+    out: &mut [f32],
+    padded: &mut Vec<f32>,
+) {
+    let w = g.in_hw[1];
+    let [ho, wo] = g.out_hw;
+    let (ph, pw) = (ho + 2, wo + 2);
+    padded.clear();
+    padded.resize(ph * pw, 0.0);
+    for (r, row) in x.chunks_exact(w).enumerate() {
+        // Rows and columns beyond the output's reach are left out.
+        let pr = r + g.pad[0];
+        if pr < ph {
+            let n = w.min(pw - g.pad[1]);
+            padded[pr * pw + g.pad[1]..pr * pw + g.pad[1] + n].copy_from_slice(&row[..n]);
+        }
+    }
+    let [k0, k1, k2, k3, k4, k5, k6, k7, k8] =
+        [k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]];
+    for (y, o) in out.chunks_exact_mut(wo).enumerate() {
+        let r0 = &padded[y * pw..(y + 1) * pw];
+        let r1 = &padded[(y + 1) * pw..(y + 2) * pw];
+        let r2 = &padded[(y + 2) * pw..(y + 3) * pw];
+        let (a0, a1, a2) = (&r0[..wo], &r0[1..wo + 1], &r0[2..wo + 2]);
+        let (b0, b1, b2) = (&r1[..wo], &r1[1..wo + 1], &r1[2..wo + 2]);
+        let (c0, c1, c2) = (&r2[..wo], &r2[1..wo + 1], &r2[2..wo + 2]);
+        for i in 0..wo {
+            o[i] = bias
+                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
+                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
+                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
+        }
+    }
+}
+
+#[inline(always)]
+fn depthwise_plane_impl(g: &Plane, x: &[f32], k: &[f32], bias: f32, out: &mut [f32]) {
+    let [h, w] = g.in_hw;
+    let [ho, wo] = g.out_hw;
+    let [kh, kw] = g.kernel;
+    out.fill(bias);
+    // Per kernel column: the output columns it reaches and the input column of the first.
+    let mut cols = [(0usize, 0usize, 0usize); 16];
+    for (kx, c) in cols.iter_mut().enumerate().take(kw) {
+        let (lo, hi) = valid_range(kx, g.pad[1], g.stride[1], w, wo);
+        *c = (lo, hi, (lo * g.stride[1] + kx).saturating_sub(g.pad[1]));
+    }
+    for y in 0..ho {
+        let orow = &mut out[y * wo..(y + 1) * wo];
+        for ky in 0..kh {
+            let iy = y * g.stride[0] + ky;
+            if iy < g.pad[0] || iy - g.pad[0] >= h {
+                continue;
+            }
+            let irow = &x[(iy - g.pad[0]) * w..(iy - g.pad[0] + 1) * w];
+            let taps = &k[ky * kw..(ky + 1) * kw];
+            for (&wgt, &(lo, hi, first)) in taps.iter().zip(&cols[..kw]) {
+                if lo >= hi {
+                    continue;
+                }
+                if g.stride[1] == 1 {
+                    for (o, i) in orow[lo..hi].iter_mut().zip(&irow[first..first + hi - lo]) {
+                        *o += wgt * i;
+                    }
+                } else {
+                    for (o, i) in orow[lo..hi]
+                        .iter_mut()
+                        .zip(irow[first..].iter().step_by(g.stride[1]))
+                    {
+                        *o += wgt * i;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// 3x3, stride 2 in both axes: the zero-padded rows split into even and odd columns, so
+/// that each output row is one pass over contiguous slices.
+#[inline(always)]
+fn depthwise3x3_stride2_impl(
+    g: &Plane,
+    x: &[f32],
+    k: &[f32],
+    bias: f32,
+    out: &mut [f32],
+    padded: &mut Vec<f32>,
+) {
+    let [h, w] = g.in_hw;
+    let [ho, wo] = g.out_hw;
+    // Padded rows 0..ph, each stored as wo + 1 even columns then wo odd columns.
+    let (ph, pw) = (2 * ho + 1, 2 * wo + 1);
+    let stride = 2 * wo + 1;
+    padded.clear();
+    padded.resize(ph * stride, 0.0);
+    for r in 0..ph {
+        let Some(ir) = r.checked_sub(g.pad[0]).filter(|&ir| ir < h) else {
+            continue;
+        };
+        let src = &x[ir * w..(ir + 1) * w];
+        let (even, odd) = padded[r * stride..(r + 1) * stride].split_at_mut(wo + 1);
+        // Input column i lands in padded column i + pad: even columns in `even`, odd in `odd`.
+        let n = w.min(pw - g.pad[1]);
+        let p = g.pad[1];
+        let (first, second) = if p.is_multiple_of(2) {
+            (&mut even[p / 2..], &mut odd[p / 2..])
+        } else {
+            (&mut odd[p / 2..], &mut even[p / 2 + 1..])
+        };
+        for ((pair, a), b) in src[..n]
+            .chunks(2)
+            .zip(first.iter_mut())
+            .zip(second.iter_mut())
+        {
+            *a = pair[0];
+            if let Some(&v) = pair.get(1) {
+                *b = v;
+            }
+        }
+    }
+    let [k0, k1, k2, k3, k4, k5, k6, k7, k8] =
+        [k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]];
+    let row = |r: usize| {
+        let (e, o) = padded[r * stride..(r + 1) * stride].split_at(wo + 1);
+        (&e[..wo], &o[..wo], &e[1..wo + 1])
+    };
+    for (y, o) in out.chunks_exact_mut(wo).enumerate() {
+        let (a0, a1, a2) = row(2 * y);
+        let (b0, b1, b2) = row(2 * y + 1);
+        let (c0, c1, c2) = row(2 * y + 2);
+        for i in 0..wo {
+            o[i] = bias
+                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
+                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
+                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
+        }
+    }
+}
+
+#[inline(always)]
+fn depthwise_any(
+    g: &Plane,
+    x: &[f32],
+    k: &[f32],
+    bias: f32,
+    out: &mut [f32],
+    padded: &mut Vec<f32>,
+) {
+    if g.kernel == [3, 3] && g.stride == [1, 1] && g.pad[0] <= 2 && g.pad[1] <= 2 {
+        depthwise3x3_plane_impl(g, x, k, bias, out, padded)
+    } else if g.kernel == [3, 3] && g.stride == [2, 2] && g.pad[0] <= 2 && g.pad[1] <= 2 {
+        depthwise3x3_stride2_impl(g, x, k, bias, out, padded)
+    } else {
+        depthwise_plane_impl(g, x, k, bias, out)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn depthwise_avx2(
+    g: &Plane,
+    x: &[f32],
+    k: &[f32],
+    bias: f32,
+    out: &mut [f32],
+    padded: &mut Vec<f32>,
+) {
+    depthwise_any(g, x, k, bias, out, padded)
+}
+
+/// One depthwise plane; `padded` is scratch reused between calls.
+fn depthwise_plane(
+    g: &Plane,
+    x: &[f32],
+    k: &[f32],
+    bias: f32,
+    out: &mut [f32],
+    padded: &mut Vec<f32>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { depthwise_avx2(g, x, k, bias, out, padded) };
+    }
+    depthwise_any(g, x, k, bias, out, padded)
+}
+
+/// For each output index: the two source indices and the weight of the second.
+fn linear_taps(
+    coord: &CoordTransformer,
+    len_in: usize,
+    len_out: usize,
+) -> Vec<(usize, usize, f32)> {
+    let scale = len_out as f32 / len_in as f32;
+    (0..len_out)
+        .map(|o| {
+            let r = coord
+                .transform(o, scale, len_in, len_out)
+                .clamp(0.0, (len_in - 1) as f32);
+            let i0 = (r.floor() as usize).min(len_in - 1);
+            let i1 = (i0 + 1).min(len_in - 1);
+            (i0, i1, r - i0 as f32)
+        })
+        .collect()
+}
+
+impl EvalOp for SpatialLinearResize {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let [_, h, w] = chw(&inputs[0]);
+        let [ho, wo] = self.output_hw;
+        let ys = linear_taps(&self.coord, h, ho);
+        let xs = linear_taps(&self.coord, w, wo);
+        // Each plane: every input row interpolated horizontally once, then rows blended.
+        let mut rows = vec![0f32; h * wo];
+        per_plane(&inputs[0], self.output_hw, |_, x, o| {
+            for (src, dst) in x.chunks_exact(w).zip(rows.chunks_exact_mut(wo)) {
+                for (d, &(a, b, f)) in dst.iter_mut().zip(&xs) {
+                    *d = src[a] + f * (src[b] - src[a]);
+                }
+            }
+            for (dst, &(a, b, f)) in o.chunks_exact_mut(wo).zip(&ys) {
+                let (p, q) = (&rows[a * wo..(a + 1) * wo], &rows[b * wo..(b + 1) * wo]);
+                for ((d, p), q) in dst.iter_mut().zip(p).zip(q) {
+                    *d = p + f * (q - p);
+                }
+            }
+        })
+    }
+}
+
+impl EvalOp for MaxPool2x2 {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let [_, h, w] = chw(&inputs[0]);
+        let (ho, wo) = (h / 2, w / 2);
+        per_plane(&inputs[0], [ho, wo], |_, x, o| {
+            for y in 0..ho {
+                let (a, b) = (&x[2 * y * w..], &x[(2 * y + 1) * w..]);
+                for (xo, d) in o[y * wo..(y + 1) * wo].iter_mut().enumerate() {
+                    *d = a[2 * xo]
+                        .max(a[2 * xo + 1])
+                        .max(b[2 * xo].max(b[2 * xo + 1]));
+                }
+            }
+        })
+    }
+}
+
+/// Padding before and after each spatial axis, if the spec is explicit (or none).
+fn explicit_padding(p: &PaddingSpec) -> Option<([usize; 2], [usize; 2])> {
+    match p {
+        PaddingSpec::Valid => Some(([0, 0], [0, 0])),
+        PaddingSpec::Explicit(b, a) | PaddingSpec::ExplicitOnnxPool(b, a, false)
+            if b.len() == 2 && a.len() == 2 =>
+        {
+            Some(([b[0], b[1]], [a[0], a[1]]))
+        }
+        _ => None,
+    }
+}
+
+fn depthwise_for(model: &TypedModel, node: &TypedNode, conv: &Conv) -> Option<DepthwiseConv> {
+    let spec = &conv.pool_spec;
+    let rank = model.outlet_fact(node.inputs[0]).ok()?.rank();
+    let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
+    let output = nchw(model.outlet_fact(OutletId::new(node.id, 0)).ok()?)?;
+    let kernel = model.outlet_fact(node.inputs.get(1).copied()?).ok()?;
+    let bias = model.outlet_fact(node.inputs.get(2).copied()?).ok()?;
+    let c = input[1];
+    let ok = conv.q_params.is_none()
+        && node.inputs.len() == 3
+        && channels_first(spec.data_format, rank)
+        && matches!(conv.kernel_fmt, KernelFormat::OIHW)
+        && conv.group == c
+        && spec.input_channels == c
+        && spec.output_channels == c
+        && spec.kernel_shape.len() == 2
+        && spec.kernel_shape[1] <= 16
+        && spec
+            .dilations
+            .as_ref()
+            .is_none_or(|d| d.iter().all(|&d| d == 1))
+        && kernel.datum_type == f32::datum_type()
+        && kernel.shape.as_concrete()
+            == Some(&[c, 1, spec.kernel_shape[0], spec.kernel_shape[1]][..])
+        && bias.datum_type == f32::datum_type()
+        && matches!(bias.shape.volume().to_usize(), Ok(n) if n == 1 || n == c);
+    if !ok {
+        return None;
+    }
+    let (before, after) = explicit_padding(&spec.padding)?;
+    let stride = spec.strides.as_ref().map_or([1, 1], |s| {
+        [
+            s.first().copied().unwrap_or(1),
+            s.get(1).copied().unwrap_or(1),
+        ]
+    });
+    let kernel = [spec.kernel_shape[0], spec.kernel_shape[1]];
+    let out = |a: usize| {
+        let padded = input[2 + a] + before[a] + after[a];
+        (padded >= kernel[a]).then(|| (padded - kernel[a]) / stride[a] + 1)
+    };
+    let output_hw = [out(0)?, out(1)?];
+    (output[..2] == input[..2] && output_hw == [output[2], output[3]]).then_some(DepthwiseConv {
+        kernel,
+        stride,
+        pad_before: before,
+        output_hw,
+    })
+}
+
+fn resize_for(model: &TypedModel, node: &TypedNode, op: &Resize) -> Option<SpatialLinearResize> {
+    let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
+    let output = nchw(model.outlet_fact(OutletId::new(node.id, 0)).ok()?)?;
+    let integer_upscale =
+        (2..4).all(|a| output[a] >= input[a] && input[a] > 0 && output[a] % input[a] == 0);
+    let ok = matches!(op.interpolator, Interpolator::Linear)
+        && matches!(
+            op.coord_transformer,
+            CoordTransformer::AlignCorners
+                | CoordTransformer::HalfPixel
+                | CoordTransformer::PytorchHalfPixel
+                | CoordTransformer::Asymmetric
+        )
+        && output[..2] == input[..2]
+        && integer_upscale;
+    ok.then(|| SpatialLinearResize {
+        coord: op.coord_transformer.clone(),
+        output_hw: [output[2], output[3]],
+    })
+}
+
+fn maxpool_for(model: &TypedModel, node: &TypedNode, op: &MaxPool) -> Option<MaxPool2x2> {
+    let spec = &op.pool_spec;
+    let rank = model.outlet_fact(node.inputs[0]).ok()?.rank();
+    let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
+    let ok = op.with_index_outputs.is_none()
+        && channels_first(spec.data_format, rank)
+        && spec.kernel_shape[..] == [2, 2]
+        && spec.strides.as_ref().is_some_and(|s| s[..] == [2, 2])
+        && spec
+            .dilations
+            .as_ref()
+            .is_none_or(|d| d.iter().all(|&d| d == 1))
+        && explicit_padding(&spec.padding) == Some(([0, 0], [0, 0]))
+        && input[2] % 2 == 0
+        && input[3] % 2 == 0;
+    ok.then_some(MaxPool2x2)
+}
+
+/// Replace the nodes of a decluttered model that the kernels above compute.
+pub fn rewrite(model: &mut TypedModel) -> TractResult<Rewrites> {
+    let mut done = Rewrites::default();
+    for id in model.eval_order()? {
+        let node = model.node(id);
+        let op = node.op();
+        let patch = if let Some(new) = op
+            .downcast_ref::<Conv>()
+            .and_then(|c| depthwise_for(model, node, c))
+        {
+            done.depthwise += 1;
+            TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
+        } else if let Some(new) = op
+            .downcast_ref::<Resize>()
+            .and_then(|r| resize_for(model, node, r))
+        {
+            done.resize += 1;
+            TypedModelPatch::replace_single_op(model, node, &node.inputs[..1], new)?
+        } else if let Some(new) = op
+            .downcast_ref::<MaxPool>()
+            .and_then(|m| maxpool_for(model, node, m))
+        {
+            done.maxpool += 1;
+            TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
+        } else {
+            continue;
+        };
+        patch.apply(model)?;
+    }
+    Ok(done)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The convolution formula written out point by point, zero outside the plane.
+    fn direct_depthwise(g: &Plane, x: &[f32], k: &[f32], bias: f32) -> Vec<f32> {
+        let mut out = vec![0f32; g.out_hw[0] * g.out_hw[1]];
+        for y in 0..g.out_hw[0] {
+            for xo in 0..g.out_hw[1] {
+                let mut acc = bias as f64;
+                for ky in 0..g.kernel[0] {
+                    for kx in 0..g.kernel[1] {
+                        let iy = (y * g.stride[0] + ky) as isize - g.pad[0] as isize;
+                        let ix = (xo * g.stride[1] + kx) as isize - g.pad[1] as isize;
+                        if iy >= 0
+                            && ix >= 0
+                            && (iy as usize) < g.in_hw[0]
+                            && (ix as usize) < g.in_hw[1]
+                        {
+                            acc += k[ky * g.kernel[1] + kx] as f64
+                                * x[iy as usize * g.in_hw[1] + ix as usize] as f64;
+                        }
+                    }
+                }
+                out[y * g.out_hw[1] + xo] = acc as f32;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn depthwise_plane_matches_the_formula_for_strides_paddings_and_kernels() {
+        let mut s = 12345u32;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s as f32 / u32::MAX as f32 - 0.5
+        };
+        for (in_hw, kernel, stride, pad, after) in [
+            ([6, 8], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([7, 9], [3, 3], [2, 2], [0, 0], [2, 2]),
+            ([7, 9], [3, 3], [2, 2], [1, 1], [1, 1]),
+            ([96, 128], [3, 3], [2, 2], [0, 0], [2, 2]),
+            ([8, 10], [3, 3], [2, 2], [2, 1], [0, 1]),
+            ([6, 8], [3, 3], [2, 2], [1, 1], [0, 0]),
+            ([5, 11], [5, 3], [1, 2], [2, 0], [2, 1]),
+            ([2, 2], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([3, 1], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([4, 5], [3, 3], [1, 1], [0, 0], [0, 0]),
+            ([4, 6], [3, 3], [1, 1], [2, 0], [0, 2]),
+            ([1, 1], [1, 1], [1, 1], [0, 0], [0, 0]),
+        ] {
+            let out_hw = [0, 1].map(|a| (in_hw[a] + pad[a] + after[a] - kernel[a]) / stride[a] + 1);
+            let g = Plane {
+                in_hw,
+                out_hw,
+                kernel,
+                stride,
+                pad,
+            };
+            let x: Vec<f32> = (0..in_hw[0] * in_hw[1]).map(|_| rnd()).collect();
+            let k: Vec<f32> = (0..kernel[0] * kernel[1]).map(|_| rnd()).collect();
+            let mut out = vec![f32::NAN; out_hw[0] * out_hw[1]];
+            depthwise_plane(&g, &x, &k, 0.25, &mut out, &mut Vec::new());
+            let want = direct_depthwise(&g, &x, &k, 0.25);
+            for (a, b) in out.iter().zip(&want) {
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "{in_hw:?} {kernel:?} {stride:?} {pad:?}: {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn align_corners_taps_hit_both_ends_and_halfway_points() {
+        let t = linear_taps(&CoordTransformer::AlignCorners, 3, 6);
+        assert_eq!(t[0], (0, 1, 0.0));
+        assert_eq!((t[5].0, t[5].1), (2, 2));
+        // Output 1 of 6 over 3 inputs sits at 2/5 = 0.4.
+        assert!((t[1].2 - 0.4).abs() < 1e-6 && t[1].0 == 0);
+        let h = linear_taps(&CoordTransformer::HalfPixel, 4, 8);
+        // (0 + 0.5) / 2 - 0.5 = -0.25, clamped to the first sample.
+        assert_eq!(h[0], (0, 1, 0.0));
+        assert!((h[1].2 - 0.25).abs() < 1e-6 && h[1].0 == 0);
+    }
+}
