@@ -426,3 +426,72 @@ fn live_stream_recorded_by_convert_and_stdin_info() {
     assert_eq!(v["events"], 20_000);
     assert_eq!(v["on"], 8_000);
 }
+
+/// A small events.h5 of `rows` x 5 int64 rows, contiguous or in deflated chunks of 64 rows.
+fn small_events_h5(path: &std::path::Path, rows: usize, chunked: bool) {
+    use hdf5_metno as hdf5;
+    let data: Vec<i64> = (0..rows as i64)
+        .flat_map(|i| [i % 640, i % 480, 1000 + 7 * i, i % 2, i / 50])
+        .collect();
+    let file = hdf5::File::create(path).unwrap();
+    let b = file.new_dataset::<i64>();
+    let b = if chunked {
+        b.chunk((64, 5)).deflate(4)
+    } else {
+        b
+    };
+    let ds = b.shape((rows, 5)).create("event").unwrap();
+    ds.write(ndarray::ArrayView2::from_shape((rows, 5), &data).unwrap())
+        .unwrap();
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+    /// events.h5 with bytes flipped or cut off: an error or fewer events, never a panic (the
+    /// file is parsed by libhdf5; hmdkit checks the dataset's layout and every read).
+    #[test]
+    fn fuzzed_events_h5_never_panics(
+        flips in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
+        cut in prop::option::of(any::<prop::sample::Index>()),
+        chunked in any::<bool>(),
+    ) {
+        let dir = tmp();
+        let path = dir.path().join("events.h5");
+        small_events_h5(&path, 300, chunked);
+        let mut bytes = std::fs::read(&path).unwrap();
+        for (at, v) in &flips {
+            let i = at.index(bytes.len());
+            bytes[i] ^= v | 1;
+        }
+        if let Some(c) = cut {
+            bytes.truncate(c.index(bytes.len()));
+        }
+        std::fs::write(&path, &bytes).unwrap();
+        if let Ok(mut src) = hmdkit::events::open(&path) {
+            let mut out = Vec::new();
+            while let Ok(true) = src.next_batch(&mut out) {
+                // A corrupted size can claim many rows: a few blocks are enough here.
+                if out.len() > 1 << 20 {
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// The writer's layout read back, as a control for the fuzzing above.
+#[test]
+fn small_events_h5_reads_back() {
+    let dir = tmp();
+    for chunked in [false, true] {
+        let path = dir.path().join("events.h5");
+        small_events_h5(&path, 300, chunked);
+        let (got, _) = read_all(&path);
+        assert_eq!(got.len(), 300);
+        assert_eq!(
+            (got[299].t_us, got[299].x, got[299].y, got[299].on),
+            (1000 + 7 * 299, 299, 299, true)
+        );
+    }
+}

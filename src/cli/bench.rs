@@ -74,6 +74,10 @@ the least any decoder must do), in the same process."
         events: usize,
         #[arg(long, default_value_t = 5)]
         repeats: usize,
+        /// Also time decode + LNES on this AEDAT 4 recording, held in memory and read until
+        /// --events events have passed, e.g. ../shared/data/events/dvxplorer_sample.aedat4.
+        #[arg(long)]
+        recording: Option<std::path::PathBuf>,
     },
     /// Time `run`: the model per step (tract) against onnxruntime, and end to end.
     #[command(
@@ -145,7 +149,11 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             root,
             smpl_model,
         } => return bench_gt(frames, repeats, &root, smpl_model.as_deref()),
-        Command::Events { events, repeats } => return bench_events(events, repeats),
+        Command::Events {
+            events,
+            repeats,
+            recording,
+        } => return bench_events(events, repeats, recording.as_deref()),
         Command::Run {
             steps,
             threads,
@@ -568,10 +576,12 @@ fn event_from_bits(r: u64, t_us: i64) -> crate::events::Event {
     }
 }
 
-fn bench_events(n: usize, repeats: usize) -> Result<()> {
+fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -> Result<()> {
     use crate::events::Event;
     use crate::events::aedat4::{Aedat4Reader, Compression, write_aedat4};
-    use crate::events::lnes::{LnesSpec, Stride, WindowCutter, lnes_frame, windows};
+    use crate::events::lnes::{
+        LnesSpec, Stride, WindowCutter, lnes_frame, lnes_frame_on_zeros, windows,
+    };
     use std::io::Read;
     if repeats == 0 || n == 0 {
         bail!("--events and --repeats must be at least 1");
@@ -637,21 +647,57 @@ fn bench_events(n: usize, repeats: usize) -> Result<()> {
             .map(|(_, r)| lnes_frame(&events[r.clone()], &spec, &mut frame) as usize)
             .sum()
     });
-    let both = meps(&mut || {
-        let mut r = Aedat4Reader::new(&file[..]).expect("valid");
-        let mut cutter = WindowCutter::new(spec, Stride::Window).expect("positive window");
-        let (mut batch, mut k) = (Vec::new(), 0usize);
-        let mut emit = |_end: i64, w: &[Event]| {
-            k += lnes_frame(w, &spec, &mut frame) as usize;
-            Ok(())
-        };
-        while r.next_packet(&mut batch).expect("valid") {
-            cutter.push(&batch, &mut emit).expect("valid");
-            batch.clear();
+    // Decode + LNES as `run`'s reader does it, over `bytes` until `n` events have passed.
+    let decode_lnes = |bytes: &[u8]| -> usize {
+        let (mut batch, mut events, mut windows) = (Vec::new(), 0usize, 0usize);
+        while events < n {
+            let mut r = Aedat4Reader::new(bytes).expect("valid");
+            let spec = LnesSpec {
+                sensor: r.sensor_size().unwrap_or(spec.sensor),
+                ..spec
+            };
+            let mut cutter = WindowCutter::new(spec, Stride::Window).expect("positive window");
+            let mut emit = |_end: i64, w: &[Event]| {
+                // A fresh frame per window, as `run`'s reader sends each one to the model.
+                let mut f = vec![0.0f32; spec.len()];
+                windows += lnes_frame_on_zeros(w, &spec, &mut f) as usize;
+                std::hint::black_box(&f);
+                Ok(())
+            };
+            let before = events;
+            while r.next_packet(&mut batch).expect("valid") {
+                events += batch.len();
+                cutter.push(&batch, &mut emit).expect("valid");
+                batch.clear();
+            }
+            cutter.finish(&mut emit).expect("valid");
+            if events == before {
+                break;
+            }
         }
-        cutter.finish(&mut emit).expect("valid");
-        k
-    });
+        std::hint::black_box(windows);
+        events
+    };
+    let both = meps(&mut || decode_lnes(&file));
+    let real = match recording {
+        Some(p) => {
+            let bytes =
+                anyhow::Context::with_context(std::fs::read(p), || format!("{}", p.display()))?;
+            anyhow::Context::with_context(Aedat4Reader::new(&bytes[..]), || {
+                format!("{}", p.display())
+            })?;
+            // Events per second counted from what was read (whole passes over the file).
+            let v: Vec<f64> = (0..repeats)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    let k = decode_lnes(&bytes);
+                    k as f64 / t.elapsed().as_secs_f64() / 1e6
+                })
+                .collect();
+            Some((p, v))
+        }
+        None => None,
+    };
     println!(
         "events, {n} events ({:.1} s at 640x480, {} windows of 33 ms), LZ4 AEDAT 4 in memory, {repeats} repeats, medians, 1 thread",
         t as f64 * 1e-6,
@@ -665,6 +711,14 @@ fn bench_events(n: usize, repeats: usize) -> Result<()> {
         ("decode + LNES", &both),
     ] {
         println!("| {name} | {:.1} | {:.2} |", median(v), median(v) / b);
+    }
+    if let Some((p, v)) = &real {
+        println!(
+            "| decode + LNES of {} (repeated to {n} events) | {:.1} | {:.2} |",
+            p.display(),
+            median(v),
+            median(v) / b
+        );
     }
     println!("| baseline: LZ4 decompression of the packets alone | {b:.1} | 1.00 |");
     Ok(())

@@ -83,9 +83,10 @@ impl EventsH5Writer {
     }
 }
 
-/// A streaming reader of `events.h5` (with `event_meta.json` beside it for the sensor size).
+/// A streaming reader of `events.h5` (with `event_meta.json` beside it for the sensor size),
+/// through hdf5-reader (pure Rust): corrupt files give errors, never a crash.
 pub struct EventsH5Reader {
-    ds: hdf5::Dataset,
+    ds: hdf5_reader::Dataset,
     rows: usize,
     cols: usize,
     at: usize,
@@ -93,21 +94,25 @@ pub struct EventsH5Reader {
     /// The frame index of each event of the last batch (column 5), when the file has one.
     pub frame_index: Vec<i64>,
     name: String,
+    stopped: Option<String>,
 }
 
 impl EventsH5Reader {
     pub fn open(path: &Path) -> Result<Self> {
         let name = path.display().to_string();
-        let file =
-            hdf5::File::open(path).with_context(|| format!("{name}: not a readable HDF5 file"))?;
+        let file = hdf5_reader::Hdf5File::open(path)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("{name}: not a readable HDF5 file"))?;
         let ds = file
             .dataset("event")
+            .map_err(|e| anyhow::anyhow!("{e}"))
             .with_context(|| format!("{name}: no dataset 'event' (the EventEgo3D++ layout)"))?;
-        let shape = ds.shape();
+        let shape = ds.shape().to_vec();
         ensure!(
             shape.len() == 2 && (4..=6).contains(&shape[1]),
             "{name}: dataset 'event' has shape {shape:?}, expected N x 4..6 (x, y, t, p[, frame_index, label])"
         );
+        let rows = usize::try_from(shape[0]).context("too many rows")?;
         let sensor = path
             .parent()
             .map(|d| d.join("event_meta.json"))
@@ -116,13 +121,91 @@ impl EventsH5Reader {
             .and_then(|v| Some((v["width"].as_u64()? as u32, v["height"].as_u64()? as u32)));
         Ok(Self {
             ds,
-            rows: shape[0],
-            cols: shape[1],
+            rows,
+            cols: shape[1] as usize,
             at: 0,
             sensor,
             frame_index: Vec::new(),
             name,
+            stopped: None,
         })
+    }
+
+    /// Rows `from..to` as f64, whatever numeric type the file stores (times up to 2^53 us
+    /// are exact).
+    fn read_rows(&self, from: usize, to: usize) -> Result<Vec<f64>> {
+        use hdf5_reader::messages::datatype::Datatype;
+        use hdf5_reader::{SliceInfo, SliceInfoElem};
+        let sel = SliceInfo {
+            selections: vec![
+                SliceInfoElem::Slice {
+                    start: from as u64,
+                    end: to as u64,
+                    step: 1,
+                },
+                SliceInfoElem::Slice {
+                    start: 0,
+                    end: self.cols as u64,
+                    step: 1,
+                },
+            ],
+        };
+        fn all<T: hdf5_reader::H5Type + Copy>(
+            ds: &hdf5_reader::Dataset,
+            sel: &SliceInfo,
+            f: impl Fn(T) -> f64,
+        ) -> Result<Vec<f64>> {
+            let a = ds
+                .read_slice::<T>(sel)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            Ok(a.iter().map(|v| f(*v)).collect())
+        }
+        let ds = &self.ds;
+        match ds.dtype() {
+            Datatype::FloatingPoint { size: 8, .. } => all::<f64>(ds, &sel, |v| v),
+            Datatype::FloatingPoint { size: 4, .. } => all::<f32>(ds, &sel, f64::from),
+            Datatype::FixedPoint {
+                size: 8,
+                signed: true,
+                ..
+            } => all::<i64>(ds, &sel, |v| v as f64),
+            Datatype::FixedPoint {
+                size: 8,
+                signed: false,
+                ..
+            } => all::<u64>(ds, &sel, |v| v as f64),
+            Datatype::FixedPoint {
+                size: 4,
+                signed: true,
+                ..
+            } => all::<i32>(ds, &sel, f64::from),
+            Datatype::FixedPoint {
+                size: 4,
+                signed: false,
+                ..
+            } => all::<u32>(ds, &sel, f64::from),
+            Datatype::FixedPoint {
+                size: 2,
+                signed: true,
+                ..
+            } => all::<i16>(ds, &sel, f64::from),
+            Datatype::FixedPoint {
+                size: 2,
+                signed: false,
+                ..
+            } => all::<u16>(ds, &sel, f64::from),
+            Datatype::FixedPoint {
+                size: 1,
+                signed: true,
+                ..
+            } => all::<i8>(ds, &sel, f64::from),
+            Datatype::FixedPoint {
+                size: 1,
+                signed: false,
+                ..
+            } => all::<u8>(ds, &sel, f64::from),
+            other => anyhow::bail!("dataset 'event' holds {other:?}, not numbers"),
+        }
     }
 }
 
@@ -132,17 +215,32 @@ impl EventSource for EventsH5Reader {
     }
 
     fn next_batch(&mut self, out: &mut Vec<Event>) -> Result<bool> {
-        if self.at >= self.rows {
+        if self.at >= self.rows || self.stopped.is_some() {
             return Ok(false);
         }
         let end = (self.at + BLOCK).min(self.rows);
-        // Read as f64 (any stored numeric type converts); times up to 2^53 us are exact.
-        let block = self
-            .ds
-            .read_slice_2d::<f64, _>((self.at..end, ..))
-            .with_context(|| format!("{}: cannot read rows {}..{end}", self.name, self.at))?;
+        let block = match self.read_rows(self.at, end) {
+            Ok(b) if b.len() == (end - self.at) * self.cols => b,
+            Ok(b) => {
+                self.stopped = Some(format!(
+                    "{}: rows {}..{end} read as {} values",
+                    self.name,
+                    self.at,
+                    b.len()
+                ));
+                return Ok(false);
+            }
+            Err(e) => {
+                // A corrupt block ends the stream at the last good one, with a message.
+                self.stopped = Some(format!(
+                    "{}: cannot read rows {}..{end}: {e:#}",
+                    self.name, self.at
+                ));
+                return Ok(false);
+            }
+        };
         self.frame_index.clear();
-        for r in block.rows() {
+        for r in block.chunks_exact(self.cols) {
             out.push(Event {
                 t_us: r[2] as i64,
                 x: r[0] as i16,
@@ -158,6 +256,6 @@ impl EventSource for EventsH5Reader {
     }
 
     fn stopped(&self) -> Option<String> {
-        None
+        self.stopped.clone()
     }
 }

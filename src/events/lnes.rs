@@ -44,23 +44,30 @@ impl LnesSpec {
 /// sensor are skipped. `false` for an empty window (the frame is then all zeros).
 pub fn lnes_frame(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
     out.fill(0.0);
+    lnes_frame_on_zeros(events, spec, out)
+}
+
+/// [`lnes_frame`] into a frame that is all zeros already (for example a fresh
+/// `vec![0.0; spec.len()]`): only the cells of `events` are written.
+pub fn lnes_frame_on_zeros(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
     let Some(newest) = events.iter().map(|e| e.t_us).max() else {
         return false;
     };
     let (w, h) = (spec.frame.0 as usize, spec.frame.1 as usize);
     let (sw, sh) = (spec.sensor.0 as usize, spec.sensor.1 as usize);
-    // floor(x * W / width) and floor(y * H / height) by table: no division per event.
-    let xs: Vec<usize> = (0..sw).map(|x| x * w / sw).collect();
-    let ys: Vec<usize> = (0..sh).map(|y| y * h / sh).collect();
+    // floor(x * W / width) and floor(y * H / height) * W by table: no division per event.
+    let xs: Vec<u32> = (0..sw).map(|x| (x * w / sw) as u32).collect();
+    let ys: Vec<u32> = (0..sh).map(|y| (y * h / sh * w) as u32).collect();
+    let plane = [0, (w * h) as u32];
     let inv_t = 1.0 / spec.window_us as f64;
     for e in events {
-        let (x, y) = (e.x as usize, e.y as usize);
-        // Negative coordinates wrap to huge values and fail the bounds test too.
-        if e.x < 0 || e.y < 0 || x >= sw || y >= sh {
+        // Negative coordinates read as 32768 and above, outside any table.
+        let (Some(&col), Some(&row)) = (xs.get(e.x as u16 as usize), ys.get(e.y as u16 as usize))
+        else {
             continue;
-        }
+        };
         let v = 1.0 - (newest - e.t_us) as f64 * inv_t;
-        out[(e.on as usize * h + ys[y]) * w + xs[x]] = v.clamp(0.0, 1.0) as f32;
+        out[(plane[e.on as usize] + row + col) as usize] = v.clamp(0.0, 1.0) as f32;
     }
     true
 }

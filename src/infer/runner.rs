@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow};
 
 use super::{Backend, Recurrence, StepOutput};
-use crate::events::lnes::{LnesSpec, Stride, WindowCutter, lnes_frame};
+use crate::events::lnes::{LnesSpec, Stride, WindowCutter, lnes_frame_on_zeros};
 use crate::events::{Event, EventSource};
 
 /// How `hmdkit run` cuts and paces windows.
@@ -126,7 +126,7 @@ fn read_windows(
             }
         }
         let mut lnes = vec![0.0f32; spec.len()];
-        lnes_frame(events, &spec, &mut lnes);
+        lnes_frame_on_zeros(events, &spec, &mut lnes);
         let w = Window {
             t_end_us,
             events: events.len(),
