@@ -150,6 +150,27 @@ fn the_split_model_matches_the_whole_model() {
     }
     assert!(worst <= 1e-5, "split vs whole: max |diff| {worst}");
     println!("split vs whole over 5 steps and a reset: max |diff| {worst:.2e}");
+    // Whole on 2 threads (hmdkit's kernels split their planes over rayon): the same outputs.
+    let mut two = TractModel::load_with(
+        &fixture_model(),
+        LoadOptions {
+            pipeline: false,
+            threads: 2,
+            ..LoadOptions::default()
+        },
+    )
+    .unwrap();
+    assert!(!two.is_split());
+    let (mut r1, mut r2) = (Recurrence::new(100_000), Recurrence::new(100_000));
+    let mut whole = TractModel::load(&fixture_model()).unwrap();
+    for (f, &(a, b)) in frames.iter().zip(&times).take(2) {
+        let x = r1.step(&mut whole, f, a, b).unwrap();
+        let y = r2.step(&mut two, f, a, b).unwrap();
+        assert!(
+            x.j3d == y.j3d && x.state == y.state,
+            "2 threads changed the outputs"
+        );
+    }
     // A stateless model does not split and runs whole.
     let tiny = TractModel::load_with(
         &root().join("fixtures/model/stateless_tiny.onnx"),

@@ -325,16 +325,9 @@ impl TractModel {
                 .with_input_fact(i, f32::fact(shape).into())
                 .map_err(|e| anyhow!("{e:?}"))?;
         }
-        let mut rewrites = Rewrites::default();
-        let typed = model
+        let mut typed = model
             .into_typed()
             .and_then(|m| m.into_decluttered())
-            .and_then(|mut m| {
-                if opts.rewrite {
-                    rewrites = super::tract_ops::rewrite(&mut m)?;
-                }
-                Ok(m)
-            })
             .map_err(|e| anyhow!("{e:?}"))
             .with_context(|| format!("{}: tract cannot load the model", what()))?;
         let split = if opts.pipeline {
@@ -342,11 +335,31 @@ impl TractModel {
         } else {
             None
         };
+        // hmdkit's kernels: split over rayon's threads in a whole model given several; not in
+        // a split model, whose two threads they slowed (21.9 -> 24.4-27.8 ms per pose, with
+        // either half or both parallel).
+        let mut rewrites = Rewrites::default();
+        let mut rewrite = |m: &mut TypedModel, parallel: bool| -> Result<()> {
+            if opts.rewrite {
+                let r = super::tract_ops::rewrite(m, parallel).map_err(|e| anyhow!("{e:?}"))?;
+                rewrites.depthwise += r.depthwise;
+                rewrites.resize += r.resize;
+                rewrites.maxpool += r.maxpool;
+            }
+            Ok(())
+        };
         let engine = match split {
-            Some(halves) => Split::start(halves).map(Engine::Split),
-            None => spawn_state(typed, opts.threads)
-                .map(Engine::Whole)
-                .map_err(|e| anyhow!("{e:?}")),
+            Some(mut halves) => {
+                rewrite(&mut halves.head, false)?;
+                rewrite(&mut halves.tail, false)?;
+                Split::start(halves).map(Engine::Split)
+            }
+            None => {
+                rewrite(&mut typed, opts.threads > 1)?;
+                spawn_state(typed, opts.threads)
+                    .map(Engine::Whole)
+                    .map_err(|e| anyhow!("{e:?}"))
+            }
         }
         .with_context(|| format!("{}: tract cannot optimise the model", what()))?;
         Ok(Self {

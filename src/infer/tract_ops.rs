@@ -34,6 +34,8 @@ pub struct DepthwiseConv {
     /// Zero padding before the first row and column.
     pub pad_before: [usize; 2],
     pub output_hw: [usize; 2],
+    /// Split large outputs over rayon's threads.
+    pub parallel: bool,
 }
 
 /// Linear interpolation of the two spatial axes of an NCHW f32 tensor to `output_hw`.
@@ -41,11 +43,16 @@ pub struct DepthwiseConv {
 pub struct SpatialLinearResize {
     pub coord: CoordTransformer,
     pub output_hw: [usize; 2],
+    /// Split large outputs over rayon's threads.
+    pub parallel: bool,
 }
 
 /// 2x2 max pooling, stride 2, no padding, of an NCHW f32 tensor.
 #[derive(Debug, Clone, Hash, PartialEq, Eq)]
-pub struct MaxPool2x2;
+pub struct MaxPool2x2 {
+    /// Split large outputs over rayon's threads.
+    pub parallel: bool,
+}
 
 impl Op for DepthwiseConv {
     fn name(&self) -> StaticName {
@@ -135,13 +142,21 @@ fn chw(v: &TValue) -> [usize; 3] {
     [s[r - 3], s[r - 2], s[r - 1]]
 }
 
-/// Run `f(channel, input plane, output plane)` over every channel plane of `input`; the
-/// output has the input's shape with the last two axes set to `out_hw`.
-fn per_plane(
+/// Outputs at or above which a kernel splits its planes over rayon's threads.
+const PARALLEL_MIN_OUTPUTS: usize = 32 * 1024;
+
+/// Run `f(scratch, channel, input plane, output plane)` over every channel plane of `input`;
+/// the output has the input's shape with the last two axes set to `out_hw`. With `parallel`,
+/// large outputs are cut into one group of planes per rayon thread, each with its own
+/// `scratch()`; every plane is computed the same way either way.
+fn per_plane<S>(
     input: &TValue,
     out_hw: [usize; 2],
-    mut f: impl FnMut(usize, &[f32], &mut [f32]),
+    parallel: bool,
+    scratch: impl Fn() -> S + Sync,
+    f: impl Fn(&mut S, usize, &[f32], &mut [f32]) + Sync,
 ) -> TractResult<TVec<TValue>> {
+    use rayon::prelude::*;
     let [c, h, w] = chw(input);
     let x = plain_f32(input)?;
     let out_len = out_hw[0] * out_hw[1];
@@ -152,12 +167,23 @@ fn per_plane(
     let mut out = Tensor::zero::<f32>(&shape)?;
     {
         let mut view = out.try_as_plain_ram_mut()?;
-        for (p, o) in view
-            .as_slice_mut::<f32>()?
-            .chunks_exact_mut(out_len)
-            .enumerate()
-        {
-            f(p % c, &x[p * h * w..(p + 1) * h * w], o);
+        let o = view.as_slice_mut::<f32>()?;
+        let planes = o.len() / out_len.max(1);
+        let group = |first: usize, og: &mut [f32]| {
+            let mut s = scratch();
+            for (i, o) in og.chunks_exact_mut(out_len).enumerate() {
+                let p = first + i;
+                f(&mut s, p % c, &x[p * h * w..(p + 1) * h * w], o);
+            }
+        };
+        let threads = rayon::current_num_threads();
+        if parallel && threads > 1 && planes > 1 && o.len() >= PARALLEL_MIN_OUTPUTS {
+            let per = planes.div_ceil(threads);
+            o.par_chunks_mut(per * out_len)
+                .enumerate()
+                .for_each(|(g, og)| group(g * per, og));
+        } else {
+            group(0, o);
         }
     }
     Ok(tvec!(out.into_tvalue()))
@@ -178,18 +204,23 @@ impl EvalOp for DepthwiseConv {
             stride: self.stride,
             pad: self.pad_before,
         };
-        let mut padded = Vec::new();
-        per_plane(&inputs[0], self.output_hw, |c, x, o| {
-            let b = if bias.len() == 1 { bias[0] } else { bias[c] };
-            depthwise_plane(
-                &geometry,
-                x,
-                &kernel[c * taps..(c + 1) * taps],
-                b,
-                o,
-                &mut padded,
-            );
-        })
+        per_plane(
+            &inputs[0],
+            self.output_hw,
+            self.parallel,
+            Vec::new,
+            |padded, c, x, o| {
+                let b = if bias.len() == 1 { bias[0] } else { bias[c] };
+                depthwise_plane(
+                    &geometry,
+                    x,
+                    &kernel[c * taps..(c + 1) * taps],
+                    b,
+                    o,
+                    padded,
+                );
+            },
+        )
     }
 }
 
@@ -434,20 +465,26 @@ impl EvalOp for SpatialLinearResize {
         let ys = linear_taps(&self.coord, h, ho);
         let xs = linear_taps(&self.coord, w, wo);
         // Each plane: every input row interpolated horizontally once, then rows blended.
-        let mut rows = vec![0f32; h * wo];
-        per_plane(&inputs[0], self.output_hw, |_, x, o| {
-            for (src, dst) in x.chunks_exact(w).zip(rows.chunks_exact_mut(wo)) {
-                for (d, &(a, b, f)) in dst.iter_mut().zip(&xs) {
-                    *d = src[a] + f * (src[b] - src[a]);
+        let scratch = || vec![0f32; h * wo];
+        per_plane(
+            &inputs[0],
+            self.output_hw,
+            self.parallel,
+            scratch,
+            |rows, _, x, o| {
+                for (src, dst) in x.chunks_exact(w).zip(rows.chunks_exact_mut(wo)) {
+                    for (d, &(a, b, f)) in dst.iter_mut().zip(&xs) {
+                        *d = src[a] + f * (src[b] - src[a]);
+                    }
                 }
-            }
-            for (dst, &(a, b, f)) in o.chunks_exact_mut(wo).zip(&ys) {
-                let (p, q) = (&rows[a * wo..(a + 1) * wo], &rows[b * wo..(b + 1) * wo]);
-                for ((d, p), q) in dst.iter_mut().zip(p).zip(q) {
-                    *d = p + f * (q - p);
+                for (dst, &(a, b, f)) in o.chunks_exact_mut(wo).zip(&ys) {
+                    let (p, q) = (&rows[a * wo..(a + 1) * wo], &rows[b * wo..(b + 1) * wo]);
+                    for ((d, p), q) in dst.iter_mut().zip(p).zip(q) {
+                        *d = p + f * (q - p);
+                    }
                 }
-            }
-        })
+            },
+        )
     }
 }
 
@@ -457,16 +494,22 @@ impl EvalOp for MaxPool2x2 {
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let [_, h, w] = chw(&inputs[0]);
         let (ho, wo) = (h / 2, w / 2);
-        per_plane(&inputs[0], [ho, wo], |_, x, o| {
-            for y in 0..ho {
-                let (a, b) = (&x[2 * y * w..], &x[(2 * y + 1) * w..]);
-                for (xo, d) in o[y * wo..(y + 1) * wo].iter_mut().enumerate() {
-                    *d = a[2 * xo]
-                        .max(a[2 * xo + 1])
-                        .max(b[2 * xo].max(b[2 * xo + 1]));
+        per_plane(
+            &inputs[0],
+            [ho, wo],
+            self.parallel,
+            || (),
+            |_, _, x, o| {
+                for y in 0..ho {
+                    let (a, b) = (&x[2 * y * w..], &x[(2 * y + 1) * w..]);
+                    for (xo, d) in o[y * wo..(y + 1) * wo].iter_mut().enumerate() {
+                        *d = a[2 * xo]
+                            .max(a[2 * xo + 1])
+                            .max(b[2 * xo].max(b[2 * xo + 1]));
+                    }
                 }
-            }
-        })
+            },
+        )
     }
 }
 
@@ -483,7 +526,12 @@ fn explicit_padding(p: &PaddingSpec) -> Option<([usize; 2], [usize; 2])> {
     }
 }
 
-fn depthwise_for(model: &TypedModel, node: &TypedNode, conv: &Conv) -> Option<DepthwiseConv> {
+fn depthwise_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    conv: &Conv,
+    parallel: bool,
+) -> Option<DepthwiseConv> {
     let spec = &conv.pool_spec;
     let rank = model.outlet_fact(node.inputs[0]).ok()?.rank();
     let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
@@ -530,10 +578,16 @@ fn depthwise_for(model: &TypedModel, node: &TypedNode, conv: &Conv) -> Option<De
         stride,
         pad_before: before,
         output_hw,
+        parallel,
     })
 }
 
-fn resize_for(model: &TypedModel, node: &TypedNode, op: &Resize) -> Option<SpatialLinearResize> {
+fn resize_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    op: &Resize,
+    parallel: bool,
+) -> Option<SpatialLinearResize> {
     let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
     let output = nchw(model.outlet_fact(OutletId::new(node.id, 0)).ok()?)?;
     let integer_upscale =
@@ -551,10 +605,16 @@ fn resize_for(model: &TypedModel, node: &TypedNode, op: &Resize) -> Option<Spati
     ok.then(|| SpatialLinearResize {
         coord: op.coord_transformer.clone(),
         output_hw: [output[2], output[3]],
+        parallel,
     })
 }
 
-fn maxpool_for(model: &TypedModel, node: &TypedNode, op: &MaxPool) -> Option<MaxPool2x2> {
+fn maxpool_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    op: &MaxPool,
+    parallel: bool,
+) -> Option<MaxPool2x2> {
     let spec = &op.pool_spec;
     let rank = model.outlet_fact(node.inputs[0]).ok()?.rank();
     let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
@@ -569,30 +629,31 @@ fn maxpool_for(model: &TypedModel, node: &TypedNode, op: &MaxPool) -> Option<Max
         && explicit_padding(&spec.padding) == Some(([0, 0], [0, 0]))
         && input[2] % 2 == 0
         && input[3] % 2 == 0;
-    ok.then_some(MaxPool2x2)
+    ok.then_some(MaxPool2x2 { parallel })
 }
 
-/// Replace the nodes of a decluttered model that the kernels above compute.
-pub fn rewrite(model: &mut TypedModel) -> TractResult<Rewrites> {
+/// Replace the nodes of a decluttered model that the kernels above compute; with `parallel`
+/// they split large outputs over rayon's threads.
+pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> {
     let mut done = Rewrites::default();
     for id in model.eval_order()? {
         let node = model.node(id);
         let op = node.op();
         let patch = if let Some(new) = op
             .downcast_ref::<Conv>()
-            .and_then(|c| depthwise_for(model, node, c))
+            .and_then(|c| depthwise_for(model, node, c, parallel))
         {
             done.depthwise += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
         } else if let Some(new) = op
             .downcast_ref::<Resize>()
-            .and_then(|r| resize_for(model, node, r))
+            .and_then(|r| resize_for(model, node, r, parallel))
         {
             done.resize += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs[..1], new)?
         } else if let Some(new) = op
             .downcast_ref::<MaxPool>()
-            .and_then(|m| maxpool_for(model, node, m))
+            .and_then(|m| maxpool_for(model, node, m, parallel))
         {
             done.maxpool += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
