@@ -164,7 +164,9 @@ fn per_plane<S>(
     let r = shape.len();
     shape[r - 2] = out_hw[0];
     shape[r - 1] = out_hw[1];
-    let mut out = Tensor::zero::<f32>(&shape)?;
+    // SAFETY: f32 has no invalid bit patterns, and every kernel writes every value of its
+    // output plane before anything reads it (the unit tests fill planes with NaN first).
+    let mut out = unsafe { Tensor::uninitialized::<f32>(&shape)? };
     {
         let mut view = out.try_as_plain_ram_mut()?;
         let o = view.as_slice_mut::<f32>()?;
@@ -242,6 +244,48 @@ fn valid_range(k: usize, pad: usize, stride: usize, len: usize, out_len: usize) 
         0
     };
     (lo, hi.max(lo))
+}
+
+/// 3x3, stride 1, padding 1 (output as large as the input, width >= 2): straight from the
+/// input rows, a row of zeros above the first and below the last, the two edge columns apart.
+#[inline(always)]
+fn depthwise3x3_same_impl(
+    g: &Plane,
+    x: &[f32],
+    k: &[f32],
+    bias: f32,
+    out: &mut [f32],
+    zeros: &mut Vec<f32>,
+) {
+    let [h, w] = g.in_hw;
+    zeros.clear();
+    zeros.resize(w, 0.0);
+    let [k0, k1, k2, k3, k4, k5, k6, k7, k8] =
+        [k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]];
+    let row = |r: usize| &x[r * w..(r + 1) * w];
+    for (y, o) in out.chunks_exact_mut(w).enumerate() {
+        let r0 = if y > 0 { row(y - 1) } else { &zeros[..] };
+        let r1 = row(y);
+        let r2 = if y + 1 < h { row(y + 1) } else { &zeros[..] };
+        let n = w - 2;
+        let (a0, a1, a2) = (&r0[..n], &r0[1..n + 1], &r0[2..n + 2]);
+        let (b0, b1, b2) = (&r1[..n], &r1[1..n + 1], &r1[2..n + 2]);
+        let (c0, c1, c2) = (&r2[..n], &r2[1..n + 1], &r2[2..n + 2]);
+        for (i, d) in o[1..n + 1].iter_mut().enumerate() {
+            *d = bias
+                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
+                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
+                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
+        }
+        o[0] = bias
+            + (k1 * r0[0] + k2 * r0[1])
+            + (k4 * r1[0] + k5 * r1[1])
+            + (k7 * r2[0] + k8 * r2[1]);
+        o[w - 1] = bias
+            + (k0 * r0[w - 2] + k1 * r0[w - 1])
+            + (k3 * r1[w - 2] + k4 * r1[w - 1])
+            + (k6 * r2[w - 2] + k7 * r2[w - 1]);
+    }
 }
 
 /// 3x3, stride 1: one pass per output row over three rows of the zero-padded plane.
@@ -398,7 +442,10 @@ fn depthwise_any(
     out: &mut [f32],
     padded: &mut Vec<f32>,
 ) {
-    if g.kernel == [3, 3] && g.stride == [1, 1] && g.pad[0] <= 2 && g.pad[1] <= 2 {
+    let same = g.out_hw == g.in_hw && g.pad == [1, 1] && g.in_hw[1] >= 2;
+    if g.kernel == [3, 3] && g.stride == [1, 1] && same {
+        depthwise3x3_same_impl(g, x, k, bias, out, padded)
+    } else if g.kernel == [3, 3] && g.stride == [1, 1] && g.pad[0] <= 2 && g.pad[1] <= 2 {
         depthwise3x3_plane_impl(g, x, k, bias, out, padded)
     } else if g.kernel == [3, 3] && g.stride == [2, 2] && g.pad[0] <= 2 && g.pad[1] <= 2 {
         depthwise3x3_stride2_impl(g, x, k, bias, out, padded)
@@ -706,6 +753,8 @@ mod tests {
         };
         for (in_hw, kernel, stride, pad, after) in [
             ([6, 8], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([1, 5], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([48, 64], [3, 3], [1, 1], [1, 1], [1, 1]),
             ([7, 9], [3, 3], [2, 2], [0, 0], [2, 2]),
             ([7, 9], [3, 3], [2, 2], [1, 1], [1, 1]),
             ([96, 128], [3, 3], [2, 2], [0, 0], [2, 2]),
