@@ -146,9 +146,10 @@ fn the_split_model_matches_the_whole_model() {
                 .map(|(a, b)| (a - b).abs() as f64)
                 .fold(0.0, f64::max),
         );
-        assert_eq!(w.seg.as_ref().unwrap().len(), p.seg.as_ref().unwrap().len());
+        assert!(w.seg == p.seg && w.heatmaps == p.heatmaps && w.state == p.state);
     }
-    assert!(worst <= 1e-5, "split vs whole: max |diff| {worst}");
+    // Both halves run the same nodes as the whole model: bit-identical.
+    assert!(worst == 0.0, "split vs whole: max |diff| {worst}");
     println!("split vs whole over 5 steps and a reset: max |diff| {worst:.2e}");
     // Whole on 2 threads (hmdkit's kernels split their planes over rayon): the same outputs.
     let mut two = TractModel::load_with(
