@@ -54,32 +54,29 @@ pub struct MaxPool2x2 {
     pub parallel: bool,
 }
 
-impl Op for DepthwiseConv {
-    fn name(&self) -> StaticName {
-        "HmdkitDepthwiseConv".into()
-    }
-    fn validation(&self) -> Validation {
-        Validation::Rounding
-    }
-    op_as_typed_op!();
+/// `Op` for a kernel: its name in profiles, and whether results may differ from tract's by
+/// rounding.
+macro_rules! kernel_op {
+    ($ty:ty, $name:literal, $validation:expr) => {
+        impl Op for $ty {
+            fn name(&self) -> StaticName {
+                $name.into()
+            }
+            fn validation(&self) -> Validation {
+                $validation
+            }
+            op_as_typed_op!();
+        }
+    };
 }
 
-impl Op for SpatialLinearResize {
-    fn name(&self) -> StaticName {
-        "HmdkitLinearResize".into()
-    }
-    fn validation(&self) -> Validation {
-        Validation::Rounding
-    }
-    op_as_typed_op!();
-}
-
-impl Op for MaxPool2x2 {
-    fn name(&self) -> StaticName {
-        "HmdkitMaxPool2x2".into()
-    }
-    op_as_typed_op!();
-}
+kernel_op!(DepthwiseConv, "HmdkitDepthwiseConv", Validation::Rounding);
+kernel_op!(
+    SpatialLinearResize,
+    "HmdkitLinearResize",
+    Validation::Rounding
+);
+kernel_op!(MaxPool2x2, "HmdkitMaxPool2x2", Validation::Accurate);
 
 /// [N, C, H, W] of an f32 NCHW (rank 4) or CHW (rank 3, N = 1) fact of known shape.
 fn nchw(fact: &TypedFact) -> Option<[usize; 4]> {
@@ -245,6 +242,9 @@ fn valid_range(k: usize, pad: usize, stride: usize, len: usize, out_len: usize) 
     };
     (lo, hi.max(lo))
 }
+
+// The three 3x3 kernels below write the nine-tap row sum out in place each time: one shared
+// helper taking the nine row windows measured 1.5-1.8 times slower (it lost vectorisation).
 
 /// 3x3, stride 1, padding 1 (output as large as the input, width >= 2): straight from the
 /// input rows, a row of zeros above the first and below the last, the two edge columns apart.
