@@ -27,9 +27,13 @@ fn max_diff(a: &[f32], b: &[f64]) -> f64 {
 #[test]
 fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     let model = TractModel::load(&fixture_model()).unwrap();
-    // The fixture's 46 depthwise convolutions, 9 Resize and 4 MaxPool nodes all move.
+    // The fixture's 46 depthwise convolutions, 9 Resize, 4 MaxPool and 3 PReLU all move.
     let r = model.rewrites;
-    assert_eq!((r.depthwise, r.resize, r.maxpool), (46, 9, 4), "{r:?}");
+    assert_eq!(
+        (r.depthwise, r.resize, r.maxpool, r.prelu),
+        (46, 9, 4, 3),
+        "{r:?}"
+    );
     let with = agreement_with_onnxruntime(model);
     let without = agreement_with_onnxruntime(
         TractModel::load_with(

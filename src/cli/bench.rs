@@ -810,10 +810,11 @@ fn bench_run(
         1e3 / plain
     );
     println!(
-        "| tract, 1 thread ({} depthwise, {} resize, {} max-pool nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
+        "| tract, 1 thread ({} depthwise, {} resize, {} max-pool, {} PReLU nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
         r.depthwise,
         r.resize,
         r.maxpool,
+        r.prelu,
         1e3 / one
     );
     println!(

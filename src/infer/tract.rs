@@ -345,6 +345,7 @@ impl TractModel {
                 rewrites.depthwise += r.depthwise;
                 rewrites.resize += r.resize;
                 rewrites.maxpool += r.maxpool;
+                rewrites.prelu += r.prelu;
             }
             Ok(())
         };

@@ -1,10 +1,11 @@
-//! Load-time rewrites of the tract graph: three operators that dominate the EventEgo3D++
-//! network's time in tract 0.23 are replaced by direct f32 kernels that compute the same
-//! function (docs/model.md, "Speed").
+//! Load-time rewrites of the tract graph: operators that dominate the EventEgo3D++ network's
+//! time in tract 0.23 are replaced by direct f32 kernels that compute the same function
+//! (docs/model.md, "Speed").
 //!
 //! - depthwise convolutions (`Conv` with one input channel per group, NCHW, OIHW kernel),
 //! - linear `Resize` of the two spatial axes of an NCHW tensor by integer factors,
-//! - 2x2 max pooling with stride 2 and no padding.
+//! - 2x2 max pooling with stride 2 and no padding,
+//! - PReLU with one slope (tract-onnx's test, product and select, as one node).
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the
 //! results differ from tract's own kernels by float rounding only (summation order), which
@@ -23,6 +24,8 @@ pub struct Rewrites {
     pub depthwise: usize,
     pub resize: usize,
     pub maxpool: usize,
+    /// PReLUs with one slope, from three nodes to one.
+    pub prelu: usize,
 }
 
 /// Depthwise convolution of an NCHW f32 tensor; inputs: data, kernel [C, 1, kh, kw], bias
@@ -45,6 +48,13 @@ pub struct SpatialLinearResize {
     pub output_hw: [usize; 2],
     /// Split large outputs over rayon's threads.
     pub parallel: bool,
+}
+
+/// PReLU with one slope, `x < 0 ? x * slope : x`: tract-onnx's three nodes (a test against
+/// zero, a product, a select) in one pass. The slope is kept as its bits.
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct Prelu {
+    pub slope_bits: u32,
 }
 
 /// 2x2 max pooling, stride 2, no padding, of an NCHW f32 tensor.
@@ -77,6 +87,37 @@ kernel_op!(
     Validation::Rounding
 );
 kernel_op!(MaxPool2x2, "HmdkitMaxPool2x2", Validation::Accurate);
+kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
+
+impl TypedOp for Prelu {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        ensure!(
+            inputs[0].datum_type == f32::datum_type(),
+            "PReLU of f32 only"
+        );
+        Ok(tvec!(inputs[0].without_value()))
+    }
+    as_op!();
+}
+
+impl EvalOp for Prelu {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let slope = f32::from_bits(self.slope_bits);
+        let mut t = inputs[0].clone().into_tensor();
+        {
+            let mut view = t.try_as_plain_ram_mut()?;
+            for v in view.as_slice_mut::<f32>()? {
+                // The select of tract-onnx's expansion: 0 > x picks x * slope.
+                if 0.0 > *v {
+                    *v *= slope;
+                }
+            }
+        }
+        Ok(tvec!(t.into_tvalue()))
+    }
+}
 
 /// [N, C, H, W] of an f32 NCHW (rank 4) or CHW (rank 3, N = 1) fact of known shape.
 fn nchw(fact: &TypedFact) -> Option<[usize; 4]> {
@@ -629,6 +670,52 @@ fn depthwise_for(
     })
 }
 
+/// The single value of a constant outlet whose values are all equal, if it is one.
+fn uniform_konst(model: &TypedModel, o: OutletId) -> Option<f32> {
+    let k = model.outlet_fact(o).ok()?.konst.clone()?;
+    let v = k.cast_to::<f32>().ok()?;
+    let s = v.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?.to_vec();
+    let first = *s.first()?;
+    s.iter()
+        .all(|&x| x.to_bits() == first.to_bits())
+        .then_some(first)
+}
+
+/// `Iff(0 > x, x * slope, x)` with one slope for every value: tract-onnx's PReLU.
+fn prelu_for(model: &TypedModel, node: &TypedNode) -> Option<(OutletId, Prelu)> {
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
+    use tract_onnx::tract_core::ops::logic::Iff;
+    node.op().downcast_ref::<Iff>()?;
+    let [test, product, x] = [
+        node.inputs.first()?,
+        node.inputs.get(1)?,
+        node.inputs.get(2)?,
+    ];
+    if model.outlet_fact(*x).ok()?.datum_type != f32::datum_type() {
+        return None;
+    }
+    let t = model.node(test.node);
+    let t_op = t.op().downcast_ref::<TypedBinOp>()?;
+    let is_test = t_op.0.name() == "GT"
+        && t.inputs.len() == 2
+        && t.inputs[1] == *x
+        && uniform_konst(model, t.inputs[0]) == Some(0.0);
+    let m = model.node(product.node);
+    let m_op = m.op().downcast_ref::<TypedBinOp>()?;
+    let slope = match m.inputs[..] {
+        [a, b] if m_op.0.name() == "Mul" && a == *x => uniform_konst(model, b)?,
+        [a, b] if m_op.0.name() == "Mul" && b == *x => uniform_konst(model, a)?,
+        _ => return None,
+    };
+    let same_shape = model.outlet_fact(*product).ok()?.shape == model.outlet_fact(*x).ok()?.shape;
+    (is_test && same_shape).then_some((
+        *x,
+        Prelu {
+            slope_bits: slope.to_bits(),
+        },
+    ))
+}
+
 fn resize_for(
     model: &TypedModel,
     node: &TypedNode,
@@ -692,6 +779,9 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
         {
             done.depthwise += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
+        } else if let Some((x, new)) = prelu_for(model, node) {
+            done.prelu += 1;
+            TypedModelPatch::replace_single_op(model, node, &[x], new)?
         } else if let Some(new) = op
             .downcast_ref::<Resize>()
             .and_then(|r| resize_for(model, node, r, parallel))
@@ -787,6 +877,29 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn prelu_scales_negatives_only_as_the_select_does() {
+        let op = Prelu {
+            slope_bits: 0.25f32.to_bits(),
+        };
+        let x = tensor1(&[-2.0f32, -0.0, 0.0, 3.0, f32::NAN, f32::NEG_INFINITY]);
+        let out = op
+            .eval_out_of_plan(tvec![x.into_tvalue()])
+            .unwrap()
+            .unwrap();
+        let v = out[0]
+            .try_as_plain_ram()
+            .unwrap()
+            .as_slice::<f32>()
+            .unwrap()
+            .to_vec();
+        assert_eq!(v[0], -0.5);
+        assert!(v[1] == 0.0 && v[1].is_sign_negative(), "-0 stays -0");
+        assert_eq!((v[2], v[3]), (0.0, 3.0));
+        assert!(v[4].is_nan());
+        assert_eq!(v[5], f32::NEG_INFINITY);
     }
 
     #[test]
