@@ -939,15 +939,15 @@ fn print_profile(
     lnes: &[f32],
     steps: usize,
 ) -> Result<()> {
-    let c = crate::infer::Backend::contract(tract).clone();
-    let mut inputs = vec![Vec::new(); if c.state_inputs.is_some() { 3 } else { 1 }];
-    inputs[c.lnes] = lnes.to_vec();
-    if let Some((b, k)) = c.state_inputs {
-        inputs[b] = lnes.to_vec();
-        inputs[k] = vec![1.0; crate::infer::contract::KEY_SHAPE.iter().product()];
-    }
-    tract.profile_nodes(&inputs, 3)?;
-    let nodes = tract.profile_nodes(&inputs, steps)?;
+    // The frame as input and as buffer, and a key of ones.
+    let key = vec![1.0; crate::infer::contract::KEY_SHAPE.iter().product()];
+    let recurrent = crate::infer::Backend::contract(tract).is_recurrent();
+    let input = || crate::infer::StepInput {
+        lnes,
+        state: recurrent.then_some((lnes, &key[..])),
+    };
+    tract.profile_nodes(input(), 3)?;
+    let nodes = tract.profile_nodes(input(), steps)?;
     let per = |s: f64| s * 1e3 / steps as f64;
     let total: f64 = nodes.iter().map(|n| n.2).sum();
     let mut by_op: std::collections::BTreeMap<&str, (f64, usize)> = Default::default();

@@ -79,6 +79,8 @@ struct Split {
     /// The head outputs of the steps whose tails are running or queued, oldest first.
     pending: VecDeque<Vec<Vec<f32>>>,
     outputs: usize,
+    /// Where `buffer_out` and `key_out` are among the head's outputs.
+    state_at: (usize, usize),
 }
 
 impl Drop for Split {
@@ -173,7 +175,9 @@ fn spawn_state(model: TypedModel, threads: usize) -> TractResult<TypedSimpleStat
 }
 
 impl Split {
-    fn start(halves: Halves) -> Result<Self> {
+    /// Start the halves of a model whose state outputs (`buffer_out`, `key_out`) have the
+    /// model indices `state`.
+    fn start(halves: Halves, state: (usize, usize)) -> Result<Self> {
         let Halves {
             head,
             head_outputs,
@@ -181,6 +185,13 @@ impl Split {
             tail_outputs,
         } = halves;
         let outputs = head_outputs.len() + tail_outputs.len();
+        let at = |i: usize| {
+            head_outputs
+                .iter()
+                .position(|&h| h == i)
+                .context("the state outputs are not in the model's first half")
+        };
+        let state_at = (at(state.0)?, at(state.1)?);
         let head = spawn_state(head, 1).map_err(|e| anyhow!("{e:?}"))?;
         let mut tail = spawn_state(tail, 1).map_err(|e| anyhow!("{e:?}"))?;
         let (jobs, job_rx) = mpsc::sync_channel::<Vec<Tensor>>(1);
@@ -208,11 +219,13 @@ impl Split {
             worker: Some(worker),
             pending: VecDeque::new(),
             outputs,
+            state_at,
         })
     }
 
-    /// Run the head now and queue the tail; returns the head's outputs by model index.
-    fn submit(&mut self, inputs: TVec<TValue>) -> Result<Vec<Option<Vec<f32>>>> {
+    /// Run the head now and queue the tail; returns the step's state (`buffer_out`,
+    /// `key_out`).
+    fn submit(&mut self, inputs: TVec<TValue>) -> Result<(Vec<f32>, Vec<f32>)> {
         let out = self.head.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
         let n = self.head_outputs.len();
         let values: Vec<Vec<f32>> = out[..n].iter().map(to_vec).collect::<Result<_>>()?;
@@ -222,12 +235,12 @@ impl Split {
             .context("the model's second thread has stopped")?
             .send(handed)
             .map_err(|_| anyhow!("the model's second thread has stopped"))?;
-        let mut by_index = vec![None; self.outputs];
-        for (&i, v) in self.head_outputs.iter().zip(&values) {
-            by_index[i] = Some(v.clone());
-        }
+        let state = (
+            values[self.state_at.0].clone(),
+            values[self.state_at.1].clone(),
+        );
         self.pending.push_back(values);
-        Ok(by_index)
+        Ok(state)
     }
 
     /// The outputs of the oldest submitted step, by model index, waiting for its tail.
@@ -341,11 +354,7 @@ impl TractModel {
         let mut rewrites = Rewrites::default();
         let mut rewrite = |m: &mut TypedModel, parallel: bool| -> Result<()> {
             if opts.rewrite {
-                let r = super::tract_ops::rewrite(m, parallel).map_err(|e| anyhow!("{e:?}"))?;
-                rewrites.depthwise += r.depthwise;
-                rewrites.resize += r.resize;
-                rewrites.maxpool += r.maxpool;
-                rewrites.prelu += r.prelu;
+                rewrites += super::tract_ops::rewrite(m, parallel).map_err(|e| anyhow!("{e:?}"))?;
             }
             Ok(())
         };
@@ -353,7 +362,10 @@ impl TractModel {
             Some(mut halves) => {
                 rewrite(&mut halves.head, false)?;
                 rewrite(&mut halves.tail, false)?;
-                Split::start(halves).map(Engine::Split)
+                let state = contract
+                    .state_outputs
+                    .context("only a recurrent model splits")?;
+                Split::start(halves, state).map(Engine::Split)
             }
             None => {
                 rewrite(&mut typed, opts.threads > 1)?;
@@ -378,19 +390,14 @@ impl TractModel {
 }
 
 impl TractModel {
-    /// Time every node of the optimised plan over `steps` runs on `inputs`; returns
+    /// Time every node of the optimised plan over `steps` runs on `input`; returns
     /// (operator name, node name, total seconds) per node, in plan order.
     pub fn profile_nodes(
         &mut self,
-        inputs: &[Vec<f32>],
+        input: StepInput,
         steps: usize,
     ) -> Result<Vec<(String, String, f64)>> {
-        let tensors: TVec<TValue> = inputs
-            .iter()
-            .zip(&self.input_shapes)
-            .map(|(d, s)| Tensor::from_shape(s, d).map(|t| t.into_tvalue()))
-            .collect::<TractResult<_>>()
-            .map_err(|e| anyhow!("{e:?}"))?;
+        let tensors = self.inputs(input)?;
         let mut times: std::collections::BTreeMap<usize, (String, String, f64)> =
             Default::default();
         let Engine::Whole(state) = &mut self.engine else {
@@ -430,39 +437,29 @@ impl Backend for TractModel {
     }
 
     fn step(&mut self, input: StepInput) -> Result<StepOutput> {
-        let inputs = self.inputs(input)?;
-        match &mut self.engine {
-            Engine::Whole(state) => {
-                let out = state.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
-                StepOutput::from_outputs(&self.contract, |i| to_vec(&out[i]))
-            }
-            Engine::Split(split) => {
-                ensure!(
-                    split.pending.is_empty(),
-                    "step called with submitted steps pending"
-                );
-                split.submit(inputs)?;
-                let mut out = split.receive()?;
-                StepOutput::from_outputs(&self.contract, |i| Ok(std::mem::take(&mut out[i])))
-            }
+        if let Engine::Split(split) = &self.engine {
+            ensure!(
+                split.pending.is_empty(),
+                "step called with submitted steps pending"
+            );
+        }
+        match self.submit(input)? {
+            Submitted::Done(out) => Ok(out),
+            Submitted::Pending { .. } => self.receive(),
         }
     }
 
     fn submit(&mut self, input: StepInput) -> Result<Submitted> {
-        let Engine::Split(_) = &self.engine else {
-            return self.step(input).map(Submitted::Done);
-        };
         let inputs = self.inputs(input)?;
-        let (Engine::Split(split), Some((b, k))) = (&mut self.engine, self.contract.state_outputs)
-        else {
-            bail!("a split model is recurrent");
-        };
-        let mut head = split.submit(inputs)?;
-        let state = match (head[b].take(), head[k].take()) {
-            (Some(b), Some(k)) => Some((b, k)),
-            _ => bail!("the state outputs are not in the model's first half"),
-        };
-        Ok(Submitted::Pending { state })
+        match &mut self.engine {
+            Engine::Whole(state) => {
+                let out = state.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
+                StepOutput::from_outputs(&self.contract, |i| to_vec(&out[i])).map(Submitted::Done)
+            }
+            Engine::Split(split) => Ok(Submitted::Pending {
+                state: Some(split.submit(inputs)?),
+            }),
+        }
     }
 
     fn receive(&mut self) -> Result<StepOutput> {

@@ -28,6 +28,15 @@ pub struct Rewrites {
     pub prelu: usize,
 }
 
+impl std::ops::AddAssign for Rewrites {
+    fn add_assign(&mut self, r: Self) {
+        self.depthwise += r.depthwise;
+        self.resize += r.resize;
+        self.maxpool += r.maxpool;
+        self.prelu += r.prelu;
+    }
+}
+
 /// Depthwise convolution of an NCHW f32 tensor; inputs: data, kernel [C, 1, kh, kw], bias
 /// (one value or C).
 #[derive(Debug, Clone, Hash, PartialEq, Eq)]
@@ -284,8 +293,21 @@ fn valid_range(k: usize, pad: usize, stride: usize, len: usize, out_len: usize) 
     (lo, hi.max(lo))
 }
 
-// The three 3x3 kernels below write the nine-tap row sum out in place each time: one shared
-// helper taking the nine row windows measured 1.5-1.8 times slower (it lost vectorisation).
+/// One output row of a 3x3 kernel, `out[i] = bias + sum of k * tap[i]` over the nine taps
+/// (three shifted windows of each of three rows). A macro, not a function: a helper taking
+/// the nine windows as an array measured 1.5-1.8 times slower (it lost vectorisation).
+macro_rules! row_sum_3x3 {
+    ($out:expr, $bias:expr, [$($k:ident),+], [$($t:ident),+]) => {{
+        let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
+        let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
+        for (i, d) in $out.iter_mut().enumerate() {
+            *d = $bias
+                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
+                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
+                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
+        }
+    }};
+}
 
 /// 3x3, stride 1, padding 1 (output as large as the input, width >= 2): straight from the
 /// input rows, a row of zeros above the first and below the last, the two edge columns apart.
@@ -312,12 +334,12 @@ fn depthwise3x3_same_impl(
         let (a0, a1, a2) = (&r0[..n], &r0[1..n + 1], &r0[2..n + 2]);
         let (b0, b1, b2) = (&r1[..n], &r1[1..n + 1], &r1[2..n + 2]);
         let (c0, c1, c2) = (&r2[..n], &r2[1..n + 1], &r2[2..n + 2]);
-        for (i, d) in o[1..n + 1].iter_mut().enumerate() {
-            *d = bias
-                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
-                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
-                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
-        }
+        row_sum_3x3!(
+            o[1..n + 1],
+            bias,
+            [k0, k1, k2, k3, k4, k5, k6, k7, k8],
+            [a0, a1, a2, b0, b1, b2, c0, c1, c2]
+        );
         o[0] = bias
             + (k1 * r0[0] + k2 * r0[1])
             + (k4 * r1[0] + k5 * r1[1])
@@ -361,12 +383,12 @@ fn depthwise3x3_plane_impl(
         let (a0, a1, a2) = (&r0[..wo], &r0[1..wo + 1], &r0[2..wo + 2]);
         let (b0, b1, b2) = (&r1[..wo], &r1[1..wo + 1], &r1[2..wo + 2]);
         let (c0, c1, c2) = (&r2[..wo], &r2[1..wo + 1], &r2[2..wo + 2]);
-        for i in 0..wo {
-            o[i] = bias
-                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
-                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
-                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
-        }
+        row_sum_3x3!(
+            o,
+            bias,
+            [k0, k1, k2, k3, k4, k5, k6, k7, k8],
+            [a0, a1, a2, b0, b1, b2, c0, c1, c2]
+        );
     }
 }
 
@@ -465,12 +487,12 @@ fn depthwise3x3_stride2_impl(
         let (a0, a1, a2) = row(2 * y);
         let (b0, b1, b2) = row(2 * y + 1);
         let (c0, c1, c2) = row(2 * y + 2);
-        for i in 0..wo {
-            o[i] = bias
-                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
-                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
-                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
-        }
+        row_sum_3x3!(
+            o,
+            bias,
+            [k0, k1, k2, k3, k4, k5, k6, k7, k8],
+            [a0, a1, a2, b0, b1, b2, c0, c1, c2]
+        );
     }
 }
 
@@ -621,8 +643,8 @@ fn depthwise_for(
     parallel: bool,
 ) -> Option<DepthwiseConv> {
     let spec = &conv.pool_spec;
-    let rank = model.outlet_fact(node.inputs[0]).ok()?.rank();
-    let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
+    let fact = model.outlet_fact(node.inputs[0]).ok()?;
+    let (rank, input) = (fact.rank(), nchw(fact)?);
     let output = nchw(model.outlet_fact(OutletId::new(node.id, 0)).ok()?)?;
     let kernel = model.outlet_fact(node.inputs.get(1).copied()?).ok()?;
     let bias = model.outlet_fact(node.inputs.get(2).copied()?).ok()?;
@@ -750,8 +772,8 @@ fn maxpool_for(
     parallel: bool,
 ) -> Option<MaxPool2x2> {
     let spec = &op.pool_spec;
-    let rank = model.outlet_fact(node.inputs[0]).ok()?.rank();
-    let input = nchw(model.outlet_fact(node.inputs[0]).ok()?)?;
+    let fact = model.outlet_fact(node.inputs[0]).ok()?;
+    let (rank, input) = (fact.rank(), nchw(fact)?);
     let ok = op.with_index_outputs.is_none()
         && channels_first(spec.data_format, rank)
         && spec.kernel_shape[..] == [2, 2]
