@@ -52,11 +52,36 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
 
 fn agreement_with_onnxruntime(mut model: TractModel) -> f64 {
     assert!(model.contract().is_recurrent());
-    let mut reference =
-        Npz::open(&root().join("fixtures/model/eventego3d_random_reference.npz")).unwrap();
-    let mut rec = Recurrence::new(i64::MAX);
+    let diffs = diffs_to_reference(
+        &mut model,
+        &root().join("fixtures/model/eventego3d_random_reference.npz"),
+        3,
+        &["j3d", "heatmaps", "seg", "buffer_out"],
+    );
     let mut worst = 0.0f64;
-    for k in 0..3 {
+    for (k, name, d) in diffs {
+        assert!(
+            d <= 1e-4,
+            "step {k} {name}: max |tract - onnxruntime| = {d}"
+        );
+        worst = worst.max(d);
+    }
+    worst
+}
+
+/// Run `steps` recurrent steps of `model` on the inputs of a reference file written by
+/// `tools/export_onnx.py --reference`: `(step, output, max |model - reference|)` for each
+/// named output (`j3d`, `heatmaps`, `seg` or `buffer_out`) of each step.
+fn diffs_to_reference(
+    model: &mut dyn Backend,
+    npz: &std::path::Path,
+    steps: usize,
+    names: &[&'static str],
+) -> Vec<(usize, &'static str, f64)> {
+    let mut reference = Npz::open(npz).unwrap();
+    let mut rec = Recurrence::new(i64::MAX);
+    let mut diffs = Vec::new();
+    for k in 0..steps {
         let lnes: Vec<f32> = reference
             .f64(&format!("lnes_{k}"))
             .unwrap()
@@ -64,25 +89,21 @@ fn agreement_with_onnxruntime(mut model: TractModel) -> f64 {
             .iter()
             .map(|v| *v as f32)
             .collect();
-        let out = rec
-            .step(&mut model, &lnes, 1000 * k, 1000 * k + 10)
-            .unwrap();
-        for (name, got) in [
-            ("j3d", &out.j3d),
-            ("heatmaps", out.heatmaps.as_ref().unwrap()),
-            ("seg", out.seg.as_ref().unwrap()),
-            ("buffer_out", &out.state.as_ref().unwrap().0),
-        ] {
+        let t = 1000 * k as i64;
+        let out = rec.step(model, &lnes, t, t + 10).unwrap();
+        for &name in names {
+            let got = match name {
+                "j3d" => &out.j3d,
+                "heatmaps" => out.heatmaps.as_ref().unwrap(),
+                "seg" => out.seg.as_ref().unwrap(),
+                "buffer_out" => &out.state.as_ref().unwrap().0,
+                other => panic!("no output {other}"),
+            };
             let want = reference.f64(&format!("{name}_{k}")).unwrap();
-            let d = max_diff(got, &want.data);
-            assert!(
-                d <= 1e-4,
-                "step {k} {name}: max |tract - onnxruntime| = {d}"
-            );
-            worst = worst.max(d);
+            diffs.push((k, name, max_diff(got, &want.data)));
         }
     }
-    worst
+    diffs
 }
 
 /// Split in two for two threads, the model gives the outputs it gives whole, through both
@@ -573,26 +594,9 @@ fn export_script_reproduces_the_checkpoint_layout_and_agrees_with_tract() {
         String::from_utf8_lossy(&out.stderr)
     );
     let mut model = TractModel::load(&dir.path().join("good.onnx")).unwrap();
-    let mut reference = Npz::open(&dir.path().join("ref.npz")).unwrap();
-    let mut rec = Recurrence::new(i64::MAX);
-    for k in 0..2 {
-        let lnes: Vec<f32> = reference
-            .f64(&format!("lnes_{k}"))
-            .unwrap()
-            .data
-            .iter()
-            .map(|v| *v as f32)
-            .collect();
-        let out = rec.step(&mut model, &lnes, 0, 0).unwrap();
-        let d = max_diff(
-            out.heatmaps.as_ref().unwrap(),
-            &reference.f64(&format!("heatmaps_{k}")).unwrap().data,
-        )
-        .max(max_diff(
-            &out.j3d,
-            &reference.f64(&format!("j3d_{k}")).unwrap().data,
-        ));
-        assert!(d <= 1e-4, "step {k}: {d}");
+    let npz = dir.path().join("ref.npz");
+    for (k, name, d) in diffs_to_reference(&mut model, &npz, 2, &["heatmaps", "j3d"]) {
+        assert!(d <= 1e-4, "step {k} {name}: {d}");
     }
 }
 
@@ -700,27 +704,9 @@ fn ort_backend_agrees_with_the_reference() {
         return;
     }
     let mut model = hmdkit::infer::ort::OrtModel::load(&fixture_model(), 1).unwrap();
-    let mut reference =
-        Npz::open(&root().join("fixtures/model/eventego3d_random_reference.npz")).unwrap();
-    let mut rec = Recurrence::new(i64::MAX);
-    for k in 0..3 {
-        let lnes: Vec<f32> = reference
-            .f64(&format!("lnes_{k}"))
-            .unwrap()
-            .data
-            .iter()
-            .map(|v| *v as f32)
-            .collect();
-        let out = rec.step(&mut model, &lnes, 0, 0).unwrap();
-        let d = max_diff(
-            out.heatmaps.as_ref().unwrap(),
-            &reference.f64(&format!("heatmaps_{k}")).unwrap().data,
-        )
-        .max(max_diff(
-            &out.j3d,
-            &reference.f64(&format!("j3d_{k}")).unwrap().data,
-        ));
-        assert!(d <= 1e-5, "step {k}: {d}");
+    let npz = root().join("fixtures/model/eventego3d_random_reference.npz");
+    for (k, name, d) in diffs_to_reference(&mut model, &npz, 3, &["heatmaps", "j3d"]) {
+        assert!(d <= 1e-5, "step {k} {name}: {d}");
     }
     let e = format!(
         "{:#}",
