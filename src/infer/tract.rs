@@ -65,17 +65,20 @@ enum Engine {
 
 /// A recurrent model cut in two at load time. The head computes the recurrent state (and
 /// every output that needs nothing else: the segmentation); the tail computes the remaining
-/// outputs (heatmaps, joints) from tensors the head hands over. The tail runs on its own
-/// thread, so the tail of step t overlaps the head of step t + 1, which needs only the
-/// state of step t.
+/// outputs (heatmaps, joints) from tensors the head hands over.
+///
+/// Both halves run on a two-thread rayon pool, one long-lived loop on each thread, so the
+/// tail of step t overlaps the head of step t + 1, which needs only the state of step t.
+/// The head is the recurrence's critical path: its large nodes split their work over the
+/// pool, and the tail thread takes those pieces between its own nodes and whenever it has
+/// no tail to run.
 struct Split {
-    head: TypedSimpleState,
     /// The model's output index of each head output; the handed-over tensors follow them.
     head_outputs: Vec<usize>,
     tail_outputs: Vec<usize>,
-    jobs: Option<mpsc::SyncSender<Vec<Tensor>>>,
-    results: mpsc::Receiver<Result<Vec<Vec<f32>>>>,
-    worker: Option<std::thread::JoinHandle<()>>,
+    head_jobs: Option<mpsc::Sender<Vec<Tensor>>>,
+    head_results: mpsc::Receiver<Result<Vec<Vec<f32>>>>,
+    tail_results: mpsc::Receiver<Result<Vec<Vec<f32>>>>,
     /// The head outputs of the steps whose tails are running or queued, oldest first.
     pending: VecDeque<Vec<Vec<f32>>>,
     outputs: usize,
@@ -83,12 +86,18 @@ struct Split {
     state_at: (usize, usize),
 }
 
+/// What the head's thread sends the tail's thread.
+enum TailJob {
+    /// A head has started: help it until it ends.
+    HeadStarted,
+    /// Run the tail on these handed-over tensors.
+    Run(Vec<Tensor>),
+}
+
 impl Drop for Split {
     fn drop(&mut self) {
-        self.jobs = None;
-        if let Some(w) = self.worker.take() {
-            let _ = w.join();
-        }
+        // Ends the head's loop, which ends the tail's; the pool's threads then exit.
+        self.head_jobs = None;
     }
 }
 
@@ -164,8 +173,19 @@ fn split_model(model: &TypedModel, contract: &Contract) -> TractResult<Option<Ha
 
 /// Optimise and start `model`, its matrix products on `threads` threads.
 fn spawn_state(model: TypedModel, threads: usize) -> TractResult<TypedSimpleState> {
+    spawn_state_on(
+        model,
+        (threads > 1).then(|| tract_linalg::multithread::Executor::multithread(threads)),
+    )
+}
+
+/// Optimise and start `model`, its matrix products on `executor` (`None`: this thread).
+fn spawn_state_on(
+    model: TypedModel,
+    executor: Option<tract_linalg::multithread::Executor>,
+) -> TractResult<TypedSimpleState> {
     let options = tract_onnx::tract_core::runtime::RunOptions {
-        executor: (threads > 1).then(|| tract_linalg::multithread::Executor::multithread(threads)),
+        executor,
         ..Default::default()
     };
     model
@@ -174,10 +194,17 @@ fn spawn_state(model: TypedModel, threads: usize) -> TractResult<TypedSimpleStat
         .spawn()
 }
 
+/// Run every piece of work the pool's other thread has left to take, then return.
+fn help_pool() {
+    while rayon::yield_now() == Some(rayon::Yield::Executed) {}
+}
+
 impl Split {
     /// Start the halves of a model whose state outputs (`buffer_out`, `key_out`) have the
     /// model indices `state`.
     fn start(halves: Halves, state: (usize, usize)) -> Result<Self> {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, Ordering};
         let Halves {
             head,
             head_outputs,
@@ -192,31 +219,89 @@ impl Split {
                 .context("the state outputs are not in the model's first half")
         };
         let state_at = (at(state.0)?, at(state.1)?);
-        let head = spawn_state(head, 1).map_err(|e| anyhow!("{e:?}"))?;
-        let mut tail = spawn_state(tail, 1).map_err(|e| anyhow!("{e:?}"))?;
-        let (jobs, job_rx) = mpsc::sync_channel::<Vec<Tensor>>(1);
-        let (result_tx, results) = mpsc::channel();
-        let worker = std::thread::Builder::new()
-            .name("hmdkit-tract-tail".into())
-            .spawn(move || {
-                for job in job_rx {
-                    let r = tail
-                        .run(job.into_iter().map(|t| t.into_tvalue()).collect())
-                        .map_err(|e| anyhow!("{e:?}"))
-                        .and_then(|out| out.iter().map(to_vec).collect());
-                    if result_tx.send(r).is_err() {
+        // A panic on a pool thread ends its loop; the caller then sees the channel close.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .thread_name(|i| format!("hmdkit-tract-{i}"))
+            .panic_handler(|_| {})
+            .build()
+            .context("cannot start the model's threads")?;
+        let pool = Arc::new(pool);
+        let executor = tract_linalg::multithread::Executor::MultiThread(pool.clone());
+        let mut head = spawn_state_on(head, Some(executor)).map_err(|e| anyhow!("{e:?}"))?;
+        let mut tail = spawn_state_on(tail, None).map_err(|e| anyhow!("{e:?}"))?;
+        let (head_jobs, head_rx) = mpsc::channel::<Vec<Tensor>>();
+        let (head_tx, head_results) = mpsc::channel();
+        let (tail_jobs, tail_rx) = mpsc::channel::<TailJob>();
+        let (tail_tx, tail_results) = mpsc::channel();
+        let (started_tx, started) = mpsc::channel();
+        let head_busy = Arc::new(AtomicBool::new(false));
+        let n = head_outputs.len();
+        {
+            let (started_tx, head_busy) = (started_tx.clone(), head_busy.clone());
+            pool.spawn(move || {
+                let _ = started_tx.send(());
+                for inputs in head_rx {
+                    head_busy.store(true, Ordering::Release);
+                    let _ = tail_jobs.send(TailJob::HeadStarted);
+                    let out = head.run(inputs.into_iter().map(|t| t.into_tvalue()).collect());
+                    head_busy.store(false, Ordering::Release);
+                    let r = out.map_err(|e| anyhow!("{e:?}")).and_then(|out| {
+                        let values: Vec<Vec<f32>> =
+                            out[..n].iter().map(to_vec).collect::<Result<_>>()?;
+                        let handed = out.into_iter().skip(n).map(|v| v.into_tensor()).collect();
+                        tail_jobs
+                            .send(TailJob::Run(handed))
+                            .map_err(|_| anyhow!("the model's second thread has stopped"))?;
+                        Ok(values)
+                    });
+                    if head_tx.send(r).is_err() {
                         break;
                     }
                 }
-            })
-            .context("cannot start the model's second thread")?;
+            });
+        }
+        pool.spawn(move || {
+            let _ = started_tx.send(());
+            for job in tail_rx {
+                let handed = match job {
+                    TailJob::HeadStarted => {
+                        while head_busy.load(Ordering::Acquire) {
+                            if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                                std::thread::yield_now();
+                            }
+                        }
+                        continue;
+                    }
+                    TailJob::Run(handed) => handed,
+                };
+                let inputs = handed.into_iter().map(|t| t.into_tvalue()).collect();
+                // Between its own nodes the tail first runs what the head has left for it.
+                let r = tail
+                    .run_plan_with_eval(inputs, |ctx, st, node, input| {
+                        help_pool();
+                        tract_onnx::tract_core::plan::eval(ctx, st, node, input)
+                    })
+                    .map_err(|e| anyhow!("{e:?}"))
+                    .and_then(|out| out.iter().map(to_vec).collect());
+                if tail_tx.send(r).is_err() {
+                    break;
+                }
+            }
+        });
+        // Both loops must hold their threads before a head splits work: a loop still queued
+        // could otherwise be taken up inside the head's wait.
+        for _ in 0..2 {
+            started
+                .recv()
+                .map_err(|_| anyhow!("cannot start the model's threads"))?;
+        }
         Ok(Self {
-            head,
             head_outputs,
             tail_outputs,
-            jobs: Some(jobs),
-            results,
-            worker: Some(worker),
+            head_jobs: Some(head_jobs),
+            head_results,
+            tail_results,
             pending: VecDeque::new(),
             outputs,
             state_at,
@@ -226,15 +311,13 @@ impl Split {
     /// Run the head now and queue the tail; returns the step's state (`buffer_out`,
     /// `key_out`).
     fn submit(&mut self, inputs: TVec<TValue>) -> Result<(Vec<f32>, Vec<f32>)> {
-        let out = self.head.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
-        let n = self.head_outputs.len();
-        let values: Vec<Vec<f32>> = out[..n].iter().map(to_vec).collect::<Result<_>>()?;
-        let handed: Vec<Tensor> = out.into_iter().skip(n).map(|v| v.into_tensor()).collect();
-        self.jobs
+        let stopped = || anyhow!("the model's threads have stopped");
+        self.head_jobs
             .as_ref()
-            .context("the model's second thread has stopped")?
-            .send(handed)
-            .map_err(|_| anyhow!("the model's second thread has stopped"))?;
+            .ok_or_else(stopped)?
+            .send(inputs.into_iter().map(|v| v.into_tensor()).collect())
+            .map_err(|_| stopped())?;
+        let values = self.head_results.recv().map_err(|_| stopped())??;
         let state = (
             values[self.state_at.0].clone(),
             values[self.state_at.1].clone(),
@@ -247,9 +330,9 @@ impl Split {
     fn receive(&mut self) -> Result<Vec<Vec<f32>>> {
         let head = self.pending.pop_front().context("no step is pending")?;
         let tail = self
-            .results
+            .tail_results
             .recv()
-            .map_err(|_| anyhow!("the model's second thread has stopped"))??;
+            .map_err(|_| anyhow!("the model's threads have stopped"))??;
         let mut by_index = vec![Vec::new(); self.outputs];
         for (&i, v) in self.head_outputs.iter().zip(head) {
             by_index[i] = v;
@@ -360,7 +443,7 @@ impl TractModel {
         };
         let engine = match split {
             Some(mut halves) => {
-                rewrite(&mut halves.head, false)?;
+                rewrite(&mut halves.head, true)?;
                 rewrite(&mut halves.tail, false)?;
                 let state = contract
                     .state_outputs
