@@ -114,15 +114,13 @@ impl EvalOp for Prelu {
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let slope = f32::from_bits(self.slope_bits);
-        let mut t = inputs[0].clone().into_tensor();
+        // Taking the value (not a clone) lets tract hand over its buffer when this node is
+        // its only reader, so the PReLU works in place.
+        let mut inputs = inputs;
+        let mut t = inputs.remove(0).into_tensor();
         {
             let mut view = t.try_as_plain_ram_mut()?;
-            for v in view.as_slice_mut::<f32>()? {
-                // The select of tract-onnx's expansion: 0 > x picks x * slope.
-                if 0.0 > *v {
-                    *v *= slope;
-                }
-            }
+            prelu_in_place(view.as_slice_mut::<f32>()?, slope);
         }
         Ok(tvec!(t.into_tvalue()))
     }
@@ -517,9 +515,12 @@ fn depthwise_any(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn depthwise_avx2(
+/// One depthwise plane; `padded` is scratch reused between calls.
+///
+/// This and the other per-plane kernels are compiled twice, for baseline x86-64 and for
+/// AVX2, and pick at run time: AVX2's vectors hold eight lanes, baseline's four.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn depthwise_plane(
     g: &Plane,
     x: &[f32],
     k: &[f32],
@@ -530,21 +531,13 @@ unsafe fn depthwise_avx2(
     depthwise_any(g, x, k, bias, out, padded)
 }
 
-/// One depthwise plane; `padded` is scratch reused between calls.
-fn depthwise_plane(
-    g: &Plane,
-    x: &[f32],
-    k: &[f32],
-    bias: f32,
-    out: &mut [f32],
-    padded: &mut Vec<f32>,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
-        return unsafe { depthwise_avx2(g, x, k, bias, out, padded) };
+/// `x = x * slope where 0 > x`: the select of tract-onnx's expansion (NaN and -0 stay).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn prelu_in_place(values: &mut [f32], slope: f32) {
+    for v in values {
+        let scaled = *v * slope;
+        *v = if 0.0 > *v { scaled } else { *v };
     }
-    depthwise_any(g, x, k, bias, out, padded)
 }
 
 /// For each output index: the two source indices and the weight of the second.
@@ -581,20 +574,32 @@ impl EvalOp for SpatialLinearResize {
             self.output_hw,
             self.parallel,
             scratch,
-            |rows, _, x, o| {
-                for (src, dst) in x.chunks_exact(w).zip(rows.chunks_exact_mut(wo)) {
-                    for (d, &(a, b, f)) in dst.iter_mut().zip(&xs) {
-                        *d = src[a] + f * (src[b] - src[a]);
-                    }
-                }
-                for (dst, &(a, b, f)) in o.chunks_exact_mut(wo).zip(&ys) {
-                    let (p, q) = (&rows[a * wo..(a + 1) * wo], &rows[b * wo..(b + 1) * wo]);
-                    for ((d, p), q) in dst.iter_mut().zip(p).zip(q) {
-                        *d = p + f * (q - p);
-                    }
-                }
-            },
+            |rows, _, x, o| resize_plane(&xs, &ys, w, wo, rows, x, o),
         )
+    }
+}
+
+/// Interpolate one plane `x` of width `w` into `o` of width `wo`, through `rows`.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn resize_plane(
+    xs: &[(usize, usize, f32)],
+    ys: &[(usize, usize, f32)],
+    w: usize,
+    wo: usize,
+    rows: &mut [f32],
+    x: &[f32],
+    o: &mut [f32],
+) {
+    for (src, dst) in x.chunks_exact(w).zip(rows.chunks_exact_mut(wo)) {
+        for (d, &(a, b, f)) in dst.iter_mut().zip(xs) {
+            *d = src[a] + f * (src[b] - src[a]);
+        }
+    }
+    for (dst, &(a, b, f)) in o.chunks_exact_mut(wo).zip(ys) {
+        let (p, q) = (&rows[a * wo..(a + 1) * wo], &rows[b * wo..(b + 1) * wo]);
+        for ((d, p), q) in dst.iter_mut().zip(p).zip(q) {
+            *d = p + f * (q - p);
+        }
     }
 }
 
@@ -609,17 +614,21 @@ impl EvalOp for MaxPool2x2 {
             [ho, wo],
             self.parallel,
             || (),
-            |_, _, x, o| {
-                for y in 0..ho {
-                    let (a, b) = (&x[2 * y * w..], &x[(2 * y + 1) * w..]);
-                    for (xo, d) in o[y * wo..(y + 1) * wo].iter_mut().enumerate() {
-                        *d = a[2 * xo]
-                            .max(a[2 * xo + 1])
-                            .max(b[2 * xo].max(b[2 * xo + 1]));
-                    }
-                }
-            },
+            |_, _, x, o| maxpool_plane(x, w, [ho, wo], o),
         )
+    }
+}
+
+/// The 2x2 maxima of plane `x` (width `w`) into `o` (`ho` x `wo`).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn maxpool_plane(x: &[f32], w: usize, [ho, wo]: [usize; 2], o: &mut [f32]) {
+    for y in 0..ho {
+        let (a, b) = (&x[2 * y * w..], &x[(2 * y + 1) * w..]);
+        for (xo, d) in o[y * wo..(y + 1) * wo].iter_mut().enumerate() {
+            *d = a[2 * xo]
+                .max(a[2 * xo + 1])
+                .max(b[2 * xo].max(b[2 * xo + 1]));
+        }
     }
 }
 
