@@ -460,3 +460,33 @@ fn pose_of_a_rendered_board() {
     let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
     assert!(d < 0.01, "board centre off by {d} m ({est:?} vs {tru:?})");
 }
+
+#[test]
+fn a_closed_stdout_pipe_ends_quietly() {
+    use hmdkit::events::Event;
+    use hmdkit::events::aedat4::{Compression, write_aedat4};
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("small.aedat4");
+    let events: Vec<Event> = (0..1000)
+        .map(|i| Event {
+            t_us: 10 * i,
+            x: (i % 640) as i16,
+            y: (i % 480) as i16,
+            on: i % 2 == 0,
+        })
+        .collect();
+    let bytes = write_aedat4(&events, (640, 480), Compression::None, 100).unwrap();
+    std::fs::write(&file, bytes).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(["events", "info", file.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close the reading end before the child writes its report.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+}
