@@ -194,6 +194,23 @@ fn spawn_state_on(
         .spawn()
 }
 
+/// Marks the head as running while alive; cleared on drop, also when a panic unwinds, so
+/// that the tail's thread never waits on a head that is gone.
+struct Busy<'a>(&'a std::sync::atomic::AtomicBool);
+
+impl<'a> Busy<'a> {
+    fn set(flag: &'a std::sync::atomic::AtomicBool) -> Self {
+        flag.store(true, std::sync::atomic::Ordering::Release);
+        Self(flag)
+    }
+}
+
+impl Drop for Busy<'_> {
+    fn drop(&mut self) {
+        self.0.store(false, std::sync::atomic::Ordering::Release);
+    }
+}
+
 /// Run every piece of work the pool's other thread has left to take, then return.
 fn help_pool() {
     while rayon::yield_now() == Some(rayon::Yield::Executed) {}
@@ -242,10 +259,10 @@ impl Split {
             pool.spawn(move || {
                 let _ = started_tx.send(());
                 for inputs in head_rx {
-                    head_busy.store(true, Ordering::Release);
+                    let busy = Busy::set(&head_busy);
                     let _ = tail_jobs.send(TailJob::HeadStarted);
                     let out = head.run(inputs.into_iter().map(|t| t.into_tvalue()).collect());
-                    head_busy.store(false, Ordering::Release);
+                    drop(busy);
                     let r = out.map_err(|e| anyhow!("{e:?}")).and_then(|out| {
                         let values: Vec<Vec<f32>> =
                             out[..n].iter().map(to_vec).collect::<Result<_>>()?;
