@@ -269,7 +269,7 @@ impl Split {
                         let handed = out.into_iter().skip(n).map(|v| v.into_tensor()).collect();
                         tail_jobs
                             .send(TailJob::Run(handed))
-                            .map_err(|_| anyhow!("the model's second thread has stopped"))?;
+                            .map_err(|_| anyhow!("the model's threads have stopped"))?;
                         Ok(values)
                     });
                     if head_tx.send(r).is_err() {
@@ -448,9 +448,9 @@ impl TractModel {
         } else {
             None
         };
-        // hmdkit's kernels: split over rayon's threads in a whole model given several; not in
-        // a split model, whose two threads they slowed (21.9 -> 24.4-27.8 ms per pose, with
-        // either half or both parallel).
+        // hmdkit's kernels split over rayon's threads in a whole model given several, and in
+        // the head of a split model (the critical path, on the halves' shared pool); the
+        // tail's run on its one thread.
         let mut rewrites = Rewrites::default();
         let mut rewrite = |m: &mut TypedModel, parallel: bool| -> Result<()> {
             if opts.rewrite {

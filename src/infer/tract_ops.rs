@@ -112,11 +112,10 @@ impl TypedOp for Prelu {
 impl EvalOp for Prelu {
     op_out_of_plan!();
 
-    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+    fn eval(&self, _ctx: &EvalContext, mut inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let slope = f32::from_bits(self.slope_bits);
         // Taking the value (not a clone) lets tract hand over its buffer when this node is
         // its only reader, so the PReLU works in place.
-        let mut inputs = inputs;
         let mut t = inputs.remove(0).into_tensor();
         {
             let mut view = t.try_as_plain_ram_mut()?;
