@@ -27,11 +27,12 @@ fn max_diff(a: &[f32], b: &[f64]) -> f64 {
 #[test]
 fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     let model = TractModel::load(&fixture_model()).unwrap();
-    // The fixture's 46 depthwise convolutions, 9 Resize, 4 MaxPool and 3 PReLU all move.
+    // The fixture's 46 depthwise convolutions, 9 Resize, 4 MaxPool, 3 PReLU and the stem
+    // convolution all move.
     let r = model.rewrites;
     assert_eq!(
-        (r.depthwise, r.resize, r.maxpool, r.prelu),
-        (46, 9, 4, 3),
+        (r.depthwise, r.resize, r.maxpool, r.prelu, r.stem),
+        (46, 9, 4, 3, 1),
         "{r:?}"
     );
     let with = agreement_with_onnxruntime(model);

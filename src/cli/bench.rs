@@ -810,8 +810,9 @@ fn bench_run(
         1e3 / plain
     );
     println!(
-        "| tract, 1 thread ({} depthwise, {} resize, {} max-pool, {} PReLU nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
+        "| tract, 1 thread ({} depthwise, {} stem, {} resize, {} max-pool, {} PReLU nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
         r.depthwise,
+        r.stem,
         r.resize,
         r.maxpool,
         r.prelu,

@@ -26,6 +26,8 @@ pub struct Rewrites {
     pub maxpool: usize,
     /// PReLUs with one slope, from three nodes to one.
     pub prelu: usize,
+    /// Dense 3x3 stride-2 convolutions of few input channels.
+    pub stem: usize,
 }
 
 impl std::ops::AddAssign for Rewrites {
@@ -34,6 +36,7 @@ impl std::ops::AddAssign for Rewrites {
         self.resize += r.resize;
         self.maxpool += r.maxpool;
         self.prelu += r.prelu;
+        self.stem += r.stem;
     }
 }
 
@@ -47,6 +50,18 @@ pub struct DepthwiseConv {
     pub pad_before: [usize; 2],
     pub output_hw: [usize; 2],
     /// Split large outputs over rayon's threads.
+    pub parallel: bool,
+}
+
+/// Dense (one group) 3x3 convolution with stride 2 of a [1, C, H, W] f32 tensor with few
+/// input channels (C <= 4, a network's stem); inputs: data, kernel [O, C, 3, 3], bias (one
+/// value or O).
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct StemConv3x3S2 {
+    /// Zero padding before the first row and column.
+    pub pad_before: [usize; 2],
+    pub output_hw: [usize; 2],
+    /// Split the output channels over rayon's threads.
     pub parallel: bool,
 }
 
@@ -96,6 +111,7 @@ kernel_op!(
     Validation::Rounding
 );
 kernel_op!(MaxPool2x2, "HmdkitMaxPool2x2", Validation::Accurate);
+kernel_op!(StemConv3x3S2, "HmdkitStemConv3x3S2", Validation::Rounding);
 kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
 
 impl TypedOp for Prelu {
@@ -167,6 +183,21 @@ impl TypedOp for DepthwiseConv {
 impl TypedOp for SpatialLinearResize {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         out_fact(inputs[0], self.output_hw)
+    }
+    as_op!();
+}
+
+impl TypedOp for StemConv3x3S2 {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let o = inputs[1]
+            .shape
+            .as_concrete()
+            .context("a known kernel shape")?[0];
+        let mut shape: TVec<usize> = inputs[0].shape.as_concrete().context("known")?.into();
+        shape[1] = o;
+        shape[2] = self.output_hw[0];
+        shape[3] = self.output_hw[1];
+        Ok(tvec!(f32::fact(&shape)))
     }
     as_op!();
 }
@@ -300,6 +331,16 @@ macro_rules! row_sum_3x3 {
         for (i, d) in $out.iter_mut().enumerate() {
             *d = $bias
                 + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
+                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
+                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
+        }
+    }};
+    // The same sum added onto `out`.
+    (+= $out:expr, [$($k:ident),+], [$($t:ident),+]) => {{
+        let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
+        let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
+        for (i, d) in $out.iter_mut().enumerate() {
+            *d += (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
                 + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
                 + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
         }
@@ -442,9 +483,16 @@ fn depthwise3x3_stride2_impl(
     out: &mut [f32],
     padded: &mut Vec<f32>,
 ) {
+    split_even_odd(g, x, padded);
+    rows_stride2::<false>(g, padded, k, bias, out);
+}
+
+/// The zero-padded rows of plane `x` for a 3x3 stride-2 kernel: rows 0 .. 2 ho + 1, each
+/// stored as wo + 1 even columns then wo odd columns.
+#[inline(always)]
+fn split_even_odd(g: &Plane, x: &[f32], padded: &mut Vec<f32>) {
     let [h, w] = g.in_hw;
     let [ho, wo] = g.out_hw;
-    // Padded rows 0..ph, each stored as wo + 1 even columns then wo odd columns.
     let (ph, pw) = (2 * ho + 1, 2 * wo + 1);
     let stride = 2 * wo + 1;
     padded.clear();
@@ -463,17 +511,23 @@ fn depthwise3x3_stride2_impl(
         } else {
             (&mut odd[p / 2..], &mut even[p / 2 + 1..])
         };
-        for ((pair, a), b) in src[..n]
-            .chunks(2)
-            .zip(first.iter_mut())
-            .zip(second.iter_mut())
-        {
-            *a = pair[0];
+        // Not a zip of the two halves: with an even padding the second is one shorter, and a
+        // zip dropped the last column of an odd width.
+        for (j, pair) in src[..n].chunks(2).enumerate() {
+            first[j] = pair[0];
             if let Some(&v) = pair.get(1) {
-                *b = v;
+                second[j] = v;
             }
         }
     }
+}
+
+/// The output rows of a 3x3 stride-2 kernel `k` over `padded` from [`split_even_odd`]:
+/// `bias + taps` into `out`, or with `ADD` onto what `out` holds.
+#[inline(always)]
+fn rows_stride2<const ADD: bool>(g: &Plane, padded: &[f32], k: &[f32], bias: f32, out: &mut [f32]) {
+    let wo = g.out_hw[1];
+    let stride = 2 * wo + 1;
     let [k0, k1, k2, k3, k4, k5, k6, k7, k8] =
         [k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8]];
     let row = |r: usize| {
@@ -484,12 +538,20 @@ fn depthwise3x3_stride2_impl(
         let (a0, a1, a2) = row(2 * y);
         let (b0, b1, b2) = row(2 * y + 1);
         let (c0, c1, c2) = row(2 * y + 2);
-        row_sum_3x3!(
-            o,
-            bias,
-            [k0, k1, k2, k3, k4, k5, k6, k7, k8],
-            [a0, a1, a2, b0, b1, b2, c0, c1, c2]
-        );
+        if ADD {
+            row_sum_3x3!(
+                += o,
+                [k0, k1, k2, k3, k4, k5, k6, k7, k8],
+                [a0, a1, a2, b0, b1, b2, c0, c1, c2]
+            );
+        } else {
+            row_sum_3x3!(
+                o,
+                bias,
+                [k0, k1, k2, k3, k4, k5, k6, k7, k8],
+                [a0, a1, a2, b0, b1, b2, c0, c1, c2]
+            );
+        }
     }
 }
 
@@ -536,6 +598,68 @@ fn prelu_in_place(values: &mut [f32], slope: f32) {
     for v in values {
         let scaled = *v * slope;
         *v = if 0.0 > *v { scaled } else { *v };
+    }
+}
+
+impl EvalOp for StemConv3x3S2 {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        use rayon::prelude::*;
+        let [c, h, w] = chw(&inputs[0]);
+        let x = plain_f32(&inputs[0])?;
+        let kernel = plain_f32(&inputs[1])?;
+        let bias = plain_f32(&inputs[2])?;
+        let o = inputs[1].shape()[0];
+        let g = Plane {
+            in_hw: [h, w],
+            out_hw: self.output_hw,
+            kernel: [3, 3],
+            stride: [2, 2],
+            pad: self.pad_before,
+        };
+        // Each input plane padded and split into even and odd columns once, for every
+        // output channel.
+        let splits: Vec<Vec<f32>> = x
+            .chunks_exact(h * w)
+            .map(|plane| {
+                let mut p = Vec::new();
+                split_even_odd(&g, plane, &mut p);
+                p
+            })
+            .collect();
+        let mut shape: TVec<usize> = inputs[0].shape().into();
+        shape[1] = o;
+        shape[2] = self.output_hw[0];
+        shape[3] = self.output_hw[1];
+        // SAFETY: f32 has no invalid bit patterns, and every output plane is written whole
+        // by its first input channel's pass before the others add to it.
+        let mut out = unsafe { Tensor::uninitialized::<f32>(&shape)? };
+        {
+            let mut view = out.try_as_plain_ram_mut()?;
+            let out = view.as_slice_mut::<f32>()?;
+            let plane = self.output_hw[0] * self.output_hw[1];
+            let run = |(co, op): (usize, &mut [f32])| {
+                let b = if bias.len() == 1 { bias[0] } else { bias[co] };
+                stem_plane(&g, &splits, &kernel[co * c * 9..(co + 1) * c * 9], b, op);
+            };
+            if self.parallel && rayon::current_num_threads() > 1 {
+                out.par_chunks_mut(plane).enumerate().for_each(run);
+            } else {
+                out.chunks_mut(plane).enumerate().for_each(run);
+            }
+        }
+        Ok(tvec!(out.into_tvalue()))
+    }
+}
+
+/// One output plane of [`StemConv3x3S2`]: the first input channel's taps with the bias,
+/// then each other channel's added.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn stem_plane(g: &Plane, splits: &[Vec<f32>], k: &[f32], bias: f32, out: &mut [f32]) {
+    rows_stride2::<false>(g, &splits[0], &k[..9], bias, out);
+    for (ci, p) in splits.iter().enumerate().skip(1) {
+        rows_stride2::<true>(g, p, &k[ci * 9..(ci + 1) * 9], 0.0, out);
     }
 }
 
@@ -701,6 +825,58 @@ fn depthwise_for(
 }
 
 /// The single value of a constant outlet whose values are all equal, if it is one.
+fn stem_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    conv: &Conv,
+    parallel: bool,
+) -> Option<StemConv3x3S2> {
+    let spec = &conv.pool_spec;
+    let fact = model.outlet_fact(node.inputs[0]).ok()?;
+    let (rank, input) = (fact.rank(), nchw(fact)?);
+    let output = nchw(model.outlet_fact(OutletId::new(node.id, 0)).ok()?)?;
+    let kernel = model.outlet_fact(node.inputs.get(1).copied()?).ok()?;
+    let bias = model.outlet_fact(node.inputs.get(2).copied()?).ok()?;
+    let (c, o) = (input[1], output[1]);
+    let ok = conv.q_params.is_none()
+        && node.inputs.len() == 3
+        && rank == 4
+        && input[0] == 1
+        && (1..=4).contains(&c)
+        && channels_first(spec.data_format, rank)
+        && matches!(conv.kernel_fmt, KernelFormat::OIHW)
+        && conv.group == 1
+        && spec.input_channels == c
+        && spec.output_channels == o
+        && spec.kernel_shape[..] == [3, 3]
+        && spec
+            .dilations
+            .as_ref()
+            .is_none_or(|d| d.iter().all(|&d| d == 1))
+        && spec.strides.as_ref().is_some_and(|s| s[..] == [2, 2])
+        && kernel.datum_type == f32::datum_type()
+        && kernel.shape.as_concrete() == Some(&[o, c, 3, 3][..])
+        && bias.datum_type == f32::datum_type()
+        && matches!(bias.shape.volume().to_usize(), Ok(n) if n == 1 || n == o);
+    if !ok {
+        return None;
+    }
+    let (before, after) = explicit_padding(&spec.padding)?;
+    if before[0] > 2 || before[1] > 2 {
+        return None;
+    }
+    let out = |a: usize| {
+        let padded = input[2 + a] + before[a] + after[a];
+        (padded >= 3).then(|| (padded - 3) / 2 + 1)
+    };
+    let output_hw = [out(0)?, out(1)?];
+    (output_hw == [output[2], output[3]]).then_some(StemConv3x3S2 {
+        pad_before: before,
+        output_hw,
+        parallel,
+    })
+}
+
 fn uniform_konst(model: &TypedModel, o: OutletId) -> Option<f32> {
     let k = model.outlet_fact(o).ok()?.konst.clone()?;
     let v = k.cast_to::<f32>().ok()?;
@@ -809,6 +985,12 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
         {
             done.depthwise += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
+        } else if let Some(new) = op
+            .downcast_ref::<Conv>()
+            .and_then(|c| stem_for(model, node, c, parallel))
+        {
+            done.stem += 1;
+            TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
         } else if let Some((x, new)) = prelu_for(model, node) {
             done.prelu += 1;
             TypedModelPatch::replace_single_op(model, node, &[x], new)?
@@ -879,6 +1061,7 @@ mod tests {
             ([7, 9], [3, 3], [2, 2], [1, 1], [1, 1]),
             ([96, 128], [3, 3], [2, 2], [0, 0], [2, 2]),
             ([8, 10], [3, 3], [2, 2], [2, 1], [0, 1]),
+            ([7, 9], [3, 3], [2, 2], [0, 2], [1, 0]),
             ([6, 8], [3, 3], [2, 2], [1, 1], [0, 0]),
             ([5, 11], [5, 3], [1, 2], [2, 0], [2, 1]),
             ([2, 2], [3, 3], [1, 1], [1, 1], [1, 1]),
@@ -930,6 +1113,72 @@ mod tests {
         assert_eq!((v[2], v[3]), (0.0, 3.0));
         assert!(v[4].is_nan());
         assert_eq!(v[5], f32::NEG_INFINITY);
+    }
+
+    #[test]
+    fn stem_conv_matches_the_formula() {
+        let mut s = 4242u32;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s as f32 / u32::MAX as f32 - 0.5
+        };
+        // Even and odd sizes and paddings; one bias or one per output channel.
+        for (c, o, in_hw, pad, after, one_bias, parallel) in [
+            (2, 16, [12, 16], [1, 1], [1, 1], false, false),
+            (1, 3, [7, 9], [0, 2], [1, 0], true, false),
+            (3, 5, [5, 6], [2, 1], [0, 2], false, true),
+        ] {
+            let out_hw: [usize; 2] =
+                std::array::from_fn(|a| (in_hw[a] + pad[a] + after[a] - 3) / 2 + 1);
+            let [h, w] = in_hw;
+            let x: Vec<f32> = (0..c * h * w).map(|_| rnd()).collect();
+            let k: Vec<f32> = (0..o * c * 9).map(|_| rnd()).collect();
+            let b: Vec<f32> = (0..if one_bias { 1 } else { o }).map(|_| rnd()).collect();
+            let inputs = tvec![
+                Tensor::from_shape(&[1, c, h, w], &x).unwrap().into_tvalue(),
+                Tensor::from_shape(&[o, c, 3, 3], &k).unwrap().into_tvalue(),
+                Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
+            ];
+            let out = StemConv3x3S2 {
+                pad_before: pad,
+                output_hw: out_hw,
+                parallel,
+            }
+            .eval_out_of_plan(inputs)
+            .unwrap()
+            .unwrap();
+            assert_eq!(out[0].shape(), &[1, o, out_hw[0], out_hw[1]]);
+            let got = out[0]
+                .try_as_plain_ram()
+                .unwrap()
+                .as_slice::<f32>()
+                .unwrap()
+                .to_vec();
+            let g = Plane {
+                in_hw,
+                out_hw,
+                kernel: [3, 3],
+                stride: [2, 2],
+                pad,
+            };
+            let n = out_hw[0] * out_hw[1];
+            for co in 0..o {
+                let mut want = vec![b[if one_bias { 0 } else { co }] as f64; n];
+                for ci in 0..c {
+                    let kk = &k[(co * c + ci) * 9..][..9];
+                    let plane = direct_depthwise(&g, &x[ci * h * w..][..h * w], kk, 0.0);
+                    for (wv, p) in want.iter_mut().zip(plane) {
+                        *wv += p as f64;
+                    }
+                }
+                for (i, wv) in want.iter().enumerate() {
+                    let g = got[co * n + i] as f64;
+                    assert!((g - wv).abs() < 1e-5, "{c} {o} {in_hw:?}: {g} vs {wv}");
+                }
+            }
+        }
     }
 
     #[test]
