@@ -768,37 +768,51 @@ fn explicit_padding(p: &PaddingSpec) -> Option<([usize; 2], [usize; 2])> {
     }
 }
 
-fn depthwise_for(
-    model: &TypedModel,
-    node: &TypedNode,
-    conv: &Conv,
-    parallel: bool,
-) -> Option<DepthwiseConv> {
+/// A convolution node of the shape hmdkit's kernels take: f32 NCHW (or CHW) data, an f32
+/// OIHW kernel, no dilation, explicit (or no) padding, and a bias of one value or one per
+/// output channel.
+struct ConvNode {
+    rank: usize,
+    /// [N, C, H, W] of the input and of the output.
+    input: [usize; 4],
+    output: [usize; 4],
+    kernel: [usize; 2],
+    stride: [usize; 2],
+    pad_before: [usize; 2],
+}
+
+fn conv_node(model: &TypedModel, node: &TypedNode, conv: &Conv) -> Option<ConvNode> {
     let spec = &conv.pool_spec;
     let fact = model.outlet_fact(node.inputs[0]).ok()?;
     let (rank, input) = (fact.rank(), nchw(fact)?);
     let output = nchw(model.outlet_fact(OutletId::new(node.id, 0)).ok()?)?;
     let kernel = model.outlet_fact(node.inputs.get(1).copied()?).ok()?;
     let bias = model.outlet_fact(node.inputs.get(2).copied()?).ok()?;
-    let c = input[1];
+    let (c, o) = (input[1], output[1]);
     let ok = conv.q_params.is_none()
         && node.inputs.len() == 3
         && channels_first(spec.data_format, rank)
         && matches!(conv.kernel_fmt, KernelFormat::OIHW)
-        && conv.group == c
+        && conv.group > 0
         && spec.input_channels == c
-        && spec.output_channels == c
+        && spec.output_channels == o
         && spec.kernel_shape.len() == 2
-        && spec.kernel_shape[1] <= 16
         && spec
             .dilations
             .as_ref()
             .is_none_or(|d| d.iter().all(|&d| d == 1))
         && kernel.datum_type == f32::datum_type()
         && kernel.shape.as_concrete()
-            == Some(&[c, 1, spec.kernel_shape[0], spec.kernel_shape[1]][..])
+            == Some(
+                &[
+                    o,
+                    c / conv.group,
+                    spec.kernel_shape[0],
+                    spec.kernel_shape[1],
+                ][..],
+            )
         && bias.datum_type == f32::datum_type()
-        && matches!(bias.shape.volume().to_usize(), Ok(n) if n == 1 || n == c);
+        && matches!(bias.shape.volume().to_usize(), Ok(n) if n == 1 || n == o);
     if !ok {
         return None;
     }
@@ -814,69 +828,57 @@ fn depthwise_for(
         let padded = input[2 + a] + before[a] + after[a];
         (padded >= kernel[a]).then(|| (padded - kernel[a]) / stride[a] + 1)
     };
-    let output_hw = [out(0)?, out(1)?];
-    (output[..2] == input[..2] && output_hw == [output[2], output[3]]).then_some(DepthwiseConv {
+    ([out(0)?, out(1)?] == [output[2], output[3]]).then_some(ConvNode {
+        rank,
+        input,
+        output,
         kernel,
         stride,
         pad_before: before,
-        output_hw,
-        parallel,
     })
 }
 
-/// The single value of a constant outlet whose values are all equal, if it is one.
+fn depthwise_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    conv: &Conv,
+    parallel: bool,
+) -> Option<DepthwiseConv> {
+    let n = conv_node(model, node, conv)?;
+    let c = n.input[1];
+    (conv.group == c && n.output[..2] == n.input[..2] && n.kernel[1] <= 16).then_some(
+        DepthwiseConv {
+            kernel: n.kernel,
+            stride: n.stride,
+            pad_before: n.pad_before,
+            output_hw: [n.output[2], n.output[3]],
+            parallel,
+        },
+    )
+}
+
 fn stem_for(
     model: &TypedModel,
     node: &TypedNode,
     conv: &Conv,
     parallel: bool,
 ) -> Option<StemConv3x3S2> {
-    let spec = &conv.pool_spec;
-    let fact = model.outlet_fact(node.inputs[0]).ok()?;
-    let (rank, input) = (fact.rank(), nchw(fact)?);
-    let output = nchw(model.outlet_fact(OutletId::new(node.id, 0)).ok()?)?;
-    let kernel = model.outlet_fact(node.inputs.get(1).copied()?).ok()?;
-    let bias = model.outlet_fact(node.inputs.get(2).copied()?).ok()?;
-    let (c, o) = (input[1], output[1]);
-    let ok = conv.q_params.is_none()
-        && node.inputs.len() == 3
-        && rank == 4
-        && input[0] == 1
-        && (1..=4).contains(&c)
-        && channels_first(spec.data_format, rank)
-        && matches!(conv.kernel_fmt, KernelFormat::OIHW)
-        && conv.group == 1
-        && spec.input_channels == c
-        && spec.output_channels == o
-        && spec.kernel_shape[..] == [3, 3]
-        && spec
-            .dilations
-            .as_ref()
-            .is_none_or(|d| d.iter().all(|&d| d == 1))
-        && spec.strides.as_ref().is_some_and(|s| s[..] == [2, 2])
-        && kernel.datum_type == f32::datum_type()
-        && kernel.shape.as_concrete() == Some(&[o, c, 3, 3][..])
-        && bias.datum_type == f32::datum_type()
-        && matches!(bias.shape.volume().to_usize(), Ok(n) if n == 1 || n == o);
-    if !ok {
-        return None;
-    }
-    let (before, after) = explicit_padding(&spec.padding)?;
-    if before[0] > 2 || before[1] > 2 {
-        return None;
-    }
-    let out = |a: usize| {
-        let padded = input[2 + a] + before[a] + after[a];
-        (padded >= 3).then(|| (padded - 3) / 2 + 1)
-    };
-    let output_hw = [out(0)?, out(1)?];
-    (output_hw == [output[2], output[3]]).then_some(StemConv3x3S2 {
-        pad_before: before,
-        output_hw,
+    let n = conv_node(model, node, conv)?;
+    let ok = conv.group == 1
+        && n.rank == 4
+        && n.input[0] == 1
+        && (1..=4).contains(&n.input[1])
+        && n.kernel == [3, 3]
+        && n.stride == [2, 2]
+        && n.pad_before.iter().all(|&p| p <= 2);
+    ok.then_some(StemConv3x3S2 {
+        pad_before: n.pad_before,
+        output_hw: [n.output[2], n.output[3]],
         parallel,
     })
 }
 
+/// The single value of a constant outlet whose values are all equal, if it is one.
 fn uniform_konst(model: &TypedModel, o: OutletId) -> Option<f32> {
     let k = model.outlet_fact(o).ok()?.konst.clone()?;
     let v = k.cast_to::<f32>().ok()?;
