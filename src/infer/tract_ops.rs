@@ -221,9 +221,8 @@ fn chw(v: &TValue) -> [usize; 3] {
 const PARALLEL_MIN_OUTPUTS: usize = 32 * 1024;
 
 /// Run `f(scratch, channel, input plane, output plane)` over every channel plane of `input`;
-/// the output has the input's shape with the last two axes set to `out_hw`. With `parallel`,
-/// large outputs are cut into one group of planes per rayon thread, each with its own
-/// `scratch()`; every plane is computed the same way either way.
+/// the output has the input's shape with the last two axes set to `out_hw`. Planes are
+/// filled as [`fill_planes`] fills them.
 fn per_plane<S>(
     input: &TValue,
     out_hw: [usize; 2],
@@ -231,17 +230,34 @@ fn per_plane<S>(
     scratch: impl Fn() -> S + Sync,
     f: impl Fn(&mut S, usize, &[f32], &mut [f32]) + Sync,
 ) -> TractResult<TVec<TValue>> {
-    use rayon::prelude::*;
     let [c, h, w] = chw(input);
     let x = plain_f32(input)?;
-    let out_len = out_hw[0] * out_hw[1];
     let mut shape: TVec<usize> = input.shape().into();
     let r = shape.len();
     shape[r - 2] = out_hw[0];
     shape[r - 1] = out_hw[1];
+    fill_planes(&shape, parallel, scratch, |s, p, o| {
+        f(s, p % c, &x[p * h * w..(p + 1) * h * w], o)
+    })
+}
+
+/// A new f32 tensor of `shape` whose planes (the last two axes) are written by
+/// `f(scratch, plane index, plane)`. With `parallel`, large outputs are cut into one group of
+/// planes per rayon thread, each with its own `scratch()`; every plane is computed the same
+/// way either way.
+fn fill_planes<S>(
+    shape: &[usize],
+    parallel: bool,
+    scratch: impl Fn() -> S + Sync,
+    f: impl Fn(&mut S, usize, &mut [f32]) + Sync,
+) -> TractResult<TVec<TValue>> {
+    use rayon::prelude::*;
+    let r = shape.len();
+    let out_len = shape[r - 2] * shape[r - 1];
     // SAFETY: f32 has no invalid bit patterns, and every kernel writes every value of its
-    // output plane before anything reads it (the unit tests fill planes with NaN first).
-    let mut out = unsafe { Tensor::uninitialized::<f32>(&shape)? };
+    // output plane before anything reads it (the unit tests fill planes with NaN first, or
+    // check every output value against the formula).
+    let mut out = unsafe { Tensor::uninitialized::<f32>(shape)? };
     {
         let mut view = out.try_as_plain_ram_mut()?;
         let o = view.as_slice_mut::<f32>()?;
@@ -249,8 +265,7 @@ fn per_plane<S>(
         let group = |first: usize, og: &mut [f32]| {
             let mut s = scratch();
             for (i, o) in og.chunks_exact_mut(out_len).enumerate() {
-                let p = first + i;
-                f(&mut s, p % c, &x[p * h * w..(p + 1) * h * w], o);
+                f(&mut s, first + i, o);
             }
         };
         let threads = rayon::current_num_threads();
@@ -605,7 +620,6 @@ impl EvalOp for StemConv3x3S2 {
     op_out_of_plan!();
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
-        use rayon::prelude::*;
         let [c, h, w] = chw(&inputs[0]);
         let x = plain_f32(&inputs[0])?;
         let kernel = plain_f32(&inputs[1])?;
@@ -628,28 +642,17 @@ impl EvalOp for StemConv3x3S2 {
                 p
             })
             .collect();
-        let mut shape: TVec<usize> = inputs[0].shape().into();
-        shape[1] = o;
-        shape[2] = self.output_hw[0];
-        shape[3] = self.output_hw[1];
-        // SAFETY: f32 has no invalid bit patterns, and every output plane is written whole
-        // by its first input channel's pass before the others add to it.
-        let mut out = unsafe { Tensor::uninitialized::<f32>(&shape)? };
-        {
-            let mut view = out.try_as_plain_ram_mut()?;
-            let out = view.as_slice_mut::<f32>()?;
-            let plane = self.output_hw[0] * self.output_hw[1];
-            let run = |(co, op): (usize, &mut [f32])| {
+        let shape = [1, o, self.output_hw[0], self.output_hw[1]];
+        // The first input channel's pass writes the whole plane, the others add to it.
+        fill_planes(
+            &shape,
+            self.parallel,
+            || (),
+            |_, co, op| {
                 let b = if bias.len() == 1 { bias[0] } else { bias[co] };
                 stem_plane(&g, &splits, &kernel[co * c * 9..(co + 1) * c * 9], b, op);
-            };
-            if self.parallel && rayon::current_num_threads() > 1 {
-                out.par_chunks_mut(plane).enumerate().for_each(run);
-            } else {
-                out.chunks_mut(plane).enumerate().for_each(run);
-            }
-        }
-        Ok(tvec!(out.into_tvalue()))
+            },
+        )
     }
 }
 
@@ -1020,6 +1023,22 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
 mod tests {
     use super::*;
 
+    /// Seeded xorshift noise in [-0.5, 0.5].
+    fn noise(seed: u32) -> impl FnMut() -> f32 {
+        let mut s = seed;
+        move || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s as f32 / u32::MAX as f32 - 0.5
+        }
+    }
+
+    /// The values of an op's f32 output.
+    fn values(v: &TValue) -> Vec<f32> {
+        plain_f32(v).unwrap().to_vec()
+    }
+
     /// The convolution formula written out point by point, zero outside the plane.
     fn direct_depthwise(g: &Plane, x: &[f32], k: &[f32], bias: f32) -> Vec<f32> {
         let mut out = vec![0f32; g.out_hw[0] * g.out_hw[1]];
@@ -1048,13 +1067,7 @@ mod tests {
 
     #[test]
     fn depthwise_plane_matches_the_formula_for_strides_paddings_and_kernels() {
-        let mut s = 12345u32;
-        let mut rnd = || {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            s as f32 / u32::MAX as f32 - 0.5
-        };
+        let mut rnd = noise(12345);
         for (in_hw, kernel, stride, pad, after) in [
             ([6, 8], [3, 3], [1, 1], [1, 1], [1, 1]),
             ([1, 5], [3, 3], [1, 1], [1, 1], [1, 1]),
@@ -1104,12 +1117,7 @@ mod tests {
             .eval_out_of_plan(tvec![x.into_tvalue()])
             .unwrap()
             .unwrap();
-        let v = out[0]
-            .try_as_plain_ram()
-            .unwrap()
-            .as_slice::<f32>()
-            .unwrap()
-            .to_vec();
+        let v = values(&out[0]);
         assert_eq!(v[0], -0.5);
         assert!(v[1] == 0.0 && v[1].is_sign_negative(), "-0 stays -0");
         assert_eq!((v[2], v[3]), (0.0, 3.0));
@@ -1119,13 +1127,7 @@ mod tests {
 
     #[test]
     fn stem_conv_matches_the_formula() {
-        let mut s = 4242u32;
-        let mut rnd = || {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            s as f32 / u32::MAX as f32 - 0.5
-        };
+        let mut rnd = noise(4242);
         // Even and odd sizes and paddings; one bias or one per output channel.
         for (c, o, in_hw, pad, after, one_bias, parallel) in [
             (2, 16, [12, 16], [1, 1], [1, 1], false, false),
@@ -1152,12 +1154,7 @@ mod tests {
             .unwrap()
             .unwrap();
             assert_eq!(out[0].shape(), &[1, o, out_hw[0], out_hw[1]]);
-            let got = out[0]
-                .try_as_plain_ram()
-                .unwrap()
-                .as_slice::<f32>()
-                .unwrap()
-                .to_vec();
+            let got = values(&out[0]);
             let g = Plane {
                 in_hw,
                 out_hw,
