@@ -140,14 +140,14 @@ impl Recurrence {
         first_event_us: i64,
         last_event_us: i64,
     ) -> Result<StepOutput> {
-        let recurrent = self.prepare(backend, lnes, first_event_us, last_event_us)?;
-        let out = backend.step(StepInput {
-            lnes,
-            state: recurrent.then_some((&self.buffer[..], &self.key[..])),
-        })?;
-        check_joints(&out, last_event_us)?;
-        self.take_state(out.state.as_ref(), last_event_us)?;
-        Ok(out)
+        ensure!(
+            self.pending.is_empty(),
+            "step called with submitted steps pending"
+        );
+        match self.submit(backend, lnes, first_event_us, last_event_us)? {
+            Some(out) => Ok(out),
+            None => self.receive(backend),
+        }
     }
 
     /// [`Self::step`] through [`Backend::submit`]: a pipelined backend returns as soon as the

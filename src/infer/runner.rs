@@ -188,23 +188,24 @@ pub fn run_stream(
         Ok::<(), anyhow::Error>(())
     };
     let mut run = || -> Result<()> {
-        for w in rx.iter() {
-            let t = Instant::now();
-            match rec.submit(backend, &w.lnes, w.first_event_us, w.last_event_us)? {
-                Some(out) => finish(&w, &out, t.elapsed().as_secs_f64() * 1e3, &mut stats)?,
-                None => waiting.push_back((w, t.elapsed().as_secs_f64() * 1e3)),
-            }
-            if waiting.len() > 1 {
-                let (w, ms) = waiting.pop_front().expect("two are waiting");
+        // Every window, then the end of the stream (None), which drains what is waiting.
+        for w in rx.iter().map(Some).chain([None]) {
+            let in_flight = if let Some(w) = w {
+                let t = Instant::now();
+                match rec.submit(backend, &w.lnes, w.first_event_us, w.last_event_us)? {
+                    Some(out) => finish(&w, &out, t.elapsed().as_secs_f64() * 1e3, &mut stats)?,
+                    None => waiting.push_back((w, t.elapsed().as_secs_f64() * 1e3)),
+                }
+                1
+            } else {
+                0
+            };
+            while waiting.len() > in_flight {
+                let (w, ms) = waiting.pop_front().expect("a window is waiting");
                 let t = Instant::now();
                 let out = rec.receive(backend)?;
                 finish(&w, &out, ms + t.elapsed().as_secs_f64() * 1e3, &mut stats)?;
             }
-        }
-        while let Some((w, ms)) = waiting.pop_front() {
-            let t = Instant::now();
-            let out = rec.receive(backend)?;
-            finish(&w, &out, ms + t.elapsed().as_secs_f64() * 1e3, &mut stats)?;
         }
         Ok(())
     };
