@@ -649,7 +649,7 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
     });
     // Decode + LNES as `run`'s reader does it, over `bytes` until `n` events have passed.
     let decode_lnes = |bytes: &[u8]| -> usize {
-        let (mut batch, mut events, mut windows) = (Vec::new(), 0usize, 0usize);
+        let (mut events, mut windows) = (0usize, 0usize);
         while events < n {
             let mut r = Aedat4Reader::new(bytes).expect("valid");
             let spec = LnesSpec {
@@ -665,12 +665,12 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
                 Ok(())
             };
             let before = events;
-            while r.next_packet(&mut batch).expect("valid") {
-                events += batch.len();
-                cutter.push(&batch, &mut emit).expect("valid");
-                batch.clear();
-            }
+            while cutter
+                .fill(|buf| r.next_packet(buf), &mut emit)
+                .expect("valid")
+            {}
             cutter.finish(&mut emit).expect("valid");
+            events += cutter.events as usize;
             if events == before {
                 break;
             }

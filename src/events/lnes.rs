@@ -40,8 +40,9 @@ impl LnesSpec {
     }
 }
 
-/// Fill `out` (`2 x H x W`) with the LNES frame of `events` (time-ordered); events outside the
-/// sensor are skipped. `false` for an empty window (the frame is then all zeros).
+/// Fill `out` (`2 x H x W`) with the LNES frame of `events` (time-ordered: the last one is the
+/// newest); events outside the sensor are skipped. `false` for an empty window (the frame is
+/// then all zeros).
 pub fn lnes_frame(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
     out.fill(0.0);
     lnes_frame_on_zeros(events, spec, out)
@@ -50,7 +51,7 @@ pub fn lnes_frame(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
 /// [`lnes_frame`] into a frame that is all zeros already (for example a fresh
 /// `vec![0.0; spec.len()]`): only the cells of `events` are written.
 pub fn lnes_frame_on_zeros(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
-    let Some(newest) = events.iter().map(|e| e.t_us).max() else {
+    let Some(newest) = events.last().map(|e| e.t_us) else {
         return false;
     };
     let (w, h) = (spec.frame.0 as usize, spec.frame.1 as usize);
@@ -132,19 +133,33 @@ pub fn windows(
 }
 
 /// Cuts windows from a stream of event batches, as [`windows`] does from a whole slice, with
-/// memory bounded by one window of events. Events that go back in time are dropped and
-/// counted.
+/// memory bounded by one window of events and one batch. Events outside the spec's sensor and
+/// events that go back in time are dropped and counted.
+///
+/// A decoder can append its batch straight into the cutter's buffer ([`WindowCutter::fill`]):
+/// the events are then checked and cut where they lie, with no copy.
 pub struct WindowCutter {
     spec: LnesSpec,
     stride: Stride,
+    /// Kept events; the live ones (still in some future window) are `buf[start..]`.
     buf: Vec<Event>,
     start: usize,
     /// End of the next window (time strides), microseconds.
     next_end: Option<i64>,
     seen: usize,
-    last_t: Option<i64>,
+    /// Time of the newest kept event, microseconds (`i64::MIN` before the first).
+    last_t: i64,
+    /// Events inside the sensor (the ones dropped for their time included).
+    pub events: u64,
+    /// Events dropped for lying outside the spec's sensor.
+    pub out_of_sensor: u64,
     /// Events dropped because they were earlier than their predecessor.
     pub non_monotonic: u64,
+}
+
+/// The events of `live` with `t >= from` (`live` time-ordered).
+fn since(live: &[Event], from: i64) -> &[Event] {
+    &live[live.partition_point(|e| e.t_us < from)..]
 }
 
 impl WindowCutter {
@@ -162,7 +177,9 @@ impl WindowCutter {
             start: 0,
             next_end: None,
             seen: 0,
-            last_t: None,
+            last_t: i64::MIN,
+            events: 0,
+            out_of_sensor: 0,
             non_monotonic: 0,
         })
     }
@@ -174,21 +191,6 @@ impl WindowCutter {
         }
     }
 
-    /// The buffered events with `t >= from`.
-    fn since(&self, from: i64) -> &[Event] {
-        let live = &self.buf[self.start..];
-        &live[live.partition_point(|e| e.t_us < from)..]
-    }
-
-    fn drop_before(&mut self, t: i64) {
-        let live = &self.buf[self.start..];
-        self.start += live.partition_point(|e| e.t_us < t);
-        if self.start > 4096 && self.start * 2 > self.buf.len() {
-            self.buf.drain(..self.start);
-            self.start = 0;
-        }
-    }
-
     /// Feed a batch; `emit(window end in microseconds, the window's events)` is called for
     /// every window that is complete.
     pub fn push(
@@ -196,34 +198,115 @@ impl WindowCutter {
         events: &[Event],
         emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
     ) -> Result<()> {
-        let t_win = self.spec.window_us;
-        for e in events {
-            if self.last_t.is_some_and(|t| e.t_us < t) {
-                self.non_monotonic += 1;
-                continue;
-            }
-            self.last_t = Some(e.t_us);
-            if let Stride::Events(n) = self.stride {
-                self.buf.push(*e);
-                self.seen += 1;
-                if self.seen.is_multiple_of(n) {
-                    let end = e.t_us + 1;
-                    emit(end, self.since(end - t_win))?;
-                }
-                self.drop_before(e.t_us + 1 - t_win);
-                continue;
-            }
-            let step = self.step_us();
-            let mut end = *self.next_end.get_or_insert(e.t_us + step);
-            while e.t_us >= end {
-                emit(end, self.since(end - t_win))?;
-                end += step;
-                self.next_end = Some(end);
-                self.drop_before(end - t_win);
-            }
-            self.buf.push(*e);
+        let from = self.buf.len();
+        self.buf.extend_from_slice(events);
+        self.cut(from, emit)
+    }
+
+    /// Let `read` append a batch to the cutter's buffer (as [`super::EventSource::next_batch`]
+    /// does), then cut it as [`WindowCutter::push`] does; returns what `read` returned. The
+    /// events `read` appended before an error are cut too.
+    pub fn fill(
+        &mut self,
+        read: impl FnOnce(&mut Vec<Event>) -> Result<bool>,
+        emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
+    ) -> Result<bool> {
+        let from = self.buf.len();
+        let more = read(&mut self.buf);
+        // `read` may only append.
+        assert!(
+            self.buf.len() >= from,
+            "an event source removed buffered events"
+        );
+        self.cut(from, emit)?;
+        more
+    }
+
+    /// Check the events `buf[from..]` in place (compacting over the dropped ones) and emit the
+    /// windows they complete.
+    fn cut(
+        &mut self,
+        from: usize,
+        emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
+    ) -> Result<()> {
+        let mut kept = from;
+        let res = self.scan(from, &mut kept, emit);
+        // After an error from `emit`, the events not scanned yet are dropped.
+        self.buf.truncate(kept);
+        if self.start > 4096 && self.start * 2 > self.buf.len() {
+            self.buf.drain(..self.start);
+            self.start = 0;
         }
-        Ok(())
+        res
+    }
+
+    fn scan(
+        &mut self,
+        from: usize,
+        kept: &mut usize,
+        emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
+    ) -> Result<()> {
+        let t_win = self.spec.window_us;
+        let step = self.step_us();
+        let (w, h) = self.spec.sensor;
+        let (mut k, mut last_t) = (*kept, self.last_t);
+        let (mut inside, mut outside, mut late) = (0u64, 0u64, 0u64);
+        let mut res = Ok(());
+        for i in from..self.buf.len() {
+            let e = self.buf[i];
+            // Negative coordinates read as 32768 and above, outside any sensor.
+            if e.x as u16 as u32 >= w || e.y as u16 as u32 >= h {
+                outside += 1;
+                continue;
+            }
+            inside += 1;
+            if e.t_us < last_t {
+                late += 1;
+                continue;
+            }
+            last_t = e.t_us;
+            if let Stride::Events(n) = self.stride {
+                self.buf[k] = e;
+                k += 1;
+                self.seen += 1;
+                let live = &self.buf[self.start..k];
+                let end = e.t_us + 1;
+                if self.seen.is_multiple_of(n)
+                    && let Err(err) = emit(end, since(live, end - t_win))
+                {
+                    res = Err(err);
+                    break;
+                }
+                self.start += live.partition_point(|e| e.t_us < end - t_win);
+                continue;
+            }
+            let mut end = *self.next_end.get_or_insert(e.t_us + step);
+            if e.t_us >= end {
+                while e.t_us >= end {
+                    let live = &self.buf[self.start..k];
+                    if let Err(err) = emit(end, since(live, end - t_win)) {
+                        res = Err(err);
+                        break;
+                    }
+                    end += step;
+                    self.start += live.partition_point(|e| e.t_us < end - t_win);
+                }
+                self.next_end = Some(end);
+                if res.is_err() {
+                    break;
+                }
+            }
+            if k != i {
+                self.buf[k] = e;
+            }
+            k += 1;
+        }
+        self.out_of_sensor += outside;
+        *kept = k;
+        self.last_t = last_t;
+        self.events += inside;
+        self.non_monotonic += late;
+        res
     }
 
     /// Emit the last, partly filled window (time strides) at the end of the stream.
@@ -231,7 +314,10 @@ impl WindowCutter {
         if let Some(end) = self.next_end.take()
             && !matches!(self.stride, Stride::Events(_))
         {
-            emit(end, self.since(end - self.spec.window_us))?;
+            emit(
+                end,
+                since(&self.buf[self.start..], end - self.spec.window_us),
+            )?;
         }
         Ok(())
     }
@@ -305,6 +391,45 @@ mod tests {
             cutter.finish(&mut emit).unwrap();
             assert_eq!(got.len(), want.len(), "{stride:?}");
             assert!(got == want, "{stride:?}");
+            // The same through `fill`, with events outside the sensor and events that go back
+            // in time mixed in: they are dropped where they lie, counted, and change nothing.
+            let mut dirty = Vec::new();
+            for (i, e) in events.iter().enumerate() {
+                dirty.push(*e);
+                match i % 7 {
+                    0 => dirty.push(ev(e.t_us, 640, 5, true)),
+                    3 => dirty.push(ev(e.t_us, 5, -1, false)),
+                    5 if e.t_us > 0 => dirty.push(ev(e.t_us - 1, 1, 1, true)),
+                    _ => {}
+                }
+            }
+            let mut got = Vec::new();
+            let mut cutter = WindowCutter::new(spec, stride).unwrap();
+            let mut emit = |end: i64, w: &[Event]| {
+                got.push((end, w.to_vec()));
+                Ok(())
+            };
+            for batch in dirty.chunks(313) {
+                let more = cutter
+                    .fill(
+                        |buf| {
+                            buf.extend_from_slice(batch);
+                            Ok(true)
+                        },
+                        &mut emit,
+                    )
+                    .unwrap();
+                assert!(more);
+            }
+            cutter.finish(&mut emit).unwrap();
+            assert!(got == want, "fill {stride:?}");
+            let outside = events.len().div_ceil(7) + (events.len() + 3) / 7;
+            assert_eq!(cutter.out_of_sensor as usize, outside, "{stride:?}");
+            assert_eq!(cutter.events as usize, dirty.len() - outside);
+            assert_eq!(
+                cutter.non_monotonic as usize,
+                dirty.len() - outside - events.len()
+            );
         }
         // Events that go back in time are dropped and counted.
         let mut cutter = WindowCutter::new(spec, Stride::Window).unwrap();

@@ -146,19 +146,13 @@ fn read_windows(
         }
         Ok(())
     };
-    let mut batch = Vec::new();
-    while source.next_batch(&mut batch)? {
-        let before = batch.len();
-        batch.retain(|e| e.in_sensor(sensor));
-        end.out_of_sensor += (before - batch.len()) as u64;
-        end.events += batch.len() as u64;
-        cutter.push(&batch, &mut emit)?;
-        batch.clear();
-    }
+    // The decoder appends each batch straight into the cutter's buffer.
+    while cutter.fill(|buf| source.next_batch(buf), &mut emit)? {}
     cutter.finish(&mut emit)?;
+    end.events = cutter.events;
     end.non_monotonic = cutter.non_monotonic;
+    end.out_of_sensor = cutter.out_of_sensor + source.out_of_sensor();
     end.stopped = source.stopped();
-    end.out_of_sensor += source.out_of_sensor();
     Ok(end)
 }
 
