@@ -66,8 +66,9 @@ miss) against the same pipeline searching every frame whole (the baseline), in t
         after_help = "Example:\n  hmdkit bench events --events 5000000 --repeats 5\n\n\
 A synthetic 640x480 stream (about 3 M events/s), written as LZ4 AEDAT 4 in memory (not timed), \
 then on one thread: decoding, LNES frames of every 33 ms window, and both; printed as median \
-million events per second, against LZ4 decompression of the same packets alone (the baseline: \
-the least any decoder must do), in the same process."
+million events per second, against LZ4 decompression of the same packets alone by lz4_flex's \
+frame decoder (the baseline), in the same process; hmdkit's own LZ4 frame reader alone is a row \
+too (the least the decoder must do)."
     )]
     Events {
         #[arg(long, default_value_t = 5_000_000)]
@@ -579,9 +580,7 @@ fn event_from_bits(r: u64, t_us: i64) -> crate::events::Event {
 fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -> Result<()> {
     use crate::events::Event;
     use crate::events::aedat4::{Aedat4Reader, Compression, write_aedat4};
-    use crate::events::lnes::{
-        LnesSpec, Stride, WindowCutter, lnes_frame, lnes_frame_on_zeros, windows,
-    };
+    use crate::events::lnes::{LnesSpec, LnesWriter, Stride, WindowCutter, windows};
     use std::io::Read;
     if repeats == 0 || n == 0 {
         bail!("--events and --repeats must be at least 1");
@@ -631,6 +630,13 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
             })
             .sum()
     });
+    let lz4_own = meps(&mut || {
+        let mut buf = Vec::new();
+        packets
+            .iter()
+            .map(|p| crate::events::lz4::decode_frames_into(p, &mut buf).expect("valid"))
+            .sum()
+    });
     // Streaming, as `hmdkit run`'s reader does: one packet's events at a time.
     let dec = meps(&mut || {
         let mut r = Aedat4Reader::new(&file[..]).expect("valid");
@@ -642,9 +648,10 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
         k
     });
     let ws = windows(&events, &spec, Stride::Window)?;
+    let writer = LnesWriter::new(spec);
     let lnes = meps(&mut || {
         ws.iter()
-            .map(|(_, r)| lnes_frame(&events[r.clone()], &spec, &mut frame) as usize)
+            .map(|(_, r)| writer.frame(&events[r.clone()], &mut frame) as usize)
             .sum()
     });
     // Decode + LNES as `run`'s reader does it, over `bytes` until `n` events have passed.
@@ -657,10 +664,11 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
                 ..spec
             };
             let mut cutter = WindowCutter::new(spec, Stride::Window).expect("positive window");
+            let writer = LnesWriter::new(spec);
             let mut emit = |_end: i64, w: &[Event]| {
                 // A fresh frame per window, as `run`'s reader sends each one to the model.
                 let mut f = vec![0.0f32; spec.len()];
-                windows += lnes_frame_on_zeros(w, &spec, &mut f) as usize;
+                windows += writer.frame_on_zeros(w, &mut f) as usize;
                 std::hint::black_box(&f);
                 Ok(())
             };
@@ -720,7 +728,14 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
             median(v) / b
         );
     }
-    println!("| baseline: LZ4 decompression of the packets alone | {b:.1} | 1.00 |");
+    println!(
+        "| LZ4 decompression alone, hmdkit's frame reader (events::lz4) | {:.1} | {:.2} |",
+        median(&lz4_own),
+        median(&lz4_own) / b
+    );
+    println!(
+        "| baseline: LZ4 decompression of the packets alone, lz4_flex's FrameDecoder | {b:.1} | 1.00 |"
+    );
     Ok(())
 }
 

@@ -83,9 +83,10 @@ pub struct Aedat4Reader<R: Read> {
     pub data_table_position: Option<u64>,
     pos: u64,
     packet_buf: Vec<u8>,
+    /// The decompressed packet is `body[..body_len]` (the LZ4 decoder keeps `body` as long as
+    /// the largest packet so far, so that it is zero-filled only as it grows).
     body: Vec<u8>,
-    /// One LZ4 frame decoder for all packets, so that its buffers are allocated once.
-    lz4: Option<lz4_flex::frame::FrameDecoder<std::io::Cursor<Vec<u8>>>>,
+    body_len: usize,
 }
 
 fn read_exact_or_eof<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
@@ -185,7 +186,7 @@ impl<R: Read> Aedat4Reader<R> {
             pos: (magic_len + 4 + len) as u64,
             packet_buf: Vec::new(),
             body: Vec::new(),
-            lz4: None,
+            body_len: 0,
         })
     }
 
@@ -253,7 +254,7 @@ impl<R: Read> Aedat4Reader<R> {
                 ));
                 return Ok(false);
             }
-            match parse_events(&self.body, out) {
+            match parse_events(&self.body[..self.body_len], out) {
                 Ok(()) => return Ok(true),
                 Err(e) => {
                     self.stopped = Some(format!("packet {} is corrupt: {e}", self.packets - 1));
@@ -264,31 +265,22 @@ impl<R: Read> Aedat4Reader<R> {
     }
 
     fn decompress(&mut self) -> Result<()> {
-        self.body.clear();
-        match self.compression {
-            Compression::None => self.body.extend_from_slice(&self.packet_buf),
-            Compression::Lz4 => {
-                let dec = self.lz4.get_or_insert_with(|| {
-                    lz4_flex::frame::FrameDecoder::new(std::io::Cursor::new(Vec::new()))
-                });
-                // Lend the packet to the decoder's source and take the buffer back after.
-                let src = dec.get_mut();
-                std::mem::swap(src.get_mut(), &mut self.packet_buf);
-                src.set_position(0);
-                let res = dec.read_to_end(&mut self.body);
-                std::mem::swap(dec.get_mut().get_mut(), &mut self.packet_buf);
-                if let Err(e) = res {
-                    // A corrupt frame leaves the decoder mid-frame: start afresh next time.
-                    self.lz4 = None;
-                    return Err(e.into());
-                }
+        self.body_len = 0;
+        self.body_len = match self.compression {
+            Compression::Lz4 => super::lz4::decode_frames_into(&self.packet_buf, &mut self.body)?,
+            Compression::None => {
+                self.body.clear();
+                self.body.extend_from_slice(&self.packet_buf);
+                self.body.len()
             }
             Compression::Zstd => {
+                self.body.clear();
                 let mut d = ruzstd::decoding::StreamingDecoder::new(&self.packet_buf[..])
                     .map_err(|e| anyhow::anyhow!("{e}"))?;
                 d.read_to_end(&mut self.body)?;
+                self.body.len()
             }
-        }
+        };
         Ok(())
     }
 }

@@ -42,35 +42,68 @@ impl LnesSpec {
 
 /// Fill `out` (`2 x H x W`) with the LNES frame of `events` (time-ordered: the last one is the
 /// newest); events outside the sensor are skipped. `false` for an empty window (the frame is
-/// then all zeros).
+/// then all zeros). For many frames, [`LnesWriter`] builds the resize tables once.
 pub fn lnes_frame(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
-    out.fill(0.0);
-    lnes_frame_on_zeros(events, spec, out)
+    LnesWriter::new(*spec).frame(events, out)
 }
 
 /// [`lnes_frame`] into a frame that is all zeros already (for example a fresh
 /// `vec![0.0; spec.len()]`): only the cells of `events` are written.
 pub fn lnes_frame_on_zeros(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
-    let Some(newest) = events.last().map(|e| e.t_us) else {
-        return false;
-    };
-    let (w, h) = (spec.frame.0 as usize, spec.frame.1 as usize);
-    let (sw, sh) = (spec.sensor.0 as usize, spec.sensor.1 as usize);
-    // floor(x * W / width) and floor(y * H / height) * W by table: no division per event.
-    let xs: Vec<u32> = (0..sw).map(|x| (x * w / sw) as u32).collect();
-    let ys: Vec<u32> = (0..sh).map(|y| (y * h / sh * w) as u32).collect();
-    let plane = [0, (w * h) as u32];
-    let inv_t = 1.0 / spec.window_us as f64;
-    for e in events {
-        // Negative coordinates read as 32768 and above, outside any table.
-        let (Some(&col), Some(&row)) = (xs.get(e.x as u16 as usize), ys.get(e.y as u16 as usize))
-        else {
-            continue;
-        };
-        let v = 1.0 - (newest - e.t_us) as f64 * inv_t;
-        out[(plane[e.on as usize] + row + col) as usize] = v.clamp(0.0, 1.0) as f32;
+    LnesWriter::new(*spec).frame_on_zeros(events, out)
+}
+
+/// Writes LNES frames of one [`LnesSpec`], with its resize tables built once.
+#[derive(Debug, Clone)]
+pub struct LnesWriter {
+    spec: LnesSpec,
+    /// `floor(x * W / width)` per sensor column.
+    cols: Vec<u32>,
+    /// `floor(y * H / height) * W` per sensor row.
+    rows: Vec<u32>,
+}
+
+impl LnesWriter {
+    pub fn new(spec: LnesSpec) -> Self {
+        let (w, h) = (spec.frame.0 as usize, spec.frame.1 as usize);
+        let (sw, sh) = (spec.sensor.0 as usize, spec.sensor.1 as usize);
+        Self {
+            spec,
+            cols: (0..sw).map(|x| (x * w / sw) as u32).collect(),
+            rows: (0..sh).map(|y| (y * h / sh * w) as u32).collect(),
+        }
     }
-    true
+
+    pub fn spec(&self) -> &LnesSpec {
+        &self.spec
+    }
+
+    /// As [`lnes_frame`].
+    pub fn frame(&self, events: &[Event], out: &mut [f32]) -> bool {
+        out.fill(0.0);
+        self.frame_on_zeros(events, out)
+    }
+
+    /// As [`lnes_frame_on_zeros`].
+    pub fn frame_on_zeros(&self, events: &[Event], out: &mut [f32]) -> bool {
+        let Some(newest) = events.last().map(|e| e.t_us) else {
+            return false;
+        };
+        let plane = [0, self.spec.frame.0 * self.spec.frame.1];
+        let inv_t = 1.0 / self.spec.window_us as f64;
+        for e in events {
+            // Negative coordinates read as 32768 and above, outside any table.
+            let (Some(&col), Some(&row)) = (
+                self.cols.get(e.x as u16 as usize),
+                self.rows.get(e.y as u16 as usize),
+            ) else {
+                continue;
+            };
+            let v = 1.0 - (newest - e.t_us) as f64 * inv_t;
+            out[(plane[e.on as usize] + row + col) as usize] = v.clamp(0.0, 1.0) as f32;
+        }
+        true
+    }
 }
 
 /// How windows are cut from a stream.

@@ -6,6 +6,7 @@ pub mod convert;
 pub mod evt3;
 pub mod h5;
 pub mod live;
+pub mod lz4;
 pub mod ros2;
 
 use serde::Serialize;

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow};
 
 use super::{Backend, Recurrence, StepOutput};
-use crate::events::lnes::{LnesSpec, Stride, WindowCutter, lnes_frame_on_zeros};
+use crate::events::lnes::{LnesSpec, LnesWriter, Stride, WindowCutter};
 use crate::events::{Event, EventSource};
 
 /// How `hmdkit run` cuts and paces windows.
@@ -100,6 +100,7 @@ fn read_windows(
         ..opts.spec
     };
     let mut cutter = WindowCutter::new(spec, opts.stride)?;
+    let writer = LnesWriter::new(spec);
     let mut end = ReaderEnd {
         empty: 0,
         dropped: 0,
@@ -126,7 +127,7 @@ fn read_windows(
             }
         }
         let mut lnes = vec![0.0f32; spec.len()];
-        lnes_frame_on_zeros(events, &spec, &mut lnes);
+        writer.frame_on_zeros(events, &mut lnes);
         let w = Window {
             t_end_us,
             events: events.len(),
