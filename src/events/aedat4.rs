@@ -307,15 +307,13 @@ fn parse_events(body: &[u8], out: &mut Vec<Event>) -> Result<()> {
                 .context("overflow")?,
         )
         .context("the element vector runs past the packet")?;
-    out.reserve(count);
-    for e in bytes.chunks_exact(16) {
-        out.push(Event {
-            t_us: i64::from_le_bytes(e[0..8].try_into().expect("8")),
-            x: i16::from_le_bytes(e[8..10].try_into().expect("2")),
-            y: i16::from_le_bytes(e[10..12].try_into().expect("2")),
-            on: e[12] != 0,
-        });
-    }
+    // One reservation, then no capacity check per event (`chunks_exact` has an exact length).
+    out.extend(bytes.chunks_exact(16).map(|e| Event {
+        t_us: i64::from_le_bytes(e[0..8].try_into().expect("8")),
+        x: i16::from_le_bytes(e[8..10].try_into().expect("2")),
+        y: i16::from_le_bytes(e[10..12].try_into().expect("2")),
+        on: e[12] != 0,
+    }));
     Ok(())
 }
 
