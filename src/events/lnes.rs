@@ -246,10 +246,10 @@ impl WindowCutter {
     ) -> Result<bool> {
         let from = self.buf.len();
         let more = read(&mut self.buf);
-        // `read` may only append.
-        assert!(
+        // `read` may only append (a source that does otherwise is a bug, not bad input).
+        ensure!(
             self.buf.len() >= from,
-            "an event source removed buffered events"
+            "the event source removed buffered events"
         );
         self.cut(from, emit)?;
         more
