@@ -282,6 +282,9 @@ impl WindowCutter {
         let t_win = self.spec.window_us;
         let step = self.step_us();
         let (w, h) = self.spec.sensor;
+        if !matches!(self.stride, Stride::Events(_)) && self.clean(from) {
+            return self.cut_clean(from, kept, emit);
+        }
         let (mut k, mut last_t) = (*kept, self.last_t);
         let (mut inside, mut outside, mut late) = (0u64, 0u64, 0u64);
         let mut res = Ok(());
@@ -340,6 +343,52 @@ impl WindowCutter {
         self.events += inside;
         self.non_monotonic += late;
         res
+    }
+
+    /// Whether every event of `buf[from..]` lies inside the sensor and none goes back in time
+    /// (the usual batch): one pass with no branch per event.
+    fn clean(&self, from: usize) -> bool {
+        let (w, h) = self.spec.sensor;
+        let new = &self.buf[from..];
+        let inside = new.iter().fold(true, |ok, e| {
+            ok & ((e.x as u16 as u32) < w) & ((e.y as u16 as u32) < h)
+        });
+        let mut prev = self.last_t;
+        let ordered = new.iter().fold(true, |ok, e| {
+            let in_order = e.t_us >= prev;
+            prev = e.t_us;
+            ok & in_order
+        });
+        inside && ordered
+    }
+
+    /// [`WindowCutter::scan`] of a clean batch (time strides): every event is kept, and each
+    /// window it completes ends where a binary search puts its end.
+    fn cut_clean(
+        &mut self,
+        from: usize,
+        kept: &mut usize,
+        emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
+    ) -> Result<()> {
+        let (t_win, step) = (self.spec.window_us, self.step_us());
+        let len = self.buf.len();
+        *kept = len;
+        let Some(last) = self.buf[from..].last().map(|e| e.t_us) else {
+            return Ok(());
+        };
+        self.events += (len - from) as u64;
+        self.last_t = last;
+        let mut end = *self.next_end.get_or_insert(self.buf[from].t_us + step);
+        while last >= end {
+            let new = &self.buf[from..];
+            let live = &self.buf[self.start..from + new.partition_point(|e| e.t_us < end)];
+            let res = emit(end, since(live, end - t_win));
+            end += step;
+            self.next_end = Some(end);
+            self.start += live.partition_point(|e| e.t_us < end - t_win);
+            res?;
+        }
+        Ok(())
     }
 
     /// Emit the last, partly filled window (time strides) at the end of the stream.
