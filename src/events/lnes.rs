@@ -475,14 +475,24 @@ mod tests {
             assert!(got == want, "{stride:?}");
             // The same through `fill`, with events outside the sensor and events that go back
             // in time mixed in: they are dropped where they lie, counted, and change nothing.
-            let mut dirty = Vec::new();
+            // Only some stretches are dirty, so that batches take both the clean path and
+            // the scan, in turn.
+            let (mut dirty, mut outside, mut late) = (Vec::new(), 0, 0);
             for (i, e) in events.iter().enumerate() {
                 dirty.push(*e);
+                if (i / 700) % 3 == 1 {
+                    continue;
+                }
                 match i % 7 {
                     0 => dirty.push(ev(e.t_us, 640, 5, true)),
                     3 => dirty.push(ev(e.t_us, 5, -1, false)),
-                    5 if e.t_us > 0 => dirty.push(ev(e.t_us - 1, 1, 1, true)),
-                    _ => {}
+                    5 => dirty.push(ev(e.t_us - 1, 1, 1, true)),
+                    _ => continue,
+                }
+                if i % 7 == 5 {
+                    late += 1;
+                } else {
+                    outside += 1;
                 }
             }
             let mut got = Vec::new();
@@ -505,13 +515,9 @@ mod tests {
             }
             cutter.finish(&mut emit).unwrap();
             assert!(got == want, "fill {stride:?}");
-            let outside = events.len().div_ceil(7) + (events.len() + 3) / 7;
-            assert_eq!(cutter.out_of_sensor as usize, outside, "{stride:?}");
-            assert_eq!(cutter.events as usize, dirty.len() - outside);
-            assert_eq!(
-                cutter.non_monotonic as usize,
-                dirty.len() - outside - events.len()
-            );
+            assert_eq!(cutter.out_of_sensor, outside, "{stride:?}");
+            assert_eq!(cutter.non_monotonic, late, "{stride:?}");
+            assert_eq!(cutter.events as usize, events.len() + late as usize);
         }
         // Events that go back in time are dropped and counted.
         let mut cutter = WindowCutter::new(spec, Stride::Window).unwrap();
