@@ -634,7 +634,9 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
         let mut buf = Vec::new();
         packets
             .iter()
-            .map(|p| crate::events::lz4::decode_frames_into(p, &mut buf).expect("valid"))
+            .map(|p| {
+                crate::events::lz4::decode_frames_into(p, &mut buf, usize::MAX).expect("valid")
+            })
             .sum()
     });
     // Streaming, as `hmdkit run`'s reader does: one packet's events at a time.

@@ -18,6 +18,10 @@ use super::Event;
 /// The magic line every AEDAT 4 file starts with.
 pub const MAGIC: &[u8] = b"#!AER-DAT4.0\r\n";
 
+/// The most a packet may decompress to (16 M events), so that a corrupt or hostile packet
+/// ends the stream with a message instead of claiming unbounded memory.
+const MAX_BODY: usize = 1 << 28;
+
 /// How packets are compressed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Compression {
@@ -268,7 +272,9 @@ impl<R: Read> Aedat4Reader<R> {
         // An empty body if decompression fails.
         self.body_len = 0;
         self.body_len = match self.compression {
-            Compression::Lz4 => super::lz4::decode_frames_into(&self.packet_buf, &mut self.body)?,
+            Compression::Lz4 => {
+                super::lz4::decode_frames_into(&self.packet_buf, &mut self.body, MAX_BODY)?
+            }
             Compression::None => {
                 self.body.clear();
                 self.body.extend_from_slice(&self.packet_buf);
@@ -276,9 +282,13 @@ impl<R: Read> Aedat4Reader<R> {
             }
             Compression::Zstd => {
                 self.body.clear();
-                let mut d = ruzstd::decoding::StreamingDecoder::new(&self.packet_buf[..])
+                let d = ruzstd::decoding::StreamingDecoder::new(&self.packet_buf[..])
                     .map_err(|e| anyhow::anyhow!("{e}"))?;
-                d.read_to_end(&mut self.body)?;
+                d.take(MAX_BODY as u64 + 1).read_to_end(&mut self.body)?;
+                ensure!(
+                    self.body.len() <= MAX_BODY,
+                    "Zstandard content of more than {MAX_BODY} bytes"
+                );
                 self.body.len()
             }
         };

@@ -15,9 +15,11 @@ const MAGIC: u32 = 0x184D_2204;
 const WINDOW: usize = 64 * 1024;
 
 /// Decode the LZ4 frames (one or more, concatenated; skippable frames skipped) of `src` into
-/// `out` from index 0, and return the decoded length. `out` is used as scratch space: its
-/// length only grows (zero-filled as it does), and only `out[..returned]` is the content.
-pub fn decode_frames_into(src: &[u8], out: &mut Vec<u8>) -> Result<usize> {
+/// `out` from index 0, and return the decoded length; content longer than `limit` bytes is an
+/// error (a corrupt or hostile frame cannot claim unbounded memory). `out` is used as scratch
+/// space: its length only grows (zero-filled as it does), and only `out[..returned]` is the
+/// content.
+pub fn decode_frames_into(src: &[u8], out: &mut Vec<u8>, limit: usize) -> Result<usize> {
     let (mut at, mut used) = (0usize, 0usize);
     while at < src.len() {
         let magic = read_u32(src, at).context("a truncated frame magic number")?;
@@ -30,7 +32,7 @@ pub fn decode_frames_into(src: &[u8], out: &mut Vec<u8>) -> Result<usize> {
             continue;
         }
         ensure!(magic == MAGIC, "not an LZ4 frame (magic {magic:#010x})");
-        let (next, n) = decode_frame(src, at + 4, out, used)?;
+        let (next, n) = decode_frame(src, at + 4, out, used, limit)?;
         at = next;
         used += n;
     }
@@ -39,7 +41,13 @@ pub fn decode_frames_into(src: &[u8], out: &mut Vec<u8>) -> Result<usize> {
 
 /// One frame from its descriptor at `src[at..]`, appended at `out[start..]`: (the index after
 /// the frame, the frame's decoded length).
-fn decode_frame(src: &[u8], at: usize, out: &mut Vec<u8>, start: usize) -> Result<(usize, usize)> {
+fn decode_frame(
+    src: &[u8],
+    at: usize,
+    out: &mut Vec<u8>,
+    start: usize,
+    limit: usize,
+) -> Result<(usize, usize)> {
     let flg = *src.get(at).context("a truncated frame descriptor")?;
     let bd = *src.get(at + 1).context("a truncated frame descriptor")?;
     ensure!(flg >> 6 == 1, "LZ4 frame version {} (expected 1)", flg >> 6);
@@ -109,6 +117,7 @@ fn decode_frame(src: &[u8], at: usize, out: &mut Vec<u8>, start: usize) -> Resul
                 .map_err(|e| anyhow::anyhow!("a corrupt LZ4 block: {e}"))?
         };
         pos += n;
+        ensure!(pos <= limit, "LZ4 content of more than {limit} bytes");
     }
     let content = &out[start..pos];
     if let Some(size) = declared {
@@ -184,15 +193,21 @@ mod tests {
                 .content_checksum(checks)
                 .content_size(checks.then_some(n as u64));
             let frame = encode(&want, info);
-            let got = decode_frames_into(&frame, &mut out).unwrap();
+            let got = decode_frames_into(&frame, &mut out, usize::MAX).unwrap();
             assert!(out[..got] == want[..], "{mode:?} {size:?} {checks}");
             // Two frames in a row (with a skippable frame between) decode to both contents.
             let mut two = frame.clone();
             two.extend_from_slice(&[0x50, 0x2A, 0x4D, 0x18, 3, 0, 0, 0, 9, 9, 9]);
             two.extend_from_slice(&frame);
-            let got = decode_frames_into(&two, &mut out).unwrap();
+            let got = decode_frames_into(&two, &mut out, usize::MAX).unwrap();
             assert_eq!(got, 2 * n);
             assert!(out[..n] == want[..] && out[n..got] == want[..]);
+            // Content over the limit is an error, whatever the frame.
+            if n > 0 {
+                let err = decode_frames_into(&frame, &mut out, n - 1).unwrap_err();
+                assert!(err.to_string().contains("more than"), "{err}");
+                assert_eq!(decode_frames_into(&frame, &mut out, n).unwrap(), n);
+            }
         }
     }
 
@@ -209,14 +224,14 @@ mod tests {
         let mut out = Vec::new();
         for cut in (0..frame.len()).step_by(97) {
             assert!(
-                decode_frames_into(&frame[..cut.max(1)], &mut out).is_err(),
+                decode_frames_into(&frame[..cut.max(1)], &mut out, usize::MAX).is_err(),
                 "cut {cut}"
             );
         }
         for i in (0..frame.len()).step_by(41) {
             let mut bad = frame.clone();
             bad[i] ^= 0x5A;
-            if let Ok(n) = decode_frames_into(&bad, &mut out) {
+            if let Ok(n) = decode_frames_into(&bad, &mut out, usize::MAX) {
                 panic!("flipped byte {i} decoded to {n} bytes");
             }
         }
@@ -225,7 +240,7 @@ mod tests {
         for i in (0..frame.len()).step_by(13) {
             let mut bad = frame.clone();
             bad[i] = bad[i].wrapping_add(0x33);
-            let _ = decode_frames_into(&bad, &mut out);
+            let _ = decode_frames_into(&bad, &mut out, usize::MAX);
         }
     }
 }
