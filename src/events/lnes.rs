@@ -281,7 +281,6 @@ impl WindowCutter {
     ) -> Result<()> {
         let t_win = self.spec.window_us;
         let step = self.step_us();
-        let (w, h) = self.spec.sensor;
         if !matches!(self.stride, Stride::Events(_)) && self.clean(from) {
             return self.cut_clean(from, kept, emit);
         }
@@ -290,8 +289,7 @@ impl WindowCutter {
         let mut res = Ok(());
         for i in from..self.buf.len() {
             let e = self.buf[i];
-            // Negative coordinates read as 32768 and above, outside any sensor.
-            if e.x as u16 as u32 >= w || e.y as u16 as u32 >= h {
+            if !e.in_sensor(self.spec.sensor) {
                 outside += 1;
                 continue;
             }
@@ -316,21 +314,12 @@ impl WindowCutter {
                 self.start += live.partition_point(|e| e.t_us < end - t_win);
                 continue;
             }
-            let mut end = *self.next_end.get_or_insert(e.t_us + step);
-            if e.t_us >= end {
-                while e.t_us >= end {
-                    let live = &self.buf[self.start..k];
-                    if let Err(err) = emit(end, since(live, end - t_win)) {
-                        res = Err(err);
-                        break;
-                    }
-                    end += step;
-                    self.start += live.partition_point(|e| e.t_us < end - t_win);
-                }
-                self.next_end = Some(end);
-                if res.is_err() {
-                    break;
-                }
+            let end = *self.next_end.get_or_insert(e.t_us + step);
+            if e.t_us >= end
+                && let Err(err) = self.emit_ended(e.t_us, k, emit)
+            {
+                res = Err(err);
+                break;
             }
             if k != i {
                 self.buf[k] = e;
@@ -349,6 +338,12 @@ impl WindowCutter {
     /// (the usual batch): one pass with no branch per event.
     fn clean(&self, from: usize) -> bool {
         let (w, h) = self.spec.sensor;
+        // `Event::in_sensor` with negative coordinates read as 32768 and above, which is the
+        // same test for any sensor up to 32768 wide and vectorises where the signed one did
+        // not (decode + LNES 54 -> 49 M events/s with it). Larger sensors take the scan.
+        if w > 1 << 15 || h > 1 << 15 {
+            return false;
+        }
         let new = &self.buf[from..];
         let inside = new.iter().fold(true, |ok, e| {
             ok & ((e.x as u16 as u32) < w) & ((e.y as u16 as u32) < h)
@@ -362,15 +357,14 @@ impl WindowCutter {
         inside && ordered
     }
 
-    /// [`WindowCutter::scan`] of a clean batch (time strides): every event is kept, and each
-    /// window it completes ends where a binary search puts its end.
+    /// [`WindowCutter::scan`] of a clean batch (time strides): every event is kept, and the
+    /// windows it completes are cut by binary searches for their ends.
     fn cut_clean(
         &mut self,
         from: usize,
         kept: &mut usize,
         emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
     ) -> Result<()> {
-        let (t_win, step) = (self.spec.window_us, self.step_us());
         let len = self.buf.len();
         *kept = len;
         let Some(last) = self.buf[from..].last().map(|e| e.t_us) else {
@@ -378,10 +372,27 @@ impl WindowCutter {
         };
         self.events += (len - from) as u64;
         self.last_t = last;
-        let mut end = *self.next_end.get_or_insert(self.buf[from].t_us + step);
-        while last >= end {
-            let new = &self.buf[from..];
-            let live = &self.buf[self.start..from + new.partition_point(|e| e.t_us < end)];
+        let step = self.step_us();
+        self.next_end.get_or_insert(self.buf[from].t_us + step);
+        self.emit_ended(last, len, emit)
+    }
+
+    /// Emit every window (time strides) that ends at or before `t`, each of the kept events
+    /// `buf[start..upto]` (time-ordered) before its end, and move `start` past the events no
+    /// later window holds.
+    fn emit_ended(
+        &mut self,
+        t: i64,
+        upto: usize,
+        emit: &mut dyn FnMut(i64, &[Event]) -> Result<()>,
+    ) -> Result<()> {
+        let (t_win, step) = (self.spec.window_us, self.step_us());
+        let Some(mut end) = self.next_end else {
+            return Ok(());
+        };
+        while t >= end {
+            let pending = &self.buf[self.start..upto];
+            let live = &pending[..pending.partition_point(|e| e.t_us < end)];
             let res = emit(end, since(live, end - t_win));
             end += step;
             self.next_end = Some(end);
