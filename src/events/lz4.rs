@@ -94,12 +94,7 @@ fn decode_frame(
             .context("an LZ4 block runs past the packet")?;
         at += len;
         if block_checksums {
-            let sum = read_u32(src, at).context("a truncated LZ4 block checksum")?;
-            at += 4;
-            ensure!(
-                XxHash32::oneshot(0, block) == sum,
-                "an LZ4 block's checksum does not match"
-            );
+            check_sum(src, &mut at, block, "an LZ4 block's checksum")?;
         }
         if out.len() < pos + max_block {
             out.resize(pos + max_block, 0);
@@ -128,14 +123,17 @@ fn decode_frame(
         );
     }
     if content_checksum {
-        let sum = read_u32(src, at).context("a truncated LZ4 content checksum")?;
-        at += 4;
-        ensure!(
-            XxHash32::oneshot(0, content) == sum,
-            "the LZ4 frame's content checksum does not match"
-        );
+        check_sum(src, &mut at, content, "the LZ4 frame's content checksum")?;
     }
     Ok((at, pos - start))
+}
+
+/// Check `data` against the xxHash32 stored at `src[*at..]`, and step over it.
+fn check_sum(src: &[u8], at: &mut usize, data: &[u8], what: &str) -> Result<()> {
+    let sum = read_u32(src, *at).with_context(|| format!("{what} is truncated"))?;
+    *at += 4;
+    ensure!(XxHash32::oneshot(0, data) == sum, "{what} does not match");
+    Ok(())
 }
 
 fn read_u32(src: &[u8], at: usize) -> Option<u32> {
