@@ -448,6 +448,26 @@ mod tests {
         assert!(f.iter().all(|v| *v == 0.0));
     }
 
+    /// The windows a cutter emits for `events` fed in batches of 313 by `feed`, and the cutter.
+    fn cut_in_batches(
+        spec: LnesSpec,
+        stride: Stride,
+        events: &[Event],
+        feed: impl Fn(&mut WindowCutter, &[Event], &mut dyn FnMut(i64, &[Event]) -> Result<()>),
+    ) -> (Vec<(i64, Vec<Event>)>, WindowCutter) {
+        let mut got = Vec::new();
+        let mut cutter = WindowCutter::new(spec, stride).unwrap();
+        let mut emit = |end: i64, w: &[Event]| {
+            got.push((end, w.to_vec()));
+            Ok(())
+        };
+        for batch in events.chunks(313) {
+            feed(&mut cutter, batch, &mut emit);
+        }
+        cutter.finish(&mut emit).unwrap();
+        (got, cutter)
+    }
+
     #[test]
     fn streaming_cutter_equals_windows() {
         let spec = LnesSpec {
@@ -472,16 +492,9 @@ mod tests {
                 .into_iter()
                 .map(|(end, r)| (end, events[r].to_vec()))
                 .collect();
-            let mut got = Vec::new();
-            let mut cutter = WindowCutter::new(spec, stride).unwrap();
-            let mut emit = |end: i64, w: &[Event]| {
-                got.push((end, w.to_vec()));
-                Ok(())
-            };
-            for batch in events.chunks(313) {
-                cutter.push(batch, &mut emit).unwrap();
-            }
-            cutter.finish(&mut emit).unwrap();
+            let (got, _) = cut_in_batches(spec, stride, &events, |cutter, batch, emit| {
+                cutter.push(batch, emit).unwrap()
+            });
             assert_eq!(got.len(), want.len(), "{stride:?}");
             assert!(got == want, "{stride:?}");
             // The same through `fill`, with events outside the sensor and events that go back
@@ -506,25 +519,13 @@ mod tests {
                     outside += 1;
                 }
             }
-            let mut got = Vec::new();
-            let mut cutter = WindowCutter::new(spec, stride).unwrap();
-            let mut emit = |end: i64, w: &[Event]| {
-                got.push((end, w.to_vec()));
-                Ok(())
-            };
-            for batch in dirty.chunks(313) {
-                let more = cutter
-                    .fill(
-                        |buf| {
-                            buf.extend_from_slice(batch);
-                            Ok(true)
-                        },
-                        &mut emit,
-                    )
-                    .unwrap();
-                assert!(more);
-            }
-            cutter.finish(&mut emit).unwrap();
+            let (got, cutter) = cut_in_batches(spec, stride, &dirty, |cutter, batch, emit| {
+                let read = |buf: &mut Vec<Event>| {
+                    buf.extend_from_slice(batch);
+                    Ok(true)
+                };
+                assert!(cutter.fill(read, emit).unwrap());
+            });
             assert!(got == want, "fill {stride:?}");
             assert_eq!(cutter.out_of_sensor, outside, "{stride:?}");
             assert_eq!(cutter.non_monotonic, late, "{stride:?}");
