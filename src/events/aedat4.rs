@@ -269,8 +269,6 @@ impl<R: Read> Aedat4Reader<R> {
     }
 
     fn decompress(&mut self) -> Result<()> {
-        // An empty body if decompression fails.
-        self.body_len = 0;
         self.body_len = match self.compression {
             Compression::Lz4 => {
                 super::lz4::decode_frames_into(&self.packet_buf, &mut self.body, MAX_BODY)?
