@@ -47,12 +47,6 @@ pub fn lnes_frame(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
     LnesWriter::new(*spec).frame(events, out)
 }
 
-/// [`lnes_frame`] into a frame that is all zeros already (for example a fresh
-/// `vec![0.0; spec.len()]`): only the cells of `events` are written.
-pub fn lnes_frame_on_zeros(events: &[Event], spec: &LnesSpec, out: &mut [f32]) -> bool {
-    LnesWriter::new(*spec).frame_on_zeros(events, out)
-}
-
 /// Writes LNES frames of one [`LnesSpec`], with its resize tables built once.
 #[derive(Debug, Clone)]
 pub struct LnesWriter {
@@ -74,17 +68,14 @@ impl LnesWriter {
         }
     }
 
-    pub fn spec(&self) -> &LnesSpec {
-        &self.spec
-    }
-
     /// As [`lnes_frame`].
     pub fn frame(&self, events: &[Event], out: &mut [f32]) -> bool {
         out.fill(0.0);
         self.frame_on_zeros(events, out)
     }
 
-    /// As [`lnes_frame_on_zeros`].
+    /// [`lnes_frame`] into a frame that is all zeros already (for example a fresh
+    /// `vec![0.0; spec.len()]`): only the cells of `events` are written.
     pub fn frame_on_zeros(&self, events: &[Event], out: &mut [f32]) -> bool {
         let Some(newest) = events.last().map(|e| e.t_us) else {
             return false;
