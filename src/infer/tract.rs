@@ -28,7 +28,7 @@ pub struct LoadOptions {
     /// Replace tract's nodes with hmdkit's kernels where they apply.
     pub rewrite: bool,
     /// Split a recurrent model in two and run the halves of consecutive steps on two threads
-    /// ([`Split`]), one thread each; a model that does not split runs whole.
+    /// (`Split`), one thread each; a model that does not split runs whole.
     pub pipeline: bool,
     /// Threads for the matrix products of a model that runs whole (tract-linalg's executor).
     pub threads: usize,
