@@ -89,9 +89,11 @@ impl VideoReader {
     /// Open a video; a file that cannot be opened or whose first frame cannot be decoded is an
     /// error naming the file.
     pub fn open(path: &Path) -> Result<Self> {
-        use opencv::videoio::{CAP_ANY, VideoCapture};
+        use opencv::videoio::{CAP_FFMPEG, VideoCapture};
         ensure!(path.is_file(), "{}: no such video file", path.display());
-        let capture = VideoCapture::from_file(path, CAP_ANY)
+        // FFmpeg only: with CAP_ANY, a file FFmpeg rejects falls through to GStreamer, which
+        // crashed (SIGSEGV) when two such files were opened at once on rayon's threads.
+        let capture = VideoCapture::from_file(path, CAP_FFMPEG)
             .with_context(|| format!("{}: cannot open the video", path.display()))?;
         ensure!(
             capture.is_opened().unwrap_or(false),
