@@ -27,12 +27,20 @@ fn max_diff(a: &[f32], b: &[f64]) -> f64 {
 #[test]
 fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     let model = TractModel::load(&fixture_model()).unwrap();
-    // The fixture's 46 depthwise convolutions, 9 Resize, 4 MaxPool, 3 PReLU and the stem
-    // convolution all move.
+    // The fixture's 46 depthwise convolutions, 9 Resize, 4 MaxPool, 3 PReLU, the stem
+    // convolution and the three 1x1 convolutions to one channel (the ConfNet's last, and the
+    // segmentation head's, which tract splits in two) all move.
     let r = model.rewrites;
     assert_eq!(
-        (r.depthwise, r.resize, r.maxpool, r.prelu, r.stem),
-        (46, 9, 4, 3, 1),
+        (
+            r.depthwise,
+            r.resize,
+            r.maxpool,
+            r.prelu,
+            r.stem,
+            r.to_one_channel
+        ),
+        (46, 9, 4, 3, 1, 3),
         "{r:?}"
     );
     let with = agreement_with_onnxruntime(model);

@@ -3,6 +3,7 @@
 //! ([`runner`]) behind `hmdkit run`.
 
 pub mod contract;
+mod mmm_tier;
 #[cfg(feature = "ort")]
 pub mod ort;
 pub mod output;

@@ -413,6 +413,7 @@ impl TractModel {
 
     /// [`Self::load`] with the choices of [`LoadOptions`].
     pub fn load_with(path: &Path, opts: LoadOptions) -> Result<Self> {
+        super::mmm_tier::linked();
         let what = || format!("{}", path.display());
         let onnx = tract_onnx::onnx();
         let proto = onnx

@@ -5,7 +5,9 @@
 //! - depthwise convolutions (`Conv` with one input channel per group, NCHW, OIHW kernel),
 //! - linear `Resize` of the two spatial axes of an NCHW tensor by integer factors,
 //! - 2x2 max pooling with stride 2 and no padding,
-//! - PReLU with one slope (tract-onnx's test, product and select, as one node).
+//! - PReLU with one slope (tract-onnx's test, product and select, as one node),
+//! - 1x1 convolutions to one output channel (tract's `EinSum` `NIHW,I->NOHW`), whose
+//!   activations tract would otherwise pack for a matrix-vector product.
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the
 //! results differ from tract's own kernels by float rounding only (summation order), which
@@ -28,6 +30,8 @@ pub struct Rewrites {
     pub prelu: usize,
     /// Dense 3x3 stride-2 convolutions of few input channels.
     pub stem: usize,
+    /// 1x1 convolutions to one output channel.
+    pub to_one_channel: usize,
 }
 
 impl std::ops::AddAssign for Rewrites {
@@ -37,6 +41,7 @@ impl std::ops::AddAssign for Rewrites {
         self.maxpool += r.maxpool;
         self.prelu += r.prelu;
         self.stem += r.stem;
+        self.to_one_channel += r.to_one_channel;
     }
 }
 
@@ -81,6 +86,14 @@ pub struct Prelu {
     pub slope_bits: u32,
 }
 
+/// A 1x1 convolution of an NCHW (or CHW) f32 tensor to one output channel, without bias:
+/// `out[n, 0, y, x] = sum over c of w[c] * in[n, c, y, x]`; inputs: data, weights [C].
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct ToOneChannel {
+    /// [N, 1, H, W] of the output.
+    pub output: [usize; 4],
+}
+
 /// 2x2 max pooling, stride 2, no padding, of an NCHW f32 tensor.
 #[derive(Debug, Clone, Hash, PartialEq, Eq)]
 pub struct MaxPool2x2 {
@@ -113,6 +126,49 @@ kernel_op!(
 kernel_op!(MaxPool2x2, "HmdkitMaxPool2x2", Validation::Accurate);
 kernel_op!(StemConv3x3S2, "HmdkitStemConv3x3S2", Validation::Rounding);
 kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
+kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
+
+impl TypedOp for ToOneChannel {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        ensure!(
+            inputs[0].datum_type == f32::datum_type(),
+            "1x1 convolution of f32 only"
+        );
+        Ok(tvec!(f32::fact(self.output)))
+    }
+    as_op!();
+}
+
+impl EvalOp for ToOneChannel {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let x = plain_f32(&inputs[0])?;
+        let w = plain_f32(&inputs[1])?;
+        let plane = self.output[2] * self.output[3];
+        ensure!(x.len() == self.output[0] * w.len() * plane);
+        fill_planes(
+            &self.output,
+            false,
+            || (),
+            |_, n, out| {
+                weighted_plane_sum(&x[n * w.len() * plane..(n + 1) * w.len() * plane], w, out)
+            },
+        )
+    }
+}
+
+/// `out = sum over c of w[c] * planes[c]`, the planes of `out`'s length one after another.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn weighted_plane_sum(planes: &[f32], w: &[f32], out: &mut [f32]) {
+    let len = out.len();
+    out.fill(0.0);
+    for (&wc, p) in w.iter().zip(planes.chunks_exact(len)) {
+        for (o, &v) in out.iter_mut().zip(p) {
+            *o += wc * v;
+        }
+    }
+}
 
 impl TypedOp for Prelu {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
@@ -526,13 +582,19 @@ fn split_even_odd(g: &Plane, x: &[f32], padded: &mut Vec<f32>) {
         } else {
             (&mut odd[p / 2..], &mut even[p / 2 + 1..])
         };
-        // Not a zip of the two halves: with an even padding the second is one shorter, and a
-        // zip dropped the last column of an odd width.
-        for (j, pair) in src[..n].chunks(2).enumerate() {
-            first[j] = pair[0];
-            if let Some(&v) = pair.get(1) {
-                second[j] = v;
-            }
+        // The pairs first (a loop the compiler vectorises), then the last column of an odd
+        // width; with an even padding `second` is one shorter than `first`.
+        let pairs = n / 2;
+        for ((pair, f), s) in src[..2 * pairs]
+            .chunks_exact(2)
+            .zip(&mut first[..pairs])
+            .zip(&mut second[..pairs])
+        {
+            *f = pair[0];
+            *s = pair[1];
+        }
+        if n % 2 == 1 {
+            first[pairs] = src[n - 1];
         }
     }
 }
@@ -977,6 +1039,36 @@ fn maxpool_for(
     ok.then_some(MaxPool2x2 { parallel })
 }
 
+/// tract's `EinSum` `NIHW,I->NOHW` (or `IHW,I->NOHW`, one image) of f32 data and constant
+/// weights: a 1x1 convolution to one output channel.
+fn to_one_channel_for(model: &TypedModel, node: &TypedNode) -> Option<ToOneChannel> {
+    use tract_onnx::tract_core::ops::einsum::EinSum;
+    let op = node.op().downcast_ref::<EinSum>()?;
+    let axes = op.axes.to_string();
+    let [x, w] = [node.inputs.first()?, node.inputs.get(1)?];
+    let xf = model.outlet_fact(*x).ok()?;
+    let wf = model.outlet_fact(*w).ok()?;
+    let out = model.outlet_fact(OutletId::new(node.id, 0)).ok()?;
+    let input = xf.shape.as_concrete()?;
+    let output: [usize; 4] = out.shape.as_concrete()?.try_into().ok()?;
+    let c = input.get(input.len().checked_sub(3)?)?;
+    let same_planes = match (axes.as_str(), input.len()) {
+        ("NIHW,I->NOHW", 4) => input[0] == output[0] && input[2..] == output[2..],
+        ("IHW,I->NOHW", 3) => output[0] == 1 && input[1..] == output[2..],
+        _ => false,
+    };
+    let ok = same_planes
+        && node.inputs.len() == 2
+        && op.q_params.is_none()
+        && op.operating_dt == f32::datum_type()
+        && xf.datum_type == f32::datum_type()
+        && wf.datum_type == f32::datum_type()
+        && wf.konst.is_some()
+        && wf.shape.as_concrete() == Some(&[*c][..])
+        && output[1] == 1;
+    ok.then_some(ToOneChannel { output })
+}
+
 /// Replace the nodes of a decluttered model that the kernels above compute; with `parallel`
 /// they split large outputs over rayon's threads.
 pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> {
@@ -995,6 +1087,9 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
             .and_then(|c| stem_for(model, node, c, parallel))
         {
             done.stem += 1;
+            TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
+        } else if let Some(new) = to_one_channel_for(model, node) {
+            done.to_one_channel += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
         } else if let Some((x, new)) = prelu_for(model, node) {
             done.prelu += 1;
@@ -1123,6 +1218,53 @@ mod tests {
         assert_eq!((v[2], v[3]), (0.0, 3.0));
         assert!(v[4].is_nan());
         assert_eq!(v[5], f32::NEG_INFINITY);
+    }
+
+    /// tract's own `EinSum` is the reference: a model holding one is run before and after
+    /// [`rewrite`] swaps it for [`ToOneChannel`].
+    #[test]
+    fn one_channel_einsums_move_and_match_tracts_einsum() {
+        use tract_onnx::tract_core::axes::AxesMapping;
+        use tract_onnx::tract_core::ops::einsum::EinSum;
+        let mut rnd = noise(777);
+        for (axes, shape) in [
+            ("NIHW,I->NOHW", vec![1, 5, 3, 7]),
+            ("NIHW,I->NOHW", vec![2, 64, 6, 8]),
+            ("IHW,I->NOHW", vec![3, 4, 5]),
+        ] {
+            let c = shape[shape.len() - 3];
+            let mut model = TypedModel::default();
+            let x = model.add_source("x", f32::fact(&shape)).unwrap();
+            let w: Vec<f32> = (0..c).map(|_| rnd()).collect();
+            let w = model
+                .add_const("w", Tensor::from_shape(&[c], &w).unwrap())
+                .unwrap();
+            let mapping: AxesMapping = axes.parse().unwrap();
+            let y = model
+                .wire_node("einsum", EinSum::new(mapping, f32::datum_type()), &[x, w])
+                .unwrap();
+            model.select_output_outlets(&y).unwrap();
+            let input: Vec<f32> = (0..shape.iter().product::<usize>())
+                .map(|_| rnd())
+                .collect();
+            let input = Tensor::from_shape(&shape, &input).unwrap();
+            let run = |m: TypedModel| {
+                let out = m
+                    .into_runnable()
+                    .unwrap()
+                    .run(tvec![input.clone().into_tvalue()])
+                    .unwrap();
+                (out[0].shape().to_vec(), values(&out[0]))
+            };
+            let want = run(model.clone());
+            let done = rewrite(&mut model, false).unwrap();
+            assert_eq!(done.to_one_channel, 1, "{axes} {shape:?}");
+            let got = run(model);
+            assert_eq!(got.0, want.0, "{axes} {shape:?}");
+            for (g, w) in got.1.iter().zip(&want.1) {
+                assert!((g - w).abs() < 1e-5, "{axes} {shape:?}: {g} vs {w}");
+            }
+        }
     }
 
     #[test]
