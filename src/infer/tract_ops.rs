@@ -1175,6 +1175,9 @@ mod tests {
             ([6, 8], [3, 3], [2, 2], [1, 1], [0, 0]),
             ([5, 11], [5, 3], [1, 2], [2, 0], [2, 1]),
             ([2, 2], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([3, 2], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([12, 16], [3, 3], [1, 1], [1, 1], [1, 1]),
+            ([5, 3], [3, 3], [1, 1], [1, 1], [1, 1]),
             ([3, 1], [3, 3], [1, 1], [1, 1], [1, 1]),
             ([4, 5], [3, 3], [1, 1], [0, 0], [0, 0]),
             ([4, 6], [3, 3], [1, 1], [2, 0], [0, 2]),
@@ -1198,6 +1201,62 @@ mod tests {
                     (a - b).abs() < 1e-5,
                     "{in_hw:?} {kernel:?} {stride:?} {pad:?}: {a} vs {b}"
                 );
+            }
+        }
+    }
+
+    /// The node as tract runs it, plane by plane: two images, one bias per channel or one for
+    /// all, on one thread or split over rayon's.
+    #[test]
+    fn depthwise_node_matches_the_formula_per_channel() {
+        let mut rnd = noise(2024);
+        for (n, c, in_hw, one_bias, parallel) in [
+            (1, 16, [6, 8], false, false),
+            (2, 8, [12, 16], true, false),
+            (1, 384, [12, 16], false, true),
+            (1, 8, [1, 5], false, false),
+            (1, 8, [3, 2], true, false),
+            (1, 12, [6, 8], false, false),
+            (1, 8, [5, 17], false, false),
+        ] {
+            let [h, w] = in_hw;
+            let x: Vec<f32> = (0..n * c * h * w).map(|_| rnd()).collect();
+            let k: Vec<f32> = (0..c * 9).map(|_| rnd()).collect();
+            let b: Vec<f32> = (0..if one_bias { 1 } else { c }).map(|_| rnd()).collect();
+            let inputs = tvec![
+                Tensor::from_shape(&[n, c, h, w], &x).unwrap().into_tvalue(),
+                Tensor::from_shape(&[c, 1, 3, 3], &k).unwrap().into_tvalue(),
+                Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
+            ];
+            let out = DepthwiseConv {
+                kernel: [3, 3],
+                stride: [1, 1],
+                pad_before: [1, 1],
+                output_hw: in_hw,
+                parallel,
+            }
+            .eval_out_of_plan(inputs)
+            .unwrap()
+            .unwrap();
+            assert_eq!(out[0].shape(), &[n, c, h, w]);
+            let got = values(&out[0]);
+            let g = Plane {
+                in_hw,
+                out_hw: in_hw,
+                kernel: [3, 3],
+                stride: [1, 1],
+                pad: [1, 1],
+            };
+            for p in 0..n * c {
+                let ch = p % c;
+                let bias = b[if one_bias { 0 } else { ch }];
+                let want = direct_depthwise(&g, &x[p * h * w..][..h * w], &k[ch * 9..][..9], bias);
+                for (i, (a, want)) in got[p * h * w..][..h * w].iter().zip(&want).enumerate() {
+                    assert!(
+                        (a - want).abs() < 1e-5,
+                        "{n}x{c}x{in_hw:?} plane {p} value {i}: {a} vs {want}"
+                    );
+                }
             }
         }
     }
