@@ -10,7 +10,8 @@
 //!
 //! `HMDKIT_MMM_KERNEL=<tract kernel name>` (for example `fma_mmm_f32_16x6`) forces one kernel
 //! for every f32 product with more than one column, on any x86-64 CPU: that is how the choice
-//! above was measured. A name the product cannot run leaves it to tract.
+//! above was measured. A name a product cannot run leaves it to tract, with a warning (once)
+//! that lists the kernels that can.
 
 use std::sync::OnceLock;
 use tract_linalg::isa::{Arch, IsaSet};
@@ -63,16 +64,35 @@ fn zen1_choice(query: &Query) -> Option<&'static str> {
     ((192..=768).contains(&m) && n >= 64).then_some(ZEN1_KERNEL)
 }
 
+/// Say once that the forced kernel cannot run a product, and which ones can.
+fn warn_unsuitable(name: &str, suitable: &[Suitable]) {
+    static WARNED: std::sync::Once = std::sync::Once::new();
+    WARNED.call_once(|| {
+        let names: Vec<String> = suitable
+            .iter()
+            .map(|(k, _, _)| k.name().to_string())
+            .collect();
+        eprintln!(
+            "warning: HMDKIT_MMM_KERNEL={name} cannot run a matrix product of this model, so \
+             tract chooses for it (and for any other it cannot run); kernels that can run it: {}",
+            names.join(", ")
+        );
+    });
+}
+
 fn preferred(
     _isa: &IsaSet,
     accumulator: DatumType,
     query: &Query,
-    _suitable: &[Suitable],
+    suitable: &[Suitable],
 ) -> Option<&'static str> {
     if accumulator != DatumType::F32 || query.n == Some(1) {
         return None;
     }
     if let Some(name) = forced() {
+        if tract_linalg::mmm::suitable_named(suitable, name).is_none() {
+            warn_unsuitable(name, suitable);
+        }
         return Some(name);
     }
     if is_zen1() { zen1_choice(query) } else { None }
