@@ -4,7 +4,7 @@
 //! tract 0.23 asks a ladder of "tiers" which kernel to run for each product (m, k, n known at
 //! load time), and lets other crates add tiers. Its AMD tier is a cost model fitted on a Zen 2
 //! CPU. On Zen 1 (AMD family 17h, models 00h-2Fh: 128-bit FMA units) the 24x4 kernel ran the
-//! network's pointwise convolutions of 192 to 768 pixels and 64 or more output channels 5-30 %
+//! network's pointwise convolutions of 192 to 768 pixels and 64 or more output channels 3-30 %
 //! faster than tract's pick (`hmdkit bench run --profile`, every kernel forced in turn). This
 //! tier answers for those products on those CPUs only and leaves every other one to tract.
 //!

@@ -146,7 +146,13 @@ impl EvalOp for ToOneChannel {
         let x = plain_f32(&inputs[0])?;
         let w = plain_f32(&inputs[1])?;
         let plane = self.output[2] * self.output[3];
-        ensure!(x.len() == self.output[0] * w.len() * plane);
+        ensure!(
+            x.len() == self.output[0] * w.len() * plane,
+            "1x1 convolution: {} input values for {} weights and output {:?}",
+            x.len(),
+            w.len(),
+            self.output
+        );
         fill_planes(
             &self.output,
             false,
