@@ -399,20 +399,53 @@ fn valid_range(k: usize, pad: usize, stride: usize, len: usize, out_len: usize) 
 }
 
 /// One output row of a 3x3 kernel, `out[i] = bias + sum of k * tap[i]` over the nine taps
-/// (three shifted windows of each of three rows). A macro, not a function: a helper taking
-/// the nine windows as an array measured 1.5-1.8 times slower (it lost vectorisation).
+/// (three shifted windows of each of three rows), eight outputs at a time. A macro, not a
+/// function: a helper taking the nine windows as an array measured 1.5-1.8 times slower (it
+/// lost vectorisation). The eight-wide blocks are written out because the compiler's own
+/// vector loop took 32 values per turn (four vectors), so rows shorter than 32 (EventEgo3D++'s
+/// 6x8 to 24x32 planes, and the last values of a 64-wide row) ran one value at a time. A row
+/// of 8 or more ends with a block that overlaps the one before (the same values written
+/// again); a shorter row is summed one value at a time.
 macro_rules! row_sum_3x3 {
-    ($out:expr, $bias:expr, [$($k:ident),+], [$($t:ident),+]) => {{
+    (@block $i:expr, $out:expr, [$($k:ident),+], [$($t:ident),+], |$d:ident, $sum:ident| $store:expr) => {{
         let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
-        let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
-        for (i, d) in $out.iter_mut().enumerate() {
-            *d = $bias
-                + (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
-                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
-                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
+        let i = $i;
+        let o: &mut [f32; 8] = (&mut $out[i..i + 8]).try_into().unwrap();
+        let w = |t: &[f32]| -> [f32; 8] { t[i..i + 8].try_into().unwrap() };
+        let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$(w($t)),+];
+        for l in 0..8 {
+            let $sum = (k0 * a0[l] + k1 * a1[l] + k2 * a2[l])
+                + (k3 * b0[l] + k4 * b1[l] + k5 * b2[l])
+                + (k6 * c0[l] + k7 * c1[l] + k8 * c2[l]);
+            let $d = &mut o[l];
+            $store;
         }
     }};
-    // The same sum added onto `out`.
+    ($out:expr, $bias:expr, [$($k:ident),+], [$($t:ident),+]) => {{
+        let out = &mut $out[..];
+        let n = out.len();
+        let mut i = 0;
+        while i + 8 <= n {
+            row_sum_3x3!(@block i, out, [$($k),+], [$($t),+], |d, sum| *d = $bias + sum);
+            i += 8;
+        }
+        if i < n {
+            if n >= 8 {
+                row_sum_3x3!(@block n - 8, out, [$($k),+], [$($t),+], |d, sum| *d = $bias + sum);
+            } else {
+                let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
+                let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
+                for (j, d) in out.iter_mut().enumerate() {
+                    *d = $bias
+                        + ((k0 * a0[j] + k1 * a1[j] + k2 * a2[j])
+                            + (k3 * b0[j] + k4 * b1[j] + k5 * b2[j])
+                            + (k6 * c0[j] + k7 * c1[j] + k8 * c2[j]));
+                }
+            }
+        }
+    }};
+    // The same sum added onto `out`, in the compiler's own vector loop (written as blocks of
+    // eight it made the stem kernel, the one user, slower: 0.45 -> 0.57 ms per step).
     (+= $out:expr, [$($k:ident),+], [$($t:ident),+]) => {{
         let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
         let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
@@ -647,7 +680,9 @@ fn depthwise_any(
     out: &mut [f32],
     padded: &mut Vec<f32>,
 ) {
-    let same = g.out_hw == g.in_hw && g.pad == [1, 1] && g.in_hw[1] >= 2;
+    // Rows of 8 to 9 values go through the padded copy, where they are one block of eight
+    // (straight from the input, their 6 or 7 inner values would be summed one at a time).
+    let same = g.out_hw == g.in_hw && g.pad == [1, 1] && g.in_hw[1] >= 10;
     if g.kernel == [3, 3] && g.stride == [1, 1] && same {
         depthwise3x3_same_impl(g, x, k, bias, out, padded)
     } else if g.kernel == [3, 3] && g.stride == [1, 1] && g.pad[0] <= 2 && g.pad[1] <= 2 {
