@@ -851,12 +851,30 @@ impl EvalOp for MaxPool2x2 {
 /// The 2x2 maxima of plane `x` (width `w`) into `o` (`ho` x `wo`).
 #[multiversion::multiversion(targets("x86_64+avx2"))]
 fn maxpool_plane(x: &[f32], w: usize, [ho, wo]: [usize; 2], o: &mut [f32]) {
+    let pair = |a: &[f32], b: &[f32], xo: usize| {
+        a[2 * xo]
+            .max(a[2 * xo + 1])
+            .max(b[2 * xo].max(b[2 * xo + 1]))
+    };
     for y in 0..ho {
         let (a, b) = (&x[2 * y * w..], &x[(2 * y + 1) * w..]);
-        for (xo, d) in o[y * wo..(y + 1) * wo].iter_mut().enumerate() {
-            *d = a[2 * xo]
-                .max(a[2 * xo + 1])
-                .max(b[2 * xo].max(b[2 * xo + 1]));
+        let row = &mut o[y * wo..(y + 1) * wo];
+        // Blocks of eight outputs from sixteen inputs of each row, as fixed-size arrays so
+        // that the compiler turns the even/odd picks into vector shuffles (a loop over the
+        // row ran one value at a time); the rest one by one.
+        let blocks = wo / 8;
+        for (i, d) in row[..blocks * 8].chunks_exact_mut(8).enumerate() {
+            let a16: &[f32; 16] = a[16 * i..16 * i + 16].try_into().unwrap();
+            let b16: &[f32; 16] = b[16 * i..16 * i + 16].try_into().unwrap();
+            let d: &mut [f32; 8] = d.try_into().unwrap();
+            for l in 0..8 {
+                d[l] = a16[2 * l]
+                    .max(a16[2 * l + 1])
+                    .max(b16[2 * l].max(b16[2 * l + 1]));
+            }
+        }
+        for (xo, d) in row.iter_mut().enumerate().skip(blocks * 8) {
+            *d = pair(a, b, xo);
         }
     }
 }
@@ -1297,6 +1315,43 @@ mod tests {
                         (a - want).abs() < 1e-5,
                         "{n}x{c}x{in_hw:?} plane {p} value {i}: {a} vs {want}"
                     );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn maxpool_takes_the_largest_of_each_2x2_block() {
+        let mut rnd = noise(99);
+        // Widths with whole blocks of eight outputs, blocks and a rest, and a rest only.
+        for (c, h, w) in [(3, 4, 32), (2, 6, 36), (1, 2, 2), (4, 8, 14)] {
+            let x: Vec<f32> = (0..c * h * w).map(|_| rnd()).collect();
+            let input = Tensor::from_shape(&[1, c, h, w], &x).unwrap().into_tvalue();
+            let out = MaxPool2x2 { parallel: false }
+                .eval_out_of_plan(tvec![input])
+                .unwrap()
+                .unwrap();
+            let (ho, wo) = (h / 2, w / 2);
+            assert_eq!(out[0].shape(), &[1, c, ho, wo]);
+            let got = values(&out[0]);
+            for p in 0..c {
+                for y in 0..ho {
+                    for xo in 0..wo {
+                        let at = |r: usize, q: usize| x[p * h * w + r * w + q];
+                        let want = [
+                            at(2 * y, 2 * xo),
+                            at(2 * y, 2 * xo + 1),
+                            at(2 * y + 1, 2 * xo),
+                            at(2 * y + 1, 2 * xo + 1),
+                        ]
+                        .into_iter()
+                        .fold(f32::NEG_INFINITY, f32::max);
+                        assert_eq!(
+                            got[(p * ho + y) * wo + xo],
+                            want,
+                            "{c}x{h}x{w} at {p} {y} {xo}"
+                        );
+                    }
                 }
             }
         }
