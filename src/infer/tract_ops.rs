@@ -1425,11 +1425,15 @@ mod tests {
     #[test]
     fn stem_conv_matches_the_formula() {
         let mut rnd = noise(4242);
-        // Even and odd sizes and paddings; one bias or one per output channel.
+        // Even and odd sizes and paddings, outputs narrower than eight, eight wide and wider
+        // (the rows' blocks of eight and their overlapping last block); one bias or one per
+        // output channel.
         for (c, o, in_hw, pad, after, one_bias, parallel) in [
             (2, 16, [12, 16], [1, 1], [1, 1], false, false),
             (1, 3, [7, 9], [0, 2], [1, 0], true, false),
             (3, 5, [5, 6], [2, 1], [0, 2], false, true),
+            (2, 4, [9, 22], [1, 1], [1, 1], false, false),
+            (4, 3, [10, 33], [0, 1], [1, 1], true, true),
         ] {
             let out_hw: [usize; 2] =
                 std::array::from_fn(|a| (in_hw[a] + pad[a] + after[a] - 3) / 2 + 1);
