@@ -87,7 +87,7 @@ pub struct Prelu {
 }
 
 /// A 1x1 convolution of an NCHW (or CHW) f32 tensor to one output channel, without bias:
-/// `out[n, 0, y, x] = sum over c of w[c] * in[n, c, y, x]`; inputs: data, weights [C].
+/// `out[n, 0, y, x] = sum over c of w[c] * in[n, c, y, x]`; inputs: data, weights of shape `[C]`.
 #[derive(Debug, Clone, Hash, PartialEq, Eq)]
 pub struct ToOneChannel {
     /// [N, 1, H, W] of the output.
