@@ -407,16 +407,29 @@ fn valid_range(k: usize, pad: usize, stride: usize, len: usize, out_len: usize) 
 /// of 8 or more ends with a block that overlaps the one before (the same values written
 /// again); a shorter row is summed one value at a time.
 macro_rules! row_sum_3x3 {
-    (@block $i:expr, $out:expr, [$($k:ident),+], [$($t:ident),+], |$d:ident, $sum:ident| $store:expr) => {{
+    // The nine-tap sum of output `i` (slices), or of lane `i` of a block (arrays).
+    (@sum $i:expr, [$($k:ident),+], [$($t:ident),+]) => {{
         let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
+        let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
+        let i = $i;
+        (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
+            + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
+            + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i])
+    }};
+    // Every output of `out` one after another, through `store`.
+    (@each $out:expr, [$($k:ident),+], [$($t:ident),+], |$d:ident, $sum:ident| $store:expr) => {{
+        for (i, $d) in $out.iter_mut().enumerate() {
+            let $sum = row_sum_3x3!(@sum i, [$($k),+], [$($t),+]);
+            $store;
+        }
+    }};
+    (@block $i:expr, $out:expr, [$($k:ident),+], [$($t:ident),+], |$d:ident, $sum:ident| $store:expr) => {{
         let i = $i;
         let o: &mut [f32; 8] = (&mut $out[i..i + 8]).try_into().unwrap();
         let w = |t: &[f32]| -> [f32; 8] { t[i..i + 8].try_into().unwrap() };
         let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$(w($t)),+];
         for l in 0..8 {
-            let $sum = (k0 * a0[l] + k1 * a1[l] + k2 * a2[l])
-                + (k3 * b0[l] + k4 * b1[l] + k5 * b2[l])
-                + (k6 * c0[l] + k7 * c1[l] + k8 * c2[l]);
+            let $sum = row_sum_3x3!(@sum l, [$($k),+], [a0, a1, a2, b0, b1, b2, c0, c1, c2]);
             let $d = &mut o[l];
             $store;
         }
@@ -433,27 +446,14 @@ macro_rules! row_sum_3x3 {
             if n >= 8 {
                 row_sum_3x3!(@block n - 8, out, [$($k),+], [$($t),+], |d, sum| *d = $bias + sum);
             } else {
-                let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
-                let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
-                for (j, d) in out.iter_mut().enumerate() {
-                    *d = $bias
-                        + ((k0 * a0[j] + k1 * a1[j] + k2 * a2[j])
-                            + (k3 * b0[j] + k4 * b1[j] + k5 * b2[j])
-                            + (k6 * c0[j] + k7 * c1[j] + k8 * c2[j]));
-                }
+                row_sum_3x3!(@each out, [$($k),+], [$($t),+], |d, sum| *d = $bias + sum);
             }
         }
     }};
     // The same sum added onto `out`, in the compiler's own vector loop (written as blocks of
     // eight it made the stem kernel, the one user, slower: 0.45 -> 0.57 ms per step).
     (+= $out:expr, [$($k:ident),+], [$($t:ident),+]) => {{
-        let [k0, k1, k2, k3, k4, k5, k6, k7, k8] = [$($k),+];
-        let [a0, a1, a2, b0, b1, b2, c0, c1, c2] = [$($t),+];
-        for (i, d) in $out.iter_mut().enumerate() {
-            *d += (k0 * a0[i] + k1 * a1[i] + k2 * a2[i])
-                + (k3 * b0[i] + k4 * b1[i] + k5 * b2[i])
-                + (k6 * c0[i] + k7 * c1[i] + k8 * c2[i]);
-        }
+        row_sum_3x3!(@each $out, [$($k),+], [$($t),+], |d, sum| *d += sum);
     }};
 }
 
@@ -867,10 +867,8 @@ fn maxpool_plane(x: &[f32], w: usize, [ho, wo]: [usize; 2], o: &mut [f32]) {
             let a16: &[f32; 16] = a[16 * i..16 * i + 16].try_into().unwrap();
             let b16: &[f32; 16] = b[16 * i..16 * i + 16].try_into().unwrap();
             let d: &mut [f32; 8] = d.try_into().unwrap();
-            for l in 0..8 {
-                d[l] = a16[2 * l]
-                    .max(a16[2 * l + 1])
-                    .max(b16[2 * l].max(b16[2 * l + 1]));
+            for (l, d) in d.iter_mut().enumerate() {
+                *d = pair(a16, b16, l);
             }
         }
         for (xo, d) in row.iter_mut().enumerate().skip(blocks * 8) {
