@@ -29,7 +29,9 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     let model = TractModel::load(&fixture_model()).unwrap();
     // The fixture's 46 depthwise convolutions, 9 Resize, 4 MaxPool, 3 PReLU, the stem
     // convolution and the three 1x1 convolutions to one channel (the ConfNet's last, and the
-    // segmentation head's, which tract splits in two) all move.
+    // segmentation head's, which tract splits in two) all move, and so do the other 47 1x1
+    // convolutions, as 50 nodes (tract cuts the heatmap head's into three sums over its
+    // input channels, and the one before it in two).
     let r = model.rewrites;
     assert_eq!(
         (
@@ -38,9 +40,10 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             r.maxpool,
             r.prelu,
             r.stem,
-            r.to_one_channel
+            r.to_one_channel,
+            r.pointwise
         ),
-        (46, 9, 4, 3, 1, 3),
+        (46, 9, 4, 3, 1, 3, 50),
         "{r:?}"
     );
     let with = agreement_with_onnxruntime(model);

@@ -7,7 +7,9 @@
 //! - 2x2 max pooling with stride 2 and no padding,
 //! - PReLU with one slope (tract-onnx's test, product and select, as one node),
 //! - 1x1 convolutions to one output channel (tract's `EinSum` `NIHW,I->NOHW`), whose
-//!   activations tract would otherwise pack for a matrix-vector product.
+//!   activations tract would otherwise pack for a matrix-vector product,
+//! - every other 1x1 convolution (`EinSum` `NIHW,OI->NOHW`), with the residual sum and ReLU
+//!   that follow it (`pointwise`).
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the
 //! results differ from tract's own kernels by float rounding only (summation order), which
@@ -32,6 +34,8 @@ pub struct Rewrites {
     pub stem: usize,
     /// 1x1 convolutions to one output channel.
     pub to_one_channel: usize,
+    /// Other 1x1 convolutions, with the residual sums and ReLUs fused into them.
+    pub pointwise: usize,
 }
 
 impl std::ops::AddAssign for Rewrites {
@@ -42,6 +46,7 @@ impl std::ops::AddAssign for Rewrites {
         self.prelu += r.prelu;
         self.stem += r.stem;
         self.to_one_channel += r.to_one_channel;
+        self.pointwise += r.pointwise;
     }
 }
 
@@ -127,6 +132,9 @@ kernel_op!(MaxPool2x2, "HmdkitMaxPool2x2", Validation::Accurate);
 kernel_op!(StemConv3x3S2, "HmdkitStemConv3x3S2", Validation::Rounding);
 kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
 kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
+
+mod pointwise;
+pub use pointwise::PointwiseConv;
 
 impl TypedOp for ToOneChannel {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
@@ -1145,6 +1153,9 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
         {
             done.stem += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
+        } else if let Some((new, last, inputs)) = pointwise::pointwise_for(model, node, parallel) {
+            done.pointwise += 1;
+            TypedModelPatch::replace_single_op(model, model.node(last), &inputs, new)?
         } else if let Some(new) = to_one_channel_for(model, node) {
             done.to_one_channel += 1;
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?

@@ -1,0 +1,559 @@
+//! 1x1 convolutions (tract's `EinSum` `NIHW,OI->NOHW`) with the residual sum and ReLU that
+//! follow them, computed straight from the NCHW activations.
+//!
+//! tract runs such a convolution as a matrix product whose activation operand it first
+//! copies into panels (`OptMatMulPack`), then adds a residual and applies a ReLU in a second
+//! pass (`OptBinChain(Add+Max)`). This kernel reads each input channel's row of pixels where
+//! it lies: a tile of 16 pixels by 6 output channels is summed over the input channels in
+//! twelve 8-wide AVX2 registers, and the residual and ReLU are applied as the tile is
+//! stored. It runs on x86-64 CPUs with AVX2 and FMA only; elsewhere tract's path stays.
+
+use super::{PARALLEL_MIN_OUTPUTS, plain_f32, uniform_konst};
+use std::sync::Arc;
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+use tract_onnx::tract_core::ops::binary::TypedBinOp;
+use tract_onnx::tract_core::ops::einsum::EinSum;
+
+/// Multiply-adds per image at or above which a layer splits its output channels over
+/// rayon's threads: as much work as the other kernels' 32 K outputs with 64 inputs each.
+const PARALLEL_MIN_PRODUCTS: usize = PARALLEL_MIN_OUTPUTS * 64;
+
+/// Output channels per tile (the last block of a layer may have fewer).
+const TILE_O: usize = 6;
+/// 8-wide registers per tile row.
+const TILE_V: usize = 2;
+/// Pixels per tile.
+const TILE_P: usize = 8 * TILE_V;
+
+/// Weights `[O, I]` of a 1x1 convolution in blocks of 6 output channels (the last block
+/// holds the rest), each block stored as `[I][its channels]`, so that a tile reads its
+/// channels' weights for one input channel together.
+#[derive(Debug, Clone)]
+pub struct TiledWeights {
+    values: Arc<Vec<f32>>,
+    outputs: usize,
+    inputs: usize,
+}
+
+impl TiledWeights {
+    /// From row-major `[outputs, inputs]` weights.
+    pub fn new(w: &[f32], outputs: usize, inputs: usize) -> Self {
+        assert_eq!(
+            w.len(),
+            outputs * inputs,
+            "weights of [{outputs}, {inputs}]"
+        );
+        let mut values = vec![0.0; outputs * inputs];
+        for (o, row) in w.chunks_exact(inputs).enumerate() {
+            let (first, r) = (o - o % TILE_O, o % TILE_O);
+            let height = (outputs - first).min(TILE_O);
+            for (i, &v) in row.iter().enumerate() {
+                values[first * inputs + i * height + r] = v;
+            }
+        }
+        Self {
+            values: Arc::new(values),
+            outputs,
+            inputs,
+        }
+    }
+}
+
+impl std::hash::Hash for TiledWeights {
+    fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
+        (self.outputs, self.inputs).hash(state);
+        for v in self.values.iter() {
+            v.to_bits().hash(state);
+        }
+    }
+}
+
+impl PartialEq for TiledWeights {
+    fn eq(&self, other: &Self) -> bool {
+        (self.outputs, self.inputs) == (other.outputs, other.inputs)
+            && self
+                .values
+                .iter()
+                .zip(other.values.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+}
+
+impl Eq for TiledWeights {}
+
+/// `out = [max(0,] W x [+ residual][)]` for an NCHW f32 tensor `x` of `I` channels and
+/// constant weights `W` of `[O, I]`; inputs: `x`, then the residual (`[N, O, H, W]`) if
+/// there is one.
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct PointwiseConv {
+    pub weights: TiledWeights,
+    pub residual: bool,
+    pub relu: bool,
+    /// Images, output channels, and pixels per channel plane.
+    pub noc: [usize; 3],
+    /// The output's shape: [N, O, H, W], or [O, H, W] for one image.
+    pub output: TVec<usize>,
+    /// Split large outputs over rayon's threads.
+    pub parallel: bool,
+}
+
+kernel_op!(PointwiseConv, "HmdkitPointwiseConv", Validation::Rounding);
+
+impl TypedOp for PointwiseConv {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        ensure!(
+            inputs.iter().all(|f| f.datum_type == f32::datum_type()),
+            "1x1 convolution of f32 only"
+        );
+        Ok(tvec!(f32::fact(&*self.output)))
+    }
+    as_op!();
+}
+
+impl EvalOp for PointwiseConv {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        use rayon::prelude::*;
+        let x = plain_f32(&inputs[0])?;
+        let residual = match self.residual {
+            true => Some(plain_f32(&inputs[1])?),
+            false => None,
+        };
+        let [n, o, hw] = self.noc;
+        let i = self.weights.inputs;
+        ensure!(
+            x.len() == n * i * hw && o == self.weights.outputs,
+            "1x1 convolution: {} input values for weights [{o}, {i}] and output {:?}",
+            x.len(),
+            self.output
+        );
+        ensure!(
+            residual.is_none_or(|r| r.len() == n * o * hw),
+            "1x1 convolution: residual of the wrong size"
+        );
+        // SAFETY: f32 has no invalid bit patterns, and `rows` writes every value of the
+        // output (tested against tract's own nodes on outputs of every size class).
+        let mut out = unsafe { Tensor::uninitialized::<f32>(&self.output)? };
+        {
+            let mut view = out.try_as_plain_ram_mut()?;
+            let out = view.as_slice_mut::<f32>()?;
+            let threads = rayon::current_num_threads();
+            for img in 0..n {
+                let x = &x[img * i * hw..(img + 1) * i * hw];
+                let r = residual.map(|r| &r[img * o * hw..(img + 1) * o * hw]);
+                let out = &mut out[img * o * hw..(img + 1) * o * hw];
+                let block_rows = |first: usize, out: &mut [f32]| {
+                    let r = r.map(|r| &r[first * hw..first * hw + out.len()]);
+                    self.rows(x, hw, first, r, out);
+                };
+                if self.parallel && threads > 1 && o > TILE_O && o * hw * i >= PARALLEL_MIN_PRODUCTS
+                {
+                    let per = o.div_ceil(threads).next_multiple_of(TILE_O);
+                    out.par_chunks_mut(per * hw)
+                        .enumerate()
+                        .for_each(|(g, og)| block_rows(g * per, og));
+                } else {
+                    block_rows(0, out);
+                }
+            }
+        }
+        Ok(tvec!(out.into_tvalue()))
+    }
+}
+
+impl PointwiseConv {
+    /// The output rows from `first` (a multiple of 6) on, as many as `out` holds, of one
+    /// image; `residual` holds the same rows.
+    fn rows(&self, x: &[f32], hw: usize, first: usize, residual: Option<&[f32]>, out: &mut [f32]) {
+        debug_assert_eq!(first % TILE_O, 0);
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: the rewrite builds this op only where the CPU has AVX2 and FMA
+            // (`available`); the slices' sizes are checked by `eval`.
+            unsafe { avx2::rows(&self.weights, x, hw, first, residual, self.relu, out) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (x, hw, first, residual, out);
+            unreachable!("the rewrite is made on x86-64 only")
+        }
+    }
+}
+
+/// Whether this CPU runs the kernel.
+fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{TILE_O, TILE_P, TILE_V, TiledWeights};
+    use std::arch::x86_64::*;
+
+    // Loads and stores go through the masked forms with every lane set, which LLVM turns
+    // into plain unaligned moves: `_mm256_loadu_ps` and `_mm256_storeu_ps` copy through a
+    // stack slot whose overlap the debug profile's precondition checks test, which kept
+    // the tile's sums from staying in registers.
+
+    /// 8 values from `p`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn load(p: *const f32) -> __m256 {
+        // SAFETY: the caller's `p` holds 8 values.
+        unsafe { _mm256_maskload_ps(p, _mm256_set1_epi32(-1)) }
+    }
+
+    /// 8 values to `p`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn save(p: *mut f32, v: __m256) {
+        // SAFETY: the caller's `p` holds 8 values.
+        unsafe { _mm256_maskstore_ps(p, _mm256_set1_epi32(-1), v) }
+    }
+
+    /// One tile: `R` output channels by 16 pixels. The 16 pixels of input channel k start
+    /// at `x + k * x_stride`, the tile's weights for it at `w + k * R`; output row r starts
+    /// at `out + r * out_stride`, and so does its residual at `res`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile<const R: usize>(
+        (x, x_stride): (*const f32, usize),
+        inputs: usize,
+        w: *const f32,
+        res: Option<*const f32>,
+        relu: bool,
+        (out, out_stride): (*mut f32, usize),
+    ) {
+        let mut c = [[_mm256_setzero_ps(); TILE_V]; R];
+        let (mut xk, mut wk) = (x, w);
+        for _ in 0..inputs {
+            // SAFETY: the caller's rows hold 16 values from `xk`, and `w` R per input
+            // channel.
+            unsafe {
+                let a: [__m256; TILE_V] = std::array::from_fn(|j| load(xk.add(8 * j)));
+                for (r, cr) in c.iter_mut().enumerate() {
+                    let b = _mm256_set1_ps(wk.add(r).read());
+                    for (cv, av) in cr.iter_mut().zip(a) {
+                        *cv = _mm256_fmadd_ps(av, b, *cv);
+                    }
+                }
+                xk = xk.wrapping_add(x_stride);
+                wk = wk.add(R);
+            }
+        }
+        for (r, cr) in c.iter().enumerate() {
+            for (j, &s) in cr.iter().enumerate() {
+                // SAFETY: the caller's output (and residual) rows hold 16 values.
+                unsafe {
+                    let at = r * out_stride + 8 * j;
+                    let mut v = s;
+                    if let Some(res) = res {
+                        v = _mm256_add_ps(v, load(res.add(at)));
+                    }
+                    if relu {
+                        v = _mm256_max_ps(v, _mm256_setzero_ps());
+                    }
+                    save(out.add(at), v);
+                }
+            }
+        }
+    }
+
+    /// [`super::PointwiseConv::rows`] on AVX2.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA; `x` holds `I * hw` values, `out` (and `residual`) a whole
+    /// number of rows of `hw` values from row `first` (a multiple of 6) on.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn rows(
+        w: &TiledWeights,
+        x: &[f32],
+        hw: usize,
+        first: usize,
+        residual: Option<&[f32]>,
+        relu: bool,
+        out: &mut [f32],
+    ) {
+        let inputs = w.inputs;
+        let rows = out.len() / hw;
+        let full = hw / TILE_P * TILE_P;
+        // The last partial tile of pixels: its input columns, residual and output rows as
+        // 16-wide rows, zero past the end.
+        let tail = hw - full;
+        let mut x_tail = vec![0.0f32; if tail > 0 { inputs * TILE_P } else { 0 }];
+        for (k, row) in x_tail.chunks_exact_mut(TILE_P).enumerate() {
+            row[..tail].copy_from_slice(&x[k * hw + full..(k + 1) * hw]);
+        }
+        let mut res_tail = [0.0f32; TILE_O * TILE_P];
+        let mut out_tail = [0.0f32; TILE_O * TILE_P];
+        for p0 in (0..hw).step_by(TILE_P) {
+            for b in (0..rows).step_by(TILE_O) {
+                let height = (rows - b).min(TILE_O);
+                let wb = w.values[(first + b) * inputs..].as_ptr();
+                let run = |x, res, out| {
+                    // SAFETY: `x`, `res` and `out` are checked by the two callers below,
+                    // the block's weights hold `height` values per input channel.
+                    unsafe {
+                        match height {
+                            6 => tile::<6>(x, inputs, wb, res, relu, out),
+                            5 => tile::<5>(x, inputs, wb, res, relu, out),
+                            4 => tile::<4>(x, inputs, wb, res, relu, out),
+                            3 => tile::<3>(x, inputs, wb, res, relu, out),
+                            2 => tile::<2>(x, inputs, wb, res, relu, out),
+                            _ => tile::<1>(x, inputs, wb, res, relu, out),
+                        }
+                    }
+                };
+                let at = b * hw + p0;
+                if p0 < full {
+                    // Rows b.. hold 16 values from p0, in `x`, the residual and `out`.
+                    let end = at + (height - 1) * hw + TILE_P;
+                    let res = residual.map(|v| v[at..end].as_ptr());
+                    run((x[p0..].as_ptr(), hw), res, (out[at..end].as_mut_ptr(), hw));
+                } else {
+                    let res = residual.map(|v| {
+                        for r in 0..height {
+                            let from = at + r * hw;
+                            res_tail[r * TILE_P..r * TILE_P + tail]
+                                .copy_from_slice(&v[from..from + tail]);
+                        }
+                        res_tail.as_ptr()
+                    });
+                    run(
+                        (x_tail.as_ptr(), TILE_P),
+                        res,
+                        (out_tail.as_mut_ptr(), TILE_P),
+                    );
+                    for r in 0..height {
+                        let to = at + r * hw;
+                        out[to..to + tail].copy_from_slice(&out_tail[r * TILE_P..][..tail]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `EinSum` `NIHW,OI->NOHW` of f32 data and constant weights, then optionally `Add` of a
+/// tensor of the output's shape (the residual), then optionally `Max` with 0 (ReLU): the
+/// replacement node, the last node it replaces, and its inputs.
+pub(super) fn pointwise_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    parallel: bool,
+) -> Option<(PointwiseConv, usize, TVec<OutletId>)> {
+    if !available() {
+        return None;
+    }
+    let op = node.op().downcast_ref::<EinSum>()?;
+    let [x, w] = [*node.inputs.first()?, *node.inputs.get(1)?];
+    let xf = model.outlet_fact(x).ok()?;
+    let wf = model.outlet_fact(w).ok()?;
+    let input = xf.shape.as_concrete()?;
+    let out_fact = model.outlet_fact(OutletId::new(node.id, 0)).ok()?;
+    let output: TVec<usize> = out_fact.shape.as_concrete()?.into();
+    // Images in, images out: with N, or one image without (tract drops a unit N in parts of
+    // a graph).
+    let images = |axes: &str, shape: &[usize]| match (axes, shape.len()) {
+        ("NIHW" | "NOHW", 4) => Some(shape[0]),
+        ("IHW" | "OHW", 3) => Some(1),
+        _ => None,
+    };
+    let axes = op.axes.to_string();
+    let (from, to) = axes.split_once("->")?;
+    let (x_axes, w_axes) = from.split_once(',')?;
+    let n = images(x_axes, input)?;
+    let ok = w_axes == "OI"
+        && images(to, &output)? == n
+        && node.inputs.len() == 2
+        && op.q_params.is_none()
+        && op.operating_dt == f32::datum_type()
+        && xf.datum_type == f32::datum_type()
+        && input[input.len() - 2..] == output[output.len() - 2..]
+        && output[output.len() - 3] > 1
+        && wf.shape.as_concrete() == Some(&[output[output.len() - 3], input[input.len() - 3]][..]);
+    if !ok {
+        return None;
+    }
+    let [i, o] = [input[input.len() - 3], output[output.len() - 3]];
+    let hw = output[output.len() - 2..].iter().product();
+    let k = wf.konst.as_ref()?.cast_to::<f32>().ok()?;
+    let weights = TiledWeights::new(k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?, o, i);
+    let mut inputs = tvec![x];
+    let mut last = node.id;
+    // The node that alone reads `last`'s output, if `last`'s output is not a model output.
+    let only_successor = |last: usize| -> Option<&TypedNode> {
+        let outlet = OutletId::new(last, 0);
+        let succ = &model.node(last).outputs[0].successors;
+        (succ.len() == 1 && !model.output_outlets().ok()?.contains(&outlet))
+            .then(|| model.node(succ[0].node))
+    };
+    let bin = |n: &TypedNode, name: &str| {
+        n.op()
+            .downcast_ref::<TypedBinOp>()
+            .is_some_and(|b| b.0.name() == name && n.inputs.len() == 2)
+    };
+    let same_shape = |o: OutletId| {
+        model
+            .outlet_fact(o)
+            .is_ok_and(|f| f.shape == out_fact.shape)
+    };
+    let mut residual = false;
+    if let Some(add) = only_successor(last).filter(|n| bin(n, "Add")) {
+        let me = OutletId::new(last, 0);
+        let other = if add.inputs[0] == me {
+            add.inputs[1]
+        } else {
+            add.inputs[0]
+        };
+        let f = model.outlet_fact(other).ok()?;
+        if other != me
+            && same_shape(other)
+            && same_shape(OutletId::new(add.id, 0))
+            && f.datum_type == f32::datum_type()
+        {
+            inputs.push(other);
+            residual = true;
+            last = add.id;
+        }
+    }
+    let mut relu = false;
+    if let Some(max) = only_successor(last).filter(|n| bin(n, "Max")) {
+        let me = OutletId::new(last, 0);
+        let other = if max.inputs[0] == me {
+            max.inputs[1]
+        } else {
+            max.inputs[0]
+        };
+        if other != me
+            && uniform_konst(model, other) == Some(0.0)
+            && same_shape(OutletId::new(max.id, 0))
+        {
+            relu = true;
+            last = max.id;
+        }
+    }
+    let new = PointwiseConv {
+        weights,
+        residual,
+        relu,
+        noc: [n, o, hw],
+        output,
+        parallel,
+    };
+    Some((new, last, inputs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::rewrite;
+    use super::*;
+    use tract_onnx::tract_core::axes::AxesMapping;
+    use tract_onnx::tract_core::ops::math::{add, max};
+
+    /// tract's own nodes are the reference: a model of `EinSum` [-> `Add`] [-> `Max` 0] is
+    /// run before and after [`rewrite`] fuses it into one [`PointwiseConv`].
+    #[test]
+    fn pointwise_convolutions_match_tracts_nodes() {
+        if !available() {
+            eprintln!("SKIPPED: this CPU has no AVX2 and FMA; the kernel is not used here");
+            return;
+        }
+        let mut seed = 99u32;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32 - 0.5
+        };
+        // Axes, [N, I, H, W], O: pixels per image a multiple of 16 or not, every height of
+        // the last block of output channels (1-6), one and several threads' worth of
+        // outputs, and the forms without N that tract makes of one image.
+        let nchw = "NIHW,OI->NOHW";
+        let cases = [
+            (nchw, [1, 64, 24, 32], 64, true, true, true),
+            (nchw, [1, 256, 24, 32], 64, false, true, true),
+            (nchw, [1, 192, 6, 8], 192, true, true, false),
+            (nchw, [2, 7, 5, 7], 6, true, false, false),
+            (nchw, [1, 3, 1, 30], 5, false, false, true),
+            (nchw, [1, 16, 48, 64], 32, false, true, true),
+            (nchw, [1, 9, 2, 2], 2, true, true, false),
+            (nchw, [1, 5, 4, 4], 9, true, true, false),
+            (nchw, [1, 4, 3, 11], 7, false, true, false),
+            ("IHW,OI->OHW", [1, 32, 48, 64], 32, true, true, true),
+            ("NIHW,OI->OHW", [1, 13, 3, 5], 3, false, true, false),
+            ("IHW,OI->NOHW", [1, 6, 2, 9], 8, true, false, false),
+        ];
+        for (axes, [n, i, h, w], o, residual, relu, parallel) in cases {
+            let what = format!(
+                "{axes} {:?} -> {o}, residual {residual}, relu {relu}",
+                [n, i, h, w]
+            );
+            let shape = |with_n: bool, c: usize| match with_n {
+                true => tvec![n, c, h, w],
+                false => tvec![c, h, w],
+            };
+            let (x_shape, y_shape) = (
+                shape(axes.starts_with('N'), i),
+                shape(axes.contains(">N"), o),
+            );
+            let mut model = TypedModel::default();
+            let x = model.add_source("x", f32::fact(&*x_shape)).unwrap();
+            let r = model.add_source("r", f32::fact(&*y_shape)).unwrap();
+            let wv: Vec<f32> = (0..o * i).map(|_| rnd()).collect();
+            let wt = model
+                .add_const("w", Tensor::from_shape(&[o, i], &wv).unwrap())
+                .unwrap();
+            let mapping: AxesMapping = axes.parse().unwrap();
+            let mut y = model
+                .wire_node("einsum", EinSum::new(mapping, f32::datum_type()), &[x, wt])
+                .unwrap();
+            if residual {
+                y = model.wire_node("add", add(), &[r, y[0]]).unwrap();
+            }
+            if relu {
+                let zero = Tensor::zero::<f32>(&vec![1; y_shape.len()]).unwrap();
+                let zero = model.add_const("zero", zero).unwrap();
+                y = model.wire_node("relu", max(), &[y[0], zero]).unwrap();
+            }
+            model.select_output_outlets(&y).unwrap();
+            let data = |len: usize, rnd: &mut dyn FnMut() -> f32| {
+                (0..len).map(|_| rnd()).collect::<Vec<f32>>()
+            };
+            let xs = Tensor::from_shape(&x_shape, &data(n * i * h * w, &mut rnd)).unwrap();
+            let rs = Tensor::from_shape(&y_shape, &data(n * o * h * w, &mut rnd)).unwrap();
+            let run = |m: TypedModel| {
+                let out = m
+                    .into_runnable()
+                    .unwrap()
+                    .run(tvec![xs.clone().into_tvalue(), rs.clone().into_tvalue()])
+                    .unwrap();
+                let v = out[0].try_as_plain_ram().unwrap();
+                (
+                    out[0].shape().to_vec(),
+                    v.as_slice::<f32>().unwrap().to_vec(),
+                )
+            };
+            let want = run(model.clone());
+            let done = rewrite(&mut model, parallel).unwrap();
+            assert_eq!(done.pointwise, 1, "{what}");
+            let node = model
+                .nodes()
+                .iter()
+                .find_map(|n| n.op().downcast_ref::<PointwiseConv>())
+                .expect("a fused node");
+            assert_eq!((node.residual, node.relu), (residual, relu), "{what}");
+            let got = run(model);
+            assert_eq!(got.0, want.0, "{what}");
+            for (g, w) in got.1.iter().zip(&want.1) {
+                assert!((g - w).abs() < 1e-5, "{what}: {g} vs {w}");
+            }
+        }
+    }
+}
