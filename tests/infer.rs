@@ -31,7 +31,8 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     // convolution and the three 1x1 convolutions to one channel (the ConfNet's last, and the
     // segmentation head's, which tract splits in two) all move, and so do the other 47 1x1
     // convolutions, as 50 nodes (tract cuts the heatmap head's into three sums over its
-    // input channels, and the one before it in two).
+    // input channels, and the one before it in two), and the ConfNet's three dense 3x3
+    // convolutions, each with the PReLU after it fused in.
     let r = model.rewrites;
     assert_eq!(
         (
@@ -41,9 +42,11 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             r.prelu,
             r.stem,
             r.to_one_channel,
-            r.pointwise
+            r.pointwise,
+            r.conv3x3,
+            r.prelu_in_conv3x3
         ),
-        (46, 9, 4, 3, 1, 3, 50),
+        (46, 9, 4, 3, 1, 3, 50, 3, 3),
         "{r:?}"
     );
     let with = agreement_with_onnxruntime(model);

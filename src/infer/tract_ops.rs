@@ -10,6 +10,7 @@
 //!   activations tract would otherwise pack for a matrix-vector product,
 //! - every other 1x1 convolution (`EinSum` `NIHW,OI->NOHW`), with the residual sum and ReLU
 //!   that follow it (`pointwise`).
+//! - dense 3x3 convolutions with stride 1 and padding 1 (`conv3x3`).
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the
 //! results differ from tract's own kernels by float rounding only (summation order), which
@@ -36,6 +37,10 @@ pub struct Rewrites {
     pub to_one_channel: usize,
     /// Other 1x1 convolutions, with the residual sums and ReLUs fused into them.
     pub pointwise: usize,
+    /// Dense 3x3 convolutions with stride 1 and padding 1.
+    pub conv3x3: usize,
+    /// Of the PReLUs, those fused into the 3x3 convolution before them.
+    pub prelu_in_conv3x3: usize,
 }
 
 impl std::ops::AddAssign for Rewrites {
@@ -47,6 +52,8 @@ impl std::ops::AddAssign for Rewrites {
         self.stem += r.stem;
         self.to_one_channel += r.to_one_channel;
         self.pointwise += r.pointwise;
+        self.conv3x3 += r.conv3x3;
+        self.prelu_in_conv3x3 += r.prelu_in_conv3x3;
     }
 }
 
@@ -133,7 +140,10 @@ kernel_op!(StemConv3x3S2, "HmdkitStemConv3x3S2", Validation::Rounding);
 kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
 kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
 
+mod conv3x3;
 mod pointwise;
+mod tiles;
+pub use conv3x3::Conv3x3;
 pub use pointwise::PointwiseConv;
 
 impl TypedOp for ToOneChannel {
@@ -1141,7 +1151,14 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
     for id in model.eval_order()? {
         let node = model.node(id);
         let op = node.op();
-        let patch = if let Some(new) = op
+        let patch = if let Some(new) = op.downcast_ref::<Conv>().and_then(|c| {
+            let n = conv_node(model, node, c)?;
+            conv3x3::conv3x3_for(model, node, c, &n, parallel)
+        }) {
+            done.conv3x3 += 1;
+            let inputs = [node.inputs[0], node.inputs[2]];
+            TypedModelPatch::replace_single_op(model, node, &inputs, new)?
+        } else if let Some(new) = op
             .downcast_ref::<Conv>()
             .and_then(|c| depthwise_for(model, node, c, parallel))
         {
@@ -1161,7 +1178,14 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
             TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
         } else if let Some((x, new)) = prelu_for(model, node) {
             done.prelu += 1;
-            TypedModelPatch::replace_single_op(model, node, &[x], new)?
+            let slope = f32::from_bits(new.slope_bits);
+            match conv3x3::with_prelu(model, node, x, slope) {
+                Some((fused, inputs)) => {
+                    done.prelu_in_conv3x3 += 1;
+                    TypedModelPatch::replace_single_op(model, node, &inputs, fused)?
+                }
+                None => TypedModelPatch::replace_single_op(model, node, &[x], new)?,
+            }
         } else if let Some(new) = op
             .downcast_ref::<Resize>()
             .and_then(|r| resize_for(model, node, r, parallel))

@@ -8,8 +8,8 @@
 //! twelve 8-wide AVX2 registers, and the residual and ReLU are applied as the tile is
 //! stored. It runs on x86-64 CPUs with AVX2 and FMA only; elsewhere tract's path stays.
 
+use super::tiles::{TILE_O, TiledWeights, available};
 use super::{PARALLEL_MIN_OUTPUTS, plain_f32, uniform_konst};
-use std::sync::Arc;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::binary::TypedBinOp;
@@ -18,69 +18,6 @@ use tract_onnx::tract_core::ops::einsum::EinSum;
 /// Multiply-adds per image at or above which a layer splits its output channels over
 /// rayon's threads: as much work as the other kernels' 32 K outputs with 64 inputs each.
 const PARALLEL_MIN_PRODUCTS: usize = PARALLEL_MIN_OUTPUTS * 64;
-
-/// Output channels per tile (the last block of a layer may have fewer).
-const TILE_O: usize = 6;
-/// 8-wide registers per tile row.
-const TILE_V: usize = 2;
-/// Pixels per tile.
-const TILE_P: usize = 8 * TILE_V;
-
-/// Weights `[O, I]` of a 1x1 convolution in blocks of 6 output channels (the last block
-/// holds the rest), each block stored as `[I][its channels]`, so that a tile reads its
-/// channels' weights for one input channel together.
-#[derive(Debug, Clone)]
-pub struct TiledWeights {
-    values: Arc<Vec<f32>>,
-    outputs: usize,
-    inputs: usize,
-}
-
-impl TiledWeights {
-    /// From row-major `[outputs, inputs]` weights.
-    pub fn new(w: &[f32], outputs: usize, inputs: usize) -> Self {
-        assert_eq!(
-            w.len(),
-            outputs * inputs,
-            "weights of [{outputs}, {inputs}]"
-        );
-        let mut values = vec![0.0; outputs * inputs];
-        for (o, row) in w.chunks_exact(inputs).enumerate() {
-            let (first, r) = (o - o % TILE_O, o % TILE_O);
-            let height = (outputs - first).min(TILE_O);
-            for (i, &v) in row.iter().enumerate() {
-                values[first * inputs + i * height + r] = v;
-            }
-        }
-        Self {
-            values: Arc::new(values),
-            outputs,
-            inputs,
-        }
-    }
-}
-
-impl std::hash::Hash for TiledWeights {
-    fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
-        (self.outputs, self.inputs).hash(state);
-        for v in self.values.iter() {
-            v.to_bits().hash(state);
-        }
-    }
-}
-
-impl PartialEq for TiledWeights {
-    fn eq(&self, other: &Self) -> bool {
-        (self.outputs, self.inputs) == (other.outputs, other.inputs)
-            && self
-                .values
-                .iter()
-                .zip(other.values.iter())
-                .all(|(a, b)| a.to_bits() == b.to_bits())
-    }
-}
-
-impl Eq for TiledWeights {}
 
 /// `out = [max(0,] W x [+ residual][)]` for an NCHW f32 tensor `x` of `I` channels and
 /// constant weights `W` of `[O, I]`; inputs: `x`, then the residual (`[N, O, H, W]`) if
@@ -182,88 +119,9 @@ impl PointwiseConv {
     }
 }
 
-/// Whether this CPU runs the kernel.
-fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{TILE_O, TILE_P, TILE_V, TiledWeights};
-    use std::arch::x86_64::*;
-
-    // Loads and stores go through the masked forms with every lane set, which LLVM turns
-    // into plain unaligned moves: `_mm256_loadu_ps` and `_mm256_storeu_ps` copy through a
-    // stack slot whose overlap the debug profile's precondition checks test, which kept
-    // the tile's sums from staying in registers.
-
-    /// 8 values from `p`.
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn load(p: *const f32) -> __m256 {
-        // SAFETY: the caller's `p` holds 8 values.
-        unsafe { _mm256_maskload_ps(p, _mm256_set1_epi32(-1)) }
-    }
-
-    /// 8 values to `p`.
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn save(p: *mut f32, v: __m256) {
-        // SAFETY: the caller's `p` holds 8 values.
-        unsafe { _mm256_maskstore_ps(p, _mm256_set1_epi32(-1), v) }
-    }
-
-    /// One tile: `R` output channels by 16 pixels. The 16 pixels of input channel k start
-    /// at `x + k * x_stride`, the tile's weights for it at `w + k * R`; output row r starts
-    /// at `out + r * out_stride`, and so does its residual at `res`.
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn tile<const R: usize>(
-        (x, x_stride): (*const f32, usize),
-        inputs: usize,
-        w: *const f32,
-        res: Option<*const f32>,
-        relu: bool,
-        (out, out_stride): (*mut f32, usize),
-    ) {
-        let mut c = [[_mm256_setzero_ps(); TILE_V]; R];
-        let (mut xk, mut wk) = (x, w);
-        for _ in 0..inputs {
-            // SAFETY: the caller's rows hold 16 values from `xk`, and `w` R per input
-            // channel.
-            unsafe {
-                let a: [__m256; TILE_V] = std::array::from_fn(|j| load(xk.add(8 * j)));
-                for (r, cr) in c.iter_mut().enumerate() {
-                    let b = _mm256_set1_ps(wk.add(r).read());
-                    for (cv, av) in cr.iter_mut().zip(a) {
-                        *cv = _mm256_fmadd_ps(av, b, *cv);
-                    }
-                }
-                xk = xk.wrapping_add(x_stride);
-                wk = wk.add(R);
-            }
-        }
-        for (r, cr) in c.iter().enumerate() {
-            for (j, &s) in cr.iter().enumerate() {
-                // SAFETY: the caller's output (and residual) rows hold 16 values.
-                unsafe {
-                    let at = r * out_stride + 8 * j;
-                    let mut v = s;
-                    if let Some(res) = res {
-                        v = _mm256_add_ps(v, load(res.add(at)));
-                    }
-                    if relu {
-                        v = _mm256_max_ps(v, _mm256_setzero_ps());
-                    }
-                    save(out.add(at), v);
-                }
-            }
-        }
-    }
+    use super::super::tiles::{TILE_O, TILE_P, TiledWeights, avx2::Tile};
 
     /// [`super::PointwiseConv::rows`] on AVX2.
     ///
@@ -296,19 +154,21 @@ mod avx2 {
             for b in (0..rows).step_by(TILE_O) {
                 let height = (rows - b).min(TILE_O);
                 let wb = w.values[(first + b) * inputs..].as_ptr();
-                let run = |x, res, out| {
+                let run = |(x, ci_stride), res, (out, out_stride)| {
+                    let t = Tile {
+                        x,
+                        ci_stride,
+                        inputs,
+                        w: wb,
+                        bias: None,
+                        res,
+                        slope: relu.then_some(0.0),
+                        out,
+                        out_stride,
+                    };
                     // SAFETY: `x`, `res` and `out` are checked by the two callers below,
                     // the block's weights hold `height` values per input channel.
-                    unsafe {
-                        match height {
-                            6 => tile::<6>(x, inputs, wb, res, relu, out),
-                            5 => tile::<5>(x, inputs, wb, res, relu, out),
-                            4 => tile::<4>(x, inputs, wb, res, relu, out),
-                            3 => tile::<3>(x, inputs, wb, res, relu, out),
-                            2 => tile::<2>(x, inputs, wb, res, relu, out),
-                            _ => tile::<1>(x, inputs, wb, res, relu, out),
-                        }
-                    }
+                    unsafe { t.run(height, [0]) }
                 };
                 let at = b * hw + p0;
                 if p0 < full {

@@ -1,0 +1,328 @@
+//! Dense 3x3 convolutions with stride 1 and padding 1 (the ConfNet's three), on the tile
+//! kernel of `tiles`: each input plane is copied once with a zero border, and a tile of 16
+//! pixels of one output row by 6 output channels sums its input channels' nine taps straight
+//! from the padded planes. tract runs these as an im2col matrix product.
+
+use super::tiles::{TILE_O, TILE_P, TiledWeights, available};
+use super::{ConvNode, PARALLEL_MIN_OUTPUTS, plain_f32};
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+use tract_onnx::tract_core::ops::cnn::Conv;
+
+/// Multiply-adds at or above which a convolution splits its output channels over rayon's
+/// threads (as for the 1x1 kernel).
+const PARALLEL_MIN_PRODUCTS: usize = PARALLEL_MIN_OUTPUTS * 64;
+
+/// Dense 3x3 convolution, stride 1, zero padding 1, of one f32 image (`[1, I, H, W]` or
+/// `[I, H, W]`, at least 16 wide) by constant weights `[O, I, 3, 3]`; inputs: the data, the
+/// bias (one value or O).
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct Conv3x3 {
+    /// The weights as `[O, I * 9]`.
+    pub weights: TiledWeights,
+    /// Input channels.
+    pub inputs: usize,
+    /// Output channels, height, width.
+    pub ohw: [usize; 3],
+    /// The output's shape: [1, O, H, W] or [O, H, W].
+    pub output: TVec<usize>,
+    /// A PReLU fused after it: the bits of its one slope.
+    pub prelu_slope_bits: Option<u32>,
+    /// Split large outputs over rayon's threads.
+    pub parallel: bool,
+}
+
+kernel_op!(Conv3x3, "HmdkitConv3x3", Validation::Rounding);
+
+impl TypedOp for Conv3x3 {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        ensure!(
+            inputs.iter().all(|f| f.datum_type == f32::datum_type()),
+            "3x3 convolution of f32 only"
+        );
+        Ok(tvec!(f32::fact(&*self.output)))
+    }
+    as_op!();
+}
+
+impl EvalOp for Conv3x3 {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        use rayon::prelude::*;
+        let x = plain_f32(&inputs[0])?;
+        let bias = plain_f32(&inputs[1])?;
+        let [o, h, w] = self.ohw;
+        let i = self.inputs;
+        ensure!(
+            x.len() == i * h * w && (bias.len() == 1 || bias.len() == o),
+            "3x3 convolution: {} input values and {} biases for {i} -> {:?}",
+            x.len(),
+            bias.len(),
+            self.ohw
+        );
+        let bias: Vec<f32> = match bias.len() {
+            1 => vec![bias[0]; o],
+            _ => bias.to_vec(),
+        };
+        // Every input plane with a zero border of one value.
+        let (hp, wp) = (h + 2, w + 2);
+        let mut padded = vec![0.0f32; i * hp * wp];
+        for (plane, src) in padded.chunks_exact_mut(hp * wp).zip(x.chunks_exact(h * w)) {
+            for (row, s) in plane[wp..].chunks_exact_mut(wp).zip(src.chunks_exact(w)) {
+                row[1..=w].copy_from_slice(s);
+            }
+        }
+        // SAFETY: f32 has no invalid bit patterns, and `rows` writes every output value
+        // (tested against the formula, planes of widths a multiple of 16 and not).
+        let mut out = unsafe { Tensor::uninitialized::<f32>(&self.output)? };
+        {
+            let mut view = out.try_as_plain_ram_mut()?;
+            let out = view.as_slice_mut::<f32>()?;
+            let rows = |first: usize, out: &mut [f32]| {
+                self.rows(&padded, &bias[first..], first, out);
+            };
+            let threads = rayon::current_num_threads();
+            if self.parallel
+                && threads > 1
+                && o > TILE_O
+                && o * h * w * i * 9 >= PARALLEL_MIN_PRODUCTS
+            {
+                let per = o.div_ceil(threads).next_multiple_of(TILE_O);
+                out.par_chunks_mut(per * h * w)
+                    .enumerate()
+                    .for_each(|(g, og)| rows(g * per, og));
+            } else {
+                rows(0, out);
+            }
+        }
+        Ok(tvec!(out.into_tvalue()))
+    }
+}
+
+impl Conv3x3 {
+    /// The output planes from channel `first` (a multiple of 6) on, as many as `out`
+    /// holds, from the zero-bordered input planes; `bias` starts at channel `first`.
+    fn rows(&self, padded: &[f32], bias: &[f32], first: usize, out: &mut [f32]) {
+        let [_, h, w] = self.ohw;
+        let (wp, plane) = (w + 2, (h + 2) * (w + 2));
+        let channels = out.len() / (h * w);
+        assert!(
+            padded.len() == self.inputs * plane
+                && bias.len() >= channels
+                && w >= TILE_P
+                && first.is_multiple_of(TILE_O)
+                && self.weights.values.len() >= (first + channels) * self.inputs * 9,
+            "3x3 convolution: buffers do not match {:?}",
+            self.ohw
+        );
+        let taps = [0, 1, 2, wp, wp + 1, wp + 2, 2 * wp, 2 * wp + 1, 2 * wp + 2];
+        // Tiles of 16 pixels along each row; the last one ends at the row's end and may
+        // overlap the one before (it writes the same values there).
+        let starts = (0..w / TILE_P)
+            .map(|t| t * TILE_P)
+            .chain((w % TILE_P != 0).then_some(w - TILE_P));
+        let starts: Vec<usize> = starts.collect();
+        for y in 0..h {
+            for b in (0..channels).step_by(TILE_O) {
+                let height = (channels - b).min(TILE_O);
+                for &x0 in &starts {
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        use super::tiles::avx2::Tile;
+                        let t = Tile {
+                            x: padded[y * wp + x0..].as_ptr(),
+                            ci_stride: plane,
+                            inputs: self.inputs,
+                            w: self.weights.values[(first + b) * self.inputs * 9..].as_ptr(),
+                            bias: Some(bias[b..].as_ptr()),
+                            res: None,
+                            slope: self.prelu_slope_bits.map(f32::from_bits),
+                            out: out[b * h * w + y * w + x0..].as_mut_ptr(),
+                            out_stride: h * w,
+                        };
+                        // SAFETY: the rewrite builds this op only where the CPU has AVX2
+                        // and FMA; the tile reads rows y..y+2, columns x0..x0+18 of every
+                        // padded plane (x0 + 16 <= w), the block's weights and `height`
+                        // biases (checked above), and writes 16 values of `height` output
+                        // planes.
+                        unsafe { t.run(height, taps) };
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    {
+                        let _ = (x0, height, taps);
+                        unreachable!("the rewrite is made on x86-64 only")
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A convolution that [`Conv3x3`] computes: one group, 3x3, stride 1, padding 1 on each
+/// side, one image of at least 16 columns, constant weights.
+pub(super) fn conv3x3_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    conv: &Conv,
+    n: &ConvNode,
+    parallel: bool,
+) -> Option<Conv3x3> {
+    let ok = available()
+        && conv.group == 1
+        && n.kernel == [3, 3]
+        && n.stride == [1, 1]
+        && n.pad_before == [1, 1]
+        && n.output[2..] == n.input[2..]
+        && n.input[0] == 1
+        && n.input[3] >= TILE_P;
+    if !ok {
+        return None;
+    }
+    let k = model.outlet_fact(node.inputs[1]).ok()?.konst.clone()?;
+    let k = k.cast_to::<f32>().ok()?;
+    let [i, o] = [n.input[1], n.output[1]];
+    let weights = TiledWeights::new(k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?, o, i * 9);
+    let output = model
+        .outlet_fact(OutletId::new(node.id, 0))
+        .ok()?
+        .shape
+        .as_concrete()?
+        .into();
+    Some(Conv3x3 {
+        weights,
+        inputs: i,
+        ohw: [o, n.output[2], n.output[3]],
+        output,
+        prelu_slope_bits: None,
+        parallel,
+    })
+}
+
+/// The [`Conv3x3`] node at `x` with the PReLU of slope `slope` that reads it fused in, if
+/// that PReLU's three nodes (the test, the product, the select `iff`) alone read it: the
+/// fused node and its inputs.
+pub(super) fn with_prelu(
+    model: &TypedModel,
+    iff: &TypedNode,
+    x: OutletId,
+    slope: f32,
+) -> Option<(Conv3x3, TVec<OutletId>)> {
+    let conv = model.node(x.node);
+    let op = conv.op().downcast_ref::<Conv3x3>()?;
+    let prelu = [iff.id, iff.inputs.first()?.node, iff.inputs.get(1)?.node];
+    let outputs = model.output_outlets().ok()?;
+    let only_prelu = |n: usize, readers: &[usize]| {
+        !outputs.contains(&OutletId::new(n, 0))
+            && model.node(n).outputs[0]
+                .successors
+                .iter()
+                .all(|s| readers.contains(&s.node))
+    };
+    let ok = op.prelu_slope_bits.is_none()
+        && x.slot == 0
+        && only_prelu(x.node, &prelu)
+        && only_prelu(prelu[1], &[iff.id])
+        && only_prelu(prelu[2], &[iff.id]);
+    ok.then(|| {
+        let fused = Conv3x3 {
+            prelu_slope_bits: Some(slope.to_bits()),
+            ..op.clone()
+        };
+        (fused, conv.inputs.iter().copied().collect())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The convolution formula in f64, zero outside the plane.
+    fn direct(
+        x: &[f32],
+        k: &[f32],
+        b: &[f32],
+        [i, o, h, w]: [usize; 4],
+        slope: Option<f32>,
+    ) -> Vec<f64> {
+        let mut out = vec![0.0; o * h * w];
+        for oc in 0..o {
+            for y in 0..h {
+                for xx in 0..w {
+                    let mut s = b[if b.len() == 1 { 0 } else { oc }] as f64;
+                    for c in 0..i {
+                        for dy in 0..3 {
+                            for dx in 0..3 {
+                                let (yy, xs) = (y + dy, xx + dx);
+                                if (1..=h).contains(&yy) && (1..=w).contains(&xs) {
+                                    s += k[((oc * i + c) * 3 + dy) * 3 + dx] as f64
+                                        * x[(c * h + yy - 1) * w + xs - 1] as f64;
+                                }
+                            }
+                        }
+                    }
+                    out[(oc * h + y) * w + xx] = match slope {
+                        Some(a) if s < 0.0 => s * a as f64,
+                        _ => s,
+                    };
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn conv3x3_matches_the_formula() {
+        if !available() {
+            eprintln!("SKIPPED: this CPU has no AVX2 and FMA; the kernel is not used here");
+            return;
+        }
+        let mut seed = 7u32;
+        let mut rnd = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed as f32 / u32::MAX as f32 - 0.5
+        };
+        // [I, O, H, W], one bias or per channel, a PReLU after or not, split over threads
+        // or not: the ConfNet's three, widths a multiple of 16 and not, every height of the
+        // last channel block.
+        for (dims, one_bias, slope, parallel) in [
+            ([32, 64, 48, 64], false, Some(0.25), true),
+            ([16, 32, 48, 64], false, None, false),
+            ([1, 16, 48, 64], true, Some(-0.5), false),
+            ([3, 7, 5, 17], false, Some(0.0), false),
+            ([2, 11, 1, 16], true, None, true),
+            ([4, 9, 3, 40], false, None, false),
+        ] {
+            let [i, o, h, w] = dims;
+            let x: Vec<f32> = (0..i * h * w).map(|_| rnd()).collect();
+            let k: Vec<f32> = (0..o * i * 9).map(|_| rnd()).collect();
+            let b: Vec<f32> = (0..if one_bias { 1 } else { o }).map(|_| rnd()).collect();
+            let op = Conv3x3 {
+                weights: TiledWeights::new(&k, o, i * 9),
+                inputs: i,
+                ohw: [o, h, w],
+                output: tvec![1, o, h, w],
+                prelu_slope_bits: slope.map(f32::to_bits),
+                parallel,
+            };
+            let out = op
+                .eval_out_of_plan(tvec![
+                    Tensor::from_shape(&[1, i, h, w], &x).unwrap().into_tvalue(),
+                    Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
+                ])
+                .unwrap()
+                .unwrap();
+            assert_eq!(out[0].shape(), &[1, o, h, w]);
+            let got = out[0].try_as_plain_ram().unwrap();
+            let got = got.as_slice::<f32>().unwrap();
+            for (n, (g, want)) in got.iter().zip(direct(&x, &k, &b, dims, slope)).enumerate() {
+                assert!(
+                    (*g as f64 - want).abs() < 1e-4,
+                    "{dims:?} value {n}: {g} vs {want}"
+                );
+            }
+        }
+    }
+}

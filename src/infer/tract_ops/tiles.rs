@@ -1,0 +1,204 @@
+//! The tile kernel of hmdkit's dense convolutions (1x1 and 3x3): `R` output channels by 16
+//! pixels summed over input channels and kernel taps in twelve 8-wide AVX2 registers, read
+//! straight from NCHW planes, with the bias, residual and ReLU or PReLU applied as the tile
+//! is stored. x86-64 with AVX2 and FMA only ([`available`]).
+
+use std::sync::Arc;
+
+/// Output channels per tile (the last block of a layer may have fewer).
+pub const TILE_O: usize = 6;
+/// 8-wide registers per tile row.
+pub const TILE_V: usize = 2;
+/// Pixels per tile.
+pub const TILE_P: usize = 8 * TILE_V;
+
+/// Weights `[O, K]` (K: input channels times kernel taps, in OIHW order) in blocks of 6
+/// output channels (the last block holds the rest), each block stored as `[K][its
+/// channels]`, so that a tile reads its channels' weights for one input and tap together.
+#[derive(Debug, Clone)]
+pub struct TiledWeights {
+    pub(super) values: Arc<Vec<f32>>,
+    pub(super) outputs: usize,
+    /// K: input channels times taps.
+    pub(super) inputs: usize,
+}
+
+impl TiledWeights {
+    /// From row-major `[outputs, inputs]` weights.
+    pub fn new(w: &[f32], outputs: usize, inputs: usize) -> Self {
+        assert_eq!(
+            w.len(),
+            outputs * inputs,
+            "weights of [{outputs}, {inputs}]"
+        );
+        let mut values = vec![0.0; outputs * inputs];
+        for (o, row) in w.chunks_exact(inputs).enumerate() {
+            let (first, r) = (o - o % TILE_O, o % TILE_O);
+            let height = (outputs - first).min(TILE_O);
+            for (i, &v) in row.iter().enumerate() {
+                values[first * inputs + i * height + r] = v;
+            }
+        }
+        Self {
+            values: Arc::new(values),
+            outputs,
+            inputs,
+        }
+    }
+}
+
+impl std::hash::Hash for TiledWeights {
+    fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
+        (self.outputs, self.inputs).hash(state);
+        for v in self.values.iter() {
+            v.to_bits().hash(state);
+        }
+    }
+}
+
+impl PartialEq for TiledWeights {
+    fn eq(&self, other: &Self) -> bool {
+        (self.outputs, self.inputs) == (other.outputs, other.inputs)
+            && self
+                .values
+                .iter()
+                .zip(other.values.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+}
+
+impl Eq for TiledWeights {}
+
+/// Whether this CPU runs the kernel.
+pub fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+pub mod avx2 {
+    use super::TILE_V;
+    use std::arch::x86_64::*;
+
+    // Loads and stores go through the masked forms with every lane set, which LLVM turns
+    // into plain unaligned moves: `_mm256_loadu_ps` and `_mm256_storeu_ps` copy through a
+    // stack slot whose overlap the debug profile's precondition checks test, which kept
+    // the tile's sums from staying in registers.
+
+    /// 8 values from `p`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn load(p: *const f32) -> __m256 {
+        // SAFETY: the caller's `p` holds 8 values.
+        unsafe { _mm256_maskload_ps(p, _mm256_set1_epi32(-1)) }
+    }
+
+    /// 8 values to `p`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn save(p: *mut f32, v: __m256) {
+        // SAFETY: the caller's `p` holds 8 values.
+        unsafe { _mm256_maskstore_ps(p, _mm256_set1_epi32(-1), v) }
+    }
+
+    /// One tile of output channels by 16 pixels. For input channel `c` and tap `t`, its 16
+    /// input values start at `x + c * ci_stride + taps[t]` and its weights (one per output
+    /// channel) follow at `w`, taps within channels; output row `r` starts at
+    /// `out + r * out_stride`, its residual at `res + r * out_stride`, its bias at
+    /// `bias + r`.
+    pub struct Tile {
+        pub x: *const f32,
+        pub ci_stride: usize,
+        /// Input channels.
+        pub inputs: usize,
+        pub w: *const f32,
+        pub bias: Option<*const f32>,
+        pub res: Option<*const f32>,
+        /// Applied last: values below zero multiplied by the slope (0: a ReLU).
+        pub slope: Option<f32>,
+        pub out: *mut f32,
+        pub out_stride: usize,
+    }
+
+    impl Tile {
+        /// Compute and store the tile's `height` (1-6) output rows.
+        ///
+        /// # Safety
+        /// The CPU has AVX2 and FMA, and every pointer holds what [`Tile`] reads or writes
+        /// from it for `height` rows, `inputs` channels and the `taps`.
+        #[target_feature(enable = "avx2,fma")]
+        pub unsafe fn run<const T: usize>(&self, height: usize, taps: [usize; T]) {
+            // SAFETY: as the caller promises.
+            unsafe {
+                match height {
+                    6 => self.rows::<6, T>(taps),
+                    5 => self.rows::<5, T>(taps),
+                    4 => self.rows::<4, T>(taps),
+                    3 => self.rows::<3, T>(taps),
+                    2 => self.rows::<2, T>(taps),
+                    _ => self.rows::<1, T>(taps),
+                }
+            }
+        }
+
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn rows<const R: usize, const T: usize>(&self, taps: [usize; T]) {
+            let mut c = [[_mm256_setzero_ps(); TILE_V]; R];
+            if let Some(bias) = self.bias {
+                for (r, cr) in c.iter_mut().enumerate() {
+                    // SAFETY: `bias` holds R values.
+                    *cr = [_mm256_set1_ps(unsafe { bias.add(r).read() }); TILE_V];
+                }
+            }
+            let (mut xc, mut wk) = (self.x, self.w);
+            for _ in 0..self.inputs {
+                for &tap in &taps {
+                    // SAFETY: the caller's planes hold 16 values from `xc + tap`, and `w`
+                    // R per input channel and tap.
+                    unsafe {
+                        let xk = xc.add(tap);
+                        let a: [__m256; TILE_V] = std::array::from_fn(|j| load(xk.add(8 * j)));
+                        for (r, cr) in c.iter_mut().enumerate() {
+                            let b = _mm256_set1_ps(wk.add(r).read());
+                            for (cv, av) in cr.iter_mut().zip(a) {
+                                *cv = _mm256_fmadd_ps(av, b, *cv);
+                            }
+                        }
+                        wk = wk.add(R);
+                    }
+                }
+                xc = xc.wrapping_add(self.ci_stride);
+            }
+            for (r, cr) in c.iter().enumerate() {
+                for (j, &s) in cr.iter().enumerate() {
+                    // SAFETY: the caller's output (and residual) rows hold 16 values.
+                    unsafe {
+                        let at = r * self.out_stride + 8 * j;
+                        let mut v = s;
+                        if let Some(res) = self.res {
+                            v = _mm256_add_ps(v, load(res.add(at)));
+                        }
+                        match self.slope {
+                            Some(0.0) => v = _mm256_max_ps(v, _mm256_setzero_ps()),
+                            Some(s) => {
+                                let zero = _mm256_setzero_ps();
+                                let below = _mm256_min_ps(v, zero);
+                                v = _mm256_fmadd_ps(
+                                    below,
+                                    _mm256_set1_ps(s),
+                                    _mm256_max_ps(v, zero),
+                                );
+                            }
+                            None => {}
+                        }
+                        save(self.out.add(at), v);
+                    }
+                }
+            }
+        }
+    }
+}
