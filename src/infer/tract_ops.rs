@@ -143,6 +143,7 @@ kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
 mod conv3x3;
 mod pointwise;
 mod tiles;
+mod winograd;
 pub use conv3x3::Conv3x3;
 pub use pointwise::PointwiseConv;
 

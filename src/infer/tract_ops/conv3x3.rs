@@ -1,13 +1,42 @@
 //! Dense 3x3 convolutions with stride 1 and padding 1 (the ConfNet's three), on the tile
 //! kernel of `tiles`: each input plane is copied once with a zero border, and a tile of 16
 //! pixels of one output row by 6 output channels sums its input channels' nine taps straight
-//! from the padded planes. tract runs these as an im2col matrix product.
+//! from the padded planes. tract runs these as an im2col matrix product. Convolutions of
+//! many input channels run by Winograd's F(2x2, 3x3) instead (`winograd`).
 
 use super::tiles::{TILE_O, TILE_P, TiledWeights, available};
+use super::winograd::{self, WinogradWeights};
 use super::{ConvNode, PARALLEL_MIN_OUTPUTS, plain_f32};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::cnn::Conv;
+
+thread_local! {
+    /// The transformed planes and products of the last Winograd convolution run on this
+    /// thread, kept for the next (allocating and zeroing 4.7 MB per step cost 0.3 ms).
+    static SCRATCH: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
+/// The output of a Winograd convolution as disjoint bands of rows, written from rayon's
+/// threads.
+struct BandsOut(*mut f32);
+
+// SAFETY: each band writes only its own rows of each output plane.
+unsafe impl Sync for BandsOut {}
+
+impl BandsOut {
+    fn at(&self, i: usize) -> *mut f32 {
+        self.0.wrapping_add(i)
+    }
+}
+
+/// Blocks (2x2 output pixels) per band of a Winograd convolution: 64 keep the 32 -> 64
+/// ConfNet convolution's transformed planes and products (0.4 MB) in the L2 cache.
+const WINOGRAD_BAND_BLOCKS: usize = 64;
+
+/// Input channels from which a convolution runs by Winograd's F(2x2, 3x3): with 16, its
+/// products were too short to gain (the ConfNet's 16 -> 32: 0.77 ms against 0.71 direct).
+const WINOGRAD_MIN_INPUTS: usize = 32;
 
 /// Multiply-adds at or above which a convolution splits its output channels over rayon's
 /// threads (as for the 1x1 kernel).
@@ -28,6 +57,8 @@ pub struct Conv3x3 {
     pub output: TVec<usize>,
     /// A PReLU fused after it: the bits of its one slope.
     pub prelu_slope_bits: Option<u32>,
+    /// The weights for Winograd's F(2x2, 3x3), used instead of the direct sum where set.
+    pub winograd: Option<WinogradWeights>,
     /// Split large outputs over rayon's threads.
     pub parallel: bool,
 }
@@ -73,10 +104,14 @@ impl EvalOp for Conv3x3 {
                 row[1..=w].copy_from_slice(s);
             }
         }
-        // SAFETY: f32 has no invalid bit patterns, and `rows` writes every output value
-        // (tested against the formula, planes of widths a multiple of 16 and not).
+        // SAFETY: f32 has no invalid bit patterns, and `rows` and `winograd` write every
+        // output value (tested against the formula, planes of widths a multiple of 16 and
+        // not).
         let mut out = unsafe { Tensor::uninitialized::<f32>(&self.output)? };
-        {
+        if let Some(wg) = &self.winograd {
+            let mut view = out.try_as_plain_ram_mut()?;
+            self.winograd(wg, &padded, &bias, view.as_slice_mut::<f32>()?);
+        } else {
             let mut view = out.try_as_plain_ram_mut()?;
             let out = view.as_slice_mut::<f32>()?;
             let rows = |first: usize, out: &mut [f32]| {
@@ -101,6 +136,58 @@ impl EvalOp for Conv3x3 {
 }
 
 impl Conv3x3 {
+    /// The whole output by Winograd's F(2x2, 3x3), from the zero-bordered input planes, in
+    /// bands of block rows (two output rows each) whose transformed planes and products fit
+    /// the L2 cache; with `parallel`, the bands split over rayon's threads.
+    fn winograd(&self, wg: &WinogradWeights, padded: &[f32], bias: &[f32], out: &mut [f32]) {
+        use rayon::prelude::*;
+        let [o, h, w] = self.ohw;
+        let (th, tw) = (h / 2, w / 2);
+        let (wp, plane) = (w + 2, (h + 2) * (w + 2));
+        assert!(
+            padded.len() == self.inputs * plane
+                && out.len() == o * h * w
+                && bias.len() == o
+                && tw.is_multiple_of(TILE_P),
+            "Winograd convolution: buffers do not match {:?}",
+            self.ohw
+        );
+        let band_rows = (WINOGRAD_BAND_BLOCKS / tw).max(1);
+        let slope = self.prelu_slope_bits.map(f32::from_bits);
+        let out = BandsOut(out.as_mut_ptr());
+        let band = |ty0: usize| {
+            let nty = band_rows.min(th - ty0);
+            let blocks = nty * tw;
+            // Each channel's 16 transformed planes, the next channel's a cache line further
+            // than right after them: strides of whole pages would map every channel's values
+            // for a tile to the same L1 cache set.
+            let stride = 16 * blocks + 16;
+            let mut scratch = SCRATCH.take();
+            scratch.resize((self.inputs + o) * stride + 16 * (tw + 1), 0.0);
+            let (v, rest) = scratch.split_at_mut(self.inputs * stride);
+            let (m, rows) = rest.split_at_mut(o * stride);
+            for (vc, pc) in v.chunks_exact_mut(stride).zip(padded.chunks_exact(plane)) {
+                let rows_in = &pc[2 * ty0 * wp..(2 * (ty0 + nty) + 2) * wp];
+                winograd::input_transform(rows_in, [nty, tw], &mut vc[..16 * blocks], rows);
+            }
+            winograd::products(wg, v, [blocks, stride], 0, m);
+            for (c, mc) in m.chunks_exact(stride).enumerate() {
+                // SAFETY: output rows 2 ty0 .. 2 (ty0 + nty) of plane c lie inside `out`
+                // (checked above), and no other band writes them.
+                let oc = unsafe {
+                    std::slice::from_raw_parts_mut(out.at(c * h * w + 2 * ty0 * w), 2 * nty * w)
+                };
+                winograd::output_transform(&mc[..16 * blocks], [nty, tw], bias[c], slope, oc);
+            }
+            SCRATCH.set(scratch);
+        };
+        let starts = (0..th).step_by(band_rows);
+        match self.parallel && rayon::current_num_threads() > 1 {
+            true => starts.collect::<Vec<_>>().into_par_iter().for_each(band),
+            false => starts.for_each(band),
+        }
+    }
+
     /// The output planes from channel `first` (a multiple of 6) on, as many as `out`
     /// holds, from the zero-bordered input planes; `bias` starts at channel `first`.
     fn rows(&self, padded: &[f32], bias: &[f32], first: usize, out: &mut [f32]) {
@@ -182,7 +269,14 @@ pub(super) fn conv3x3_for(
     let k = model.outlet_fact(node.inputs[1]).ok()?.konst.clone()?;
     let k = k.cast_to::<f32>().ok()?;
     let [i, o] = [n.input[1], n.output[1]];
-    let weights = TiledWeights::new(k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?, o, i * 9);
+    let k = k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?.to_vec();
+    let weights = TiledWeights::new(&k, o, i * 9);
+    let [h, w] = [n.output[2], n.output[3]];
+    // Winograd's form where it gains: enough input channels for its products to run at the
+    // tile kernel's speed, and whole 2x2 blocks, 16 at a time.
+    let winograd =
+        (i >= WINOGRAD_MIN_INPUTS && h % 2 == 0 && w % 2 == 0 && (w / 2).is_multiple_of(TILE_P))
+            .then(|| WinogradWeights::new(&k, o, i));
     let output = model
         .outlet_fact(OutletId::new(node.id, 0))
         .ok()?
@@ -195,6 +289,7 @@ pub(super) fn conv3x3_for(
         ohw: [o, n.output[2], n.output[3]],
         output,
         prelu_slope_bits: None,
+        winograd,
         parallel,
     })
 }
@@ -287,13 +382,18 @@ mod tests {
         // [I, O, H, W], one bias or per channel, a PReLU after or not, split over threads
         // or not: the ConfNet's three, widths a multiple of 16 and not, every height of the
         // last channel block.
-        for (dims, one_bias, slope, parallel) in [
-            ([32, 64, 48, 64], false, Some(0.25), true),
-            ([16, 32, 48, 64], false, None, false),
-            ([1, 16, 48, 64], true, Some(-0.5), false),
-            ([3, 7, 5, 17], false, Some(0.0), false),
-            ([2, 11, 1, 16], true, None, true),
-            ([4, 9, 3, 40], false, None, false),
+        // Winograd's form (where the sizes allow it) and the direct sum.
+        for (dims, one_bias, slope, parallel, by_winograd) in [
+            ([32, 64, 48, 64], false, Some(0.25), true, true),
+            ([32, 64, 48, 64], false, Some(0.25), true, false),
+            ([16, 32, 48, 64], false, None, false, true),
+            ([16, 32, 48, 64], false, None, false, false),
+            ([8, 7, 8, 32], true, Some(0.0), false, true),
+            ([9, 13, 10, 32], false, None, true, true),
+            ([1, 16, 48, 64], true, Some(-0.5), false, false),
+            ([3, 7, 5, 17], false, Some(0.0), false, false),
+            ([2, 11, 1, 16], true, None, true, false),
+            ([4, 9, 3, 40], false, None, false, false),
         ] {
             let [i, o, h, w] = dims;
             let x: Vec<f32> = (0..i * h * w).map(|_| rnd()).collect();
@@ -305,6 +405,7 @@ mod tests {
                 ohw: [o, h, w],
                 output: tvec![1, o, h, w],
                 prelu_slope_bits: slope.map(f32::to_bits),
+                winograd: by_winograd.then(|| WinogradWeights::new(&k, o, i)),
                 parallel,
             };
             let out = op
@@ -320,7 +421,7 @@ mod tests {
             for (n, (g, want)) in got.iter().zip(direct(&x, &k, &b, dims, slope)).enumerate() {
                 assert!(
                     (*g as f64 - want).abs() < 1e-4,
-                    "{dims:?} value {n}: {g} vs {want}"
+                    "{dims:?}, Winograd {by_winograd}, value {n}: {g} vs {want}"
                 );
             }
         }
