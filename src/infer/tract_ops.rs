@@ -9,7 +9,7 @@
 //! - 1x1 convolutions to one output channel (tract's `EinSum` `NIHW,I->NOHW`), whose
 //!   activations tract would otherwise pack for a matrix-vector product,
 //! - every other 1x1 convolution (`EinSum` `NIHW,OI->NOHW`), with the residual sum and ReLU
-//!   that follow it (`pointwise`).
+//!   that follow it (`pointwise`),
 //! - dense 3x3 convolutions with stride 1 and padding 1 (`conv3x3`).
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the

@@ -150,7 +150,19 @@ mod avx2 {
         }
         let mut res_tail = [0.0f32; TILE_O * TILE_P];
         let mut out_tail = [0.0f32; TILE_O * TILE_P];
+        // Planes a whole number of 4 KB pages apart put every input channel's values of a
+        // tile in the same L1 cache set; there each full tile's input columns are copied
+        // together first, where there are 64 or more (with 16 or 32 the copy cost more than
+        // it saved: 0.18-0.19 -> 0.20-0.22 ms for the 48x64 nodes, against 0.84-0.94 ->
+        // 0.70-0.73 for the 128 -> 32 ones).
+        let gather = (hw * 4).is_multiple_of(4096) && inputs >= 64;
+        let mut x_tile = vec![0.0f32; if gather { inputs * TILE_P } else { 0 }];
         for p0 in (0..hw).step_by(TILE_P) {
+            if gather && p0 < full {
+                for (k, row) in x_tile.chunks_exact_mut(TILE_P).enumerate() {
+                    row.copy_from_slice(&x[k * hw + p0..][..TILE_P]);
+                }
+            }
             for b in (0..rows).step_by(TILE_O) {
                 let height = (rows - b).min(TILE_O);
                 let wb = w.values[(first + b) * inputs..].as_ptr();
@@ -175,7 +187,11 @@ mod avx2 {
                     // Rows b.. hold 16 values from p0, in `x`, the residual and `out`.
                     let end = at + (height - 1) * hw + TILE_P;
                     let res = residual.map(|v| v[at..end].as_ptr());
-                    run((x[p0..].as_ptr(), hw), res, (out[at..end].as_mut_ptr(), hw));
+                    let x = match gather {
+                        true => (x_tile.as_ptr(), TILE_P),
+                        false => (x[p0..].as_ptr(), hw),
+                    };
+                    run(x, res, (out[at..end].as_mut_ptr(), hw));
                 } else {
                     let res = residual.map(|v| {
                         for r in 0..height {
