@@ -32,8 +32,13 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     // segmentation head's, which tract splits in two) all move, and so do the other 47 1x1
     // convolutions, as 50 nodes (tract cuts the heatmap head's into three sums over its
     // input channels, and the one before it in two), and the ConfNet's three dense 3x3
-    // convolutions, each with the PReLU after it fused in.
+    // convolutions, each with the PReLU after it fused in. The last three need a CPU with
+    // AVX2 and FMA.
     let r = model.rewrites;
+    let simd = |n: usize| match hmdkit::infer::tract_ops::avx2_fma_kernels() {
+        true => n,
+        false => 0,
+    };
     assert_eq!(
         (
             r.depthwise,
@@ -46,7 +51,7 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             r.conv3x3,
             r.prelu_in_conv3x3
         ),
-        (46, 9, 4, 3, 1, 3, 50, 3, 3),
+        (46, 9, 4, 3, 1, 3, simd(50), simd(3), simd(3)),
         "{r:?}"
     );
     let with = agreement_with_onnxruntime(model);

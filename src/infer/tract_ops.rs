@@ -146,6 +146,9 @@ mod tiles;
 mod winograd;
 pub use conv3x3::Conv3x3;
 pub use pointwise::PointwiseConv;
+/// Whether this CPU runs the AVX2/FMA kernels of the 1x1 and dense 3x3 convolutions (where
+/// it does not, those stay tract's).
+pub use tiles::available as avx2_fma_kernels;
 
 impl TypedOp for ToOneChannel {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {

@@ -4,9 +4,11 @@
 //! from the padded planes. tract runs these as an im2col matrix product. Convolutions of
 //! many input channels run by Winograd's F(2x2, 3x3) instead (`winograd`).
 
-use super::tiles::{TILE_O, TILE_P, TiledWeights, available};
+use super::tiles::{
+    PARALLEL_MIN_PRODUCTS, TILE_O, TILE_P, TiledWeights, available, channel_blocks,
+};
 use super::winograd::{self, WinogradWeights};
-use super::{ConvNode, PARALLEL_MIN_OUTPUTS, plain_f32};
+use super::{ConvNode, plain_f32};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::cnn::Conv;
@@ -37,10 +39,6 @@ const WINOGRAD_BAND_BLOCKS: usize = 64;
 /// Input channels from which a convolution runs by Winograd's F(2x2, 3x3): with 16, its
 /// products were too short to gain (the ConfNet's 16 -> 32: 0.77 ms against 0.71 direct).
 const WINOGRAD_MIN_INPUTS: usize = 32;
-
-/// Multiply-adds at or above which a convolution splits its output channels over rayon's
-/// threads (as for the 1x1 kernel).
-const PARALLEL_MIN_PRODUCTS: usize = PARALLEL_MIN_OUTPUTS * 64;
 
 /// Dense 3x3 convolution, stride 1, zero padding 1, of one f32 image (`[1, I, H, W]` or
 /// `[I, H, W]`, at least 16 wide) by constant weights `[O, I, 3, 3]`; inputs: the data, the
@@ -80,7 +78,6 @@ impl EvalOp for Conv3x3 {
     op_out_of_plan!();
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
-        use rayon::prelude::*;
         let x = plain_f32(&inputs[0])?;
         let bias = plain_f32(&inputs[1])?;
         let [o, h, w] = self.ohw;
@@ -114,22 +111,10 @@ impl EvalOp for Conv3x3 {
         } else {
             let mut view = out.try_as_plain_ram_mut()?;
             let out = view.as_slice_mut::<f32>()?;
-            let rows = |first: usize, out: &mut [f32]| {
+            let split = self.parallel && o * h * w * i * 9 >= PARALLEL_MIN_PRODUCTS;
+            channel_blocks(out, h * w, split, |first, out| {
                 self.rows(&padded, &bias[first..], first, out);
-            };
-            let threads = rayon::current_num_threads();
-            if self.parallel
-                && threads > 1
-                && o > TILE_O
-                && o * h * w * i * 9 >= PARALLEL_MIN_PRODUCTS
-            {
-                let per = o.div_ceil(threads).next_multiple_of(TILE_O);
-                out.par_chunks_mut(per * h * w)
-                    .enumerate()
-                    .for_each(|(g, og)| rows(g * per, og));
-            } else {
-                rows(0, out);
-            }
+            });
         }
         Ok(tvec!(out.into_tvalue()))
     }

@@ -8,16 +8,12 @@
 //! twelve 8-wide AVX2 registers, and the residual and ReLU are applied as the tile is
 //! stored. It runs on x86-64 CPUs with AVX2 and FMA only; elsewhere tract's path stays.
 
-use super::tiles::{TILE_O, TiledWeights, available};
-use super::{PARALLEL_MIN_OUTPUTS, plain_f32, uniform_konst};
+use super::tiles::{PARALLEL_MIN_PRODUCTS, TILE_O, TiledWeights, available, channel_blocks};
+use super::{plain_f32, uniform_konst};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::binary::TypedBinOp;
 use tract_onnx::tract_core::ops::einsum::EinSum;
-
-/// Multiply-adds per image at or above which a layer splits its output channels over
-/// rayon's threads: as much work as the other kernels' 32 K outputs with 64 inputs each.
-const PARALLEL_MIN_PRODUCTS: usize = PARALLEL_MIN_OUTPUTS * 64;
 
 /// `out = [max(0,] W x [+ residual][)]` for an NCHW f32 tensor `x` of `I` channels and
 /// constant weights `W` of `[O, I]`; inputs: `x`, then the residual (`[N, O, H, W]`) if
@@ -52,7 +48,6 @@ impl EvalOp for PointwiseConv {
     op_out_of_plan!();
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
-        use rayon::prelude::*;
         let x = plain_f32(&inputs[0])?;
         let residual = match self.residual {
             true => Some(plain_f32(&inputs[1])?),
@@ -76,24 +71,15 @@ impl EvalOp for PointwiseConv {
         {
             let mut view = out.try_as_plain_ram_mut()?;
             let out = view.as_slice_mut::<f32>()?;
-            let threads = rayon::current_num_threads();
+            let split = self.parallel && o * hw * i >= PARALLEL_MIN_PRODUCTS;
             for img in 0..n {
                 let x = &x[img * i * hw..(img + 1) * i * hw];
                 let r = residual.map(|r| &r[img * o * hw..(img + 1) * o * hw]);
                 let out = &mut out[img * o * hw..(img + 1) * o * hw];
-                let block_rows = |first: usize, out: &mut [f32]| {
+                channel_blocks(out, hw, split, |first, out| {
                     let r = r.map(|r| &r[first * hw..first * hw + out.len()]);
                     self.rows(x, hw, first, r, out);
-                };
-                if self.parallel && threads > 1 && o > TILE_O && o * hw * i >= PARALLEL_MIN_PRODUCTS
-                {
-                    let per = o.div_ceil(threads).next_multiple_of(TILE_O);
-                    out.par_chunks_mut(per * hw)
-                        .enumerate()
-                        .for_each(|(g, og)| block_rows(g * per, og));
-                } else {
-                    block_rows(0, out);
-                }
+                });
             }
         }
         Ok(tvec!(out.into_tvalue()))
@@ -280,16 +266,21 @@ pub(super) fn pointwise_for(
             .outlet_fact(o)
             .is_ok_and(|f| f.shape == out_fact.shape)
     };
+    // The input of a two-input node `n` other than `last`'s output, if it is another.
+    let other_input = |n: &TypedNode, last: usize| {
+        let me = OutletId::new(last, 0);
+        let other = if n.inputs[0] == me {
+            n.inputs[1]
+        } else {
+            n.inputs[0]
+        };
+        (other != me).then_some(other)
+    };
     let mut residual = false;
     if let Some(add) = only_successor(last).filter(|n| bin(n, "Add")) {
-        let me = OutletId::new(last, 0);
-        let other = if add.inputs[0] == me {
-            add.inputs[1]
-        } else {
-            add.inputs[0]
-        };
+        let other = other_input(add, last)?;
         let f = model.outlet_fact(other).ok()?;
-        if other != me
+        if same_shape(other)
             && same_shape(other)
             && same_shape(OutletId::new(add.id, 0))
             && f.datum_type == f32::datum_type()
@@ -301,16 +292,8 @@ pub(super) fn pointwise_for(
     }
     let mut relu = false;
     if let Some(max) = only_successor(last).filter(|n| bin(n, "Max")) {
-        let me = OutletId::new(last, 0);
-        let other = if max.inputs[0] == me {
-            max.inputs[1]
-        } else {
-            max.inputs[0]
-        };
-        if other != me
-            && uniform_konst(model, other) == Some(0.0)
-            && same_shape(OutletId::new(max.id, 0))
-        {
+        let other = other_input(max, last)?;
+        if uniform_konst(model, other) == Some(0.0) && same_shape(OutletId::new(max.id, 0)) {
             relu = true;
             last = max.id;
         }

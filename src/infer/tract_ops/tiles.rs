@@ -69,6 +69,31 @@ impl PartialEq for TiledWeights {
 
 impl Eq for TiledWeights {}
 
+/// Multiply-adds at or above which a convolution on the tiles splits its output channels
+/// over rayon's threads: as much work as the other kernels' 32 K outputs with 64 inputs each.
+pub const PARALLEL_MIN_PRODUCTS: usize = super::PARALLEL_MIN_OUTPUTS * 64;
+
+/// Run `f(first channel, its planes)` over the output planes (`plane` values each) in `out`:
+/// with `split` and several rayon threads, as one group of whole 6-channel blocks per
+/// thread; else all at once.
+pub fn channel_blocks(
+    out: &mut [f32],
+    plane: usize,
+    split: bool,
+    f: impl Fn(usize, &mut [f32]) + Sync,
+) {
+    use rayon::prelude::*;
+    let (channels, threads) = (out.len() / plane.max(1), rayon::current_num_threads());
+    if split && threads > 1 && channels > TILE_O {
+        let per = channels.div_ceil(threads).next_multiple_of(TILE_O);
+        out.par_chunks_mut(per * plane)
+            .enumerate()
+            .for_each(|(g, og)| f(g * per, og));
+    } else {
+        f(0, out);
+    }
+}
+
 /// Whether this CPU runs the kernel.
 pub fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
