@@ -1215,7 +1215,7 @@ mod tests {
     use super::*;
 
     /// Seeded xorshift noise in [-0.5, 0.5].
-    fn noise(seed: u32) -> impl FnMut() -> f32 {
+    pub(super) fn noise(seed: u32) -> impl FnMut() -> f32 {
         let mut s = seed;
         move || {
             s ^= s << 13;
@@ -1226,7 +1226,7 @@ mod tests {
     }
 
     /// The values of an op's f32 output.
-    fn values(v: &TValue) -> Vec<f32> {
+    pub(super) fn values(v: &TValue) -> Vec<f32> {
         plain_f32(v).unwrap().to_vec()
     }
 

@@ -315,6 +315,7 @@ pub(super) fn with_prelu(
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::{noise, values};
     use super::*;
 
     /// The convolution formula in f64, zero outside the plane.
@@ -357,13 +358,7 @@ mod tests {
             eprintln!("SKIPPED: this CPU has no AVX2 and FMA; the kernel is not used here");
             return;
         }
-        let mut seed = 7u32;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            seed as f32 / u32::MAX as f32 - 0.5
-        };
+        let mut rnd = noise(7);
         // [I, O, H, W], one bias or per channel, a PReLU after or not, split over threads
         // or not: the ConfNet's three, widths a multiple of 16 and not, every height of the
         // last channel block.
@@ -401,8 +396,7 @@ mod tests {
                 .unwrap()
                 .unwrap();
             assert_eq!(out[0].shape(), &[1, o, h, w]);
-            let got = out[0].try_as_plain_ram().unwrap();
-            let got = got.as_slice::<f32>().unwrap();
+            let got = values(&out[0]);
             for (n, (g, want)) in got.iter().zip(direct(&x, &k, &b, dims, slope)).enumerate() {
                 assert!(
                     (*g as f64 - want).abs() < 1e-4,

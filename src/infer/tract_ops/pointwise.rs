@@ -312,6 +312,7 @@ pub(super) fn pointwise_for(
 #[cfg(test)]
 mod tests {
     use super::super::rewrite;
+    use super::super::tests::{noise, values};
     use super::*;
     use tract_onnx::tract_core::axes::AxesMapping;
     use tract_onnx::tract_core::ops::math::{add, max};
@@ -324,13 +325,7 @@ mod tests {
             eprintln!("SKIPPED: this CPU has no AVX2 and FMA; the kernel is not used here");
             return;
         }
-        let mut seed = 99u32;
-        let mut rnd = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            seed as f32 / u32::MAX as f32 - 0.5
-        };
+        let mut rnd = noise(99);
         // Axes, [N, I, H, W], O: pixels per image a multiple of 16 or not, every height of
         // the last block of output channels (1-6), one and several threads' worth of
         // outputs, and the forms without N that tract makes of one image.
@@ -393,11 +388,7 @@ mod tests {
                     .unwrap()
                     .run(tvec![xs.clone().into_tvalue(), rs.clone().into_tvalue()])
                     .unwrap();
-                let v = out[0].try_as_plain_ram().unwrap();
-                (
-                    out[0].shape().to_vec(),
-                    v.as_slice::<f32>().unwrap().to_vec(),
-                )
+                (out[0].shape().to_vec(), values(&out[0]))
             };
             let want = run(model.clone());
             let done = rewrite(&mut model, parallel).unwrap();
