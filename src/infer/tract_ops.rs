@@ -144,7 +144,7 @@ mod conv3x3;
 mod pointwise;
 mod tiles;
 mod winograd;
-pub use conv3x3::Conv3x3;
+pub use conv3x3::{Conv3x3, Conv3x3Weights};
 pub use pointwise::PointwiseConv;
 /// Whether this CPU runs the AVX2/FMA kernels of the 1x1 and dense 3x3 convolutions (where
 /// it does not, those stay tract's).

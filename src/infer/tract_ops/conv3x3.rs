@@ -45,8 +45,7 @@ const WINOGRAD_MIN_INPUTS: usize = 32;
 /// bias (one value or O).
 #[derive(Debug, Clone, Hash, PartialEq, Eq)]
 pub struct Conv3x3 {
-    /// The weights as `[O, I * 9]`.
-    pub weights: TiledWeights,
+    pub weights: Conv3x3Weights,
     /// Input channels.
     pub inputs: usize,
     /// Output channels, height, width.
@@ -55,10 +54,17 @@ pub struct Conv3x3 {
     pub output: TVec<usize>,
     /// A PReLU fused after it: the bits of its one slope.
     pub prelu_slope_bits: Option<u32>,
-    /// The weights for Winograd's F(2x2, 3x3), used instead of the direct sum where set.
-    pub winograd: Option<WinogradWeights>,
     /// Split large outputs over rayon's threads.
     pub parallel: bool,
+}
+
+/// The weights of a [`Conv3x3`], in the form of the way it is computed.
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub enum Conv3x3Weights {
+    /// The direct sum over taps: `[O, I * 9]` on the tiles.
+    Direct(TiledWeights),
+    /// Winograd's F(2x2, 3x3).
+    Winograd(WinogradWeights),
 }
 
 kernel_op!(Conv3x3, "HmdkitConv3x3", Validation::Rounding);
@@ -105,16 +111,18 @@ impl EvalOp for Conv3x3 {
         // output value (tested against the formula, planes of widths a multiple of 16 and
         // not).
         let mut out = unsafe { Tensor::uninitialized::<f32>(&self.output)? };
-        if let Some(wg) = &self.winograd {
-            let mut view = out.try_as_plain_ram_mut()?;
-            self.winograd(wg, &padded, &bias, view.as_slice_mut::<f32>()?);
-        } else {
+        {
             let mut view = out.try_as_plain_ram_mut()?;
             let out = view.as_slice_mut::<f32>()?;
-            let split = self.parallel && o * h * w * i * 9 >= PARALLEL_MIN_PRODUCTS;
-            channel_blocks(out, h * w, split, |first, out| {
-                self.rows(&padded, &bias[first..], first, out);
-            });
+            match &self.weights {
+                Conv3x3Weights::Winograd(wg) => self.winograd(wg, &padded, &bias, out),
+                Conv3x3Weights::Direct(wt) => {
+                    let split = self.parallel && o * h * w * i * 9 >= PARALLEL_MIN_PRODUCTS;
+                    channel_blocks(out, h * w, split, |first, out| {
+                        self.rows(wt, &padded, &bias[first..], first, out);
+                    });
+                }
+            }
         }
         Ok(tvec!(out.into_tvalue()))
     }
@@ -174,8 +182,9 @@ impl Conv3x3 {
     }
 
     /// The output planes from channel `first` (a multiple of 6) on, as many as `out`
-    /// holds, from the zero-bordered input planes; `bias` starts at channel `first`.
-    fn rows(&self, padded: &[f32], bias: &[f32], first: usize, out: &mut [f32]) {
+    /// holds, from the zero-bordered input planes by the direct sum with weights `wt`;
+    /// `bias` starts at channel `first`.
+    fn rows(&self, wt: &TiledWeights, padded: &[f32], bias: &[f32], first: usize, out: &mut [f32]) {
         let [_, h, w] = self.ohw;
         let (wp, plane) = (w + 2, (h + 2) * (w + 2));
         let channels = out.len() / (h * w);
@@ -184,7 +193,7 @@ impl Conv3x3 {
                 && bias.len() >= channels
                 && w >= TILE_P
                 && first.is_multiple_of(TILE_O)
-                && self.weights.values.len() >= (first + channels) * self.inputs * 9,
+                && wt.values.len() >= (first + channels) * self.inputs * 9,
             "3x3 convolution: buffers do not match {:?}",
             self.ohw
         );
@@ -206,7 +215,7 @@ impl Conv3x3 {
                             x: padded[y * wp + x0..].as_ptr(),
                             ci_stride: plane,
                             inputs: self.inputs,
-                            w: self.weights.values[(first + b) * self.inputs * 9..].as_ptr(),
+                            w: wt.values[(first + b) * self.inputs * 9..].as_ptr(),
                             bias: Some(bias[b..].as_ptr()),
                             res: None,
                             slope: self.prelu_slope_bits.map(f32::from_bits),
@@ -255,13 +264,17 @@ pub(super) fn conv3x3_for(
     let k = k.cast_to::<f32>().ok()?;
     let [i, o] = [n.input[1], n.output[1]];
     let k = k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?.to_vec();
-    let weights = TiledWeights::new(&k, o, i * 9);
     let [h, w] = [n.output[2], n.output[3]];
     // Winograd's form where it gains: enough input channels for its products to run at the
     // tile kernel's speed, and whole 2x2 blocks, 16 at a time.
-    let winograd =
-        (i >= WINOGRAD_MIN_INPUTS && h % 2 == 0 && w % 2 == 0 && (w / 2).is_multiple_of(TILE_P))
-            .then(|| WinogradWeights::new(&k, o, i));
+    let weights = match i >= WINOGRAD_MIN_INPUTS
+        && h % 2 == 0
+        && w % 2 == 0
+        && (w / 2).is_multiple_of(TILE_P)
+    {
+        true => Conv3x3Weights::Winograd(WinogradWeights::new(&k, o, i)),
+        false => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
+    };
     let output = model
         .outlet_fact(OutletId::new(node.id, 0))
         .ok()?
@@ -274,7 +287,6 @@ pub(super) fn conv3x3_for(
         ohw: [o, n.output[2], n.output[3]],
         output,
         prelu_slope_bits: None,
-        winograd,
         parallel,
     })
 }
@@ -380,12 +392,14 @@ mod tests {
             let k: Vec<f32> = (0..o * i * 9).map(|_| rnd()).collect();
             let b: Vec<f32> = (0..if one_bias { 1 } else { o }).map(|_| rnd()).collect();
             let op = Conv3x3 {
-                weights: TiledWeights::new(&k, o, i * 9),
+                weights: match by_winograd {
+                    true => Conv3x3Weights::Winograd(WinogradWeights::new(&k, o, i)),
+                    false => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
+                },
                 inputs: i,
                 ohw: [o, h, w],
                 output: tvec![1, o, h, w],
                 prelu_slope_bits: slope.map(f32::to_bits),
-                winograd: by_winograd.then(|| WinogradWeights::new(&k, o, i)),
                 parallel,
             };
             let out = op
