@@ -5,6 +5,7 @@ mod common;
 
 use common::*;
 use hmdkit::body::npz::Npz;
+use hmdkit::infer::roofline::MultiplyAdds;
 use hmdkit::infer::tract::LoadOptions;
 use hmdkit::infer::tract::TractModel;
 use hmdkit::infer::{Backend, Recurrence, StepInput};
@@ -68,6 +69,20 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     println!(
         "tract vs onnxruntime, 3 recurrent steps: max |diff| {with:.2e} with hmdkit's kernels, {without:.2e} with tract's"
     );
+}
+
+/// hmdkit's count of the fixture's multiply-adds per step equals the independent count of
+/// tools/count_multiply_adds.py (shapes from onnxruntime): 294,688,768.
+#[test]
+fn multiply_adds_of_the_fixture_match_an_independent_count() {
+    let model = TractModel::load(&fixture_model()).unwrap();
+    let counted = &model.multiply_adds;
+    let kind = |k: usize| counted.by_kind.get(MultiplyAdds::KINDS[k]).copied();
+    assert_eq!(kind(0), Some(175_562_752), "{counted:?}");
+    assert_eq!(kind(1), Some(93_634_560), "{counted:?}");
+    assert_eq!(kind(2), Some(25_491_456), "{counted:?}");
+    assert_eq!(kind(3), None, "{counted:?}");
+    assert_eq!(counted.total(), 294_688_768);
 }
 
 fn agreement_with_onnxruntime(mut model: TractModel) -> f64 {

@@ -89,6 +89,9 @@ version), with them on 1 and --threads threads, then end to \
 end (a synthetic AEDAT 4 recording: decoding, windows, LNES, model, JSON lines) as poses per \
 second. The baseline is onnxruntime on the same model (tools/ort_bench.py, through python3 in \
 the same command; skipped with a notice when onnxruntime is not importable), printed as a ratio. \
+A roofline follows: the model's multiply-adds per step (convolutions and matrix products, \
+counted on tract's graph) against this CPU's fused multiply-add peak, measured on 1 and 2 \
+threads, as the fastest rate any engine computing the graph directly could reach. \
 --profile prints tract's time per operator instead (HMDKIT_DEBUG=1: every node, on stderr)."
     )]
     Run {
@@ -894,6 +897,7 @@ fn bench_run(
             best / b
         );
     }
+    print_roofline(&tract.multiply_adds, &[(1, one), (threads.max(2), best)]);
     // End to end: a synthetic recording of 300 windows of 33 ms, 20 000 events each.
     let dir = tempfile::tempdir()?;
     let mut events = Vec::new();
@@ -953,6 +957,42 @@ fn bench_run(
         )?;
     }
     Ok(())
+}
+
+/// The model's multiply-adds per step against this CPU's measured FMA peak: the fastest any
+/// engine computing the graph as written could go, and the share of it tract reached
+/// (`measured`: thread count and tract's milliseconds per pose with that many).
+fn print_roofline(counted: &crate::infer::roofline::MultiplyAdds, measured: &[(usize, f64)]) {
+    use crate::infer::roofline::{MultiplyAdds, fma_peak_per_thread};
+    let total = counted.total() as f64;
+    let kinds: Vec<String> = MultiplyAdds::KINDS
+        .iter()
+        .filter_map(|k| {
+            let n = *counted.by_kind.get(k)?;
+            Some(format!("{:.1} M in {k}", n as f64 / 1e6))
+        })
+        .collect();
+    println!(
+        "roofline: {:.1} M multiply-adds per step ({})",
+        total / 1e6,
+        kinds.join(", ")
+    );
+    println!(
+        "| threads | FMA peak measured, G multiply-adds/s per thread | bound: ms per pose | bound: poses/s | tract, ms per pose | tract's share of the bound |\n|---|---|---|---|---|---|"
+    );
+    for &(n, ms) in measured {
+        let Some(peak) = fma_peak_per_thread(n) else {
+            println!("(no AVX2 and FMA on this CPU: the FMA peak is not measured)");
+            return;
+        };
+        let bound_ms = total / (peak * n as f64) * 1e3;
+        println!(
+            "| {n} | {:.2} | {bound_ms:.2} | {:.1} | {ms:.2} | {:.0} % |",
+            peak / 1e9,
+            1e3 / bound_ms,
+            100.0 * bound_ms / ms
+        );
+    }
 }
 
 /// Tract's time per operator type and its 12 slowest nodes, milliseconds per step.

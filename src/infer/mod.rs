@@ -7,6 +7,7 @@ mod mmm_tier;
 #[cfg(feature = "ort")]
 pub mod ort;
 pub mod output;
+pub mod roofline;
 pub mod runner;
 pub mod tract;
 pub mod tract_ops;

@@ -20,6 +20,8 @@ pub struct TractModel {
     input_shapes: Vec<Vec<usize>>,
     /// The nodes hmdkit's own kernels replaced at load ([`super::tract_ops`]).
     pub rewrites: Rewrites,
+    /// The multiply-adds of one step, counted before the rewrites.
+    pub multiply_adds: super::roofline::MultiplyAdds,
 }
 
 /// How [`TractModel::load_with`] prepares a model.
@@ -444,6 +446,9 @@ impl TractModel {
             .and_then(|m| m.into_decluttered())
             .map_err(|e| anyhow!("{e:?}"))
             .with_context(|| format!("{}: tract cannot load the model", what()))?;
+        let multiply_adds = super::roofline::MultiplyAdds::count(&typed)
+            .map_err(|e| anyhow!("{e:?}"))
+            .with_context(|| format!("{}: cannot count the model's multiply-adds", what()))?;
         let split = if opts.pipeline {
             split_model(&typed, &contract).map_err(|e| anyhow!("{e:?}"))?
         } else {
@@ -481,6 +486,7 @@ impl TractModel {
             contract,
             input_shapes,
             rewrites,
+            multiply_adds,
         })
     }
 
