@@ -531,7 +531,12 @@ fn to_vec(v: &TValue) -> Result<Vec<f32>> {
     let view = v
         .to_plain_array_view::<f32>()
         .map_err(|e| anyhow!("{e:?}"))?;
-    Ok(view.iter().copied().collect())
+    // A copy of the contiguous memory: ndarray's element iterator over a 4-d view took
+    // 0.58 ms for the head's outputs of a step, the copy a tenth of that.
+    Ok(match view.as_slice() {
+        Some(values) => values.to_vec(),
+        None => view.iter().copied().collect(),
+    })
 }
 
 impl Backend for TractModel {
