@@ -2,12 +2,12 @@
 //! kernel of `tiles`: each input plane is copied once with a zero border, and a tile of 16
 //! pixels of one output row by 6 output channels sums its input channels' nine taps straight
 //! from the padded planes. tract runs these as an im2col matrix product. Convolutions of
-//! many input channels run by Winograd's F(2x2, 3x3) instead (`winograd`).
+//! many input channels run by Winograd's F(4x4, 3x3) or F(2x2, 3x3) instead (`winograd`).
 
 use super::tiles::{
     PARALLEL_MIN_PRODUCTS, TILE_O, TILE_P, TiledWeights, available, channel_blocks,
 };
-use super::winograd::{self, WinogradWeights};
+use super::winograd::{self, WinogradTile, WinogradWeights};
 use super::{ConvNode, plain_f32};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
@@ -32,13 +32,29 @@ impl BandsOut {
     }
 }
 
-/// Blocks (2x2 output pixels) per band of a Winograd convolution: 64 keep the 32 -> 64
-/// ConfNet convolution's transformed planes and products (0.4 MB) in the L2 cache.
-const WINOGRAD_BAND_BLOCKS: usize = 64;
+/// Transformed values per channel in a band of a Winograd convolution (at least one block
+/// row): 1152 keep the 32 -> 64 ConfNet convolution's transformed planes and products
+/// (0.45 MB by F(4x4): two block rows of 16 blocks) in the L2 cache.
+const WINOGRAD_BAND_VALUES: usize = 1152;
 
-/// Input channels from which a convolution runs by Winograd's F(2x2, 3x3): with 16, its
-/// products were too short to gain (the ConfNet's 16 -> 32: 0.77 ms against 0.71 direct).
+/// Input channels from which a convolution runs by Winograd's F(m x m, 3x3): the ConfNet's
+/// 16 -> 32 by F(4x4) took 0.64-0.66 ms against 0.68 direct, too little to trade the direct
+/// sum's accuracy for.
 const WINOGRAD_MIN_INPUTS: usize = 32;
+
+/// The Winograd form for a convolution of `i` input channels to `h x w` outputs, if one
+/// gains: enough input channels for the products to run at the tile kernel's speed, and
+/// whole m x m blocks, 16 at a time across a row; F(4x4) before F(2x2).
+pub fn winograd_tile(i: usize, h: usize, w: usize) -> Option<&'static WinogradTile> {
+    if i < WINOGRAD_MIN_INPUTS {
+        return None;
+    }
+    [&WinogradTile::F4, &WinogradTile::F2]
+        .into_iter()
+        .find(|t| {
+            h.is_multiple_of(t.m) && w.is_multiple_of(t.m) && (w / t.m).is_multiple_of(TILE_P)
+        })
+}
 
 /// Dense 3x3 convolution, stride 1, zero padding 1, of one f32 image (`[1, I, H, W]` or
 /// `[I, H, W]`, at least 16 wide) by constant weights `[O, I, 3, 3]`; inputs: the data, the
@@ -129,48 +145,66 @@ impl EvalOp for Conv3x3 {
 }
 
 impl Conv3x3 {
-    /// The whole output by Winograd's F(2x2, 3x3), from the zero-bordered input planes, in
-    /// bands of block rows (two output rows each) whose transformed planes and products fit
-    /// the L2 cache; with `parallel`, the bands split over rayon's threads.
+    /// The whole output by Winograd's F(m x m, 3x3), from the zero-bordered input planes,
+    /// in bands of block rows (m output rows each) whose transformed planes and products
+    /// fit the L2 cache; with `parallel`, the bands split over rayon's threads.
     fn winograd(&self, wg: &WinogradWeights, padded: &[f32], bias: &[f32], out: &mut [f32]) {
         use rayon::prelude::*;
+        let tile = wg.tile();
         let [o, h, w] = self.ohw;
-        let (th, tw) = (h / 2, w / 2);
+        let (m, values) = (tile.m, tile.values());
+        let (th, tw) = (h / m, w / m);
         let (wp, plane) = (w + 2, (h + 2) * (w + 2));
         assert!(
             padded.len() == self.inputs * plane
                 && out.len() == o * h * w
                 && bias.len() == o
+                && h.is_multiple_of(m)
+                && w.is_multiple_of(m)
                 && tw.is_multiple_of(TILE_P),
             "Winograd convolution: buffers do not match {:?}",
             self.ohw
         );
-        let band_rows = (WINOGRAD_BAND_BLOCKS / tw).max(1);
+        let band_rows = (WINOGRAD_BAND_VALUES / (values * tw)).max(1);
         let slope = self.prelu_slope_bits.map(f32::from_bits);
         let out = BandsOut(out.as_mut_ptr());
+        let scratch_in = winograd::input_scratch(tile, tw);
+        let scratch_out = winograd::output_scratch(tile, tw);
         let band = |ty0: usize| {
             let nty = band_rows.min(th - ty0);
             let blocks = nty * tw;
-            // Each channel's 16 transformed planes, the next channel's a cache line further
+            // Each channel's transformed planes, the next channel's a cache line further
             // than right after them: strides of whole pages would map every channel's values
             // for a tile to the same L1 cache set.
-            let stride = 16 * blocks + 16;
+            let stride = values * blocks + 16;
             let mut scratch = SCRATCH.take();
-            scratch.resize((self.inputs + o) * stride + 16 * (tw + 1), 0.0);
+            scratch.resize(
+                (self.inputs + o) * stride + scratch_in.max(scratch_out),
+                0.0,
+            );
             let (v, rest) = scratch.split_at_mut(self.inputs * stride);
-            let (m, rows) = rest.split_at_mut(o * stride);
+            let (y, rows) = rest.split_at_mut(o * stride);
             for (vc, pc) in v.chunks_exact_mut(stride).zip(padded.chunks_exact(plane)) {
-                let rows_in = &pc[2 * ty0 * wp..(2 * (ty0 + nty) + 2) * wp];
-                winograd::input_transform(rows_in, [nty, tw], &mut vc[..16 * blocks], rows);
+                let rows_in = &pc[m * ty0 * wp..(m * (ty0 + nty) + 2) * wp];
+                let vc = &mut vc[..values * blocks];
+                winograd::input_transform(tile, rows_in, [nty, tw], vc, &mut rows[..scratch_in]);
             }
-            winograd::products(wg, v, [blocks, stride], 0, m);
-            for (c, mc) in m.chunks_exact(stride).enumerate() {
-                // SAFETY: output rows 2 ty0 .. 2 (ty0 + nty) of plane c lie inside `out`
+            winograd::products(wg, v, [blocks, stride], 0, y);
+            for (c, yc) in y.chunks_exact(stride).enumerate() {
+                // SAFETY: output rows m ty0 .. m (ty0 + nty) of plane c lie inside `out`
                 // (checked above), and no other band writes them.
                 let oc = unsafe {
-                    std::slice::from_raw_parts_mut(out.at(c * h * w + 2 * ty0 * w), 2 * nty * w)
+                    std::slice::from_raw_parts_mut(out.at(c * h * w + m * ty0 * w), m * nty * w)
                 };
-                winograd::output_transform(&mc[..16 * blocks], [nty, tw], bias[c], slope, oc);
+                winograd::output_transform(
+                    tile,
+                    &yc[..values * blocks],
+                    [nty, tw],
+                    bias[c],
+                    slope,
+                    oc,
+                    &mut rows[..scratch_out],
+                );
             }
             SCRATCH.set(scratch);
         };
@@ -265,15 +299,9 @@ pub(super) fn conv3x3_for(
     let [i, o] = [n.input[1], n.output[1]];
     let k = k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?.to_vec();
     let [h, w] = [n.output[2], n.output[3]];
-    // Winograd's form where it gains: enough input channels for its products to run at the
-    // tile kernel's speed, and whole 2x2 blocks, 16 at a time.
-    let weights = match i >= WINOGRAD_MIN_INPUTS
-        && h % 2 == 0
-        && w % 2 == 0
-        && (w / 2).is_multiple_of(TILE_P)
-    {
-        true => Conv3x3Weights::Winograd(WinogradWeights::new(&k, o, i)),
-        false => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
+    let weights = match winograd_tile(i, h, w) {
+        Some(tile) => Conv3x3Weights::Winograd(WinogradWeights::new(tile, &k, o, i)),
+        None => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
     };
     let output = model
         .outlet_fact(OutletId::new(node.id, 0))
@@ -374,18 +402,23 @@ mod tests {
         // [I, O, H, W], one bias or per channel, a PReLU after or not, split over threads
         // or not: the ConfNet's three, widths a multiple of 16 and not, every height of the
         // last channel block.
-        // Winograd's form (where the sizes allow it) and the direct sum.
+        // Winograd's F(4x4) and F(2x2) (where the sizes allow them) and the direct sum.
+        let (f4, f2) = (Some(&WinogradTile::F4), Some(&WinogradTile::F2));
         for (dims, one_bias, slope, parallel, by_winograd) in [
-            ([32, 64, 48, 64], false, Some(0.25), true, true),
-            ([32, 64, 48, 64], false, Some(0.25), true, false),
-            ([16, 32, 48, 64], false, None, false, true),
-            ([16, 32, 48, 64], false, None, false, false),
-            ([8, 7, 8, 32], true, Some(0.0), false, true),
-            ([9, 13, 10, 32], false, None, true, true),
-            ([1, 16, 48, 64], true, Some(-0.5), false, false),
-            ([3, 7, 5, 17], false, Some(0.0), false, false),
-            ([2, 11, 1, 16], true, None, true, false),
-            ([4, 9, 3, 40], false, None, false, false),
+            ([32, 64, 48, 64], false, Some(0.25), true, f4),
+            ([32, 64, 48, 64], false, Some(0.25), true, f2),
+            ([32, 64, 48, 64], false, Some(0.25), true, None),
+            ([16, 32, 48, 64], false, None, false, f4),
+            ([16, 32, 48, 64], false, None, false, f2),
+            ([16, 32, 48, 64], false, None, false, None),
+            ([5, 8, 12, 128], true, Some(-0.5), true, f4),
+            ([4, 6, 12, 64], false, None, false, f4),
+            ([8, 7, 8, 32], true, Some(0.0), false, f2),
+            ([9, 13, 10, 32], false, None, true, f2),
+            ([1, 16, 48, 64], true, Some(-0.5), false, None),
+            ([3, 7, 5, 17], false, Some(0.0), false, None),
+            ([2, 11, 1, 16], true, None, true, None),
+            ([4, 9, 3, 40], false, None, false, None),
         ] {
             let [i, o, h, w] = dims;
             let x: Vec<f32> = (0..i * h * w).map(|_| rnd()).collect();
@@ -393,8 +426,8 @@ mod tests {
             let b: Vec<f32> = (0..if one_bias { 1 } else { o }).map(|_| rnd()).collect();
             let op = Conv3x3 {
                 weights: match by_winograd {
-                    true => Conv3x3Weights::Winograd(WinogradWeights::new(&k, o, i)),
-                    false => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
+                    Some(t) => Conv3x3Weights::Winograd(WinogradWeights::new(t, &k, o, i)),
+                    None => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
                 },
                 inputs: i,
                 ohw: [o, h, w],
@@ -414,7 +447,8 @@ mod tests {
             for (n, (g, want)) in got.iter().zip(direct(&x, &k, &b, dims, slope)).enumerate() {
                 assert!(
                     (*g as f64 - want).abs() < 1e-4,
-                    "{dims:?}, Winograd {by_winograd}, value {n}: {g} vs {want}"
+                    "{dims:?}, Winograd {:?}, value {n}: {g} vs {want}",
+                    by_winograd.map(|t| t.m)
                 );
             }
         }

@@ -1,54 +1,185 @@
-//! Winograd's F(2x2, 3x3) for [`super::Conv3x3`]: each 4x4 block of the zero-bordered input
-//! (every 2x2 block of output pixels) is transformed into 16 values, the 16 transformed
-//! weight matrices multiply them (16 products of `[O, I]` by `[I, blocks]` on the tile
-//! kernel: 2.25 times fewer multiply-adds than the direct sum), and each product block is
-//! transformed back into 2x2 output pixels with the bias and PReLU.
+//! Winograd's minimal filtering for [`super::Conv3x3`], F(m x m, 3x3) with m = 2 or 4:
+//! each (m + 2) x (m + 2) block of the zero-bordered input (every m x m block of output
+//! pixels) is transformed into (m + 2)^2 values, the (m + 2)^2 transformed weight matrices
+//! multiply them ((m + 2)^2 products of `[O, I]` by `[I, blocks]` on the tile kernel: 2.25
+//! times fewer multiply-adds than the direct sum for m = 2, 4 times for m = 4), and each
+//! product block is transformed back into m x m output pixels with the bias and PReLU.
 //!
 //! The transforms (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks",
-//! 2016): input `B^T d B`, weights `G g G^T`, output `A^T m A`, with
-//! `B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1]`,
-//! `G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1]`, `A^T = [1 1 1 0; 0 1 -1 -1]`.
+//! 2016): input `B^T d B`, weights `G g G^T`, output `A^T y A`, the transforms of inputs
+//! and outputs written out as sums (`G` is in [`WinogradTile`]). F(2x2):
+//! `B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1]`, `A^T = [1 1 1 0; 0 1 -1 -1]`.
+//! F(4x4), points 0, +-1, +-2 and infinity:
+//! `B^T = [4 0 -5 0 1 0; 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0;
+//! 0 4 0 -5 0 1]`, `A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]`.
 
 use super::tiles::{TILE_O, TILE_P, TiledWeights};
 
-/// The 16 transformed weight matrices `[O, I]`, one per value of a transformed block.
-#[derive(Debug, Clone, Hash, PartialEq, Eq)]
-pub struct WinogradWeights(pub Vec<TiledWeights>);
+/// One of Winograd's F(m x m, 3x3): its block size and weight transform.
+#[derive(Debug)]
+pub struct WinogradTile {
+    /// Output pixels per block side.
+    pub m: usize,
+    /// `G`, (m + 2) x 3, row-major.
+    g: &'static [f64],
+}
 
-impl WinogradWeights {
-    /// From OIHW 3x3 weights of `o` outputs and `i` inputs (transformed in f64).
-    pub fn new(k: &[f32], o: usize, i: usize) -> Self {
-        assert_eq!(k.len(), o * i * 9, "3x3 weights of [{o}, {i}]");
-        const G: [[f64; 3]; 4] = [
-            [1.0, 0.0, 0.0],
-            [0.5, 0.5, 0.5],
-            [0.5, -0.5, 0.5],
-            [0.0, 0.0, 1.0],
-        ];
-        let mut u = vec![vec![0.0f32; o * i]; 16];
-        for (oi, g) in k.chunks_exact(9).enumerate() {
-            // G g: 4x3, then (G g) G^T: 4x4.
-            let mut gg = [[0.0f64; 3]; 4];
-            for (a, row) in gg.iter_mut().enumerate() {
-                for (c, v) in row.iter_mut().enumerate() {
-                    *v = (0..3).map(|r| G[a][r] * g[r * 3 + c] as f64).sum();
-                }
-            }
-            for a in 0..4 {
-                for b in 0..4 {
-                    let v: f64 = (0..3).map(|c| gg[a][c] * G[b][c]).sum();
-                    u[a * 4 + b][oi] = v as f32;
-                }
-            }
-        }
-        Self(u.iter().map(|w| TiledWeights::new(w, o, i)).collect())
+impl WinogradTile {
+    /// F(2x2, 3x3).
+    pub const F2: Self = Self {
+        m: 2,
+        g: &[
+            1.0, 0.0, 0.0, //
+            0.5, 0.5, 0.5, //
+            0.5, -0.5, 0.5, //
+            0.0, 0.0, 1.0,
+        ],
+    };
+
+    /// F(4x4, 3x3).
+    pub const F4: Self = Self {
+        m: 4,
+        g: &[
+            1.0 / 4.0,
+            0.0,
+            0.0, //
+            -1.0 / 6.0,
+            -1.0 / 6.0,
+            -1.0 / 6.0, //
+            -1.0 / 6.0,
+            1.0 / 6.0,
+            -1.0 / 6.0, //
+            1.0 / 24.0,
+            1.0 / 12.0,
+            1.0 / 6.0, //
+            1.0 / 24.0,
+            -1.0 / 12.0,
+            1.0 / 6.0, //
+            0.0,
+            0.0,
+            1.0,
+        ],
+    };
+
+    /// Input values per block side, m + 2.
+    pub const fn n(&self) -> usize {
+        self.m + 2
+    }
+
+    /// Transformed values per block, (m + 2)^2.
+    pub const fn values(&self) -> usize {
+        self.n() * self.n()
     }
 }
 
-/// The transformed blocks of one zero-bordered input plane (`(2 th + 2) x (2 tw + 2)`):
-/// `v[xi * th * tw + block]`, blocks row by row. `rows` is scratch of `16 (tw + 1)` values.
+/// The (m + 2)^2 transformed weight matrices `[O, I]`, one per value of a transformed block.
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct WinogradWeights {
+    /// Output pixels per block side (2 or 4).
+    pub m: usize,
+    pub planes: Vec<TiledWeights>,
+}
+
+impl WinogradWeights {
+    /// From OIHW 3x3 weights of `o` outputs and `i` inputs (transformed in f64).
+    pub fn new(tile: &WinogradTile, k: &[f32], o: usize, i: usize) -> Self {
+        assert_eq!(k.len(), o * i * 9, "3x3 weights of [{o}, {i}]");
+        let (n, g) = (tile.n(), tile.g);
+        let mut u = vec![vec![0.0f32; o * i]; n * n];
+        for (oi, w) in k.chunks_exact(9).enumerate() {
+            // G w: n x 3, then (G w) G^T: n x n.
+            let mut gw = vec![[0.0f64; 3]; n];
+            for (a, row) in gw.iter_mut().enumerate() {
+                for (c, v) in row.iter_mut().enumerate() {
+                    *v = (0..3).map(|r| g[a * 3 + r] * w[r * 3 + c] as f64).sum();
+                }
+            }
+            for a in 0..n {
+                for b in 0..n {
+                    let v: f64 = (0..3).map(|c| gw[a][c] * g[b * 3 + c]).sum();
+                    u[a * n + b][oi] = v as f32;
+                }
+            }
+        }
+        Self {
+            m: tile.m,
+            planes: u.iter().map(|w| TiledWeights::new(w, o, i)).collect(),
+        }
+    }
+
+    /// The F(m x m, 3x3) these weights are for.
+    pub fn tile(&self) -> &'static WinogradTile {
+        match self.m {
+            2 => &WinogradTile::F2,
+            _ => &WinogradTile::F4,
+        }
+    }
+}
+
+/// `v` below zero multiplied by `slope`, as arithmetic: the `if` form vectorises into
+/// masked stores, which are slow on AMD Zen CPUs (the F(4x4) output transform spent half
+/// its time in them).
+#[inline(always)]
+fn prelu(v: f32, slope: f32) -> f32 {
+    v.max(0.0) + slope * v.min(0.0)
+}
+
+/// Scratch values [`input_transform`] needs for blocks `tw` wide.
+pub fn input_scratch(tile: &WinogradTile, tw: usize) -> usize {
+    match tile.m {
+        2 => 16 * (tw + 1),
+        _ => 6 * (4 * tw + 2) + 24 * (tw + 1),
+    }
+}
+
+/// The transformed blocks of one zero-bordered input plane (`(m th + 2) x (m tw + 2)`):
+/// `v[xi * th * tw + block]`, blocks row by row. `rows` is scratch of [`input_scratch`]
+/// values.
+pub fn input_transform(
+    tile: &WinogradTile,
+    padded: &[f32],
+    [th, tw]: [usize; 2],
+    v: &mut [f32],
+    rows: &mut [f32],
+) {
+    assert!(rows.len() >= input_scratch(tile, tw));
+    match tile.m {
+        2 => input_f2(padded, [th, tw], v, rows),
+        _ => input_f4(padded, [th, tw], v, rows),
+    }
+}
+
+/// Scratch values [`output_transform`] needs for blocks `tw` wide.
+pub fn output_scratch(tile: &WinogradTile, tw: usize) -> usize {
+    match tile.m {
+        2 => 12 * tw,
+        _ => 40 * tw,
+    }
+}
+
+/// One output plane (`m th x m tw`) from its (m + 2)^2 product planes
+/// `y[xi * blocks + block]`, with `bias` added and, with `slope`, values below zero
+/// multiplied by it. `rows` is scratch of [`output_scratch`] values.
+#[allow(clippy::too_many_arguments)]
+pub fn output_transform(
+    tile: &WinogradTile,
+    y: &[f32],
+    [th, tw]: [usize; 2],
+    bias: f32,
+    slope: Option<f32>,
+    out: &mut [f32],
+    rows: &mut [f32],
+) {
+    assert!(rows.len() >= output_scratch(tile, tw));
+    match tile.m {
+        2 => output_f2(y, [th, tw], bias, slope, out, rows),
+        _ => output_f4(y, [th, tw], bias, slope, out, rows),
+    }
+}
+
+/// [`input_transform`] for F(2x2, 3x3); `rows` holds `16 (tw + 1)` values.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-pub fn input_transform(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32]) {
+fn input_f2(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32]) {
     let (wp, n, blocks) = (2 * tw + 2, tw + 1, th * tw);
     assert!(padded.len() == (2 * th + 2) * wp && v.len() == 16 * blocks && rows.len() == 16 * n);
     // Per block row: the four input rows split into even and odd columns ([e | o], 2n
@@ -97,22 +228,21 @@ pub fn input_transform(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows
     }
 }
 
-/// One output plane (`2 th x 2 tw`) from its 16 product planes `m[xi * blocks + block]`,
-/// with `bias` added and, with `slope`, values below zero multiplied by it.
+/// [`output_transform`] for F(2x2, 3x3); `rows` holds `12 tw` values.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-pub fn output_transform(
+fn output_f2(
     m: &[f32],
     [th, tw]: [usize; 2],
     bias: f32,
     slope: Option<f32>,
     out: &mut [f32],
+    rows: &mut [f32],
 ) {
     let (w, blocks) = (2 * tw, th * tw);
     assert!(m.len() == 16 * blocks && out.len() == 4 * blocks);
     // Per block row: A^T m down the rows (two rows of four), then across the columns into
     // the four pixels of each block, then the pixels interleaved into the two output rows.
-    let mut y = vec![0.0f32; 12 * tw];
-    let (s, y) = y.split_at_mut(8 * tw);
+    let (s, y) = rows[..12 * tw].split_at_mut(8 * tw);
     for ty in 0..th {
         let mm = |xi: usize| &m[xi * blocks + ty * tw..][..tw];
         for b in 0..4 {
@@ -134,7 +264,7 @@ pub fn output_transform(
             }
             if let Some(a) = slope {
                 for v in left.iter_mut().chain(right.iter_mut()) {
-                    *v = if *v < 0.0 { *v * a } else { *v };
+                    *v = prelu(*v, a);
                 }
             }
             let row = &mut out[(2 * ty + r) * w..][..w];
@@ -146,30 +276,165 @@ pub fn output_transform(
     }
 }
 
-/// The product planes of output channels `first..` (a multiple of 6; as many as `m`
-/// holds): `m[c * stride + xi * blocks + block]` from `v[ci * stride + xi * blocks +
-/// block]`. `blocks` is a multiple of 16, `stride` at least `16 * blocks`.
+/// [`input_transform`] for F(4x4, 3x3). Per block row: `B^T` down the six input rows over
+/// their whole width, each result split by column modulo 4, then `B` across the columns,
+/// eight blocks at a time.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn input_f4(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32]) {
+    let (wp, n, blocks) = (4 * tw + 2, tw + 1, th * tw);
+    assert!(padded.len() == (4 * th + 2) * wp && v.len() == 36 * blocks);
+    let (t, phases) = rows[..6 * wp + 24 * n].split_at_mut(6 * wp);
+    for ty in 0..th {
+        let r = |k: usize| &padded[(4 * ty + k) * wp..][..wp];
+        let (r0, r1, r2, r3, r4, r5) = (r(0), r(1), r(2), r(3), r(4), r(5));
+        let (t0, rest) = t.split_at_mut(wp);
+        let (t1, rest) = rest.split_at_mut(wp);
+        let (t2, rest) = rest.split_at_mut(wp);
+        let (t3, rest) = rest.split_at_mut(wp);
+        let (t4, t5) = rest.split_at_mut(wp);
+        for j in 0..wp {
+            let (a, b) = (r4[j] - 4.0 * r2[j], r3[j] - 4.0 * r1[j]);
+            let (c, e) = (r4[j] - r2[j], 2.0 * (r3[j] - r1[j]));
+            t0[j] = 4.0 * r0[j] - 5.0 * r2[j] + r4[j];
+            t1[j] = a + b;
+            t2[j] = a - b;
+            t3[j] = c + e;
+            t4[j] = c - e;
+            t5[j] = 4.0 * r1[j] - 5.0 * r3[j] + r5[j];
+        }
+        for (a, ta) in t.chunks_exact(wp).enumerate() {
+            // Column 4 tx + k of this row is phase k % 4 at tx + k / 4.
+            let ph = &mut phases[..4 * n];
+            for (tx, q) in ta.chunks(4).enumerate() {
+                for (k, x) in q.iter().enumerate() {
+                    ph[k * n + tx] = *x;
+                }
+            }
+            let p = |k: usize, off: usize| &phases[k * n + off..][..tw];
+            let (d0, d1, d2, d3, d4, d5) = (p(0, 0), p(1, 0), p(2, 0), p(3, 0), p(0, 1), p(1, 1));
+            let at = |b: usize| (a * 6 + b) * blocks + ty * tw;
+            let (v0, rest) = v[at(0)..].split_at_mut(blocks);
+            let (v1, rest) = rest.split_at_mut(blocks);
+            let (v2, rest) = rest.split_at_mut(blocks);
+            let (v3, rest) = rest.split_at_mut(blocks);
+            let (v4, rest) = rest.split_at_mut(blocks);
+            // Each exactly `tw` long, so that the loop below needs no bounds checks.
+            let (v0, v1, v2, v3, v4) = (
+                &mut v0[..tw],
+                &mut v1[..tw],
+                &mut v2[..tw],
+                &mut v3[..tw],
+                &mut v4[..tw],
+            );
+            let v5 = &mut rest[..tw];
+            for j in 0..tw {
+                let (a, b) = (d4[j] - 4.0 * d2[j], d3[j] - 4.0 * d1[j]);
+                let (c, e) = (d4[j] - d2[j], 2.0 * (d3[j] - d1[j]));
+                v0[j] = 4.0 * d0[j] - 5.0 * d2[j] + d4[j];
+                v1[j] = a + b;
+                v2[j] = a - b;
+                v3[j] = c + e;
+                v4[j] = c - e;
+                v5[j] = 4.0 * d1[j] - 5.0 * d3[j] + d5[j];
+            }
+        }
+    }
+}
+
+/// [`output_transform`] for F(4x4, 3x3). Per block row: `A^T` down the six rows of product
+/// planes, then `A` across the columns into each block's 4x4 pixels, then the pixels into
+/// the four output rows.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn output_f4(
+    y: &[f32],
+    [th, tw]: [usize; 2],
+    bias: f32,
+    slope: Option<f32>,
+    out: &mut [f32],
+    rows: &mut [f32],
+) {
+    let (w, blocks) = (4 * tw, th * tw);
+    assert!(y.len() == 36 * blocks && out.len() == 16 * blocks);
+    let (s, o) = rows[..40 * tw].split_at_mut(24 * tw);
+    for ty in 0..th {
+        let yy = |xi: usize| &y[xi * blocks + ty * tw..][..tw];
+        // s[(a * 6 + b) * tw..]: row a of A^T y, column b.
+        for b in 0..6 {
+            let (y0, y1, y2, y3, y4, y5) = (
+                yy(b),
+                yy(6 + b),
+                yy(12 + b),
+                yy(18 + b),
+                yy(24 + b),
+                yy(30 + b),
+            );
+            let (s0, rest) = s[b * tw..].split_at_mut(6 * tw);
+            let (s1, rest) = rest.split_at_mut(6 * tw);
+            let (s2, rest) = rest.split_at_mut(6 * tw);
+            let (s0, s1, s2, s3) = (&mut s0[..tw], &mut s1[..tw], &mut s2[..tw], &mut rest[..tw]);
+            for j in 0..tw {
+                let (p, q) = (y1[j] + y2[j], y1[j] - y2[j]);
+                let (r, t) = (y3[j] + y4[j], y3[j] - y4[j]);
+                s0[j] = y0[j] + p + r;
+                s1[j] = q + 2.0 * t;
+                s2[j] = p + 4.0 * r;
+                s3[j] = q + 8.0 * t + y5[j];
+            }
+        }
+        for a in 0..4 {
+            let sa = |b: usize| &s[(a * 6 + b) * tw..][..tw];
+            let (y0, y1, y2, y3, y4, y5) = (sa(0), sa(1), sa(2), sa(3), sa(4), sa(5));
+            let (o0, rest) = o.split_at_mut(tw);
+            let (o1, rest) = rest.split_at_mut(tw);
+            let (o2, o3) = rest.split_at_mut(tw);
+            for j in 0..tw {
+                let (p, q) = (y1[j] + y2[j], y1[j] - y2[j]);
+                let (r, t) = (y3[j] + y4[j], y3[j] - y4[j]);
+                o0[j] = bias + y0[j] + p + r;
+                o1[j] = bias + q + 2.0 * t;
+                o2[j] = bias + p + 4.0 * r;
+                o3[j] = bias + q + 8.0 * t + y5[j];
+            }
+            if let Some(k) = slope {
+                for v in o.iter_mut() {
+                    *v = prelu(*v, k);
+                }
+            }
+            let row = &mut out[(4 * ty + a) * w..][..w];
+            for (tx, px) in row.chunks_exact_mut(4).enumerate() {
+                px[0] = o[tx];
+                px[1] = o[tw + tx];
+                px[2] = o[2 * tw + tx];
+                px[3] = o[3 * tw + tx];
+            }
+        }
+    }
+}
+
+/// The product planes of output channels `first..` (a multiple of 6; as many as `y`
+/// holds): `y[c * stride + xi * blocks + block]` from `v[ci * stride + xi * blocks +
+/// block]`. `blocks` is a multiple of 16, `stride` at least (m + 2)^2 `blocks`.
 pub fn products(
     w: &WinogradWeights,
     v: &[f32],
     [blocks, stride]: [usize; 2],
     first: usize,
-    m: &mut [f32],
+    y: &mut [f32],
 ) {
-    let inputs = w.0[0].inputs;
-    let channels = m.len() / stride;
+    let inputs = w.planes[0].inputs;
+    let channels = y.len() / stride;
     assert!(
         blocks.is_multiple_of(TILE_P)
             && first.is_multiple_of(TILE_O)
-            && stride >= 16 * blocks
+            && stride >= w.planes.len() * blocks
             && v.len() == inputs * stride
-            && m.len() == channels * stride
-            && w.0
+            && y.len() == channels * stride
+            && w.planes
                 .iter()
                 .all(|u| u.values.len() >= (first + channels) * inputs),
         "Winograd products: buffers do not match"
     );
-    for (xi, u) in w.0.iter().enumerate() {
+    for (xi, u) in w.planes.iter().enumerate() {
         for p0 in (0..blocks).step_by(TILE_P) {
             for b in (0..channels).step_by(TILE_O) {
                 let height = (channels - b).min(TILE_O);
@@ -184,7 +449,7 @@ pub fn products(
                         bias: None,
                         res: None,
                         slope: None,
-                        out: m[b * stride + xi * blocks + p0..].as_mut_ptr(),
+                        out: y[b * stride + xi * blocks + p0..].as_mut_ptr(),
                         out_stride: stride,
                     };
                     // SAFETY: the op exists only where the CPU has AVX2 and FMA; the tile
