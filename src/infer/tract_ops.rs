@@ -1518,6 +1518,47 @@ mod tests {
         }
     }
 
+    /// A resized plane against the taps' formula in f64, for both coordinate modes, up- and
+    /// downscaling.
+    #[test]
+    fn resize_plane_matches_the_taps_formula() {
+        let mut rnd = noise(11);
+        for coord in [CoordTransformer::AlignCorners, CoordTransformer::HalfPixel] {
+            for ([h, w], [ho, wo]) in [
+                ([24, 32], [48, 64]),
+                ([6, 8], [12, 16]),
+                ([3, 5], [7, 13]),
+                ([48, 64], [192, 256]),
+                ([10, 40], [5, 17]),
+                ([1, 1], [2, 9]),
+            ] {
+                let x: Vec<f32> = (0..h * w).map(|_| rnd()).collect();
+                let (xt, yt) = (linear_taps(&coord, w, wo), linear_taps(&coord, h, ho));
+                let mut rows = vec![0.0; h * wo];
+                let mut o = vec![f32::NAN; ho * wo];
+                resize_plane(&xt, &yt, w, wo, &mut rows, &x, &mut o);
+                let lerp = |p: f64, q: f64, f: f32| p + f as f64 * (q - p);
+                for (yo, &(ya, yb, fy)) in yt.iter().enumerate() {
+                    for (xo, &(xa, xb, fx)) in xt.iter().enumerate() {
+                        let at = |y: usize, x0: usize| x[y * w + x0] as f64;
+                        let want = lerp(
+                            lerp(at(ya, xa), at(ya, xb), fx),
+                            lerp(at(yb, xa), at(yb, xb), fx),
+                            fy,
+                        );
+                        let got = o[yo * wo + xo] as f64;
+                        assert!(
+                            (got - want).abs() < 1e-6,
+                            "{coord:?} {:?} -> {:?} at ({yo}, {xo}): {got} vs {want}",
+                            [h, w],
+                            [ho, wo]
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn align_corners_taps_hit_both_ends_and_halfway_points() {
         let t = linear_taps(&CoordTransformer::AlignCorners, 3, 6);
