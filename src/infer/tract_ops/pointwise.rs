@@ -281,7 +281,6 @@ pub(super) fn pointwise_for(
         let other = other_input(add, last)?;
         let f = model.outlet_fact(other).ok()?;
         if same_shape(other)
-            && same_shape(other)
             && same_shape(OutletId::new(add.id, 0))
             && f.datum_type == f32::datum_type()
         {
