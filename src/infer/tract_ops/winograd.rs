@@ -276,6 +276,29 @@ fn output_f2(
     }
 }
 
+/// `B^T d` of F(4x4, 3x3) for one column (or row) of six values.
+#[inline(always)]
+fn bt4([d0, d1, d2, d3, d4, d5]: [f32; 6]) -> [f32; 6] {
+    let (a, b) = (d4 - 4.0 * d2, d3 - 4.0 * d1);
+    let (c, e) = (d4 - d2, 2.0 * (d3 - d1));
+    [
+        4.0 * d0 - 5.0 * d2 + d4,
+        a + b,
+        a - b,
+        c + e,
+        c - e,
+        4.0 * d1 - 5.0 * d3 + d5,
+    ]
+}
+
+/// `A^T y` of F(4x4, 3x3) for one column (or row) of six values.
+#[inline(always)]
+fn at4([y0, y1, y2, y3, y4, y5]: [f32; 6]) -> [f32; 4] {
+    let (p, q) = (y1 + y2, y1 - y2);
+    let (r, t) = (y3 + y4, y3 - y4);
+    [y0 + p + r, q + 2.0 * t, p + 4.0 * r, q + 8.0 * t + y5]
+}
+
 /// [`input_transform`] for F(4x4, 3x3). Per block row: `B^T` down the six input rows over
 /// their whole width, each result split by column modulo 4, then `B` across the columns,
 /// eight blocks at a time.
@@ -293,14 +316,8 @@ fn input_f4(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32
         let (t3, rest) = rest.split_at_mut(wp);
         let (t4, t5) = rest.split_at_mut(wp);
         for j in 0..wp {
-            let (a, b) = (r4[j] - 4.0 * r2[j], r3[j] - 4.0 * r1[j]);
-            let (c, e) = (r4[j] - r2[j], 2.0 * (r3[j] - r1[j]));
-            t0[j] = 4.0 * r0[j] - 5.0 * r2[j] + r4[j];
-            t1[j] = a + b;
-            t2[j] = a - b;
-            t3[j] = c + e;
-            t4[j] = c - e;
-            t5[j] = 4.0 * r1[j] - 5.0 * r3[j] + r5[j];
+            [t0[j], t1[j], t2[j], t3[j], t4[j], t5[j]] =
+                bt4([r0[j], r1[j], r2[j], r3[j], r4[j], r5[j]]);
         }
         for (a, ta) in t.chunks_exact(wp).enumerate() {
             // Column 4 tx + k of this row is phase k % 4 at tx + k / 4.
@@ -328,14 +345,8 @@ fn input_f4(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32
             );
             let v5 = &mut rest[..tw];
             for j in 0..tw {
-                let (a, b) = (d4[j] - 4.0 * d2[j], d3[j] - 4.0 * d1[j]);
-                let (c, e) = (d4[j] - d2[j], 2.0 * (d3[j] - d1[j]));
-                v0[j] = 4.0 * d0[j] - 5.0 * d2[j] + d4[j];
-                v1[j] = a + b;
-                v2[j] = a - b;
-                v3[j] = c + e;
-                v4[j] = c - e;
-                v5[j] = 4.0 * d1[j] - 5.0 * d3[j] + d5[j];
+                [v0[j], v1[j], v2[j], v3[j], v4[j], v5[j]] =
+                    bt4([d0[j], d1[j], d2[j], d3[j], d4[j], d5[j]]);
             }
         }
     }
@@ -373,12 +384,7 @@ fn output_f4(
             let (s2, rest) = rest.split_at_mut(6 * tw);
             let (s0, s1, s2, s3) = (&mut s0[..tw], &mut s1[..tw], &mut s2[..tw], &mut rest[..tw]);
             for j in 0..tw {
-                let (p, q) = (y1[j] + y2[j], y1[j] - y2[j]);
-                let (r, t) = (y3[j] + y4[j], y3[j] - y4[j]);
-                s0[j] = y0[j] + p + r;
-                s1[j] = q + 2.0 * t;
-                s2[j] = p + 4.0 * r;
-                s3[j] = q + 8.0 * t + y5[j];
+                [s0[j], s1[j], s2[j], s3[j]] = at4([y0[j], y1[j], y2[j], y3[j], y4[j], y5[j]]);
             }
         }
         for a in 0..4 {
@@ -388,12 +394,8 @@ fn output_f4(
             let (o1, rest) = rest.split_at_mut(tw);
             let (o2, o3) = rest.split_at_mut(tw);
             for j in 0..tw {
-                let (p, q) = (y1[j] + y2[j], y1[j] - y2[j]);
-                let (r, t) = (y3[j] + y4[j], y3[j] - y4[j]);
-                o0[j] = bias + y0[j] + p + r;
-                o1[j] = bias + q + 2.0 * t;
-                o2[j] = bias + p + 4.0 * r;
-                o3[j] = bias + q + 8.0 * t + y5[j];
+                let [a0, a1, a2, a3] = at4([y0[j], y1[j], y2[j], y3[j], y4[j], y5[j]]);
+                [o0[j], o1[j], o2[j], o3[j]] = [bias + a0, bias + a1, bias + a2, bias + a3];
             }
             if let Some(k) = slope {
                 for v in o.iter_mut() {
