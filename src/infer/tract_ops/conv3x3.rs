@@ -45,7 +45,7 @@ const WINOGRAD_MIN_INPUTS: usize = 32;
 /// The Winograd form for a convolution of `i` input channels to `h x w` outputs, if one
 /// gains: enough input channels for the products to run at the tile kernel's speed, and
 /// whole m x m blocks, 16 at a time across a row; F(4x4) before F(2x2).
-pub fn winograd_tile(i: usize, h: usize, w: usize) -> Option<&'static WinogradTile> {
+fn winograd_tile(i: usize, h: usize, w: usize) -> Option<&'static WinogradTile> {
     if i < WINOGRAD_MIN_INPUTS {
         return None;
     }
@@ -79,7 +79,7 @@ pub struct Conv3x3 {
 pub enum Conv3x3Weights {
     /// The direct sum over taps: `[O, I * 9]` on the tiles.
     Direct(TiledWeights),
-    /// Winograd's F(2x2, 3x3).
+    /// Winograd's F(4x4, 3x3) or F(2x2, 3x3) ([`WinogradWeights::m`]).
     Winograd(WinogradWeights),
 }
 
