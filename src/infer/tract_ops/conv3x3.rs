@@ -79,7 +79,7 @@ pub struct Conv3x3 {
 pub enum Conv3x3Weights {
     /// The direct sum over taps: `[O, I * 9]` on the tiles.
     Direct(TiledWeights),
-    /// Winograd's F(4x4, 3x3) or F(2x2, 3x3) ([`WinogradWeights::m`]).
+    /// Winograd's F(4x4, 3x3) or F(2x2, 3x3), as the weights' block size says.
     Winograd(WinogradWeights),
 }
 
