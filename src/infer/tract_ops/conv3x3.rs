@@ -189,7 +189,7 @@ impl Conv3x3 {
                 let vc = &mut vc[..values * blocks];
                 winograd::input_transform(tile, rows_in, [nty, tw], vc, &mut rows[..scratch_in]);
             }
-            winograd::products(wg, v, [blocks, stride], 0, y);
+            winograd::products(wg, v, [blocks, stride], y);
             for (c, yc) in y.chunks_exact(stride).enumerate() {
                 // SAFETY: output rows m ty0 .. m (ty0 + nty) of plane c lie inside `out`
                 // (checked above), and no other band writes them.

@@ -413,27 +413,18 @@ fn output_f4(
     }
 }
 
-/// The product planes of output channels `first..` (a multiple of 6; as many as `y`
-/// holds): `y[c * stride + xi * blocks + block]` from `v[ci * stride + xi * blocks +
-/// block]`. `blocks` is a multiple of 16, `stride` at least (m + 2)^2 `blocks`.
-pub fn products(
-    w: &WinogradWeights,
-    v: &[f32],
-    [blocks, stride]: [usize; 2],
-    first: usize,
-    y: &mut [f32],
-) {
+/// The product planes of every output channel: `y[c * stride + xi * blocks + block]` from
+/// `v[ci * stride + xi * blocks + block]`. `blocks` is a multiple of 16, `stride` at least
+/// (m + 2)^2 `blocks`.
+pub fn products(w: &WinogradWeights, v: &[f32], [blocks, stride]: [usize; 2], y: &mut [f32]) {
     let inputs = w.planes[0].inputs;
-    let channels = y.len() / stride;
+    let channels = w.planes[0].outputs;
     assert!(
         blocks.is_multiple_of(TILE_P)
-            && first.is_multiple_of(TILE_O)
             && stride >= w.planes.len() * blocks
             && v.len() == inputs * stride
             && y.len() == channels * stride
-            && w.planes
-                .iter()
-                .all(|u| u.values.len() >= (first + channels) * inputs),
+            && w.planes.iter().all(|u| u.values.len() == channels * inputs),
         "Winograd products: buffers do not match"
     );
     for (xi, u) in w.planes.iter().enumerate() {
@@ -447,7 +438,7 @@ pub fn products(
                         x: v[xi * blocks + p0..].as_ptr(),
                         ci_stride: stride,
                         inputs,
-                        w: u.values[(first + b) * inputs..].as_ptr(),
+                        w: u.values[b * inputs..].as_ptr(),
                         bias: None,
                         res: None,
                         slope: None,
