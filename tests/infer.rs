@@ -76,7 +76,10 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
 #[test]
 fn multiply_adds_of_the_fixture_match_an_independent_count() {
     let model = TractModel::load(&fixture_model()).unwrap();
-    let counted = &model.multiply_adds;
+    let counted = model
+        .multiply_adds
+        .as_ref()
+        .expect("the fixture's multiply-adds count");
     let kind = |k: usize| counted.by_kind.get(MultiplyAdds::KINDS[k]).copied();
     assert_eq!(kind(0), Some(175_562_752), "{counted:?}");
     assert_eq!(kind(1), Some(93_634_560), "{counted:?}");

@@ -897,7 +897,10 @@ fn bench_run(
             best / b
         );
     }
-    print_roofline(&tract.multiply_adds, &[(1, one), (threads.max(2), best)]);
+    match &tract.multiply_adds {
+        Some(counted) => print_roofline(counted, &[(1, one), (threads.max(2), best)]),
+        None => println!("(roofline skipped: the model's multiply-adds could not be counted)"),
+    }
     // End to end: a synthetic recording of 300 windows of 33 ms, 20 000 events each.
     let dir = tempfile::tempdir()?;
     let mut events = Vec::new();

@@ -20,8 +20,9 @@ pub struct TractModel {
     input_shapes: Vec<Vec<usize>>,
     /// The nodes hmdkit's own kernels replaced at load ([`super::tract_ops`]).
     pub rewrites: Rewrites,
-    /// The multiply-adds of one step, counted before the rewrites.
-    pub multiply_adds: super::roofline::MultiplyAdds,
+    /// The multiply-adds of one step, counted before the rewrites; `None` where they could
+    /// not be counted (a diagnostic for `bench run`, never a reason to refuse a model).
+    pub multiply_adds: Option<super::roofline::MultiplyAdds>,
 }
 
 /// How [`TractModel::load_with`] prepares a model.
@@ -446,9 +447,7 @@ impl TractModel {
             .and_then(|m| m.into_decluttered())
             .map_err(|e| anyhow!("{e:?}"))
             .with_context(|| format!("{}: tract cannot load the model", what()))?;
-        let multiply_adds = super::roofline::MultiplyAdds::count(&typed)
-            .map_err(|e| anyhow!("{e:?}"))
-            .with_context(|| format!("{}: cannot count the model's multiply-adds", what()))?;
+        let multiply_adds = super::roofline::MultiplyAdds::count(&typed).ok();
         let split = if opts.pipeline {
             split_model(&typed, &contract).map_err(|e| anyhow!("{e:?}"))?
         } else {
