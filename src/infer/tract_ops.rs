@@ -142,10 +142,12 @@ kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
 
 mod conv3x3;
 mod pointwise;
+mod resize;
 mod tiles;
 mod winograd;
 pub use conv3x3::{Conv3x3, Conv3x3Weights};
 pub use pointwise::PointwiseConv;
+use resize::{ColumnTaps, linear_taps, resize_plane};
 /// Whether this CPU runs the AVX2/FMA kernels of the 1x1 and dense 3x3 convolutions (where
 /// it does not, those stay tract's).
 pub use tiles::available as avx2_fma_kernels;
@@ -791,25 +793,6 @@ fn stem_plane(g: &Plane, splits: &[Vec<f32>], k: &[f32], bias: f32, out: &mut [f
     }
 }
 
-/// For each output index: the two source indices and the weight of the second.
-fn linear_taps(
-    coord: &CoordTransformer,
-    len_in: usize,
-    len_out: usize,
-) -> Vec<(usize, usize, f32)> {
-    let scale = len_out as f32 / len_in as f32;
-    (0..len_out)
-        .map(|o| {
-            let r = coord
-                .transform(o, scale, len_in, len_out)
-                .clamp(0.0, (len_in - 1) as f32);
-            let i0 = (r.floor() as usize).min(len_in - 1);
-            let i1 = (i0 + 1).min(len_in - 1);
-            (i0, i1, r - i0 as f32)
-        })
-        .collect()
-}
-
 impl EvalOp for SpatialLinearResize {
     op_out_of_plan!();
 
@@ -817,7 +800,7 @@ impl EvalOp for SpatialLinearResize {
         let [_, h, w] = chw(&inputs[0]);
         let [ho, wo] = self.output_hw;
         let ys = linear_taps(&self.coord, h, ho);
-        let xs = linear_taps(&self.coord, w, wo);
+        let xs = ColumnTaps::new(linear_taps(&self.coord, w, wo), w);
         // Each plane: every input row interpolated horizontally once, then rows blended.
         let scratch = || vec![0f32; h * wo];
         per_plane(
@@ -825,32 +808,8 @@ impl EvalOp for SpatialLinearResize {
             self.output_hw,
             self.parallel,
             scratch,
-            |rows, _, x, o| resize_plane(&xs, &ys, w, wo, rows, x, o),
+            |rows, _, x, o| resize_plane(&xs, &ys, rows, x, o),
         )
-    }
-}
-
-/// Interpolate one plane `x` of width `w` into `o` of width `wo`, through `rows`.
-#[multiversion::multiversion(targets("x86_64+avx2"))]
-fn resize_plane(
-    xs: &[(usize, usize, f32)],
-    ys: &[(usize, usize, f32)],
-    w: usize,
-    wo: usize,
-    rows: &mut [f32],
-    x: &[f32],
-    o: &mut [f32],
-) {
-    for (src, dst) in x.chunks_exact(w).zip(rows.chunks_exact_mut(wo)) {
-        for (d, &(a, b, f)) in dst.iter_mut().zip(xs) {
-            *d = src[a] + f * (src[b] - src[a]);
-        }
-    }
-    for (dst, &(a, b, f)) in o.chunks_exact_mut(wo).zip(ys) {
-        let (p, q) = (&rows[a * wo..(a + 1) * wo], &rows[b * wo..(b + 1) * wo]);
-        for ((d, p), q) in dst.iter_mut().zip(p).zip(q) {
-            *d = p + f * (q - p);
-        }
     }
 }
 
@@ -1534,9 +1493,10 @@ mod tests {
             ] {
                 let x: Vec<f32> = (0..h * w).map(|_| rnd()).collect();
                 let (xt, yt) = (linear_taps(&coord, w, wo), linear_taps(&coord, h, ho));
+                let columns = ColumnTaps::new(xt.clone(), w);
                 let mut rows = vec![0.0; h * wo];
                 let mut o = vec![f32::NAN; ho * wo];
-                resize_plane(&xt, &yt, w, wo, &mut rows, &x, &mut o);
+                resize_plane(&columns, &yt, &mut rows, &x, &mut o);
                 let lerp = |p: f64, q: f64, f: f32| p + f as f64 * (q - p);
                 for (yo, &(ya, yb, fy)) in yt.iter().enumerate() {
                     for (xo, &(xa, xb, fx)) in xt.iter().enumerate() {
