@@ -141,6 +141,7 @@ kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
 kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
 
 mod conv3x3;
+mod depthwise3x3;
 mod pointwise;
 mod resize;
 mod tiles;
@@ -707,7 +708,10 @@ fn depthwise_any(
     // Rows of 8 to 9 values go through the padded copy, where they are one block of eight
     // (straight from the input, their 6 or 7 inner values would be summed one at a time).
     let same = g.out_hw == g.in_hw && g.pad == [1, 1] && g.in_hw[1] >= 10;
-    if g.kernel == [3, 3] && g.stride == [1, 1] && same {
+    let strips = g.out_hw == g.in_hw && g.pad == [1, 1] && depthwise3x3::applies(g.in_hw[1]);
+    if g.kernel == [3, 3] && g.stride == [1, 1] && strips {
+        depthwise3x3::plane(x, g.in_hw, k, bias, out)
+    } else if g.kernel == [3, 3] && g.stride == [1, 1] && same {
         depthwise3x3_same_impl(g, x, k, bias, out, padded)
     } else if g.kernel == [3, 3] && g.stride == [1, 1] && g.pad[0] <= 2 && g.pad[1] <= 2 {
         depthwise3x3_plane_impl(g, x, k, bias, out, padded)

@@ -1,0 +1,219 @@
+//! 3x3 depthwise convolution with stride 1 and padding 1 of a plane whose width is a multiple
+//! of eight, on AVX2 and FMA: each eight-column strip is walked down the plane once. Every
+//! input row is loaded as three windows (one column left, in place, one right; beyond the
+//! plane's edge columns, zeros shifted in) and multiply-added into the three output
+//! rows it reaches, so a strip costs three loads and nine multiply-adds per eight outputs
+//! (the row-by-row kernel loads all nine windows of each output row).
+
+/// Whether [`plane`] takes planes `w` wide on this CPU.
+pub fn applies(w: usize) -> bool {
+    w >= 8 && w.is_multiple_of(8) && super::tiles::available()
+}
+
+/// `out = bias + k * x` for the 3x3 kernel `k` (row-major), zero padding of one on every
+/// side, over an `h x w` plane; [`applies`] must hold for `w`.
+pub fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+    assert!(
+        applies(w) && h > 0 && x.len() == h * w && out.len() == h * w && k.len() == 9,
+        "depthwise 3x3: a {h}x{w} plane of {} values into {}, {} weights",
+        x.len(),
+        out.len(),
+        k.len()
+    );
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `applies` checked AVX2 and FMA and that the width is a multiple of 8; the
+    // sizes are checked above.
+    unsafe {
+        avx2::plane(x, [h, w], k, bias, out)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// # Safety
+    /// AVX2 and FMA; `w` a multiple of 8; `x` and `out` hold `h * w` values, `k` nine.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+        let s = Strips {
+            x: x.as_ptr(),
+            out: out.as_mut_ptr(),
+            h,
+            w,
+            k: std::array::from_fn(|i| _mm256_set1_ps(k[i])),
+            bias: _mm256_set1_ps(bias),
+        };
+        // SAFETY (each strip): columns `c .. c + 8 <= w`.
+        unsafe {
+            if w == 8 {
+                s.strip::<true, true>(0);
+                return;
+            }
+            s.strip::<true, false>(0);
+            for c in (8..w - 8).step_by(8) {
+                s.strip::<false, false>(c);
+            }
+            s.strip::<false, true>(w - 8);
+        }
+    }
+
+    /// One plane's pointers, sizes and broadcast kernel.
+    struct Strips {
+        x: *const f32,
+        out: *mut f32,
+        h: usize,
+        w: usize,
+        k: [__m256; 9],
+        bias: __m256,
+    }
+
+    impl Strips {
+        /// Eight values of `x` from row `r`, column `c` (plain loads: the masked load with
+        /// a mask in a register, which the first and last strips would need, made the
+        /// kernel twice as slow as the row-by-row one on AMD Zen 1).
+        ///
+        /// # Safety
+        /// Columns `c .. c + 8` of row `r` are in `x`.
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        unsafe fn load(&self, r: usize, c: usize) -> __m256 {
+            // SAFETY: the caller's bounds; the all-set mask becomes a plain load.
+            unsafe { _mm256_maskload_ps(self.x.add(r * self.w + c), _mm256_set1_epi32(-1)) }
+        }
+
+        /// Row `r`'s windows one column left, in place and one column right of the strip
+        /// at `c`; at the plane's edges (`LEFT`: `c` is 0, `RIGHT`: `c + 8` is `w`) the
+        /// column outside reads as zero, the window shifted from the one in place.
+        ///
+        /// # Safety
+        /// As [`Self::load`] for columns `c - 1 .. c + 9` less the edges.
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        unsafe fn windows<const LEFT: bool, const RIGHT: bool>(
+            &self,
+            r: usize,
+            c: usize,
+        ) -> [__m256; 3] {
+            // SAFETY: the caller's bounds.
+            unsafe {
+                let m = self.load(r, c);
+                let l = if LEFT {
+                    let shifted =
+                        _mm256_permutevar8x32_ps(m, _mm256_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6));
+                    _mm256_blend_ps::<0b0000_0001>(shifted, _mm256_setzero_ps())
+                } else {
+                    self.load(r, c - 1)
+                };
+                let rt = if RIGHT {
+                    let shifted =
+                        _mm256_permutevar8x32_ps(m, _mm256_setr_epi32(1, 2, 3, 4, 5, 6, 7, 7));
+                    _mm256_blend_ps::<0b1000_0000>(shifted, _mm256_setzero_ps())
+                } else {
+                    self.load(r, c + 1)
+                };
+                [l, m, rt]
+            }
+        }
+
+        /// `acc` plus kernel row `ky` times the three windows.
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        fn taps(&self, acc: __m256, ky: usize, [l, m, r]: [__m256; 3]) -> __m256 {
+            let k = &self.k[3 * ky..3 * ky + 3];
+            _mm256_fmadd_ps(
+                k[2],
+                r,
+                _mm256_fmadd_ps(k[1], m, _mm256_fmadd_ps(k[0], l, acc)),
+            )
+        }
+
+        /// The strip at column `c`, down every row: each input row added into the output
+        /// rows it reaches.
+        ///
+        /// # Safety
+        /// `h > 0`, `c + 8 <= w`, `c` a multiple of 8; `LEFT` exactly when `c` is 0, `RIGHT`
+        /// exactly when `c + 8` is `w`.
+        #[target_feature(enable = "avx2,fma")]
+        #[inline]
+        unsafe fn strip<const LEFT: bool, const RIGHT: bool>(&self, c: usize) {
+            let b = self.bias;
+            // SAFETY: the loads and stores are of columns `c .. c + 8` of rows below `h`.
+            unsafe {
+                let store = |r: usize, v: __m256| {
+                    _mm256_maskstore_ps(self.out.add(r * self.w + c), _mm256_set1_epi32(-1), v)
+                };
+                // Before input row r: output row r - 1 without its bottom taps, and output
+                // row r with its top taps only.
+                let (mut before, mut at) = (b, b);
+                for r in 0..self.h {
+                    let v = self.windows::<LEFT, RIGHT>(r, c);
+                    if r > 0 {
+                        store(r - 1, self.taps(before, 2, v));
+                    }
+                    before = self.taps(at, 1, v);
+                    at = self.taps(b, 0, v);
+                }
+                // The last row has no row below it.
+                store(self.h - 1, before);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every output against the zero-padded formula in f64, for the network's plane sizes
+    /// and for one and two rows.
+    #[test]
+    fn plane_matches_the_formula() {
+        if !applies(8) {
+            eprintln!("no AVX2 and FMA here: the strip kernel is not tested");
+            return;
+        }
+        let mut seed = 3u32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for [h, w] in [
+            [48, 64],
+            [24, 32],
+            [12, 16],
+            [6, 8],
+            [1, 8],
+            [2, 16],
+            [5, 24],
+        ] {
+            let x: Vec<f32> = (0..h * w).map(|_| rnd()).collect();
+            let k: Vec<f32> = (0..9).map(|_| rnd()).collect();
+            let bias = rnd();
+            let mut out = vec![f32::NAN; h * w];
+            plane(&x, [h, w], &k, bias, &mut out);
+            let at = |y: isize, c: isize| {
+                let inside = (0..h as isize).contains(&y) && (0..w as isize).contains(&c);
+                if inside {
+                    x[y as usize * w + c as usize] as f64
+                } else {
+                    0.0
+                }
+            };
+            for y in 0..h {
+                for c in 0..w {
+                    let mut want = bias as f64;
+                    for (t, &kt) in k.iter().enumerate() {
+                        let (dy, dx) = ((t / 3) as isize - 1, (t % 3) as isize - 1);
+                        want += kt as f64 * at(y as isize + dy, c as isize + dx);
+                    }
+                    let got = out[y * w + c] as f64;
+                    assert!(
+                        (got - want).abs() < 1e-5,
+                        "{h}x{w} at ({y}, {c}): {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+}
