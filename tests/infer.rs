@@ -34,7 +34,8 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     // convolutions, as 50 nodes (tract cuts the heatmap head's into three sums over its
     // input channels, and the one before it in two), and the ConfNet's three dense 3x3
     // convolutions, each with the PReLU after it fused in. The last three need a CPU with
-    // AVX2 and FMA.
+    // AVX2 and FMA. The six decoders' resizes are fused into the depthwise convolutions
+    // that read them.
     let r = model.rewrites;
     let simd = |n: usize| match hmdkit::infer::tract_ops::avx2_fma_kernels() {
         true => n,
@@ -50,9 +51,10 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             r.to_one_channel,
             r.pointwise,
             r.conv3x3,
-            r.prelu_in_conv3x3
+            r.prelu_in_conv3x3,
+            r.resize_in_depthwise
         ),
-        (46, 9, 4, 3, 1, 3, simd(50), simd(3), simd(3)),
+        (46, 9, 4, 3, 1, 3, simd(50), simd(3), simd(3), 6),
         "{r:?}"
     );
     let with = agreement_with_onnxruntime(model);

@@ -830,10 +830,11 @@ fn bench_run(
         1e3 / plain
     );
     println!(
-        "| tract, 1 thread ({} depthwise, {} stem, {} resize, {} max-pool, {} PReLU ({} fused), {} 1x1-to-one-channel, {} other 1x1, {} dense 3x3 nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
+        "| tract, 1 thread ({} depthwise, {} stem, {} resize ({} fused), {} max-pool, {} PReLU ({} fused), {} 1x1-to-one-channel, {} other 1x1, {} dense 3x3 nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
         r.depthwise,
         r.stem,
         r.resize,
+        r.resize_in_depthwise,
         r.maxpool,
         r.prelu,
         r.prelu_in_conv3x3,

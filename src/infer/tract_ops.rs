@@ -10,7 +10,8 @@
 //!   activations tract would otherwise pack for a matrix-vector product,
 //! - every other 1x1 convolution (`EinSum` `NIHW,OI->NOHW`), with the residual sum and ReLU
 //!   that follow it (`pointwise`),
-//! - dense 3x3 convolutions with stride 1 and padding 1 (`conv3x3`).
+//! - dense 3x3 convolutions with stride 1 and padding 1 (`conv3x3`),
+//! - a resize and the depthwise convolution that alone reads it, as one node.
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the
 //! results differ from tract's own kernels by float rounding only (summation order), which
@@ -41,6 +42,8 @@ pub struct Rewrites {
     pub conv3x3: usize,
     /// Of the PReLUs, those fused into the 3x3 convolution before them.
     pub prelu_in_conv3x3: usize,
+    /// Of the resizes, those fused into the depthwise convolution after them.
+    pub resize_in_depthwise: usize,
 }
 
 impl std::ops::AddAssign for Rewrites {
@@ -54,6 +57,7 @@ impl std::ops::AddAssign for Rewrites {
         self.pointwise += r.pointwise;
         self.conv3x3 += r.conv3x3;
         self.prelu_in_conv3x3 += r.prelu_in_conv3x3;
+        self.resize_in_depthwise += r.resize_in_depthwise;
     }
 }
 
@@ -89,6 +93,15 @@ pub struct SpatialLinearResize {
     pub output_hw: [usize; 2],
     /// Split large outputs over rayon's threads.
     pub parallel: bool,
+}
+
+/// A linear resize whose output only a depthwise convolution reads, as one node; inputs: the
+/// resize's data, the convolution's kernel and bias. Each plane is resized into scratch and
+/// convolved from there, so the resized tensor is never stored.
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct ResizeDepthwiseConv {
+    pub resize: SpatialLinearResize,
+    pub conv: DepthwiseConv,
 }
 
 /// PReLU with one slope, `x < 0 ? x * slope : x`: tract-onnx's three nodes (a test against
@@ -133,6 +146,11 @@ kernel_op!(DepthwiseConv, "HmdkitDepthwiseConv", Validation::Rounding);
 kernel_op!(
     SpatialLinearResize,
     "HmdkitLinearResize",
+    Validation::Rounding
+);
+kernel_op!(
+    ResizeDepthwiseConv,
+    "HmdkitResizeDepthwiseConv",
     Validation::Rounding
 );
 kernel_op!(MaxPool2x2, "HmdkitMaxPool2x2", Validation::Accurate);
@@ -267,6 +285,13 @@ impl TypedOp for DepthwiseConv {
     as_op!();
 }
 
+impl TypedOp for ResizeDepthwiseConv {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        out_fact(inputs[0], self.conv.output_hw)
+    }
+    as_op!();
+}
+
 impl TypedOp for SpatialLinearResize {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         out_fact(inputs[0], self.output_hw)
@@ -368,36 +393,71 @@ fn fill_planes<S>(
     Ok(tvec!(out.into_tvalue()))
 }
 
+impl DepthwiseConv {
+    /// Its planes' geometry over inputs `in_hw`.
+    fn geometry(&self, in_hw: [usize; 2]) -> Plane {
+        Plane {
+            in_hw,
+            out_hw: self.output_hw,
+            kernel: self.kernel,
+            stride: self.stride,
+            pad: self.pad_before,
+        }
+    }
+
+    /// Channel `c`'s plane `x` into `o`, with the node's kernel and bias inputs.
+    #[allow(clippy::too_many_arguments)]
+    fn channel(
+        &self,
+        g: &Plane,
+        [kernel, bias]: [&[f32]; 2],
+        c: usize,
+        x: &[f32],
+        o: &mut [f32],
+        padded: &mut Vec<f32>,
+    ) {
+        let taps = self.kernel[0] * self.kernel[1];
+        let b = if bias.len() == 1 { bias[0] } else { bias[c] };
+        depthwise_plane(g, x, &kernel[c * taps..(c + 1) * taps], b, o, padded);
+    }
+}
+
 impl EvalOp for DepthwiseConv {
     op_out_of_plan!();
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let [_, h, w] = chw(&inputs[0]);
-        let kernel = plain_f32(&inputs[1])?;
-        let bias = plain_f32(&inputs[2])?;
-        let taps = self.kernel[0] * self.kernel[1];
-        let geometry = Plane {
-            in_hw: [h, w],
-            out_hw: self.output_hw,
-            kernel: self.kernel,
-            stride: self.stride,
-            pad: self.pad_before,
-        };
+        let weights = [plain_f32(&inputs[1])?, plain_f32(&inputs[2])?];
+        let g = self.geometry([h, w]);
         per_plane(
             &inputs[0],
             self.output_hw,
             self.parallel,
             Vec::new,
-            |padded, c, x, o| {
-                let b = if bias.len() == 1 { bias[0] } else { bias[c] };
-                depthwise_plane(
-                    &geometry,
-                    x,
-                    &kernel[c * taps..(c + 1) * taps],
-                    b,
-                    o,
-                    padded,
-                );
+            |padded, c, x, o| self.channel(&g, weights, c, x, o, padded),
+        )
+    }
+}
+
+impl EvalOp for ResizeDepthwiseConv {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let [_, h, w] = chw(&inputs[0]);
+        let [hr, wr] = self.resize.output_hw;
+        let (xs, ys) = self.resize.taps([h, w]);
+        let weights = [plain_f32(&inputs[1])?, plain_f32(&inputs[2])?];
+        let g = self.conv.geometry([hr, wr]);
+        // Per thread: the resize's rows and plane, the convolution's padded copy.
+        let scratch = || (vec![0f32; h * wr], vec![0f32; hr * wr], Vec::new());
+        per_plane(
+            &inputs[0],
+            self.conv.output_hw,
+            self.conv.parallel,
+            scratch,
+            |(rows, resized, padded), c, x, o| {
+                resize_plane(&xs, &ys, rows, x, resized);
+                self.conv.channel(&g, weights, c, resized, o, padded);
             },
         )
     }
@@ -797,15 +857,23 @@ fn stem_plane(g: &Plane, splits: &[Vec<f32>], k: &[f32], bias: f32, out: &mut [f
     }
 }
 
+impl SpatialLinearResize {
+    /// The column and row taps from planes `[h, w]`.
+    fn taps(&self, [h, w]: [usize; 2]) -> (ColumnTaps, Vec<(usize, usize, f32)>) {
+        let [ho, wo] = self.output_hw;
+        let xs = ColumnTaps::new(linear_taps(&self.coord, w, wo), w);
+        (xs, linear_taps(&self.coord, h, ho))
+    }
+}
+
 impl EvalOp for SpatialLinearResize {
     op_out_of_plan!();
 
     fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
         let [_, h, w] = chw(&inputs[0]);
-        let [ho, wo] = self.output_hw;
-        let ys = linear_taps(&self.coord, h, ho);
-        let xs = ColumnTaps::new(linear_taps(&self.coord, w, wo), w);
+        let (xs, ys) = self.taps([h, w]);
         // Each plane: every input row interpolated horizontally once, then rows blended.
+        let wo = self.output_hw[1];
         let scratch = || vec![0f32; h * wo];
         per_plane(
             &inputs[0],
@@ -962,6 +1030,16 @@ fn depthwise_for(
             parallel,
         },
     )
+}
+
+/// The resize (already hmdkit's) whose output only `conv` reads, and the resize's input.
+fn resize_before(model: &TypedModel, conv: &TypedNode) -> Option<(SpatialLinearResize, OutletId)> {
+    let x = *conv.inputs.first()?;
+    let prev = model.node(x.node);
+    let resize = prev.op().downcast_ref::<SpatialLinearResize>()?;
+    let only_conv = !model.output_outlets().ok()?.contains(&x)
+        && prev.outputs[0].successors.iter().all(|s| s.node == conv.id);
+    (x.slot == 0 && only_conv).then(|| (resize.clone(), prev.inputs[0]))
 }
 
 fn stem_for(
@@ -1130,7 +1208,15 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
             .and_then(|c| depthwise_for(model, node, c, parallel))
         {
             done.depthwise += 1;
-            TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?
+            match resize_before(model, node) {
+                Some((resize, x)) => {
+                    done.resize_in_depthwise += 1;
+                    let inputs = [x, node.inputs[1], node.inputs[2]];
+                    let fused = ResizeDepthwiseConv { resize, conv: new };
+                    TypedModelPatch::replace_single_op(model, node, &inputs, fused)?
+                }
+                None => TypedModelPatch::replace_single_op(model, node, &node.inputs, new)?,
+            }
         } else if let Some(new) = op
             .downcast_ref::<Conv>()
             .and_then(|c| stem_for(model, node, c, parallel))
@@ -1478,6 +1564,53 @@ mod tests {
                     assert!((g - wv).abs() < 1e-5, "{c} {o} {in_hw:?}: {g} vs {wv}");
                 }
             }
+        }
+    }
+
+    /// The fused resize and depthwise convolution give the same bits as the two nodes one
+    /// after the other, with the network's shapes, several images, a stride and one bias.
+    #[test]
+    fn resize_then_depthwise_in_one_node_matches_the_two_nodes() {
+        let mut rnd = noise(77);
+        for (n, c, [h, w], stride, one_bias, parallel) in [
+            (1, 128, [24, 32], 1, false, true),
+            (1, 384, [6, 8], 1, false, false),
+            (2, 8, [3, 5], 1, true, false),
+            (1, 8, [6, 8], 2, false, false),
+        ] {
+            let resize = SpatialLinearResize {
+                coord: CoordTransformer::AlignCorners,
+                output_hw: [2 * h, 2 * w],
+                parallel,
+            };
+            let conv = DepthwiseConv {
+                kernel: [3, 3],
+                stride: [stride, stride],
+                pad_before: [1, 1],
+                output_hw: [(2 * h - 1) / stride + 1, (2 * w - 1) / stride + 1],
+                parallel,
+            };
+            let tensor = |shape: &[usize], len: usize, rnd: &mut dyn FnMut() -> f32| {
+                let v: Vec<f32> = (0..len).map(|_| rnd()).collect();
+                Tensor::from_shape(shape, &v).unwrap().into_tvalue()
+            };
+            let x = tensor(&[n, c, h, w], n * c * h * w, &mut rnd);
+            let k = tensor(&[c, 1, 3, 3], c * 9, &mut rnd);
+            let nb = if one_bias { 1 } else { c };
+            let b = tensor(&[nb], nb, &mut rnd);
+            let resized = resize.eval_out_of_plan(tvec![x.clone()]).unwrap().unwrap();
+            let two = conv
+                .eval_out_of_plan(tvec![resized[0].clone(), k.clone(), b.clone()])
+                .unwrap()
+                .unwrap();
+            let fused = ResizeDepthwiseConv { resize, conv };
+            let one = fused.eval_out_of_plan(tvec![x, k, b]).unwrap().unwrap();
+            assert_eq!(one[0].shape(), two[0].shape());
+            let bits = |v: &TValue| values(v).iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert!(
+                bits(&one[0]) == bits(&two[0]),
+                "{n} x {c} x {h} x {w}, stride {stride}"
+            );
         }
     }
 
