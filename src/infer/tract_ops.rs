@@ -678,20 +678,22 @@ fn depthwise3x3_stride2_impl(
     out: &mut [f32],
     padded: &mut Vec<f32>,
 ) {
+    let [ho, wo] = g.out_hw;
+    padded.clear();
+    padded.resize((2 * ho + 1) * (2 * wo + 1), 0.0);
     split_even_odd(g, x, padded);
     rows_stride2::<false>(g, padded, k, bias, out);
 }
 
 /// The zero-padded rows of plane `x` for a 3x3 stride-2 kernel: rows 0 .. 2 ho + 1, each
-/// stored as wo + 1 even columns then wo odd columns.
+/// stored as wo + 1 even columns then wo odd columns, into `padded` (zeros, that size).
 #[inline(always)]
-fn split_even_odd(g: &Plane, x: &[f32], padded: &mut Vec<f32>) {
+fn split_even_odd(g: &Plane, x: &[f32], padded: &mut [f32]) {
     let [h, w] = g.in_hw;
     let [ho, wo] = g.out_hw;
     let (ph, pw) = (2 * ho + 1, 2 * wo + 1);
     let stride = 2 * wo + 1;
-    padded.clear();
-    padded.resize(ph * stride, 0.0);
+    assert_eq!(padded.len(), ph * stride, "split plane of {ho}x{wo}");
     for r in 0..ph {
         let Some(ir) = r.checked_sub(g.pad[0]).filter(|&ir| ir < h) else {
             continue;
@@ -823,17 +825,30 @@ impl EvalOp for StemConv3x3S2 {
             stride: [2, 2],
             pad: self.pad_before,
         };
+        let [ho, wo] = self.output_hw;
         // Each input plane padded and split into even and odd columns once, for every
         // output channel.
-        let splits: Vec<Vec<f32>> = x
-            .chunks_exact(h * w)
-            .map(|plane| {
-                let mut p = Vec::new();
-                split_even_odd(&g, plane, &mut p);
-                p
-            })
-            .collect();
-        let shape = [1, o, self.output_hw[0], self.output_hw[1]];
+        let plane = (2 * ho + 1) * (2 * wo + 1);
+        let mut split = vec![0f32; c * plane];
+        for (p, x) in split.chunks_exact_mut(plane).zip(x.chunks_exact(h * w)) {
+            split_even_odd(&g, x, p);
+        }
+        let shape = [1, o, ho, wo];
+        if tiles::available() && wo >= tiles::TILE_P {
+            let wt = tiles::TiledWeights::new(kernel, o, c * 9);
+            let bias: Vec<f32> = (0..o)
+                .map(|i| bias[if bias.len() == 1 { 0 } else { i }])
+                .collect();
+            // SAFETY: f32 has no invalid bit patterns, and the tiles write every output
+            // value (tested against the per-plane kernel).
+            let mut out = unsafe { Tensor::uninitialized::<f32>(&shape)? };
+            {
+                let mut view = out.try_as_plain_ram_mut()?;
+                let out = view.as_slice_mut::<f32>()?;
+                conv3x3::stride2_by_tiles(&wt, &split, [ho, wo], &bias, self.parallel, out);
+            }
+            return Ok(tvec!(out.into_tvalue()));
+        }
         // The first input channel's pass writes the whole plane, the others add to it.
         fill_planes(
             &shape,
@@ -841,7 +856,8 @@ impl EvalOp for StemConv3x3S2 {
             || (),
             |_, co, op| {
                 let b = if bias.len() == 1 { bias[0] } else { bias[co] };
-                stem_plane(&g, &splits, &kernel[co * c * 9..(co + 1) * c * 9], b, op);
+                let k = &kernel[co * c * 9..(co + 1) * c * 9];
+                stem_plane(&g, &split, plane, k, b, op);
             },
         )
     }
@@ -850,10 +866,13 @@ impl EvalOp for StemConv3x3S2 {
 /// One output plane of [`StemConv3x3S2`]: the first input channel's taps with the bias,
 /// then each other channel's added.
 #[multiversion::multiversion(targets("x86_64+avx2"))]
-fn stem_plane(g: &Plane, splits: &[Vec<f32>], k: &[f32], bias: f32, out: &mut [f32]) {
-    rows_stride2::<false>(g, &splits[0], &k[..9], bias, out);
-    for (ci, p) in splits.iter().enumerate().skip(1) {
-        rows_stride2::<true>(g, p, &k[ci * 9..(ci + 1) * 9], 0.0, out);
+fn stem_plane(g: &Plane, split: &[f32], plane: usize, k: &[f32], bias: f32, out: &mut [f32]) {
+    for (ci, p) in split.chunks_exact(plane).enumerate() {
+        let k = &k[ci * 9..(ci + 1) * 9];
+        match ci {
+            0 => rows_stride2::<false>(g, p, k, bias, out),
+            _ => rows_stride2::<true>(g, p, k, 0.0, out),
+        }
     }
 }
 
@@ -1512,9 +1531,13 @@ mod tests {
     fn stem_conv_matches_the_formula() {
         let mut rnd = noise(4242);
         // Even and odd sizes and paddings, outputs narrower than eight, eight wide and wider
-        // (the rows' blocks of eight and their overlapping last block); one bias or one per
-        // output channel.
+        // (the rows' blocks of eight and their overlapping last block), 16 and more wide on
+        // the tiles (with AVX2 and FMA: whole and overlapping last tiles, blocks of six
+        // output channels and fewer); one bias or one per output channel.
         for (c, o, in_hw, pad, after, one_bias, parallel) in [
+            (2, 16, [192, 256], [1, 1], [1, 1], false, true),
+            (3, 7, [33, 40], [1, 1], [1, 1], true, false),
+            (1, 13, [20, 64], [0, 1], [1, 0], false, false),
             (2, 16, [12, 16], [1, 1], [1, 1], false, false),
             (1, 3, [7, 9], [0, 2], [1, 0], true, false),
             (3, 5, [5, 6], [2, 1], [0, 2], false, true),

@@ -274,6 +274,78 @@ impl Conv3x3 {
     }
 }
 
+/// Output planes `[O, ho, wo]` (`wo` at least 16) of a dense 3x3 convolution with stride 2 on
+/// the tiles, from its `inputs` planes zero-padded and split into even and odd columns
+/// (`split`: per plane, `2 ho + 1` rows of `wo + 1` even then `wo` odd columns, as
+/// `split_even_odd` writes them): output column x reads even column x, odd column x and
+/// even column x + 1 of three rows, so every tap is 16 consecutive values. `bias` holds one
+/// value per output channel; with `parallel`, the channel blocks split over rayon's threads.
+pub(super) fn stride2_by_tiles(
+    wt: &TiledWeights,
+    split: &[f32],
+    [ho, wo]: [usize; 2],
+    bias: &[f32],
+    parallel: bool,
+    out: &mut [f32],
+) {
+    let inputs = wt.inputs / 9;
+    let s = 2 * wo + 1;
+    let plane = (2 * ho + 1) * s;
+    let o = wt.outputs;
+    assert!(
+        available()
+            && wo >= TILE_P
+            && wt.inputs == inputs * 9
+            && split.len() == inputs * plane
+            && bias.len() == o
+            && out.len() == o * ho * wo,
+        "3x3 stride-2 convolution: buffers do not match [{o}, {ho}, {wo}]"
+    );
+    let e = wo + 1;
+    let taps = [0, e, 1, s, s + e, s + 1, 2 * s, 2 * s + e, 2 * s + 1];
+    let starts: Vec<usize> = (0..wo / TILE_P)
+        .map(|t| t * TILE_P)
+        .chain((wo % TILE_P != 0).then_some(wo - TILE_P))
+        .collect();
+    let split_blocks = parallel && o * ho * wo * wt.inputs >= PARALLEL_MIN_PRODUCTS;
+    channel_blocks(out, ho * wo, split_blocks, |first, out| {
+        let channels = out.len() / (ho * wo);
+        for y in 0..ho {
+            for b in (0..channels).step_by(TILE_O) {
+                let height = (channels - b).min(TILE_O);
+                for &x0 in &starts {
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        use super::tiles::avx2::Tile;
+                        let t = Tile {
+                            x: split[2 * y * s + x0..].as_ptr(),
+                            ci_stride: plane,
+                            inputs,
+                            w: wt.values[(first + b) * wt.inputs..].as_ptr(),
+                            bias: Some(bias[first + b..].as_ptr()),
+                            res: None,
+                            slope: None,
+                            out: out[b * ho * wo + y * wo + x0..].as_mut_ptr(),
+                            out_stride: ho * wo,
+                        };
+                        // SAFETY: AVX2 and FMA (checked above); the tile reads split rows
+                        // 2y .. 2y + 2 of every plane, 16 values from x0 (x0 + 16 <= wo)
+                        // at each tap's offset, at most column wo + 1 of the row; the
+                        // block's weights and biases, and writes 16 values of `height`
+                        // output planes (sizes checked above).
+                        unsafe { t.run(height, taps) };
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    {
+                        let _ = (x0, height, taps, first);
+                        unreachable!("called on x86-64 only")
+                    }
+                }
+            }
+        }
+    });
+}
+
 /// A convolution that [`Conv3x3`] computes: one group, 3x3, stride 1, padding 1 on each
 /// side, one image of at least 16 columns, constant weights.
 pub(super) fn conv3x3_for(
