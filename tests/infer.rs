@@ -35,7 +35,8 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     // input channels, and the one before it in two), and the ConfNet's three dense 3x3
     // convolutions, each with the PReLU after it fused in. The last three need a CPU with
     // AVX2 and FMA. The six decoders' resizes are fused into the depthwise convolutions
-    // that read them.
+    // that read them. With AVX2 and FMA, the stem and the lifting's first two 4x4
+    // convolutions (stride 2) run on the tiles, and the stem kernel is left unused.
     let r = model.rewrites;
     let simd = |n: usize| match hmdkit::infer::tract_ops::avx2_fma_kernels() {
         true => n,
@@ -52,9 +53,22 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             r.pointwise,
             r.conv3x3,
             r.prelu_in_conv3x3,
-            r.resize_in_depthwise
+            r.resize_in_depthwise,
+            r.stride2
         ),
-        (46, 9, 4, 3, 1, 3, simd(50), simd(3), simd(3), 6),
+        (
+            46,
+            9,
+            4,
+            3,
+            1 - simd(1),
+            3,
+            simd(50),
+            simd(3),
+            simd(3),
+            6,
+            simd(3)
+        ),
         "{r:?}"
     );
     let with = agreement_with_onnxruntime(model);

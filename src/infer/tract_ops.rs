@@ -11,6 +11,7 @@
 //! - every other 1x1 convolution (`EinSum` `NIHW,OI->NOHW`), with the residual sum and ReLU
 //!   that follow it (`pointwise`),
 //! - dense 3x3 convolutions with stride 1 and padding 1 (`conv3x3`),
+//! - dense 3x3 and 4x4 convolutions with stride 2 (`stride2`),
 //! - a resize and the depthwise convolution that alone reads it, as one node.
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the
@@ -44,6 +45,8 @@ pub struct Rewrites {
     pub prelu_in_conv3x3: usize,
     /// Of the resizes, those fused into the depthwise convolution after them.
     pub resize_in_depthwise: usize,
+    /// Dense 3x3 and 4x4 convolutions with stride 2 on the tiles.
+    pub stride2: usize,
 }
 
 impl std::ops::AddAssign for Rewrites {
@@ -58,6 +61,7 @@ impl std::ops::AddAssign for Rewrites {
         self.conv3x3 += r.conv3x3;
         self.prelu_in_conv3x3 += r.prelu_in_conv3x3;
         self.resize_in_depthwise += r.resize_in_depthwise;
+        self.stride2 += r.stride2;
     }
 }
 
@@ -162,6 +166,7 @@ mod conv3x3;
 mod depthwise3x3;
 mod pointwise;
 mod resize;
+mod stride2;
 mod tiles;
 mod winograd;
 pub use conv3x3::{Conv3x3, Conv3x3Weights};
@@ -678,28 +683,42 @@ fn depthwise3x3_stride2_impl(
     out: &mut [f32],
     padded: &mut Vec<f32>,
 ) {
-    let [ho, wo] = g.out_hw;
     padded.clear();
-    padded.resize((2 * ho + 1) * (2 * wo + 1), 0.0);
+    padded.resize(g.split_len(), 0.0);
     split_even_odd(g, x, padded);
     rows_stride2::<false>(g, padded, k, bias, out);
 }
 
-/// The zero-padded rows of plane `x` for a 3x3 stride-2 kernel: rows 0 .. 2 ho + 1, each
-/// stored as wo + 1 even columns then wo odd columns, into `padded` (zeros, that size).
+impl Plane {
+    /// For a stride-2 kernel: the zero-padded rows and columns the outputs read.
+    fn padded_hw(&self) -> [usize; 2] {
+        let [ho, wo] = self.out_hw;
+        [2 * (ho - 1) + self.kernel[0], 2 * (wo - 1) + self.kernel[1]]
+    }
+
+    /// Values of a plane split by [`split_even_odd`].
+    fn split_len(&self) -> usize {
+        let [ph, pw] = self.padded_hw();
+        ph * pw
+    }
+}
+
+/// The zero-padded rows of plane `x` for a stride-2 kernel (`Plane::padded_hw`), each stored
+/// as its even columns then its odd columns, into `padded` (zeros, `Plane::split_len`
+/// values). A 3x3 kernel's rows hold wo + 1 even and wo odd columns, a 4x4 kernel's wo + 1
+/// of each.
 #[inline(always)]
 fn split_even_odd(g: &Plane, x: &[f32], padded: &mut [f32]) {
     let [h, w] = g.in_hw;
-    let [ho, wo] = g.out_hw;
-    let (ph, pw) = (2 * ho + 1, 2 * wo + 1);
-    let stride = 2 * wo + 1;
-    assert_eq!(padded.len(), ph * stride, "split plane of {ho}x{wo}");
+    let [ph, pw] = g.padded_hw();
+    let stride = pw;
+    assert_eq!(padded.len(), ph * stride, "split plane of {:?}", g.out_hw);
     for r in 0..ph {
         let Some(ir) = r.checked_sub(g.pad[0]).filter(|&ir| ir < h) else {
             continue;
         };
         let src = &x[ir * w..(ir + 1) * w];
-        let (even, odd) = padded[r * stride..(r + 1) * stride].split_at_mut(wo + 1);
+        let (even, odd) = padded[r * stride..(r + 1) * stride].split_at_mut(pw.div_ceil(2));
         // Input column i lands in padded column i + pad: even columns in `even`, odd in `odd`.
         let n = w.min(pw - g.pad[1]);
         let p = g.pad[1];
@@ -828,27 +847,12 @@ impl EvalOp for StemConv3x3S2 {
         let [ho, wo] = self.output_hw;
         // Each input plane padded and split into even and odd columns once, for every
         // output channel.
-        let plane = (2 * ho + 1) * (2 * wo + 1);
+        let plane = g.split_len();
         let mut split = vec![0f32; c * plane];
         for (p, x) in split.chunks_exact_mut(plane).zip(x.chunks_exact(h * w)) {
             split_even_odd(&g, x, p);
         }
         let shape = [1, o, ho, wo];
-        if tiles::available() && wo >= tiles::TILE_P {
-            let wt = tiles::TiledWeights::new(kernel, o, c * 9);
-            let bias: Vec<f32> = (0..o)
-                .map(|i| bias[if bias.len() == 1 { 0 } else { i }])
-                .collect();
-            // SAFETY: f32 has no invalid bit patterns, and the tiles write every output
-            // value (tested against the per-plane kernel).
-            let mut out = unsafe { Tensor::uninitialized::<f32>(&shape)? };
-            {
-                let mut view = out.try_as_plain_ram_mut()?;
-                let out = view.as_slice_mut::<f32>()?;
-                conv3x3::stride2_by_tiles(&wt, &split, [ho, wo], &bias, self.parallel, out);
-            }
-            return Ok(tvec!(out.into_tvalue()));
-        }
         // The first input channel's pass writes the whole plane, the others add to it.
         fill_planes(
             &shape,
@@ -1222,6 +1226,13 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
             done.conv3x3 += 1;
             let inputs = [node.inputs[0], node.inputs[2]];
             TypedModelPatch::replace_single_op(model, node, &inputs, new)?
+        } else if let Some(new) = op.downcast_ref::<Conv>().and_then(|c| {
+            let n = conv_node(model, node, c)?;
+            stride2::conv_stride2_for(model, node, c, &n, parallel)
+        }) {
+            done.stride2 += 1;
+            let inputs = [node.inputs[0], node.inputs[2]];
+            TypedModelPatch::replace_single_op(model, node, &inputs, new)?
         } else if let Some(new) = op
             .downcast_ref::<Conv>()
             .and_then(|c| depthwise_for(model, node, c, parallel))
@@ -1531,9 +1542,9 @@ mod tests {
     fn stem_conv_matches_the_formula() {
         let mut rnd = noise(4242);
         // Even and odd sizes and paddings, outputs narrower than eight, eight wide and wider
-        // (the rows' blocks of eight and their overlapping last block), 16 and more wide on
-        // the tiles (with AVX2 and FMA: whole and overlapping last tiles, blocks of six
-        // output channels and fewer); one bias or one per output channel.
+        // (the rows' blocks of eight and their overlapping last block), the network's stem
+        // (which `stride2` takes where the CPU has AVX2 and FMA); one bias or one per output
+        // channel.
         for (c, o, in_hw, pad, after, one_bias, parallel) in [
             (2, 16, [192, 256], [1, 1], [1, 1], false, true),
             (3, 7, [33, 40], [1, 1], [1, 1], true, false),

@@ -1,0 +1,280 @@
+//! Dense convolutions with stride 2 and a 3x3 or 4x4 kernel (EventEgo3D++'s stem, 2 -> 16 at
+//! 96x128, and the lifting's first two 4x4 convolutions), on the tile kernel of `tiles`.
+//! Each input plane is zero-padded and split into its even and odd columns once
+//! (`split_even_odd`): output column x reads padded columns 2x, 2x + 1, 2x + 2 (, 2x + 3),
+//! which are even column x, odd column x, even column x + 1 (, odd column x + 1), so every
+//! tap of 16 consecutive outputs is 16 consecutive values of a split row. tract runs these as
+//! an explicit pad, im2col and a matrix product (the stem on its direct kernel).
+
+use super::tiles::{
+    PARALLEL_MIN_PRODUCTS, TILE_O, TILE_P, TiledWeights, available, channel_blocks,
+};
+use super::{ConvNode, Plane, plain_f32, split_even_odd};
+use tract_onnx::prelude::*;
+use tract_onnx::tract_core::internal::*;
+use tract_onnx::tract_core::ops::cnn::Conv;
+
+/// A dense convolution with stride 2 of one image (`[1, I, H, W]` or `[I, H, W]`) by constant
+/// weights `[O, I, k, k]`, k 3 or 4, to outputs at least 16 wide; inputs: the data, the bias
+/// (one value or O).
+#[derive(Debug, Clone, Hash, PartialEq, Eq)]
+pub struct ConvStride2 {
+    /// `[O, I k k]` on the tiles.
+    pub weights: TiledWeights,
+    /// The kernel's side, 3 or 4.
+    pub kernel: usize,
+    /// Zero padding before the first row and column.
+    pub pad_before: [usize; 2],
+    /// Input channels, height, width.
+    pub input: [usize; 3],
+    /// The output's shape: [1, O, H, W] or [O, H, W].
+    pub output: TVec<usize>,
+    /// Split large outputs over rayon's threads.
+    pub parallel: bool,
+}
+
+kernel_op!(ConvStride2, "HmdkitConvStride2", Validation::Rounding);
+
+impl TypedOp for ConvStride2 {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        ensure!(
+            inputs.iter().all(|f| f.datum_type == f32::datum_type()),
+            "stride-2 convolution of f32 only"
+        );
+        Ok(tvec!(f32::fact(&*self.output)))
+    }
+    as_op!();
+}
+
+impl ConvStride2 {
+    /// The geometry of its input planes.
+    fn plane(&self) -> Plane {
+        let r = self.output.len();
+        Plane {
+            in_hw: [self.input[1], self.input[2]],
+            out_hw: [self.output[r - 2], self.output[r - 1]],
+            kernel: [self.kernel; 2],
+            stride: [2, 2],
+            pad: self.pad_before,
+        }
+    }
+}
+
+impl EvalOp for ConvStride2 {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let x = plain_f32(&inputs[0])?;
+        let bias = plain_f32(&inputs[1])?;
+        let [c, h, w] = self.input;
+        let o = self.weights.outputs;
+        ensure!(
+            x.len() == c * h * w && (bias.len() == 1 || bias.len() == o),
+            "stride-2 convolution: {} input values and {} biases for {:?} -> {:?}",
+            x.len(),
+            bias.len(),
+            self.input,
+            self.output
+        );
+        let bias: Vec<f32> = (0..o).map(|i| bias[i % bias.len()]).collect();
+        let g = self.plane();
+        let plane = g.split_len();
+        let mut split = vec![0f32; c * plane];
+        for (p, x) in split.chunks_exact_mut(plane).zip(x.chunks_exact(h * w)) {
+            split_even_odd(&g, x, p);
+        }
+        // SAFETY: f32 has no invalid bit patterns, and the tiles write every output value
+        // (tested against the formula, widths a multiple of 16 and not).
+        let mut out = unsafe { Tensor::uninitialized::<f32>(&self.output)? };
+        {
+            let mut view = out.try_as_plain_ram_mut()?;
+            let out = view.as_slice_mut::<f32>()?;
+            match self.kernel {
+                3 => self.tiles::<9>(&g, &split, &bias, out),
+                4 => self.tiles::<16>(&g, &split, &bias, out),
+                k => bail!("stride-2 convolution: no {k}x{k} kernel"),
+            }
+        }
+        Ok(tvec!(out.into_tvalue()))
+    }
+}
+
+impl ConvStride2 {
+    /// The output planes from the split input planes; `T` is the kernel's taps.
+    fn tiles<const T: usize>(&self, g: &Plane, split: &[f32], bias: &[f32], out: &mut [f32]) {
+        let [ho, wo] = g.out_hw;
+        let [_, s] = g.padded_hw();
+        let plane = g.split_len();
+        let k = self.kernel;
+        let wt = &self.weights;
+        let inputs = self.input[0];
+        assert!(
+            available()
+                && k * k == T
+                && wo >= TILE_P
+                && wt.inputs == inputs * T
+                && split.len() == inputs * plane
+                && bias.len() == wt.outputs
+                && out.len() == wt.outputs * ho * wo,
+            "stride-2 convolution: buffers do not match {:?}",
+            self.output
+        );
+        // Tap (ky, kx): split row 2y + ky, even column x + kx / 2 or odd column x + kx / 2.
+        let even = s.div_ceil(2);
+        let taps: [usize; T] = std::array::from_fn(|t| {
+            let (ky, kx) = (t / k, t % k);
+            ky * s + kx / 2 + if kx % 2 == 1 { even } else { 0 }
+        });
+        let starts: Vec<usize> = (0..wo / TILE_P)
+            .map(|t| t * TILE_P)
+            .chain((wo % TILE_P != 0).then_some(wo - TILE_P))
+            .collect();
+        let split_blocks = self.parallel && out.len() * wt.inputs >= PARALLEL_MIN_PRODUCTS;
+        channel_blocks(out, ho * wo, split_blocks, |first, out| {
+            let channels = out.len() / (ho * wo);
+            for y in 0..ho {
+                for b in (0..channels).step_by(TILE_O) {
+                    let height = (channels - b).min(TILE_O);
+                    for &x0 in &starts {
+                        #[cfg(target_arch = "x86_64")]
+                        {
+                            use super::tiles::avx2::Tile;
+                            let t = Tile {
+                                x: split[2 * y * s + x0..].as_ptr(),
+                                ci_stride: plane,
+                                inputs,
+                                w: wt.values[(first + b) * wt.inputs..].as_ptr(),
+                                bias: Some(bias[first + b..].as_ptr()),
+                                res: None,
+                                slope: None,
+                                out: out[b * ho * wo + y * wo + x0..].as_mut_ptr(),
+                                out_stride: ho * wo,
+                            };
+                            // SAFETY: AVX2 and FMA (checked above); the tile reads split rows
+                            // 2y .. 2y + k - 1 (< 2 (ho - 1) + k, the split rows) of every
+                            // plane, 16 values from x0 + kx / 2 of the row's even or odd
+                            // columns (x0 + 16 <= wo, and both halves hold wo + 1 columns but
+                            // a 3x3 kernel's odd half, wo, which only kx = 1 reads), the
+                            // block's weights and biases, and writes 16 values of `height`
+                            // output planes (sizes checked above).
+                            unsafe { t.run(height, taps) };
+                        }
+                        #[cfg(not(target_arch = "x86_64"))]
+                        {
+                            let _ = (x0, height, taps, first);
+                            unreachable!("the rewrite is made on x86-64 only")
+                        }
+                    }
+                }
+            }
+        });
+    }
+}
+
+/// A convolution that [`ConvStride2`] computes: one group, a 3x3 or 4x4 kernel, stride 2,
+/// padding before each axis below the kernel's side, one image, an output at least 16 wide,
+/// constant weights, a CPU with AVX2 and FMA.
+pub(super) fn conv_stride2_for(
+    model: &TypedModel,
+    node: &TypedNode,
+    conv: &Conv,
+    n: &ConvNode,
+    parallel: bool,
+) -> Option<ConvStride2> {
+    let k = n.kernel[0];
+    let ok = available()
+        && conv.group == 1
+        && (k == 3 || k == 4)
+        && n.kernel == [k, k]
+        && n.stride == [2, 2]
+        && n.pad_before.iter().all(|&p| p < k)
+        && n.input[0] == 1
+        && n.output[3] >= TILE_P;
+    if !ok {
+        return None;
+    }
+    let w = model.outlet_fact(node.inputs[1]).ok()?.konst.clone()?;
+    let w = w.cast_to::<f32>().ok()?;
+    let w = w.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?.to_vec();
+    let (i, o) = (n.input[1], n.output[1]);
+    let output: TVec<usize> = match n.rank {
+        4 => n.output.into(),
+        _ => n.output[1..].into(),
+    };
+    Some(ConvStride2 {
+        weights: TiledWeights::new(&w, o, i * k * k),
+        kernel: k,
+        pad_before: n.pad_before,
+        input: [i, n.input[2], n.input[3]],
+        output,
+        parallel,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::tests::{noise, values};
+    use super::*;
+
+    /// Every output against the convolution formula in f64: both kernels, the network's
+    /// shapes, widths a multiple of 16 and not (the overlapping last tile), output blocks of
+    /// six channels and fewer, paddings 0 to 2, one bias or one per channel.
+    #[test]
+    fn stride2_conv_matches_the_formula() {
+        if !available() {
+            eprintln!("no AVX2 and FMA here: the stride-2 tiles are not tested");
+            return;
+        }
+        let mut rnd = noise(99);
+        for (k, i, o, [h, w], pad, after, one_bias) in [
+            (3, 2, 16, [192, 256], [1, 1], [1, 1], false),
+            (4, 16, 32, [48, 64], [1, 1], [1, 1], false),
+            (4, 32, 64, [24, 32], [1, 1], [1, 1], true),
+            (3, 3, 7, [33, 40], [0, 2], [1, 0], false),
+            (4, 5, 13, [20, 41], [2, 1], [0, 2], false),
+        ] {
+            let out_hw: [usize; 2] =
+                std::array::from_fn(|a| ([h, w][a] + pad[a] + after[a] - k) / 2 + 1);
+            let [ho, wo] = out_hw;
+            let x: Vec<f32> = (0..i * h * w).map(|_| rnd()).collect();
+            let kw: Vec<f32> = (0..o * i * k * k).map(|_| rnd()).collect();
+            let b: Vec<f32> = (0..if one_bias { 1 } else { o }).map(|_| rnd()).collect();
+            let op = ConvStride2 {
+                weights: TiledWeights::new(&kw, o, i * k * k),
+                kernel: k,
+                pad_before: pad,
+                input: [i, h, w],
+                output: tvec![1, o, ho, wo],
+                parallel: true,
+            };
+            let inputs = tvec![
+                Tensor::from_shape(&[1, i, h, w], &x).unwrap().into_tvalue(),
+                Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
+            ];
+            let got = values(&op.eval_out_of_plan(inputs).unwrap().unwrap()[0]);
+            for co in 0..o {
+                for y in 0..ho {
+                    for xo in 0..wo {
+                        let mut want = b[if one_bias { 0 } else { co }] as f64;
+                        for ci in 0..i {
+                            for t in 0..k * k {
+                                let iy = (2 * y + t / k) as isize - pad[0] as isize;
+                                let ix = (2 * xo + t % k) as isize - pad[1] as isize;
+                                if (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix) {
+                                    let v = x[ci * h * w + iy as usize * w + ix as usize];
+                                    want += kw[(co * i + ci) * k * k + t] as f64 * v as f64;
+                                }
+                            }
+                        }
+                        let g = got[(co * ho + y) * wo + xo] as f64;
+                        assert!(
+                            (g - want).abs() < 1e-4,
+                            "{k}x{k} {i} -> {o} {:?} at ({co}, {y}, {xo}): {g} vs {want}",
+                            [h, w]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
