@@ -5,7 +5,7 @@
 //! many input channels run by Winograd's F(4x4, 3x3) or F(2x2, 3x3) instead (`winograd`).
 
 use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, TILE_O, TILE_P, TiledWeights, available, channel_blocks,
+    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_O, TILE_P, TiledWeights, available, split_range,
 };
 use super::winograd::{self, WinogradTile, WinogradWeights};
 use super::{ConvNode, plain_f32};
@@ -17,19 +17,6 @@ thread_local! {
     /// The transformed planes and products of the last Winograd convolution run on this
     /// thread, kept for the next (allocating and zeroing 4.7 MB per step cost 0.3 ms).
     static SCRATCH: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
-}
-
-/// The output of a Winograd convolution as disjoint bands of rows, written from rayon's
-/// threads.
-struct BandsOut(*mut f32);
-
-// SAFETY: each band writes only its own rows of each output plane.
-unsafe impl Sync for BandsOut {}
-
-impl BandsOut {
-    fn at(&self, i: usize) -> *mut f32 {
-        self.0.wrapping_add(i)
-    }
 }
 
 /// Transformed values per channel in a band of a Winograd convolution (at least one block
@@ -134,9 +121,10 @@ impl EvalOp for Conv3x3 {
                 Conv3x3Weights::Winograd(wg) => self.winograd(wg, &padded, &bias, out),
                 Conv3x3Weights::Direct(wt) => {
                     let split = self.parallel && o * h * w * i * 9 >= PARALLEL_MIN_PRODUCTS;
-                    channel_blocks(out, h * w, split, |first, out| {
-                        self.rows(wt, &padded, &bias[first..], first, out);
-                    });
+                    // Split by output rows, each thread every channel of its rows (as in
+                    // `pointwise`).
+                    let shared = SharedOut::new(out);
+                    split_range(h, 1, split, |ys| self.rows(wt, &padded, &bias, shared, ys));
                 }
             }
         }
@@ -167,7 +155,7 @@ impl Conv3x3 {
         );
         let band_rows = (WINOGRAD_BAND_VALUES / (values * tw)).max(1);
         let slope = self.prelu_slope_bits.map(f32::from_bits);
-        let out = BandsOut(out.as_mut_ptr());
+        let out = SharedOut::new(out);
         let scratch_in = winograd::input_scratch(tile, tw);
         let scratch_out = winograd::output_scratch(tile, tw);
         let band = |ty0: usize| {
@@ -193,9 +181,9 @@ impl Conv3x3 {
             for (c, yc) in y.chunks_exact(stride).enumerate() {
                 // SAFETY: output rows m ty0 .. m (ty0 + nty) of plane c lie inside `out`
                 // (checked above), and no other band writes them.
-                let oc = unsafe {
-                    std::slice::from_raw_parts_mut(out.at(c * h * w + m * ty0 * w), m * nty * w)
-                };
+                let (from, len) = (c * h * w + m * ty0 * w, m * nty * w);
+                let oc =
+                    unsafe { std::slice::from_raw_parts_mut(out.range(from, from + len), len) };
                 winograd::output_transform(
                     tile,
                     &yc[..values * blocks],
@@ -215,19 +203,25 @@ impl Conv3x3 {
         }
     }
 
-    /// The output planes from channel `first` (a multiple of 6) on, as many as `out`
-    /// holds, from the zero-bordered input planes by the direct sum with weights `wt`;
-    /// `bias` starts at channel `first`.
-    fn rows(&self, wt: &TiledWeights, padded: &[f32], bias: &[f32], first: usize, out: &mut [f32]) {
-        let [_, h, w] = self.ohw;
+    /// Output rows `ys` of every output plane, from the zero-bordered input planes by the
+    /// direct sum with weights `wt`, into `out` (the whole output; no other thread writes
+    /// these rows).
+    fn rows(
+        &self,
+        wt: &TiledWeights,
+        padded: &[f32],
+        bias: &[f32],
+        out: SharedOut,
+        ys: std::ops::Range<usize>,
+    ) {
+        let [channels, h, w] = self.ohw;
         let (wp, plane) = (w + 2, (h + 2) * (w + 2));
-        let channels = out.len() / (h * w);
         assert!(
             padded.len() == self.inputs * plane
                 && bias.len() >= channels
                 && w >= TILE_P
-                && first.is_multiple_of(TILE_O)
-                && wt.values.len() >= (first + channels) * self.inputs * 9,
+                && ys.end <= h
+                && wt.values.len() >= channels * self.inputs * 9,
             "3x3 convolution: buffers do not match {:?}",
             self.ohw
         );
@@ -238,29 +232,30 @@ impl Conv3x3 {
             .map(|t| t * TILE_P)
             .chain((w % TILE_P != 0).then_some(w - TILE_P));
         let starts: Vec<usize> = starts.collect();
-        for y in 0..h {
+        for y in ys {
             for b in (0..channels).step_by(TILE_O) {
                 let height = (channels - b).min(TILE_O);
                 for &x0 in &starts {
                     #[cfg(target_arch = "x86_64")]
                     {
                         use super::tiles::avx2::Tile;
+                        let at = b * h * w + y * w + x0;
                         let t = Tile {
                             x: padded[y * wp + x0..].as_ptr(),
                             ci_stride: plane,
                             inputs: self.inputs,
-                            w: wt.values[(first + b) * self.inputs * 9..].as_ptr(),
+                            w: wt.values[b * self.inputs * 9..].as_ptr(),
                             bias: Some(bias[b..].as_ptr()),
                             res: None,
                             slope: self.prelu_slope_bits.map(f32::from_bits),
-                            out: out[b * h * w + y * w + x0..].as_mut_ptr(),
+                            out: out.range(at, at + (height - 1) * h * w + TILE_P),
                             out_stride: h * w,
                         };
                         // SAFETY: the rewrite builds this op only where the CPU has AVX2
                         // and FMA; the tile reads rows y..y+2, columns x0..x0+18 of every
                         // padded plane (x0 + 16 <= w), the block's weights and `height`
                         // biases (checked above), and writes 16 values of `height` output
-                        // planes.
+                        // planes (`range` checks them) in row y, which is this thread's.
                         unsafe { t.run(height, taps) };
                     }
                     #[cfg(not(target_arch = "x86_64"))]

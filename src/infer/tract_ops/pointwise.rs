@@ -8,7 +8,9 @@
 //! twelve 8-wide AVX2 registers, and the residual and ReLU are applied as the tile is
 //! stored. It runs on x86-64 CPUs with AVX2 and FMA only; elsewhere tract's path stays.
 
-use super::tiles::{PARALLEL_MIN_PRODUCTS, TILE_O, TiledWeights, available, channel_blocks};
+use super::tiles::{
+    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_P, TiledWeights, available, split_range,
+};
 use super::{plain_f32, uniform_konst};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
@@ -76,10 +78,12 @@ impl EvalOp for PointwiseConv {
                 let x = &x[img * i * hw..(img + 1) * i * hw];
                 let r = residual.map(|r| &r[img * o * hw..(img + 1) * o * hw]);
                 let out = &mut out[img * o * hw..(img + 1) * o * hw];
-                channel_blocks(out, hw, split, |first, out| {
-                    let r = r.map(|r| &r[first * hw..first * hw + out.len()]);
-                    self.rows(x, hw, first, r, out);
-                });
+                // Split by pixels, each thread all output channels of its own columns: it
+                // reads only its columns of the input (split by output channels, both threads
+                // read all of it; 0.8 ms per step slower on the two cores, and unequal
+                // halves of 6-channel blocks).
+                let shared = SharedOut::new(out);
+                split_range(hw, TILE_P, split, |px| self.rows(x, hw, r, shared, px));
             }
         }
         Ok(tvec!(out.into_tvalue()))
@@ -87,19 +91,27 @@ impl EvalOp for PointwiseConv {
 }
 
 impl PointwiseConv {
-    /// The output rows from `first` (a multiple of 6) on, as many as `out` holds, of one
-    /// image; `residual` holds the same rows.
-    fn rows(&self, x: &[f32], hw: usize, first: usize, residual: Option<&[f32]>, out: &mut [f32]) {
-        debug_assert_eq!(first % TILE_O, 0);
+    /// Pixels `px` (from a multiple of 16) of every output row of one image into `out`
+    /// (the image's rows); `residual` holds the same rows.
+    fn rows(
+        &self,
+        x: &[f32],
+        hw: usize,
+        residual: Option<&[f32]>,
+        out: SharedOut,
+        px: std::ops::Range<usize>,
+    ) {
+        debug_assert_eq!(px.start % TILE_P, 0);
         #[cfg(target_arch = "x86_64")]
         {
             // SAFETY: the rewrite builds this op only where the CPU has AVX2 and FMA
-            // (`available`); the slices' sizes are checked by `eval`.
-            unsafe { avx2::rows(&self.weights, x, hw, first, residual, self.relu, out) }
+            // (`available`); the slices' sizes are checked by `eval`, and each thread writes
+            // only the pixels of its own range.
+            unsafe { avx2::rows(&self.weights, x, hw, residual, self.relu, out, px) }
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
-            let _ = (x, hw, first, residual, out);
+            let _ = (x, hw, residual, out, px);
             unreachable!("the rewrite is made on x86-64 only")
         }
     }
@@ -107,30 +119,32 @@ impl PointwiseConv {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::super::tiles::{TILE_O, TILE_P, TiledWeights, avx2::Tile};
+    use super::super::tiles::{SharedOut, TILE_O, TILE_P, TiledWeights, avx2::Tile};
 
     /// [`super::PointwiseConv::rows`] on AVX2.
     ///
     /// # Safety
-    /// The CPU has AVX2 and FMA; `x` holds `I * hw` values, `out` (and `residual`) a whole
-    /// number of rows of `hw` values from row `first` (a multiple of 6) on.
+    /// The CPU has AVX2 and FMA; `x` holds `I * hw` values, `out` (and `residual`) `O * hw`;
+    /// `px` starts at a multiple of 16 and ends at most at `hw`, and no other thread writes
+    /// those pixels of `out`.
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn rows(
         w: &TiledWeights,
         x: &[f32],
         hw: usize,
-        first: usize,
         residual: Option<&[f32]>,
         relu: bool,
-        out: &mut [f32],
+        out: SharedOut,
+        px: std::ops::Range<usize>,
     ) {
         let inputs = w.inputs;
-        let rows = out.len() / hw;
+        let rows = w.outputs;
         let full = hw / TILE_P * TILE_P;
         // The last partial tile of pixels: its input columns, residual and output rows as
         // 16-wide rows, zero past the end.
         let tail = hw - full;
-        let mut x_tail = vec![0.0f32; if tail > 0 { inputs * TILE_P } else { 0 }];
+        let has_tail = tail > 0 && px.end > full;
+        let mut x_tail = vec![0.0f32; if has_tail { inputs * TILE_P } else { 0 }];
         for (k, row) in x_tail.chunks_exact_mut(TILE_P).enumerate() {
             row[..tail].copy_from_slice(&x[k * hw + full..(k + 1) * hw]);
         }
@@ -143,7 +157,7 @@ mod avx2 {
         // 0.70-0.73 for the 128 -> 32 ones).
         let gather = (hw * 4).is_multiple_of(4096) && inputs >= 64;
         let mut x_tile = vec![0.0f32; if gather { inputs * TILE_P } else { 0 }];
-        for p0 in (0..hw).step_by(TILE_P) {
+        for p0 in px.step_by(TILE_P) {
             if gather && p0 < full {
                 for (k, row) in x_tile.chunks_exact_mut(TILE_P).enumerate() {
                     row.copy_from_slice(&x[k * hw + p0..][..TILE_P]);
@@ -151,7 +165,7 @@ mod avx2 {
             }
             for b in (0..rows).step_by(TILE_O) {
                 let height = (rows - b).min(TILE_O);
-                let wb = w.values[(first + b) * inputs..].as_ptr();
+                let wb = w.values[b * inputs..].as_ptr();
                 let run = |(x, ci_stride), res, (out, out_stride)| {
                     let t = Tile {
                         x,
@@ -177,7 +191,7 @@ mod avx2 {
                         true => (x_tile.as_ptr(), TILE_P),
                         false => (x[p0..].as_ptr(), hw),
                     };
-                    run(x, res, (out[at..end].as_mut_ptr(), hw));
+                    run(x, res, (out.range(at, end), hw));
                 } else {
                     let res = residual.map(|v| {
                         for r in 0..height {
@@ -194,7 +208,15 @@ mod avx2 {
                     );
                     for r in 0..height {
                         let to = at + r * hw;
-                        out[to..to + tail].copy_from_slice(&out_tail[r * TILE_P..][..tail]);
+                        let src = &out_tail[r * TILE_P..][..tail];
+                        // SAFETY: `range` checks the destination; the two do not overlap.
+                        unsafe {
+                            std::ptr::copy_nonoverlapping(
+                                src.as_ptr(),
+                                out.range(to, to + tail),
+                                tail,
+                            )
+                        };
                     }
                 }
             }
@@ -327,11 +349,13 @@ mod tests {
         let mut rnd = noise(99);
         // Axes, [N, I, H, W], O: pixels per image a multiple of 16 or not, every height of
         // the last block of output channels (1-6), one and several threads' worth of
-        // outputs, and the forms without N that tract makes of one image.
+        // outputs (split by pixels, the last part ending in a partial tile), and the forms
+        // without N that tract makes of one image.
         let nchw = "NIHW,OI->NOHW";
         let cases = [
             (nchw, [1, 64, 24, 32], 64, true, true, true),
             (nchw, [1, 256, 24, 32], 64, false, true, true),
+            (nchw, [1, 256, 12, 13], 64, true, true, true),
             (nchw, [1, 192, 6, 8], 192, true, true, false),
             (nchw, [2, 7, 5, 7], 6, true, false, false),
             (nchw, [1, 3, 1, 30], 5, false, false, true),

@@ -7,7 +7,7 @@
 //! an explicit pad, im2col and a matrix product (the stem on its direct kernel).
 
 use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, TILE_O, TILE_P, TiledWeights, available, channel_blocks,
+    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_O, TILE_P, TiledWeights, available, split_range,
 };
 use super::{ConvNode, Plane, plain_f32, split_even_odd};
 use tract_onnx::prelude::*;
@@ -130,24 +130,27 @@ impl ConvStride2 {
             .chain((wo % TILE_P != 0).then_some(wo - TILE_P))
             .collect();
         let split_blocks = self.parallel && out.len() * wt.inputs >= PARALLEL_MIN_PRODUCTS;
-        channel_blocks(out, ho * wo, split_blocks, |first, out| {
-            let channels = out.len() / (ho * wo);
-            for y in 0..ho {
+        // Split by output rows, each thread every channel of its rows (as in `pointwise`).
+        let channels = wt.outputs;
+        let shared = SharedOut::new(out);
+        split_range(ho, 1, split_blocks, |ys| {
+            for y in ys {
                 for b in (0..channels).step_by(TILE_O) {
                     let height = (channels - b).min(TILE_O);
                     for &x0 in &starts {
                         #[cfg(target_arch = "x86_64")]
                         {
                             use super::tiles::avx2::Tile;
+                            let at = b * ho * wo + y * wo + x0;
                             let t = Tile {
                                 x: split[2 * y * s + x0..].as_ptr(),
                                 ci_stride: plane,
                                 inputs,
-                                w: wt.values[(first + b) * wt.inputs..].as_ptr(),
-                                bias: Some(bias[first + b..].as_ptr()),
+                                w: wt.values[b * wt.inputs..].as_ptr(),
+                                bias: Some(bias[b..].as_ptr()),
                                 res: None,
                                 slope: None,
-                                out: out[b * ho * wo + y * wo + x0..].as_mut_ptr(),
+                                out: shared.range(at, at + (height - 1) * ho * wo + TILE_P),
                                 out_stride: ho * wo,
                             };
                             // SAFETY: AVX2 and FMA (checked above); the tile reads split rows
@@ -156,12 +159,12 @@ impl ConvStride2 {
                             // columns (x0 + 16 <= wo, and both halves hold wo + 1 columns but
                             // a 3x3 kernel's odd half, wo, which only kx = 1 reads), the
                             // block's weights and biases, and writes 16 values of `height`
-                            // output planes (sizes checked above).
+                            // output planes (`range` checks them) in row y, this thread's.
                             unsafe { t.run(height, taps) };
                         }
                         #[cfg(not(target_arch = "x86_64"))]
                         {
-                            let _ = (x0, height, taps, first);
+                            let _ = (x0, height, taps, &shared);
                             unreachable!("the rewrite is made on x86-64 only")
                         }
                     }

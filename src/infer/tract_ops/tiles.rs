@@ -69,28 +69,55 @@ impl PartialEq for TiledWeights {
 
 impl Eq for TiledWeights {}
 
-/// Multiply-adds at or above which a convolution on the tiles splits its output channels
-/// over rayon's threads: as much work as the other kernels' 32 K outputs with 64 inputs each.
+/// Multiply-adds at or above which a convolution on the tiles splits its output (by pixels or
+/// rows) over rayon's threads: as much work as the other kernels' 32 K outputs with 64 inputs each.
 pub const PARALLEL_MIN_PRODUCTS: usize = super::PARALLEL_MIN_OUTPUTS * 64;
 
-/// Run `f(first channel, its planes)` over the output planes (`plane` values each) in `out`:
-/// with `split` and several rayon threads, as one group of whole 6-channel blocks per
-/// thread; else all at once.
-pub fn channel_blocks(
-    out: &mut [f32],
-    plane: usize,
-    split: bool,
-    f: impl Fn(usize, &mut [f32]) + Sync,
-) {
+/// An output that threads write at disjoint places (for example each its own columns of
+/// every plane): where it starts and how many values it holds.
+#[derive(Debug, Clone, Copy)]
+pub struct SharedOut {
+    ptr: *mut f32,
+    len: usize,
+}
+
+// SAFETY: the kernels that share one write disjoint values (their callers split the work
+// so), and the borrow it was made from outlives the threads' work.
+unsafe impl Send for SharedOut {}
+// SAFETY: as above.
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    pub fn new(out: &mut [f32]) -> Self {
+        Self {
+            ptr: out.as_mut_ptr(),
+            len: out.len(),
+        }
+    }
+
+    /// Values `from .. to`, checked to lie inside.
+    pub fn range(&self, from: usize, to: usize) -> *mut f32 {
+        assert!(
+            from <= to && to <= self.len,
+            "values {from}..{to} of {}",
+            self.len
+        );
+        self.ptr.wrapping_add(from)
+    }
+}
+
+/// Run `f(part)` over `0 .. n` cut into whole `unit`s: with `split` and several rayon
+/// threads, one part per thread (as equal as the units allow); else all of it at once.
+pub fn split_range(n: usize, unit: usize, split: bool, f: impl Fn(std::ops::Range<usize>) + Sync) {
     use rayon::prelude::*;
-    let (channels, threads) = (out.len() / plane.max(1), rayon::current_num_threads());
-    if split && threads > 1 && channels > TILE_O {
-        let per = channels.div_ceil(threads).next_multiple_of(TILE_O);
-        out.par_chunks_mut(per * plane)
-            .enumerate()
-            .for_each(|(g, og)| f(g * per, og));
+    let threads = rayon::current_num_threads();
+    let per = n.div_ceil(unit).div_ceil(threads.max(1)) * unit;
+    if split && threads > 1 && per < n {
+        (0..n.div_ceil(per))
+            .into_par_iter()
+            .for_each(|t| f(t * per..((t + 1) * per).min(n)));
     } else {
-        f(0, out);
+        f(0..n);
     }
 }
 
