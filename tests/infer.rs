@@ -36,7 +36,8 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     // convolutions, each with the PReLU after it fused in. The last three need a CPU with
     // AVX2 and FMA. The six decoders' resizes are fused into the depthwise convolutions
     // that read them. With AVX2 and FMA, the stem and the lifting's first two 4x4
-    // convolutions (stride 2) run on the tiles, and the stem kernel is left unused.
+    // convolutions (stride 2) run on the tiles, each with the ReLU after it fused in, and the
+    // stem kernel is left unused.
     let r = model.rewrites;
     let simd = |n: usize| match hmdkit::infer::tract_ops::avx2_fma_kernels() {
         true => n,
@@ -54,7 +55,8 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             r.conv3x3,
             r.prelu_in_conv3x3,
             r.resize_in_depthwise,
-            r.stride2
+            r.stride2,
+            r.relu_in_stride2
         ),
         (
             46,
@@ -67,6 +69,7 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
             simd(3),
             simd(3),
             6,
+            simd(3),
             simd(3)
         ),
         "{r:?}"

@@ -830,7 +830,7 @@ fn bench_run(
         1e3 / plain
     );
     println!(
-        "| tract, 1 thread ({} depthwise, {} stem, {} resize ({} fused), {} max-pool, {} PReLU ({} fused), {} 1x1-to-one-channel, {} other 1x1, {} dense 3x3, {} dense stride-2 nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
+        "| tract, 1 thread ({} depthwise, {} stem, {} resize ({} fused), {} max-pool, {} PReLU ({} fused), {} 1x1-to-one-channel, {} other 1x1, {} dense 3x3, {} dense stride-2 ({} with their ReLU) nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
         r.depthwise,
         r.stem,
         r.resize,
@@ -842,6 +842,7 @@ fn bench_run(
         r.pointwise,
         r.conv3x3,
         r.stride2,
+        r.relu_in_stride2,
         1e3 / one
     );
     println!(

@@ -47,6 +47,8 @@ pub struct Rewrites {
     pub resize_in_depthwise: usize,
     /// Dense 3x3 and 4x4 convolutions with stride 2 on the tiles.
     pub stride2: usize,
+    /// Of those, the ones with the ReLU after them fused in.
+    pub relu_in_stride2: usize,
 }
 
 impl std::ops::AddAssign for Rewrites {
@@ -62,6 +64,7 @@ impl std::ops::AddAssign for Rewrites {
         self.prelu_in_conv3x3 += r.prelu_in_conv3x3;
         self.resize_in_depthwise += r.resize_in_depthwise;
         self.stride2 += r.stride2;
+        self.relu_in_stride2 += r.relu_in_stride2;
     }
 }
 
@@ -1086,6 +1089,33 @@ fn stem_for(
     })
 }
 
+/// The node that alone reads node `n`'s output 0, where that output is not a model output.
+fn only_reader(model: &TypedModel, n: usize) -> Option<&TypedNode> {
+    let outlet = OutletId::new(n, 0);
+    let succ = &model.node(n).outputs.first()?.successors;
+    (succ.len() == 1 && !model.output_outlets().ok()?.contains(&outlet))
+        .then(|| model.node(succ[0].node))
+}
+
+/// The ReLU (`Max` with a constant 0, of the same shape) that alone reads node `n`'s output.
+fn relu_after(model: &TypedModel, n: usize) -> Option<usize> {
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
+    let max = only_reader(model, n)?;
+    let is_max = max
+        .op()
+        .downcast_ref::<TypedBinOp>()
+        .is_some_and(|b| b.0.name() == "Max" && max.inputs.len() == 2);
+    let me = OutletId::new(n, 0);
+    let other = match max.inputs[..] {
+        [a, b] if a == me && b != me => b,
+        [a, b] if b == me && a != me => a,
+        _ => return None,
+    };
+    let same = model.outlet_fact(me).ok()?.shape
+        == model.outlet_fact(OutletId::new(max.id, 0)).ok()?.shape;
+    (is_max && same && uniform_konst(model, other) == Some(0.0)).then_some(max.id)
+}
+
 /// The single value of a constant outlet whose values are all equal, if it is one.
 fn uniform_konst(model: &TypedModel, o: OutletId) -> Option<f32> {
     let k = model.outlet_fact(o).ok()?.konst.clone()?;
@@ -1226,13 +1256,18 @@ pub fn rewrite(model: &mut TypedModel, parallel: bool) -> TractResult<Rewrites> 
             done.conv3x3 += 1;
             let inputs = [node.inputs[0], node.inputs[2]];
             TypedModelPatch::replace_single_op(model, node, &inputs, new)?
-        } else if let Some(new) = op.downcast_ref::<Conv>().and_then(|c| {
+        } else if let Some(mut new) = op.downcast_ref::<Conv>().and_then(|c| {
             let n = conv_node(model, node, c)?;
             stride2::conv_stride2_for(model, node, c, &n, parallel)
         }) {
             done.stride2 += 1;
             let inputs = [node.inputs[0], node.inputs[2]];
-            TypedModelPatch::replace_single_op(model, node, &inputs, new)?
+            let last = relu_after(model, node.id).inspect(|_| {
+                new.relu = true;
+                done.relu_in_stride2 += 1;
+            });
+            let last = model.node(last.unwrap_or(node.id));
+            TypedModelPatch::replace_single_op(model, last, &inputs, new)?
         } else if let Some(new) = op
             .downcast_ref::<Conv>()
             .and_then(|c| depthwise_for(model, node, c, parallel))

@@ -11,7 +11,7 @@
 use super::tiles::{
     PARALLEL_MIN_PRODUCTS, SharedOut, TILE_P, TiledWeights, available, split_range,
 };
-use super::{plain_f32, uniform_konst};
+use super::{only_reader, plain_f32, relu_after};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::binary::TypedBinOp;
@@ -271,13 +271,6 @@ pub(super) fn pointwise_for(
     let weights = TiledWeights::new(k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?, o, i);
     let mut inputs = tvec![x];
     let mut last = node.id;
-    // The node that alone reads `last`'s output, if `last`'s output is not a model output.
-    let only_successor = |last: usize| -> Option<&TypedNode> {
-        let outlet = OutletId::new(last, 0);
-        let succ = &model.node(last).outputs[0].successors;
-        (succ.len() == 1 && !model.output_outlets().ok()?.contains(&outlet))
-            .then(|| model.node(succ[0].node))
-    };
     let bin = |n: &TypedNode, name: &str| {
         n.op()
             .downcast_ref::<TypedBinOp>()
@@ -299,7 +292,7 @@ pub(super) fn pointwise_for(
         (other != me).then_some(other)
     };
     let mut residual = false;
-    if let Some(add) = only_successor(last).filter(|n| bin(n, "Add")) {
+    if let Some(add) = only_reader(model, last).filter(|n| bin(n, "Add")) {
         let other = other_input(add, last)?;
         let f = model.outlet_fact(other).ok()?;
         if same_shape(other)
@@ -311,14 +304,9 @@ pub(super) fn pointwise_for(
             last = add.id;
         }
     }
-    let mut relu = false;
-    if let Some(max) = only_successor(last).filter(|n| bin(n, "Max")) {
-        let other = other_input(max, last)?;
-        if uniform_konst(model, other) == Some(0.0) && same_shape(OutletId::new(max.id, 0)) {
-            relu = true;
-            last = max.id;
-        }
-    }
+    let max = relu_after(model, last);
+    let relu = max.is_some();
+    last = max.unwrap_or(last);
     let new = PointwiseConv {
         weights,
         residual,

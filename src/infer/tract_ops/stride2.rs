@@ -15,8 +15,8 @@ use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::cnn::Conv;
 
 /// A dense convolution with stride 2 of one image (`[1, I, H, W]` or `[I, H, W]`) by constant
-/// weights `[O, I, k, k]`, k 3 or 4, to outputs at least 16 wide; inputs: the data, the bias
-/// (one value or O).
+/// weights `[O, I, k, k]`, k 3 or 4, to outputs at least 16 wide, optionally with a ReLU
+/// after it; inputs: the data, the bias (one value or O).
 #[derive(Debug, Clone, Hash, PartialEq, Eq)]
 pub struct ConvStride2 {
     /// `[O, I k k]` on the tiles.
@@ -29,6 +29,8 @@ pub struct ConvStride2 {
     pub input: [usize; 3],
     /// The output's shape: [1, O, H, W] or [O, H, W].
     pub output: TVec<usize>,
+    /// A ReLU fused after it.
+    pub relu: bool,
     /// Split large outputs over rayon's threads.
     pub parallel: bool,
 }
@@ -149,7 +151,7 @@ impl ConvStride2 {
                                 w: wt.values[b * wt.inputs..].as_ptr(),
                                 bias: Some(bias[b..].as_ptr()),
                                 res: None,
-                                slope: None,
+                                slope: self.relu.then_some(0.0),
                                 out: shared.range(at, at + (height - 1) * ho * wo + TILE_P),
                                 out_stride: ho * wo,
                             };
@@ -210,6 +212,7 @@ pub(super) fn conv_stride2_for(
         pad_before: n.pad_before,
         input: [i, n.input[2], n.input[3]],
         output,
+        relu: false,
         parallel,
     })
 }
@@ -221,7 +224,8 @@ mod tests {
 
     /// Every output against the convolution formula in f64: both kernels, the network's
     /// shapes, widths a multiple of 16 and not (the overlapping last tile), output blocks of
-    /// six channels and fewer, paddings 0 to 2, one bias or one per channel.
+    /// six channels and fewer, paddings 0 to 2, one bias or one per channel, with and
+    /// without the ReLU.
     #[test]
     fn stride2_conv_matches_the_formula() {
         if !available() {
@@ -229,12 +233,12 @@ mod tests {
             return;
         }
         let mut rnd = noise(99);
-        for (k, i, o, [h, w], pad, after, one_bias) in [
-            (3, 2, 16, [192, 256], [1, 1], [1, 1], false),
-            (4, 16, 32, [48, 64], [1, 1], [1, 1], false),
-            (4, 32, 64, [24, 32], [1, 1], [1, 1], true),
-            (3, 3, 7, [33, 40], [0, 2], [1, 0], false),
-            (4, 5, 13, [20, 41], [2, 1], [0, 2], false),
+        for (k, i, o, [h, w], pad, after, one_bias, relu) in [
+            (3, 2, 16, [192, 256], [1, 1], [1, 1], false, true),
+            (4, 16, 32, [48, 64], [1, 1], [1, 1], false, false),
+            (4, 32, 64, [24, 32], [1, 1], [1, 1], true, true),
+            (3, 3, 7, [33, 40], [0, 2], [1, 0], false, false),
+            (4, 5, 13, [20, 41], [2, 1], [0, 2], false, true),
         ] {
             let out_hw: [usize; 2] =
                 std::array::from_fn(|a| ([h, w][a] + pad[a] + after[a] - k) / 2 + 1);
@@ -248,6 +252,7 @@ mod tests {
                 pad_before: pad,
                 input: [i, h, w],
                 output: tvec![1, o, ho, wo],
+                relu,
                 parallel: true,
             };
             let inputs = tvec![
@@ -268,6 +273,9 @@ mod tests {
                                     want += kw[(co * i + ci) * k * k + t] as f64 * v as f64;
                                 }
                             }
+                        }
+                        if relu {
+                            want = want.max(0.0);
                         }
                         let g = got[(co * ho + y) * wo + xo] as f64;
                         assert!(
