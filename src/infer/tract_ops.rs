@@ -689,7 +689,11 @@ fn depthwise3x3_stride2_impl(
     padded.clear();
     padded.resize(g.split_len(), 0.0);
     split_even_odd(g, x, padded);
-    rows_stride2::<false>(g, padded, k, bias, out);
+    if depthwise3x3::applies(g.out_hw[1]) {
+        depthwise3x3::plane_stride2(padded, g.out_hw, k, bias, out)
+    } else {
+        rows_stride2::<false>(g, padded, k, bias, out);
+    }
 }
 
 impl Plane {

@@ -28,6 +28,31 @@ pub fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32
     }
 }
 
+/// `out = bias + k * x` for the 3x3 kernel `k` with stride 2 over a plane split by
+/// `split_even_odd` (`2 ho + 1` rows, each `wo + 1` even columns then `wo` odd ones) into
+/// the `ho x wo` output; [`applies`] must hold for `wo`. Each 8-column strip is walked down
+/// the output rows, the split row shared by two output rows loaded once: six loads per
+/// eight outputs.
+pub fn plane_stride2(split: &[f32], [ho, wo]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+    assert!(
+        applies(wo)
+            && ho > 0
+            && split.len() == (2 * ho + 1) * (2 * wo + 1)
+            && out.len() == ho * wo
+            && k.len() == 9,
+        "depthwise 3x3 stride 2: a split plane of {} values into {ho}x{wo} ({} values), {} weights",
+        split.len(),
+        out.len(),
+        k.len()
+    );
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: `applies` checked AVX2 and FMA and that the width is a multiple of 8; the
+    // sizes are checked above.
+    unsafe {
+        avx2::plane_stride2(split, [ho, wo], k, bias, out)
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
@@ -55,6 +80,55 @@ mod avx2 {
                 s.strip::<false, false>(c);
             }
             s.strip::<false, true>(w - 8);
+        }
+    }
+
+    /// # Safety
+    /// AVX2 and FMA; `wo` a multiple of 8; `split` holds `(2 ho + 1) (2 wo + 1)` values,
+    /// `out` `ho wo`, `k` nine.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn plane_stride2(
+        split: &[f32],
+        [ho, wo]: [usize; 2],
+        k: &[f32],
+        bias: f32,
+        out: &mut [f32],
+    ) {
+        let all = _mm256_set1_epi32(-1);
+        let kv: [__m256; 9] = std::array::from_fn(|i| _mm256_set1_ps(k[i]));
+        let b = _mm256_set1_ps(bias);
+        let s = 2 * wo + 1;
+        let (xp, op) = (split.as_ptr(), out.as_mut_ptr());
+        for c in (0..wo).step_by(8) {
+            // SAFETY: split row r < 2 ho + 1 holds even columns c .. c + 9 <= wo + 1 and odd
+            // columns c .. c + 8 <= wo; the stores write columns c .. c + 8 of rows below ho.
+            unsafe {
+                // Split row r's windows for kernel columns 0, 1, 2: even column x, odd
+                // column x, even column x + 1 of the outputs x = c .. c + 8.
+                let windows = |r: usize| {
+                    let p = xp.add(r * s + c);
+                    [
+                        _mm256_maskload_ps(p, all),
+                        _mm256_maskload_ps(p.add(wo + 1), all),
+                        _mm256_maskload_ps(p.add(1), all),
+                    ]
+                };
+                let taps = |acc: __m256, ky: usize, [l, m, r]: [__m256; 3]| {
+                    let k = &kv[3 * ky..3 * ky + 3];
+                    _mm256_fmadd_ps(
+                        k[2],
+                        r,
+                        _mm256_fmadd_ps(k[1], m, _mm256_fmadd_ps(k[0], l, acc)),
+                    )
+                };
+                let mut top = windows(0);
+                for y in 0..ho {
+                    let (middle, bottom) = (windows(2 * y + 1), windows(2 * y + 2));
+                    let v = taps(taps(taps(b, 0, top), 1, middle), 2, bottom);
+                    _mm256_maskstore_ps(op.add(y * wo + c), all, v);
+                    top = bottom;
+                }
+            }
         }
     }
 
@@ -164,6 +238,67 @@ mod avx2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The stride-2 strips against the formula in f64 over planes split by `split_even_odd`:
+    /// the network's four stride-2 shapes and one and two output rows, paddings 1 and 0.
+    #[test]
+    fn stride2_plane_matches_the_formula() {
+        if !applies(8) {
+            eprintln!("no AVX2 and FMA here: the strip kernel is not tested");
+            return;
+        }
+        let mut seed = 5u32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for ([h, w], pad) in [
+            ([96, 128], 1),
+            ([48, 64], 1),
+            ([24, 32], 1),
+            ([12, 16], 1),
+            ([2, 16], 1),
+            ([4, 17], 1),
+            ([5, 18], 0),
+        ] {
+            let out_hw: [usize; 2] = std::array::from_fn(|a| ([h, w][a] + 2 * pad - 3) / 2 + 1);
+            let [ho, wo] = out_hw;
+            if !applies(wo) {
+                continue;
+            }
+            let g = super::super::Plane {
+                in_hw: [h, w],
+                out_hw,
+                kernel: [3, 3],
+                stride: [2, 2],
+                pad: [pad, pad],
+            };
+            let x: Vec<f32> = (0..h * w).map(|_| rnd()).collect();
+            let k: Vec<f32> = (0..9).map(|_| rnd()).collect();
+            let bias = rnd();
+            let mut split = vec![0.0; g.split_len()];
+            super::super::split_even_odd(&g, &x, &mut split);
+            let mut out = vec![f32::NAN; ho * wo];
+            plane_stride2(&split, out_hw, &k, bias, &mut out);
+            for y in 0..ho {
+                for c in 0..wo {
+                    let mut want = bias as f64;
+                    for (t, &kt) in k.iter().enumerate() {
+                        let iy = (2 * y + t / 3) as isize - pad as isize;
+                        let ix = (2 * c + t % 3) as isize - pad as isize;
+                        if (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix) {
+                            want += kt as f64 * x[iy as usize * w + ix as usize] as f64;
+                        }
+                    }
+                    let got = out[y * wo + c] as f64;
+                    assert!(
+                        (got - want).abs() < 1e-5,
+                        "{h}x{w} pad {pad} at ({y}, {c}): {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
 
     /// Every output against the zero-padded formula in f64, for the network's plane sizes
     /// and for one and two rows.
