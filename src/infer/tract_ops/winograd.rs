@@ -145,6 +145,13 @@ pub fn input_transform(
     assert!(rows.len() >= input_scratch(tile, tw));
     match tile.m {
         2 => input_f2(padded, [th, tw], v, rows),
+        #[cfg(target_arch = "x86_64")]
+        _ if tw.is_multiple_of(8) && super::tiles::available() => {
+            let wp = 4 * tw + 2;
+            assert!(padded.len() == (4 * th + 2) * wp && v.len() == 36 * th * tw);
+            // SAFETY: AVX2 and FMA (checked), `tw` a multiple of 8, the sizes checked.
+            unsafe { avx2::input_f4(padded, [th, tw], v, rows) }
+        }
         _ => input_f4(padded, [th, tw], v, rows),
     }
 }
@@ -173,7 +180,225 @@ pub fn output_transform(
     assert!(rows.len() >= output_scratch(tile, tw));
     match tile.m {
         2 => output_f2(y, [th, tw], bias, slope, out, rows),
+        #[cfg(target_arch = "x86_64")]
+        _ if tw.is_multiple_of(8) && super::tiles::available() => {
+            assert!(y.len() == 36 * th * tw && out.len() == 16 * th * tw);
+            // SAFETY: AVX2 and FMA (checked), `tw` a multiple of 8, the sizes checked.
+            unsafe { avx2::output_f4(y, [th, tw], bias, slope, out) }
+        }
         _ => output_f4(y, [th, tw], bias, slope, out, rows),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// [`super::bt4`] on eight lanes, the same operations in the same order (so the same
+    /// bits).
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    fn bt4([d0, d1, d2, d3, d4, d5]: [__m256; 6]) -> [__m256; 6] {
+        let (two, four, five) = (
+            _mm256_set1_ps(2.0),
+            _mm256_set1_ps(4.0),
+            _mm256_set1_ps(5.0),
+        );
+        let (a, b) = (
+            _mm256_sub_ps(d4, _mm256_mul_ps(four, d2)),
+            _mm256_sub_ps(d3, _mm256_mul_ps(four, d1)),
+        );
+        let (c, e) = (
+            _mm256_sub_ps(d4, d2),
+            _mm256_mul_ps(two, _mm256_sub_ps(d3, d1)),
+        );
+        [
+            _mm256_add_ps(
+                _mm256_sub_ps(_mm256_mul_ps(four, d0), _mm256_mul_ps(five, d2)),
+                d4,
+            ),
+            _mm256_add_ps(a, b),
+            _mm256_sub_ps(a, b),
+            _mm256_add_ps(c, e),
+            _mm256_sub_ps(c, e),
+            _mm256_add_ps(
+                _mm256_sub_ps(_mm256_mul_ps(four, d1), _mm256_mul_ps(five, d3)),
+                d5,
+            ),
+        ]
+    }
+
+    /// `super::input_f4` with its split by column modulo 4 as 4x8 transposes and `B` across
+    /// eight blocks at a time in registers. Same bits.
+    ///
+    /// # Safety
+    /// AVX2 and FMA; `tw` a multiple of 8; `padded` holds `(4 th + 2)(4 tw + 2)` values, `v`
+    /// `36 th tw`, `rows` at least `super::input_scratch`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn input_f4(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32]) {
+        let all = _mm256_set1_epi32(-1);
+        let (wp, n, blocks) = (4 * tw + 2, tw + 1, th * tw);
+        let (t, phases) = rows[..6 * wp + 4 * n].split_at_mut(6 * wp);
+        for ty in 0..th {
+            // B^T down the block row's six input rows, over their whole width.
+            let r = |k: usize| &padded[(4 * ty + k) * wp..][..wp];
+            let (r0, r1, r2, r3, r4, r5) = (r(0), r(1), r(2), r(3), r(4), r(5));
+            let (t0, rest) = t.split_at_mut(wp);
+            let (t1, rest) = rest.split_at_mut(wp);
+            let (t2, rest) = rest.split_at_mut(wp);
+            let (t3, rest) = rest.split_at_mut(wp);
+            let (t4, t5) = rest.split_at_mut(wp);
+            for j in 0..wp {
+                [t0[j], t1[j], t2[j], t3[j], t4[j], t5[j]] =
+                    super::bt4([r0[j], r1[j], r2[j], r3[j], r4[j], r5[j]]);
+            }
+            for (a, ta) in t.chunks_exact(wp).enumerate() {
+                let (tp, pp) = (ta.as_ptr(), phases.as_mut_ptr());
+                // SAFETY: row `ta` holds 4 tw + 2 values, `phases` 4 (tw + 1): phase k of
+                // block tx (column 4 tx + k) goes to phases[k n + tx]; the loads of
+                // `phases` read blocks tx .. tx + 9 <= tw + 1 of phases 0 and 1 and tx .. tx
+                // + 8 of phases 2 and 3; the stores write blocks of `v`'s planes a 6 + b at
+                // ty tw + tx .. + 8 <= blocks.
+                unsafe {
+                    for tx in (0..tw).step_by(8) {
+                        let x: [__m256; 4] = std::array::from_fn(|i| {
+                            _mm256_maskload_ps(tp.add(4 * tx + 8 * i), all)
+                        });
+                        // Blocks (tx + i, tx + 4 + i) in lane halves, then 4x4 transposes.
+                        let y0 = _mm256_permute2f128_ps::<0x20>(x[0], x[2]);
+                        let y1 = _mm256_permute2f128_ps::<0x31>(x[0], x[2]);
+                        let y2 = _mm256_permute2f128_ps::<0x20>(x[1], x[3]);
+                        let y3 = _mm256_permute2f128_ps::<0x31>(x[1], x[3]);
+                        let (l01, h01) = (_mm256_unpacklo_ps(y0, y1), _mm256_unpackhi_ps(y0, y1));
+                        let (l23, h23) = (_mm256_unpacklo_ps(y2, y3), _mm256_unpackhi_ps(y2, y3));
+                        let ph = [
+                            _mm256_shuffle_ps::<0x44>(l01, l23),
+                            _mm256_shuffle_ps::<0xEE>(l01, l23),
+                            _mm256_shuffle_ps::<0x44>(h01, h23),
+                            _mm256_shuffle_ps::<0xEE>(h01, h23),
+                        ];
+                        for (k, p) in ph.iter().enumerate() {
+                            _mm256_maskstore_ps(pp.add(k * n + tx), all, *p);
+                        }
+                    }
+                    *pp.add(tw) = ta[4 * tw];
+                    *pp.add(n + tw) = ta[4 * tw + 1];
+                    for tx in (0..tw).step_by(8) {
+                        let p = |k: usize, off: usize| {
+                            _mm256_maskload_ps(pp.add(k * n + tx + off), all)
+                        };
+                        let d = [p(0, 0), p(1, 0), p(2, 0), p(3, 0), p(0, 1), p(1, 1)];
+                        for (b, vb) in bt4(d).iter().enumerate() {
+                            let at = (a * 6 + b) * blocks + ty * tw + tx;
+                            _mm256_maskstore_ps(v.as_mut_ptr().add(at), all, *vb);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`super::at4`] on eight lanes, the same operations in the same order (so the same
+    /// bits).
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    fn at4([y0, y1, y2, y3, y4, y5]: [__m256; 6]) -> [__m256; 4] {
+        let (two, four, eight) = (
+            _mm256_set1_ps(2.0),
+            _mm256_set1_ps(4.0),
+            _mm256_set1_ps(8.0),
+        );
+        let (p, q) = (_mm256_add_ps(y1, y2), _mm256_sub_ps(y1, y2));
+        let (r, t) = (_mm256_add_ps(y3, y4), _mm256_sub_ps(y3, y4));
+        [
+            _mm256_add_ps(_mm256_add_ps(y0, p), r),
+            _mm256_add_ps(q, _mm256_mul_ps(two, t)),
+            _mm256_add_ps(p, _mm256_mul_ps(four, r)),
+            _mm256_add_ps(_mm256_add_ps(q, _mm256_mul_ps(eight, t)), y5),
+        ]
+    }
+
+    /// `super::output_f4` eight blocks at a time: their 36 product values as eight-lane
+    /// vectors, `A^T` down and `A` across in registers, then each output row's four pixel
+    /// vectors transposed into 32 consecutive pixels (the scalar version spent its time
+    /// setting up loops of two vectors and interleaving pixels one by one). Same bits.
+    ///
+    /// # Safety
+    /// AVX2 and FMA; `tw` a multiple of 8; `y` holds `36 th tw` values, `out` `16 th tw`.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn output_f4(
+        y: &[f32],
+        [th, tw]: [usize; 2],
+        bias: f32,
+        slope: Option<f32>,
+        out: &mut [f32],
+    ) {
+        let all = _mm256_set1_epi32(-1);
+        let blocks = th * tw;
+        let w = 4 * tw;
+        let b = _mm256_set1_ps(bias);
+        let zero = _mm256_setzero_ps();
+        let k = _mm256_set1_ps(slope.unwrap_or(0.0));
+        for ty in 0..th {
+            for tx in (0..tw).step_by(8) {
+                // SAFETY: block ty tw + tx + 8 <= blocks of every product plane xi < 36; the
+                // stores write pixels 4 tx .. 4 tx + 32 <= w of output rows 4 ty .. 4 ty + 4.
+                unsafe {
+                    let at = |xi: usize| {
+                        _mm256_maskload_ps(y.as_ptr().add(xi * blocks + ty * tw + tx), all)
+                    };
+                    // s[i][c]: row i of A^T y, column c.
+                    let mut s = [[zero; 6]; 4];
+                    for c in 0..6 {
+                        let t = at4(std::array::from_fn(|a| at(a * 6 + c)));
+                        for (si, ti) in s.iter_mut().zip(t) {
+                            si[c] = ti;
+                        }
+                    }
+                    for (i, si) in s.iter().enumerate() {
+                        let mut r = at4(*si);
+                        for v in &mut r {
+                            *v = _mm256_add_ps(b, *v);
+                            if slope.is_some() {
+                                let neg = _mm256_mul_ps(k, _mm256_min_ps(*v, zero));
+                                *v = _mm256_add_ps(_mm256_max_ps(*v, zero), neg);
+                            }
+                        }
+                        // r[j] holds pixel j of row i of blocks tx .. tx + 8; the row's 32
+                        // pixels are those four vectors transposed.
+                        let (lo01, hi01) = (
+                            _mm256_unpacklo_ps(r[0], r[1]),
+                            _mm256_unpackhi_ps(r[0], r[1]),
+                        );
+                        let (lo23, hi23) = (
+                            _mm256_unpacklo_ps(r[2], r[3]),
+                            _mm256_unpackhi_ps(r[2], r[3]),
+                        );
+                        let q0 = _mm256_shuffle_ps::<0x44>(lo01, lo23);
+                        let q1 = _mm256_shuffle_ps::<0xEE>(lo01, lo23);
+                        let q2 = _mm256_shuffle_ps::<0x44>(hi01, hi23);
+                        let q3 = _mm256_shuffle_ps::<0xEE>(hi01, hi23);
+                        let row = out.as_mut_ptr().add((4 * ty + i) * w + 4 * tx);
+                        _mm256_maskstore_ps(row, all, _mm256_permute2f128_ps::<0x20>(q0, q1));
+                        _mm256_maskstore_ps(
+                            row.add(8),
+                            all,
+                            _mm256_permute2f128_ps::<0x20>(q2, q3),
+                        );
+                        _mm256_maskstore_ps(
+                            row.add(16),
+                            all,
+                            _mm256_permute2f128_ps::<0x31>(q0, q1),
+                        );
+                        _mm256_maskstore_ps(
+                            row.add(24),
+                            all,
+                            _mm256_permute2f128_ps::<0x31>(q2, q3),
+                        );
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -456,6 +681,73 @@ pub fn products(w: &WinogradWeights, v: &[f32], [blocks, stride]: [usize; 2], y:
                     unreachable!("the rewrite is made on x86-64 only")
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 input transform gives the same bits as the scalar one, over one and several
+    /// block rows and widths of one, two and three eight-block groups.
+    #[test]
+    fn input_f4_by_eight_blocks_matches_the_scalar_one() {
+        if !super::super::tiles::available() {
+            eprintln!("no AVX2 and FMA here: the eight-block transform is not tested");
+            return;
+        }
+        let mut seed = 17u32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for [th, tw] in [[2, 16], [1, 8], [3, 24]] {
+            let padded: Vec<f32> = (0..(4 * th + 2) * (4 * tw + 2)).map(|_| rnd()).collect();
+            let mut rows = vec![0.0; input_scratch(&WinogradTile::F4, tw)];
+            let mut want = vec![f32::NAN; 36 * th * tw];
+            input_f4(&padded, [th, tw], &mut want, &mut rows);
+            let mut got = vec![f32::NAN; 36 * th * tw];
+            input_transform(&WinogradTile::F4, &padded, [th, tw], &mut got, &mut rows);
+            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert!(bits(&got) == bits(&want), "{th}x{tw} blocks");
+        }
+    }
+
+    /// The eight-block AVX2 output transform gives the same bits as the scalar one, with
+    /// and without the PReLU, over one and two block rows.
+    #[test]
+    fn output_f4_by_eight_blocks_matches_the_scalar_one() {
+        if !super::super::tiles::available() {
+            eprintln!("no AVX2 and FMA here: the eight-block transform is not tested");
+            return;
+        }
+        let mut seed = 13u32;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        for ([th, tw], slope) in [([2, 16], Some(0.25)), ([1, 8], None), ([3, 24], Some(-0.5))] {
+            let y: Vec<f32> = (0..36 * th * tw).map(|_| rnd()).collect();
+            let bias = rnd();
+            let mut want = vec![f32::NAN; 16 * th * tw];
+            let mut rows = vec![0.0; output_scratch(&WinogradTile::F4, tw)];
+            output_f4(&y, [th, tw], bias, slope, &mut want, &mut rows);
+            let mut got = vec![f32::NAN; 16 * th * tw];
+            output_transform(
+                &WinogradTile::F4,
+                &y,
+                [th, tw],
+                bias,
+                slope,
+                &mut got,
+                &mut rows,
+            );
+            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert!(
+                bits(&got) == bits(&want),
+                "{th}x{tw} blocks, slope {slope:?}"
+            );
         }
     }
 }
