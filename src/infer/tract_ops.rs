@@ -414,7 +414,6 @@ impl DepthwiseConv {
     }
 
     /// Channel `c`'s plane `x` into `o`, with the node's kernel and bias inputs.
-    #[allow(clippy::too_many_arguments)]
     fn channel(
         &self,
         g: &Plane,
@@ -1067,8 +1066,7 @@ fn resize_before(model: &TypedModel, conv: &TypedNode) -> Option<(SpatialLinearR
     let x = *conv.inputs.first()?;
     let prev = model.node(x.node);
     let resize = prev.op().downcast_ref::<SpatialLinearResize>()?;
-    let only_conv = !model.output_outlets().ok()?.contains(&x)
-        && prev.outputs[0].successors.iter().all(|s| s.node == conv.id);
+    let only_conv = only_reader(model, x.node).is_some_and(|n| n.id == conv.id);
     (x.slot == 0 && only_conv).then(|| (resize.clone(), prev.inputs[0]))
 }
 

@@ -3,7 +3,9 @@
 //! input row is loaded as three windows (one column left, in place, one right; beyond the
 //! plane's edge columns, zeros shifted in) and multiply-added into the three output
 //! rows it reaches, so a strip costs three loads and nine multiply-adds per eight outputs
-//! (the row-by-row kernel loads all nine windows of each output row).
+//! (the row-by-row kernel loads all nine windows of each output row). With stride 2
+//! ([`plane_stride2`]), the strips walk a plane split into even and odd columns, down the
+//! output rows.
 
 /// Whether [`plane`] takes planes `w` wide on this CPU.
 pub fn applies(w: usize) -> bool {
@@ -247,11 +249,7 @@ mod tests {
             eprintln!("no AVX2 and FMA here: the strip kernel is not tested");
             return;
         }
-        let mut seed = 5u32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        let mut rnd = super::super::tests::noise(5);
         for ([h, w], pad) in [
             ([96, 128], 1),
             ([48, 64], 1),
@@ -308,11 +306,7 @@ mod tests {
             eprintln!("no AVX2 and FMA here: the strip kernel is not tested");
             return;
         }
-        let mut seed = 3u32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        let mut rnd = super::super::tests::noise(3);
         for [h, w] in [
             [48, 64],
             [24, 32],

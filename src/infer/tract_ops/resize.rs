@@ -182,11 +182,7 @@ mod tests {
     /// for widths whose last block overlaps; downscaling has no blocks.
     #[test]
     fn blocks_match_the_one_at_a_time_rows() {
-        let mut seed = 7u32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        let mut rnd = super::super::tests::noise(7);
         for coord in [CoordTransformer::AlignCorners, CoordTransformer::HalfPixel] {
             for (w, wo, blocked) in [
                 (8, 16, true),

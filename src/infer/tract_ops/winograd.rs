@@ -240,18 +240,7 @@ mod avx2 {
         let (wp, n, blocks) = (4 * tw + 2, tw + 1, th * tw);
         let (t, phases) = rows[..6 * wp + 4 * n].split_at_mut(6 * wp);
         for ty in 0..th {
-            // B^T down the block row's six input rows, over their whole width.
-            let r = |k: usize| &padded[(4 * ty + k) * wp..][..wp];
-            let (r0, r1, r2, r3, r4, r5) = (r(0), r(1), r(2), r(3), r(4), r(5));
-            let (t0, rest) = t.split_at_mut(wp);
-            let (t1, rest) = rest.split_at_mut(wp);
-            let (t2, rest) = rest.split_at_mut(wp);
-            let (t3, rest) = rest.split_at_mut(wp);
-            let (t4, t5) = rest.split_at_mut(wp);
-            for j in 0..wp {
-                [t0[j], t1[j], t2[j], t3[j], t4[j], t5[j]] =
-                    super::bt4([r0[j], r1[j], r2[j], r3[j], r4[j], r5[j]]);
-            }
+            super::bt_down(padded, ty, wp, t);
             for (a, ta) in t.chunks_exact(wp).enumerate() {
                 let (tp, pp) = (ta.as_ptr(), phases.as_mut_ptr());
                 // SAFETY: row `ta` holds 4 tw + 2 values, `phases` 4 (tw + 1): phase k of
@@ -527,6 +516,23 @@ fn at4([y0, y1, y2, y3, y4, y5]: [f32; 6]) -> [f32; 4] {
     [y0 + p + r, q + 2.0 * t, p + 4.0 * r, q + 8.0 * t + y5]
 }
 
+/// `B^T` down the six input rows of block row `ty` (rows `wp` wide) over their whole width,
+/// into the six rows of `t`. Inlined into each caller, so compiled for its CPU features.
+#[inline(always)]
+fn bt_down(padded: &[f32], ty: usize, wp: usize, t: &mut [f32]) {
+    let r = |k: usize| &padded[(4 * ty + k) * wp..][..wp];
+    let (r0, r1, r2, r3, r4, r5) = (r(0), r(1), r(2), r(3), r(4), r(5));
+    let (t0, rest) = t[..6 * wp].split_at_mut(wp);
+    let (t1, rest) = rest.split_at_mut(wp);
+    let (t2, rest) = rest.split_at_mut(wp);
+    let (t3, rest) = rest.split_at_mut(wp);
+    let (t4, t5) = rest.split_at_mut(wp);
+    for j in 0..wp {
+        [t0[j], t1[j], t2[j], t3[j], t4[j], t5[j]] =
+            bt4([r0[j], r1[j], r2[j], r3[j], r4[j], r5[j]]);
+    }
+}
+
 /// [`input_transform`] for F(4x4, 3x3). Per block row: `B^T` down the six input rows over
 /// their whole width, each result split by column modulo 4, then `B` across the columns,
 /// eight blocks at a time.
@@ -536,17 +542,7 @@ fn input_f4(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32
     assert!(padded.len() == (4 * th + 2) * wp && v.len() == 36 * blocks);
     let (t, phases) = rows[..6 * wp + 24 * n].split_at_mut(6 * wp);
     for ty in 0..th {
-        let r = |k: usize| &padded[(4 * ty + k) * wp..][..wp];
-        let (r0, r1, r2, r3, r4, r5) = (r(0), r(1), r(2), r(3), r(4), r(5));
-        let (t0, rest) = t.split_at_mut(wp);
-        let (t1, rest) = rest.split_at_mut(wp);
-        let (t2, rest) = rest.split_at_mut(wp);
-        let (t3, rest) = rest.split_at_mut(wp);
-        let (t4, t5) = rest.split_at_mut(wp);
-        for j in 0..wp {
-            [t0[j], t1[j], t2[j], t3[j], t4[j], t5[j]] =
-                bt4([r0[j], r1[j], r2[j], r3[j], r4[j], r5[j]]);
-        }
+        bt_down(padded, ty, wp, t);
         for (a, ta) in t.chunks_exact(wp).enumerate() {
             // Column 4 tx + k of this row is phase k % 4 at tx + k / 4.
             let ph = &mut phases[..4 * n];
@@ -700,11 +696,7 @@ mod tests {
             eprintln!("no AVX2 and FMA here: the eight-block transform is not tested");
             return;
         }
-        let mut seed = 17u32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        let mut rnd = super::super::tests::noise(17);
         for [th, tw] in [[2, 16], [1, 8], [3, 24]] {
             let padded: Vec<f32> = (0..(4 * th + 2) * (4 * tw + 2)).map(|_| rnd()).collect();
             let mut rows = vec![0.0; input_scratch(&WinogradTile::F4, tw)];
@@ -725,11 +717,7 @@ mod tests {
             eprintln!("no AVX2 and FMA here: the eight-block transform is not tested");
             return;
         }
-        let mut seed = 13u32;
-        let mut rnd = || {
-            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (seed >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        let mut rnd = super::super::tests::noise(13);
         for ([th, tw], slope) in [([2, 16], Some(0.25)), ([1, 8], None), ([3, 24], Some(-0.5))] {
             let y: Vec<f32> = (0..36 * th * tw).map(|_| rnd()).collect();
             let bias = rnd();
