@@ -5,7 +5,7 @@
 //! many input channels run by Winograd's F(4x4, 3x3) or F(2x2, 3x3) instead (`winograd`).
 
 use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_O, TILE_P, TiledWeights, available, split_range,
+    PARALLEL_MIN_PRODUCTS, RowTiles, SharedOut, TILE_P, TiledWeights, available, split_range,
 };
 use super::winograd::{self, WinogradTile, WinogradWeights};
 use super::{ConvNode, plain_f32};
@@ -214,58 +214,24 @@ impl Conv3x3 {
         out: SharedOut,
         ys: std::ops::Range<usize>,
     ) {
-        let [channels, h, w] = self.ohw;
-        let (wp, plane) = (w + 2, (h + 2) * (w + 2));
+        let [_, h, w] = self.ohw;
+        let wp = w + 2;
         assert!(
-            padded.len() == self.inputs * plane
-                && bias.len() >= channels
-                && w >= TILE_P
-                && ys.end <= h
-                && wt.values.len() >= channels * self.inputs * 9,
+            padded.len() == self.inputs * (h + 2) * wp,
             "3x3 convolution: buffers do not match {:?}",
             self.ohw
         );
         let taps = [0, 1, 2, wp, wp + 1, wp + 2, 2 * wp, 2 * wp + 1, 2 * wp + 2];
-        // Tiles of 16 pixels along each row; the last one ends at the row's end and may
-        // overlap the one before (it writes the same values there).
-        let starts = (0..w / TILE_P)
-            .map(|t| t * TILE_P)
-            .chain((w % TILE_P != 0).then_some(w - TILE_P));
-        let starts: Vec<usize> = starts.collect();
-        for y in ys {
-            for b in (0..channels).step_by(TILE_O) {
-                let height = (channels - b).min(TILE_O);
-                for &x0 in &starts {
-                    #[cfg(target_arch = "x86_64")]
-                    {
-                        use super::tiles::avx2::Tile;
-                        let at = b * h * w + y * w + x0;
-                        let t = Tile {
-                            x: padded[y * wp + x0..].as_ptr(),
-                            ci_stride: plane,
-                            inputs: self.inputs,
-                            w: wt.values[b * self.inputs * 9..].as_ptr(),
-                            bias: Some(bias[b..].as_ptr()),
-                            res: None,
-                            slope: self.prelu_slope_bits.map(f32::from_bits),
-                            out: out.range(at, at + (height - 1) * h * w + TILE_P),
-                            out_stride: h * w,
-                        };
-                        // SAFETY: the rewrite builds this op only where the CPU has AVX2
-                        // and FMA; the tile reads rows y..y+2, columns x0..x0+18 of every
-                        // padded plane (x0 + 16 <= w), the block's weights and `height`
-                        // biases (checked above), and writes 16 values of `height` output
-                        // planes (`range` checks them) in row y, which is this thread's.
-                        unsafe { t.run(height, taps) };
-                    }
-                    #[cfg(not(target_arch = "x86_64"))]
-                    {
-                        let _ = (x0, height, taps);
-                        unreachable!("the rewrite is made on x86-64 only")
-                    }
-                }
-            }
-        }
+        let tiles = RowTiles {
+            weights: wt,
+            inputs: self.inputs,
+            ci_stride: (h + 2) * wp,
+            bias,
+            slope: self.prelu_slope_bits.map(f32::from_bits),
+            out_hw: [h, w],
+        };
+        // Output row y reads padded rows y .. y + 2.
+        tiles.rows(padded, |y| y * wp, taps, out, ys);
     }
 }
 

@@ -7,7 +7,7 @@
 //! an explicit pad, im2col and a matrix product (the stem on its direct kernel).
 
 use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_O, TILE_P, TiledWeights, available, split_range,
+    PARALLEL_MIN_PRODUCTS, RowTiles, SharedOut, TILE_P, TiledWeights, available, split_range,
 };
 use super::{ConvNode, Plane, plain_f32, split_even_odd};
 use tract_onnx::prelude::*;
@@ -127,51 +127,20 @@ impl ConvStride2 {
             let (ky, kx) = (t / k, t % k);
             ky * s + kx / 2 + if kx % 2 == 1 { even } else { 0 }
         });
-        let starts: Vec<usize> = (0..wo / TILE_P)
-            .map(|t| t * TILE_P)
-            .chain((wo % TILE_P != 0).then_some(wo - TILE_P))
-            .collect();
         let split_blocks = self.parallel && out.len() * wt.inputs >= PARALLEL_MIN_PRODUCTS;
-        // Split by output rows, each thread every channel of its rows (as in `pointwise`).
-        let channels = wt.outputs;
+        let tiles = RowTiles {
+            weights: wt,
+            inputs,
+            ci_stride: plane,
+            bias,
+            slope: self.relu.then_some(0.0),
+            out_hw: [ho, wo],
+        };
+        // Split by output rows, each thread every channel of its rows (as in `pointwise`);
+        // output row y reads split rows 2y .. 2y + k - 1.
         let shared = SharedOut::new(out);
         split_range(ho, 1, split_blocks, |ys| {
-            for y in ys {
-                for b in (0..channels).step_by(TILE_O) {
-                    let height = (channels - b).min(TILE_O);
-                    for &x0 in &starts {
-                        #[cfg(target_arch = "x86_64")]
-                        {
-                            use super::tiles::avx2::Tile;
-                            let at = b * ho * wo + y * wo + x0;
-                            let t = Tile {
-                                x: split[2 * y * s + x0..].as_ptr(),
-                                ci_stride: plane,
-                                inputs,
-                                w: wt.values[b * wt.inputs..].as_ptr(),
-                                bias: Some(bias[b..].as_ptr()),
-                                res: None,
-                                slope: self.relu.then_some(0.0),
-                                out: shared.range(at, at + (height - 1) * ho * wo + TILE_P),
-                                out_stride: ho * wo,
-                            };
-                            // SAFETY: AVX2 and FMA (checked above); the tile reads split rows
-                            // 2y .. 2y + k - 1 (< 2 (ho - 1) + k, the split rows) of every
-                            // plane, 16 values from x0 + kx / 2 of the row's even or odd
-                            // columns (x0 + 16 <= wo, and both halves hold wo + 1 columns but
-                            // a 3x3 kernel's odd half, wo, which only kx = 1 reads), the
-                            // block's weights and biases, and writes 16 values of `height`
-                            // output planes (`range` checks them) in row y, this thread's.
-                            unsafe { t.run(height, taps) };
-                        }
-                        #[cfg(not(target_arch = "x86_64"))]
-                        {
-                            let _ = (x0, height, taps, &shared);
-                            unreachable!("the rewrite is made on x86-64 only")
-                        }
-                    }
-                }
-            }
+            tiles.rows(split, |y| 2 * y * s, taps, shared, ys)
         });
     }
 }

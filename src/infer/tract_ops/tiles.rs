@@ -121,6 +121,94 @@ pub fn split_range(n: usize, unit: usize, split: bool, f: impl Fn(std::ops::Rang
     }
 }
 
+/// A convolution whose output rows are computed as tiles of 16 pixels by 6 output channels
+/// (the dense 3x3 and stride-2 convolutions): output `[O, h, w]`, `w` at least 16, each
+/// output pixel the sum over `inputs` input planes, `ci_stride` values apart, of the taps
+/// (offsets from the pixel's input position) times `weights` (`[O, inputs * taps]`), plus
+/// `bias` (O values), then optionally the PReLU or ReLU `slope`.
+pub struct RowTiles<'a> {
+    pub weights: &'a TiledWeights,
+    pub inputs: usize,
+    pub ci_stride: usize,
+    pub bias: &'a [f32],
+    pub slope: Option<f32>,
+    pub out_hw: [usize; 2],
+}
+
+impl RowTiles<'_> {
+    /// Output rows `ys` of every output plane into `out` (the whole output; no other thread
+    /// writes these rows). Output row y's pixel x reads `x[row_start(y) + x + c ci_stride +
+    /// taps[t]]` for input channel c and tap t; every read is checked to lie in `x`. Tiles
+    /// run along each row, the last ending at the row's end (it may overlap the one before
+    /// and writes the same values there).
+    pub fn rows<const T: usize>(
+        &self,
+        x: &[f32],
+        row_start: impl Fn(usize) -> usize,
+        taps: [usize; T],
+        out: SharedOut,
+        ys: std::ops::Range<usize>,
+    ) {
+        let [h, w] = self.out_hw;
+        let channels = self.weights.outputs;
+        let last_tap = taps.iter().copied().max().unwrap_or(0);
+        assert!(
+            available()
+                && w >= TILE_P
+                && ys.end <= h
+                && self.inputs > 0
+                && self.weights.inputs == self.inputs * T
+                && self.bias.len() >= channels,
+            "tiled convolution: buffers do not match [{channels}, {h}, {w}]"
+        );
+        let starts: Vec<usize> = (0..w / TILE_P)
+            .map(|t| t * TILE_P)
+            .chain((w % TILE_P != 0).then_some(w - TILE_P))
+            .collect();
+        for y in ys {
+            let r = row_start(y);
+            // The furthest value any tile of this row reads.
+            let end = r + (w - TILE_P) + (self.inputs - 1) * self.ci_stride + last_tap + TILE_P;
+            assert!(
+                end <= x.len(),
+                "tiled convolution: row {y} reads past its input"
+            );
+            for b in (0..channels).step_by(TILE_O) {
+                let height = (channels - b).min(TILE_O);
+                for &x0 in &starts {
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        let at = b * h * w + y * w + x0;
+                        let t = avx2::Tile {
+                            x: x[r + x0..].as_ptr(),
+                            ci_stride: self.ci_stride,
+                            inputs: self.inputs,
+                            w: self.weights.values[b * self.weights.inputs..].as_ptr(),
+                            bias: Some(self.bias[b..].as_ptr()),
+                            res: None,
+                            slope: self.slope,
+                            out: out.range(at, at + (height - 1) * h * w + TILE_P),
+                            out_stride: h * w,
+                        };
+                        // SAFETY: AVX2 and FMA (checked above); the tile reads 16 values at
+                        // each tap of every input channel from `x[r + x0..]`, all before
+                        // `end` (checked), `height` output channels' weights (`TiledWeights`
+                        // holds `inputs * T` per channel) and biases (checked), and writes 16
+                        // values of `height` output planes in row y (`range` checks them),
+                        // which is this caller's.
+                        unsafe { t.run(height, taps) };
+                    }
+                    #[cfg(not(target_arch = "x86_64"))]
+                    {
+                        let _ = (x0, height, taps, &out);
+                        unreachable!("the tiles run on x86-64 only")
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Whether this CPU runs the kernel.
 pub fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
