@@ -823,6 +823,26 @@ fn bench_run(
         .is_split()
         .then(|| time_steps(&mut split))
         .transpose()?;
+    // The pipeline's ceiling with these kernels: two whole one-thread models, each stepping
+    // its own recurrence on its own core at once, so that both cores do a step's full work
+    // with no waiting between halves (but sharing the caches, memory and clock).
+    let mut pair = [load(true, false, 1)?, load(true, false, 1)?];
+    let side_by_side = std::thread::scope(|s| -> Result<f64> {
+        let time_steps = &time_steps;
+        let runs: Vec<_> = pair
+            .iter_mut()
+            .map(|m| s.spawn(move || time_steps(m)))
+            .collect();
+        let ms = runs
+            .into_iter()
+            .map(|r| {
+                r.join()
+                    .map_err(|_| anyhow::anyhow!("a benchmark thread panicked"))?
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        Ok(median(&ms) / ms.len() as f64)
+    })?;
+    drop(pair);
     let r = tract.rewrites;
     println!("| engine | ms per pose (median of {steps}) | poses/s |\n|---|---|---|");
     println!(
@@ -857,6 +877,10 @@ fn bench_run(
         ),
         None => println!("(the model does not split into a recurrent and a pose half)"),
     }
+    println!(
+        "| tract, 2 one-thread models stepping at once, one per core (ceiling of any split of the step over 2 threads with these kernels): time per step / 2 | {side_by_side:.2} | {:.1} |",
+        1e3 / side_by_side
+    );
     let script = root.join("tools/ort_bench.py");
     let ort = std::process::Command::new("python3")
         .arg(&script)

@@ -9,7 +9,8 @@
 //! stored. It runs on x86-64 CPUs with AVX2 and FMA only; elsewhere tract's path stays.
 
 use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_P, TiledWeights, available, split_range,
+    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_P, TiledWeights, available, avx512_available,
+    split_range,
 };
 use super::{only_reader, plain_f32, relu_after};
 use tract_onnx::prelude::*;
@@ -31,6 +32,8 @@ pub struct PointwiseConv {
     pub output: TVec<usize>,
     /// Split large outputs over rayon's threads.
     pub parallel: bool,
+    /// Tiles of 32 pixels on AVX-512 ([`super::tiles::avx512`]) instead of 16 on AVX2.
+    pub wide: bool,
 }
 
 kernel_op!(PointwiseConv, "HmdkitPointwiseConv", Validation::Rounding);
@@ -83,7 +86,9 @@ impl EvalOp for PointwiseConv {
                 // read all of it; 0.8 ms per step slower on the two cores, and unequal
                 // halves of 6-channel blocks).
                 let shared = SharedOut::new(out);
-                split_range(hw, TILE_P, split, |px| self.rows(x, hw, r, shared, px));
+                split_range(hw, self.tile_pixels(), split, |px| {
+                    self.rows(x, hw, r, shared, px)
+                });
             }
         }
         Ok(tvec!(out.into_tvalue()))
@@ -91,8 +96,16 @@ impl EvalOp for PointwiseConv {
 }
 
 impl PointwiseConv {
-    /// Pixels `px` (from a multiple of 16) of every output row of one image into `out`
-    /// (the image's rows); `residual` holds the same rows.
+    /// Pixels per tile: 32 on AVX-512, 16 on AVX2.
+    fn tile_pixels(&self) -> usize {
+        match self.wide {
+            true => 32,
+            false => TILE_P,
+        }
+    }
+
+    /// Pixels `px` (from a multiple of [`Self::tile_pixels`]) of every output row of one
+    /// image into `out` (the image's rows); `residual` holds the same rows.
     fn rows(
         &self,
         x: &[f32],
@@ -101,13 +114,20 @@ impl PointwiseConv {
         out: SharedOut,
         px: std::ops::Range<usize>,
     ) {
-        debug_assert_eq!(px.start % TILE_P, 0);
+        debug_assert_eq!(px.start % self.tile_pixels(), 0);
         #[cfg(target_arch = "x86_64")]
         {
+            let w = &self.weights;
             // SAFETY: the rewrite builds this op only where the CPU has AVX2 and FMA
-            // (`available`); the slices' sizes are checked by `eval`, and each thread writes
-            // only the pixels of its own range.
-            unsafe { avx2::rows(&self.weights, x, hw, residual, self.relu, out, px) }
+            // (`available`), and wide only where it has AVX-512F (`avx512_available`); the
+            // slices' sizes are checked by `eval`, and each thread writes only the pixels of
+            // its own range.
+            unsafe {
+                match self.wide {
+                    true => avx512::rows(w, x, hw, residual, self.relu, out, px),
+                    false => avx2::rows(w, x, hw, residual, self.relu, out, px),
+                }
+            }
         }
         #[cfg(not(target_arch = "x86_64"))]
         {
@@ -224,6 +244,74 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::super::tiles::{SharedOut, TILE_O, TiledWeights, avx512::PIXELS, avx512::Tile};
+
+    /// [`super::PointwiseConv::rows`] on AVX-512: tiles of 32 pixels, the last one of a
+    /// plane (or of `px`) masked to the pixels there.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; `x` holds `I * hw` values, `out` (and `residual`) `O * hw`;
+    /// `px` starts at a multiple of 32 and ends at most at `hw`, and no other thread writes
+    /// those pixels of `out`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn rows(
+        w: &TiledWeights,
+        x: &[f32],
+        hw: usize,
+        residual: Option<&[f32]>,
+        relu: bool,
+        out: SharedOut,
+        px: std::ops::Range<usize>,
+    ) {
+        let inputs = w.inputs;
+        let rows = w.outputs;
+        assert!(
+            x.len() == inputs * hw && px.end <= hw,
+            "1x1 convolution: pixels {px:?} of {hw}"
+        );
+        // As on AVX2: over planes a whole number of 4 KB pages apart, with 64 or more input
+        // channels, each full tile's input columns are copied together first.
+        let gather = (hw * 4).is_multiple_of(4096) && inputs >= 64;
+        let mut x_tile = vec![0.0f32; if gather { inputs * PIXELS } else { 0 }];
+        for p0 in px.clone().step_by(PIXELS) {
+            let pixels = (px.end - p0).min(PIXELS);
+            let (xp, ci_stride) = if gather && pixels == PIXELS {
+                for (k, row) in x_tile.chunks_exact_mut(PIXELS).enumerate() {
+                    row.copy_from_slice(&x[k * hw + p0..][..PIXELS]);
+                }
+                (x_tile.as_ptr(), PIXELS)
+            } else {
+                (x[p0..].as_ptr(), hw)
+            };
+            for b in (0..rows).step_by(TILE_O) {
+                let height = (rows - b).min(TILE_O);
+                let at = b * hw + p0;
+                // Rows b.. hold the tile's pixels from p0, in the residual and `out`.
+                let end = at + (height - 1) * hw + pixels;
+                let t = Tile {
+                    x: xp,
+                    ci_stride,
+                    inputs,
+                    w: w.values[b * inputs..].as_ptr(),
+                    bias: None,
+                    res: residual.map(|v| v[at..end].as_ptr()),
+                    slope: relu.then_some(0.0),
+                    out: out.range(at, end),
+                    out_stride: hw,
+                    pixels,
+                };
+                // SAFETY: AVX-512F (the caller's); every input channel's plane holds the
+                // tile's pixels from `p0` (`x` holds `inputs * hw` values, checked), or the
+                // gathered copy does; the block's weights hold `height` values per input
+                // channel; `res` and `out` are checked by the slicing and `range` above.
+                unsafe { t.run(height, [0]) };
+            }
+        }
+    }
+}
+
 /// `EinSum` `NIHW,OI->NOHW` of f32 data and constant weights, then optionally `Add` of a
 /// tensor of the output's shape (the residual), then optionally `Max` with 0 (ReLU): the
 /// replacement node, the last node it replaces, and its inputs.
@@ -314,6 +402,7 @@ pub(super) fn pointwise_for(
         noc: [n, o, hw],
         output,
         parallel,
+        wide: avx512_available(),
     };
     Some((new, last, inputs))
 }
@@ -351,6 +440,8 @@ mod tests {
             (nchw, [1, 9, 2, 2], 2, true, true, false),
             (nchw, [1, 5, 4, 4], 9, true, true, false),
             (nchw, [1, 4, 3, 11], 7, false, true, false),
+            (nchw, [1, 70, 4, 12], 13, true, true, true),
+            (nchw, [1, 64, 3, 17], 12, false, false, true),
             ("IHW,OI->OHW", [1, 32, 48, 64], 32, true, true, true),
             ("NIHW,OI->OHW", [1, 13, 3, 5], 3, false, true, false),
             ("IHW,OI->NOHW", [1, 6, 2, 9], 8, true, false, false),
@@ -404,17 +495,32 @@ mod tests {
             let want = run(model.clone());
             let done = rewrite(&mut model, parallel).unwrap();
             assert_eq!(done.pointwise, 1, "{what}");
-            let node = model
+            let (id, node) = model
                 .nodes()
                 .iter()
-                .find_map(|n| n.op().downcast_ref::<PointwiseConv>())
+                .find_map(|n| Some((n.id, n.op().downcast_ref::<PointwiseConv>()?.clone())))
                 .expect("a fused node");
             assert_eq!((node.residual, node.relu), (residual, relu), "{what}");
-            let got = run(model);
-            assert_eq!(got.0, want.0, "{what}");
-            for (g, w) in got.1.iter().zip(&want.1) {
-                assert!((g - w).abs() < 1e-5, "{what}: {g} vs {w}");
+            assert_eq!(node.wide, avx512_available(), "{what}");
+            // Both tile kernels where the CPU has both.
+            for wide in [false, true] {
+                if wide && !avx512_available() {
+                    continue;
+                }
+                let mut m = model.clone();
+                m.node_mut(id).op = Box::new(PointwiseConv {
+                    wide,
+                    ..node.clone()
+                });
+                let got = run(m);
+                assert_eq!(got.0, want.0, "{what}");
+                for (g, w) in got.1.iter().zip(&want.1) {
+                    assert!((g - w).abs() < 1e-5, "{what}, wide {wide}: {g} vs {w}");
+                }
             }
+        }
+        if !avx512_available() {
+            eprintln!("SKIPPED: no AVX-512 here (or HMDKIT_AVX512=0): only the AVX2 tiles tested");
         }
     }
 }

@@ -342,3 +342,137 @@ pub mod avx2 {
         }
     }
 }
+
+/// Whether this CPU runs the AVX-512 tiles ([`avx512`]), unless `HMDKIT_AVX512=0` (which
+/// keeps the AVX2 tiles, for comparison).
+pub fn avx512_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *ON.get_or_init(|| {
+            available()
+                && std::arch::is_x86_feature_detected!("avx512f")
+                && std::env::var_os("HMDKIT_AVX512").is_none_or(|v| v != "0")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// The tile of [`avx2::Tile`] on AVX-512: 32 pixels (two 16-wide registers) by up to 6
+/// output channels, in twelve of the 32 registers, with the same weights layout
+/// ([`TiledWeights`]); a tile of fewer pixels reads and writes only those (masked).
+#[cfg(target_arch = "x86_64")]
+pub mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// Pixels per tile.
+    pub const PIXELS: usize = 32;
+
+    /// As [`super::avx2::Tile`], over `pixels` (1-32) pixels.
+    pub struct Tile {
+        pub x: *const f32,
+        pub ci_stride: usize,
+        /// Input channels.
+        pub inputs: usize,
+        pub w: *const f32,
+        pub bias: Option<*const f32>,
+        pub res: Option<*const f32>,
+        /// Applied last: values below zero multiplied by the slope (0: a ReLU).
+        pub slope: Option<f32>,
+        pub out: *mut f32,
+        pub out_stride: usize,
+        /// The tile's pixels, from the first: the others are neither read nor written.
+        pub pixels: usize,
+    }
+
+    impl Tile {
+        /// Compute and store the tile's `height` (1-6) output rows.
+        ///
+        /// # Safety
+        /// The CPU has AVX-512F, and every pointer holds what [`Tile`] reads or writes from
+        /// it for `height` rows, `inputs` channels, the `taps` and `pixels` pixels.
+        #[target_feature(enable = "avx512f")]
+        pub unsafe fn run<const T: usize>(&self, height: usize, taps: [usize; T]) {
+            debug_assert!((1..=PIXELS).contains(&self.pixels));
+            // SAFETY: as the caller promises.
+            unsafe {
+                match height {
+                    6 => self.rows::<6, T>(taps),
+                    5 => self.rows::<5, T>(taps),
+                    4 => self.rows::<4, T>(taps),
+                    3 => self.rows::<3, T>(taps),
+                    2 => self.rows::<2, T>(taps),
+                    _ => self.rows::<1, T>(taps),
+                }
+            }
+        }
+
+        #[target_feature(enable = "avx512f")]
+        unsafe fn rows<const R: usize, const T: usize>(&self, taps: [usize; T]) {
+            // Lanes of the two registers that hold pixels (masked loads touch no others).
+            let lanes = |from: usize| -> __mmask16 {
+                let n = self.pixels.saturating_sub(from).min(16);
+                ((1u32 << n) - 1) as __mmask16
+            };
+            let m = [lanes(0), lanes(16)];
+            let mut c = [[_mm512_setzero_ps(); 2]; R];
+            if let Some(bias) = self.bias {
+                for (r, cr) in c.iter_mut().enumerate() {
+                    // SAFETY: `bias` holds R values.
+                    *cr = [_mm512_set1_ps(unsafe { bias.add(r).read() }); 2];
+                }
+            }
+            let (mut xc, mut wk) = (self.x, self.w);
+            for _ in 0..self.inputs {
+                for &tap in &taps {
+                    // SAFETY: the caller's planes hold the tile's pixels from `xc + tap`,
+                    // and `w` R values per input channel and tap.
+                    unsafe {
+                        let xk = xc.add(tap);
+                        let a = [
+                            _mm512_maskz_loadu_ps(m[0], xk),
+                            _mm512_maskz_loadu_ps(m[1], xk.add(16)),
+                        ];
+                        for (r, cr) in c.iter_mut().enumerate() {
+                            let b = _mm512_set1_ps(wk.add(r).read());
+                            for (cv, av) in cr.iter_mut().zip(a) {
+                                *cv = _mm512_fmadd_ps(av, b, *cv);
+                            }
+                        }
+                        wk = wk.add(R);
+                    }
+                }
+                xc = xc.wrapping_add(self.ci_stride);
+            }
+            for (r, cr) in c.iter().enumerate() {
+                for (j, &s) in cr.iter().enumerate() {
+                    // SAFETY: the caller's output (and residual) rows hold the tile's pixels.
+                    unsafe {
+                        let at = r * self.out_stride + 16 * j;
+                        let mut v = s;
+                        if let Some(res) = self.res {
+                            v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(m[j], res.add(at)));
+                        }
+                        match self.slope {
+                            Some(0.0) => v = _mm512_max_ps(v, _mm512_setzero_ps()),
+                            Some(s) => {
+                                let zero = _mm512_setzero_ps();
+                                let below = _mm512_min_ps(v, zero);
+                                v = _mm512_fmadd_ps(
+                                    below,
+                                    _mm512_set1_ps(s),
+                                    _mm512_max_ps(v, zero),
+                                );
+                            }
+                            None => {}
+                        }
+                        _mm512_mask_storeu_ps(self.out.add(at), m[j], v);
+                    }
+                }
+            }
+        }
+    }
+}
