@@ -1341,6 +1341,17 @@ mod tests {
         }
     }
 
+    /// The tiles' weight blocks to test: 6 (AVX2), and 12 where the CPU runs the AVX-512
+    /// tiles (saying so loudly where it does not).
+    pub(super) fn tile_blocks() -> Vec<usize> {
+        if tiles::avx512_available() {
+            vec![6, tiles::avx512::ROWS]
+        } else {
+            eprintln!("SKIPPED: no AVX-512 here (or HMDKIT_AVX512=0): only the AVX2 tiles tested");
+            vec![6]
+        }
+    }
+
     /// The values of an op's f32 output.
     pub(super) fn values(v: &TValue) -> Vec<f32> {
         plain_f32(v).unwrap().to_vec()

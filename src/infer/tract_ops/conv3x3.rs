@@ -262,7 +262,7 @@ pub(super) fn conv3x3_for(
     let [h, w] = [n.output[2], n.output[3]];
     let weights = match winograd_tile(i, h, w) {
         Some(tile) => Conv3x3Weights::Winograd(WinogradWeights::new(tile, &k, o, i)),
-        None => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
+        None => Conv3x3Weights::Direct(TiledWeights::for_this_cpu(&k, o, i * 9)),
     };
     let output = model
         .outlet_fact(OutletId::new(node.id, 0))
@@ -316,7 +316,7 @@ pub(super) fn with_prelu(
 
 #[cfg(test)]
 mod tests {
-    use super::super::tests::{noise, values};
+    use super::super::tests::{noise, tile_blocks, values};
     use super::*;
 
     /// The convolution formula in f64, zero outside the plane.
@@ -385,32 +385,39 @@ mod tests {
             let x: Vec<f32> = (0..i * h * w).map(|_| rnd()).collect();
             let k: Vec<f32> = (0..o * i * 9).map(|_| rnd()).collect();
             let b: Vec<f32> = (0..if one_bias { 1 } else { o }).map(|_| rnd()).collect();
-            let op = Conv3x3 {
-                weights: match by_winograd {
-                    Some(t) => Conv3x3Weights::Winograd(WinogradWeights::new(t, &k, o, i)),
-                    None => Conv3x3Weights::Direct(TiledWeights::new(&k, o, i * 9)),
-                },
-                inputs: i,
-                ohw: [o, h, w],
-                output: tvec![1, o, h, w],
-                prelu_slope_bits: slope.map(f32::to_bits),
-                parallel,
-            };
-            let out = op
-                .eval_out_of_plan(tvec![
-                    Tensor::from_shape(&[1, i, h, w], &x).unwrap().into_tvalue(),
-                    Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
-                ])
-                .unwrap()
-                .unwrap();
-            assert_eq!(out[0].shape(), &[1, o, h, w]);
-            let got = values(&out[0]);
-            for (n, (g, want)) in got.iter().zip(direct(&x, &k, &b, dims, slope)).enumerate() {
-                assert!(
-                    (*g as f64 - want).abs() < 1e-4,
-                    "{dims:?}, Winograd {:?}, value {n}: {g} vs {want}",
-                    by_winograd.map(|t| t.m)
-                );
+            // The AVX2 tiles, and the AVX-512 ones where the CPU has them.
+            for block in tile_blocks() {
+                let op = Conv3x3 {
+                    weights: match by_winograd {
+                        Some(t) => Conv3x3Weights::Winograd(
+                            WinogradWeights::new(t, &k, o, i).reblocked(block),
+                        ),
+                        None => {
+                            Conv3x3Weights::Direct(TiledWeights::with_block(&k, o, i * 9, block))
+                        }
+                    },
+                    inputs: i,
+                    ohw: [o, h, w],
+                    output: tvec![1, o, h, w],
+                    prelu_slope_bits: slope.map(f32::to_bits),
+                    parallel,
+                };
+                let out = op
+                    .eval_out_of_plan(tvec![
+                        Tensor::from_shape(&[1, i, h, w], &x).unwrap().into_tvalue(),
+                        Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
+                    ])
+                    .unwrap()
+                    .unwrap();
+                assert_eq!(out[0].shape(), &[1, o, h, w]);
+                let got = values(&out[0]);
+                for (n, (g, want)) in got.iter().zip(direct(&x, &k, &b, dims, slope)).enumerate() {
+                    assert!(
+                        (*g as f64 - want).abs() < 1e-4,
+                        "{dims:?}, Winograd {:?}, blocks of {block}, value {n}: {g} vs {want}",
+                        by_winograd.map(|t| t.m)
+                    );
+                }
             }
         }
     }

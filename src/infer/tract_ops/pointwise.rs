@@ -8,10 +8,7 @@
 //! twelve 8-wide AVX2 registers, and the residual and ReLU are applied as the tile is
 //! stored. It runs on x86-64 CPUs with AVX2 and FMA only; elsewhere tract's path stays.
 
-use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, SharedOut, TILE_P, TiledWeights, available, avx512_available,
-    split_range,
-};
+use super::tiles::{PARALLEL_MIN_PRODUCTS, SharedOut, TiledWeights, available, split_range};
 use super::{only_reader, plain_f32, relu_after};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
@@ -32,8 +29,6 @@ pub struct PointwiseConv {
     pub output: TVec<usize>,
     /// Split large outputs over rayon's threads.
     pub parallel: bool,
-    /// Tiles of 32 pixels on AVX-512 ([`super::tiles::avx512`]) instead of 16 on AVX2.
-    pub wide: bool,
 }
 
 kernel_op!(PointwiseConv, "HmdkitPointwiseConv", Validation::Rounding);
@@ -86,7 +81,7 @@ impl EvalOp for PointwiseConv {
                 // read all of it; 0.8 ms per step slower on the two cores, and unequal
                 // halves of 6-channel blocks).
                 let shared = SharedOut::new(out);
-                split_range(hw, self.tile_pixels(), split, |px| {
+                split_range(hw, self.weights.tile_pixels(), split, |px| {
                     self.rows(x, hw, r, shared, px)
                 });
             }
@@ -96,15 +91,7 @@ impl EvalOp for PointwiseConv {
 }
 
 impl PointwiseConv {
-    /// Pixels per tile: 32 on AVX-512, 16 on AVX2.
-    fn tile_pixels(&self) -> usize {
-        match self.wide {
-            true => 32,
-            false => TILE_P,
-        }
-    }
-
-    /// Pixels `px` (from a multiple of [`Self::tile_pixels`]) of every output row of one
+    /// Pixels `px` (from a multiple of [`TiledWeights::tile_pixels`]) of every output row of one
     /// image into `out` (the image's rows); `residual` holds the same rows.
     fn rows(
         &self,
@@ -114,16 +101,16 @@ impl PointwiseConv {
         out: SharedOut,
         px: std::ops::Range<usize>,
     ) {
-        debug_assert_eq!(px.start % self.tile_pixels(), 0);
+        debug_assert_eq!(px.start % self.weights.tile_pixels(), 0);
         #[cfg(target_arch = "x86_64")]
         {
             let w = &self.weights;
             // SAFETY: the rewrite builds this op only where the CPU has AVX2 and FMA
-            // (`available`), and wide only where it has AVX-512F (`avx512_available`); the
-            // slices' sizes are checked by `eval`, and each thread writes only the pixels of
-            // its own range.
+            // (`available`), with weights in blocks of 12 only where it has AVX-512F
+            // (`for_this_cpu`); the slices' sizes are checked by `eval`, and each thread
+            // writes only the pixels of its own range.
             unsafe {
-                match self.wide {
+                match w.wide() {
                     true => avx512::rows(w, x, hw, residual, self.relu, out, px),
                     false => avx2::rows(w, x, hw, residual, self.relu, out, px),
                 }
@@ -159,6 +146,7 @@ mod avx2 {
     ) {
         let inputs = w.inputs;
         let rows = w.outputs;
+        assert_eq!(w.block, TILE_O, "1x1 convolution: weights in blocks of 6");
         let full = hw / TILE_P * TILE_P;
         // The last partial tile of pixels: its input columns, residual and output rows as
         // 16-wide rows, zero past the end.
@@ -246,10 +234,11 @@ mod avx2 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::super::tiles::{SharedOut, TILE_O, TiledWeights, avx512::PIXELS, avx512::Tile};
+    use super::super::tiles::{SharedOut, TiledWeights, avx512::PIXELS, avx512::Tile};
 
-    /// [`super::PointwiseConv::rows`] on AVX-512: tiles of 32 pixels, the last one of a
-    /// plane (or of `px`) masked to the pixels there.
+    /// [`super::PointwiseConv::rows`] on AVX-512: tiles of 32 pixels by 12 output channels
+    /// (`w` in blocks of 12), the last tile of a plane (or of `px`) masked to the pixels
+    /// there.
     ///
     /// # Safety
     /// The CPU has AVX-512F; `x` holds `I * hw` values, `out` (and `residual`) `O * hw`;
@@ -268,8 +257,9 @@ mod avx512 {
         let inputs = w.inputs;
         let rows = w.outputs;
         assert!(
-            x.len() == inputs * hw && px.end <= hw,
-            "1x1 convolution: pixels {px:?} of {hw}"
+            x.len() == inputs * hw && px.end <= hw && w.block <= super::super::tiles::avx512::ROWS,
+            "1x1 convolution: pixels {px:?} of {hw}, blocks of {}",
+            w.block
         );
         // As on AVX2: over planes a whole number of 4 KB pages apart, with 64 or more input
         // channels, each full tile's input columns are copied together first.
@@ -285,8 +275,8 @@ mod avx512 {
             } else {
                 (x[p0..].as_ptr(), hw)
             };
-            for b in (0..rows).step_by(TILE_O) {
-                let height = (rows - b).min(TILE_O);
+            for b in (0..rows).step_by(w.block) {
+                let height = (rows - b).min(w.block);
                 let at = b * hw + p0;
                 // Rows b.. hold the tile's pixels from p0, in the residual and `out`.
                 let end = at + (height - 1) * hw + pixels;
@@ -356,7 +346,8 @@ pub(super) fn pointwise_for(
     let [i, o] = [input[input.len() - 3], output[output.len() - 3]];
     let hw = output[output.len() - 2..].iter().product();
     let k = wf.konst.as_ref()?.cast_to::<f32>().ok()?;
-    let weights = TiledWeights::new(k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?, o, i);
+    let weights =
+        TiledWeights::for_this_cpu(k.try_as_plain_ram().ok()?.as_slice::<f32>().ok()?, o, i);
     let mut inputs = tvec![x];
     let mut last = node.id;
     let bin = |n: &TypedNode, name: &str| {
@@ -402,7 +393,6 @@ pub(super) fn pointwise_for(
         noc: [n, o, hw],
         output,
         parallel,
-        wide: avx512_available(),
     };
     Some((new, last, inputs))
 }
@@ -410,7 +400,7 @@ pub(super) fn pointwise_for(
 #[cfg(test)]
 mod tests {
     use super::super::rewrite;
-    use super::super::tests::{noise, values};
+    use super::super::tests::{noise, tile_blocks, values};
     use super::*;
     use tract_onnx::tract_core::axes::AxesMapping;
     use tract_onnx::tract_core::ops::math::{add, max};
@@ -501,26 +491,27 @@ mod tests {
                 .find_map(|n| Some((n.id, n.op().downcast_ref::<PointwiseConv>()?.clone())))
                 .expect("a fused node");
             assert_eq!((node.residual, node.relu), (residual, relu), "{what}");
-            assert_eq!(node.wide, avx512_available(), "{what}");
+            assert_eq!(
+                node.weights.wide(),
+                super::super::tiles::avx512_available(),
+                "{what}"
+            );
             // Both tile kernels where the CPU has both.
-            for wide in [false, true] {
-                if wide && !avx512_available() {
-                    continue;
-                }
+            for block in tile_blocks() {
                 let mut m = model.clone();
                 m.node_mut(id).op = Box::new(PointwiseConv {
-                    wide,
+                    weights: node.weights.reblocked(block),
                     ..node.clone()
                 });
                 let got = run(m);
                 assert_eq!(got.0, want.0, "{what}");
                 for (g, w) in got.1.iter().zip(&want.1) {
-                    assert!((g - w).abs() < 1e-5, "{what}, wide {wide}: {g} vs {w}");
+                    assert!(
+                        (g - w).abs() < 1e-5,
+                        "{what}, blocks of {block}: {g} vs {w}"
+                    );
                 }
             }
-        }
-        if !avx512_available() {
-            eprintln!("SKIPPED: no AVX-512 here (or HMDKIT_AVX512=0): only the AVX2 tiles tested");
         }
     }
 }

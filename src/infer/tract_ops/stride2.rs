@@ -176,7 +176,7 @@ pub(super) fn conv_stride2_for(
         _ => n.output[1..].into(),
     };
     Some(ConvStride2 {
-        weights: TiledWeights::new(&w, o, i * k * k),
+        weights: TiledWeights::for_this_cpu(&w, o, i * k * k),
         kernel: k,
         pad_before: n.pad_before,
         input: [i, n.input[2], n.input[3]],
@@ -188,7 +188,7 @@ pub(super) fn conv_stride2_for(
 
 #[cfg(test)]
 mod tests {
-    use super::super::tests::{noise, values};
+    use super::super::tests::{noise, tile_blocks, values};
     use super::*;
 
     /// Every output against the convolution formula in f64: both kernels, the network's
@@ -215,43 +215,48 @@ mod tests {
             let x: Vec<f32> = (0..i * h * w).map(|_| rnd()).collect();
             let kw: Vec<f32> = (0..o * i * k * k).map(|_| rnd()).collect();
             let b: Vec<f32> = (0..if one_bias { 1 } else { o }).map(|_| rnd()).collect();
-            let op = ConvStride2 {
-                weights: TiledWeights::new(&kw, o, i * k * k),
-                kernel: k,
-                pad_before: pad,
-                input: [i, h, w],
-                output: tvec![1, o, ho, wo],
-                relu,
-                parallel: true,
-            };
-            let inputs = tvec![
-                Tensor::from_shape(&[1, i, h, w], &x).unwrap().into_tvalue(),
-                Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
-            ];
-            let got = values(&op.eval_out_of_plan(inputs).unwrap().unwrap()[0]);
-            for co in 0..o {
-                for y in 0..ho {
-                    for xo in 0..wo {
-                        let mut want = b[if one_bias { 0 } else { co }] as f64;
-                        for ci in 0..i {
-                            for t in 0..k * k {
-                                let iy = (2 * y + t / k) as isize - pad[0] as isize;
-                                let ix = (2 * xo + t % k) as isize - pad[1] as isize;
-                                if (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix) {
-                                    let v = x[ci * h * w + iy as usize * w + ix as usize];
-                                    want += kw[(co * i + ci) * k * k + t] as f64 * v as f64;
+            // The AVX2 tiles, and the AVX-512 ones where the CPU has them.
+            for block in tile_blocks() {
+                let op = ConvStride2 {
+                    weights: TiledWeights::with_block(&kw, o, i * k * k, block),
+                    kernel: k,
+                    pad_before: pad,
+                    input: [i, h, w],
+                    output: tvec![1, o, ho, wo],
+                    relu,
+                    parallel: true,
+                };
+                let inputs = tvec![
+                    Tensor::from_shape(&[1, i, h, w], &x).unwrap().into_tvalue(),
+                    Tensor::from_shape(&[b.len()], &b).unwrap().into_tvalue(),
+                ];
+                let got = values(&op.eval_out_of_plan(inputs).unwrap().unwrap()[0]);
+                for co in 0..o {
+                    for y in 0..ho {
+                        for xo in 0..wo {
+                            let mut want = b[if one_bias { 0 } else { co }] as f64;
+                            for ci in 0..i {
+                                for t in 0..k * k {
+                                    let iy = (2 * y + t / k) as isize - pad[0] as isize;
+                                    let ix = (2 * xo + t % k) as isize - pad[1] as isize;
+                                    if (0..h as isize).contains(&iy)
+                                        && (0..w as isize).contains(&ix)
+                                    {
+                                        let v = x[ci * h * w + iy as usize * w + ix as usize];
+                                        want += kw[(co * i + ci) * k * k + t] as f64 * v as f64;
+                                    }
                                 }
                             }
+                            if relu {
+                                want = want.max(0.0);
+                            }
+                            let g = got[(co * ho + y) * wo + xo] as f64;
+                            assert!(
+                                (g - want).abs() < 1e-4,
+                                "{k}x{k} {i} -> {o} {:?}, blocks of {block}, at ({co}, {y}, {xo}): {g} vs {want}",
+                                [h, w]
+                            );
                         }
-                        if relu {
-                            want = want.max(0.0);
-                        }
-                        let g = got[(co * ho + y) * wo + xo] as f64;
-                        assert!(
-                            (g - want).abs() < 1e-4,
-                            "{k}x{k} {i} -> {o} {:?} at ({co}, {y}, {xo}): {g} vs {want}",
-                            [h, w]
-                        );
                     }
                 }
             }

@@ -12,29 +12,37 @@ pub const TILE_V: usize = 2;
 /// Pixels per tile.
 pub const TILE_P: usize = 8 * TILE_V;
 
-/// Weights `[O, K]` (K: input channels times kernel taps, in OIHW order) in blocks of 6
-/// output channels (the last block holds the rest), each block stored as `[K][its
-/// channels]`, so that a tile reads its channels' weights for one input and tap together.
+/// Weights `[O, K]` (K: input channels times kernel taps, in OIHW order) in blocks of
+/// `block` output channels (6, [`TILE_O`], for the AVX2 tiles; the last block holds the
+/// rest), each block stored as `[K][its channels]`, so that a tile reads its channels'
+/// weights for one input and tap together.
 #[derive(Debug, Clone)]
 pub struct TiledWeights {
     pub(super) values: Arc<Vec<f32>>,
     pub(super) outputs: usize,
     /// K: input channels times taps.
     pub(super) inputs: usize,
+    /// Output channels per block.
+    pub(super) block: usize,
 }
 
 impl TiledWeights {
-    /// From row-major `[outputs, inputs]` weights.
+    /// From row-major `[outputs, inputs]` weights, in blocks of 6 output channels.
     pub fn new(w: &[f32], outputs: usize, inputs: usize) -> Self {
-        assert_eq!(
-            w.len(),
-            outputs * inputs,
-            "weights of [{outputs}, {inputs}]"
+        Self::with_block(w, outputs, inputs, TILE_O)
+    }
+
+    /// From row-major `[outputs, inputs]` weights, in blocks of `block` output channels.
+    pub fn with_block(w: &[f32], outputs: usize, inputs: usize, block: usize) -> Self {
+        assert!(
+            w.len() == outputs * inputs && block > 0,
+            "weights of [{outputs}, {inputs}] in blocks of {block}: {} values",
+            w.len()
         );
         let mut values = vec![0.0; outputs * inputs];
         for (o, row) in w.chunks_exact(inputs).enumerate() {
-            let (first, r) = (o - o % TILE_O, o % TILE_O);
-            let height = (outputs - first).min(TILE_O);
+            let (first, r) = (o - o % block, o % block);
+            let height = (outputs - first).min(block);
             for (i, &v) in row.iter().enumerate() {
                 values[first * inputs + i * height + r] = v;
             }
@@ -43,13 +51,121 @@ impl TiledWeights {
             values: Arc::new(values),
             outputs,
             inputs,
+            block,
         }
     }
+
+    /// In blocks of 12 where the AVX-512 tiles run ([`avx512_available`]), else of 6.
+    pub fn for_this_cpu(w: &[f32], outputs: usize, inputs: usize) -> Self {
+        let block = match avx512_available() {
+            true => avx512::ROWS,
+            false => TILE_O,
+        };
+        Self::with_block(w, outputs, inputs, block)
+    }
+
+    /// Whether these weights run on the AVX-512 tiles (blocks of 12) rather than AVX2's.
+    pub fn wide(&self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            self.block == avx512::ROWS
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    /// Pixels per tile: 32 on the AVX-512 tiles, 16 on AVX2's.
+    pub fn tile_pixels(&self) -> usize {
+        match self.wide() {
+            true => 32,
+            false => TILE_P,
+        }
+    }
+
+    /// The tile of output channels `b .. b + block` (fewer in the last block) at `at`,
+    /// over `self.inputs / T` input channels and the `taps`; on AVX2, `at.pixels` must be
+    /// 16.
+    ///
+    /// # Safety
+    /// The CPU has what the weights' tiles need (AVX2 and FMA; AVX-512F for blocks of 12),
+    /// and `at`'s pointers hold what [`avx2::Tile`] reads and writes for the block's rows,
+    /// the input channels, the taps and `at.pixels` pixels.
+    #[cfg(target_arch = "x86_64")]
+    pub unsafe fn run_tile<const T: usize>(&self, b: usize, at: TileAt, taps: [usize; T]) {
+        let height = (self.outputs - b).min(self.block);
+        let inputs = self.inputs / T;
+        let w = self.values[b * self.inputs..].as_ptr();
+        // SAFETY: the caller's promises; the block's weights start at `b * self.inputs`
+        // (blocks hold `self.inputs` values per channel).
+        unsafe {
+            match self.wide() {
+                true => avx512::Tile {
+                    x: at.x,
+                    ci_stride: at.ci_stride,
+                    inputs,
+                    w,
+                    bias: at.bias,
+                    res: at.res,
+                    slope: at.slope,
+                    out: at.out,
+                    out_stride: at.out_stride,
+                    pixels: at.pixels,
+                }
+                .run(height, taps),
+                false => {
+                    assert_eq!(at.pixels, TILE_P, "AVX2 tiles are 16 pixels");
+                    avx2::Tile {
+                        x: at.x,
+                        ci_stride: at.ci_stride,
+                        inputs,
+                        w,
+                        bias: at.bias,
+                        res: at.res,
+                        slope: at.slope,
+                        out: at.out,
+                        out_stride: at.out_stride,
+                    }
+                    .run(height, taps)
+                }
+            }
+        }
+    }
+
+    /// The same weights in blocks of `block` output channels.
+    pub fn reblocked(&self, block: usize) -> Self {
+        let (o, k) = (self.outputs, self.inputs);
+        let mut rows = vec![0.0; o * k];
+        for (first, chunk) in (0..o)
+            .step_by(self.block)
+            .zip(self.values.chunks(self.block * k))
+        {
+            let height = (o - first).min(self.block);
+            for (j, &v) in chunk.iter().enumerate() {
+                rows[(first + j % height) * k + j / height] = v;
+            }
+        }
+        Self::with_block(&rows, o, k, block)
+    }
+}
+
+/// Where one tile reads and writes ([`TiledWeights::run_tile`]); the fields as
+/// [`avx2::Tile`]'s, and the tile's pixels (16 on AVX2, 1-32 on AVX-512).
+pub struct TileAt {
+    pub x: *const f32,
+    pub ci_stride: usize,
+    pub bias: Option<*const f32>,
+    pub res: Option<*const f32>,
+    pub slope: Option<f32>,
+    pub out: *mut f32,
+    pub out_stride: usize,
+    pub pixels: usize,
 }
 
 impl std::hash::Hash for TiledWeights {
     fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
-        (self.outputs, self.inputs).hash(state);
+        (self.outputs, self.inputs, self.block).hash(state);
         for v in self.values.iter() {
             v.to_bits().hash(state);
         }
@@ -58,7 +174,7 @@ impl std::hash::Hash for TiledWeights {
 
 impl PartialEq for TiledWeights {
     fn eq(&self, other: &Self) -> bool {
-        (self.outputs, self.inputs) == (other.outputs, other.inputs)
+        (self.outputs, self.inputs, self.block) == (other.outputs, other.inputs, other.block)
             && self
                 .values
                 .iter()
@@ -139,8 +255,9 @@ impl RowTiles<'_> {
     /// Output rows `ys` of every output plane into `out` (the whole output; no other thread
     /// writes these rows). Output row y's pixel x reads `x[row_start(y) + x + c ci_stride +
     /// taps[t]]` for input channel c and tap t; every read is checked to lie in `x`. Tiles
-    /// run along each row, the last ending at the row's end (it may overlap the one before
-    /// and writes the same values there).
+    /// run along each row; on AVX2 (16 pixels) the last ends at the row's end (it may
+    /// overlap the one before and writes the same values there), on AVX-512 (32) it is
+    /// masked to the pixels left.
     pub fn rows<const T: usize>(
         &self,
         x: &[f32],
@@ -150,57 +267,63 @@ impl RowTiles<'_> {
         ys: std::ops::Range<usize>,
     ) {
         let [h, w] = self.out_hw;
-        let channels = self.weights.outputs;
+        let wt = self.weights;
+        let channels = wt.outputs;
         let last_tap = taps.iter().copied().max().unwrap_or(0);
+        let px = wt.tile_pixels();
         assert!(
             available()
-                && w >= TILE_P
+                && (wt.wide() || w >= TILE_P)
                 && ys.end <= h
                 && self.inputs > 0
-                && self.weights.inputs == self.inputs * T
+                && wt.inputs == self.inputs * T
                 && self.bias.len() >= channels,
             "tiled convolution: buffers do not match [{channels}, {h}, {w}]"
         );
-        let starts: Vec<usize> = (0..w / TILE_P)
-            .map(|t| t * TILE_P)
-            .chain((w % TILE_P != 0).then_some(w - TILE_P))
-            .collect();
+        // Each tile's first pixel and its pixels.
+        let starts: Vec<(usize, usize)> = match wt.wide() {
+            true => (0..w).step_by(px).map(|x0| (x0, px.min(w - x0))).collect(),
+            false => (0..w / px)
+                .map(|t| t * px)
+                .chain((w % px != 0).then_some(w - px))
+                .map(|x0| (x0, px))
+                .collect(),
+        };
         for y in ys {
             let r = row_start(y);
             // The furthest value any tile of this row reads.
-            let end = r + (w - TILE_P) + (self.inputs - 1) * self.ci_stride + last_tap + TILE_P;
+            let end = r + w + (self.inputs - 1) * self.ci_stride + last_tap;
             assert!(
                 end <= x.len(),
                 "tiled convolution: row {y} reads past its input"
             );
-            for b in (0..channels).step_by(TILE_O) {
-                let height = (channels - b).min(TILE_O);
-                for &x0 in &starts {
+            for b in (0..channels).step_by(wt.block) {
+                let height = (channels - b).min(wt.block);
+                for &(x0, pixels) in &starts {
                     #[cfg(target_arch = "x86_64")]
                     {
                         let at = b * h * w + y * w + x0;
-                        let t = avx2::Tile {
+                        let tile = TileAt {
                             x: x[r + x0..].as_ptr(),
                             ci_stride: self.ci_stride,
-                            inputs: self.inputs,
-                            w: self.weights.values[b * self.weights.inputs..].as_ptr(),
                             bias: Some(self.bias[b..].as_ptr()),
                             res: None,
                             slope: self.slope,
-                            out: out.range(at, at + (height - 1) * h * w + TILE_P),
+                            out: out.range(at, at + (height - 1) * h * w + pixels),
                             out_stride: h * w,
+                            pixels,
                         };
-                        // SAFETY: AVX2 and FMA (checked above); the tile reads 16 values at
-                        // each tap of every input channel from `x[r + x0..]`, all before
-                        // `end` (checked), `height` output channels' weights (`TiledWeights`
-                        // holds `inputs * T` per channel) and biases (checked), and writes 16
-                        // values of `height` output planes in row y (`range` checks them),
-                        // which is this caller's.
-                        unsafe { t.run(height, taps) };
+                        // SAFETY: AVX2 and FMA (checked above; AVX-512F wherever weights
+                        // are in blocks of 12, `for_this_cpu`); the tile reads `pixels`
+                        // values at each tap of every input channel from `x[r + x0..]`, all
+                        // before `end` (checked), `height` output channels' weights and
+                        // biases (checked), and writes `pixels` values of `height` output
+                        // planes in row y (`range` checks them), which is this caller's.
+                        unsafe { wt.run_tile(b, tile, taps) };
                     }
                     #[cfg(not(target_arch = "x86_64"))]
                     {
-                        let _ = (x0, height, taps, &out);
+                        let _ = (x0, pixels, height, taps, &out, r);
                         unreachable!("the tiles run on x86-64 only")
                     }
                 }
@@ -361,15 +484,18 @@ pub fn avx512_available() -> bool {
     }
 }
 
-/// The tile of [`avx2::Tile`] on AVX-512: 32 pixels (two 16-wide registers) by up to 6
-/// output channels, in twelve of the 32 registers, with the same weights layout
-/// ([`TiledWeights`]); a tile of fewer pixels reads and writes only those (masked).
+/// The tile of [`avx2::Tile`] on AVX-512: 32 pixels (two 16-wide registers) by up to 12
+/// output channels ([`avx512::ROWS`]), in 24 of the 32 registers, over weights in blocks
+/// of 12 ([`TiledWeights::with_block`]); a tile of fewer pixels reads and writes only those
+/// (masked).
 #[cfg(target_arch = "x86_64")]
 pub mod avx512 {
     use std::arch::x86_64::*;
 
     /// Pixels per tile.
     pub const PIXELS: usize = 32;
+    /// Output channels per tile (the weights' block).
+    pub const ROWS: usize = 12;
 
     /// As [`super::avx2::Tile`], over `pixels` (1-32) pixels.
     pub struct Tile {
@@ -389,47 +515,60 @@ pub mod avx512 {
     }
 
     impl Tile {
-        /// Compute and store the tile's `height` (1-6) output rows.
+        /// Compute and store the tile's `height` (1-12) output rows.
         ///
         /// # Safety
         /// The CPU has AVX-512F, and every pointer holds what [`Tile`] reads or writes from
         /// it for `height` rows, `inputs` channels, the `taps` and `pixels` pixels.
         #[target_feature(enable = "avx512f")]
         pub unsafe fn run<const T: usize>(&self, height: usize, taps: [usize; T]) {
-            debug_assert!((1..=PIXELS).contains(&self.pixels));
+            debug_assert!((1..=PIXELS).contains(&self.pixels) && height <= ROWS);
             // SAFETY: as the caller promises.
             unsafe {
                 match height {
-                    6 => self.rows::<6, T>(taps),
-                    5 => self.rows::<5, T>(taps),
-                    4 => self.rows::<4, T>(taps),
-                    3 => self.rows::<3, T>(taps),
-                    2 => self.rows::<2, T>(taps),
-                    _ => self.rows::<1, T>(taps),
+                    12 => self.rows::<6, 6, T>(taps),
+                    11 => self.rows::<6, 5, T>(taps),
+                    10 => self.rows::<6, 4, T>(taps),
+                    9 => self.rows::<6, 3, T>(taps),
+                    8 => self.rows::<6, 2, T>(taps),
+                    7 => self.rows::<6, 1, T>(taps),
+                    6 => self.rows::<6, 0, T>(taps),
+                    5 => self.rows::<5, 0, T>(taps),
+                    4 => self.rows::<4, 0, T>(taps),
+                    3 => self.rows::<3, 0, T>(taps),
+                    2 => self.rows::<2, 0, T>(taps),
+                    _ => self.rows::<1, 0, T>(taps),
                 }
             }
         }
 
+        /// `A + B` rows, their sums in two arrays of at most six rows: LLVM kept one array
+        /// of more than six rows' registers in memory (a profile step 7.9 -> 11.1 ms).
         #[target_feature(enable = "avx512f")]
-        unsafe fn rows<const R: usize, const T: usize>(&self, taps: [usize; T]) {
+        unsafe fn rows<const A: usize, const B: usize, const T: usize>(&self, taps: [usize; T]) {
             // Lanes of the two registers that hold pixels (masked loads touch no others).
             let lanes = |from: usize| -> __mmask16 {
                 let n = self.pixels.saturating_sub(from).min(16);
                 ((1u32 << n) - 1) as __mmask16
             };
             let m = [lanes(0), lanes(16)];
-            let mut c = [[_mm512_setzero_ps(); 2]; R];
+            let mut c = [[_mm512_setzero_ps(); 2]; A];
+            let mut d = [[_mm512_setzero_ps(); 2]; B];
             if let Some(bias) = self.bias {
+                // SAFETY: `bias` holds A + B values.
+                let at = |r: usize| [_mm512_set1_ps(unsafe { bias.add(r).read() }); 2];
                 for (r, cr) in c.iter_mut().enumerate() {
-                    // SAFETY: `bias` holds R values.
-                    *cr = [_mm512_set1_ps(unsafe { bias.add(r).read() }); 2];
+                    *cr = at(r);
+                }
+                for (r, dr) in d.iter_mut().enumerate() {
+                    *dr = at(A + r);
                 }
             }
             let (mut xc, mut wk) = (self.x, self.w);
             for _ in 0..self.inputs {
                 for &tap in &taps {
                     // SAFETY: the caller's planes hold the tile's pixels from `xc + tap`,
-                    // and `w` R values per input channel and tap.
+                    // and `w` A + B values per input channel and tap.
                     unsafe {
                         let xk = xc.add(tap);
                         let a = [
@@ -442,13 +581,21 @@ pub mod avx512 {
                                 *cv = _mm512_fmadd_ps(av, b, *cv);
                             }
                         }
-                        wk = wk.add(R);
+                        for (r, dr) in d.iter_mut().enumerate() {
+                            let b = _mm512_set1_ps(wk.add(A + r).read());
+                            for (dv, av) in dr.iter_mut().zip(a) {
+                                *dv = _mm512_fmadd_ps(av, b, *dv);
+                            }
+                        }
+                        wk = wk.add(A + B);
                     }
                 }
                 xc = xc.wrapping_add(self.ci_stride);
             }
-            for (r, cr) in c.iter().enumerate() {
-                for (j, &s) in cr.iter().enumerate() {
+            // Stores by value, each array on its own: iterating over references to both
+            // (chained) kept every sum in memory, stored after each multiply-add.
+            let store = |r: usize, cr: [__m512; 2]| {
+                for (j, s) in cr.into_iter().enumerate() {
                     // SAFETY: the caller's output (and residual) rows hold the tile's pixels.
                     unsafe {
                         let at = r * self.out_stride + 16 * j;
@@ -472,6 +619,33 @@ pub mod avx512 {
                         _mm512_mask_storeu_ps(self.out.add(at), m[j], v);
                     }
                 }
+            };
+            for (r, cr) in c.into_iter().enumerate() {
+                store(r, cr);
+            }
+            for (r, dr) in d.into_iter().enumerate() {
+                store(A + r, dr);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::TiledWeights;
+
+    /// Blocks of 6 rearranged into blocks of 12 (and back) equal the weights laid out in
+    /// those blocks directly, for output counts that end in a partial block or not.
+    #[test]
+    fn reblocked_weights_match_a_direct_layout() {
+        for (o, k) in [(16, 3), (12, 5), (7, 2), (1, 4), (30, 9)] {
+            let w: Vec<f32> = (0..o * k).map(|v| v as f32).collect();
+            let six = TiledWeights::with_block(&w, o, k, 6);
+            let twelve = TiledWeights::with_block(&w, o, k, 12);
+            assert_eq!(six.reblocked(12), twelve, "{o}x{k}");
+            assert_eq!(twelve.reblocked(6), six, "{o}x{k}");
+            if o > 6 {
+                assert_ne!(six.values, twelve.values, "{o}x{k}");
             }
         }
     }

@@ -13,7 +13,7 @@
 //! `B^T = [4 0 -5 0 1 0; 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0;
 //! 0 4 0 -5 0 1]`, `A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]`.
 
-use super::tiles::{TILE_O, TILE_P, TiledWeights};
+use super::tiles::{TILE_P, TiledWeights};
 
 /// One of Winograd's F(m x m, 3x3): its block size and weight transform.
 #[derive(Debug)]
@@ -103,7 +103,18 @@ impl WinogradWeights {
         }
         Self {
             m: tile.m,
-            planes: u.iter().map(|w| TiledWeights::new(w, o, i)).collect(),
+            planes: u
+                .iter()
+                .map(|w| TiledWeights::for_this_cpu(w, o, i))
+                .collect(),
+        }
+    }
+
+    /// The same weights, each plane in blocks of `block` output channels.
+    pub fn reblocked(&self, block: usize) -> Self {
+        Self {
+            m: self.m,
+            planes: self.planes.iter().map(|u| u.reblocked(block)).collect(),
         }
     }
 
@@ -652,31 +663,30 @@ pub fn products(w: &WinogradWeights, v: &[f32], [blocks, stride]: [usize; 2], y:
         "Winograd products: buffers do not match"
     );
     for (xi, u) in w.planes.iter().enumerate() {
-        for p0 in (0..blocks).step_by(TILE_P) {
-            for b in (0..channels).step_by(TILE_O) {
-                let height = (channels - b).min(TILE_O);
+        let px = u.tile_pixels();
+        for p0 in (0..blocks).step_by(px) {
+            for b in (0..channels).step_by(u.block) {
                 #[cfg(target_arch = "x86_64")]
                 {
-                    use super::tiles::avx2::Tile;
-                    let t = Tile {
+                    let t = super::tiles::TileAt {
                         x: v[xi * blocks + p0..].as_ptr(),
                         ci_stride: stride,
-                        inputs,
-                        w: u.values[b * inputs..].as_ptr(),
                         bias: None,
                         res: None,
                         slope: None,
                         out: y[b * stride + xi * blocks + p0..].as_mut_ptr(),
                         out_stride: stride,
+                        pixels: px.min(blocks - p0),
                     };
-                    // SAFETY: the op exists only where the CPU has AVX2 and FMA; the tile
-                    // reads 16 values of every input channel's plane `xi` from `p0` and
-                    // writes 16 of `height` output channels' (sizes checked above).
-                    unsafe { t.run(height, [0]) };
+                    // SAFETY: the op exists only where the CPU has AVX2 and FMA (and
+                    // AVX-512F for blocks of 12, `for_this_cpu`); the tile reads its pixels
+                    // of every input channel's plane `xi` from `p0` and writes as many of
+                    // the block's output channels' (sizes checked above).
+                    unsafe { u.run_tile(b, t, [0]) };
                 }
                 #[cfg(not(target_arch = "x86_64"))]
                 {
-                    let _ = (u, height, p0);
+                    let _ = (u, b, p0);
                     unreachable!("the rewrite is made on x86-64 only")
                 }
             }
