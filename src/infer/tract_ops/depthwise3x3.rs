@@ -5,16 +5,32 @@
 //! rows it reaches, so a strip costs three loads and nine multiply-adds per eight outputs
 //! (the row-by-row kernel loads all nine windows of each output row). With stride 2
 //! ([`plane_stride2`]), the strips walk a plane split into even and odd columns, down the
-//! output rows.
+//! output rows. Where the CPU has AVX-512F ([`super::tiles::avx512_available`]) and the
+//! width is a multiple of 16, the strips are 16 columns wide, the windows at the plane's
+//! edges loaded masked (the lane outside reads as zero and touches no memory).
 
 /// Whether [`plane`] takes planes `w` wide on this CPU.
 pub fn applies(w: usize) -> bool {
     w >= 8 && w.is_multiple_of(8) && super::tiles::available()
 }
 
+/// Whether the 16-column AVX-512 strips take planes (or outputs) `w` wide on this CPU.
+fn wide(w: usize) -> bool {
+    w.is_multiple_of(16) && super::tiles::avx512_available()
+}
+
 /// `out = bias + k * x` for the 3x3 kernel `k` (row-major), zero padding of one on every
 /// side, over an `h x w` plane; [`applies`] must hold for `w`.
-pub fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+pub fn plane(x: &[f32], hw: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+    plane_with(x, hw, k, bias, out, wide(hw[1]))
+}
+
+/// [`plane`], on the 16-column AVX-512 strips when `wide` (which must hold for `w`).
+fn plane_with(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32], wide: bool) {
+    assert!(
+        !wide || self::wide(w),
+        "depthwise 3x3: no 16-column strips for width {w}"
+    );
     assert!(
         applies(w) && h > 0 && x.len() == h * w && out.len() == h * w && k.len() == 9,
         "depthwise 3x3: a {h}x{w} plane of {} values into {}, {} weights",
@@ -23,10 +39,13 @@ pub fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32
         k.len()
     );
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: `applies` checked AVX2 and FMA and that the width is a multiple of 8; the
-    // sizes are checked above.
+    // SAFETY: `applies` checked AVX2 and FMA and that the width is a multiple of 8, `wide`
+    // AVX-512F and a multiple of 16; the sizes are checked above.
     unsafe {
-        avx2::plane(x, [h, w], k, bias, out)
+        match wide {
+            true => avx512::plane(x, [h, w], k, bias, out),
+            false => avx2::plane(x, [h, w], k, bias, out),
+        }
     }
 }
 
@@ -35,7 +54,23 @@ pub fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32
 /// the `ho x wo` output; [`applies`] must hold for `wo`. Each 8-column strip is walked down
 /// the output rows, the split row shared by two output rows loaded once: six loads per
 /// eight outputs.
-pub fn plane_stride2(split: &[f32], [ho, wo]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+pub fn plane_stride2(split: &[f32], hw: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+    plane_stride2_with(split, hw, k, bias, out, wide(hw[1]))
+}
+
+/// [`plane_stride2`], on 16-column AVX-512 strips when `wide` (which must hold for `wo`).
+fn plane_stride2_with(
+    split: &[f32],
+    [ho, wo]: [usize; 2],
+    k: &[f32],
+    bias: f32,
+    out: &mut [f32],
+    wide: bool,
+) {
+    assert!(
+        !wide || self::wide(wo),
+        "depthwise 3x3: no 16-column strips for width {wo}"
+    );
     assert!(
         applies(wo)
             && ho > 0
@@ -48,10 +83,128 @@ pub fn plane_stride2(split: &[f32], [ho, wo]: [usize; 2], k: &[f32], bias: f32, 
         k.len()
     );
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: `applies` checked AVX2 and FMA and that the width is a multiple of 8; the
-    // sizes are checked above.
+    // SAFETY: `applies` checked AVX2 and FMA and that the width is a multiple of 8, `wide`
+    // AVX-512F and a multiple of 16; the sizes are checked above.
     unsafe {
-        avx2::plane_stride2(split, [ho, wo], k, bias, out)
+        match wide {
+            true => avx512::plane_stride2(split, [ho, wo], k, bias, out),
+            false => avx2::plane_stride2(split, [ho, wo], k, bias, out),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// 16 values from `p`, the lanes outside `mask` zero and not read.
+    ///
+    /// # Safety
+    /// AVX-512F; the lanes in `mask` are readable.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn load(mask: __mmask16, p: *const f32) -> __m512 {
+        // SAFETY: the caller's.
+        unsafe { _mm512_maskz_loadu_ps(mask, p) }
+    }
+
+    /// The stride-1 plane in 16-column strips, as `avx2::plane`.
+    ///
+    /// # Safety
+    /// AVX-512F; `w` a multiple of 16; `x` and `out` hold `h * w` values, `k` nine.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
+        let kv: [__m512; 9] = std::array::from_fn(|i| _mm512_set1_ps(k[i]));
+        let b = _mm512_set1_ps(bias);
+        let (xp, op) = (x.as_ptr(), out.as_mut_ptr());
+        let taps = |acc: __m512, ky: usize, [l, m, r]: [__m512; 3]| {
+            let k = &kv[3 * ky..3 * ky + 3];
+            _mm512_fmadd_ps(
+                k[2],
+                r,
+                _mm512_fmadd_ps(k[1], m, _mm512_fmadd_ps(k[0], l, acc)),
+            )
+        };
+        for c in (0..w).step_by(16) {
+            // The windows one column left and right: at the plane's edges the lane outside
+            // is masked off (zero, and not read).
+            let left: __mmask16 = if c == 0 { 0xfffe } else { 0xffff };
+            let right: __mmask16 = if c + 16 == w { 0x7fff } else { 0xffff };
+            // SAFETY: row r's columns c - 1 .. c + 17 less the masked lanes are in `x`; the
+            // stores write columns c .. c + 16 of rows below h.
+            unsafe {
+                let windows = |r: usize| {
+                    let p = xp.wrapping_add(r * w + c);
+                    [
+                        load(left, p.wrapping_sub(1)),
+                        load(0xffff, p),
+                        load(right, p.wrapping_add(1)),
+                    ]
+                };
+                let store =
+                    |r: usize, v: __m512| _mm512_mask_storeu_ps(op.add(r * w + c), 0xffff, v);
+                // Before input row r: output row r - 1 without its bottom taps, and output
+                // row r with its top taps only.
+                let (mut before, mut at) = (b, b);
+                for r in 0..h {
+                    let v = windows(r);
+                    if r > 0 {
+                        store(r - 1, taps(before, 2, v));
+                    }
+                    before = taps(at, 1, v);
+                    at = taps(b, 0, v);
+                }
+                store(h - 1, before);
+            }
+        }
+    }
+
+    /// The stride-2 plane in 16-column strips, as `avx2::plane_stride2`.
+    ///
+    /// # Safety
+    /// AVX-512F; `wo` a multiple of 16; `split` holds `(2 ho + 1) (2 wo + 1)` values, `out`
+    /// `ho wo`, `k` nine.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn plane_stride2(
+        split: &[f32],
+        [ho, wo]: [usize; 2],
+        k: &[f32],
+        bias: f32,
+        out: &mut [f32],
+    ) {
+        let kv: [__m512; 9] = std::array::from_fn(|i| _mm512_set1_ps(k[i]));
+        let b = _mm512_set1_ps(bias);
+        let s = 2 * wo + 1;
+        let (xp, op) = (split.as_ptr(), out.as_mut_ptr());
+        let taps = |acc: __m512, ky: usize, [l, m, r]: [__m512; 3]| {
+            let k = &kv[3 * ky..3 * ky + 3];
+            _mm512_fmadd_ps(
+                k[2],
+                r,
+                _mm512_fmadd_ps(k[1], m, _mm512_fmadd_ps(k[0], l, acc)),
+            )
+        };
+        for c in (0..wo).step_by(16) {
+            // SAFETY: split row r < 2 ho + 1 holds even columns c .. c + 17 <= wo + 1 and odd
+            // columns c .. c + 16 <= wo; the stores write columns c .. c + 16 of rows below ho.
+            unsafe {
+                let windows = |r: usize| {
+                    let p = xp.add(r * s + c);
+                    [
+                        load(0xffff, p),
+                        load(0xffff, p.add(wo + 1)),
+                        load(0xffff, p.add(1)),
+                    ]
+                };
+                let mut top = windows(0);
+                for y in 0..ho {
+                    let (middle, bottom) = (windows(2 * y + 1), windows(2 * y + 2));
+                    let v = taps(taps(taps(b, 0, top), 1, middle), 2, bottom);
+                    _mm512_mask_storeu_ps(op.add(y * wo + c), 0xffff, v);
+                    top = bottom;
+                }
+            }
+        }
     }
 }
 
@@ -241,6 +394,19 @@ mod avx2 {
 mod tests {
     use super::*;
 
+    /// The strip widths to test for planes `w` wide: 8 columns, and 16 where the AVX-512
+    /// strips take them (saying so where the CPU has no AVX-512).
+    fn strips(w: usize) -> Vec<bool> {
+        if wide(w) {
+            vec![false, true]
+        } else {
+            if w.is_multiple_of(16) {
+                eprintln!("SKIPPED: no AVX-512 here: the 16-column strips are not tested");
+            }
+            vec![false]
+        }
+    }
+
     /// The stride-2 strips against the formula in f64 over planes split by `split_even_odd`:
     /// the network's four stride-2 shapes and one and two output rows, paddings 1 and 0.
     #[test]
@@ -276,23 +442,25 @@ mod tests {
             let bias = rnd();
             let mut split = vec![0.0; g.split_len()];
             super::super::split_even_odd(&g, &x, &mut split);
-            let mut out = vec![f32::NAN; ho * wo];
-            plane_stride2(&split, out_hw, &k, bias, &mut out);
-            for y in 0..ho {
-                for c in 0..wo {
-                    let mut want = bias as f64;
-                    for (t, &kt) in k.iter().enumerate() {
-                        let iy = (2 * y + t / 3) as isize - pad as isize;
-                        let ix = (2 * c + t % 3) as isize - pad as isize;
-                        if (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix) {
-                            want += kt as f64 * x[iy as usize * w + ix as usize] as f64;
+            for wide in strips(wo) {
+                let mut out = vec![f32::NAN; ho * wo];
+                plane_stride2_with(&split, out_hw, &k, bias, &mut out, wide);
+                for y in 0..ho {
+                    for c in 0..wo {
+                        let mut want = bias as f64;
+                        for (t, &kt) in k.iter().enumerate() {
+                            let iy = (2 * y + t / 3) as isize - pad as isize;
+                            let ix = (2 * c + t % 3) as isize - pad as isize;
+                            if (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix) {
+                                want += kt as f64 * x[iy as usize * w + ix as usize] as f64;
+                            }
                         }
+                        let got = out[y * wo + c] as f64;
+                        assert!(
+                            (got - want).abs() < 1e-5,
+                            "{h}x{w} pad {pad}, wide {wide}, at ({y}, {c}): {got} vs {want}"
+                        );
                     }
-                    let got = out[y * wo + c] as f64;
-                    assert!(
-                        (got - want).abs() < 1e-5,
-                        "{h}x{w} pad {pad} at ({y}, {c}): {got} vs {want}"
-                    );
                 }
             }
         }
@@ -319,28 +487,30 @@ mod tests {
             let x: Vec<f32> = (0..h * w).map(|_| rnd()).collect();
             let k: Vec<f32> = (0..9).map(|_| rnd()).collect();
             let bias = rnd();
-            let mut out = vec![f32::NAN; h * w];
-            plane(&x, [h, w], &k, bias, &mut out);
-            let at = |y: isize, c: isize| {
-                let inside = (0..h as isize).contains(&y) && (0..w as isize).contains(&c);
-                if inside {
-                    x[y as usize * w + c as usize] as f64
-                } else {
-                    0.0
-                }
-            };
-            for y in 0..h {
-                for c in 0..w {
-                    let mut want = bias as f64;
-                    for (t, &kt) in k.iter().enumerate() {
-                        let (dy, dx) = ((t / 3) as isize - 1, (t % 3) as isize - 1);
-                        want += kt as f64 * at(y as isize + dy, c as isize + dx);
+            for wide in strips(w) {
+                let mut out = vec![f32::NAN; h * w];
+                plane_with(&x, [h, w], &k, bias, &mut out, wide);
+                let at = |y: isize, c: isize| {
+                    let inside = (0..h as isize).contains(&y) && (0..w as isize).contains(&c);
+                    if inside {
+                        x[y as usize * w + c as usize] as f64
+                    } else {
+                        0.0
                     }
-                    let got = out[y * w + c] as f64;
-                    assert!(
-                        (got - want).abs() < 1e-5,
-                        "{h}x{w} at ({y}, {c}): {got} vs {want}"
-                    );
+                };
+                for y in 0..h {
+                    for c in 0..w {
+                        let mut want = bias as f64;
+                        for (t, &kt) in k.iter().enumerate() {
+                            let (dy, dx) = ((t / 3) as isize - 1, (t % 3) as isize - 1);
+                            want += kt as f64 * at(y as isize + dy, c as isize + dx);
+                        }
+                        let got = out[y * w + c] as f64;
+                        assert!(
+                            (got - want).abs() < 1e-5,
+                            "{h}x{w}, wide {wide}, at ({y}, {c}): {got} vs {want}"
+                        );
+                    }
                 }
             }
         }
