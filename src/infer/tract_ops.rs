@@ -340,6 +340,13 @@ fn chw(v: &TValue) -> [usize; 3] {
 /// Outputs at or above which a kernel splits its planes over rayon's threads.
 const PARALLEL_MIN_OUTPUTS: usize = 32 * 1024;
 
+/// Parts per thread of a node split over the pool. In the two halves, the tail's thread
+/// takes the head's parts only between its own nodes: with one part per thread, the head's
+/// thread had mostly done both before the other was free; with eight, it finds some left
+/// (the pipeline's period 4.36-4.85 -> 3.93-4.31 ms, five alternated runs; 4 and 16 parts
+/// did no better).
+const PARTS_PER_THREAD: usize = 8;
+
 /// Run `f(scratch, channel, input plane, output plane)` over every channel plane of `input`;
 /// the output has the input's shape with the last two axes set to `out_hw`. Planes are
 /// filled as [`fill_planes`] fills them.
@@ -362,9 +369,9 @@ fn per_plane<S>(
 }
 
 /// A new f32 tensor of `shape` whose planes (the last two axes) are written by
-/// `f(scratch, plane index, plane)`. With `parallel`, large outputs are cut into one group of
-/// planes per rayon thread, each with its own `scratch()`; every plane is computed the same
-/// way either way.
+/// `f(scratch, plane index, plane)`. With `parallel`, large outputs are cut into
+/// [`PARTS_PER_THREAD`] groups of planes per rayon thread, each with its own `scratch()`;
+/// every plane is computed the same way either way.
 fn fill_planes<S>(
     shape: &[usize],
     parallel: bool,
@@ -390,7 +397,7 @@ fn fill_planes<S>(
         };
         let threads = rayon::current_num_threads();
         if parallel && threads > 1 && planes > 1 && o.len() >= PARALLEL_MIN_OUTPUTS {
-            let per = planes.div_ceil(threads);
+            let per = planes.div_ceil(threads * PARTS_PER_THREAD);
             o.par_chunks_mut(per * out_len)
                 .enumerate()
                 .for_each(|(g, og)| group(g * per, og));

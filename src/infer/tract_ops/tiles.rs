@@ -223,11 +223,15 @@ impl SharedOut {
 }
 
 /// Run `f(part)` over `0 .. n` cut into whole `unit`s: with `split` and several rayon
-/// threads, one part per thread (as equal as the units allow); else all of it at once.
+/// threads, `PARTS_PER_THREAD` parts per thread (as equal as the units allow); else all of
+/// it at once.
 pub fn split_range(n: usize, unit: usize, split: bool, f: impl Fn(std::ops::Range<usize>) + Sync) {
     use rayon::prelude::*;
     let threads = rayon::current_num_threads();
-    let per = n.div_ceil(unit).div_ceil(threads.max(1)) * unit;
+    let per = n
+        .div_ceil(unit)
+        .div_ceil((threads * super::PARTS_PER_THREAD).max(1))
+        * unit;
     if split && threads > 1 && per < n {
         (0..n.div_ceil(per))
             .into_par_iter()
