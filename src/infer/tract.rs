@@ -73,8 +73,8 @@ enum Engine {
 /// Both halves run on a two-thread rayon pool, one long-lived loop on each thread, so the
 /// tail of step t overlaps the head of step t + 1, which needs only the state of step t.
 /// The head is the recurrence's critical path: its large nodes split their work over the
-/// pool, and the tail thread takes those pieces between its own nodes and whenever it has
-/// no tail to run.
+/// pool, and the tail thread takes those pieces between its own nodes, while it waits for
+/// the parts of its own split nodes, and whenever it has no tail to run.
 struct Split {
     /// The model's output index of each head output; the handed-over tensors follow them.
     head_outputs: Vec<usize>,
@@ -454,8 +454,8 @@ impl TractModel {
             None
         };
         // hmdkit's kernels split over rayon's threads in a whole model given several, and in
-        // the head of a split model (the critical path, on the halves' shared pool); the
-        // tail's run on its one thread.
+        // both halves of a split model (on the halves' shared pool): the tail's thread then
+        // also takes the head's parts while it waits for the parts of its own nodes.
         let mut rewrites = Rewrites::default();
         let mut rewrite = |m: &mut TypedModel, parallel: bool| -> Result<()> {
             if opts.rewrite {
@@ -466,7 +466,7 @@ impl TractModel {
         let engine = match split {
             Some(mut halves) => {
                 rewrite(&mut halves.head, true)?;
-                rewrite(&mut halves.tail, false)?;
+                rewrite(&mut halves.tail, true)?;
                 let state = contract
                     .state_outputs
                     .context("only a recurrent model splits")?;
