@@ -175,8 +175,13 @@ pub(super) fn conv_stride2_for(
         4 => n.output.into(),
         _ => n.output[1..].into(),
     };
+    // Rows narrower than the AVX-512 tile's 32 pixels stay on the AVX2 tiles (16 pixels).
+    let weights = match n.output[3] >= 32 {
+        true => TiledWeights::for_this_cpu(&w, o, i * k * k),
+        false => TiledWeights::new(&w, o, i * k * k),
+    };
     Some(ConvStride2 {
-        weights: TiledWeights::for_this_cpu(&w, o, i * k * k),
+        weights,
         kernel: k,
         pad_before: n.pad_before,
         input: [i, n.input[2], n.input[3]],
