@@ -993,7 +993,7 @@ fn bench_run(
 /// engine computing the graph as written could go, and the share of it tract reached
 /// (`measured`: thread count and tract's milliseconds per pose with that many).
 fn print_roofline(counted: &crate::infer::roofline::MultiplyAdds, measured: &[(usize, f64)]) {
-    use crate::infer::roofline::{MultiplyAdds, fma_peak_per_thread};
+    use crate::infer::roofline::{MultiplyAdds, fma_lanes, fma_peak_per_thread};
     let total = counted.total() as f64;
     let kinds: Vec<String> = MultiplyAdds::KINDS
         .iter()
@@ -1008,7 +1008,8 @@ fn print_roofline(counted: &crate::infer::roofline::MultiplyAdds, measured: &[(u
         kinds.join(", ")
     );
     println!(
-        "| threads | FMA peak measured, G multiply-adds/s per thread | bound: ms per pose | bound: poses/s | tract, ms per pose | tract's share of the bound |\n|---|---|---|---|---|---|"
+        "| threads | FMA peak measured ({}-lane), G multiply-adds/s per thread | bound: ms per pose | bound: poses/s | tract, ms per pose | tract's share of the bound |\n|---|---|---|---|---|---|",
+        fma_lanes()
     );
     for &(n, ms) in measured {
         let Some(peak) = fma_peak_per_thread(n) else {

@@ -84,9 +84,18 @@ impl MultiplyAdds {
 /// Full-width fused multiply-adds in one timed run of each thread.
 const PEAK_ITERATIONS: u64 = 20_000_000;
 
+/// The vector width hmdkit's kernels run at here, in f32 lanes: 16 where they use AVX-512
+/// ([`super::tract_ops::avx512_kernels`]), else 8 (AVX2).
+pub fn fma_lanes() -> usize {
+    match super::tract_ops::avx512_kernels() {
+        true => 16,
+        false => 8,
+    }
+}
+
 /// The measured peak of this CPU's fused multiply-add units with `threads` threads busy at
-/// once: median over 3 runs of the mean per thread, in f32 multiply-adds per second
-/// (8 lanes per AVX2 instruction). `None` without AVX2 and FMA.
+/// once, at the width of [`fma_lanes`]: median over 3 runs of the mean per thread, in f32
+/// multiply-adds per second. `None` without AVX2 and FMA.
 pub fn fma_peak_per_thread(threads: usize) -> Option<f64> {
     #[cfg(target_arch = "x86_64")]
     {
@@ -100,9 +109,16 @@ pub fn fma_peak_per_thread(threads: usize) -> Option<f64> {
                         .map(|_| {
                             s.spawn(|| {
                                 let t = std::time::Instant::now();
-                                // SAFETY: AVX2 and FMA were detected above.
-                                std::hint::black_box(unsafe { fma_loop(PEAK_ITERATIONS) });
-                                (PEAK_ITERATIONS * FMA_CHAINS as u64 * 8) as f64
+                                let lanes = fma_lanes();
+                                // SAFETY: AVX2 and FMA were detected above, AVX-512F where
+                                // there are 16 lanes.
+                                std::hint::black_box(unsafe {
+                                    match lanes {
+                                        16 => fma_loop_512(PEAK_ITERATIONS),
+                                        _ => fma_loop(PEAK_ITERATIONS),
+                                    }
+                                });
+                                (PEAK_ITERATIONS * FMA_CHAINS as u64 * lanes as u64) as f64
                                     / t.elapsed().as_secs_f64()
                             })
                         })
@@ -148,6 +164,26 @@ unsafe fn fma_loop(iterations: u64) -> f32 {
         sum = _mm256_add_ps(sum, a);
     }
     _mm256_cvtss_f32(sum)
+}
+
+/// [`fma_loop`] with 16-lane AVX-512 fused multiply-adds.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn fma_loop_512(iterations: u64) -> f32 {
+    use std::arch::x86_64::*;
+    let m = _mm512_set1_ps(std::hint::black_box(0.999_9));
+    let c = _mm512_set1_ps(std::hint::black_box(1e-4));
+    let mut acc = [_mm512_setzero_ps(); FMA_CHAINS];
+    for _ in 0..iterations {
+        for a in acc.iter_mut() {
+            *a = _mm512_fmadd_ps(*a, m, c);
+        }
+    }
+    let mut sum = _mm512_setzero_ps();
+    for a in acc {
+        sum = _mm512_add_ps(sum, a);
+    }
+    _mm512_reduce_add_ps(sum)
 }
 
 #[cfg(test)]

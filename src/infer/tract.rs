@@ -62,7 +62,10 @@ impl LoadOptions {
 }
 
 enum Engine {
-    Whole(TypedSimpleState),
+    /// The model run whole: on the calling thread, or with several threads inside their
+    /// pool (each step is run there, so that the thread running the plan works on its
+    /// nodes' parts too instead of waiting for the pool's threads).
+    Whole(TypedSimpleState, Option<std::sync::Arc<rayon::ThreadPool>>),
     Split(Split),
 }
 
@@ -174,12 +177,24 @@ fn split_model(model: &TypedModel, contract: &Contract) -> TractResult<Option<Ha
     }))
 }
 
-/// Optimise and start `model`, its matrix products on `threads` threads.
-fn spawn_state(model: TypedModel, threads: usize) -> TractResult<TypedSimpleState> {
-    spawn_state_on(
-        model,
-        (threads > 1).then(|| tract_linalg::multithread::Executor::multithread(threads)),
-    )
+/// Optimise and start `model` whole: with several `threads`, in a pool of that many (its
+/// matrix products and hmdkit's kernels split over it).
+fn spawn_whole(model: TypedModel, threads: usize) -> Result<Engine> {
+    let pool = match threads > 1 {
+        true => Some(std::sync::Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("hmdkit-tract-{i}"))
+                .build()
+                .context("cannot start the model's threads")?,
+        )),
+        false => None,
+    };
+    let executor = pool
+        .clone()
+        .map(tract_linalg::multithread::Executor::MultiThread);
+    let state = spawn_state_on(model, executor).map_err(|e| anyhow!("{e:?}"))?;
+    Ok(Engine::Whole(state, pool))
 }
 
 /// Optimise and start `model`, its matrix products on `executor` (`None`: this thread).
@@ -474,9 +489,7 @@ impl TractModel {
             }
             None => {
                 rewrite(&mut typed, opts.threads > 1)?;
-                spawn_state(typed, opts.threads)
-                    .map(Engine::Whole)
-                    .map_err(|e| anyhow!("{e:?}"))
+                spawn_whole(typed, opts.threads)
             }
         }
         .with_context(|| format!("{}: tract cannot optimise the model", what()))?;
@@ -506,7 +519,7 @@ impl TractModel {
         let tensors = self.inputs(input)?;
         let mut times: std::collections::BTreeMap<usize, (String, String, f64)> =
             Default::default();
-        let Engine::Whole(state) = &mut self.engine else {
+        let Engine::Whole(state, _) = &mut self.engine else {
             bail!("profiling needs the model loaded whole, not split");
         };
         for _ in 0..steps {
@@ -563,8 +576,12 @@ impl Backend for TractModel {
     fn submit(&mut self, input: StepInput) -> Result<Submitted> {
         let inputs = self.inputs(input)?;
         match &mut self.engine {
-            Engine::Whole(state) => {
-                let out = state.run(inputs).map_err(|e| anyhow!("{e:?}"))?;
+            Engine::Whole(state, pool) => {
+                let out = match pool {
+                    Some(pool) => pool.install(|| state.run(inputs)),
+                    None => state.run(inputs),
+                }
+                .map_err(|e| anyhow!("{e:?}"))?;
                 StepOutput::from_outputs(&self.contract, |i| to_vec(&out[i])).map(Submitted::Done)
             }
             Engine::Split(split) => Ok(Submitted::Pending {

@@ -178,6 +178,8 @@ use resize::{ColumnTaps, linear_taps, resize_plane};
 /// Whether this CPU runs the AVX2/FMA kernels of the 1x1 and dense 3x3 convolutions (where
 /// it does not, those stay tract's).
 pub use tiles::available as avx2_fma_kernels;
+/// Whether this CPU runs hmdkit's AVX-512 tiles and strips (unless `HMDKIT_AVX512=0`).
+pub use tiles::avx512_available as avx512_kernels;
 
 impl TypedOp for ToOneChannel {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
