@@ -108,23 +108,37 @@ mod avx512 {
         unsafe { _mm512_maskz_loadu_ps(mask, p) }
     }
 
+    /// A broadcast 3x3 kernel.
+    struct Kernel([__m512; 9]);
+
+    impl Kernel {
+        #[target_feature(enable = "avx512f")]
+        fn new(k: &[f32]) -> Self {
+            Self(std::array::from_fn(|i| _mm512_set1_ps(k[i])))
+        }
+
+        /// `acc` plus kernel row `ky` times the three windows.
+        #[target_feature(enable = "avx512f")]
+        #[inline]
+        fn taps(&self, acc: __m512, ky: usize, [l, m, r]: [__m512; 3]) -> __m512 {
+            let k = &self.0[3 * ky..3 * ky + 3];
+            _mm512_fmadd_ps(
+                k[2],
+                r,
+                _mm512_fmadd_ps(k[1], m, _mm512_fmadd_ps(k[0], l, acc)),
+            )
+        }
+    }
+
     /// The stride-1 plane in 16-column strips, as `avx2::plane`.
     ///
     /// # Safety
     /// AVX-512F; `w` a multiple of 16; `x` and `out` hold `h * w` values, `k` nine.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn plane(x: &[f32], [h, w]: [usize; 2], k: &[f32], bias: f32, out: &mut [f32]) {
-        let kv: [__m512; 9] = std::array::from_fn(|i| _mm512_set1_ps(k[i]));
-        let b = _mm512_set1_ps(bias);
+        let (kv, b) = (Kernel::new(k), _mm512_set1_ps(bias));
+        let taps = |acc, ky, v| kv.taps(acc, ky, v);
         let (xp, op) = (x.as_ptr(), out.as_mut_ptr());
-        let taps = |acc: __m512, ky: usize, [l, m, r]: [__m512; 3]| {
-            let k = &kv[3 * ky..3 * ky + 3];
-            _mm512_fmadd_ps(
-                k[2],
-                r,
-                _mm512_fmadd_ps(k[1], m, _mm512_fmadd_ps(k[0], l, acc)),
-            )
-        };
         for c in (0..w).step_by(16) {
             // The windows one column left and right: at the plane's edges the lane outside
             // is masked off (zero, and not read).
@@ -172,18 +186,10 @@ mod avx512 {
         bias: f32,
         out: &mut [f32],
     ) {
-        let kv: [__m512; 9] = std::array::from_fn(|i| _mm512_set1_ps(k[i]));
-        let b = _mm512_set1_ps(bias);
+        let (kv, b) = (Kernel::new(k), _mm512_set1_ps(bias));
+        let taps = |acc, ky, v| kv.taps(acc, ky, v);
         let s = 2 * wo + 1;
         let (xp, op) = (split.as_ptr(), out.as_mut_ptr());
-        let taps = |acc: __m512, ky: usize, [l, m, r]: [__m512; 3]| {
-            let k = &kv[3 * ky..3 * ky + 3];
-            _mm512_fmadd_ps(
-                k[2],
-                r,
-                _mm512_fmadd_ps(k[1], m, _mm512_fmadd_ps(k[0], l, acc)),
-            )
-        };
         for c in (0..wo).step_by(16) {
             // SAFETY: split row r < 2 ho + 1 holds even columns c .. c + 17 <= wo + 1 and odd
             // columns c .. c + 16 <= wo; the stores write columns c .. c + 16 of rows below ho.

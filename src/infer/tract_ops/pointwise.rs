@@ -126,7 +126,7 @@ impl PointwiseConv {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::super::tiles::{SharedOut, TILE_O, TILE_P, TiledWeights, avx2::Tile};
+    use super::super::tiles::{SharedOut, TILE_O, TILE_P, Tile, TiledWeights};
 
     /// [`super::PointwiseConv::rows`] on AVX2.
     ///
@@ -173,22 +173,20 @@ mod avx2 {
             }
             for b in (0..rows).step_by(TILE_O) {
                 let height = (rows - b).min(TILE_O);
-                let wb = w.values[b * inputs..].as_ptr();
                 let run = |(x, ci_stride), res, (out, out_stride)| {
                     let t = Tile {
                         x,
                         ci_stride,
-                        inputs,
-                        w: wb,
                         bias: None,
                         res,
                         slope: relu.then_some(0.0),
                         out,
                         out_stride,
+                        pixels: TILE_P,
                     };
-                    // SAFETY: `x`, `res` and `out` are checked by the two callers below,
-                    // the block's weights hold `height` values per input channel.
-                    unsafe { t.run(height, [0]) }
+                    // SAFETY: AVX2 and FMA (the caller's), weights in blocks of 6; `x`,
+                    // `res` and `out` are checked by the two callers below.
+                    unsafe { w.run_tile(b, t, [0]) }
                 };
                 let at = b * hw + p0;
                 if p0 < full {
@@ -234,7 +232,7 @@ mod avx2 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::super::tiles::{SharedOut, TiledWeights, avx512::PIXELS, avx512::Tile};
+    use super::super::tiles::{SharedOut, Tile, TiledWeights, avx512::PIXELS};
 
     /// [`super::PointwiseConv::rows`] on AVX-512: tiles of 32 pixels by 12 output channels
     /// (`w` in blocks of 12), the last tile of a plane (or of `px`) masked to the pixels
@@ -283,8 +281,6 @@ mod avx512 {
                 let t = Tile {
                     x: xp,
                     ci_stride,
-                    inputs,
-                    w: w.values[b * inputs..].as_ptr(),
                     bias: None,
                     res: residual.map(|v| v[at..end].as_ptr()),
                     slope: relu.then_some(0.0),
@@ -292,11 +288,11 @@ mod avx512 {
                     out_stride: hw,
                     pixels,
                 };
-                // SAFETY: AVX-512F (the caller's); every input channel's plane holds the
-                // tile's pixels from `p0` (`x` holds `inputs * hw` values, checked), or the
-                // gathered copy does; the block's weights hold `height` values per input
-                // channel; `res` and `out` are checked by the slicing and `range` above.
-                unsafe { t.run(height, [0]) };
+                // SAFETY: AVX-512F (the caller's), weights in blocks of 12; every input
+                // channel's plane holds the tile's pixels from `p0` (`x` holds `inputs * hw`
+                // values, checked), or the gathered copy does; `res` and `out` are checked
+                // by the slicing and `range` above.
+                unsafe { w.run_tile(b, t, [0]) };
             }
         }
     }

@@ -1,7 +1,8 @@
-//! The tile kernel of hmdkit's dense convolutions (1x1 and 3x3): `R` output channels by 16
-//! pixels summed over input channels and kernel taps in twelve 8-wide AVX2 registers, read
-//! straight from NCHW planes, with the bias, residual and ReLU or PReLU applied as the tile
-//! is stored. x86-64 with AVX2 and FMA only ([`available`]).
+//! The tile kernel of hmdkit's dense convolutions (1x1, 3x3, stride 2, Winograd's
+//! products): up to 6 output channels by 16 pixels summed over input channels and kernel
+//! taps in twelve 8-wide AVX2 registers, or up to 12 by 32 pixels in 24 16-wide AVX-512
+//! registers ([`avx512`]), read straight from NCHW planes, with the bias, residual and ReLU
+//! or PReLU applied as the tile is stored. x86-64 with AVX2 and FMA only ([`available`]).
 
 use std::sync::Arc;
 
@@ -90,10 +91,11 @@ impl TiledWeights {
     ///
     /// # Safety
     /// The CPU has what the weights' tiles need (AVX2 and FMA; AVX-512F for blocks of 12),
-    /// and `at`'s pointers hold what [`avx2::Tile`] reads and writes for the block's rows,
-    /// the input channels, the taps and `at.pixels` pixels.
+    /// and `at`'s pointers hold what [`Tile`] reads and writes for the block's rows, the
+    /// input channels, the taps and `at.pixels` pixels.
     #[cfg(target_arch = "x86_64")]
-    pub unsafe fn run_tile<const T: usize>(&self, b: usize, at: TileAt, taps: [usize; T]) {
+    #[inline(always)]
+    pub unsafe fn run_tile<const T: usize>(&self, b: usize, at: Tile, taps: [usize; T]) {
         let height = (self.outputs - b).min(self.block);
         let inputs = self.inputs / T;
         let w = self.values[b * self.inputs..].as_ptr();
@@ -101,33 +103,10 @@ impl TiledWeights {
         // (blocks hold `self.inputs` values per channel).
         unsafe {
             match self.wide() {
-                true => avx512::Tile {
-                    x: at.x,
-                    ci_stride: at.ci_stride,
-                    inputs,
-                    w,
-                    bias: at.bias,
-                    res: at.res,
-                    slope: at.slope,
-                    out: at.out,
-                    out_stride: at.out_stride,
-                    pixels: at.pixels,
-                }
-                .run(height, taps),
+                true => at.run_avx512(inputs, w, height, taps),
                 false => {
                     assert_eq!(at.pixels, TILE_P, "AVX2 tiles are 16 pixels");
-                    avx2::Tile {
-                        x: at.x,
-                        ci_stride: at.ci_stride,
-                        inputs,
-                        w,
-                        bias: at.bias,
-                        res: at.res,
-                        slope: at.slope,
-                        out: at.out,
-                        out_stride: at.out_stride,
-                    }
-                    .run(height, taps)
+                    at.run_avx2(inputs, w, height, taps)
                 }
             }
         }
@@ -150,13 +129,17 @@ impl TiledWeights {
     }
 }
 
-/// Where one tile reads and writes ([`TiledWeights::run_tile`]); the fields as
-/// [`avx2::Tile`]'s, and the tile's pixels (16 on AVX2, 1-32 on AVX-512).
-pub struct TileAt {
+/// Where one tile of output channels by pixels reads and writes
+/// ([`TiledWeights::run_tile`]). For input channel `c` and tap `t`, its input values start
+/// at `x + c * ci_stride + taps[t]`; output row `r` starts at `out + r * out_stride`, its
+/// residual at `res + r * out_stride`, its bias at `bias + r`. The tile covers its first
+/// `pixels` pixels (16 on AVX2; 1-32 on AVX-512, the others neither read nor written).
+pub struct Tile {
     pub x: *const f32,
     pub ci_stride: usize,
     pub bias: Option<*const f32>,
     pub res: Option<*const f32>,
+    /// Applied last: values below zero multiplied by the slope (0: a ReLU).
     pub slope: Option<f32>,
     pub out: *mut f32,
     pub out_stride: usize,
@@ -307,7 +290,7 @@ impl RowTiles<'_> {
                     #[cfg(target_arch = "x86_64")]
                     {
                         let at = b * h * w + y * w + x0;
-                        let tile = TileAt {
+                        let tile = Tile {
                             x: x[r + x0..].as_ptr(),
                             ci_stride: self.ci_stride,
                             bias: Some(self.bias[b..].as_ptr()),
@@ -372,48 +355,42 @@ pub mod avx2 {
         unsafe { _mm256_maskstore_ps(p, _mm256_set1_epi32(-1), v) }
     }
 
-    /// One tile of output channels by 16 pixels. For input channel `c` and tap `t`, its 16
-    /// input values start at `x + c * ci_stride + taps[t]` and its weights (one per output
-    /// channel) follow at `w`, taps within channels; output row `r` starts at
-    /// `out + r * out_stride`, its residual at `res + r * out_stride`, its bias at
-    /// `bias + r`.
-    pub struct Tile {
-        pub x: *const f32,
-        pub ci_stride: usize,
-        /// Input channels.
-        pub inputs: usize,
-        pub w: *const f32,
-        pub bias: Option<*const f32>,
-        pub res: Option<*const f32>,
-        /// Applied last: values below zero multiplied by the slope (0: a ReLU).
-        pub slope: Option<f32>,
-        pub out: *mut f32,
-        pub out_stride: usize,
-    }
-
-    impl Tile {
-        /// Compute and store the tile's `height` (1-6) output rows.
+    impl super::Tile {
+        /// Compute and store the tile's `height` (1-6) output rows of 16 pixels over
+        /// `inputs` input channels, their weights at `w` (one per output row, taps within
+        /// channels).
         ///
         /// # Safety
-        /// The CPU has AVX2 and FMA, and every pointer holds what [`Tile`] reads or writes
-        /// from it for `height` rows, `inputs` channels and the `taps`.
+        /// The CPU has AVX2 and FMA, and every pointer holds what the tile reads or writes
+        /// from it for `height` rows, `inputs` channels, the `taps` and 16 pixels.
         #[target_feature(enable = "avx2,fma")]
-        pub unsafe fn run<const T: usize>(&self, height: usize, taps: [usize; T]) {
+        pub(super) unsafe fn run_avx2<const T: usize>(
+            &self,
+            inputs: usize,
+            w: *const f32,
+            height: usize,
+            taps: [usize; T],
+        ) {
             // SAFETY: as the caller promises.
             unsafe {
                 match height {
-                    6 => self.rows::<6, T>(taps),
-                    5 => self.rows::<5, T>(taps),
-                    4 => self.rows::<4, T>(taps),
-                    3 => self.rows::<3, T>(taps),
-                    2 => self.rows::<2, T>(taps),
-                    _ => self.rows::<1, T>(taps),
+                    6 => self.rows_avx2::<6, T>(inputs, w, taps),
+                    5 => self.rows_avx2::<5, T>(inputs, w, taps),
+                    4 => self.rows_avx2::<4, T>(inputs, w, taps),
+                    3 => self.rows_avx2::<3, T>(inputs, w, taps),
+                    2 => self.rows_avx2::<2, T>(inputs, w, taps),
+                    _ => self.rows_avx2::<1, T>(inputs, w, taps),
                 }
             }
         }
 
         #[target_feature(enable = "avx2,fma")]
-        unsafe fn rows<const R: usize, const T: usize>(&self, taps: [usize; T]) {
+        unsafe fn rows_avx2<const R: usize, const T: usize>(
+            &self,
+            inputs: usize,
+            w: *const f32,
+            taps: [usize; T],
+        ) {
             let mut c = [[_mm256_setzero_ps(); TILE_V]; R];
             if let Some(bias) = self.bias {
                 for (r, cr) in c.iter_mut().enumerate() {
@@ -421,8 +398,8 @@ pub mod avx2 {
                     *cr = [_mm256_set1_ps(unsafe { bias.add(r).read() }); TILE_V];
                 }
             }
-            let (mut xc, mut wk) = (self.x, self.w);
-            for _ in 0..self.inputs {
+            let (mut xc, mut wk) = (self.x, w);
+            for _ in 0..inputs {
                 for &tap in &taps {
                     // SAFETY: the caller's planes hold 16 values from `xc + tap`, and `w`
                     // R per input channel and tap.
@@ -488,7 +465,7 @@ pub fn avx512_available() -> bool {
     }
 }
 
-/// The tile of [`avx2::Tile`] on AVX-512: 32 pixels (two 16-wide registers) by up to 12
+/// The tile kernel on AVX-512: 32 pixels (two 16-wide registers) by up to 12
 /// output channels ([`avx512::ROWS`]), in 24 of the 32 registers, over weights in blocks
 /// of 12 ([`TiledWeights::with_block`]); a tile of fewer pixels reads and writes only those
 /// (masked).
@@ -501,47 +478,37 @@ pub mod avx512 {
     /// Output channels per tile (the weights' block).
     pub const ROWS: usize = 12;
 
-    /// As [`super::avx2::Tile`], over `pixels` (1-32) pixels.
-    pub struct Tile {
-        pub x: *const f32,
-        pub ci_stride: usize,
-        /// Input channels.
-        pub inputs: usize,
-        pub w: *const f32,
-        pub bias: Option<*const f32>,
-        pub res: Option<*const f32>,
-        /// Applied last: values below zero multiplied by the slope (0: a ReLU).
-        pub slope: Option<f32>,
-        pub out: *mut f32,
-        pub out_stride: usize,
-        /// The tile's pixels, from the first: the others are neither read nor written.
-        pub pixels: usize,
-    }
-
-    impl Tile {
-        /// Compute and store the tile's `height` (1-12) output rows.
+    impl super::Tile {
+        /// Compute and store the tile's `height` (1-12) output rows of its pixels over
+        /// `inputs` input channels, their weights at `w`.
         ///
         /// # Safety
-        /// The CPU has AVX-512F, and every pointer holds what [`Tile`] reads or writes from
-        /// it for `height` rows, `inputs` channels, the `taps` and `pixels` pixels.
+        /// The CPU has AVX-512F, and every pointer holds what the tile reads or writes from
+        /// it for `height` rows, `inputs` channels, the `taps` and its pixels.
         #[target_feature(enable = "avx512f")]
-        pub unsafe fn run<const T: usize>(&self, height: usize, taps: [usize; T]) {
+        pub(super) unsafe fn run_avx512<const T: usize>(
+            &self,
+            inputs: usize,
+            w: *const f32,
+            height: usize,
+            taps: [usize; T],
+        ) {
             debug_assert!((1..=PIXELS).contains(&self.pixels) && height <= ROWS);
             // SAFETY: as the caller promises.
             unsafe {
                 match height {
-                    12 => self.rows::<6, 6, T>(taps),
-                    11 => self.rows::<6, 5, T>(taps),
-                    10 => self.rows::<6, 4, T>(taps),
-                    9 => self.rows::<6, 3, T>(taps),
-                    8 => self.rows::<6, 2, T>(taps),
-                    7 => self.rows::<6, 1, T>(taps),
-                    6 => self.rows::<6, 0, T>(taps),
-                    5 => self.rows::<5, 0, T>(taps),
-                    4 => self.rows::<4, 0, T>(taps),
-                    3 => self.rows::<3, 0, T>(taps),
-                    2 => self.rows::<2, 0, T>(taps),
-                    _ => self.rows::<1, 0, T>(taps),
+                    12 => self.rows_avx512::<6, 6, T>(inputs, w, taps),
+                    11 => self.rows_avx512::<6, 5, T>(inputs, w, taps),
+                    10 => self.rows_avx512::<6, 4, T>(inputs, w, taps),
+                    9 => self.rows_avx512::<6, 3, T>(inputs, w, taps),
+                    8 => self.rows_avx512::<6, 2, T>(inputs, w, taps),
+                    7 => self.rows_avx512::<6, 1, T>(inputs, w, taps),
+                    6 => self.rows_avx512::<6, 0, T>(inputs, w, taps),
+                    5 => self.rows_avx512::<5, 0, T>(inputs, w, taps),
+                    4 => self.rows_avx512::<4, 0, T>(inputs, w, taps),
+                    3 => self.rows_avx512::<3, 0, T>(inputs, w, taps),
+                    2 => self.rows_avx512::<2, 0, T>(inputs, w, taps),
+                    _ => self.rows_avx512::<1, 0, T>(inputs, w, taps),
                 }
             }
         }
@@ -549,7 +516,12 @@ pub mod avx512 {
         /// `A + B` rows, their sums in two arrays of at most six rows: LLVM kept one array
         /// of more than six rows' registers in memory (a profile step 7.9 -> 11.1 ms).
         #[target_feature(enable = "avx512f")]
-        unsafe fn rows<const A: usize, const B: usize, const T: usize>(&self, taps: [usize; T]) {
+        unsafe fn rows_avx512<const A: usize, const B: usize, const T: usize>(
+            &self,
+            inputs: usize,
+            w: *const f32,
+            taps: [usize; T],
+        ) {
             // Lanes of the two registers that hold pixels (masked loads touch no others).
             let lanes = |from: usize| -> __mmask16 {
                 let n = self.pixels.saturating_sub(from).min(16);
@@ -568,8 +540,8 @@ pub mod avx512 {
                     *dr = at(A + r);
                 }
             }
-            let (mut xc, mut wk) = (self.x, self.w);
-            for _ in 0..self.inputs {
+            let (mut xc, mut wk) = (self.x, w);
+            for _ in 0..inputs {
                 for &tap in &taps {
                     // SAFETY: the caller's planes hold the tile's pixels from `xc + tap`,
                     // and `w` A + B values per input channel and tap.

@@ -668,7 +668,7 @@ pub fn products(w: &WinogradWeights, v: &[f32], [blocks, stride]: [usize; 2], y:
             for b in (0..channels).step_by(u.block) {
                 #[cfg(target_arch = "x86_64")]
                 {
-                    let t = super::tiles::TileAt {
+                    let t = super::tiles::Tile {
                         x: v[xi * blocks + p0..].as_ptr(),
                         ci_stride: stride,
                         bias: None,
