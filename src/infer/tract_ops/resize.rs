@@ -1,8 +1,9 @@
 //! Linear interpolation of one plane: each input row interpolated across its columns once,
 //! then the rows blended. Across the columns, on AVX2, eight outputs at a time pick their two
-//! source values from eight consecutive inputs by lane permutes ([`ColumnTaps`]); elsewhere,
-//! and for widths where the picks do not fit in eight inputs, one output at a time. Both
-//! compute `p + f * (q - p)` in the same order, so their results are the same bits.
+//! source values from eight consecutive inputs by lane permutes ([`ColumnTaps`]); on
+//! AVX-512, sixteen from sixteen; elsewhere, and for widths where the picks do not fit, one
+//! output at a time. All compute `p + f * (q - p)` in the same order, so their results are
+//! the same bits.
 
 use tract_onnx::tract_core::ops::nn::resize::CoordTransformer;
 
@@ -25,70 +26,86 @@ pub fn linear_taps(
         .collect()
 }
 
-/// Eight consecutive outputs of a row, from `first`: lane `l` is
-/// `x[base + a[l]] + f[l] * (x[base + b[l]] - x[base + a[l]])`, with `a` and `b` below 8.
+/// `N` consecutive outputs of a row, from `first`: lane `l` is
+/// `x[base + a[l]] + f[l] * (x[base + b[l]] - x[base + a[l]])`, with `a` and `b` below `N`.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Block {
+struct Block<const N: usize> {
     first: usize,
     base: usize,
-    a: [i32; 8],
-    b: [i32; 8],
-    f: [f32; 8],
+    a: [i32; N],
+    b: [i32; N],
+    f: [f32; N],
 }
 
-/// The column taps of a resize across rows `w` wide to `wo`, with their eight-output blocks
-/// where every block's picks fit in eight consecutive inputs (the last block overlaps the one
-/// before when `wo` is not a multiple of eight).
+/// The `N`-output blocks of a row `w` wide resized by `taps`, where every block's picks fit
+/// in `N` consecutive inputs (the last block overlaps the one before when the output width
+/// is not a multiple of `N`); `None` where they do not, or a width is below `N`.
+fn blocks<const N: usize>(taps: &[(usize, usize, f32)], w: usize) -> Option<Vec<Block<N>>> {
+    let wo = taps.len();
+    if w < N || wo < N {
+        return None;
+    }
+    let block = |first: usize| {
+        let t = &taps[first..first + N];
+        let base = t[0].0.min(w - N);
+        let mut b = Block {
+            first,
+            base,
+            a: [0; N],
+            b: [0; N],
+            f: [0.0; N],
+        };
+        for (l, &(i0, i1, f)) in t.iter().enumerate() {
+            let (a, c) = (i0.checked_sub(base)?, i1.checked_sub(base)?);
+            if a >= N || c >= N {
+                return None;
+            }
+            (b.a[l], b.b[l], b.f[l]) = (a as i32, c as i32, f);
+        }
+        Some(b)
+    };
+    let mut firsts: Vec<usize> = (0..wo / N).map(|i| N * i).collect();
+    if !wo.is_multiple_of(N) {
+        firsts.push(wo - N);
+    }
+    firsts.into_iter().map(block).collect()
+}
+
+/// The column taps of a resize across rows `w` wide to `wo`, with their blocks of sixteen
+/// outputs (AVX-512) or eight (AVX2) where the CPU has them and the picks fit.
 #[derive(Debug, Clone)]
 pub struct ColumnTaps {
     taps: Vec<(usize, usize, f32)>,
     /// Empty where the blocks do not apply (`w` or `wo` below 8, or a block's picks span
-    /// more than eight inputs, as they do for downscaling).
-    blocks: Vec<Block>,
+    /// more than eight inputs, as they do for downscaling), or the sixteen-output ones do.
+    blocks: Vec<Block<8>>,
+    /// Empty without AVX-512, or where the blocks do not apply.
+    wide: Vec<Block<16>>,
     w: usize,
 }
 
 impl ColumnTaps {
     pub fn new(taps: Vec<(usize, usize, f32)>, w: usize) -> Self {
-        let wo = taps.len();
-        let block = |first: usize| {
-            let t = &taps[first..first + 8];
-            let base = t[0].0.min(w - 8);
-            let mut b = Block {
-                first,
-                base,
-                a: [0; 8],
-                b: [0; 8],
-                f: [0.0; 8],
-            };
-            for (l, &(i0, i1, f)) in t.iter().enumerate() {
-                let (a, c) = (i0.checked_sub(base)?, i1.checked_sub(base)?);
-                if a >= 8 || c >= 8 {
-                    return None;
-                }
-                (b.a[l], b.b[l], b.f[l]) = (a as i32, c as i32, f);
-            }
-            Some(b)
+        let wide = match super::tiles::avx512_available() {
+            true => blocks::<16>(&taps, w),
+            false => None,
         };
-        let blocks = if w >= 8 && wo >= 8 && super::tiles::available() {
-            let mut firsts: Vec<usize> = (0..wo / 8).map(|i| 8 * i).collect();
-            if !wo.is_multiple_of(8) {
-                firsts.push(wo - 8);
-            }
-            firsts.into_iter().map(block).collect::<Option<Vec<_>>>()
-        } else {
-            None
+        let blocks = match wide.is_none() && super::tiles::available() {
+            true => blocks::<8>(&taps, w),
+            false => None,
         };
         Self {
-            taps,
             blocks: blocks.unwrap_or_default(),
+            wide: wide.unwrap_or_default(),
+            taps,
             w,
         }
     }
 
-    /// Whether rows go through the eight-output blocks.
-    pub fn by_blocks(&self) -> bool {
-        !self.blocks.is_empty()
+    /// Whether rows go through blocks of outputs (of either width).
+    #[cfg(test)]
+    fn by_blocks(&self) -> bool {
+        !self.blocks.is_empty() || !self.wide.is_empty()
     }
 
     /// Every row of `x` (rows `w` wide) interpolated into the rows of `rows`.
@@ -102,7 +119,16 @@ impl ColumnTaps {
             rows.len()
         );
         #[cfg(target_arch = "x86_64")]
-        if self.by_blocks() {
+        if !self.wide.is_empty() {
+            // SAFETY: sixteen-output blocks exist only where the CPU has AVX-512F
+            // (`tiles::avx512_available`); each reads inputs `base .. base + 16 <= w` and
+            // writes outputs `first .. first + 16 <= wo` of one row (both checked when the
+            // blocks were made, the row sizes above).
+            unsafe { avx512::rows(&self.wide, self.w, wo, x, rows) };
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if !self.blocks.is_empty() {
             // SAFETY: blocks exist only where the CPU has AVX2 (`tiles::available`); each
             // reads inputs `base .. base + 8 <= w` and writes outputs `first .. first + 8 <=
             // wo` of one row (both checked when the blocks were made, the row sizes above).
@@ -153,7 +179,7 @@ mod avx2 {
     /// AVX2; `x` holds whole rows of `w` values and `rows` as many rows of `wo`; every
     /// block's `base + 8 <= w` and `first + 8 <= wo`.
     #[target_feature(enable = "avx2")]
-    pub unsafe fn rows(blocks: &[Block], w: usize, wo: usize, x: &[f32], rows: &mut [f32]) {
+    pub unsafe fn rows(blocks: &[Block<8>], w: usize, wo: usize, x: &[f32], rows: &mut [f32]) {
         let all = _mm256_set1_epi32(-1);
         let n = x.len() / w;
         for b in blocks {
@@ -168,6 +194,37 @@ mod avx2 {
                     let q = _mm256_permutevar8x32_ps(s, ib);
                     let d = _mm256_add_ps(p, _mm256_mul_ps(f, _mm256_sub_ps(q, p)));
                     _mm256_maskstore_ps(rows.as_mut_ptr().add(r * wo + b.first), all, d);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Block;
+    use std::arch::x86_64::*;
+
+    /// As `avx2::rows`, sixteen outputs at a time.
+    ///
+    /// # Safety
+    /// AVX-512F; `x` holds whole rows of `w` values and `rows` as many rows of `wo`; every
+    /// block's `base + 16 <= w` and `first + 16 <= wo`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn rows(blocks: &[Block<16>], w: usize, wo: usize, x: &[f32], rows: &mut [f32]) {
+        let n = x.len() / w;
+        for b in blocks {
+            // SAFETY (all loads and stores): the caller's bounds above.
+            unsafe {
+                let ia = _mm512_maskz_loadu_epi32(0xffff, b.a.as_ptr());
+                let ib = _mm512_maskz_loadu_epi32(0xffff, b.b.as_ptr());
+                let f = _mm512_maskz_loadu_ps(0xffff, b.f.as_ptr());
+                for r in 0..n {
+                    let s = _mm512_maskz_loadu_ps(0xffff, x.as_ptr().add(r * w + b.base));
+                    let p = _mm512_permutexvar_ps(ia, s);
+                    let q = _mm512_permutexvar_ps(ib, s);
+                    let d = _mm512_add_ps(p, _mm512_mul_ps(f, _mm512_sub_ps(q, p)));
+                    _mm512_mask_storeu_ps(rows.as_mut_ptr().add(r * wo + b.first), 0xffff, d);
                 }
             }
         }
@@ -202,16 +259,34 @@ mod tests {
                 assert_eq!(xt.by_blocks(), blocked, "{coord:?} {w} -> {wo}");
                 let h = 3;
                 let x: Vec<f32> = (0..h * w).map(|_| rnd()).collect();
-                let mut got = vec![f32::NAN; h * wo];
-                xt.rows(&x, &mut got);
                 let one_by_one = ColumnTaps {
                     blocks: Vec::new(),
+                    wide: Vec::new(),
                     ..xt.clone()
                 };
                 let mut want = vec![f32::NAN; h * wo];
                 one_by_one.rows(&x, &mut want);
                 let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&got), bits(&want), "{coord:?} {w} -> {wo}");
+                // Both block widths where the CPU has them: the eight-output blocks with the
+                // sixteen-output ones set aside.
+                let eight = ColumnTaps {
+                    blocks: blocks::<8>(&xt.taps, w).unwrap_or_default(),
+                    wide: Vec::new(),
+                    ..xt.clone()
+                };
+                for (what, taps) in [("as made", &xt), ("eight-output blocks", &eight)] {
+                    let mut got = vec![f32::NAN; h * wo];
+                    taps.rows(&x, &mut got);
+                    assert_eq!(bits(&got), bits(&want), "{coord:?} {w} -> {wo}, {what}");
+                }
+                if super::super::tiles::avx512_available() {
+                    let sixteen = w >= 16 && wo >= 16;
+                    assert_eq!(
+                        !xt.wide.is_empty(),
+                        sixteen && blocked,
+                        "{coord:?} {w} -> {wo}"
+                    );
+                }
             }
         }
     }
