@@ -447,7 +447,7 @@ pub mod avx2 {
     }
 }
 
-/// Whether this CPU runs the AVX-512 tiles ([`avx512`]), unless `HMDKIT_AVX512=0` (which
+/// Whether this CPU runs the AVX-512 tiles (`avx512`), unless `HMDKIT_AVX512=0` (which
 /// keeps the AVX2 tiles, for comparison).
 pub fn avx512_available() -> bool {
     #[cfg(target_arch = "x86_64")]
