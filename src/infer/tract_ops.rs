@@ -1354,7 +1354,7 @@ mod tests {
     /// tiles (saying so loudly where it does not).
     pub(super) fn tile_blocks() -> Vec<usize> {
         if tiles::avx512_available() {
-            vec![6, tiles::avx512::ROWS]
+            vec![6, tiles::WIDE_ROWS]
         } else {
             eprintln!("SKIPPED: no AVX-512 here (or HMDKIT_AVX512=0): only the AVX2 tiles tested");
             vec![6]

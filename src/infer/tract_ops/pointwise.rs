@@ -5,8 +5,9 @@
 //! copies into panels (`OptMatMulPack`), then adds a residual and applies a ReLU in a second
 //! pass (`OptBinChain(Add+Max)`). This kernel reads each input channel's row of pixels where
 //! it lies: a tile of 16 pixels by 6 output channels is summed over the input channels in
-//! twelve 8-wide AVX2 registers, and the residual and ReLU are applied as the tile is
-//! stored. It runs on x86-64 CPUs with AVX2 and FMA only; elsewhere tract's path stays.
+//! twelve 8-wide AVX2 registers (with AVX-512, 32 pixels by 12 channels in 24 16-wide
+//! ones), and the residual and ReLU are applied as the tile is stored. It runs on x86-64
+//! CPUs with AVX2 and FMA only; elsewhere tract's path stays.
 
 use super::tiles::{PARALLEL_MIN_PRODUCTS, SharedOut, TiledWeights, available, split_range};
 use super::{only_reader, plain_f32, relu_after};
@@ -255,7 +256,7 @@ mod avx512 {
         let inputs = w.inputs;
         let rows = w.outputs;
         assert!(
-            x.len() == inputs * hw && px.end <= hw && w.block <= super::super::tiles::avx512::ROWS,
+            x.len() == inputs * hw && px.end <= hw && w.block <= super::super::tiles::WIDE_ROWS,
             "1x1 convolution: pixels {px:?} of {hw}, blocks of {}",
             w.block
         );

@@ -12,6 +12,8 @@ pub const TILE_O: usize = 6;
 pub const TILE_V: usize = 2;
 /// Pixels per tile.
 pub const TILE_P: usize = 8 * TILE_V;
+/// Output channels per AVX-512 tile ([`avx512`]), the weights' block there.
+pub const WIDE_ROWS: usize = 12;
 
 /// Weights `[O, K]` (K: input channels times kernel taps, in OIHW order) in blocks of
 /// `block` output channels (6, [`TILE_O`], for the AVX2 tiles; the last block holds the
@@ -59,7 +61,7 @@ impl TiledWeights {
     /// In blocks of 12 where the AVX-512 tiles run ([`avx512_available`]), else of 6.
     pub fn for_this_cpu(w: &[f32], outputs: usize, inputs: usize) -> Self {
         let block = match avx512_available() {
-            true => avx512::ROWS,
+            true => WIDE_ROWS,
             false => TILE_O,
         };
         Self::with_block(w, outputs, inputs, block)
@@ -67,14 +69,7 @@ impl TiledWeights {
 
     /// Whether these weights run on the AVX-512 tiles (blocks of 12) rather than AVX2's.
     pub fn wide(&self) -> bool {
-        #[cfg(target_arch = "x86_64")]
-        {
-            self.block == avx512::ROWS
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            false
-        }
+        self.block == WIDE_ROWS
     }
 
     /// Pixels per tile: 32 on the AVX-512 tiles, 16 on AVX2's.
@@ -466,7 +461,7 @@ pub fn avx512_available() -> bool {
 }
 
 /// The tile kernel on AVX-512: 32 pixels (two 16-wide registers) by up to 12
-/// output channels ([`avx512::ROWS`]), in 24 of the 32 registers, over weights in blocks
+/// output channels ([`WIDE_ROWS`]), in 24 of the 32 registers, over weights in blocks
 /// of 12 ([`TiledWeights::with_block`]); a tile of fewer pixels reads and writes only those
 /// (masked).
 #[cfg(target_arch = "x86_64")]
@@ -475,8 +470,7 @@ pub mod avx512 {
 
     /// Pixels per tile.
     pub const PIXELS: usize = 32;
-    /// Output channels per tile (the weights' block).
-    pub const ROWS: usize = 12;
+    use super::WIDE_ROWS as ROWS;
 
     impl super::Tile {
         /// Compute and store the tile's `height` (1-12) output rows of its pixels over
