@@ -157,6 +157,13 @@ pub fn input_transform(
     match tile.m {
         2 => input_f2(padded, [th, tw], v, rows),
         #[cfg(target_arch = "x86_64")]
+        _ if tw.is_multiple_of(16) && super::tiles::avx512_available() => {
+            let wp = 4 * tw + 2;
+            assert!(padded.len() == (4 * th + 2) * wp && v.len() == 36 * th * tw);
+            // SAFETY: AVX-512F (checked), `tw` a multiple of 16, the sizes checked.
+            unsafe { avx512::input_f4(padded, [th, tw], v, rows) }
+        }
+        #[cfg(target_arch = "x86_64")]
         _ if tw.is_multiple_of(8) && super::tiles::available() => {
             let wp = 4 * tw + 2;
             assert!(padded.len() == (4 * th + 2) * wp && v.len() == 36 * th * tw);
@@ -191,6 +198,12 @@ pub fn output_transform(
     assert!(rows.len() >= output_scratch(tile, tw));
     match tile.m {
         2 => output_f2(y, [th, tw], bias, slope, out, rows),
+        #[cfg(target_arch = "x86_64")]
+        _ if tw.is_multiple_of(16) && super::tiles::avx512_available() => {
+            assert!(y.len() == 36 * th * tw && out.len() == 16 * th * tw);
+            // SAFETY: AVX-512F (checked), `tw` a multiple of 16, the sizes checked.
+            unsafe { avx512::output_f4(y, [th, tw], bias, slope, out) }
+        }
         #[cfg(target_arch = "x86_64")]
         _ if tw.is_multiple_of(8) && super::tiles::available() => {
             assert!(y.len() == 36 * th * tw && out.len() == 16 * th * tw);
@@ -398,6 +411,230 @@ mod avx2 {
                             all,
                             _mm256_permute2f128_ps::<0x31>(q2, q3),
                         );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// 16 values from `p`.
+    ///
+    /// # Safety
+    /// AVX-512F; `p` holds 16 values.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn load(p: *const f32) -> __m512 {
+        // SAFETY: the caller's.
+        unsafe { _mm512_maskz_loadu_ps(0xffff, p) }
+    }
+
+    /// 16 values to `p`.
+    ///
+    /// # Safety
+    /// AVX-512F; `p` holds 16 values.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn store(p: *mut f32, v: __m512) {
+        // SAFETY: the caller's.
+        unsafe { _mm512_mask_storeu_ps(p, 0xffff, v) }
+    }
+
+    /// [`super::bt4`] on sixteen lanes, the same operations in the same order.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn bt4([d0, d1, d2, d3, d4, d5]: [__m512; 6]) -> [__m512; 6] {
+        let (two, four, five) = (
+            _mm512_set1_ps(2.0),
+            _mm512_set1_ps(4.0),
+            _mm512_set1_ps(5.0),
+        );
+        let (a, b) = (
+            _mm512_sub_ps(d4, _mm512_mul_ps(four, d2)),
+            _mm512_sub_ps(d3, _mm512_mul_ps(four, d1)),
+        );
+        let (c, e) = (
+            _mm512_sub_ps(d4, d2),
+            _mm512_mul_ps(two, _mm512_sub_ps(d3, d1)),
+        );
+        [
+            _mm512_add_ps(
+                _mm512_sub_ps(_mm512_mul_ps(four, d0), _mm512_mul_ps(five, d2)),
+                d4,
+            ),
+            _mm512_add_ps(a, b),
+            _mm512_sub_ps(a, b),
+            _mm512_add_ps(c, e),
+            _mm512_sub_ps(c, e),
+            _mm512_add_ps(
+                _mm512_sub_ps(_mm512_mul_ps(four, d1), _mm512_mul_ps(five, d3)),
+                d5,
+            ),
+        ]
+    }
+
+    /// [`super::at4`] on sixteen lanes, the same operations in the same order.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn at4([y0, y1, y2, y3, y4, y5]: [__m512; 6]) -> [__m512; 4] {
+        let (two, four, eight) = (
+            _mm512_set1_ps(2.0),
+            _mm512_set1_ps(4.0),
+            _mm512_set1_ps(8.0),
+        );
+        let (p, q) = (_mm512_add_ps(y1, y2), _mm512_sub_ps(y1, y2));
+        let (r, t) = (_mm512_add_ps(y3, y4), _mm512_sub_ps(y3, y4));
+        [
+            _mm512_add_ps(_mm512_add_ps(y0, p), r),
+            _mm512_add_ps(q, _mm512_mul_ps(two, t)),
+            _mm512_add_ps(p, _mm512_mul_ps(four, r)),
+            _mm512_add_ps(_mm512_add_ps(q, _mm512_mul_ps(eight, t)), y5),
+        ]
+    }
+
+    /// `avx2::input_f4` sixteen blocks at a time: the split by column modulo 4 by two-source
+    /// permutes (lanes 0-7 from the first 32 values, 8-15 from the next 32). Same bits.
+    ///
+    /// # Safety
+    /// AVX-512F; `tw` a multiple of 16; `padded` holds `(4 th + 2)(4 tw + 2)` values, `v`
+    /// `36 th tw`, `rows` at least `super::input_scratch`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn input_f4(padded: &[f32], [th, tw]: [usize; 2], v: &mut [f32], rows: &mut [f32]) {
+        let (wp, n, blocks) = (4 * tw + 2, tw + 1, th * tw);
+        let (t, phases) = rows[..6 * wp + 4 * n].split_at_mut(6 * wp);
+        // Phase k, lane j: value 4 j + k of the 32 its half (j < 8 or not) starts at.
+        let idx: [__m512i; 4] = std::array::from_fn(|k| {
+            let k = k as i32;
+            _mm512_setr_epi32(
+                k,
+                4 + k,
+                8 + k,
+                12 + k,
+                16 + k,
+                20 + k,
+                24 + k,
+                28 + k,
+                k,
+                4 + k,
+                8 + k,
+                12 + k,
+                16 + k,
+                20 + k,
+                24 + k,
+                28 + k,
+            )
+        });
+        for ty in 0..th {
+            super::bt_down(padded, ty, wp, t);
+            for (a, ta) in t.chunks_exact(wp).enumerate() {
+                let (tp, pp) = (ta.as_ptr(), phases.as_mut_ptr());
+                // SAFETY: row `ta` holds 4 tw + 2 values, `phases` 4 (tw + 1): phase k of
+                // block tx (column 4 tx + k) goes to phases[k n + tx]; the loads of
+                // `phases` read blocks tx .. tx + 17 <= tw + 1 of phases 0 and 1 and tx ..
+                // tx + 16 of phases 2 and 3; the stores write blocks of `v`'s planes a 6 + b
+                // at ty tw + tx .. + 16 <= blocks.
+                unsafe {
+                    for tx in (0..tw).step_by(16) {
+                        let x: [__m512; 4] = std::array::from_fn(|i| load(tp.add(4 * tx + 16 * i)));
+                        for (k, ik) in idx.iter().enumerate() {
+                            let lo = _mm512_permutex2var_ps(x[0], *ik, x[1]);
+                            let hi = _mm512_permutex2var_ps(x[2], *ik, x[3]);
+                            store(pp.add(k * n + tx), _mm512_mask_blend_ps(0xff00, lo, hi));
+                        }
+                    }
+                    *pp.add(tw) = ta[4 * tw];
+                    *pp.add(n + tw) = ta[4 * tw + 1];
+                    for tx in (0..tw).step_by(16) {
+                        let p = |k: usize, off: usize| load(pp.add(k * n + tx + off));
+                        let d = [p(0, 0), p(1, 0), p(2, 0), p(3, 0), p(0, 1), p(1, 1)];
+                        for (b, vb) in bt4(d).iter().enumerate() {
+                            let at = (a * 6 + b) * blocks + ty * tw + tx;
+                            store(v.as_mut_ptr().add(at), *vb);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `avx2::output_f4` sixteen blocks at a time, each output row's four pixel vectors
+    /// interleaved into 64 consecutive pixels by two-source permutes. Same bits.
+    ///
+    /// # Safety
+    /// AVX-512F; `tw` a multiple of 16; `y` holds `36 th tw` values, `out` `16 th tw`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn output_f4(
+        y: &[f32],
+        [th, tw]: [usize; 2],
+        bias: f32,
+        slope: Option<f32>,
+        out: &mut [f32],
+    ) {
+        let blocks = th * tw;
+        let w = 4 * tw;
+        let b = _mm512_set1_ps(bias);
+        let zero = _mm512_setzero_ps();
+        let k = _mm512_set1_ps(slope.unwrap_or(0.0));
+        // Output vector m, lane l: pixel j = l % 4 of block 4 m + l / 4, from r[j]; the
+        // pairs (r0, r1) and (r2, r3) give the lanes with j < 2 and j >= 2.
+        let idx: [__m512i; 4] = std::array::from_fn(|m| {
+            let lane = |l: i32| (l % 2) * 16 + 4 * m as i32 + l / 4;
+            _mm512_setr_epi32(
+                lane(0),
+                lane(1),
+                lane(2),
+                lane(3),
+                lane(4),
+                lane(5),
+                lane(6),
+                lane(7),
+                lane(8),
+                lane(9),
+                lane(10),
+                lane(11),
+                lane(12),
+                lane(13),
+                lane(14),
+                lane(15),
+            )
+        });
+        for ty in 0..th {
+            for tx in (0..tw).step_by(16) {
+                // SAFETY: block ty tw + tx + 16 <= blocks of every product plane xi < 36;
+                // the stores write pixels 4 tx .. 4 tx + 64 <= w of output rows 4 ty .. 4 ty
+                // + 4.
+                unsafe {
+                    let at = |xi: usize| load(y.as_ptr().add(xi * blocks + ty * tw + tx));
+                    // s[i][c]: row i of A^T y, column c.
+                    let mut s = [[zero; 6]; 4];
+                    // Indexed, as in `avx2::output_f4` (there the iterator form moved the
+                    // sums out of the registers).
+                    #[allow(clippy::needless_range_loop)]
+                    for c in 0..6 {
+                        let t = at4(std::array::from_fn(|a| at(a * 6 + c)));
+                        for i in 0..4 {
+                            s[i][c] = t[i];
+                        }
+                    }
+                    for (i, si) in s.iter().enumerate() {
+                        let mut r = at4(*si);
+                        for v in &mut r {
+                            *v = _mm512_add_ps(b, *v);
+                            if slope.is_some() {
+                                let neg = _mm512_mul_ps(k, _mm512_min_ps(*v, zero));
+                                *v = _mm512_add_ps(_mm512_max_ps(*v, zero), neg);
+                            }
+                        }
+                        let row = out.as_mut_ptr().add((4 * ty + i) * w + 4 * tx);
+                        for (m, im) in idx.iter().enumerate() {
+                            let lo = _mm512_permutex2var_ps(r[0], *im, r[1]);
+                            let hi = _mm512_permutex2var_ps(r[2], *im, r[3]);
+                            store(row.add(16 * m), _mm512_mask_blend_ps(0xcccc, lo, hi));
+                        }
                     }
                 }
             }
@@ -716,6 +953,66 @@ mod tests {
             input_transform(&WinogradTile::F4, &padded, [th, tw], &mut got, &mut rows);
             let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert!(bits(&got) == bits(&want), "{th}x{tw} blocks");
+        }
+    }
+
+    /// Both vector transforms, called directly, give the scalar ones' bits for widths of
+    /// one and two sixteen-block groups (the AVX2 one only where there is no AVX-512).
+    #[test]
+    fn both_vector_transforms_match_the_scalar_ones() {
+        if !super::super::tiles::available() {
+            eprintln!("no AVX2 and FMA here: the vector transforms are not tested");
+            return;
+        }
+        let wide = super::super::tiles::avx512_available();
+        if !wide {
+            eprintln!("SKIPPED: no AVX-512 here: the sixteen-block transforms are not tested");
+        }
+        let mut rnd = super::super::tests::noise(23);
+        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for ([th, tw], slope) in [
+            ([2, 16], Some(0.25)),
+            ([3, 32], None),
+            ([1, 16], Some(-0.5)),
+        ] {
+            let padded: Vec<f32> = (0..(4 * th + 2) * (4 * tw + 2)).map(|_| rnd()).collect();
+            let mut rows = vec![0.0; input_scratch(&WinogradTile::F4, tw)];
+            let mut want = vec![f32::NAN; 36 * th * tw];
+            input_f4(&padded, [th, tw], &mut want, &mut rows);
+            let y: Vec<f32> = (0..36 * th * tw).map(|_| rnd()).collect();
+            let bias = rnd();
+            let mut want_out = vec![f32::NAN; 16 * th * tw];
+            let mut out_rows = vec![0.0; output_scratch(&WinogradTile::F4, tw)];
+            output_f4(&y, [th, tw], bias, slope, &mut want_out, &mut out_rows);
+            for sixteen in [false, true] {
+                if sixteen && !wide {
+                    continue;
+                }
+                let mut got = vec![f32::NAN; 36 * th * tw];
+                let mut got_out = vec![f32::NAN; 16 * th * tw];
+                // SAFETY: AVX2 and FMA checked above, AVX-512F where `sixteen`; `tw` a
+                // multiple of 16; the buffers sized as the transforms require.
+                unsafe {
+                    match sixteen {
+                        true => {
+                            avx512::input_f4(&padded, [th, tw], &mut got, &mut rows);
+                            avx512::output_f4(&y, [th, tw], bias, slope, &mut got_out);
+                        }
+                        false => {
+                            avx2::input_f4(&padded, [th, tw], &mut got, &mut rows);
+                            avx2::output_f4(&y, [th, tw], bias, slope, &mut got_out);
+                        }
+                    }
+                }
+                assert!(
+                    bits(&got) == bits(&want),
+                    "input, {th}x{tw}, sixteen {sixteen}"
+                );
+                assert!(
+                    bits(&got_out) == bits(&want_out),
+                    "output, {th}x{tw}, sixteen {sixteen}"
+                );
+            }
         }
     }
 
