@@ -92,7 +92,8 @@ the same command; skipped with a notice when onnxruntime is not importable), pri
 A roofline follows: the model's multiply-adds per step (convolutions and matrix products, \
 counted on tract's graph) against this CPU's fused multiply-add peak, measured on 1 and 2 \
 threads, as the fastest rate any engine computing the graph directly could reach. \
---profile prints tract's time per operator instead (HMDKIT_DEBUG=1: every node, on stderr)."
+--profile prints tract's time per operator instead (HMDKIT_DEBUG=1: every node, on stderr). \
+On a CPU with AVX-512, HMDKIT_AVX512=0 keeps hmdkit's AVX2 kernels, to compare the two."
     )]
     Run {
         #[arg(long, default_value_t = 100)]
