@@ -85,7 +85,8 @@ too (the least the decoder must do)."
         after_help = "Example:\n  hmdkit bench run --steps 100 --threads 1\n\n\
 The model (default: the fixture export of EventEgo3D++) runs the recurrence on seeded sparse \
 LNES frames: median milliseconds per step for tract without hmdkit's kernels (the previous \
-version), with them on 1 and --threads threads, then end to \
+version), with them on 1 and --threads threads, and two one-thread models stepping at once, one per core \
+(the ceiling of any two-thread split with the same kernels), then end to \
 end (a synthetic AEDAT 4 recording: decoding, windows, LNES, model, JSON lines) as poses per \
 second. The baseline is onnxruntime on the same model (tools/ort_bench.py, through python3 in \
 the same command; skipped with a notice when onnxruntime is not importable), printed as a ratio. \
