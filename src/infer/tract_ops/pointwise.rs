@@ -125,6 +125,24 @@ impl PointwiseConv {
     }
 }
 
+/// Whether a tile's input columns are copied together before it is summed: planes a whole
+/// number of 4 KB pages apart put every input channel's values of a tile in the same L1
+/// cache set, so where there are 64 or more input channels the copy pays (with 16 or 32 it
+/// cost more than it saved on the AVX2 tiles: 0.18-0.19 -> 0.20-0.22 ms for the 48x64
+/// nodes, against 0.84-0.94 -> 0.70-0.73 for the 128 -> 32 ones).
+fn gathers(hw: usize, inputs: usize) -> bool {
+    (hw * 4).is_multiple_of(4096) && inputs >= 64
+}
+
+/// Each input channel's `tile.len() / inputs` pixels from `p0` of planes `hw` apart,
+/// side by side in `tile`.
+fn gather_columns(x: &[f32], hw: usize, p0: usize, tile: &mut [f32]) {
+    let width = tile.len() / (x.len() / hw);
+    for (k, row) in tile.chunks_exact_mut(width).enumerate() {
+        row.copy_from_slice(&x[k * hw + p0..][..width]);
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::super::tiles::{SharedOut, TILE_O, TILE_P, Tile, TiledWeights};
@@ -159,18 +177,11 @@ mod avx2 {
         }
         let mut res_tail = [0.0f32; TILE_O * TILE_P];
         let mut out_tail = [0.0f32; TILE_O * TILE_P];
-        // Planes a whole number of 4 KB pages apart put every input channel's values of a
-        // tile in the same L1 cache set; there each full tile's input columns are copied
-        // together first, where there are 64 or more (with 16 or 32 the copy cost more than
-        // it saved: 0.18-0.19 -> 0.20-0.22 ms for the 48x64 nodes, against 0.84-0.94 ->
-        // 0.70-0.73 for the 128 -> 32 ones).
-        let gather = (hw * 4).is_multiple_of(4096) && inputs >= 64;
+        let gather = super::gathers(hw, inputs);
         let mut x_tile = vec![0.0f32; if gather { inputs * TILE_P } else { 0 }];
         for p0 in px.step_by(TILE_P) {
             if gather && p0 < full {
-                for (k, row) in x_tile.chunks_exact_mut(TILE_P).enumerate() {
-                    row.copy_from_slice(&x[k * hw + p0..][..TILE_P]);
-                }
+                super::gather_columns(x, hw, p0, &mut x_tile);
             }
             for b in (0..rows).step_by(TILE_O) {
                 let height = (rows - b).min(TILE_O);
@@ -260,16 +271,12 @@ mod avx512 {
             "1x1 convolution: pixels {px:?} of {hw}, blocks of {}",
             w.block
         );
-        // As on AVX2: over planes a whole number of 4 KB pages apart, with 64 or more input
-        // channels, each full tile's input columns are copied together first.
-        let gather = (hw * 4).is_multiple_of(4096) && inputs >= 64;
+        let gather = super::gathers(hw, inputs);
         let mut x_tile = vec![0.0f32; if gather { inputs * PIXELS } else { 0 }];
         for p0 in px.clone().step_by(PIXELS) {
             let pixels = (px.end - p0).min(PIXELS);
             let (xp, ci_stride) = if gather && pixels == PIXELS {
-                for (k, row) in x_tile.chunks_exact_mut(PIXELS).enumerate() {
-                    row.copy_from_slice(&x[k * hw + p0..][..PIXELS]);
-                }
+                super::gather_columns(x, hw, p0, &mut x_tile);
                 (x_tile.as_ptr(), PIXELS)
             } else {
                 (x[p0..].as_ptr(), hw)

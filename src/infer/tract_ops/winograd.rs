@@ -444,6 +444,14 @@ mod avx512 {
         unsafe { _mm512_mask_storeu_ps(p, 0xffff, v) }
     }
 
+    /// Sixteen permute indices, lane `l` holding `f(l)`.
+    #[target_feature(enable = "avx512f")]
+    fn lanes(f: impl Fn(i32) -> i32) -> __m512i {
+        let v: [i32; 16] = std::array::from_fn(|l| f(l as i32));
+        // SAFETY: `v` holds 16 values.
+        unsafe { _mm512_maskz_loadu_epi32(0xffff, v.as_ptr()) }
+    }
+
     /// [`super::bt4`] on sixteen lanes, the same operations in the same order.
     #[target_feature(enable = "avx512f")]
     #[inline]
@@ -507,27 +515,7 @@ mod avx512 {
         let (wp, n, blocks) = (4 * tw + 2, tw + 1, th * tw);
         let (t, phases) = rows[..6 * wp + 4 * n].split_at_mut(6 * wp);
         // Phase k, lane j: value 4 j + k of the 32 its half (j < 8 or not) starts at.
-        let idx: [__m512i; 4] = std::array::from_fn(|k| {
-            let k = k as i32;
-            _mm512_setr_epi32(
-                k,
-                4 + k,
-                8 + k,
-                12 + k,
-                16 + k,
-                20 + k,
-                24 + k,
-                28 + k,
-                k,
-                4 + k,
-                8 + k,
-                12 + k,
-                16 + k,
-                20 + k,
-                24 + k,
-                28 + k,
-            )
-        });
+        let idx: [__m512i; 4] = std::array::from_fn(|k| lanes(|j| 4 * (j % 8) + k as i32));
         for ty in 0..th {
             super::bt_down(padded, ty, wp, t);
             for (a, ta) in t.chunks_exact(wp).enumerate() {
@@ -581,27 +569,8 @@ mod avx512 {
         let k = _mm512_set1_ps(slope.unwrap_or(0.0));
         // Output vector m, lane l: pixel j = l % 4 of block 4 m + l / 4, from r[j]; the
         // pairs (r0, r1) and (r2, r3) give the lanes with j < 2 and j >= 2.
-        let idx: [__m512i; 4] = std::array::from_fn(|m| {
-            let lane = |l: i32| (l % 2) * 16 + 4 * m as i32 + l / 4;
-            _mm512_setr_epi32(
-                lane(0),
-                lane(1),
-                lane(2),
-                lane(3),
-                lane(4),
-                lane(5),
-                lane(6),
-                lane(7),
-                lane(8),
-                lane(9),
-                lane(10),
-                lane(11),
-                lane(12),
-                lane(13),
-                lane(14),
-                lane(15),
-            )
-        });
+        let idx: [__m512i; 4] =
+            std::array::from_fn(|m| lanes(|l| (l % 2) * 16 + 4 * m as i32 + l / 4));
         for ty in 0..th {
             for tx in (0..tw).step_by(16) {
                 // SAFETY: block ty tw + tx + 16 <= blocks of every product plane xi < 36;
