@@ -490,3 +490,127 @@ fn a_closed_stdout_pipe_ends_quietly() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!err.contains("panicked"), "{err}");
 }
+
+/// Predictions on a Unix-microsecond clock against ground truth counted from 0: nothing pairs,
+/// and that is an error giving both time ranges, not NaN scores with exit status 0.
+/// `--time-offset` (the predictions' clock at the ground truth's 0) pairs them, and the
+/// output says how frames were paired.
+#[test]
+fn eval_without_a_common_clock_fails_and_time_offset_pairs() {
+    let t = common::tmp();
+    let pose = |k: i64| -> String {
+        let j: Vec<String> = (0..16)
+            .map(|i| format!("[{}, 0.1, 1.0]", 0.01 * (i + k) as f64))
+            .collect();
+        format!("[{}]", j.join(", "))
+    };
+    let lines = |t0: i64| -> String {
+        (0..8)
+            .map(|k| format!("{{\"t_us\": {}, \"j3d\": {}}}\n", t0 + 33_000 * k, pose(k)))
+            .collect()
+    };
+    std::fs::write(t.path().join("pred.jsonl"), lines(1_605_537_493_718_345)).unwrap();
+    std::fs::write(t.path().join("gt.jsonl"), lines(0)).unwrap();
+    let e = common::hmdkit_fails_in(
+        t.path(),
+        &["eval", "--pred", "pred.jsonl", "--gt", "gt.jsonl"],
+    );
+    assert!(
+        e.contains("no ground-truth frame has a prediction within 20 ms"),
+        "{e}"
+    );
+    assert!(
+        e.contains("1605537493.718345 s to 1605537493.949345 s"),
+        "{e}"
+    );
+    assert!(e.contains("0.000000 s to 0.231000 s"), "{e}");
+    let out = common::hmdkit_ok_in(
+        t.path(),
+        &[
+            "eval",
+            "--pred",
+            "pred.jsonl",
+            "--gt",
+            "gt.jsonl",
+            "--time-offset",
+            "1605537493.718345",
+        ],
+    );
+    assert!(
+        out.contains("8 of 8 ground-truth frames have a prediction (paired by time"),
+        "{out}"
+    );
+    assert!(out.contains("| all | 8 | 0.00 | 0.00 |"), "{out}");
+}
+
+/// A target that gives the board's square counts (7x9) instead of its inner corners (6x8):
+/// the error says what inner_corners counts and which counts find the board.
+#[test]
+fn square_counts_given_as_inner_corners_get_the_counts_to_use() {
+    let t = common::tmp();
+    let images = t.path().join("frames");
+    render_set(&images, 3);
+    let target = t.path().join("squares.yaml");
+    std::fs::write(
+        &target,
+        "name: squares\nkind: checkerboard\ninner_corners: {rows: 7, cols: 9}\nsquare_size_m: 0.117\n",
+    )
+    .unwrap();
+    let out = t.path().join("cam.yaml");
+    let (code, _, err) = hmdkit(&[
+        "intrinsics",
+        "--quiet",
+        "--target",
+        target.to_str().unwrap(),
+        "--images",
+        images.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("inner_corners counts the corners where four squares meet"),
+        "{err}"
+    );
+    assert!(
+        err.contains("set inner_corners: {rows: 6, cols: 8}"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
+
+/// A square size in millimetres written as metres is accepted with a warning that says so.
+#[test]
+fn implausible_square_size_is_warned_about() {
+    let t = common::tmp();
+    let target = t.path().join("mm.yaml");
+    std::fs::write(
+        &target,
+        "name: mm\nkind: checkerboard\ninner_corners: {rows: 6, cols: 8}\nsquare_size_m: 117\n",
+    )
+    .unwrap();
+    let img = t.path().join("blank.png");
+    write_png(
+        &img,
+        &GrayImage {
+            width: 640,
+            height: 480,
+            data: vec![90; 640 * 480],
+        },
+    )
+    .unwrap();
+    let cam = fixture_camera();
+    let (_, _, err) = hmdkit(&[
+        "pose",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--target",
+        target.to_str().unwrap(),
+        img.to_str().unwrap(),
+    ]);
+    assert!(
+        err.contains("warning: ")
+            && err.contains("square_size_m is 117 m (millimetres? 117 mm is 0.117 m)"),
+        "{err}"
+    );
+}

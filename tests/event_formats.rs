@@ -495,3 +495,244 @@ fn small_events_h5_reads_back() {
         );
     }
 }
+
+/// What one mutated recording does to the whole pipeline behind `events info`, `events
+/// convert` and `run`: statistics, windows and LNES frames through a model, and both writers.
+/// Errors are fine; a panic is not (nor an abort, which would end the test binary).
+fn whole_commands(path: &std::path::Path, model: &mut dyn hmdkit::infer::Backend) {
+    // A corrupt size can claim billions of rows of fill values: a bounded read is enough.
+    const MAX_EVENTS: u64 = 2_000_000;
+    struct Bounded(Box<dyn EventSource>, u64);
+    impl EventSource for Bounded {
+        fn sensor_size(&self) -> Option<(u32, u32)> {
+            self.0.sensor_size()
+        }
+        fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool> {
+            let n = out.len();
+            let more = self.0.next_batch(out)?;
+            self.1 += (out.len() - n) as u64;
+            Ok(more && self.1 < MAX_EVENTS)
+        }
+        fn stopped(&self) -> Option<String> {
+            self.0.stopped()
+        }
+    }
+    let open = || -> Option<Box<dyn EventSource>> {
+        hmdkit::events::open(path)
+            .ok()
+            .map(|s| Box::new(Bounded(s, 0)) as Box<dyn EventSource>)
+    };
+    if let Some(s) = open() {
+        let _ = hmdkit::events::stats_of_source(s, 100_000);
+    }
+    if let Some(s) = open() {
+        let _ = hmdkit::infer::runner::run_stream(
+            s,
+            model,
+            hmdkit::infer::runner::RunOptions::default(),
+            &mut |_, _| Ok(()),
+        );
+    }
+    let dir = path.parent().unwrap();
+    for out in ["out.h5", "out.aedat4"] {
+        if let Some(s) = open() {
+            let frames = [0i64, 1_000_000_000_000_000];
+            let _ = hmdkit::events::convert::convert_source(
+                s,
+                &dir.join(out),
+                (640, 480),
+                Some(&frames),
+            );
+        }
+    }
+}
+
+/// Bytes flipped, fields overwritten with extreme values, truncated and spliced: 120 mutants
+/// of each of a real DVXplorer AEDAT 4 file (../shared; SKIPPED without it), an uncompressed
+/// AEDAT 4 file, a chunked ROS 2 bag, an EVT 3.0 file and an events.h5 (hmdkit's writer),
+/// each through [`whole_commands`].
+#[test]
+fn mutated_recordings_through_whole_commands_never_panic() {
+    use rand::{Rng, SeedableRng};
+    let dir = tmp();
+    let mut originals: Vec<(String, Vec<u8>)> = Vec::new();
+    if let Some(p) = shared_data("events/dvxplorer_sample.aedat4") {
+        originals.push(("aedat4".into(), std::fs::read(p).unwrap()));
+    }
+    let events: Vec<Event> = (0..3000i64)
+        .map(|i| Event {
+            t_us: 1_000 + 37 * i,
+            x: (i % 640) as i16,
+            y: (i % 480) as i16,
+            on: i % 3 == 0,
+        })
+        .collect();
+    let mono: Vec<Vec<u8>> = events
+        .chunks(500)
+        .map(|c| {
+            let payload: Vec<u8> = c
+                .iter()
+                .flat_map(|e| {
+                    // mono: polarity, y, x, dt in ns after the packet's time base.
+                    let dt_ns = (e.t_us as u64 - 1000) * 1000;
+                    let word = (dt_ns & 0xffff_ffff)
+                        | ((e.x as u64) << 32)
+                        | ((e.y as u64) << 48)
+                        | ((e.on as u64) << 63);
+                    word.to_le_bytes()
+                })
+                .collect();
+            packet("mono", 1_000_000, &payload, 640, 480) // time base 1 ms in ns
+        })
+        .collect();
+    let bag = dir.path().join("orig.mcap");
+    write_bag(&bag, "event_camera_msgs/msg/EventPacket", &mono, Some(4096));
+    originals.push(("mcap".into(), std::fs::read(&bag).unwrap()));
+    let aedat = dir.path().join("orig.aedat4");
+    std::fs::write(
+        &aedat,
+        hmdkit::events::aedat4::write_aedat4(
+            &events,
+            (640, 480),
+            hmdkit::events::aedat4::Compression::Lz4,
+            256,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    // Uncompressed packets too, so that mutations reach the events' own fields.
+    originals.push((
+        "aedat4".into(),
+        hmdkit::events::aedat4::write_aedat4(
+            &events,
+            (640, 480),
+            hmdkit::events::aedat4::Compression::None,
+            256,
+        )
+        .unwrap(),
+    ));
+    let h5 = dir.path().join("orig.h5");
+    hmdkit::events::convert::convert(&aedat, &h5, (640, 480), None).unwrap();
+    originals.push(("h5".into(), std::fs::read(&h5).unwrap()));
+    let w = |kind: u16, v: u16| ((kind << 12) | v).to_le_bytes();
+    let mut raw = b"% format EVT3;height=480;width=640\n% end\n".to_vec();
+    for k in 0..2000u16 {
+        raw.extend(w(0x8, k / 100));
+        raw.extend(w(0x6, (k % 100) * 40));
+        raw.extend(w(0x0, k % 480));
+        raw.extend(w(0x2, (0x0800 * (k % 2)) | (k % 640)));
+    }
+    originals.push(("raw".into(), raw));
+    let mut model =
+        hmdkit::infer::tract::TractModel::load(&root().join("fixtures/model/stateless_tiny.onnx"))
+            .unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(19);
+    for (ext, original) in &originals {
+        let mut panics = Vec::new();
+        for case in 0..120 {
+            let mut b = original.clone();
+            match case % 5 {
+                0 => {
+                    for _ in 0..rng.random_range(1..16) {
+                        let i = rng.random_range(0..b.len());
+                        b[i] ^= 1 << rng.random_range(0..8);
+                    }
+                }
+                1 => {
+                    // An 8-byte field (a size, a timestamp) overwritten with an extreme value,
+                    // at an 8-byte boundary half the time (where int64 columns lie).
+                    let mut i = rng.random_range(0..b.len().saturating_sub(8));
+                    if rng.random_bool(0.5) {
+                        i -= i % 8;
+                    }
+                    let v: u64 =
+                        [u64::MAX, 1 << 62, i64::MIN as u64, 0x7fff_ffff][rng.random_range(0..4)];
+                    b[i..i + 8].copy_from_slice(&v.to_le_bytes());
+                }
+                2 => b.truncate(rng.random_range(0..b.len())),
+                3 => {
+                    // A span of the file copied over another place.
+                    let n = rng.random_range(1..4096.min(b.len() / 2));
+                    let from = rng.random_range(0..b.len() - n);
+                    let to = rng.random_range(0..b.len() - n);
+                    let span = b[from..from + n].to_vec();
+                    b[to..to + n].copy_from_slice(&span);
+                }
+                _ => {
+                    let i = rng.random_range(0..b.len());
+                    let n = rng.random_range(1..64.min(b.len() - i + 1));
+                    b.drain(i..i + n);
+                }
+            }
+            let path = dir.path().join(format!("m.{ext}"));
+            std::fs::write(&path, &b).unwrap();
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                whole_commands(&path, &mut model)
+            }));
+            if r.is_err() {
+                let keep = dir.path().join(format!("panic_{case}.{ext}"));
+                std::fs::copy(&path, &keep).unwrap();
+                panics.push(case);
+            }
+        }
+        assert!(panics.is_empty(), "{ext}: panics in cases {panics:?}");
+    }
+}
+
+/// Two recordings of different sensors converted into one folder keep their own sizes
+/// (`NAME.event_meta.json`); an `events.h5` gets the authors' `event_meta.json`; an `.h5`
+/// with no size beside it is converted with a note naming the size taken.
+#[test]
+fn converted_h5_files_keep_their_own_sensor_size() {
+    let dir = tmp();
+    let rec = |name: &str, size: (u32, u32)| {
+        let ev: Vec<Event> = (0..50)
+            .map(|i| Event {
+                t_us: 10 * i,
+                x: (i % 100) as i16,
+                y: 3,
+                on: true,
+            })
+            .collect();
+        let p = dir.path().join(name);
+        std::fs::write(
+            &p,
+            hmdkit::events::aedat4::write_aedat4(
+                &ev,
+                size,
+                hmdkit::events::aedat4::Compression::None,
+                10,
+            )
+            .unwrap(),
+        )
+        .unwrap();
+    };
+    rec("a.aedat4", (320, 240));
+    rec("b.aedat4", (640, 480));
+    std::fs::create_dir(dir.path().join("out")).unwrap();
+    hmdkit_ok_in(dir.path(), &["events", "convert", "a.aedat4", "out/a.h5"]);
+    hmdkit_ok_in(dir.path(), &["events", "convert", "b.aedat4", "out/b.h5"]);
+    hmdkit_ok_in(
+        dir.path(),
+        &["events", "convert", "b.aedat4", "out/events.h5"],
+    );
+    let sensor = |f: &str| -> serde_json::Value {
+        let out = hmdkit_ok_in(dir.path(), &["events", "info", f, "--json"]);
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()["sensor"].clone()
+    };
+    assert_eq!(sensor("out/a.h5"), serde_json::json!([320, 240]));
+    assert_eq!(sensor("out/b.h5"), serde_json::json!([640, 480]));
+    assert!(dir.path().join("out/a.event_meta.json").is_file());
+    assert!(dir.path().join("out/event_meta.json").is_file());
+    std::fs::create_dir(dir.path().join("bare")).unwrap();
+    std::fs::copy(dir.path().join("out/a.h5"), dir.path().join("bare/a.h5")).unwrap();
+    assert_eq!(sensor("bare/a.h5"), serde_json::Value::Null);
+    let (_, stderr) = hmdkit_ok_both(
+        dir.path(),
+        &["events", "convert", "bare/a.h5", "bare/a.aedat4"],
+    );
+    assert!(
+        stderr.contains("declares no sensor size: events were kept inside 640x480"),
+        "{stderr}"
+    );
+}

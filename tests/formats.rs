@@ -45,7 +45,11 @@ fn stretched() -> Scaramuzza {
 fn authors_json_reads_unchanged() {
     let cam = common::headset();
     assert_eq!((cam.width, cam.height), (640, 480));
-    assert_eq!(cam.centre, [321.3651091048847, 236.25516320600983]);
+    // The file's centre is MATLAB's 1-based DistortionCenter; hmdkit's is 0-based.
+    assert_eq!(
+        cam.centre,
+        [321.3651091048847 - 1.0, 236.25516320600983 - 1.0]
+    );
     assert_eq!(cam.poly.len(), 5);
     assert_eq!(cam.inv_poly.len(), 9);
     // The published inverse polynomial agrees with the direct one (conventions match).
@@ -107,6 +111,36 @@ fn ocamcalib_text_has_the_toolbox_layout() {
     // The inverse polynomial is in OCamCalib's theta (scene at -z): odd terms change sign.
     assert_eq!(rows[1][0] as usize, cam.inv_poly.len());
     assert!((rows[1][2] + cam.inv_poly[1]).abs() < 1e-9);
+}
+
+/// A MATLAB-style centre in the ocam_python JSON: (321, 241) 1-based is pixel (320, 240)
+/// 0-based, where the optical axis must land; written back, the file holds 321 and 241 again.
+#[test]
+fn ocam_json_centre_is_one_based() {
+    let text =
+        std::fs::read_to_string(common::root().join("fixtures/cameras/eventego3d-intrinsics.json"))
+            .unwrap()
+            .replace("\"xc\": 321.3651091048847", "\"xc\": 321.0")
+            .replace("\"yc\": 236.25516320600983", "\"yc\": 241.0");
+    let (cam, _) = parse_camera(&text, CameraFormat::OcamJson).unwrap();
+    let axis = cam.project(&nalgebra::Vector3::new(0.0, 0.0, 1.0)).unwrap();
+    assert!(
+        (axis.x - 320.0).abs() < 1e-12 && (axis.y - 240.0).abs() < 1e-12,
+        "{axis}"
+    );
+    // A ray 60 deg off-axis to the right lands right of the centre by rho(60 deg).
+    let a = 60f64.to_radians();
+    let px = cam
+        .project(&nalgebra::Vector3::new(a.sin(), 0.0, a.cos()))
+        .unwrap();
+    assert!((px.y - 240.0).abs() < 1e-9 && px.x > 320.0 + 150.0, "{px}");
+    let out = format_camera(&cam, &CameraMeta::default(), CameraFormat::OcamJson).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        (v["xc"].as_f64(), v["yc"].as_f64()),
+        (Some(321.0), Some(241.0))
+    );
+    assert_eq!(v["shift_cx"].as_f64(), Some(1.0));
 }
 
 #[test]

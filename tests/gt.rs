@@ -270,6 +270,8 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
             "seq01",
             "--split",
             "test",
+            "--camera",
+            &camera_arg(),
         ],
     );
     let out = root.join("read.json");
@@ -298,9 +300,17 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
             .count();
         assert_eq!(s["events"]["per_frame"][k], want, "frame {k}");
     }
+    // Events after the last frame carry an index past the end, none a negative one.
     assert_eq!(
         s["events"]["after_last_frame"],
         kept.iter().filter(|e| e.t_us > frame_us[4]).count()
+    );
+    assert_eq!(s["events"]["negative_index"], 0);
+    authors_code_agrees_with_the_stored_layout(
+        &py,
+        &root.join("EE3D/seq01"),
+        kept.iter().filter(|e| e.t_us <= frame_us[4]).count(),
+        kept.iter().filter(|e| e.t_us > frame_us[4]).count(),
     );
     let ce = hmdkit::synth::studio::Studio::reference().t_event_from_head;
     let m: [[f64; 4]; 4] = serde_json::from_value(s["marker_to_fisheye_matrix"].clone()).unwrap();
@@ -638,7 +648,9 @@ fn eval_of_shifted_predictions_on_the_command_line() {
     );
     assert!(r["all"]["pa_mpjpe_mm"].as_f64().unwrap() < 1e-6);
     assert_eq!(r["per_action"][1][0], "wave");
-    assert_eq!(r["per_joint"][3][1]["frames"], 4);
+    // Joint 3 is missing from frame 2's prediction: three frames score it.
+    assert_eq!(r["per_joint"][3][1]["frames"], 3);
+    assert_eq!(r["per_joint"][4][1]["frames"], 4);
     let e = common::hmdkit_fails_in(
         root,
         &[
@@ -730,6 +742,8 @@ flat.tofile(f'{sys.argv[1]}/want.bin')
             "EE3D",
             "--name",
             "s1",
+            "--j2d-convention",
+            "physical",
         ],
     );
     let out = common::hmdkit_ok_in(
@@ -746,4 +760,183 @@ flat.tofile(f'{sys.argv[1]}/want.bin')
     let r: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert!(r["all"]["mpjpe_mm"].as_f64().unwrap() < 1e-9, "{out}");
     assert_eq!(r["all"]["frames"], 4);
+}
+
+/// The authors' training code, re-stated in `tools/ee3d_authors_check.py`, on a sequence
+/// `hmdkit gt ee3d --camera <the authors' intrinsics.json>` wrote: their loader's rotation and
+/// projection of the stored joints give the stored `ego_j2d` (so their 2D loss is zero on a
+/// perfect prediction), to 0.02 px beyond 25 deg off-axis, where their inverse polynomial is
+/// accurate; and their frame lookup finds no pose for events after the last frame.
+fn authors_code_agrees_with_the_stored_layout(
+    py: &str,
+    seq: &Path,
+    events_in_frames: usize,
+    events_after: usize,
+) {
+    let out = seq.join("authors.json");
+    let st = std::process::Command::new(py)
+        .arg(common::root().join("tools/ee3d_authors_check.py"))
+        .arg(seq)
+        .arg(camera_arg())
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success(), "the authors' check failed");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let joints = r["joints"].as_array().unwrap();
+    let (mut checked, mut worst, mut worst_near) = (0, 0.0f64, 0.0f64);
+    for j in joints {
+        let (off, d) = (
+            j["off_axis_deg"].as_f64().unwrap(),
+            j["diff_px"].as_f64().unwrap(),
+        );
+        if off > 25.0 {
+            checked += 1;
+            worst = worst.max(d);
+        } else {
+            worst_near = worst_near.max(d);
+        }
+    }
+    eprintln!(
+        "authors' projection vs stored ego_j2d: {checked} joints beyond 25 deg, max {worst:.4} px; \
+         nearer the axis max {worst_near:.3} px (their inverse polynomial)"
+    );
+    assert!(checked >= 20, "only {checked} joints beyond 25 deg");
+    assert!(worst <= 0.02, "{worst} px");
+    assert!(worst_near <= 1.5, "{worst_near} px");
+    assert_eq!(r["events"]["annotated"], events_in_frames);
+    assert_eq!(r["events"]["not_annotated"], events_after);
+}
+
+/// A model in the authors' training frame, as a test double: its k-th step returns frame k's
+/// ground truth on disk rotated 180 deg about x, as the authors' loader hands it to training
+/// (missing joints as zeros).
+struct TrainingFrameTruth {
+    contract: hmdkit::infer::Contract,
+    poses: Vec<Vec<f32>>,
+    k: usize,
+}
+
+impl hmdkit::infer::Backend for TrainingFrameTruth {
+    fn contract(&self) -> &hmdkit::infer::Contract {
+        &self.contract
+    }
+    fn name(&self) -> &'static str {
+        "training-frame truth"
+    }
+    fn step(&mut self, _: hmdkit::infer::StepInput) -> anyhow::Result<hmdkit::infer::StepOutput> {
+        let j3d = self.poses[self.k].clone();
+        self.k += 1;
+        Ok(hmdkit::infer::StepOutput {
+            j3d,
+            heatmaps: None,
+            seg: None,
+            state: None,
+        })
+    }
+}
+
+/// `run` (the streaming runner and its pose writer) with a model that returns the
+/// loader-rotated ground truth, then `eval` against the EE3D sequence hmdkit wrote: 0 mm,
+/// because the runner turns the training frame back into the camera frame. Without that
+/// conversion (the model's frame overridden as `camera`) the same poses score far off.
+#[test]
+fn run_and_eval_score_zero_for_a_model_in_the_authors_frame() {
+    let (t, cam) = ground_truth_of_sequence(5, &[2], "gt");
+    let root = t.path();
+    common::hmdkit_ok_in(
+        root,
+        &[
+            "gt",
+            "ee3d",
+            "--gt",
+            "gt",
+            "--trajectory",
+            "trajectory.csv",
+            "--out",
+            "EE3D",
+            "--name",
+            "seq01",
+            "--camera",
+            &cam,
+        ],
+    );
+    let truth = hmdkit::gt::ee3d::read_poses(&root.join("EE3D/seq01")).unwrap();
+    let rotated: Vec<Vec<f32>> = truth
+        .iter()
+        .map(|f| {
+            f.iter()
+                .flat_map(|j| {
+                    let [x, y, z] = j.unwrap_or([0.0; 3]);
+                    [x as f32, -y as f32, -z as f32]
+                })
+                .collect()
+        })
+        .collect();
+    // Five windows of events, one pose each, paired with the five frames by index.
+    let events: Vec<hmdkit::events::Event> = (0..5 * 33)
+        .map(|ms: i64| hmdkit::events::Event {
+            t_us: ms * 1000 + 500,
+            x: (ms * 3 % 640) as i16,
+            y: 100,
+            on: true,
+        })
+        .collect();
+    let rec = root.join("events.aedat4");
+    std::fs::write(
+        &rec,
+        hmdkit::events::aedat4::write_aedat4(
+            &events,
+            (640, 480),
+            hmdkit::events::aedat4::Compression::Lz4,
+            64,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let score = |frame: Option<hmdkit::infer::J3dFrame>, out: &str| -> String {
+        let mut model = TrainingFrameTruth {
+            contract: hmdkit::infer::Contract {
+                lnes: 0,
+                state_inputs: None,
+                j3d: 0,
+                heatmaps: None,
+                seg: None,
+                state_outputs: None,
+                j3d_frame: hmdkit::infer::J3dFrame::Eventego3dTraining,
+                j3d_frame_declared: true,
+            },
+            poses: rotated.clone(),
+            k: 0,
+        };
+        let mut w = hmdkit::infer::output::PoseWriter::create(&root.join(out), None, None).unwrap();
+        let opts = hmdkit::infer::runner::RunOptions {
+            j3d_frame: frame,
+            ..Default::default()
+        };
+        let stats = hmdkit::infer::runner::run_stream(
+            hmdkit::events::open(&rec).unwrap(),
+            &mut model,
+            opts,
+            &mut |win, o| w.write(win, o),
+        )
+        .unwrap();
+        assert_eq!(stats.steps, 5);
+        w.finish().unwrap();
+        common::hmdkit_ok_in(root, &["eval", "--pred", out, "--gt", "EE3D/seq01"])
+    };
+    let converted = score(None, "poses.jsonl");
+    assert!(
+        converted.contains("| all | 4 | 0.00 | 0.00 |"),
+        "{converted}"
+    );
+    let raw = score(Some(hmdkit::infer::J3dFrame::Camera), "raw.jsonl");
+    let mpjpe: f64 = raw
+        .lines()
+        .find(|l| l.starts_with("| all |"))
+        .and_then(|l| l.split('|').nth(3))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap();
+    assert!(mpjpe > 100.0, "{raw}");
 }

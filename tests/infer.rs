@@ -148,9 +148,17 @@ fn diffs_to_reference(
             .collect();
         let t = 1000 * k as i64;
         let out = rec.step(model, &lnes, t, t + 10).unwrap();
+        // The recurrence returns camera-frame joints; the reference holds the network's own
+        // output, in the frame the fixture declares (the rotation is its own inverse).
+        assert_eq!(
+            rec.frame(model),
+            hmdkit::infer::J3dFrame::Eventego3dTraining
+        );
+        let mut raw_j3d = out.j3d.clone();
+        rec.frame(model).to_camera(&mut raw_j3d);
         for &name in names {
             let got = match name {
-                "j3d" => &out.j3d,
+                "j3d" => &raw_j3d,
                 "heatmaps" => out.heatmaps.as_ref().unwrap(),
                 "seg" => out.seg.as_ref().unwrap(),
                 "buffer_out" => &out.state.as_ref().unwrap().0,
@@ -584,6 +592,68 @@ fn run_refuses_bad_input_cleanly() {
     );
     assert!(e.contains("missing.aedat4"), "{e}");
     assert!(!dir.path().join("p.jsonl").exists());
+    // A PyTorch checkpoint (a zip archive) is not ONNX: say so and point to the export, with
+    // no stack trace even where RUST_BACKTRACE is set.
+    let pth = dir.path().join("EgoHPE_best.pth");
+    std::fs::write(&pth, b"PK\x03\x04\x00\x00archive/data.pkl").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(run_args(
+            pth.to_str().unwrap(),
+            rec.to_str().unwrap(),
+            "p.jsonl",
+            &[],
+        ))
+        .env("RUST_BACKTRACE", "1")
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("not an ONNX model") && e.contains("tools/export_onnx.py"),
+        "{e}"
+    );
+    assert!(
+        !e.contains("Stack backtrace") && !e.contains("backtrace"),
+        "{e}"
+    );
+    assert_eq!(e.lines().count(), 1, "{e}");
+    // A 640x480 calibration for a 320x240 recording: refused, nothing written.
+    let small = dir.path().join("small.aedat4");
+    let ev: Vec<hmdkit::events::Event> = (0..100)
+        .map(|i| hmdkit::events::Event {
+            t_us: i * 100,
+            x: (i % 320) as i16,
+            y: 5,
+            on: true,
+        })
+        .collect();
+    std::fs::write(
+        &small,
+        hmdkit::events::aedat4::write_aedat4(
+            &ev,
+            (320, 240),
+            hmdkit::events::aedat4::Compression::None,
+            10,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let cam = root().join("fixtures/cameras/eventego3d-intrinsics.json");
+    let e = hmdkit_fails_in(
+        dir.path(),
+        &run_args(
+            model.to_str().unwrap(),
+            small.to_str().unwrap(),
+            "p.jsonl",
+            &["--calib", cam.to_str().unwrap()],
+        ),
+    );
+    assert!(
+        e.contains("the camera is 640x480 but the events come from a 320x240 sensor"),
+        "{e}"
+    );
+    assert!(!dir.path().join("p.jsonl").exists());
 }
 
 /// tools/export_onnx.py (needs torch, onnx and onnxruntime; SKIPPED without them): the key
@@ -651,6 +721,8 @@ fn export_script_reproduces_the_checkpoint_layout_and_agrees_with_tract() {
         String::from_utf8_lossy(&out.stderr)
     );
     let mut model = TractModel::load(&dir.path().join("good.onnx")).unwrap();
+    // The export declares the authors' training frame, which `run` turns into the camera frame.
+    assert!(model.contract().j3d_frame_declared);
     let npz = dir.path().join("ref.npz");
     for (k, name, d) in diffs_to_reference(&mut model, &npz, 2, &["heatmaps", "j3d"]) {
         assert!(d <= 1e-4, "step {k} {name}: {d}");
@@ -772,4 +844,55 @@ fn ort_backend_agrees_with_the_reference() {
             .unwrap()
     );
     assert!(e.contains("found inputs:     input [1,2,256,256]"), "{e}");
+}
+
+/// A model's `hmdkit.j3d_frame` metadata decides how `run` reads its joints: the same tiny
+/// network declared `camera` and undeclared (taken as the authors' training frame, with a
+/// note) gives poses that differ by the 180 deg rotation about x; `--j3d-frame camera`
+/// overrides the default.
+#[test]
+fn run_converts_the_training_frame_named_by_the_model() {
+    let dir = tmp();
+    let rec = sweep_recording(dir.path(), 3, 0);
+    let poses = |model: &str, out: &str, extra: &[&str]| -> (Vec<Vec<f64>>, String) {
+        let m = root().join("fixtures/model").join(model);
+        let (_, stderr) = hmdkit_ok_both(
+            dir.path(),
+            &run_args(m.to_str().unwrap(), rec.to_str().unwrap(), out, extra),
+        );
+        let text = std::fs::read_to_string(dir.path().join(out)).unwrap();
+        let lines = text
+            .lines()
+            .map(|l| {
+                let v: serde_json::Value = serde_json::from_str(l).unwrap();
+                v["j3d"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .flat_map(|j| j.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
+                    .collect()
+            })
+            .collect();
+        (lines, stderr)
+    };
+    let (camera, note) = poses("stateless_tiny.onnx", "a.jsonl", &[]);
+    assert!(!note.contains("declares no"), "{note}");
+    let (training, note) = poses("stateless_tiny_undeclared.onnx", "b.jsonl", &[]);
+    assert!(note.contains("declares no hmdkit.j3d_frame"), "{note}");
+    let (overridden, _) = poses(
+        "stateless_tiny_undeclared.onnx",
+        "c.jsonl",
+        &["--j3d-frame", "camera"],
+    );
+    assert_eq!(camera.len(), 3);
+    assert_eq!(overridden, camera);
+    for (c, t) in camera.iter().zip(&training) {
+        for (i, (a, b)) in c.iter().zip(t).enumerate() {
+            let sign = if i % 3 == 0 { 1.0 } else { -1.0 };
+            assert!(
+                *a != 0.0 && (a - sign * b).abs() < 1e-9,
+                "value {i}: {a} vs {b}"
+            );
+        }
+    }
 }

@@ -265,6 +265,43 @@ fn track_command_on_a_rendered_capture() {
             );
         }
     }
+    // EasyMocap's own intri.yml has no H_/W_ entries: the sizes come from the images and the
+    // trajectory is the same. A size that is given must still match the images.
+    let intri = std::fs::read_to_string(root.join("intri.yml")).unwrap();
+    assert!(intri.contains("\nH_01: "), "{intri}");
+    let bare: String = intri
+        .lines()
+        .filter(|l| !l.starts_with("H_") && !l.starts_with("W_"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(root.join("intri.yml"), &bare).unwrap();
+    let args = [
+        "track",
+        "--rig",
+        ".",
+        "--target",
+        "head.yaml",
+        "--hmd",
+        "hmd.yaml",
+        "-o",
+        "bare.json",
+    ];
+    let (_, stderr) = common::hmdkit_ok_both(root, &args);
+    assert!(
+        stderr.contains("no H_/W_ for camera(s) 01, 02, 03"),
+        "{stderr}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(root.join("bare.json")).unwrap(),
+        std::fs::read_to_string(root.join("traj.json")).unwrap()
+    );
+    std::fs::write(
+        root.join("intri.yml"),
+        bare.replace("names:", "H_02: 100\nW_02: 100\nnames:"),
+    )
+    .unwrap();
+    let e = common::hmdkit_fails_in(root, &args);
+    assert!(e.contains("but camera 02 in intri.yml is 100x100"), "{e}");
 }
 
 /// `hmd.yaml` with the true `T_event_from_head` and the head target, in `root`.

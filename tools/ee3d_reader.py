@@ -65,7 +65,8 @@ def main():
             seq["events"] = {"count": int(len(ev)), "on": int(p.sum()),
                              "first_t_us": int(t[0]) if len(ev) else None,
                              "per_frame": [int((fi == k).sum()) for k in range(len(frames))],
-                             "after_last_frame": int((fi == -1).sum())}
+                             "after_last_frame": int((fi >= len(frames)).sum()),
+                             "negative_index": int((fi < 0).sum())}
         res["sequences"][name] = seq
     json.dump(res, open(out, "w"))
 

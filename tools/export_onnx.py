@@ -362,8 +362,22 @@ def main():
     with torch.no_grad():
         torch.onnx.export(step, inputs, args.out, input_names=in_names, output_names=out_names,
                           opset_version=args.opset, dynamo=False, do_constant_folding=True)
+    declare_j3d_frame(args.out)
     if args.reference:
         write_reference(args.out, args.reference, args.steps, args.stateless, args.seed + 2)
+
+
+def declare_j3d_frame(path):
+    """Record the frame of `j3d` in the model's metadata (docs/model.md): the network is
+    exported unchanged, and a network trained with the authors' code predicts their training
+    frame (x right, y up, z backward: their loader rotates the ground truth 180 deg about x).
+    `hmdkit run` reads the entry and turns the joints into its camera frame."""
+    import onnx
+    m = onnx.load(path)
+    del m.metadata_props[:]
+    entry = m.metadata_props.add()
+    entry.key, entry.value = "hmdkit.j3d_frame", "eventego3d_training"
+    onnx.save(m, path)
 
 
 if __name__ == "__main__":

@@ -7,19 +7,36 @@ use anyhow::{Context, Result, bail, ensure};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// One person's SMPL parameters in one frame.
+/// One person's SMPL parameters in one frame. EasyMocap writes each as a 1 x k nested list
+/// (`[[x, y, z]]`); many other scripts write flat vectors (`[x, y, z]`): both are read.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SmplParams {
     pub id: i64,
     /// Global rotation (axis-angle, 1x3).
-    #[serde(rename = "Rh")]
+    #[serde(rename = "Rh", deserialize_with = "rows")]
     pub rh: Vec<Vec<f64>>,
     /// Global translation (1x3, metres).
-    #[serde(rename = "Th")]
+    #[serde(rename = "Th", deserialize_with = "rows")]
     pub th: Vec<Vec<f64>>,
     /// Body pose (1x72: 24 axis-angle vectors, or 1x69 without the root, which Rh then holds).
+    #[serde(deserialize_with = "rows")]
     pub poses: Vec<Vec<f64>>,
+    #[serde(deserialize_with = "rows")]
     pub shapes: Vec<Vec<f64>>,
+}
+
+/// A 1 x k array as EasyMocap writes it, or a flat vector taken as its one row.
+fn rows<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Vec<Vec<f64>>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Rows {
+        Nested(Vec<Vec<f64>>),
+        Flat(Vec<f64>),
+    }
+    Ok(match Rows::deserialize(d)? {
+        Rows::Nested(r) => r,
+        Rows::Flat(v) => vec![v],
+    })
 }
 
 impl SmplParams {
@@ -230,5 +247,32 @@ impl Person for Keypoints {
 impl Person for Vertices {
     fn id(&self) -> i64 {
         self.id
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// EasyMocap's nested `[[x, y, z]]` and the flat `[x, y, z]` other scripts write give the
+    /// same parameters.
+    #[test]
+    fn nested_and_flat_vectors_read_the_same() {
+        let pose: Vec<String> = (0..72).map(|i| format!("{}", i as f64 * 0.01)).collect();
+        let pose = pose.join(", ");
+        let nested = format!(
+            r#"{{"id": 0, "Rh": [[0.1, 0.2, 0.3]], "Th": [[1.0, 2.0, 3.0]], "poses": [[{pose}]], "shapes": [[0.5, -0.5]]}}"#
+        );
+        let flat = format!(
+            r#"{{"id": 0, "Rh": [0.1, 0.2, 0.3], "Th": [1.0, 2.0, 3.0], "poses": [{pose}], "shapes": [0.5, -0.5]}}"#
+        );
+        let a: SmplParams = serde_json::from_str(&nested).unwrap();
+        let b: SmplParams = serde_json::from_str(&flat).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(b.th().unwrap(), Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!(b.pose24().unwrap().len(), 24);
+        assert_eq!(b.betas(), vec![0.5, -0.5]);
+        let bad = flat.replace(r#""Th": [1.0, 2.0, 3.0]"#, r#""Th": "x""#);
+        assert!(serde_json::from_str::<SmplParams>(&bad).is_err());
     }
 }

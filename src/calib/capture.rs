@@ -104,6 +104,49 @@ fn source(dir: &Path, rig: &[RigCamera]) -> Result<Source> {
     bail!("{}: neither images/ nor videos/ folder", dir.display())
 }
 
+/// EasyMocap's own `intri.yml` holds `K_` and `dist_` only: give each camera without a size
+/// (0x0) the size of its first image or video frame (every other frame is then checked
+/// against it). Returns the names of the cameras so sized.
+pub fn fill_missing_sizes(dir: &Path, rig: &mut [RigCamera]) -> Result<Vec<String>> {
+    if rig
+        .iter()
+        .all(|c| c.camera.width > 0 && c.camera.height > 0)
+    {
+        return Ok(Vec::new());
+    }
+    let first: Vec<Option<(u32, u32)>> = match source(dir, rig)? {
+        Source::Images(files) => files
+            .iter()
+            .map(|f| {
+                f.first()
+                    .map(|p| {
+                        image::image_dimensions(p)
+                            .with_context(|| format!("{}: cannot read the image", p.display()))
+                    })
+                    .transpose()
+            })
+            .collect::<Result<_>>()?,
+        Source::Videos(files) => files
+            .iter()
+            .map(|f| match f {
+                Some(p) => Ok(VideoReader::open(p)?
+                    .next_frame()?
+                    .map(|img| (img.width, img.height))),
+                None => Ok(None),
+            })
+            .collect::<Result<_>>()?,
+    };
+    let mut sized = Vec::new();
+    for (cam, size) in rig.iter_mut().zip(first) {
+        if let (0, 0, Some((w, h))) = (cam.camera.width, cam.camera.height, size) {
+            cam.camera.width = w;
+            cam.camera.height = h;
+            sized.push(cam.name.clone());
+        }
+    }
+    Ok(sized)
+}
+
 fn names(rig: &[RigCamera]) -> String {
     rig.iter()
         .map(|c| c.name.as_str())

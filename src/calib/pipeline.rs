@@ -186,13 +186,20 @@ pub fn calibrate_folder(
     let files = list_images(dir)?;
     let mut det = detect_folder(&files, target, debug_dir, quiet)?;
     if det.views.is_empty() {
+        // A few images are enough to tell a miscounted target.
+        let sample: Vec<_> = files
+            .iter()
+            .take(3)
+            .filter_map(|f| crate::imageio::read_gray(f).ok())
+            .collect();
         bail!(
-            "{}: the {}x{} board '{}' was not found in any of {} image(s)",
+            "{}: the {}x{} board '{}' was not found in any of {} image(s); {}",
             dir.display(),
             target.inner_corners.rows,
             target.inner_corners.cols,
             target.name,
-            files.len()
+            files.len(),
+            crate::target::detect::count_hint(&sample, target)
         );
     }
     if det.views.len() < 3 {

@@ -15,7 +15,7 @@ pub enum CameraFormat {
     Hmdkit,
     /// OCamCalib's `calib_results.txt` (`*.txt`).
     Ocamcalib,
-    /// The MATLAB / ocam_python JSON of the EventEgo3D++ release (`*.json`).
+    /// The MATLAB / ocam_python JSON of the EventEgo3D++ release (`*.json`; 1-based centre).
     OcamJson,
     /// MATLAB `fisheyeIntrinsics` properties as JSON (1-based `DistortionCenter`).
     Matlab,
@@ -290,12 +290,15 @@ fn to_hmdkit(camera: &Camera, meta: &CameraMeta) -> Result<String> {
     Ok(serde_yaml_ng::to_string(&f)?)
 }
 
+/// The JSON's `xc`/`yc` are MATLAB's 1-based `DistortionCenter`: ocam_python's
+/// `convert_matlab_to_intrincis` copies them from `fisheyeIntrinsics` unchanged. hmdkit's
+/// centre is 0-based, so reading subtracts 1 and writing adds it back.
 fn from_ocam_json(j: OcamJson) -> Result<Scaramuzza> {
     ensure!(j.pol.len() >= 2, "'pol' needs at least two coefficients");
     Scaramuzza::with_inverse(
         j.width,
         j.height,
-        [j.xc, j.yc],
+        [j.xc - 1.0, j.yc - 1.0],
         [j.c, j.d, j.e],
         j.pol,
         j.invpol,
@@ -305,20 +308,21 @@ fn from_ocam_json(j: OcamJson) -> Result<Scaramuzza> {
 fn to_ocam_json(c: &Scaramuzza) -> OcamJson {
     OcamJson {
         about: Some(
-            "Scaramuzza intrinsics written by hmdkit (xc = column, yc = row, 0-based; pol ascending with a1 = 0; \
-             invpol ascending in theta = atan(z / sqrt(x^2 + y^2)))"
+            "Scaramuzza intrinsics written by hmdkit (xc = column, yc = row, 1-based as MATLAB's DistortionCenter; \
+             pol ascending with a1 = 0; invpol ascending in theta = atan(z / sqrt(x^2 + y^2)))"
                 .into(),
         ),
         width: c.width,
         height: c.height,
         pol: c.poly.clone(),
-        xc: c.centre[0],
-        yc: c.centre[1],
+        xc: c.centre[0] + 1.0,
+        yc: c.centre[1] + 1.0,
         c: c.stretch[0],
         d: c.stretch[1],
         e: c.stretch[2],
-        shift_cx: Some(c.centre[0] - c.width as f64 / 2.0),
-        shift_cy: Some(c.centre[1] - c.height as f64 / 2.0),
+        // As in the authors' file: the 1-based centre minus half the size.
+        shift_cx: Some(c.centre[0] + 1.0 - c.width as f64 / 2.0),
+        shift_cy: Some(c.centre[1] + 1.0 - c.height as f64 / 2.0),
         invpol: c.inv_poly.clone(),
     }
 }

@@ -30,8 +30,8 @@ accuracy mode), in the same process, as a ratio, with each detector's corner err
         #[arg(long)]
         events: bool,
         /// Folder holding `fixtures/` and `calib_targets/`.
-        #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
-        root: std::path::PathBuf,
+        #[arg(long)]
+        root: Option<std::path::PathBuf>,
     },
     /// Time multi-view head-board tracking from detected corners (6 cameras).
     #[command(
@@ -106,8 +106,8 @@ On a CPU with AVX-512, HMDKIT_AVX512=0 keeps hmdkit's AVX2 kernels, to compare t
         #[arg(long)]
         model: Option<std::path::PathBuf>,
         /// Folder holding `fixtures/` and `tools/`.
-        #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
-        root: std::path::PathBuf,
+        #[arg(long)]
+        root: Option<std::path::PathBuf>,
         /// Print tract's time per operator type (one thread) and the slowest nodes, then stop.
         #[arg(long)]
         profile: bool,
@@ -128,8 +128,8 @@ casting (the reference), in the same process."
         #[arg(long, default_value_t = 3)]
         repeats: usize,
         /// Folder holding `fixtures/`.
-        #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
-        root: std::path::PathBuf,
+        #[arg(long)]
+        root: Option<std::path::PathBuf>,
         /// Your SMPL model (.npz) instead of the procedural body: SMPL's own 6890 vertices
         /// and 13776 faces.
         #[arg(long)]
@@ -146,7 +146,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             repeats,
             events,
             root,
-        } => (frames, repeats, events, root),
+        } => (frames, repeats, events, super::fixtures_root(root)?),
         Command::Track { frames, repeats } => return bench_track(frames, repeats),
         Command::Capture { frames, repeats } => return bench_capture(frames, repeats, quiet),
         Command::Gt {
@@ -154,7 +154,14 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             repeats,
             root,
             smpl_model,
-        } => return bench_gt(frames, repeats, &root, smpl_model.as_deref()),
+        } => {
+            return bench_gt(
+                frames,
+                repeats,
+                &super::fixtures_root(root)?,
+                smpl_model.as_deref(),
+            );
+        }
         Command::Events {
             events,
             repeats,
@@ -166,7 +173,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             model,
             root,
             profile,
-        } => return bench_run(steps, threads, model, &root, profile),
+        } => return bench_run(steps, threads, model, &super::fixtures_root(root)?, profile),
     };
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");

@@ -18,10 +18,14 @@ Names: *.yaml/*.yml hmdkit, *.txt OCamCalib calib_results.txt, *.json MATLAB/oca
 (on reading, JSON with MappingCoefficients is MATLAB fisheyeIntrinsics)."
     )]
     Convert {
+        /// The camera file to read (.yaml, .txt calib_results, .json).
         input: PathBuf,
+        /// The camera file to write; its extension picks the format unless --to is given.
         output: PathBuf,
+        /// The input's format, when its extension does not tell.
         #[arg(long, value_enum)]
         from: Option<CameraFormat>,
+        /// The output's format, when its extension does not tell.
         #[arg(long, value_enum)]
         to: Option<CameraFormat>,
     },
@@ -31,11 +35,15 @@ Names: *.yaml/*.yml hmdkit, *.txt OCamCalib calib_results.txt, *.json MATLAB/oca
 hmdkit camera undistort --camera cam.yaml frame.png -o pano.png --view equirect --fov 190 --vfov 150"
     )]
     Undistort {
+        /// The fisheye camera (any format `camera convert` reads).
         #[arg(long)]
         camera: PathBuf,
+        /// The fisheye image.
         image: PathBuf,
+        /// The view to write (PNG).
         #[arg(short, long)]
         out: PathBuf,
+        /// `perspective` (a pinhole view) or `equirect` (a panorama of the whole field).
         #[arg(long, value_enum, default_value = "perspective")]
         view: ViewKind,
         /// Horizontal field of view, degrees.
@@ -44,14 +52,16 @@ hmdkit camera undistort --camera cam.yaml frame.png -o pano.png --view equirect 
         /// Vertical field of view of an equirectangular view, degrees.
         #[arg(long, default_value_t = 150.0)]
         vfov: f64,
-        /// Output size (default: the input size).
+        /// Output width (default: the input's).
         #[arg(long)]
         width: Option<u32>,
+        /// Output height (default: the input's).
         #[arg(long)]
         height: Option<u32>,
         /// Look direction of a perspective view: yaw right, pitch down, degrees.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         yaw: f64,
+        /// Pitch down of a perspective view, degrees.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
         pitch: f64,
     },

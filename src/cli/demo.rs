@@ -29,14 +29,20 @@ pub struct Args {
     /// Views per set.
     #[arg(long, default_value_t = 40)]
     views: usize,
-    /// Folder holding `fixtures/` and `calib_targets/` (default: the source tree).
-    #[arg(long, default_value = env!("CARGO_MANIFEST_DIR"))]
-    root: PathBuf,
+    /// Folder holding `fixtures/` and `calib_targets/` (default: the working directory, then
+    /// beside the executable, then the source tree it was built from).
+    #[arg(long)]
+    root: Option<PathBuf>,
 }
 
-pub fn run(a: Args, quiet: bool) -> Result<()> {
-    let cam_path = a.root.join("fixtures/cameras/eventego3d-intrinsics.json");
-    let target = Target::load(&a.root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?;
+pub fn run(mut a: Args, quiet: bool) -> Result<()> {
+    let root = super::fixtures_root(a.root.take())?;
+    run_in(a, &root, quiet)
+}
+
+fn run_in(a: Args, root: &std::path::Path, quiet: bool) -> Result<()> {
+    let cam_path = root.join("fixtures/cameras/eventego3d-intrinsics.json");
+    let target = Target::load(&root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?;
     let Camera::Scaramuzza(truth) = read_camera(&cam_path, None)?.0 else {
         bail!("demo camera must be Scaramuzza")
     };
@@ -179,7 +185,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         traj.display()
     );
     let seq = ground_truth_step(&camera, &a.out.join("sequence"), &truth, &rows)?;
-    run_step(&a.root, &a.out.join("sequence"), &seq)?;
+    run_step(root, &a.out.join("sequence"), &seq)?;
     println!("demo outputs in {}", a.out.display());
     Ok(())
 }
@@ -241,6 +247,8 @@ fn ground_truth_step(
             width: 640,
             height: 480,
             frame_start_index: 0,
+            j2d: crate::gt::ee3d::J2dConvention::Authors,
+            camera: Some(camera),
         },
         &ee3d.join("seq01"),
     )?;
@@ -321,7 +329,7 @@ fn run_step(
     )?;
     out.finish()?;
     let truth = super::eval::read_poses(&gt_dir.join("sequence.json"))?;
-    let (pred, matched) = super::eval::pair(super::eval::read_poses(&poses)?, &truth, 20_000);
+    let (pred, matched) = super::eval::pair(super::eval::read_poses(&poses)?, &truth, 20_000)?;
     let r = crate::eval::evaluate(&pred, &truth.0, &[])?;
     println!(
         "[run] {} events ({} in EE3D/seq01/events.h5) -> {} poses ({:.2} ms median per step, tract); eval on {matched} of {} frames: MPJPE {:.1} mm, PA-MPJPE {:.1} mm (random weights: not an accuracy figure) -> {} and {}",

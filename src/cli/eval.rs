@@ -17,10 +17,14 @@ either side are left out. MPJPE in mm without root alignment; PA-MPJPE after a p
 similarity Procrustes."
 )]
 pub struct Args {
+    /// Predictions: JSON lines from `hmdkit run` (t_us, j3d), a sequence.json, or an EE3D
+    /// sequence folder or pickle.
     #[arg(long)]
     pred: PathBuf,
+    /// Ground truth: hmdkit's sequence.json, or an EE3D sequence folder or pickle.
     #[arg(long)]
     gt: PathBuf,
+    /// CSV name,start,end: frame ranges (end exclusive) scored as actions.
     #[arg(long)]
     actions: Option<PathBuf>,
     /// Print JSON.
@@ -29,6 +33,11 @@ pub struct Args {
     /// Pair frames by time within this many milliseconds (when both sides carry times).
     #[arg(long, default_value_t = 20.0)]
     max_dt_ms: f64,
+    /// Seconds added to the ground truth's times before pairing: the predictions' clock at
+    /// the ground truth's time 0 (for example the Unix time of a recording's first frame, when
+    /// `run` wrote Unix-microsecond times and sequence.json counts from 0).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    time_offset: f64,
 }
 
 type Frames = Vec<Vec<Option<[f64; 3]>>>;
@@ -86,25 +95,41 @@ pub fn read_poses(path: &Path) -> Result<(Frames, Option<Vec<i64>>)> {
 
 /// Predictions paired with the ground-truth frames: by time within `max_dt_us` when both
 /// carry times (unmatched frames get no joints), else by index. Also returns how many
-/// ground-truth frames found a prediction.
+/// ground-truth frames found a prediction; pairing by time with none found is an error that
+/// gives both time ranges.
 pub fn pair(
     pred: (Frames, Option<Vec<i64>>),
     truth: &(Frames, Option<Vec<i64>>),
     max_dt_us: i64,
-) -> (Frames, usize) {
+) -> Result<(Frames, usize)> {
     match (&pred.1, &truth.1) {
         (Some(pt), Some(tt)) => {
             let m = crate::eval::match_by_time(pt, tt, max_dt_us);
             let n = m.iter().flatten().count();
+            let range = |t: &[i64]| match (t.iter().min(), t.iter().max()) {
+                (Some(a), Some(b)) => {
+                    format!("{:.6} s to {:.6} s", *a as f64 * 1e-6, *b as f64 * 1e-6)
+                }
+                _ => "no frames".into(),
+            };
+            ensure!(
+                n > 0 || tt.is_empty(),
+                "no ground-truth frame has a prediction within {} ms: the predictions span {}, \
+                 the ground truth {} (after --time-offset); give --time-offset S when the two \
+                 clocks differ",
+                max_dt_us as f64 * 1e-3,
+                range(pt),
+                range(tt)
+            );
             let frames = m
                 .iter()
                 .map(|i| i.map_or_else(|| vec![None; 16], |i| pred.0[i].clone()))
                 .collect();
-            (frames, n)
+            Ok((frames, n))
         }
         _ => {
             let n = pred.0.len().min(truth.0.len());
-            (pred.0, n)
+            Ok((pred.0, n))
         }
     }
 }
@@ -136,12 +161,28 @@ pub fn run(a: Args) -> Result<()> {
         a.max_dt_ms.is_finite() && a.max_dt_ms >= 0.0,
         "--max-dt-ms must be >= 0"
     );
-    let truth = read_poses(&a.gt)?;
-    let (pred, matched) = pair(read_poses(&a.pred)?, &truth, (a.max_dt_ms * 1e3) as i64);
+    ensure!(
+        a.time_offset.is_finite(),
+        "--time-offset must be a number of seconds"
+    );
+    let mut truth = read_poses(&a.gt)?;
+    if let Some(t) = &mut truth.1 {
+        let offset_us = (a.time_offset * 1e6).round() as i64;
+        for v in t.iter_mut() {
+            *v = v.saturating_add(offset_us);
+        }
+    }
+    let pred = read_poses(&a.pred)?;
+    let how = match (&pred.1, &truth.1) {
+        (Some(_), Some(_)) => format!("by time, nearest within {} ms", a.max_dt_ms),
+        (None, _) => format!("by index: {} has no times", a.pred.display()),
+        (_, None) => format!("by index: {} has no times", a.gt.display()),
+    };
+    let (pred, matched) = pair(pred, &truth, (a.max_dt_ms * 1e3) as i64)?;
     let truth = truth.0;
     if !a.json {
         println!(
-            "{matched} of {} ground-truth frames have a prediction",
+            "{matched} of {} ground-truth frames have a prediction (paired {how})",
             truth.len()
         );
     }
@@ -155,10 +196,19 @@ pub fn run(a: Args) -> Result<()> {
         return Ok(());
     }
     println!("| set | frames | MPJPE mm | PA-MPJPE mm |\n|---|---|---|---|");
+    let mm = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.2}")
+        } else {
+            "-".into()
+        }
+    };
     let row = |n: &str, s: &crate::eval::Scores| {
         println!(
-            "| {n} | {} | {:.2} | {:.2} |",
-            s.frames, s.mpjpe_mm, s.pa_mpjpe_mm
+            "| {n} | {} | {} | {} |",
+            s.frames,
+            mm(s.mpjpe_mm),
+            mm(s.pa_mpjpe_mm)
         )
     };
     row("all", &r.all);

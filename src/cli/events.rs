@@ -28,10 +28,12 @@ packet with a message."
 hmdkit events convert tcp://localhost:7777 live.aedat4   # record DV's network stream\n\n\
 Reads any input hmdkit decodes (.aedat4, .raw EVT 3.0, .mcap ROS 2 bag, .h5) as a stream and \
 writes .aedat4 (LZ4 packets of 8192 events) or events.h5 (dataset `event`, int64 rows x, y, t us, \
-p, frame_index, plus event_meta.json beside it). frame_index is the ground-truth frame an event \
+p, frame_index, plus the sensor size beside it: event_meta.json for an output named events.h5, \
+NAME.event_meta.json for any other NAME.h5). frame_index is the ground-truth frame an event \
 belongs to: the first frame of --gt (hmdkit's sequence.json) whose time is at or after the \
-event, so frame k holds the events after frame k-1 up to frame k; -1 after the last frame or \
-without --gt. Events outside the sensor and events earlier than their predecessor are dropped \
+event, so frame k holds the events after frame k-1 up to frame k. Events after the last frame \
+get the number of frames (one past the end: the authors' loader finds no pose for them and \
+treats them as unannotated; -1 would mean their last frame); without --gt every event gets -1. Events outside the sensor and events earlier than their predecessor are dropped \
 and counted. The output appears whole at the end, or not at all."
     )]
     Convert {
@@ -68,7 +70,8 @@ pub fn run(c: Command) -> Result<()> {
                 frame_times_us.as_deref(),
             )?;
             println!(
-                "{} -> {}: {} events written; dropped {} outside the {}x{} sensor, {} non-monotonic{}",
+                "{} -> {}: {} events written; dropped {} outside the {}x{} sensor, {} non-monotonic, \
+                 {} with a corrupt timestamp{}",
                 input,
                 output.display(),
                 r.written,
@@ -76,15 +79,24 @@ pub fn run(c: Command) -> Result<()> {
                 r.sensor.0,
                 r.sensor.1,
                 r.non_monotonic,
+                r.implausible_time,
                 if frame_times_us.is_some() {
                     format!(
-                        "; {} after the last ground-truth frame (frame_index -1)",
-                        r.after_last_frame
+                        "; {} after the last ground-truth frame (frame_index {})",
+                        r.after_last_frame,
+                        frame_times_us.as_ref().map_or(0, |f| f.len())
                     )
                 } else {
                     String::new()
                 }
             );
+            if !r.sensor_declared {
+                eprintln!(
+                    "note: {input} declares no sensor size: events were kept inside {}x{} \
+                     (--sensor)",
+                    r.sensor.0, r.sensor.1
+                );
+            }
             if let Some(why) = r.stopped {
                 eprintln!("warning: {}: decoding stopped early: {why}", input);
             }
@@ -142,8 +154,8 @@ pub fn run(c: Command) -> Result<()> {
                 s.longest_gap_us as f64 * 1e-3
             );
             println!(
-                "  dropped     {} outside the sensor, {} non-monotonic",
-                s.out_of_bounds, s.non_monotonic
+                "  dropped     {} outside the sensor, {} non-monotonic, {} with a corrupt timestamp",
+                s.out_of_bounds, s.non_monotonic, s.implausible_time
             );
             if let Some(why) = &s.stopped {
                 eprintln!("warning: {}: decoding stopped early: {why}", file);

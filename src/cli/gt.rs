@@ -50,9 +50,10 @@ otherwise, bones as lines), /ego/joints2d (foxglove.ImageAnnotations), /ego/mask
     },
     /// Write a finished sequence in the authors' EE3D layout (their loaders read it unchanged).
     #[command(
-        after_help = "Example:\n  hmdkit gt ee3d --gt gt/seq01 --trajectory trajectory.csv --hmd hmd.yaml \\\n      --out EE3D-S/ --name seq01 --split train\n\n\
-Writes EE3D-S/seq01/: event_meta.json, synced_local_pose_gt.pickle (per frame ego_j3d 16x3 m, \
-ego_j2d 16x2 px, global_to_board_space = M_WC), synced_pose_gt.pickle, \
+        after_help = "Example:\n  hmdkit gt ee3d --gt gt/seq01 --trajectory trajectory.csv --hmd hmd.yaml \\\n      --camera cam.yaml --out EE3D-S/ --name seq01 --split train\n\n\
+Writes EE3D-S/seq01/: event_meta.json, synced_local_pose_gt.pickle (per frame ego_j3d 16x3 m in \
+the camera frame x right, y down, z forward; ego_j2d 16x2 px as the authors' training code \
+projects the joints, unless --j2d-convention physical; global_to_board_space = M_WC), synced_pose_gt.pickle, \
 marker_to_fisheye_matrix.pickle (M_CE), valid_joints/<frame>.json, \
 Blender_Segmentation/<frame>/Segmentation/Image0003.jpg; and adds seq01 to EE3D-S/train.txt. \
 M_CE comes from --hmd, or from the trajectory (M_WE M_WC^-1). With --events, also events.h5 \
@@ -83,6 +84,14 @@ rule)."
         /// events.h5 with each event's ground-truth frame index.
         #[arg(long)]
         events: Option<PathBuf>,
+        /// The event camera (any format `hmdkit camera convert` reads): needed for ego_j2d in
+        /// the authors' convention.
+        #[arg(long)]
+        camera: Option<PathBuf>,
+        /// ego_j2d as the authors' training code projects (`authors`: their loss is zero on
+        /// a perfect prediction; needs --camera) or hmdkit's pixels (`physical`).
+        #[arg(long, default_value = "authors")]
+        j2d_convention: crate::gt::ee3d::J2dConvention,
     },
 }
 
@@ -188,8 +197,11 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             split,
             frame_start_index,
             events,
+            camera,
+            j2d_convention,
         } => {
             let seq = read_sequence(&gt)?;
+            let camera = camera.map(|p| read_camera(&p, None)).transpose()?;
             let rows = read_trajectory(&trajectory)?;
             let ce = match &hmd {
                 Some(h) => crate::calib::handeye::read_hmd(h)?,
@@ -218,6 +230,8 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                     width,
                     height,
                     frame_start_index,
+                    j2d: j2d_convention,
+                    camera: camera.as_ref().map(|c| c.0.model()),
                 },
                 &out.join(&name),
             )?;

@@ -60,6 +60,35 @@ enum Command {
     Bench(bench::Command),
 }
 
+/// The folder holding the bundled `fixtures/` and `calib_targets/`: `--root` when given, else
+/// the working directory, the folders above the executable (a `target/*/hmdkit` build or an
+/// installed copy beside them), and last the source tree it was built from.
+fn fixtures_root(given: Option<std::path::PathBuf>) -> anyhow::Result<std::path::PathBuf> {
+    let holds =
+        |d: &std::path::Path| d.join("fixtures").is_dir() && d.join("calib_targets").is_dir();
+    if let Some(r) = given {
+        anyhow::ensure!(
+            holds(&r),
+            "--root {}: no fixtures/ and calib_targets/ there (the folder of hmdkit's source tree)",
+            r.display()
+        );
+        return Ok(r);
+    }
+    let mut candidates: Vec<std::path::PathBuf> = Vec::new();
+    candidates.extend(std::env::current_dir().ok());
+    if let Ok(exe) = std::env::current_exe() {
+        candidates.extend(exe.ancestors().skip(1).take(4).map(|p| p.to_path_buf()));
+    }
+    candidates.push(env!("CARGO_MANIFEST_DIR").into());
+    candidates.into_iter().find(|d| holds(d)).ok_or_else(|| {
+        anyhow::anyhow!(
+            "cannot find hmdkit's fixtures/ and calib_targets/ (looked in the working directory, \
+             beside the executable and in {}): give --root with the folder of hmdkit's source tree",
+            env!("CARGO_MANIFEST_DIR")
+        )
+    })
+}
+
 /// Run the CLI; returns the process exit code. Errors are printed as one chain, no backtrace.
 pub fn main() -> i32 {
     let cli = Cli::parse();

@@ -43,11 +43,12 @@ pub fn run(a: Args) -> Result<()> {
     let Some(det) = detect_board(&img, &target).with_context(|| a.image.display().to_string())?
     else {
         bail!(
-            "{}: the board '{}' ({}x{} inner corners) was not found; check the image and that the target matches the board",
+            "{}: the board '{}' ({}x{} inner corners) was not found; check the image and that the target matches the board: {}",
             a.image.display(),
             target.name,
             target.inner_corners.rows,
-            target.inner_corners.cols
+            target.inner_corners.cols,
+            crate::target::detect::count_hint(std::slice::from_ref(&img), &target)
         );
     };
     let pose = board_pose(&camera, &target.corners_board(), &det.corners)?;

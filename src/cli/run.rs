@@ -15,7 +15,8 @@ use crate::util::quantile;
 The model must follow hmdkit's contract (docs/model.md; export one with tools/export_onnx.py). \
 Windows of --window-ms (33 ms) are cut from the first event: non-overlapping by default, or one \
 every --stride-ms or every --stride-events events. Each window with events gives one line \
-{\"t_us\": end of the window, \"events\": n, \"j3d\": 16 x 3 metres} (plus \"j2d\" pixels with \
+{\"t_us\": end of the window, \"events\": n, \"j3d\": 16 x 3 metres, camera frame: x right, \
+y down, z forward} (plus \"j2d\" pixels with \
 --calib); windows with no events give none. The recurrent state is reset after a pause in the \
 events longer than --reset-gap-ms. --realtime replays the file at recorded speed and drops \
 windows (counted) when the model falls behind; live sources (tcp://host:port for DV's network \
@@ -23,7 +24,11 @@ stream, - for stdin) are read on their own thread and drop windows the same way,
 waiting for the model. A live stream that disconnects ends the run cleanly (with a message), \
 or with --reconnect-s is reconnected. --out - writes JSON lines to stdout. --overlay DIR (with \
 --calib) renders each pose over its LNES frame as DIR/<window>.png. Rate, \
-latency percentiles and dropped windows are printed at the end (stderr)."
+latency percentiles and dropped windows are printed at the end (stderr).\n\n\
+A network trained with the authors' code outputs joints rotated 180 deg about x (their loader \
+rotates the ground truth before training); tools/export_onnx.py records this in the model's \
+hmdkit.j3d_frame metadata, and a model without that entry is taken the same way. See \
+--j3d-frame and docs/model.md."
 )]
 pub struct Args {
     /// ONNX model (hmdkit's contract).
@@ -76,6 +81,17 @@ pub struct Args {
     /// Sensor size WxH when the recording does not declare one.
     #[arg(long, default_value = "640x480")]
     sensor: String,
+    /// The frame of the model's j3d output: `camera` (x right, y down, z forward) or
+    /// `eventego3d-training` (x right, y up, z backward, what a network trained with the
+    /// authors' code predicts). Default: the model's `hmdkit.j3d_frame` metadata, and the
+    /// training frame for a model without it. Poses are always written in the camera frame.
+    #[arg(long)]
+    j3d_frame: Option<crate::infer::J3dFrame>,
+    /// `latency`: each pose is written the moment its step ends (the default for live input
+    /// and --realtime); `throughput`: a pose is written once the next window has started, so
+    /// that a split model's halves always overlap (the default for files read offline).
+    #[arg(long)]
+    mode: Option<crate::infer::runner::Mode>,
 }
 
 pub fn parse_size(s: &str) -> Result<(u32, u32)> {
@@ -103,15 +119,24 @@ pub fn print_stats(s: &RunStats, backend: &str) {
         quantile(&s.step_ms, 0.99)
     );
     eprintln!(
-        "latency (window complete -> pose written): p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms",
+        "latency (window complete -> pose written): p50 {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, \
+         max {:.2} ms",
         quantile(&s.latency_ms, 0.5),
         quantile(&s.latency_ms, 0.9),
-        quantile(&s.latency_ms, 0.99)
+        quantile(&s.latency_ms, 0.99),
+        s.latency_ms.iter().copied().fold(0.0, f64::max)
     );
     eprintln!(
         "{} events; windows: {} dropped (behind real time), {} empty (no pose); {} state \
-         resets after gaps; events dropped: {} outside the sensor, {} non-monotonic",
-        s.events, s.dropped, s.empty, s.resets, s.out_of_sensor, s.non_monotonic
+         resets after gaps; events dropped: {} outside the sensor, {} non-monotonic, {} with \
+         a corrupt timestamp",
+        s.events,
+        s.dropped,
+        s.empty,
+        s.resets,
+        s.out_of_sensor,
+        s.non_monotonic,
+        s.implausible_time
     );
     if let Some(why) = &s.stopped {
         eprintln!("warning: the recording ended early: {why}");
@@ -138,6 +163,8 @@ pub fn run(a: Args) -> Result<()> {
         stride,
         reset_gap_us: (a.reset_gap_ms * 1e3).round() as i64,
         realtime: a.realtime,
+        j3d_frame: a.j3d_frame,
+        mode: a.mode,
         ..RunOptions::default()
     };
     let camera = match &a.calib {
@@ -146,6 +173,15 @@ pub fn run(a: Args) -> Result<()> {
     };
     anyhow::ensure!(a.threads >= 1, "--threads must be at least 1");
     let mut backend = crate::infer::load_backend(&a.backend, &a.model, a.threads)?;
+    if a.j3d_frame.is_none() && !backend.contract().j3d_frame_declared {
+        eprintln!(
+            "note: {} declares no {} metadata: its joints are taken as the EventEgo3D++ \
+             training frame (y up, z backward) and turned into the camera frame (y down, z \
+             forward); give --j3d-frame camera if the model already outputs that",
+            a.model.display(),
+            crate::infer::contract::J3D_FRAME_KEY
+        );
+    }
     let reconnect = match a.reconnect_s {
         Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
         Some(s) => bail!("--reconnect-s must be >= 0, got {s}"),
@@ -153,9 +189,35 @@ pub fn run(a: Args) -> Result<()> {
     };
     let (source, live) = crate::events::open_source(&a.events, reconnect)?;
     let opts = RunOptions { live, ..opts };
+    let sensor = source.sensor_size().unwrap_or(opts.spec.sensor);
+    if source.sensor_size().is_none() {
+        eprintln!(
+            "note: {} declares no sensor size: taking {}x{} (--sensor)",
+            a.events, sensor.0, sensor.1
+        );
+    }
+    if let (Some(cam), Some(path)) = (&camera, &a.calib) {
+        let size = crate::camera::CameraModel::image_size(cam);
+        anyhow::ensure!(
+            size == sensor,
+            "{}: the camera is {}x{} but the events come from a {}x{} sensor ({}); 2D joints \
+             would land outside the image: give the calibration of this sensor (or --sensor \
+             for a recording that declares none)",
+            path.display(),
+            size.0,
+            size.1,
+            sensor.0,
+            sensor.1,
+            if source.sensor_size().is_some() {
+                "declared by the recording"
+            } else {
+                "--sensor"
+            }
+        );
+    }
     let mut out = PoseWriter::create(&a.out, a.mcap.as_deref(), camera)?;
     if let Some(dir) = &a.overlay {
-        out = out.with_overlay(dir, source.sensor_size().unwrap_or(opts.spec.sensor))?;
+        out = out.with_overlay(dir, sensor)?;
     }
     let stats = crate::infer::runner::run_stream(source, backend.as_mut(), opts, &mut |w, o| {
         out.write(w, o)

@@ -51,7 +51,15 @@ pub struct Args {
 
 pub fn run(a: Args, quiet: bool) -> Result<()> {
     anyhow::ensure!(a.fps.is_finite() && a.fps > 0.0, "--fps must be positive");
-    let rig = read_rig(&a.rig.join("intri.yml"), &a.rig.join("extri.yml"))?;
+    let mut rig = read_rig(&a.rig.join("intri.yml"), &a.rig.join("extri.yml"))?;
+    let sized = crate::calib::capture::fill_missing_sizes(&a.rig, &mut rig)?;
+    if !sized.is_empty() && !quiet {
+        eprintln!(
+            "note: {} gives no H_/W_ for camera(s) {}: their size is taken from their first image",
+            a.rig.join("intri.yml").display(),
+            sized.join(", ")
+        );
+    }
     anyhow::ensure!(
         rig.len() >= a.min_views,
         "{}: the rig has {} camera(s), but each frame needs {} views (--min-views)",

@@ -70,9 +70,10 @@ pub fn frame_errors(
     (abs, pa)
 }
 
-/// Means over a set of frames.
+/// Means over a set of frames (NaN where nothing was scored).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Scores {
+    /// Frames that scored at least one joint.
     pub frames: usize,
     pub mpjpe_mm: f64,
     pub pa_mpjpe_mm: f64,
@@ -108,8 +109,8 @@ pub fn match_by_time(pred_t: &[i64], truth_t: &[i64], max_dt_us: i64) -> Vec<Opt
             [i.checked_sub(1), (i < pred_t.len()).then_some(i)]
                 .into_iter()
                 .flatten()
-                .min_by_key(|j| (pred_t[*j] - t).abs())
-                .filter(|j| (pred_t[*j] - t).abs() <= max_dt_us)
+                .min_by_key(|j| pred_t[*j].abs_diff(*t))
+                .filter(|j| pred_t[*j].abs_diff(*t) <= max_dt_us.unsigned_abs())
         })
         .collect()
 }
@@ -134,9 +135,10 @@ pub fn evaluate(
         .collect();
     let scores = |frames: &mut dyn Iterator<Item = usize>, joint: Option<usize>| -> Scores {
         let (mut a, mut b, mut n) = (Vec::new(), Vec::new(), 0);
+        // A frame counts where it scores at least one joint (a frame without a pose does not).
         for f in frames {
-            n += 1;
             let (abs, pa) = &errs[f];
+            let before = a.len();
             for j in 0..abs.len() {
                 if joint.is_some_and(|k| k != j) {
                     continue;
@@ -148,6 +150,7 @@ pub fn evaluate(
                     b.push(e);
                 }
             }
+            n += usize::from(a.len() > before);
         }
         Scores {
             frames: n,

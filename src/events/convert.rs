@@ -12,27 +12,30 @@ use super::h5::EventsH5Writer;
 #[derive(Debug, Clone, Default)]
 pub struct Converted {
     pub sensor: (u32, u32),
+    /// Whether the input declared its sensor size (else the caller's was used).
+    pub sensor_declared: bool,
     pub written: u64,
     pub out_of_sensor: u64,
     pub non_monotonic: u64,
-    /// Events after the last ground-truth frame (frame_index -1 in events.h5).
+    /// Events with a corrupt timestamp ([`super::MAX_ABS_T_US`]), dropped.
+    pub implausible_time: u64,
+    /// Events after the last ground-truth frame (frame_index = the number of frames in
+    /// events.h5).
     pub after_last_frame: u64,
     pub stopped: Option<String>,
 }
 
 /// The ground-truth frame an event at `t_us` belongs to: the first frame at or after it
-/// (`frame_times_us` ascending), or -1 after the last.
+/// (`frame_times_us` ascending). After the last frame: the number of frames, one past the
+/// end, which the authors' loader looks up in its pose list, fails, and takes as "no
+/// annotation" (-1 would be Python's last element: those events would train against the
+/// last frame's pose).
 pub fn frame_index(t_us: i64, frame_times_us: &[i64]) -> i64 {
-    let k = frame_times_us.partition_point(|f| *f < t_us);
-    if k < frame_times_us.len() {
-        k as i64
-    } else {
-        -1
-    }
+    frame_times_us.partition_point(|f| *f < t_us) as i64
 }
 
 /// Convert `input` to `output` (`.aedat4` or `.h5`); `sensor` when the input declares none.
-/// For `.h5`, `event_meta.json` is written beside the output.
+/// For `.h5`, the sensor size is written beside the output ([`super::h5::meta_path`]).
 pub fn convert(
     input: &Path,
     output: &Path,
@@ -58,6 +61,7 @@ pub fn convert_source(
         Aedat(Aedat4Writer<crate::util::AtomicFile>),
         H5(EventsH5Writer),
     }
+    let sensor_declared = src.sensor_size().is_some();
     let sensor = src.sensor_size().unwrap_or(sensor);
     let mut out = match ext.as_str() {
         "aedat4" => Out::Aedat(Aedat4Writer::new(
@@ -73,6 +77,7 @@ pub fn convert_source(
     };
     let mut r = Converted {
         sensor,
+        sensor_declared,
         ..Default::default()
     };
     let (mut batch, mut keep) = (Vec::new(), Vec::new());
@@ -96,8 +101,14 @@ pub fn convert_source(
             }
             Out::H5(w) => {
                 for e in &keep {
-                    let f = frame_times_us.map_or(-1, |ft| frame_index(e.t_us, ft));
-                    r.after_last_frame += u64::from(frame_times_us.is_some() && f < 0);
+                    let f = match frame_times_us {
+                        Some(ft) => {
+                            let f = frame_index(e.t_us, ft);
+                            r.after_last_frame += u64::from(f as usize == ft.len());
+                            f
+                        }
+                        None => -1,
+                    };
                     w.push(e, f)?;
                 }
             }
@@ -106,12 +117,13 @@ pub fn convert_source(
         keep.clear();
     }
     r.out_of_sensor += src.out_of_sensor();
+    r.implausible_time = src.implausible_time();
     r.stopped = src.stopped();
     match out {
         Out::Aedat(w) => w.into_inner().finish()?,
         Out::H5(w) => {
             w.finish()?;
-            let meta = output.with_file_name("event_meta.json");
+            let meta = super::h5::meta_path(output);
             crate::util::write_atomic(
                 &meta,
                 format!("{{\"height\": {}, \"width\": {}}}\n", sensor.1, sensor.0).as_bytes(),
@@ -130,6 +142,6 @@ mod tests {
             .iter()
             .map(|t| super::frame_index(*t, &ft))
             .collect();
-        assert_eq!(f, vec![0, 0, 1, 1, 2, -1]);
+        assert_eq!(f, vec![0, 0, 1, 1, 2, 3]);
     }
 }

@@ -83,6 +83,17 @@ impl EventsH5Writer {
     }
 }
 
+/// Where the sensor size of the events file `h5` is written: `event_meta.json` beside an
+/// `events.h5` (the authors' layout), `<stem>.event_meta.json` beside any other name, so that
+/// two recordings converted into one folder keep their own sizes. The reader takes that file,
+/// else `event_meta.json`.
+pub fn meta_path(h5: &std::path::Path) -> std::path::PathBuf {
+    match h5.file_stem().and_then(|s| s.to_str()) {
+        Some("events") | None => h5.with_file_name("event_meta.json"),
+        Some(stem) => h5.with_file_name(format!("{stem}.event_meta.json")),
+    }
+}
+
 /// A streaming reader of `events.h5` (with `event_meta.json` beside it for the sensor size),
 /// through hdf5-reader (pure Rust): corrupt files give errors, never a crash.
 pub struct EventsH5Reader {
@@ -113,12 +124,16 @@ impl EventsH5Reader {
             "{name}: dataset 'event' has shape {shape:?}, expected N x 4..6 (x, y, t, p[, frame_index, label])"
         );
         let rows = usize::try_from(shape[0]).context("too many rows")?;
-        let sensor = path
-            .parent()
-            .map(|d| d.join("event_meta.json"))
-            .and_then(|m| std::fs::read_to_string(m).ok())
+        let shared = path.with_file_name("event_meta.json");
+        let sensor = [meta_path(path), shared]
+            .iter()
+            .find_map(|m| std::fs::read_to_string(m).ok())
             .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| Some((v["width"].as_u64()? as u32, v["height"].as_u64()? as u32)));
+            .and_then(|v| {
+                let (w, h) = (v["width"].as_u64()?, v["height"].as_u64()?);
+                Some((u32::try_from(w).ok()?, u32::try_from(h).ok()?))
+            })
+            .filter(|(w, h)| *w > 0 && *h > 0);
         Ok(Self {
             ds,
             rows,

@@ -156,6 +156,9 @@ pub fn windows(
     Ok(out)
 }
 
+/// Empty windows in a row beyond which [`WindowCutter`] counts them without emitting each.
+const SKIP_EMPTY_AFTER: i64 = 1024;
+
 /// Cuts windows from a stream of event batches, as [`windows`] does from a whole slice, with
 /// memory bounded by one window of events and one batch. Events outside the spec's sensor and
 /// events that go back in time are dropped and counted.
@@ -179,6 +182,10 @@ pub struct WindowCutter {
     pub out_of_sensor: u64,
     /// Events dropped because they were earlier than their predecessor.
     pub non_monotonic: u64,
+    /// Empty windows (time strides) counted but not emitted: a pause of more than 1024 windows
+    /// is stepped over in one go, so that a jump in time (a pause of hours, a corrupt
+    /// timestamp) costs nothing.
+    pub empty_skipped: u64,
 }
 
 /// The events of `live` with `t >= from` (`live` time-ordered).
@@ -205,6 +212,7 @@ impl WindowCutter {
             events: 0,
             out_of_sensor: 0,
             non_monotonic: 0,
+            empty_skipped: 0,
         })
     }
 
@@ -383,6 +391,18 @@ impl WindowCutter {
         };
         while t >= end {
             let pending = &self.buf[self.start..upto];
+            // Every window that ends at or before the next kept event (or `t`, with none kept)
+            // is empty: a long run of them is counted and stepped over in one go.
+            let next_t = pending.first().map_or(t, |e| e.t_us);
+            if next_t >= end {
+                let n = (next_t - end) / step + 1;
+                if n > SKIP_EMPTY_AFTER {
+                    self.empty_skipped += n as u64;
+                    end += n * step;
+                    self.next_end = Some(end);
+                    continue;
+                }
+            }
             let live = &pending[..pending.partition_point(|e| e.t_us < end)];
             let res = emit(end, since(live, end - t_win));
             end += step;
@@ -527,6 +547,57 @@ mod tests {
         let back = [ev(10, 0, 0, true), ev(5, 0, 0, true), ev(11, 0, 0, true)];
         cutter.push(&back, &mut |_, _| Ok(())).unwrap();
         assert_eq!(cutter.non_monotonic, 1);
+    }
+
+    /// A jump of 2^50 us (a corrupt timestamp, or a pause of decades) inside one batch and
+    /// between batches: the empty windows are counted, not emitted one by one, and the
+    /// windows with events are the ones `windows` gives around the jump.
+    #[test]
+    fn a_jump_in_time_is_stepped_over() {
+        let spec = LnesSpec {
+            window_us: 1_000,
+            ..LnesSpec::eventego3d()
+        };
+        let far = 1i64 << 50;
+        let mut events: Vec<Event> = (0..50).map(|i| ev(100 * i, 1, 1, true)).collect();
+        events.extend((0..50).map(|i| ev(far + 100 * i, 2, 2, false)));
+        for stride in [Stride::Window, Stride::Time(333)] {
+            for batch in [7, 1000] {
+                let mut cutter = WindowCutter::new(spec, stride).unwrap();
+                let mut got = Vec::new();
+                let mut emit = |end: i64, w: &[Event]| {
+                    if !w.is_empty() {
+                        got.push((end, w.to_vec()));
+                    }
+                    Ok(())
+                };
+                for b in events.chunks(batch) {
+                    cutter.push(b, &mut emit).unwrap();
+                }
+                cutter.finish(&mut emit).unwrap();
+                // No window mixes the two sides of the jump, each side's events all arrive,
+                // and only windows near events were emitted.
+                assert!(got.len() < 1_000, "{stride:?}: {} windows", got.len());
+                let mut seen = std::collections::BTreeSet::new();
+                for (end, w) in &got {
+                    let far_side = w[0].t_us >= far;
+                    assert!(w.iter().all(|e| (e.t_us >= far) == far_side), "{stride:?}");
+                    assert!(w.iter().all(|e| e.t_us < *end && e.t_us >= end - 1_000));
+                    seen.extend(w.iter().map(|e| e.t_us));
+                }
+                assert_eq!(seen.len(), events.len(), "{stride:?}");
+                let step = match stride {
+                    Stride::Time(s) => s,
+                    _ => spec.window_us,
+                };
+                assert!(
+                    cutter.empty_skipped as i64 >= far / step - 100,
+                    "{stride:?} {batch}: {} vs {}",
+                    cutter.empty_skipped,
+                    far / step
+                );
+            }
+        }
     }
 
     #[test]

@@ -28,7 +28,19 @@ pub fn open_buffered(path: &std::path::Path) -> anyhow::Result<std::io::BufReade
     Ok(std::io::BufReader::new(f))
 }
 
+/// The largest timestamp magnitude a decoded event may carry, microseconds (2^53 us: 285
+/// years either side of the epoch). Every source [`open`] and [`open_source`] return drops
+/// and counts events beyond it (a corrupt file), so that no difference or sum of two event
+/// times can overflow an `i64` anywhere downstream (statistics, windows, LNES, pacing).
+pub const MAX_ABS_T_US: i64 = 1 << 53;
+
 impl Event {
+    /// Whether the time is within [`MAX_ABS_T_US`].
+    #[inline]
+    pub fn plausible_time(&self) -> bool {
+        (-MAX_ABS_T_US..=MAX_ABS_T_US).contains(&self.t_us)
+    }
+
     /// Whether the pixel lies inside a sensor of `(width, height)`.
     #[inline]
     pub fn in_sensor(&self, (w, h): (u32, u32)) -> bool {
@@ -48,6 +60,8 @@ pub struct EventStats {
     pub last: Option<(i64, i16, i16, bool)>,
     /// Events outside the declared sensor size (dropped, not counted in `events`).
     pub out_of_bounds: u64,
+    /// Events with a timestamp beyond [`MAX_ABS_T_US`] (corrupt; dropped, not counted).
+    pub implausible_time: u64,
     /// Events earlier than the one before them.
     pub non_monotonic: u64,
     /// Gaps between consecutive events longer than `gap_us`, and the longest, microseconds.
@@ -108,6 +122,55 @@ pub trait EventSource: Send {
     fn out_of_sensor(&self) -> u64 {
         0
     }
+    /// Events dropped for a timestamp beyond [`MAX_ABS_T_US`].
+    fn implausible_time(&self) -> u64 {
+        0
+    }
+}
+
+/// A source whose events all have plausible times ([`MAX_ABS_T_US`]): the others are dropped
+/// and counted. [`open`] and [`open_source`] wrap every decoder in it.
+pub struct PlausibleTimes {
+    inner: Box<dyn EventSource>,
+    dropped: u64,
+}
+
+impl PlausibleTimes {
+    pub fn wrap(inner: Box<dyn EventSource>) -> Box<dyn EventSource> {
+        Box::new(Self { inner, dropped: 0 })
+    }
+}
+
+impl EventSource for PlausibleTimes {
+    fn sensor_size(&self) -> Option<(u32, u32)> {
+        self.inner.sensor_size()
+    }
+    fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool> {
+        let start = out.len();
+        let more = self.inner.next_batch(out)?;
+        // Only the events this call appended: `out` may hold earlier ones.
+        if !out[start..].iter().all(Event::plausible_time) {
+            let mut kept = start;
+            for i in start..out.len() {
+                if out[i].plausible_time() {
+                    out[kept] = out[i];
+                    kept += 1;
+                }
+            }
+            self.dropped += (out.len() - kept) as u64;
+            out.truncate(kept);
+        }
+        Ok(more)
+    }
+    fn stopped(&self) -> Option<String> {
+        self.inner.stopped()
+    }
+    fn out_of_sensor(&self) -> u64 {
+        self.inner.out_of_sensor()
+    }
+    fn implausible_time(&self) -> u64 {
+        self.dropped
+    }
 }
 
 impl<R: std::io::Read + Send> EventSource for aedat4::Aedat4Reader<R> {
@@ -130,10 +193,11 @@ pub fn open_source(
     reconnect: Option<std::time::Duration>,
 ) -> anyhow::Result<(Box<dyn EventSource>, bool)> {
     if name == "-" {
-        return Ok((live::stdin_source()?, true));
+        return Ok((PlausibleTimes::wrap(live::stdin_source()?), true));
     }
     if let Some(addr) = name.strip_prefix("tcp://") {
-        return Ok((Box::new(live::TcpSource::connect(addr, reconnect)?), true));
+        let tcp = live::TcpSource::connect(addr, reconnect)?;
+        return Ok((PlausibleTimes::wrap(Box::new(tcp)), true));
     }
     Ok((open(std::path::Path::new(name))?, false))
 }
@@ -147,16 +211,17 @@ pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase)
         .unwrap_or_default();
-    match ext.as_str() {
-        "aedat4" => Ok(Box::new(aedat4::Aedat4Reader::open(path)?)),
-        "raw" => Ok(Box::new(evt3::RawReader::open(path)?)),
-        "mcap" => Ok(Box::new(ros2::Ros2McapReader::open(path)?)),
-        "h5" | "hdf5" => Ok(Box::new(h5::EventsH5Reader::open(path)?)),
+    let decoder: Box<dyn EventSource> = match ext.as_str() {
+        "aedat4" => Box::new(aedat4::Aedat4Reader::open(path)?),
+        "raw" => Box::new(evt3::RawReader::open(path)?),
+        "mcap" => Box::new(ros2::Ros2McapReader::open(path)?),
+        "h5" | "hdf5" => Box::new(h5::EventsH5Reader::open(path)?),
         _ => anyhow::bail!(
             "{}: unknown event file type (expected .aedat4, .raw, .mcap or .h5)",
             path.display()
         ),
-    }
+    };
+    Ok(PlausibleTimes::wrap(decoder))
 }
 
 /// Decode a recording (see [`open`]) and summarise it, streaming.
@@ -174,6 +239,7 @@ pub fn stats_of_source(mut r: Box<dyn EventSource>, gap_us: i64) -> anyhow::Resu
     }
     stats.stopped = r.stopped();
     stats.out_of_bounds += r.out_of_sensor();
+    stats.implausible_time = r.implausible_time();
     Ok(stats)
 }
 pub mod lnes;

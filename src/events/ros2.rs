@@ -237,6 +237,11 @@ fn decode_array(data: &[u8], out: &mut Vec<Event>, dropped: &mut u64) -> Result<
     Ok((width, height))
 }
 
+/// The longest MCAP record (or chunk, compressed or not) hmdkit reads: 256 MiB. The mcap
+/// crate reserves a record's declared length before reading it, so a corrupt length would
+/// otherwise ask for exabytes; rosbag2 writes chunks of 4 MiB by default.
+pub const MAX_RECORD_BYTES: usize = 256 << 20;
+
 /// A streaming reader of the event topic of a ROS 2 MCAP bag.
 pub struct Ros2McapReader {
     messages: mcap::io::MessageReader<BufReader<std::fs::File>>,
@@ -256,7 +261,11 @@ impl Ros2McapReader {
     /// Open `path` and read up to its first event message (for the sensor size).
     pub fn open(path: &Path) -> Result<Self> {
         let mut r = Self {
-            messages: mcap::io::MessageReader::new(super::open_buffered(path)?),
+            messages: mcap::io::MessageReader::new_with_options(
+                super::open_buffered(path)?,
+                mcap::sans_io::LinearReaderOptions::default()
+                    .with_record_length_limit(MAX_RECORD_BYTES),
+            ),
             topic: None,
             states: HashMap::new(),
             sensor: None,

@@ -7,12 +7,13 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, ensure};
-use nalgebra::Isometry3;
+use anyhow::{Context, Result, bail, ensure};
+use nalgebra::{Isometry3, Vector3};
 
 use super::sequence::Sequence;
 use crate::body::skeleton::JOINTS;
 use crate::calib::trajectory::TrajectoryRow;
+use crate::camera::CameraModel;
 use crate::synth::board::iso_to_rows;
 use crate::util::pickle::{Py, pickle};
 
@@ -21,6 +22,40 @@ fn mat4(m: &Isometry3<f64>) -> Py {
         vec![4, 4],
         iso_to_rows(m).iter().flatten().copied().collect(),
     )
+}
+
+/// How `ego_j2d` is written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum J2dConvention {
+    /// As the authors' training code computes 2D joints from 3D ones, so that its 2D loss is
+    /// zero on a perfect prediction: the camera-frame point rotated 180 deg about x (their
+    /// loader), z negated, projected with the centre of the JSON file hmdkit writes for their
+    /// code (`camera convert cam.yaml intrinsics.json`: 1-based, which their code uses as
+    /// 0-based), then `v = H - v`. For a centred, unstretched lens this is hmdkit's pixel
+    /// plus `(1, H - 1 - 2 cy)`.
+    Authors,
+    /// hmdkit's pixels: 0-based, rows as the sensor (and the events and masks) has them.
+    Physical,
+}
+
+impl std::str::FromStr for J2dConvention {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "authors" => Ok(J2dConvention::Authors),
+            "physical" => Ok(J2dConvention::Physical),
+            other => bail!("{other:?}: expected authors or physical"),
+        }
+    }
+}
+
+/// The 2D joint the authors' training code computes for camera-frame point `p` (x right,
+/// y down, z forward), in [`J2dConvention::Authors`].
+pub fn authors_j2d(camera: &dyn CameraModel, p: &[f64; 3]) -> Option<[f64; 2]> {
+    let (_, h) = camera.image_size();
+    camera
+        .project(&Vector3::new(p[0], -p[1], p[2]))
+        .map(|q| [q.x + 1.0, h as f64 - (q.y + 1.0)])
 }
 
 /// What the sequence writer needs besides the ground truth.
@@ -35,6 +70,9 @@ pub struct Ee3dSequence<'a> {
     pub height: u32,
     /// Offset of the first frame in the allocentric recording.
     pub frame_start_index: i64,
+    /// How `ego_j2d` is written, with the event camera for [`J2dConvention::Authors`].
+    pub j2d: J2dConvention,
+    pub camera: Option<&'a dyn CameraModel>,
 }
 
 /// Write one sequence folder `out`.
@@ -45,6 +83,14 @@ pub fn write_sequence(s: &Ee3dSequence, out: &Path) -> Result<()> {
         s.seq.frames.len(),
         s.trajectory.len()
     );
+    let authors = match (s.j2d, s.camera) {
+        (J2dConvention::Authors, Some(c)) => Some(c),
+        (J2dConvention::Authors, None) => bail!(
+            "ego_j2d in the authors' convention needs the event camera (--camera), or choose \
+             --j2d-convention physical"
+        ),
+        (J2dConvention::Physical, _) => None,
+    };
     let w = crate::util::write_atomic;
     w(
         &out.join("event_meta.json"),
@@ -56,7 +102,17 @@ pub fn write_sequence(s: &Ee3dSequence, out: &Path) -> Result<()> {
     let mut frames = Vec::new();
     for (f, row) in s.seq.frames.iter().zip(s.trajectory) {
         let j3d: Vec<f64> = f.j3d.iter().flat_map(|j| j.unwrap_or([nan; 3])).collect();
-        let j2d: Vec<f64> = f.j2d.iter().flat_map(|j| j.unwrap_or([nan; 2])).collect();
+        // Only joints hmdkit images get a 2D joint, in either convention.
+        let j2d: Vec<f64> = f
+            .j2d
+            .iter()
+            .zip(&f.j3d)
+            .flat_map(|(px, p)| match (authors, px, p) {
+                (Some(c), Some(_), Some(p)) => authors_j2d(c, p).unwrap_or([nan; 2]),
+                (None, Some(px), _) => *px,
+                _ => [nan; 2],
+            })
+            .collect();
         let wc = row.t_head_from_world.or_else(|| {
             row.t_event_from_world
                 .map(|we| s.t_event_from_head.inverse() * we)

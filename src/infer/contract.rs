@@ -9,7 +9,7 @@ use anyhow::{Result, bail};
 pub const LNES_SHAPE: [usize; 4] = [1, 2, 192, 256];
 /// `key` and `key_out` (the previous step's segmentation): `[1, 1, 48, 64]`.
 pub const KEY_SHAPE: [usize; 4] = [1, 1, 48, 64];
-/// `j3d`: 16 joints, metres, camera frame.
+/// `j3d`: 16 joints, metres, in the frame the model declares ([`J3dFrame`]).
 pub const J3D_SHAPE: [usize; 3] = [1, 16, 3];
 /// `heatmaps`: `[1, 16, 48, 64]`.
 pub const HEATMAPS_SHAPE: [usize; 4] = [1, 16, 48, 64];
@@ -34,11 +34,73 @@ impl std::fmt::Display for TensorSig {
     }
 }
 
-/// A model's inputs and outputs, in the model's order.
-#[derive(Debug, Clone, PartialEq)]
+/// A model's inputs and outputs, in the model's order, and the value of its
+/// [`J3D_FRAME_KEY`] metadata entry, if it has one.
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Signature {
     pub inputs: Vec<TensorSig>,
     pub outputs: Vec<TensorSig>,
+    pub j3d_frame: Option<String>,
+}
+
+/// The ONNX `metadata_props` key that names the frame of a model's `j3d` output.
+pub const J3D_FRAME_KEY: &str = "hmdkit.j3d_frame";
+
+/// The frame of a model's `j3d` output. hmdkit converts every pose to [`J3dFrame::Camera`]
+/// as it leaves the model, so that `run`, its 2D joints, overlays, MCAP and `eval` all see
+/// one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum J3dFrame {
+    /// hmdkit's camera frame: x right, y down, z forward (OpenCV-like; the frame of the
+    /// authors' ground truth on disk). Metadata value `camera`.
+    Camera,
+    /// The EventEgo3D++ training frame: x right, y up, z backward. The authors' loaders
+    /// rotate the ground truth 180 deg about x before training, so a network trained with
+    /// their code predicts this frame. Metadata value `eventego3d_training`; also what a
+    /// model without the metadata entry is taken to output.
+    Eventego3dTraining,
+}
+
+impl std::str::FromStr for J3dFrame {
+    type Err = anyhow::Error;
+
+    /// `camera` or `eventego3d_training` (or `eventego3d-training`).
+    fn from_str(s: &str) -> Result<Self> {
+        J3dFrame::from_metadata(Some(&s.replace('-', "_")))
+    }
+}
+
+impl J3dFrame {
+    /// The frame a metadata value names; `None` (no entry) is the training frame.
+    pub fn from_metadata(value: Option<&str>) -> Result<Self> {
+        match value.map(str::trim) {
+            None | Some("eventego3d_training") => Ok(J3dFrame::Eventego3dTraining),
+            Some("camera") => Ok(J3dFrame::Camera),
+            Some(other) => bail!(
+                "metadata {J3D_FRAME_KEY} = {other:?}: expected \"camera\" or \"eventego3d_training\""
+            ),
+        }
+    }
+
+    /// The metadata value naming this frame.
+    pub fn metadata_value(self) -> &'static str {
+        match self {
+            J3dFrame::Camera => "camera",
+            J3dFrame::Eventego3dTraining => "eventego3d_training",
+        }
+    }
+
+    /// Rewrite `j3d` (x, y, z per joint) from this frame into hmdkit's camera frame. The
+    /// training frame is the camera frame rotated 180 deg about x, its own inverse: y and z
+    /// change sign.
+    pub fn to_camera(self, j3d: &mut [f32]) {
+        if self == J3dFrame::Eventego3dTraining {
+            for j in j3d.chunks_exact_mut(3) {
+                j[1] = -j[1];
+                j[2] = -j[2];
+            }
+        }
+    }
 }
 
 /// Which contract a model follows, with the position of each tensor in its signature.
@@ -53,6 +115,10 @@ pub struct Contract {
     pub seg: Option<usize>,
     /// Output positions of `buffer_out` and `key_out` for a recurrent model.
     pub state_outputs: Option<(usize, usize)>,
+    /// The frame of `j3d`, and whether the model declared it ([`J3D_FRAME_KEY`]) or it was
+    /// taken as the training frame for want of a declaration.
+    pub j3d_frame: J3dFrame,
+    pub j3d_frame_declared: bool,
 }
 
 impl Contract {
@@ -82,6 +148,7 @@ fn list(sigs: &[TensorSig]) -> String {
 
 /// Check `sig` against the contract; the error lists what was expected and what was found.
 pub fn check(sig: &Signature) -> Result<Contract> {
+    let j3d_frame = J3dFrame::from_metadata(sig.j3d_frame.as_deref())?;
     let find = |sigs: &[TensorSig], name: &str, shape: &[usize]| -> Option<Option<usize>> {
         match sigs.iter().position(|s| s.name == name) {
             None => Some(None),
@@ -115,6 +182,8 @@ pub fn check(sig: &Signature) -> Result<Contract> {
             heatmaps,
             seg,
             state_outputs,
+            j3d_frame,
+            j3d_frame_declared: sig.j3d_frame.is_some(),
         })
     };
     match attempt() {
@@ -158,7 +227,35 @@ mod tests {
                 t("buffer_out", &LNES_SHAPE),
                 t("key_out", &KEY_SHAPE),
             ],
+            j3d_frame: None,
         }
+    }
+
+    #[test]
+    fn the_output_frame_comes_from_the_metadata_and_defaults_to_training() {
+        let mut s = recurrent();
+        let c = check(&s).unwrap();
+        assert_eq!(c.j3d_frame, J3dFrame::Eventego3dTraining);
+        assert!(!c.j3d_frame_declared);
+        s.j3d_frame = Some("camera".into());
+        let c = check(&s).unwrap();
+        assert_eq!(
+            (c.j3d_frame, c.j3d_frame_declared),
+            (J3dFrame::Camera, true)
+        );
+        s.j3d_frame = Some("opengl".into());
+        let e = check(&s).unwrap_err().to_string();
+        assert!(
+            e.contains("hmdkit.j3d_frame") && e.contains("opengl"),
+            "{e}"
+        );
+        // A point 1 m in front of the camera, 0.2 m below the axis, as the training frame
+        // has it (y up, z backward), comes back in front and below.
+        let mut j = [0.1f32, -0.2, -1.0];
+        J3dFrame::Eventego3dTraining.to_camera(&mut j);
+        assert_eq!(j, [0.1, 0.2, 1.0]);
+        J3dFrame::Camera.to_camera(&mut j);
+        assert_eq!(j, [0.1, 0.2, 1.0]);
     }
 
     #[test]
@@ -170,6 +267,7 @@ mod tests {
         let mut s = Signature {
             inputs: vec![t("lnes", &LNES_SHAPE)],
             outputs: vec![t("j3d", &J3D_SHAPE)],
+            j3d_frame: None,
         };
         s.inputs[0].shape[0] = None; // a symbolic batch is fixed to 1
         let c = check(&s).unwrap();

@@ -35,7 +35,7 @@ pub fn load_backend(
 
 use anyhow::{Context, Result, ensure};
 
-pub use contract::Contract;
+pub use contract::{Contract, J3dFrame};
 
 /// One step's inputs: the LNES frame and, for a recurrent model, `(buffer, key)`.
 pub struct StepInput<'a> {
@@ -46,7 +46,8 @@ pub struct StepInput<'a> {
 /// One step's outputs, flattened row-major in the contract's shapes.
 #[derive(Debug, Clone)]
 pub struct StepOutput {
-    /// 16 x 3, metres, camera frame.
+    /// 16 x 3, metres: as the model returns them from a [`Backend`] (the frame the contract
+    /// names), in hmdkit's camera frame from [`Recurrence`].
     pub j3d: Vec<f32>,
     pub heatmaps: Option<Vec<f32>>,
     pub seg: Option<Vec<f32>>,
@@ -97,16 +98,25 @@ pub trait Backend: Send {
     fn receive(&mut self) -> Result<StepOutput> {
         anyhow::bail!("no step is pending")
     }
+    /// [`Backend::receive`], waiting at most `timeout`: `None` while the step still runs. By
+    /// default it waits until the step is done.
+    fn receive_within(&mut self, _timeout: std::time::Duration) -> Result<Option<StepOutput>> {
+        self.receive().map(Some)
+    }
 }
 
 /// The frame-buffer/confidence recurrence around a model: feeds the previous step's
 /// `buffer_out`/`key_out` back, starting from buffer zeros and key ones, and starts again
-/// after a pause in the events longer than `reset_gap_us`.
+/// after a pause in the events longer than `reset_gap_us`. Every `j3d` it returns is in
+/// hmdkit's camera frame: this is the one place where the model's output frame is converted.
 pub struct Recurrence {
     buffer: Vec<f32>,
     key: Vec<f32>,
     last_event_us: Option<i64>,
     pub reset_gap_us: i64,
+    /// The frame of the model's `j3d`, overriding what its contract says (`None`: the
+    /// contract's).
+    pub j3d_frame: Option<J3dFrame>,
     /// Times the state was reset after a gap.
     pub resets: u64,
     /// The last event time of each submitted step not yet received.
@@ -120,6 +130,7 @@ impl Recurrence {
             key: Vec::new(),
             last_event_us: None,
             reset_gap_us,
+            j3d_frame: None,
             resets: 0,
             pending: Default::default(),
         };
@@ -167,9 +178,8 @@ impl Recurrence {
             state: recurrent.then_some((&self.buffer[..], &self.key[..])),
         })? {
             Submitted::Done(out) => {
-                check_joints(&out, last_event_us)?;
                 self.take_state(out.state.as_ref(), last_event_us)?;
-                Ok(Some(out))
+                self.received(backend, out, last_event_us).map(Some)
             }
             Submitted::Pending { state } => {
                 self.take_state(state.as_ref(), last_event_us)?;
@@ -183,8 +193,37 @@ impl Recurrence {
     pub fn receive(&mut self, backend: &mut dyn Backend) -> Result<StepOutput> {
         let last_event_us = self.pending.pop_front().context("no step is pending")?;
         let out = backend.receive()?;
+        self.received(backend, out, last_event_us)
+    }
+
+    /// [`Self::receive`], waiting at most `timeout` for the step to end (`None`: not yet).
+    pub fn receive_within(
+        &mut self,
+        backend: &mut dyn Backend,
+        timeout: std::time::Duration,
+    ) -> Result<Option<StepOutput>> {
+        let last_event_us = *self.pending.front().context("no step is pending")?;
+        let Some(out) = backend.receive_within(timeout)? else {
+            return Ok(None);
+        };
+        self.pending.pop_front();
+        self.received(backend, out, last_event_us).map(Some)
+    }
+
+    fn received(
+        &self,
+        backend: &dyn Backend,
+        mut out: StepOutput,
+        last_event_us: i64,
+    ) -> Result<StepOutput> {
         check_joints(&out, last_event_us)?;
+        self.frame(backend).to_camera(&mut out.j3d);
         Ok(out)
+    }
+
+    /// The frame the model's `j3d` is in: the override, or the contract's.
+    pub fn frame(&self, backend: &dyn Backend) -> J3dFrame {
+        self.j3d_frame.unwrap_or(backend.contract().j3d_frame)
     }
 
     /// Steps submitted and not yet received.

@@ -58,6 +58,9 @@ impl OrtModel {
     /// Load `path` with `threads` intra-op threads and check it against the contract.
     pub fn load(path: &Path, threads: usize) -> Result<Self> {
         let what = || path.display().to_string();
+        // The metadata is read from the file itself, as the tract backend reads it, so that
+        // both engines take a model's output frame the same way.
+        let proto = super::tract::read_onnx(path)?;
         let env = environment()?;
         let session = Session::builder(env)
             .map_err(|e| anyhow!("onnxruntime: {e}"))?
@@ -70,6 +73,9 @@ impl OrtModel {
         let sig = Signature {
             inputs: sig_of(session.inputs()),
             outputs: sig_of(session.outputs()),
+            j3d_frame: super::tract::onnx_signature(&proto)
+                .with_context(what)?
+                .j3d_frame,
         };
         let contract = contract::check(&sig).with_context(what)?;
         Ok(Self {

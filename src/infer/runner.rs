@@ -13,6 +13,31 @@ use super::{Backend, Recurrence, StepOutput};
 use crate::events::lnes::{LnesSpec, LnesWriter, Stride, WindowCutter};
 use crate::events::{Event, EventSource};
 
+/// What the loop around a pipelined model optimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// A pose leaves as soon as its step ends: the loop waits on the model and the next window
+    /// at once (live input and real-time replay).
+    Latency,
+    /// A pose leaves when the next window has been submitted, so that the two halves of a
+    /// split model always overlap (offline files: the most poses per second).
+    Throughput,
+}
+
+impl std::str::FromStr for Mode {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "latency" => Ok(Mode::Latency),
+            "throughput" => Ok(Mode::Throughput),
+            other => anyhow::bail!("{other:?}: expected latency or throughput"),
+        }
+    }
+}
+
+/// How often a loop in [`Mode::Latency`] that waits on a pose looks for a new window.
+const POLL: Duration = Duration::from_micros(200);
+
 /// How `hmdkit run` cuts and paces windows.
 #[derive(Debug, Clone, Copy)]
 pub struct RunOptions {
@@ -26,6 +51,22 @@ pub struct RunOptions {
     pub live: bool,
     /// Windows the queue between reader and model holds.
     pub queue: usize,
+    /// The frame of the model's `j3d`, overriding its contract (`None`: the contract's).
+    pub j3d_frame: Option<super::J3dFrame>,
+    /// `None`: [`Mode::Latency`] for live input and real-time replay, else
+    /// [`Mode::Throughput`].
+    pub mode: Option<Mode>,
+}
+
+impl RunOptions {
+    /// The mode the loop runs in.
+    pub fn mode(&self) -> Mode {
+        self.mode.unwrap_or(if self.realtime || self.live {
+            Mode::Latency
+        } else {
+            Mode::Throughput
+        })
+    }
 }
 
 impl Default for RunOptions {
@@ -39,6 +80,8 @@ impl Default for RunOptions {
             realtime: false,
             live: false,
             queue: 2,
+            j3d_frame: None,
+            mode: None,
         }
     }
 }
@@ -71,6 +114,8 @@ pub struct RunStats {
     pub non_monotonic: u64,
     /// Events outside the sensor (dropped).
     pub out_of_sensor: u64,
+    /// Events with a corrupt timestamp (dropped).
+    pub implausible_time: u64,
     pub events: u64,
     /// Why the source ended early, if it did.
     pub stopped: Option<String>,
@@ -85,6 +130,7 @@ struct ReaderEnd {
     dropped: u64,
     non_monotonic: u64,
     out_of_sensor: u64,
+    implausible_time: u64,
     events: u64,
     stopped: Option<String>,
 }
@@ -106,6 +152,7 @@ fn read_windows(
         dropped: 0,
         non_monotonic: 0,
         out_of_sensor: 0,
+        implausible_time: 0,
         events: 0,
         stopped: None,
     };
@@ -151,8 +198,10 @@ fn read_windows(
     while cutter.fill(|buf| source.next_batch(buf), &mut emit)? {}
     cutter.finish(&mut emit)?;
     end.events = cutter.events;
+    end.empty += cutter.empty_skipped;
     end.non_monotonic = cutter.non_monotonic;
     end.out_of_sensor = cutter.out_of_sensor + source.out_of_sensor();
+    end.implausible_time = source.implausible_time();
     end.stopped = source.stopped();
     Ok(end)
 }
@@ -171,6 +220,7 @@ pub fn run_stream(
         .spawn(move || read_windows(source, opts, tx))
         .context("cannot start the event reader")?;
     let mut rec = Recurrence::new(opts.reset_gap_us);
+    rec.j3d_frame = opts.j3d_frame;
     let mut stats = RunStats::default();
     // Windows submitted to a pipelined backend whose poses are not out yet, with the model
     // time spent on them so far; at most two are in flight.
@@ -182,7 +232,56 @@ pub fn run_stream(
         stats.steps += 1;
         Ok::<(), anyhow::Error>(())
     };
+    let latency = opts.mode() == Mode::Latency;
     let mut run = || -> Result<()> {
+        if latency {
+            // Windows submitted and not yet out, with when their step started.
+            let mut flight: std::collections::VecDeque<(Window, Instant)> = Default::default();
+            // The oldest window's pose out, its model time counted from its submission.
+            macro_rules! out_oldest {
+                ($out:expr) => {{
+                    let (w, started) = flight.pop_front().expect("a window in flight");
+                    finish(&w, &$out, started.elapsed().as_secs_f64() * 1e3, &mut stats)?;
+                }};
+            }
+            loop {
+                // The oldest pose goes out the moment its step ends...
+                if !flight.is_empty()
+                    && let Some(out) = rec.receive_within(backend, POLL)?
+                {
+                    out_oldest!(out);
+                    continue;
+                }
+                // ...and a new window starts as soon as it is there.
+                let next = if flight.is_empty() {
+                    rx.recv().map_err(|_| ())
+                } else {
+                    match rx.try_recv() {
+                        Ok(w) => Ok(w),
+                        Err(mpsc::TryRecvError::Empty) => continue,
+                        Err(mpsc::TryRecvError::Disconnected) => Err(()),
+                    }
+                };
+                let Ok(w) = next else {
+                    // The stream ended: what is in flight comes out in order.
+                    while !flight.is_empty() {
+                        let out = rec.receive(backend)?;
+                        out_oldest!(out);
+                    }
+                    return Ok(());
+                };
+                // At most two steps in flight: the oldest must end before a third starts.
+                while flight.len() >= 2 {
+                    let out = rec.receive(backend)?;
+                    out_oldest!(out);
+                }
+                let t = Instant::now();
+                match rec.submit(backend, &w.lnes, w.first_event_us, w.last_event_us)? {
+                    Some(out) => finish(&w, &out, t.elapsed().as_secs_f64() * 1e3, &mut stats)?,
+                    None => flight.push_back((w, t)),
+                }
+            }
+        }
         // Every window, then the end of the stream (None), which drains what is waiting.
         for w in rx.iter().map(Some).chain([None]) {
             let in_flight = if let Some(w) = w {
@@ -217,6 +316,7 @@ pub fn run_stream(
     stats.dropped = end.dropped;
     stats.non_monotonic = end.non_monotonic;
     stats.out_of_sensor = end.out_of_sensor;
+    stats.implausible_time = end.implausible_time;
     stats.events = end.events;
     stats.stopped = end.stopped;
     stats.resets = rec.resets;

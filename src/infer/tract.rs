@@ -193,7 +193,7 @@ fn spawn_whole(model: TypedModel, threads: usize) -> Result<Engine> {
     let executor = pool
         .clone()
         .map(tract_linalg::multithread::Executor::MultiThread);
-    let state = spawn_state_on(model, executor).map_err(|e| anyhow!("{e:?}"))?;
+    let state = spawn_state_on(model, executor).map_err(|e| anyhow!("{e:#}"))?;
     Ok(Engine::Whole(state, pool))
 }
 
@@ -263,8 +263,8 @@ impl Split {
             .context("cannot start the model's threads")?;
         let pool = Arc::new(pool);
         let executor = tract_linalg::multithread::Executor::MultiThread(pool.clone());
-        let mut head = spawn_state_on(head, Some(executor)).map_err(|e| anyhow!("{e:?}"))?;
-        let mut tail = spawn_state_on(tail, None).map_err(|e| anyhow!("{e:?}"))?;
+        let mut head = spawn_state_on(head, Some(executor)).map_err(|e| anyhow!("{e:#}"))?;
+        let mut tail = spawn_state_on(tail, None).map_err(|e| anyhow!("{e:#}"))?;
         let (head_jobs, head_rx) = mpsc::channel::<Vec<Tensor>>();
         let (head_tx, head_results) = mpsc::channel();
         let (tail_jobs, tail_rx) = mpsc::channel::<TailJob>();
@@ -281,7 +281,7 @@ impl Split {
                     let _ = tail_jobs.send(TailJob::HeadStarted);
                     let out = head.run(inputs.into_iter().map(|t| t.into_tvalue()).collect());
                     drop(busy);
-                    let r = out.map_err(|e| anyhow!("{e:?}")).and_then(|out| {
+                    let r = out.map_err(|e| anyhow!("{e:#}")).and_then(|out| {
                         let values: Vec<Vec<f32>> =
                             out[..n].iter().map(to_vec).collect::<Result<_>>()?;
                         let handed = out.into_iter().skip(n).map(|v| v.into_tensor()).collect();
@@ -317,7 +317,7 @@ impl Split {
                         help_pool();
                         tract_onnx::tract_core::plan::eval(ctx, st, node, input)
                     })
-                    .map_err(|e| anyhow!("{e:?}"))
+                    .map_err(|e| anyhow!("{e:#}"))
                     .and_then(|out| out.iter().map(to_vec).collect());
                 if tail_tx.send(r).is_err() {
                     break;
@@ -361,13 +361,23 @@ impl Split {
         Ok(state)
     }
 
-    /// The outputs of the oldest submitted step, by model index, waiting for its tail.
-    fn receive(&mut self) -> Result<Vec<Vec<f32>>> {
+    /// The outputs of the oldest submitted step, by model index, waiting for its tail (at
+    /// most `timeout`, when given: `None` if the tail is still running then).
+    fn receive_within(
+        &mut self,
+        timeout: Option<std::time::Duration>,
+    ) -> Result<Option<Vec<Vec<f32>>>> {
+        ensure!(!self.pending.is_empty(), "no step is pending");
+        let stopped = || anyhow!("the model's threads have stopped");
+        let tail = match timeout {
+            None => self.tail_results.recv().map_err(|_| stopped())??,
+            Some(t) => match self.tail_results.recv_timeout(t) {
+                Ok(r) => r?,
+                Err(mpsc::RecvTimeoutError::Timeout) => return Ok(None),
+                Err(mpsc::RecvTimeoutError::Disconnected) => return Err(stopped()),
+            },
+        };
         let head = self.pending.pop_front().context("no step is pending")?;
-        let tail = self
-            .tail_results
-            .recv()
-            .map_err(|_| anyhow!("the model's threads have stopped"))??;
         let mut by_index = vec![Vec::new(); self.outputs];
         for (&i, v) in self.head_outputs.iter().zip(head) {
             by_index[i] = v;
@@ -375,7 +385,7 @@ impl Split {
         for (&i, v) in self.tail_outputs.iter().zip(tail) {
             by_index[i] = v;
         }
-        Ok(by_index)
+        Ok(Some(by_index))
     }
 }
 
@@ -419,6 +429,35 @@ pub fn onnx_signature(proto: &pb::ModelProto) -> Result<Signature> {
     Ok(Signature {
         inputs: tensor_sigs(&graph.input, &inits),
         outputs: tensor_sigs(&graph.output, &[]),
+        j3d_frame: proto
+            .metadata_props
+            .iter()
+            .find(|p| p.key == contract::J3D_FRAME_KEY)
+            .map(|p| p.value.clone()),
+    })
+}
+
+/// Parse an ONNX file. A file that is not ONNX gets an error saying what it looks like: a
+/// PyTorch checkpoint (a zip archive or a pickle) points to `tools/export_onnx.py`.
+pub fn read_onnx(path: &Path) -> Result<pb::ModelProto> {
+    let p = path.display();
+    let head = {
+        use std::io::Read as _;
+        let mut b = [0u8; 4];
+        let mut f = std::fs::File::open(path).with_context(|| format!("{p}: cannot read"))?;
+        let n = f
+            .read(&mut b)
+            .with_context(|| format!("{p}: cannot read"))?;
+        b[..n].to_vec()
+    };
+    tract_onnx::onnx().proto_model_for_path(path).map_err(|e| {
+        let looks = if head.starts_with(b"PK\x03\x04") || head.first() == Some(&0x80) {
+            " (it looks like a PyTorch checkpoint: export it first with \
+                 `python3 tools/export_onnx.py model.onnx --checkpoint CKPT.pth`, docs/model.md)"
+        } else {
+            ""
+        };
+        anyhow!("{p}: not an ONNX model{looks}: {e:#}")
     })
 }
 
@@ -434,16 +473,13 @@ impl TractModel {
         super::mmm_tier::linked();
         let what = || format!("{}", path.display());
         let onnx = tract_onnx::onnx();
-        let proto = onnx
-            .proto_model_for_path(path)
-            .map_err(|e| anyhow!("{e:?}"))
-            .with_context(|| format!("{}: not a readable ONNX model", what()))?;
+        let proto = read_onnx(path)?;
         let sig = onnx_signature(&proto).with_context(what)?;
         let contract = contract::check(&sig).with_context(what)?;
         let dir = path.parent().and_then(|p| p.to_str());
         let parsed = onnx
             .parse(&proto, dir)
-            .map_err(|e| anyhow!("{e:?}"))
+            .map_err(|e| anyhow!("{e:#}"))
             .with_context(|| format!("{}: tract cannot load the model", what()))?;
         let mut model = parsed.model;
         let mut input_shapes = vec![Vec::new(); sig.inputs.len()];
@@ -455,16 +491,16 @@ impl TractModel {
         for (i, shape) in input_shapes.iter().enumerate() {
             model = model
                 .with_input_fact(i, f32::fact(shape).into())
-                .map_err(|e| anyhow!("{e:?}"))?;
+                .map_err(|e| anyhow!("{e:#}"))?;
         }
         let mut typed = model
             .into_typed()
             .and_then(|m| m.into_decluttered())
-            .map_err(|e| anyhow!("{e:?}"))
+            .map_err(|e| anyhow!("{e:#}"))
             .with_context(|| format!("{}: tract cannot load the model", what()))?;
         let multiply_adds = super::roofline::MultiplyAdds::count(&typed).ok();
         let split = if opts.pipeline {
-            split_model(&typed, &contract).map_err(|e| anyhow!("{e:?}"))?
+            split_model(&typed, &contract).map_err(|e| anyhow!("{e:#}"))?
         } else {
             None
         };
@@ -474,7 +510,7 @@ impl TractModel {
         let mut rewrites = Rewrites::default();
         let mut rewrite = |m: &mut TypedModel, parallel: bool| -> Result<()> {
             if opts.rewrite {
-                rewrites += super::tract_ops::rewrite(m, parallel).map_err(|e| anyhow!("{e:?}"))?;
+                rewrites += super::tract_ops::rewrite(m, parallel).map_err(|e| anyhow!("{e:#}"))?;
             }
             Ok(())
         };
@@ -533,7 +569,7 @@ impl TractModel {
                     e.2 += t.elapsed().as_secs_f64();
                     r
                 })
-                .map_err(|e| anyhow!("{e:?}"))?;
+                .map_err(|e| anyhow!("{e:#}"))?;
         }
         Ok(times.into_values().collect())
     }
@@ -542,7 +578,7 @@ impl TractModel {
 fn to_vec(v: &TValue) -> Result<Vec<f32>> {
     let view = v
         .to_plain_array_view::<f32>()
-        .map_err(|e| anyhow!("{e:?}"))?;
+        .map_err(|e| anyhow!("{e:#}"))?;
     // A copy of the contiguous memory: ndarray's element iterator over a 4-d view took
     // 0.58 ms for the head's outputs of a step, the copy a tenth of that.
     Ok(match view.as_slice() {
@@ -581,7 +617,7 @@ impl Backend for TractModel {
                     Some(pool) => pool.install(|| state.run(inputs)),
                     None => state.run(inputs),
                 }
-                .map_err(|e| anyhow!("{e:?}"))?;
+                .map_err(|e| anyhow!("{e:#}"))?;
                 StepOutput::from_outputs(&self.contract, |i| to_vec(&out[i])).map(Submitted::Done)
             }
             Engine::Split(split) => Ok(Submitted::Pending {
@@ -591,11 +627,27 @@ impl Backend for TractModel {
     }
 
     fn receive(&mut self) -> Result<StepOutput> {
+        self.receive_within_opt(None)?
+            .context("a blocking receive returned nothing")
+    }
+
+    fn receive_within(&mut self, timeout: std::time::Duration) -> Result<Option<StepOutput>> {
+        self.receive_within_opt(Some(timeout))
+    }
+}
+
+impl TractModel {
+    fn receive_within_opt(
+        &mut self,
+        timeout: Option<std::time::Duration>,
+    ) -> Result<Option<StepOutput>> {
         let Engine::Split(split) = &mut self.engine else {
             bail!("no step is pending");
         };
-        let mut out = split.receive()?;
-        StepOutput::from_outputs(&self.contract, |i| Ok(std::mem::take(&mut out[i])))
+        let Some(mut out) = split.receive_within(timeout)? else {
+            return Ok(None);
+        };
+        StepOutput::from_outputs(&self.contract, |i| Ok(std::mem::take(&mut out[i]))).map(Some)
     }
 }
 
@@ -605,7 +657,7 @@ impl TractModel {
         let c = &self.contract;
         let mut tensors: Vec<Option<Tensor>> = vec![None; self.input_shapes.len()];
         let mk = |i: usize, data: &[f32]| {
-            Tensor::from_shape(&self.input_shapes[i], data).map_err(|e| anyhow!("{e:?}"))
+            Tensor::from_shape(&self.input_shapes[i], data).map_err(|e| anyhow!("{e:#}"))
         };
         tensors[c.lnes] = Some(mk(c.lnes, input.lnes)?);
         if let (Some((b, k)), Some((buffer, key))) = (c.state_inputs, input.state) {

@@ -1,7 +1,7 @@
 //! Checkerboard detection on fisheye frames: OpenCV's SB detector, the classic detector as
 //! a fallback with per-corner sub-pixel refinement, and one canonical corner order.
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use nalgebra::Point2;
 use opencv::core::{Point2f, Size, TermCriteria, TermCriteria_Type, Vector};
 use opencv::prelude::*;
@@ -10,6 +10,60 @@ use serde::Serialize;
 
 use super::Target;
 use crate::imageio::GrayImage;
+
+/// The grid found continues past the target's corners. In every image of a batch, the target
+/// file is wrong; in some only, those images show something else (a bigger board partly
+/// outside the frame, a second board), and batch callers skip them by name
+/// ([`is_grid_mismatch`]).
+#[derive(Debug, Clone, thiserror::Error)]
+#[error(
+    "the board has more inner corners than the target '{target}' ({rows}x{cols}): there are checker corners past the grid ({side}); check the target file"
+)]
+pub struct GridContinues {
+    pub target: String,
+    pub rows: usize,
+    pub cols: usize,
+    pub side: &'static str,
+}
+
+/// Whether a detection error is a [`GridContinues`].
+pub fn is_grid_mismatch(e: &anyhow::Error) -> bool {
+    e.downcast_ref::<GridContinues>().is_some()
+}
+
+/// For a board found in no image: that `inner_corners` counts corners, not squares, and,
+/// when the board is found with one row and one column fewer in one of `images` (the square
+/// counts given instead), the counts to write.
+pub fn count_hint(images: &[GrayImage], target: &Target) -> String {
+    let (r, c) = (target.inner_corners.rows, target.inner_corners.cols);
+    let base = format!(
+        "inner_corners counts the corners where four squares meet (a board of {}x{} squares \
+         has {r}x{c})",
+        r + 1,
+        c + 1
+    );
+    if r > 2 && c > 2 {
+        let mut fewer = target.clone();
+        fewer.inner_corners = super::InnerCorners {
+            rows: r - 1,
+            cols: c - 1,
+        };
+        if images
+            .iter()
+            .any(|img| matches!(detect_board(img, &fewer), Ok(Some(_))))
+        {
+            return format!(
+                "{base}; the board is found with {}x{} inner corners: set inner_corners: \
+                 {{rows: {}, cols: {}}}",
+                r - 1,
+                c - 1,
+                r - 1,
+                c - 1
+            );
+        }
+    }
+    base
+}
 
 /// Which detector found the board.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -70,10 +124,13 @@ pub fn detect_board_with(
     };
     let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
     if let Some(side) = grid_continues(img, &mat, &d.corners, rows, cols)? {
-        bail!(
-            "the board has more inner corners than the target '{}' ({rows}x{cols}): there are checker corners past the grid ({side}); check the target file",
-            target.name
-        );
+        return Err(GridContinues {
+            target: target.name.clone(),
+            rows,
+            cols,
+            side,
+        }
+        .into());
     }
     if !target.is_half_turn_symmetric() {
         d.corners = orient_by_colour(img, &d.corners, target.inner_corners.cols);

@@ -64,7 +64,26 @@ impl Target {
             .with_context(|| format!("{}: not a valid target file", path.display()))?;
         t.validate()
             .with_context(|| format!("{}: invalid target", path.display()))?;
+        if let Some(w) = t.size_warning() {
+            eprintln!("warning: {}: {w}", path.display());
+        }
         Ok(t)
+    }
+
+    /// A warning for a square size no printed board has (over 0.5 m or under 2 mm): most
+    /// often millimetres written as metres. Poses scale with it.
+    pub fn size_warning(&self) -> Option<String> {
+        let s = self.square_size_m;
+        (!(0.002..=0.5).contains(&s)).then(|| {
+            format!(
+                "square_size_m is {s} m{}: board poses and distances scale with it",
+                if s > 0.5 {
+                    format!(" (millimetres? {} mm is {} m)", s, s / 1000.0)
+                } else {
+                    String::new()
+                }
+            )
+        })
     }
 
     /// Check the numbers.
