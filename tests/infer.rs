@@ -896,3 +896,79 @@ fn run_converts_the_training_frame_named_by_the_model() {
         }
     }
 }
+
+/// Live input (stdin) runs in latency mode: a window's pose is written as soon as its step
+/// ends, while the stream stays open and before the next window is complete. With `--mode
+/// throughput` the same pose waits for the next window's step.
+#[test]
+fn live_poses_leave_before_the_next_window() {
+    use std::io::{BufRead, Write};
+    let dir = tmp();
+    // Two windows; all but the tail of the file is sent, so window 1 is complete (an event
+    // of window 2 has arrived) and window 2 is not.
+    let rec = sweep_recording(dir.path(), 2, 0);
+    let file = std::fs::read(&rec).unwrap();
+    let first_line_within = |extra: &[&str], secs: u64| -> Option<String> {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(run_args(fixture_model().to_str().unwrap(), "-", "-", extra))
+            .current_dir(dir.path())
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        stdin.write_all(&file[..file.len() - 1500]).unwrap();
+        stdin.flush().unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for l in std::io::BufReader::new(stdout).lines() {
+                let _ = tx.send(l.unwrap());
+            }
+        });
+        let line = rx.recv_timeout(std::time::Duration::from_secs(secs)).ok();
+        drop(stdin);
+        child.wait().unwrap();
+        line
+    };
+    let line = first_line_within(&[], 20).expect("no pose while the stream stayed open");
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+    assert_eq!(v["t_us"], 33_000);
+    assert!(
+        first_line_within(&["--mode", "throughput"], 3).is_none(),
+        "throughput mode is expected to hold the pose until the next window's step"
+    );
+}
+
+/// `--json-stats`: the end-of-run figures as one JSON object, with the loop's mode (latency
+/// for `--realtime`, throughput offline) and the latency distribution.
+#[test]
+fn json_stats_give_the_mode_and_the_latency_distribution() {
+    let dir = tmp();
+    let rec = sweep_recording(dir.path(), 4, 0);
+    for (extra, mode) in [(&["--realtime"][..], "latency"), (&[][..], "throughput")] {
+        let mut args = vec!["--json-stats"];
+        args.extend_from_slice(extra);
+        let (_, stderr) = hmdkit_ok_both(
+            dir.path(),
+            &run_args(
+                fixture_model().to_str().unwrap(),
+                rec.to_str().unwrap(),
+                "p.jsonl",
+                &args,
+            ),
+        );
+        let v: serde_json::Value = serde_json::from_str(stderr.lines().last().unwrap()).unwrap();
+        assert_eq!(v["mode"], mode, "{stderr}");
+        assert_eq!(v["poses"], 4);
+        let l = &v["latency_ms"];
+        let (p50, p99, max) = (
+            l["p50"].as_f64().unwrap(),
+            l["p99"].as_f64().unwrap(),
+            l["max"].as_f64().unwrap(),
+        );
+        assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{l}");
+        assert_eq!(v["events_dropped"]["corrupt_timestamp"], 0);
+    }
+}

@@ -111,6 +111,12 @@ On a CPU with AVX-512, HMDKIT_AVX512=0 keeps hmdkit's AVX2 kernels, to compare t
         /// Print tract's time per operator type (one thread) and the slowest nodes, then stop.
         #[arg(long)]
         profile: bool,
+        /// Seconds of real-time replay for the latency table (0: none).
+        #[arg(long, default_value_t = 10.0)]
+        realtime_s: f64,
+        /// Only the latency table.
+        #[arg(long)]
+        latency_only: bool,
     },
     /// Time ground truth per frame: transform, 2D joints, 16-ray visibility, 640x480 masks.
     #[command(
@@ -173,7 +179,19 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             model,
             root,
             profile,
-        } => return bench_run(steps, threads, model, &super::fixtures_root(root)?, profile),
+            realtime_s,
+            latency_only,
+        } => {
+            let root = super::fixtures_root(root)?;
+            let model = model.unwrap_or_else(|| root.join("fixtures/model/eventego3d_random.onnx"));
+            if !latency_only {
+                bench_run(steps, threads, &model, &root, profile)?;
+            }
+            if realtime_s > 0.0 && !profile {
+                bench_latency(&model, threads, realtime_s)?;
+            }
+            return Ok(());
+        }
     };
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");
@@ -753,10 +771,78 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
     Ok(())
 }
 
+/// A synthetic recording of `windows` windows of 33 ms, 20 000 events each, into `path`.
+fn synthetic_recording(path: &std::path::Path, windows: i64, s: &mut u64) -> Result<()> {
+    let mut events = Vec::new();
+    for k in 0..windows {
+        for i in 0..20_000i64 {
+            events.push(event_from_bits(
+                xorshift(s),
+                k * 33_000 + i * 33_000 / 20_000,
+            ));
+        }
+    }
+    crate::util::write_atomic(
+        path,
+        &crate::events::aedat4::write_aedat4(
+            &events,
+            (640, 480),
+            crate::events::aedat4::Compression::Lz4,
+            8192,
+        )?,
+    )
+}
+
+/// `run --realtime` on a synthetic recording of `seconds`, in both loop modes, with windows of
+/// 33 ms cut every 33 ms and every 7 ms (140 poses/s): latency from a window's completion to
+/// its pose written, as a distribution, beside the model's time per step.
+fn bench_latency(model: &std::path::Path, threads: usize, seconds: f64) -> Result<()> {
+    use crate::events::lnes::Stride;
+    use crate::infer::runner::{Mode, RunOptions, run_stream};
+    let dir = tempfile::tempdir()?;
+    let rec = dir.path().join("realtime.aedat4");
+    let mut s = 0x9e37_79b9u64;
+    synthetic_recording(&rec, (seconds * 1e6 / 33_000.0).ceil() as i64, &mut s)?;
+    println!(
+        "\nreal-time replay of {seconds} s (20 000 events per 33 ms), tract with {threads} threads:\n\
+         | mode | stride | poses/s | dropped | step ms p50 | latency ms p50 | p90 | p99 | max | p50 / step |\n\
+         |---|---|---|---|---|---|---|---|---|---|"
+    );
+    for (stride, what) in [(Stride::Window, "33 ms"), (Stride::Time(7_000), "7 ms")] {
+        for mode in [Mode::Latency, Mode::Throughput] {
+            let mut m = crate::infer::load_backend("tract", model, threads, mode)?;
+            let st = run_stream(
+                crate::events::open(&rec)?,
+                m.as_mut(),
+                RunOptions {
+                    stride,
+                    realtime: true,
+                    mode: Some(mode),
+                    ..RunOptions::default()
+                },
+                &mut |_, _| Ok(()),
+            )?;
+            let step = median(&st.step_ms);
+            let l = |q: f64| crate::util::quantile(&st.latency_ms, q);
+            println!(
+                "| {mode:?} | {what} | {:.1} | {} | {step:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                st.steps as f64 / st.wall_s,
+                st.dropped,
+                l(0.5),
+                l(0.9),
+                l(0.99),
+                st.latency_ms.iter().copied().fold(0.0, f64::max),
+                l(0.5) / step
+            );
+        }
+    }
+    Ok(())
+}
+
 fn bench_run(
     steps: usize,
     threads: usize,
-    model: Option<std::path::PathBuf>,
+    model: &std::path::Path,
     root: &std::path::Path,
     profile: bool,
 ) -> Result<()> {
@@ -765,7 +851,6 @@ fn bench_run(
     if steps < 3 || threads == 0 {
         bail!("--steps must be at least 3 and --threads at least 1");
     }
-    let model = model.unwrap_or_else(|| root.join("fixtures/model/eventego3d_random.onnx"));
     let spec = crate::events::lnes::LnesSpec::eventego3d();
     // Seeded sparse frames: about 5 % of the cells set, as in a busy 33 ms window.
     let mut s = 0x2545_f491u64;
@@ -783,7 +868,7 @@ fn bench_run(
                 .collect()
         })
         .collect();
-    let mut tract = TractModel::load(&model)?;
+    let mut tract = TractModel::load(model)?;
     if profile {
         return print_profile(&mut tract, &frames[0], steps);
     }
@@ -816,7 +901,7 @@ fn bench_run(
     };
     let load = |rewrite: bool, pipeline: bool, threads: usize| {
         TractModel::load_with(
-            &model,
+            model,
             crate::infer::tract::LoadOptions {
                 rewrite,
                 pipeline,
@@ -893,7 +978,7 @@ fn bench_run(
     let script = root.join("tools/ort_bench.py");
     let ort = std::process::Command::new("python3")
         .arg(&script)
-        .arg(&model)
+        .arg(model)
         .arg(steps.to_string())
         .arg("1")
         .arg(threads.to_string())
@@ -919,7 +1004,7 @@ fn bench_run(
     #[cfg(feature = "ort")]
     if std::env::var_os("ORT_DYLIB_PATH").is_some() {
         for n in [1, threads] {
-            let m = time_steps(&mut crate::infer::ort::OrtModel::load(&model, n)?)?;
+            let m = time_steps(&mut crate::infer::ort::OrtModel::load(model, n)?)?;
             println!(
                 "| ort (Rust, hmdkit's backend), {n} thread(s) | {m:.2} | {:.1} |",
                 1e3 / m
@@ -939,25 +1024,8 @@ fn bench_run(
     }
     // End to end: a synthetic recording of 300 windows of 33 ms, 20 000 events each.
     let dir = tempfile::tempdir()?;
-    let mut events = Vec::new();
-    for k in 0..300i64 {
-        for i in 0..20_000i64 {
-            events.push(event_from_bits(
-                xorshift(&mut s),
-                k * 33_000 + i * 33_000 / 20_000,
-            ));
-        }
-    }
     let rec = dir.path().join("bench.aedat4");
-    crate::util::write_atomic(
-        &rec,
-        &crate::events::aedat4::write_aedat4(
-            &events,
-            (640, 480),
-            crate::events::aedat4::Compression::Lz4,
-            8192,
-        )?,
-    )?;
+    synthetic_recording(&rec, 300, &mut s)?;
     // `run` end to end on it, printing poses per second and the model's time per step.
     let poses = dir.path().join("poses.jsonl");
     let end_to_end = |m: &mut dyn crate::infer::Backend, what: &str| -> Result<()> {
@@ -991,7 +1059,7 @@ fn bench_run(
     #[cfg(feature = "ort")]
     if std::env::var_os("ORT_DYLIB_PATH").is_some() {
         end_to_end(
-            &mut crate::infer::ort::OrtModel::load(&model, threads)?,
+            &mut crate::infer::ort::OrtModel::load(model, threads)?,
             &format!("ort with {threads} threads"),
         )?;
     }

@@ -92,6 +92,11 @@ pub struct Args {
     /// that a split model's halves always overlap (the default for files read offline).
     #[arg(long)]
     mode: Option<crate::infer::runner::Mode>,
+    /// Print the end-of-run figures as one JSON object on stderr instead of text: poses,
+    /// poses/s, windows dropped and empty, step and latency distributions (p50, p90, p99,
+    /// max, milliseconds), events dropped.
+    #[arg(long)]
+    json_stats: bool,
 }
 
 pub fn parse_size(s: &str) -> Result<(u32, u32)> {
@@ -105,6 +110,40 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
             .with_context(|| format!("--sensor {s:?}: expected WxH, e.g. 640x480"))
     };
     Ok((p(w)?, p(h)?))
+}
+
+/// p50, p90, p99 and max of `v`, milliseconds.
+fn distribution(v: &[f64]) -> serde_json::Value {
+    serde_json::json!({
+        "p50": quantile(v, 0.5),
+        "p90": quantile(v, 0.9),
+        "p99": quantile(v, 0.99),
+        "max": v.iter().copied().fold(0.0, f64::max),
+    })
+}
+
+/// The end-of-run figures as JSON.
+pub fn stats_json(s: &RunStats, backend: &str, mode: crate::infer::runner::Mode) -> String {
+    serde_json::json!({
+        "backend": backend,
+        "mode": format!("{mode:?}").to_lowercase(),
+        "poses": s.steps,
+        "wall_s": s.wall_s,
+        "poses_per_s": s.steps as f64 / s.wall_s.max(1e-9),
+        "step_ms": distribution(&s.step_ms),
+        "latency_ms": distribution(&s.latency_ms),
+        "windows_dropped": s.dropped,
+        "windows_empty": s.empty,
+        "state_resets": s.resets,
+        "events": s.events,
+        "events_dropped": {
+            "outside_sensor": s.out_of_sensor,
+            "non_monotonic": s.non_monotonic,
+            "corrupt_timestamp": s.implausible_time,
+        },
+        "stopped": s.stopped,
+    })
+    .to_string()
 }
 
 pub fn print_stats(s: &RunStats, backend: &str) {
@@ -172,7 +211,14 @@ pub fn run(a: Args) -> Result<()> {
         None => None,
     };
     anyhow::ensure!(a.threads >= 1, "--threads must be at least 1");
-    let mut backend = crate::infer::load_backend(&a.backend, &a.model, a.threads)?;
+    let reconnect = match a.reconnect_s {
+        Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
+        Some(s) => bail!("--reconnect-s must be >= 0, got {s}"),
+        None => None,
+    };
+    let (source, live) = crate::events::open_source(&a.events, reconnect)?;
+    let opts = RunOptions { live, ..opts };
+    let mut backend = crate::infer::load_backend(&a.backend, &a.model, a.threads, opts.mode())?;
     if a.j3d_frame.is_none() && !backend.contract().j3d_frame_declared {
         eprintln!(
             "note: {} declares no {} metadata: its joints are taken as the EventEgo3D++ \
@@ -182,13 +228,6 @@ pub fn run(a: Args) -> Result<()> {
             crate::infer::contract::J3D_FRAME_KEY
         );
     }
-    let reconnect = match a.reconnect_s {
-        Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
-        Some(s) => bail!("--reconnect-s must be >= 0, got {s}"),
-        None => None,
-    };
-    let (source, live) = crate::events::open_source(&a.events, reconnect)?;
-    let opts = RunOptions { live, ..opts };
     let sensor = source.sensor_size().unwrap_or(opts.spec.sensor);
     if source.sensor_size().is_none() {
         eprintln!(
@@ -227,7 +266,11 @@ pub fn run(a: Args) -> Result<()> {
         bail!("{}: no window held events; nothing was written", a.events);
     }
     out.finish()?;
-    print_stats(&stats, backend.name());
+    if a.json_stats {
+        eprintln!("{}", stats_json(&stats, backend.name(), opts.mode()));
+    } else {
+        print_stats(&stats, backend.name());
+    }
     Ok(())
 }
 

@@ -12,16 +12,24 @@ pub mod runner;
 pub mod tract;
 pub mod tract_ops;
 
-/// Load `path` with the named backend (`tract`, or `ort` when built with the `ort` feature).
+/// Load `path` with the named backend (`tract`, or `ort` when built with the `ort` feature),
+/// for the loop's mode: in [`runner::Mode::Throughput`] tract runs a recurrent model's two
+/// halves side by side on two or more threads (each window's pose then needs the next
+/// window's step to overlap with); in [`runner::Mode::Latency`] it runs each step whole,
+/// split across the threads, so that a pose is done one step after its window.
 pub fn load_backend(
     name: &str,
     path: &std::path::Path,
     threads: usize,
+    mode: runner::Mode,
 ) -> Result<Box<dyn Backend>> {
     match name {
         "tract" => Ok(Box::new(tract::TractModel::load_with(
             path,
-            tract::LoadOptions::for_threads(threads),
+            tract::LoadOptions {
+                pipeline: threads >= 2 && mode == runner::Mode::Throughput,
+                ..tract::LoadOptions::for_threads(threads)
+            },
         )?)),
         #[cfg(feature = "ort")]
         "ort" => Ok(Box::new(ort::OrtModel::load(path, threads)?)),
