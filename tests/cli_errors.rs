@@ -253,7 +253,7 @@ fn truncated_calib_results() {
 }
 
 #[test]
-fn every_subcommand_help_has_an_example() {
+fn every_subcommand_help_has_an_example_and_every_option_a_description() {
     /// Subcommands listed under "Commands:" in a help text.
     fn commands(help: &str) -> Vec<String> {
         help.lines()
@@ -267,6 +267,7 @@ fn every_subcommand_help_has_an_example() {
     let (_, top, _) = hmdkit(&["--help"]);
     let mut todo: Vec<Vec<String>> = commands(&top).into_iter().map(|c| vec![c]).collect();
     let mut leaves = 0;
+    let mut undocumented = Vec::new();
     while let Some(sub) = todo.pop() {
         let mut args: Vec<&str> = sub.iter().map(String::as_str).collect();
         args.push("--help");
@@ -279,6 +280,31 @@ fn every_subcommand_help_has_an_example() {
                 out.contains("Example"),
                 "{sub:?} --help has no example:\n{out}"
             );
+            // Every argument and option says what it is: text after its name.
+            // (Short help: the text follows on the line; long help: on the next line, indented
+            // further.)
+            let lines: Vec<&str> = out.lines().collect();
+            let mut section = false;
+            for (i, l) in lines.iter().enumerate() {
+                if l.starts_with("Arguments:") || l.starts_with("Options:") {
+                    section = true;
+                    continue;
+                }
+                if !l.trim().is_empty() && !l.starts_with(' ') {
+                    section = false;
+                }
+                let t = l.trim();
+                let indent = l.len() - l.trim_start().len();
+                if section && indent <= 6 && (t.starts_with('-') || t.starts_with('<')) {
+                    let same_line = t.split_once("  ").map_or("", |(_, r)| r.trim());
+                    let next_line = lines.get(i + 1).is_some_and(|n| {
+                        n.len() - n.trim_start().len() > indent + 2 && !n.trim().starts_with('[')
+                    });
+                    if (same_line.is_empty() || same_line.starts_with('[')) && !next_line {
+                        undocumented.push(format!("{}: {t}", sub.join(" ")));
+                    }
+                }
+            }
         } else {
             todo.extend(
                 children
@@ -288,6 +314,11 @@ fn every_subcommand_help_has_an_example() {
         }
     }
     assert!(leaves >= 23, "only {leaves} subcommands found");
+    assert!(
+        undocumented.is_empty(),
+        "options without help text:\n{}",
+        undocumented.join("\n")
+    );
 }
 
 #[test]
@@ -613,4 +644,41 @@ fn implausible_square_size_is_warned_about() {
             && err.contains("square_size_m is 117 m (millimetres? 117 mm is 0.117 m)"),
         "{err}"
     );
+}
+
+/// The calibration's report and `--debug-dir` overlays written into the image folder are
+/// skipped by the next run (with a note), which then calibrates from the same views.
+#[test]
+fn outputs_written_into_the_image_folder_are_not_read_as_views() {
+    let t = common::tmp();
+    let imgs = t.path().join("imgs");
+    render_set(&imgs, 4);
+    let args = |o: &str| {
+        vec![
+            "intrinsics".to_string(),
+            "--quiet".into(),
+            "--target".into(),
+            target_path(),
+            "--images".into(),
+            imgs.display().to_string(),
+            "-o".into(),
+            imgs.join(o).display().to_string(),
+            "--debug-dir".into(),
+            imgs.display().to_string(),
+        ]
+    };
+    let a: Vec<String> = args("cam.yaml");
+    let (code, _, err) = hmdkit(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    assert!(imgs.join("cam_report.png").is_file());
+    let a: Vec<String> = args("again.yaml");
+    let (code, _, err) = hmdkit(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("skipped 5 image(s) hmdkit wrote"), "{err}");
+    let views = |f: &str| -> usize {
+        let y: serde_yaml_ng::Value =
+            serde_yaml_ng::from_str(&std::fs::read_to_string(imgs.join(f)).unwrap()).unwrap();
+        y["fit"]["images"].as_sequence().unwrap().len()
+    };
+    assert_eq!(views("again.yaml"), views("cam.yaml"));
 }

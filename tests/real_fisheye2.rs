@@ -31,8 +31,10 @@ fn fisheye2_matches_or_beats_the_independent_calibration() {
         cal.camera.centre
     );
     assert_eq!(det.status.len(), 15);
-    assert!(
-        det.views.len() >= 14,
+    // Every image, including the close-ups where SB fails and the classic detector wins.
+    assert_eq!(
+        det.views.len(),
+        15,
         "board found in {} of 15",
         det.views.len()
     );

@@ -12,7 +12,7 @@ use super::intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};
 use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
-use crate::target::detect::{Detection, Detector, detect_board, overlay};
+use crate::target::detect::{Detection, Detector, detect_board, is_grid_mismatch, overlay};
 
 /// What happened to one input image.
 #[derive(Debug, Clone, Serialize)]
@@ -64,6 +64,18 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
         })
         .collect();
     files.sort();
+    // hmdkit's own outputs written into the folder (a report beside `-o`, `--debug-dir`
+    // overlays) are not views of the board.
+    let (ours, files): (Vec<PathBuf>, Vec<PathBuf>) =
+        files.into_iter().partition(|p| written_by_hmdkit(p));
+    if !ours.is_empty() {
+        eprintln!(
+            "note: {}: skipped {} image(s) hmdkit wrote (*_report.png, *_corners.png), e.g. {}",
+            dir.display(),
+            ours.len(),
+            file_name(&ours[0])
+        );
+    }
     if files.is_empty() {
         bail!(
             "{}: no images (png, jpg, bmp, tif) in this folder",
@@ -71,6 +83,15 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
         );
     }
     Ok(files)
+}
+
+/// Whether `p` is named as hmdkit names its calibration report (`<out>_report.png`) and its
+/// detection overlays (`<image>_corners.png`).
+fn written_by_hmdkit(p: &Path) -> bool {
+    p.extension().is_some_and(|e| e == "png")
+        && p.file_stem()
+            .and_then(|s| s.to_str())
+            .is_some_and(|s| s.ends_with("_report") || s.ends_with("_corners"))
 }
 
 fn file_name(p: &Path) -> String {
@@ -115,7 +136,9 @@ pub fn detect_folder(
     let read_s = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
     let pb = crate::util::progress(images.len() as u64, "detecting", quiet);
-    let dets: Vec<Option<Detection>> = images
+    // Per image: the detection, or (Err) a grid running past the target's corners, which
+    // skips that image unless every image shows it (then the target file is wrong).
+    let found: Vec<std::result::Result<Option<Detection>, anyhow::Error>> = images
         .par_iter()
         .enumerate()
         .map(|(i, im)| {
@@ -125,10 +148,35 @@ pub fn detect_folder(
                 detect_board(im, target)
             };
             pb.inc(1);
-            r.with_context(|| format!("{}: detection failed", files[i].display()))
+            match r {
+                Err(e) if is_grid_mismatch(&e) => Ok(Err(e)),
+                r => r
+                    .map(Ok)
+                    .with_context(|| format!("{}: detection failed", files[i].display())),
+            }
         })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
+    let mismatched = found.iter().filter(|r| r.is_err()).count();
+    let distinct = duplicate_of.iter().filter(|d| d.is_none()).count();
+    let mut dets = Vec::with_capacity(found.len());
+    let mut mismatch = vec![false; found.len()];
+    for (i, r) in found.into_iter().enumerate() {
+        match r {
+            Ok(d) => dets.push(d),
+            Err(e) if mismatched == distinct => {
+                return Err(e.context(format!(
+                    "{}: in every one of the {distinct} image(s)",
+                    files[i].display()
+                )));
+            }
+            Err(e) => {
+                eprintln!("warning: {}: {e:#}; image skipped", files[i].display());
+                mismatch[i] = true;
+                dets.push(None);
+            }
+        }
+    }
     let detect_s = t1.elapsed().as_secs_f64();
     if let Some(dir) = debug_dir {
         for (i, im) in images.iter().enumerate() {
@@ -154,6 +202,7 @@ pub fn detect_folder(
                 });
                 ("found".to_string(), Some(det))
             }
+            (None, None) if mismatch[i] => ("grid_mismatch".to_string(), None),
             (None, None) => ("not_found".to_string(), None),
         };
         status.push(ImageStatus {

@@ -22,8 +22,10 @@ read, detect, calibrate, total wall; and detection against the baseline (OpenCV'
 accuracy mode), in the same process, as a ratio, with each detector's corner error vs the truth."
     )]
     Intrinsics {
+        /// Synthetic frames calibrated per repeat.
         #[arg(long, default_value_t = 40)]
         frames: usize,
+        /// Repeats; medians are printed.
         #[arg(long, default_value_t = 5)]
         repeats: usize,
         /// Frames reconstructed from event slides instead of plain renders.
@@ -42,8 +44,10 @@ multi-view solve on the shared least-squares core (the previous version) in the 
 same process as the baseline, and single-view PnP for scale."
     )]
     Track {
+        /// Frames tracked per repeat.
         #[arg(long, default_value_t = 300)]
         frames: usize,
+        /// Repeats; medians are printed.
         #[arg(long, default_value_t = 3)]
         repeats: usize,
     },
@@ -56,8 +60,10 @@ end: hmdkit's search (each frame first near the camera's previous board, quick m
 miss) against the same pipeline searching every frame whole (the baseline), in the same process."
     )]
     Capture {
+        /// Frames of the rendered capture.
         #[arg(long, default_value_t = 30)]
         frames: usize,
+        /// Repeats; medians are printed.
         #[arg(long, default_value_t = 3)]
         repeats: usize,
     },
@@ -71,8 +77,10 @@ frame decoder (the baseline), in the same process; hmdkit's own LZ4 frame reader
 too (the least the decoder must do)."
     )]
     Events {
+        /// Events of the synthetic recording.
         #[arg(long, default_value_t = 5_000_000)]
         events: usize,
+        /// Repeats; medians are printed.
         #[arg(long, default_value_t = 5)]
         repeats: usize,
         /// Also time decode + LNES on this AEDAT 4 recording, held in memory and read until
@@ -97,6 +105,7 @@ threads, as the fastest rate any engine computing the graph directly could reach
 On a CPU with AVX-512, HMDKIT_AVX512=0 keeps hmdkit's AVX2 kernels, to compare the two."
     )]
     Run {
+        /// Model steps timed per engine (after 3 warm-up steps).
         #[arg(long, default_value_t = 100)]
         steps: usize,
         /// Threads for tract's multithreaded matrix products (and onnxruntime's second run).
@@ -129,8 +138,10 @@ every frame, and of the same with masks by rasterisation against masks by per-pi
 casting (the reference), in the same process."
     )]
     Gt {
+        /// Frames of ground truth per repeat.
         #[arg(long, default_value_t = 400)]
         frames: usize,
+        /// Repeats; medians are printed.
         #[arg(long, default_value_t = 3)]
         repeats: usize,
         /// Folder holding `fixtures/`.

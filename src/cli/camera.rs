@@ -70,6 +70,7 @@ hmdkit camera undistort --camera cam.yaml frame.png -o pano.png --view equirect 
         after_help = "Example:\n  hmdkit camera project --camera cam.yaml 0.1,0.2,1.0 1,0,-0.05"
     )]
     Project {
+        /// The camera (any format `camera convert` reads).
         #[arg(long)]
         camera: PathBuf,
         /// Points as X,Y,Z.
@@ -81,6 +82,7 @@ hmdkit camera undistort --camera cam.yaml frame.png -o pano.png --view equirect 
         after_help = "Example:\n  hmdkit camera unproject --camera cam.yaml 320,240 600.5,230"
     )]
     Unproject {
+        /// The camera (any format `camera convert` reads).
         #[arg(long)]
         camera: PathBuf,
         /// Pixels as U,V.

@@ -40,6 +40,7 @@ and counted. The output appears whole at the end, or not at all."
         /// A recording, `tcp://host:port` (DV's network stream: records it until it closes) or
         /// `-` (stdin).
         input: String,
+        /// The file to write: `.aedat4`, or `.h5` (the authors' events.h5 layout).
         output: PathBuf,
         /// hmdkit sequence.json whose frame times give events.h5's frame_index.
         #[arg(long)]

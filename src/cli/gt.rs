@@ -30,8 +30,10 @@ Copies frames and masks into --out (which may be one of the shards) and writes s
 with every frame in order. Frames missing or present in two shards are errors."
     )]
     Merge {
+        /// The merged ground-truth folder.
         #[arg(long)]
         out: PathBuf,
+        /// The shards' output folders (`gt run --shard I/N --out ...`).
         #[arg(required = true)]
         shards: Vec<PathBuf>,
     },
@@ -43,8 +45,10 @@ otherwise, bones as lines), /ego/joints2d (foxglove.ImageAnnotations), /ego/mask
 (foxglove.RawImage, mono8). JSON encoding; stamped time_s."
     )]
     Mcap {
+        /// hmdkit's ground truth folder (with sequence.json).
         #[arg(long)]
         gt: PathBuf,
+        /// The MCAP file to write.
         #[arg(short, long)]
         out: PathBuf,
     },
@@ -75,6 +79,7 @@ rule)."
         /// Sequence folder name.
         #[arg(long)]
         name: String,
+        /// The split list the sequence joins: train, val or test.
         #[arg(long, default_value = "train")]
         split: String,
         /// Index of the first frame in the allocentric RGB recording.
@@ -170,6 +175,7 @@ pub struct RunArgs {
     /// Skip frames already written.
     #[arg(long)]
     resume: bool,
+    /// Output folder: sequence.json, frames/, masks/.
     #[arg(long)]
     out: PathBuf,
 }

@@ -27,10 +27,13 @@ pub struct Args {
     /// Folder (or one image) of RGB images showing both boards.
     #[arg(long)]
     rgb_images: PathBuf,
+    /// The floor board's target file (seen by the event camera and the RGB camera).
     #[arg(long)]
     floor_target: PathBuf,
+    /// The head board's target file (on the headset).
     #[arg(long)]
     head_target: PathBuf,
+    /// hmd.yaml to write (M_CE = T_event_from_head, with M_E, M_F, M_H).
     #[arg(short, long)]
     out: PathBuf,
 }

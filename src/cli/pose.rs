@@ -16,10 +16,13 @@ Prints T_camera_from_board (row-major 4x4, metres), per-corner reprojection erro
 standard deviations; --json for machine-readable output."
 )]
 pub struct Args {
+    /// The camera (any format `camera convert` reads).
     #[arg(long)]
     camera: PathBuf,
+    /// The board's target file.
     #[arg(long)]
     target: PathBuf,
+    /// The image of the board.
     image: PathBuf,
     /// Print JSON.
     #[arg(long)]

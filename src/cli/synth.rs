@@ -36,8 +36,10 @@ weights; not SMPL), smpl/NNNNNN.json (EasyMocap: Rh, Th, poses, shapes) of the b
 in a z-up world, and trajectory.csv (M_WE of a headset camera rigid with the body)."
     )]
     Sequence {
+        /// Output folder (smpl/, trajectory.csv, model.npz).
         #[arg(long)]
         out: PathBuf,
+        /// Frames of the sequence.
         #[arg(long, default_value_t = 30)]
         frames: usize,
     },

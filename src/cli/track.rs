@@ -29,11 +29,13 @@ pub struct Args {
     /// Hand-eye result (`hmdkit handeye`).
     #[arg(long)]
     hmd: PathBuf,
+    /// The trajectory to write: `.csv` or `.json` (per frame M_WC, M_WE, status, views).
     #[arg(short, long)]
     out: PathBuf,
     /// Frame rate of the recording (for time_s).
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
+    /// Cameras that must see the head board for a frame to be solved.
     #[arg(long, default_value_t = 2)]
     min_views: usize,
     /// Interpolate gaps of at most this many frames.
