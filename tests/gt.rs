@@ -940,3 +940,52 @@ fn run_and_eval_score_zero_for_a_model_in_the_authors_frame() {
         .unwrap();
     assert!(mpjpe > 100.0, "{raw}");
 }
+
+/// `kill -9` in the middle of `gt run` (a real signal): no file that looks complete is left
+/// (every `frames/*.json` parses, no `sequence.json`), and `--resume` then writes a
+/// `sequence.json` byte-identical to an uninterrupted run's.
+#[test]
+fn killed_gt_run_resumes_to_the_uninterrupted_result() {
+    let (t, cam) = ground_truth_of_sequence(40, &[], "full");
+    let root = t.path();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(gt_args(&cam, "killed"))
+        .current_dir(root)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let frames = root.join("killed/frames");
+    let count = || {
+        std::fs::read_dir(&frames)
+            .map(|d| d.filter(|e| e.is_ok()).count())
+            .unwrap_or(0)
+    };
+    let start = std::time::Instant::now();
+    while count() < 3 && start.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    let status = child.wait().unwrap();
+    let written = count();
+    if status.success() {
+        eprintln!("*** gt run finished before the kill; the resume below checks nothing new ***");
+    }
+    assert!(!root.join("killed/sequence.json").exists() || status.success());
+    for e in std::fs::read_dir(&frames).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "json") {
+            let text = std::fs::read_to_string(&p).unwrap();
+            serde_json::from_str::<FrameGt>(&text)
+                .unwrap_or_else(|e| panic!("{}: a partial frame file: {e}", p.display()));
+        }
+    }
+    let mut a = gt_args(&cam, "killed");
+    a.push("--resume");
+    let out = common::hmdkit_ok_in(root, &a);
+    eprintln!("killed after {written} frame files; resume: {out}");
+    assert_eq!(
+        std::fs::read(root.join("killed/sequence.json")).unwrap(),
+        std::fs::read(root.join("full/sequence.json")).unwrap()
+    );
+}
