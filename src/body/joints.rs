@@ -251,9 +251,9 @@ pub fn read_bvh(path: &Path) -> Result<JointTable> {
         })
         .collect::<Result<_>>()?;
     ensure!(
-        values.len() >= n * per_frame,
-        "{p}: {n} frames of {per_frame} channels need {} values, the file has {}",
-        n * per_frame,
+        n.checked_mul(per_frame)
+            .is_some_and(|need| values.len() >= need),
+        "{p}: {n} frames of {per_frame} channels need {n} x {per_frame} values, the file has {}",
         values.len()
     );
     let mut frames = Vec::with_capacity(n);
@@ -375,6 +375,16 @@ Frame Time: 0.01
 10 900 20 0 0 0 0 0 0
 10 900 20 0 0 90 90 0 0
 ";
+
+    /// A frame count no file can hold (it overflowed the value count before) is an error.
+    #[test]
+    fn bvh_with_an_absurd_frame_count_is_an_error() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("big.bvh");
+        std::fs::write(&p, BVH.replace("Frames: 2", "Frames: 1e30")).unwrap();
+        let e = read_bvh(&p).unwrap_err().to_string();
+        assert!(e.contains("frames of 9 channels"), "{e}");
+    }
 
     #[test]
     fn bvh_forward_kinematics_units_and_axes() {

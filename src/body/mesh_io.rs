@@ -103,7 +103,8 @@ fn ply(bytes: &[u8]) -> Result<Vec<Point3<f64>>> {
             t => bail!("unknown property type {t}"),
         })
     };
-    let mut out = Vec::with_capacity(count);
+    // The declared count is the file's word: reserve no more than its bytes can hold.
+    let mut out = Vec::with_capacity(count.min(body.len()));
     match format.as_str() {
         "ascii" => {
             let text = std::str::from_utf8(body).context("the body is not text")?;
@@ -134,7 +135,7 @@ fn ply(bytes: &[u8]) -> Result<Vec<Point3<f64>>> {
             let sizes: Vec<usize> = types.iter().map(|t| size(t)).collect::<Result<_>>()?;
             let stride: usize = sizes.iter().sum();
             ensure!(
-                body.len() >= count * stride,
+                count.checked_mul(stride).is_some_and(|n| body.len() >= n),
                 "{count} vertices declared, the file is truncated"
             );
             let read = |at: usize, k: usize| -> f64 {
@@ -173,6 +174,26 @@ fn ply(bytes: &[u8]) -> Result<Vec<Point3<f64>>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A vertex count no file can hold: an error, not an allocation of exabytes.
+    #[test]
+    fn ply_with_an_absurd_vertex_count_is_an_error() {
+        let d = tempfile::tempdir().unwrap();
+        for (f, body) in [
+            ("ascii", &b"1 2 3\n"[..]),
+            ("binary_little_endian", &[0u8; 24][..]),
+        ] {
+            let p = d.path().join(format!("{f}.ply"));
+            let mut b = format!(
+                "ply\nformat {f} 1.0\nelement vertex 18446744073709551615\nproperty double x\nproperty double y\nproperty double z\nend_header\n"
+            )
+            .into_bytes();
+            b.extend_from_slice(body);
+            std::fs::write(&p, b).unwrap();
+            let e = read_mesh_vertices(&p).unwrap_err();
+            assert!(format!("{e:#}").contains("vertices declared"), "{e:#}");
+        }
+    }
 
     #[test]
     fn obj_and_ply_in_three_encodings() {
