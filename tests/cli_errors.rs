@@ -419,15 +419,7 @@ fn synth_and_intrinsics_are_deterministic() {
 fn pose_reports_a_board_that_is_not_found() {
     let t = common::tmp();
     let img = t.path().join("blank.png");
-    write_png(
-        &img,
-        &GrayImage {
-            width: 640,
-            height: 480,
-            data: vec![90; 640 * 480],
-        },
-    )
-    .unwrap();
+    common::blank_png(&img);
     let cam = fixture_camera();
     let (code, _, err) = hmdkit(&[
         "pose",
@@ -621,15 +613,7 @@ fn implausible_square_size_is_warned_about() {
     )
     .unwrap();
     let img = t.path().join("blank.png");
-    write_png(
-        &img,
-        &GrayImage {
-            width: 640,
-            height: 480,
-            data: vec![90; 640 * 480],
-        },
-    )
-    .unwrap();
+    common::blank_png(&img);
     let cam = fixture_camera();
     let (_, _, err) = hmdkit(&[
         "pose",

@@ -694,18 +694,7 @@ fn converted_h5_files_keep_their_own_sensor_size() {
                 on: true,
             })
             .collect();
-        let p = dir.path().join(name);
-        std::fs::write(
-            &p,
-            hmdkit::events::aedat4::write_aedat4(
-                &ev,
-                size,
-                hmdkit::events::aedat4::Compression::None,
-                10,
-            )
-            .unwrap(),
-        )
-        .unwrap();
+        write_events(&dir.path().join(name), &ev, size);
     };
     rec("a.aedat4", (320, 240));
     rec("b.aedat4", (640, 480));

@@ -884,17 +884,7 @@ fn run_and_eval_score_zero_for_a_model_in_the_authors_frame() {
         })
         .collect();
     let rec = root.join("events.aedat4");
-    std::fs::write(
-        &rec,
-        hmdkit::events::aedat4::write_aedat4(
-            &events,
-            (640, 480),
-            hmdkit::events::aedat4::Compression::Lz4,
-            64,
-        )
-        .unwrap(),
-    )
-    .unwrap();
+    common::write_events(&rec, &events, (640, 480));
     let score = |frame: Option<hmdkit::infer::J3dFrame>, out: &str| -> String {
         let mut model = TrainingFrameTruth {
             contract: hmdkit::infer::Contract {

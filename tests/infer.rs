@@ -628,17 +628,7 @@ fn run_refuses_bad_input_cleanly() {
             on: true,
         })
         .collect();
-    std::fs::write(
-        &small,
-        hmdkit::events::aedat4::write_aedat4(
-            &ev,
-            (320, 240),
-            hmdkit::events::aedat4::Compression::None,
-            10,
-        )
-        .unwrap(),
-    )
-    .unwrap();
+    write_events(&small, &ev, (320, 240));
     let cam = root().join("fixtures/cameras/eventego3d-intrinsics.json");
     let e = hmdkit_fails_in(
         dir.path(),

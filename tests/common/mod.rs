@@ -119,3 +119,27 @@ pub fn python_with(modules: &[&str]) -> Option<String> {
     println!("SKIPPED: python3 without {}", modules.join(", "));
     None
 }
+
+/// Write `events` as an AEDAT 4 file of a `size` sensor (LZ4 packets of 64 events).
+#[allow(dead_code)]
+pub fn write_events(path: &Path, events: &[hmdkit::events::Event], size: (u32, u32)) {
+    let bytes = hmdkit::events::aedat4::write_aedat4(
+        events,
+        size,
+        hmdkit::events::aedat4::Compression::Lz4,
+        64,
+    )
+    .unwrap();
+    std::fs::write(path, bytes).unwrap();
+}
+
+/// A uniform grey 640x480 PNG at `path` (an image with no board).
+#[allow(dead_code)]
+pub fn blank_png(path: &Path) {
+    let img = hmdkit::imageio::GrayImage {
+        width: 640,
+        height: 480,
+        data: vec![90; 640 * 480],
+    };
+    hmdkit::imageio::write_png(path, &img).unwrap();
+}
