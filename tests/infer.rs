@@ -962,3 +962,91 @@ fn json_stats_give_the_mode_and_the_latency_distribution() {
         assert_eq!(v["events_dropped"]["corrupt_timestamp"], 0);
     }
 }
+
+/// Live input under abuse, on loopback: a sender of garbage, one that disconnects in the
+/// middle of a packet, one that stalls, and one that floods far faster than real time. Each
+/// run ends cleanly (no panic, exit status 0 or 1 with a message), the stalled stream is read
+/// whole, the flood's dropped windows are counted, and memory stays bounded.
+#[test]
+fn live_tcp_input_under_abuse() {
+    use std::io::Write;
+    let dir = tmp();
+    let session = network_stream(&std::fs::read(sweep_recording(dir.path(), 4, 0)).unwrap());
+    let flood = network_stream(
+        &std::fs::read(sweep_recording_from(dir.path(), 600, 0, 0, "flood.aedat4")).unwrap(),
+    );
+    let mut garbage = vec![0u8; 1 << 16];
+    let mut s = 0x1234_5678u32;
+    for b in garbage.iter_mut() {
+        s ^= s << 13;
+        s ^= s >> 17;
+        s ^= s << 5;
+        *b = s as u8;
+    }
+    // Each sender: what it writes, with pauses, before it closes.
+    type Sender = Box<dyn FnOnce(&mut std::net::TcpStream) + Send>;
+    let cases: Vec<(&str, Sender)> = vec![
+        ("garbage", Box::new(move |c| drop(c.write_all(&garbage)))),
+        ("mid-packet", {
+            let b = session.clone();
+            Box::new(move |c| drop(c.write_all(&b[..b.len() / 2 + 7])))
+        }),
+        ("stall", {
+            let b = session.clone();
+            Box::new(move |c| {
+                let _ = c.write_all(&b[..b.len() / 3]);
+                std::thread::sleep(std::time::Duration::from_millis(1500));
+                let _ = c.write_all(&b[b.len() / 3..]);
+            })
+        }),
+        ("flood", Box::new(move |c| drop(c.write_all(&flood)))),
+    ];
+    let model = fixture_model();
+    for (name, send) in cases {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = format!("tcp://127.0.0.1:{}", listener.local_addr().unwrap().port());
+        let server = std::thread::spawn(move || {
+            let (mut c, _) = listener.accept().unwrap();
+            send(&mut c);
+        });
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(run_args(model.to_str().unwrap(), &addr, "p.jsonl", &[]))
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        server.join().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            matches!(out.status.code(), Some(0 | 1)) && !err.contains("panicked"),
+            "{name}: {:?}\n{err}",
+            out.status
+        );
+        assert!(
+            out.status.success() || err.contains(&addr),
+            "{name}: the error names the stream\n{err}"
+        );
+        match name {
+            "stall" => assert!(err.contains("2400 events"), "{name}: {err}"),
+            "flood" => {
+                let dropped: u64 = err
+                    .split("windows: ")
+                    .nth(1)
+                    .and_then(|r| r.split_whitespace().next())
+                    .and_then(|n| n.parse().ok())
+                    .unwrap_or_else(|| panic!("no dropped count in {err}"));
+                assert!(err.contains("360000 events") && dropped > 0, "{err}");
+            }
+            _ => {}
+        }
+    }
+    // The children's peak resident memory (the largest of every child this test binary ran).
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: getrusage writes the struct it is given.
+    assert_eq!(
+        unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut usage) },
+        0
+    );
+    let peak_mb = usage.ru_maxrss as f64 / 1024.0;
+    eprintln!("peak RSS of hmdkit children: {peak_mb:.0} MB");
+    assert!(peak_mb < 1024.0, "{peak_mb} MB");
+}
