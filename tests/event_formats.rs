@@ -725,3 +725,47 @@ fn converted_h5_files_keep_their_own_sensor_size() {
         "{stderr}"
     );
 }
+
+/// `kill -9` (a real signal) in the middle of `events convert`, while its input (stdin) is
+/// still streaming: neither output format leaves a file under the output's name, and nothing
+/// named like it.
+#[test]
+fn killed_convert_leaves_no_output() {
+    use std::io::Write;
+    let dir = tmp();
+    let ev: Vec<Event> = (0..20_000i64)
+        .map(|i| Event {
+            t_us: i * 10,
+            x: (i % 640) as i16,
+            y: (i % 480) as i16,
+            on: i % 2 == 0,
+        })
+        .collect();
+    let rec = dir.path().join("in.aedat4");
+    write_events(&rec, &ev, (640, 480));
+    let bytes = std::fs::read(&rec).unwrap();
+    for out in ["out.h5", "out.aedat4"] {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(["events", "convert", "-", out])
+            .current_dir(dir.path())
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        // All but the end: the converter has written events and waits for more.
+        stdin.write_all(&bytes[..bytes.len() - 100]).unwrap();
+        stdin.flush().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        drop(stdin);
+        let left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("out") || n.contains("event_meta"))
+            .collect();
+        assert!(left.is_empty(), "{out}: left {left:?}");
+    }
+}
