@@ -666,3 +666,410 @@ fn outputs_written_into_the_image_folder_are_not_read_as_views() {
     };
     assert_eq!(views("again.yaml"), views("cam.yaml"));
 }
+
+/// A table of bad inputs across the commands: each fails with exit status 1 (2 where clap
+/// rejects an argument's value), a message that
+/// names the problem (and the file, where there is one), no panic or backtrace, and leaves
+/// no output under the name it was asked for. `cargo test bad_input_table -- --nocapture`
+/// prints the table (docs/reliability.md).
+#[test]
+fn bad_input_table() {
+    let t = common::tmp();
+    let d = t.path();
+    let w = |name: &str, text: &[u8]| std::fs::write(d.join(name), text).unwrap();
+    let cam = fixture_camera().display().to_string();
+    let target = target_path();
+    let model = common::root()
+        .join("fixtures/model/stateless_tiny.onnx")
+        .display()
+        .to_string();
+    let ev: Vec<hmdkit::events::Event> = (0..2000)
+        .map(|i| hmdkit::events::Event {
+            t_us: i * 50,
+            x: (i % 640) as i16,
+            y: 9,
+            on: i % 2 == 0,
+        })
+        .collect();
+    common::write_events(&d.join("ok.aedat4"), &ev, (640, 480));
+    w("empty.aedat4", b"");
+    w("text.h5", b"this is not an HDF5 file");
+    w(
+        "random.mcap",
+        &[
+            0x89, 0x4d, 0x43, 0x41, 0x50, 0x30, 0x0d, 0x0a, 1, 2, 3, 4, 5,
+        ],
+    );
+    w(
+        "bad.json",
+        br#"{"width": 640, "height": 480, "pol": [], "xc": 1, "yc": 1, "c": 1, "d": 0, "e": 0}"#,
+    );
+    w(
+        "extra.yaml",
+        b"model: scaramuzza\nimage_size: {width: 640, height: 480}\nwhatever: 1\n",
+    );
+    w(
+        "circles.yaml",
+        b"name: c\nkind: circles\ninner_corners: {rows: 4, cols: 5}\nsquare_size_m: 0.03\n",
+    );
+    w("actions.csv", b"name,start,end\nwalk,0\n");
+    w("pred.jsonl", b"{\"t_us\": 0, \"j3d\": 5}\n");
+    let joints = vec!["[0.0, 0.1, 1.0]"; 16].join(", ");
+    w(
+        "good.jsonl",
+        format!("{{\"t_us\": 0, \"j3d\": [{joints}]}}\n").as_bytes(),
+    );
+    w("nan.jsonl", b"{\"t_us\": 0, \"j3d\": [[NaN, 0, 0]]}\n");
+    w("notes.txt", b"no camera here\n");
+    w("model.onnx", b"\x08\x07garbage");
+    std::fs::create_dir_all(d.join("noimages")).unwrap();
+    // (arguments, a word of the message, the output that must not appear)
+    let cases: Vec<(Vec<String>, &str, Option<&str>)> = [
+        (
+            vec!["camera", "convert", "missing.yaml", "o1.json"],
+            "missing.yaml",
+            Some("o1.json"),
+        ),
+        (
+            vec!["camera", "convert", &cam, "o2.xyz"],
+            "cannot tell the camera format",
+            Some("o2.xyz"),
+        ),
+        (
+            vec!["camera", "convert", "bad.json", "o3.yaml"],
+            "pol",
+            Some("o3.yaml"),
+        ),
+        (
+            vec!["camera", "convert", "extra.yaml", "o4.json"],
+            "extra.yaml",
+            Some("o4.json"),
+        ),
+        (
+            vec!["camera", "convert", "notes.txt", "o5.yaml"],
+            "notes.txt",
+            Some("o5.yaml"),
+        ),
+        (
+            vec!["camera", "project", "--camera", &cam, "1,2"],
+            "1,2",
+            None,
+        ),
+        (
+            vec!["camera", "project", "--camera", "missing.json", "0,0,1"],
+            "missing.json",
+            None,
+        ),
+        (
+            vec!["events", "info", "missing.aedat4"],
+            "missing.aedat4",
+            None,
+        ),
+        (
+            vec!["events", "info", "notes.txt"],
+            "unknown event file type",
+            None,
+        ),
+        (vec!["events", "info", "empty.aedat4"], "empty.aedat4", None),
+        (vec!["events", "info", "text.h5"], "text.h5", None),
+        (
+            vec!["events", "convert", "ok.aedat4", "o6.txt"],
+            ".aedat4 or .h5",
+            Some("o6.txt"),
+        ),
+        (
+            vec!["events", "convert", "missing.aedat4", "o7.h5"],
+            "missing.aedat4",
+            Some("o7.h5"),
+        ),
+        (
+            vec![
+                "events",
+                "convert",
+                "ok.aedat4",
+                "o8.h5",
+                "--sensor",
+                "640by480",
+            ],
+            "WxH",
+            Some("o8.h5"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                "missing.onnx",
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o9.jsonl",
+            ],
+            "missing.onnx",
+            Some("o9.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                "model.onnx",
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o10.jsonl",
+            ],
+            "not an ONNX model",
+            Some("o10.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o11.jsonl",
+                "--stride-events",
+                "0",
+            ],
+            "--stride-events",
+            Some("o11.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o12.jsonl",
+                "--window-ms",
+                "0",
+            ],
+            "--window-ms",
+            Some("o12.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o13.jsonl",
+                "--threads",
+                "0",
+            ],
+            "--threads",
+            Some("o13.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o14.jsonl",
+                "--reconnect-s=-1",
+            ],
+            "--reconnect-s",
+            Some("o14.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "empty.aedat4",
+                "--out",
+                "o15.jsonl",
+            ],
+            "empty.aedat4",
+            Some("o15.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o16.jsonl",
+                "--mode",
+                "fast",
+            ],
+            "latency or throughput",
+            Some("o16.jsonl"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o17.jsonl",
+                "--j3d-frame",
+                "opengl",
+            ],
+            "camera",
+            Some("o17.jsonl"),
+        ),
+        (
+            vec!["eval", "--pred", "missing.jsonl", "--gt", "good.jsonl"],
+            "missing.jsonl",
+            None,
+        ),
+        (
+            vec!["eval", "--pred", "pred.jsonl", "--gt", "pred.jsonl"],
+            "j3d",
+            None,
+        ),
+        (
+            vec!["eval", "--pred", "nan.jsonl", "--gt", "nan.jsonl"],
+            "nan.jsonl",
+            None,
+        ),
+        (
+            vec![
+                "eval",
+                "--pred",
+                "pred.jsonl",
+                "--gt",
+                "pred.jsonl",
+                "--max-dt-ms=-1",
+            ],
+            "--max-dt-ms",
+            None,
+        ),
+        (
+            vec![
+                "eval",
+                "--pred",
+                "pred.jsonl",
+                "--gt",
+                "pred.jsonl",
+                "--time-offset",
+                "nan",
+            ],
+            "--time-offset",
+            None,
+        ),
+        (
+            vec!["pose", "--camera", &cam, "--target", &target, "missing.png"],
+            "missing.png",
+            None,
+        ),
+        (
+            vec![
+                "pose",
+                "--camera",
+                &cam,
+                "--target",
+                "circles.yaml",
+                "missing.png",
+            ],
+            "circles",
+            None,
+        ),
+        (
+            vec![
+                "intrinsics",
+                "--target",
+                &target,
+                "--images",
+                "noimages",
+                "-o",
+                "o18.yaml",
+            ],
+            "no images",
+            Some("o18.yaml"),
+        ),
+        (
+            vec![
+                "intrinsics",
+                "--target",
+                "missing.yaml",
+                "--images",
+                "noimages",
+                "-o",
+                "o19.yaml",
+            ],
+            "missing.yaml",
+            Some("o19.yaml"),
+        ),
+        (
+            vec!["gt", "merge", "--out", "o20", "missing_shard"],
+            "missing_shard",
+            Some("o20/sequence.json"),
+        ),
+        (
+            vec!["gt", "mcap", "--gt", "missing_gt", "-o", "o21.mcap"],
+            "missing_gt",
+            Some("o21.mcap"),
+        ),
+        (
+            vec![
+                "track",
+                "--rig",
+                "missing_rig",
+                "--target",
+                &target,
+                "--hmd",
+                "missing.yaml",
+                "-o",
+                "o22.csv",
+            ],
+            "missing_rig",
+            Some("o22.csv"),
+        ),
+        (
+            vec!["demo", "--root", "noimages", "--out", "o23"],
+            "--root",
+            Some("o23"),
+        ),
+    ]
+    .into_iter()
+    .map(|(a, m, o)| (a.into_iter().map(str::to_string).collect(), m, o))
+    .collect();
+    let mut rows = vec!["| command | message (first line) |\n|---|---|".to_string()];
+    for (args, needle, output) in &cases {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(&a)
+            .current_dir(d)
+            .env("RUST_BACKTRACE", "1")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        let first = err
+            .lines()
+            .find(|l| l.starts_with("error"))
+            .unwrap_or("")
+            .to_string();
+        // 1 for hmdkit's errors, 2 for an argument clap cannot parse.
+        assert!(matches!(out.status.code(), Some(1 | 2)), "{a:?}: {err}");
+        assert!(
+            !err.contains("panicked") && !err.contains("backtrace"),
+            "{a:?}: {err}"
+        );
+        assert!(err.contains(needle), "{a:?}: expected {needle:?} in {err}");
+        if let Some(o) = output {
+            assert!(!d.join(o).exists(), "{a:?}: {o} was written");
+        }
+        rows.push(format!(
+            "| `hmdkit {}` | {} |",
+            a.join(" "),
+            first.replace('|', "\\|")
+        ));
+    }
+    println!("{}", rows.join("\n"));
+    assert!(cases.len() >= 35, "{} cases", cases.len());
+}

@@ -67,6 +67,7 @@ impl std::str::FromStr for J3dFrame {
     /// `camera` or `eventego3d_training` (or `eventego3d-training`).
     fn from_str(s: &str) -> Result<Self> {
         J3dFrame::from_metadata(Some(&s.replace('-', "_")))
+            .map_err(|_| anyhow::anyhow!("{s:?}: expected camera or eventego3d-training"))
     }
 }
 
