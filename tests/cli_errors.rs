@@ -1035,6 +1035,82 @@ fn bad_input_table() {
             "--root",
             Some("o23"),
         ),
+        (
+            vec![
+                "camera",
+                "undistort",
+                "--camera",
+                &cam,
+                "missing.png",
+                "-o",
+                "o24.png",
+            ],
+            "missing.png",
+            Some("o24.png"),
+        ),
+        (
+            vec![
+                "gt",
+                "ee3d",
+                "--gt",
+                "missing_gt",
+                "--trajectory",
+                "t.csv",
+                "--out",
+                "o25",
+                "--name",
+                "s",
+            ],
+            "missing_gt",
+            Some("o25/s"),
+        ),
+        (
+            vec![
+                "synth",
+                "board",
+                "--camera",
+                "missing.json",
+                "--target",
+                &target,
+                "--out",
+                "o26",
+            ],
+            "missing.json",
+            Some("o26/truth.json"),
+        ),
+        (
+            vec![
+                "handeye",
+                "--event-camera",
+                "missing.json",
+                "--event-images",
+                "noimages",
+                "--rgb-camera",
+                "missing_rgb.yaml",
+                "--rgb-images",
+                "noimages",
+                "--floor-target",
+                &target,
+                "--head-target",
+                &target,
+                "-o",
+                "o27.yaml",
+            ],
+            "missing.json",
+            Some("o27.yaml"),
+        ),
+        (
+            vec![
+                "events",
+                "convert",
+                "ok.aedat4",
+                "o28.h5",
+                "--gt",
+                "missing.json",
+            ],
+            "missing.json",
+            Some("o28.h5"),
+        ),
     ]
     .into_iter()
     .map(|(a, m, o)| (a.into_iter().map(str::to_string).collect(), m, o))
@@ -1071,5 +1147,5 @@ fn bad_input_table() {
         ));
     }
     println!("{}", rows.join("\n"));
-    assert!(cases.len() >= 35, "{} cases", cases.len());
+    assert!(cases.len() >= 40, "{} cases", cases.len());
 }
