@@ -62,6 +62,25 @@ fn ground_truth_of_sequence(
     (t, cam)
 }
 
+/// `hmdkit gt ee3d` of `root/gt` with `root/trajectory.csv` into `root/EE3D/<name>`, plus
+/// `extra`.
+fn gt_ee3d(root: &Path, name: &str, extra: &[&str]) {
+    let mut a = vec![
+        "gt",
+        "ee3d",
+        "--gt",
+        "gt",
+        "--trajectory",
+        "trajectory.csv",
+        "--out",
+        "EE3D",
+        "--name",
+        name,
+    ];
+    a.extend_from_slice(extra);
+    common::hmdkit_ok_in(root, &a);
+}
+
 fn sequence(dir: &Path) -> Sequence {
     serde_json::from_str(&std::fs::read_to_string(dir.join("sequence.json")).unwrap()).unwrap()
 }
@@ -253,21 +272,12 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
         .unwrap(),
     )
     .unwrap();
-    common::hmdkit_ok_in(
+    gt_ee3d(
         root,
+        "seq01",
         &[
-            "gt",
-            "ee3d",
             "--events",
             "events.aedat4",
-            "--gt",
-            "gt",
-            "--trajectory",
-            "trajectory.csv",
-            "--out",
-            "EE3D",
-            "--name",
-            "seq01",
             "--split",
             "test",
             "--camera",
@@ -729,23 +739,7 @@ flat.tofile(f'{sys.argv[1]}/want.bin')
     // eval with EE3D ground truth: the sequence against its own EE3D copy scores 0.
     let (t2, _) = ground_truth_of_sequence(4, &[], "gt");
     let root = t2.path();
-    common::hmdkit_ok_in(
-        root,
-        &[
-            "gt",
-            "ee3d",
-            "--gt",
-            "gt",
-            "--trajectory",
-            "trajectory.csv",
-            "--out",
-            "EE3D",
-            "--name",
-            "s1",
-            "--j2d-convention",
-            "physical",
-        ],
-    );
+    gt_ee3d(root, "s1", &["--j2d-convention", "physical"]);
     let out = common::hmdkit_ok_in(
         root,
         &[
@@ -845,23 +839,7 @@ impl hmdkit::infer::Backend for TrainingFrameTruth {
 fn run_and_eval_score_zero_for_a_model_in_the_authors_frame() {
     let (t, cam) = ground_truth_of_sequence(5, &[2], "gt");
     let root = t.path();
-    common::hmdkit_ok_in(
-        root,
-        &[
-            "gt",
-            "ee3d",
-            "--gt",
-            "gt",
-            "--trajectory",
-            "trajectory.csv",
-            "--out",
-            "EE3D",
-            "--name",
-            "seq01",
-            "--camera",
-            &cam,
-        ],
-    );
+    gt_ee3d(root, "seq01", &["--camera", &cam]);
     let truth = hmdkit::gt::ee3d::read_poses(&root.join("EE3D/seq01")).unwrap();
     let rotated: Vec<Vec<f32>> = truth
         .iter()

@@ -190,7 +190,7 @@ use crate::camera::formats::Provenance;
 use crate::imageio::read_gray;
 use crate::synth::board::iso_to_rows;
 use crate::target::Target;
-use crate::target::detect::{detect_board, detect_boards, is_grid_mismatch};
+use crate::target::detect::{GridMismatches, detect_board, detect_boards};
 
 /// Image files of a folder, or the one file given.
 pub fn images_of(p: &Path) -> Result<Vec<PathBuf>> {
@@ -220,39 +220,6 @@ fn check_size(cam: &Camera, img: &crate::imageio::GrayImage, p: &Path) -> Result
     Ok(())
 }
 
-/// Images whose grid runs past a target's corners ([`crate::target::detect::GridContinues`]): each is skipped and
-/// named, and only when every image of a set does it is the target file called wrong.
-#[derive(Default)]
-struct Mismatched {
-    first: Option<anyhow::Error>,
-    count: usize,
-}
-
-impl Mismatched {
-    /// The detection of image `p`; `None` (skipped, with a warning) on a grid mismatch.
-    fn skip<T>(&mut self, p: &Path, r: Result<T>) -> Result<Option<T>> {
-        match r {
-            Ok(v) => Ok(Some(v)),
-            Err(e) if is_grid_mismatch(&e) => {
-                eprintln!("warning: {}: {e:#}; image skipped", p.display());
-                self.count += 1;
-                self.first.get_or_insert(e.context(p.display().to_string()));
-                Ok(None)
-            }
-            Err(e) => Err(e.context(p.display().to_string())),
-        }
-    }
-
-    fn fail_if_every_image(&mut self, images: usize) -> Result<()> {
-        match self.first.take() {
-            Some(e) if self.count == images => {
-                Err(e.context(format!("in every one of the {images} image(s)")))
-            }
-            _ => Ok(()),
-        }
-    }
-}
-
 /// Detect the boards, solve every pose and combine them. Images where a board is missing are
 /// skipped with a warning on stderr.
 pub fn handeye_from_images(
@@ -271,7 +238,7 @@ pub fn handeye_from_images(
         );
     }
     let mut ev = Vec::new();
-    let mut mismatched = Mismatched::default();
+    let mut mismatched = GridMismatches::default();
     for p in event_images {
         let img = read_gray(p)?;
         check_size(event_camera, &img, p)?;
@@ -296,7 +263,7 @@ pub fn handeye_from_images(
         );
     }
     let mut rgb = Vec::new();
-    let mut mismatched = Mismatched::default();
+    let mut mismatched = GridMismatches::default();
     for p in rgb_images {
         let img = read_gray(p)?;
         check_size(rgb_camera, &img, p)?;

@@ -12,7 +12,9 @@ use super::intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};
 use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
-use crate::target::detect::{Detection, Detector, detect_board, is_grid_mismatch, overlay};
+use crate::target::detect::{
+    Detection, Detector, GridMismatches, detect_board, is_grid_mismatch, overlay,
+};
 
 /// What happened to one input image.
 #[derive(Debug, Clone, Serialize)]
@@ -157,26 +159,16 @@ pub fn detect_folder(
         })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
-    let mismatched = found.iter().filter(|r| r.is_err()).count();
     let distinct = duplicate_of.iter().filter(|d| d.is_none()).count();
+    let mut mismatches = GridMismatches::default();
     let mut dets = Vec::with_capacity(found.len());
     let mut mismatch = vec![false; found.len()];
     for (i, r) in found.into_iter().enumerate() {
-        match r {
-            Ok(d) => dets.push(d),
-            Err(e) if mismatched == distinct => {
-                return Err(e.context(format!(
-                    "{}: in every one of the {distinct} image(s)",
-                    files[i].display()
-                )));
-            }
-            Err(e) => {
-                eprintln!("warning: {}: {e:#}; image skipped", files[i].display());
-                mismatch[i] = true;
-                dets.push(None);
-            }
-        }
+        let d = mismatches.skip(&files[i], r)?;
+        mismatch[i] = d.is_none();
+        dets.push(d.flatten());
     }
+    mismatches.fail_if_every_image(distinct)?;
     let detect_s = t1.elapsed().as_secs_f64();
     if let Some(dir) = debug_dir {
         for (i, im) in images.iter().enumerate() {

@@ -65,6 +65,40 @@ pub fn count_hint(images: &[GrayImage], target: &Target) -> String {
     base
 }
 
+/// Images whose grid runs past a target's corners ([`GridContinues`]): each is skipped and
+/// named, and only when every image of a set does it is the target file called wrong.
+#[derive(Default)]
+pub struct GridMismatches {
+    first: Option<anyhow::Error>,
+    count: usize,
+}
+
+impl GridMismatches {
+    /// The detection of image `p`; `None` (skipped, with a warning) on a grid mismatch.
+    pub fn skip<T>(&mut self, p: &std::path::Path, r: Result<T>) -> Result<Option<T>> {
+        match r {
+            Ok(v) => Ok(Some(v)),
+            Err(e) if is_grid_mismatch(&e) => {
+                eprintln!("warning: {}: {e:#}; image skipped", p.display());
+                self.count += 1;
+                self.first.get_or_insert(e.context(p.display().to_string()));
+                Ok(None)
+            }
+            Err(e) => Err(e.context(p.display().to_string())),
+        }
+    }
+
+    /// After a set of `images`: the first mismatch as the error when every image showed one.
+    pub fn fail_if_every_image(&mut self, images: usize) -> Result<()> {
+        match self.first.take() {
+            Some(e) if self.count == images => {
+                Err(e.context(format!("in every one of the {images} image(s)")))
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
 /// Which detector found the board.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
