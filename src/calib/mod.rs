@@ -2,6 +2,7 @@
 
 pub mod capture;
 pub mod compare;
+pub mod event_frames;
 pub mod handeye;
 pub mod intrinsics;
 pub mod model;

@@ -308,3 +308,222 @@ pub fn camera_meta(
         provenance: Some(Provenance::hmdkit(source)),
     })
 }
+
+/// A recording read whole into memory for calibration.
+pub struct Recording {
+    pub events: Vec<crate::events::Event>,
+    pub sensor: (u32, u32),
+    /// Why the reader stopped early (a truncated or corrupt file), if it did.
+    pub stopped: Option<String>,
+    pub read_s: f64,
+}
+
+/// Read `path` (any format [`crate::events::open`] reads) into memory, time-sorted, inside the
+/// sensor. The sensor size comes from the file, else `sensor`; neither is an error.
+pub fn read_recording(path: &Path, sensor: Option<(u32, u32)>, quiet: bool) -> Result<Recording> {
+    let t0 = std::time::Instant::now();
+    let mut src = crate::events::open(path)?;
+    let Some(sensor) = src.sensor_size().or(sensor) else {
+        bail!(
+            "{}: the recording does not declare its sensor size; give it with --sensor WxH (e.g. --sensor 640x480)",
+            path.display()
+        );
+    };
+    let pb = crate::util::spinner("reading events", quiet);
+    let mut events = Vec::new();
+    let mut batch = Vec::new();
+    while src.next_batch(&mut batch)? {
+        events.extend(batch.drain(..).filter(|e| e.in_sensor(sensor)));
+        pb.set_position(events.len() as u64);
+    }
+    pb.finish_and_clear();
+    if !events.is_sorted_by_key(|e| e.t_us) {
+        events.sort_by_key(|e| e.t_us);
+    }
+    Ok(Recording {
+        events,
+        sensor,
+        stopped: src.stopped(),
+        read_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Find the calibration moments of a recording, make a board image of each
+/// ([`super::event_frames`]) and detect the board on it, in parallel. Views are named
+/// `moment_NNN` (the image at the moment's reference time).
+pub fn detect_recording(
+    rec: &Recording,
+    target: &Target,
+    opts: &super::event_frames::EventFrameOptions,
+    debug_dir: Option<&Path>,
+    quiet: bool,
+) -> Result<(Detections, Vec<super::event_frames::Moment>, f64)> {
+    use super::event_frames::{find_moments, reconstruct};
+    let t0 = std::time::Instant::now();
+    let moments = match &opts.slides {
+        Some(s) => s.clone(),
+        None => find_moments(&rec.events, opts),
+    };
+    let balance = super::event_frames::polarity_balance(&rec.events, rec.sensor);
+    let segment_s = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
+    let pb = crate::util::progress(moments.len() as u64, "reconstructing", quiet);
+    let made: Vec<Option<(GrayImage, super::event_frames::Moment)>> = moments
+        .par_iter()
+        .map(|m| {
+            let r = reconstruct(&rec.events, rec.sensor, *m, opts, Some(&balance));
+            pb.inc(1);
+            r
+        })
+        .collect::<Result<_>>()?;
+    pb.finish_and_clear();
+    let reconstruct_s = t1.elapsed().as_secs_f64();
+    let t2 = std::time::Instant::now();
+    let found: Vec<Option<Detection>> = made
+        .par_iter()
+        .map(|m| match m {
+            // A grid past the target's corners on one moment is that moment's failure.
+            Some((img, _)) => match detect_board(img, target) {
+                Err(e) if is_grid_mismatch(&e) => Ok(None),
+                r => r,
+            },
+            None => Ok(None),
+        })
+        .collect::<Result<_>>()?;
+    let detect_s = t2.elapsed().as_secs_f64();
+    let mut views = Vec::new();
+    let mut status = Vec::new();
+    let mut kept = Vec::new();
+    for (k, (m, d)) in made.into_iter().zip(found).enumerate() {
+        let name = format!("moment_{k:03}");
+        if let (Some(dir), Some((img, _))) = (debug_dir, &m) {
+            crate::imageio::write_png(&dir.join(format!("{name}.png")), img)?;
+            let o = overlay(img, target, d.as_ref())?;
+            crate::imageio::write_png_mat(&dir.join(format!("{name}_corners.png")), &o)?;
+        }
+        let st = match (&m, &d) {
+            (None, _) => "too_few_events",
+            (Some(_), None) => "not_found",
+            (Some(_), Some(_)) => "found",
+        };
+        status.push(ImageStatus {
+            image: name.clone(),
+            status: st.to_string(),
+            detector: d.as_ref().map(|d| d.detector),
+        });
+        if let Some(d) = d {
+            views.push(View {
+                name,
+                corners_px: d.corners,
+            });
+        }
+        if let Some((_, mo)) = m {
+            kept.push(mo);
+        }
+    }
+    Ok((
+        Detections {
+            width: rec.sensor.0,
+            height: rec.sensor.1,
+            views,
+            status,
+            timings: Timings {
+                read_s: rec.read_s,
+                detect_s,
+                calibrate_s: 0.0,
+            },
+        },
+        kept,
+        segment_s + reconstruct_s,
+    ))
+}
+
+/// Read a recording, find its moments and detect the board on their images
+/// ([`detect_recording`]); [`calibrate_moments`] then calibrates.
+pub fn detect_in_recording(
+    path: &Path,
+    sensor: Option<(u32, u32)>,
+    target: &Target,
+    frame_opts: &super::event_frames::EventFrameOptions,
+    debug_dir: Option<&Path>,
+    quiet: bool,
+) -> Result<(Detections, RecordingReport)> {
+    let rec = read_recording(path, sensor, quiet)?;
+    if let Some(why) = &rec.stopped {
+        eprintln!(
+            "warning: {}: the recording ends early ({why}); calibrating from the {} events read",
+            path.display(),
+            rec.events.len()
+        );
+    }
+    if rec.events.is_empty() {
+        bail!("{}: no events in the recording", path.display());
+    }
+    let (det, moments, reconstruct_s) =
+        detect_recording(&rec, target, frame_opts, debug_dir, quiet)?;
+    let report = RecordingReport {
+        first_t_us: rec.events[0].t_us,
+        last_t_us: rec.events[rec.events.len() - 1].t_us,
+        events: rec.events.len(),
+        stopped: rec.stopped.clone(),
+        reconstruct_s,
+        moments,
+    };
+    Ok((det, report))
+}
+
+/// Calibrate from the views [`detect_in_recording`] found; errors say what was missing.
+pub fn calibrate_moments(
+    path: &Path,
+    det: &mut Detections,
+    rec: &RecordingReport,
+    target: &Target,
+    opts: &IntrinsicsOptions,
+) -> Result<Intrinsics> {
+    let found = det.views.len();
+    if rec.moments.is_empty() {
+        bail!(
+            "{}: no moment of motion found in {} events over {:.1} s (the board must be slid in view; --slides gives moments by hand)",
+            path.display(),
+            rec.events,
+            (rec.last_t_us - rec.first_t_us) as f64 * 1e-6
+        );
+    }
+    if found == 0 {
+        bail!(
+            "{}: the {}x{} board '{}' was not found in any of the {} moment(s) of motion; check the target file, or look at the images --debug-dir writes",
+            path.display(),
+            target.inner_corners.rows,
+            target.inner_corners.cols,
+            target.name,
+            rec.moments.len()
+        );
+    }
+    if found < 3 {
+        bail!(
+            "{}: the board was found in only {found} of {} moment(s); at least 3 views are needed (slide the board in more places)",
+            path.display(),
+            rec.moments.len()
+        );
+    }
+    let t = std::time::Instant::now();
+    let board = target.corners_board();
+    let cal = calibrate(&det.views, &board, det.width, det.height, opts)
+        .with_context(|| format!("{}: calibration failed", path.display()))?;
+    det.timings.calibrate_s = t.elapsed().as_secs_f64();
+    Ok(cal)
+}
+
+/// What calibrating from a recording saw.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingReport {
+    /// The first and last event's time, microseconds (moments are printed from the first).
+    pub first_t_us: i64,
+    pub last_t_us: i64,
+    pub events: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stopped: Option<String>,
+    /// Finding moments and making their images, seconds.
+    pub reconstruct_s: f64,
+    pub moments: Vec<super::event_frames::Moment>,
+}

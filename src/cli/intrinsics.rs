@@ -1,8 +1,12 @@
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 
-use crate::calib::pipeline::{calibrate_folder, camera_meta};
+use crate::calib::event_frames::EventFrameOptions;
+use crate::calib::pipeline::{
+    Detections, RecordingReport, calibrate_folder, calibrate_moments, camera_meta,
+    detect_in_recording,
+};
 use crate::calib::{IntrinsicsOptions, compare_models, report::write_report};
 use crate::camera::Camera;
 use crate::camera::formats::{read_camera, write_camera};
@@ -12,6 +16,7 @@ use crate::target::Target;
 #[derive(clap::Args)]
 #[command(
     after_help = "Example:\n  hmdkit intrinsics --target calib_targets/fisheye2-6x8-117mm.yaml --images frames/ -o cam.yaml\n\n\
+Or from an event recording (no E2VID): hmdkit intrinsics --target T --events session.aedat4 -o cam.yaml\n\n\
 Writes cam.yaml (hmdkit YAML; other formats by extension: .txt OCamCalib, .json MATLAB/ocam_python) \
 and cam_report.png. Errors are mean and RMS Euclidean reprojection errors in pixels."
 )]
@@ -20,8 +25,22 @@ pub struct Args {
     #[arg(long)]
     target: PathBuf,
     /// Folder of images (png, jpg, bmp, tif), all of one size.
+    #[arg(long, required_unless_present = "events", conflicts_with = "events")]
+    images: Option<PathBuf>,
+    /// Calibrate straight from an event recording (.aedat4, .mcap, .raw, .h5): the board
+    /// slid in view, held and carried between places.
     #[arg(long)]
-    images: PathBuf,
+    events: Option<PathBuf>,
+    /// Events: sensor size WxH, for a recording that does not declare it.
+    #[arg(long, value_parser = crate::cli::run::parse_size, requires = "events")]
+    sensor: Option<(u32, u32)>,
+    /// Events: reconstruction window, milliseconds (default: the board moves 15 px over it).
+    #[arg(long, requires = "events")]
+    window_ms: Option<f64>,
+    /// Events: the moments by hand, seconds from the first event, e.g. 0.3-0.8,1.9-2.4
+    /// (default: found from the event rate).
+    #[arg(long, requires = "events")]
+    slides: Option<String>,
     /// Output camera file.
     #[arg(short, long)]
     out: PathBuf,
@@ -56,13 +75,42 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         fix_stretch: a.fix_stretch,
         ..Default::default()
     };
-    let (det, cal) = calibrate_folder(&a.images, &target, &opts, a.debug_dir.as_deref(), quiet)?;
-    let meta = camera_meta(
-        &det,
-        &cal,
-        &opts,
-        &format!("hmdkit intrinsics --images {}", a.images.display()),
-    )?;
+    if let Some(d) = &a.debug_dir {
+        std::fs::create_dir_all(d)
+            .with_context(|| format!("{}: cannot create folder", d.display()))?;
+    }
+    let (det, cal, source, rec) = match (&a.images, &a.events) {
+        (Some(dir), _) => {
+            let (det, cal) = calibrate_folder(dir, &target, &opts, a.debug_dir.as_deref(), quiet)?;
+            (
+                det,
+                cal,
+                format!("hmdkit intrinsics --images {}", dir.display()),
+                None,
+            )
+        }
+        (None, Some(path)) => {
+            let mut fo = EventFrameOptions {
+                window_ms: a.window_ms,
+                ..Default::default()
+            };
+            if let Some(s) = &a.slides {
+                fo.slides = Some(parse_slides(s, path)?);
+            }
+            let (mut det, rec) =
+                detect_in_recording(path, a.sensor, &target, &fo, a.debug_dir.as_deref(), quiet)?;
+            print_moments(&det, &rec);
+            let cal = calibrate_moments(path, &mut det, &rec, &target, &opts)?;
+            (
+                det,
+                cal,
+                format!("hmdkit intrinsics --events {}", path.display()),
+                Some(rec),
+            )
+        }
+        (None, None) => bail!("give --images DIR or --events RECORDING"),
+    };
+    let meta = camera_meta(&det, &cal, &opts, &source)?;
     let report = a.report.clone().unwrap_or_else(|| {
         let stem = a
             .out
@@ -74,9 +122,13 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     write_report(&report, &cal, &det.views)?;
     write_camera(&a.out, &Camera::Scaramuzza(cal.camera.clone()), &meta, None)?;
     let found = det.status.iter().filter(|s| s.status == "found").count();
-    println!("board found in {found} of {} image(s)", det.status.len());
-    for s in det.status.iter().filter(|s| s.status != "found") {
-        println!("  {}: {}", s.image, s.status);
+    if rec.is_none() {
+        println!("board found in {found} of {} image(s)", det.status.len());
+    }
+    if rec.is_none() {
+        for s in det.status.iter().filter(|s| s.status != "found") {
+            println!("  {}: {}", s.image, s.status);
+        }
     }
     for v in cal.views.iter().filter(|v| !v.used) {
         println!(
@@ -115,10 +167,16 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         cal.inverse_poly_max_error_px,
         c.max_off_axis().to_degrees()
     );
-    println!(
-        "time: read {:.2} s, detect {:.2} s, calibrate {:.2} s",
-        det.timings.read_s, det.timings.detect_s, det.timings.calibrate_s
-    );
+    match &rec {
+        Some(r) => println!(
+            "time: decode {:.2} s, moments and images {:.2} s, detect {:.2} s, calibrate {:.2} s",
+            det.timings.read_s, r.reconstruct_s, det.timings.detect_s, det.timings.calibrate_s
+        ),
+        None => println!(
+            "time: read {:.2} s, detect {:.2} s, calibrate {:.2} s",
+            det.timings.read_s, det.timings.detect_s, det.timings.calibrate_s
+        ),
+    }
     if let Some(t) = truth {
         let cmp = compare_models(&t, c, 90.0)?;
         println!(
@@ -133,4 +191,58 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     }
     println!("wrote {} and {}", a.out.display(), report.display());
     Ok(())
+}
+
+/// `A-B,C-D` (seconds from the recording's first event) as absolute microsecond ranges.
+fn parse_slides(s: &str, path: &std::path::Path) -> Result<Vec<(i64, i64)>> {
+    let mut src = crate::events::open(path)?;
+    let mut batch = Vec::new();
+    let mut t0 = None;
+    while t0.is_none() && src.next_batch(&mut batch)? {
+        t0 = batch.first().map(|e| e.t_us);
+    }
+    let t0 = t0.with_context(|| format!("{}: no events", path.display()))?;
+    s.split(',')
+        .map(|r| {
+            let (a, b) = r
+                .split_once('-')
+                .with_context(|| format!("--slides: '{r}' is not START-END (seconds)"))?;
+            let (a, b): (f64, f64) = (
+                a.trim()
+                    .parse()
+                    .with_context(|| format!("--slides: '{a}' is not a number"))?,
+                b.trim()
+                    .parse()
+                    .with_context(|| format!("--slides: '{b}' is not a number"))?,
+            );
+            anyhow::ensure!(
+                a.is_finite() && b.is_finite() && 0.0 <= a && a < b,
+                "--slides: '{r}' must be START-END with 0 <= START < END"
+            );
+            Ok((t0 + (a * 1e6) as i64, t0 + (b * 1e6) as i64))
+        })
+        .collect()
+}
+
+fn print_moments(det: &Detections, r: &RecordingReport) {
+    let found = det.status.iter().filter(|s| s.status == "found").count();
+    println!(
+        "{} events, {} moment(s) of motion; board found in {found}",
+        r.events,
+        r.moments.len()
+    );
+    let t0 = r.first_t_us;
+    for (m, st) in r.moments.iter().zip(&det.status) {
+        println!(
+            "  {}: {:.3}-{:.3} s, image at {:.3} s from {} events over {:.1} ms (moved {:.1} px): {}",
+            st.image,
+            (m.t_start_us - t0) as f64 * 1e-6,
+            (m.t_end_us - t0) as f64 * 1e-6,
+            (m.t_ref_us - t0) as f64 * 1e-6,
+            m.events,
+            m.window_ms,
+            m.shift_px,
+            st.status
+        );
+    }
 }

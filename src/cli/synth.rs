@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 
 use crate::camera::formats::read_camera;
 use crate::synth::events::SlideOptions;
+use crate::synth::raw::RawOptions;
 use crate::synth::{
     BoardSetOptions, BoardSetTruth, RenderOptions, poses_of_truth, write_board_set,
 };
@@ -13,7 +14,7 @@ use crate::target::Target;
 pub enum Command {
     /// Render a calibration target through a camera model, with the truth.
     #[command(
-        after_help = "Examples:\n  hmdkit synth board --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --target calib_targets/fisheye2-6x8-117mm.yaml --count 40 --out synth/\n  hmdkit synth board ... --from-events   # frames reconstructed from simulated slides\n\n\
+        after_help = "Examples:\n  hmdkit synth board --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --target calib_targets/fisheye2-6x8-117mm.yaml --count 40 --out synth/\n  hmdkit synth board ... --from-events   # frames reconstructed from simulated slides\n  hmdkit synth board ... --from-events --raw synth/session.aedat4   # the raw event stream\n\n\
 Writes frame_NNNN.png, camera.yaml (the true camera) and truth.json (board poses \
 T_camera_from_board, corner pixels, visibility)."
     )]
@@ -117,6 +118,28 @@ pub struct BoardArgs {
     /// Events: slide every view the same way instead of in alternating opposite directions.
     #[arg(long)]
     one_direction: bool,
+    /// Events: write the simulated raw stream of the whole session here (.aedat4 or .h5)
+    /// instead of reconstructed frames: each view held, slid, held and carried to the next.
+    #[arg(long, requires = "from_events")]
+    raw: Option<PathBuf>,
+    /// Raw stream: mean contrast threshold (log intensity) of the pixels.
+    #[arg(long, default_value_t = RawOptions::default().threshold)]
+    threshold: f64,
+    /// Raw stream: per-pixel standard deviation of the threshold.
+    #[arg(long, default_value_t = RawOptions::default().threshold_sigma)]
+    threshold_sigma: f64,
+    /// Raw stream: refractory period of a pixel, microseconds.
+    #[arg(long, default_value_t = RawOptions::default().refractory_us)]
+    refractory_us: f64,
+    /// Raw stream: background events per pixel per second.
+    #[arg(long, default_value_t = RawOptions::default().noise_hz)]
+    noise_hz: f64,
+    /// Raw stream: slide length, metres.
+    #[arg(long, default_value_t = RawOptions::default().slide_m)]
+    slide_m: f64,
+    /// Raw stream: slide duration, seconds.
+    #[arg(long, default_value_t = RawOptions::default().slide_s)]
+    slide_s: f64,
 }
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
@@ -188,6 +211,30 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                 }),
                 poses,
             };
+            if let Some(rec) = &a.raw {
+                std::fs::create_dir_all(&a.out)
+                    .with_context(|| format!("{}: cannot create folder", a.out.display()))?;
+                let raw = RawOptions {
+                    threshold: a.threshold,
+                    threshold_sigma: a.threshold_sigma,
+                    refractory_us: a.refractory_us,
+                    noise_hz: a.noise_hz,
+                    slide_m: a.slide_m,
+                    slide_s: a.slide_s,
+                    one_direction: a.one_direction,
+                    ..RawOptions::default()
+                };
+                let (truth, n) = crate::synth::write_raw_session(
+                    &camera, &target, &opts, &raw, rec, &a.out, quiet,
+                )?;
+                println!(
+                    "wrote {n} events of {} slide(s) to {}, and camera.yaml and truth.json to {}",
+                    truth.slides.len(),
+                    rec.display(),
+                    a.out.display()
+                );
+                return Ok(());
+            }
             let truth = write_board_set(&camera, &target, &opts, &a.out, quiet)?;
             println!(
                 "wrote {} view(s), camera.yaml and truth.json to {}",

@@ -128,6 +128,41 @@ pub trait EventSource: Send {
     }
 }
 
+/// Events already in memory as a source (simulated recordings, tests), in batches of 64 Ki.
+pub struct MemorySource {
+    events: Vec<Event>,
+    at: usize,
+    sensor: Option<(u32, u32)>,
+}
+
+impl MemorySource {
+    pub fn new(events: Vec<Event>, sensor: Option<(u32, u32)>) -> Self {
+        Self {
+            events,
+            at: 0,
+            sensor,
+        }
+    }
+}
+
+impl EventSource for MemorySource {
+    fn sensor_size(&self) -> Option<(u32, u32)> {
+        self.sensor
+    }
+    fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool> {
+        if self.at >= self.events.len() {
+            return Ok(false);
+        }
+        let end = (self.at + (1 << 16)).min(self.events.len());
+        out.extend_from_slice(&self.events[self.at..end]);
+        self.at = end;
+        Ok(true)
+    }
+    fn stopped(&self) -> Option<String> {
+        None
+    }
+}
+
 /// A source whose events all have plausible times ([`MAX_ABS_T_US`]): the others are dropped
 /// and counted. [`open`] and [`open_source`] wrap every decoder in it.
 pub struct PlausibleTimes {

@@ -4,6 +4,7 @@
 pub mod board;
 pub mod body;
 pub mod events;
+pub mod raw;
 pub mod sequence;
 pub mod stream;
 pub mod studio;
@@ -52,6 +53,15 @@ pub struct BoardSetTruth {
     /// Slide direction per view in the board frame (events mode).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub slide_directions: Vec<[f64; 2]>,
+    /// The simulated recording, relative to this file (raw mode).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<String>,
+    /// The sensor simulation (raw mode).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub raw: Option<raw::RawOptions>,
+    /// When each slide happened; it ends at the pose of the view of the same index (raw mode).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub slides: Vec<raw::SlideTruth>,
 }
 
 /// Poses stored in a truth file.
@@ -133,10 +143,97 @@ pub fn write_board_set(
         slide: opts.from_events.clone(),
         views,
         slide_directions: dirs,
+        recording: None,
+        raw: None,
+        slides: Vec::new(),
     };
     crate::util::write_atomic(
         &out_dir.join("truth.json"),
         serde_json::to_string_pretty(&truth)?.as_bytes(),
     )?;
     Ok(truth)
+}
+
+/// Simulate the raw event stream of a calibration session through the board views of `opts`
+/// ([`raw::simulate_session`]) and write it to `recording` (`.aedat4` or `.h5`), with
+/// `camera.yaml` and `truth.json` in `out_dir`.
+pub fn write_raw_session(
+    camera: &Camera,
+    target: &Target,
+    opts: &BoardSetOptions,
+    raw_opts: &raw::RawOptions,
+    recording: &Path,
+    out_dir: &Path,
+    quiet: bool,
+) -> Result<(BoardSetTruth, u64)> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
+    let poses = match &opts.poses {
+        Some(p) => p.clone(),
+        None => random_board_poses(camera, target, opts.count, opts.max_off_axis_deg, &mut rng),
+    };
+    if poses.is_empty() {
+        bail!(
+            "could not place any board view inside the image: the camera or target is unsuitable"
+        );
+    }
+    let pb = crate::util::progress(poses.len() as u64, "simulating", quiet);
+    let (events, slides) = raw::simulate_session(
+        camera,
+        target,
+        &poses,
+        raw_opts,
+        &opts.render,
+        &mut rng,
+        &pb,
+    )?;
+    pb.finish_and_clear();
+    let sensor = crate::camera::CameraModel::image_size(camera);
+    let written = crate::events::convert::convert_source(
+        Box::new(crate::events::MemorySource::new(events, Some(sensor))),
+        recording,
+        sensor,
+        None,
+    )?
+    .written;
+    let meta = CameraMeta {
+        fit: None,
+        provenance: Some(Provenance::hmdkit(
+            "hmdkit synth board --raw (the true camera)",
+        )),
+    };
+    crate::util::write_atomic(
+        &out_dir.join("camera.yaml"),
+        format_camera(camera, &meta, crate::camera::formats::CameraFormat::Hmdkit)?.as_bytes(),
+    )?;
+    let views = poses
+        .iter()
+        .enumerate()
+        .map(|(k, p)| board_truth(camera, target, p, format!("slide_{k:04}")))
+        .collect();
+    let rel = pathdiff(recording, out_dir);
+    let truth = BoardSetTruth {
+        camera: "camera.yaml".into(),
+        target: target.clone(),
+        mode: "raw".into(),
+        render: opts.render.clone(),
+        slide: None,
+        views,
+        slide_directions: slides.iter().map(|s| s.direction).collect(),
+        recording: Some(rel),
+        raw: Some(raw_opts.clone()),
+        slides,
+    };
+    crate::util::write_atomic(
+        &out_dir.join("truth.json"),
+        serde_json::to_string_pretty(&truth)?.as_bytes(),
+    )?;
+    Ok((truth, written))
+}
+
+/// `path` relative to `dir` when it lies inside it, else as given.
+fn pathdiff(path: &Path, dir: &Path) -> String {
+    path.strip_prefix(dir)
+        .unwrap_or(path)
+        .to_string_lossy()
+        .into_owned()
 }

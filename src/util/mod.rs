@@ -73,6 +73,20 @@ impl Write for AtomicFile {
     }
 }
 
+/// A counter of items read on stderr, for work of unknown length (hidden when `quiet`).
+pub fn spinner(what: &str, quiet: bool) -> indicatif::ProgressBar {
+    if quiet {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new_spinner();
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>12} {spinner} {human_pos} {elapsed}")
+            .expect("valid template"),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
 /// A progress bar on stderr, hidden when stderr is not a terminal or `quiet` is set.
 pub fn progress(len: u64, what: &str, quiet: bool) -> indicatif::ProgressBar {
     if quiet {

@@ -1,0 +1,552 @@
+//! Board images straight from an event recording, without a neural network.
+//!
+//! 1. **Moments.** The event rate in 5 ms bins is high while the board moves and falls to the
+//!    noise floor while it is held; every run of active bins is a candidate moment (slides and
+//!    carries alike: the board detector decides which show a board).
+//! 2. **Motion.** In a window centred on the moment's reference time, the board's image motion
+//!    is an affine flow field `v(x) = v0 + A (x - c)` (pixels per millisecond) found by contrast
+//!    maximisation: the variance of the image of warped events (each event moved to the
+//!    reference time along the flow) is largest when the flow is right. The objective is smooth
+//!    but not a sum of squares, so argmin's Nelder-Mead fits it, from the best of a grid of
+//!    translations.
+//! 3. **Intensity.** The signed image of warped events is the brightness derivative along the
+//!    motion, scaled by the displacement over the window (`-(d / C) dB/du`). Integrating it along
+//!    the flow, from both sides with a leak, gives an intensity-like image of the board at the
+//!    reference time. The window is symmetric about that time, so flow errors blur edges
+//!    symmetrically instead of shifting them: no trail.
+
+use anyhow::{Result, bail};
+use argmin::core::{CostFunction, Executor};
+use argmin::solver::neldermead::NelderMead;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::events::Event;
+use crate::imageio::GrayImage;
+
+/// How moments are found and images made.
+#[derive(Debug, Clone, Serialize)]
+pub struct EventFrameOptions {
+    /// Activity bins, milliseconds.
+    pub bin_ms: f64,
+    /// Shortest moment, milliseconds.
+    pub min_moment_ms: f64,
+    /// Reconstruction window; by default chosen per moment so that the fastest part of the
+    /// board moves `shift_px` over it.
+    pub window_ms: Option<f64>,
+    /// Board motion over an automatic window, pixels.
+    pub shift_px: f64,
+    /// Moments given by hand (microseconds, the recording's clock) instead of found.
+    pub slides: Option<Vec<(i64, i64)>>,
+    /// Leak length of the integration along the flow, pixels.
+    pub leak_px: f64,
+}
+
+impl Default for EventFrameOptions {
+    fn default() -> Self {
+        Self {
+            bin_ms: 5.0,
+            min_moment_ms: 60.0,
+            window_ms: None,
+            shift_px: 15.0,
+            slides: None,
+            leak_px: 60.0,
+        }
+    }
+}
+
+/// One moment of the recording and the image made of it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Moment {
+    /// Where the activity starts and ends, microseconds.
+    pub t_start_us: i64,
+    pub t_end_us: i64,
+    /// The time the image shows.
+    pub t_ref_us: i64,
+    /// The reconstruction window, milliseconds, and the events in it.
+    pub window_ms: f64,
+    pub events: usize,
+    /// Flow at the events' centroid, pixels per millisecond, and its affine part.
+    pub flow_px_per_ms: [f64; 2],
+    pub flow_affine: [f64; 4],
+    /// Largest motion over the window among the events, pixels.
+    pub shift_px: f64,
+}
+
+/// Runs of activity: `(t_start_us, t_end_us)` of every moment in a time-sorted stream.
+pub fn find_moments(events: &[Event], opts: &EventFrameOptions) -> Vec<(i64, i64)> {
+    let (Some(first), Some(last)) = (events.first(), events.last()) else {
+        return Vec::new();
+    };
+    let bin_us = (opts.bin_ms * 1000.0).max(100.0) as i64;
+    let n = ((last.t_us - first.t_us) / bin_us + 1) as usize;
+    let mut counts = vec![0u32; n];
+    for e in events {
+        counts[((e.t_us - first.t_us) / bin_us) as usize] += 1;
+    }
+    let mut sorted: Vec<u32> = counts.clone();
+    sorted.sort_unstable();
+    let q = |f: f64| sorted[((sorted.len() - 1) as f64 * f) as usize] as f64;
+    // The noise floor: the rate while the board is held (at least a tenth of the time).
+    let floor = q(0.1);
+    // Active: clearly above the floor (a Poisson count's 8 sigma, or 40 % more).
+    let thr = floor + (8.0 * floor.sqrt()).max(0.4 * floor).max(20.0);
+    let min_bins = (opts.min_moment_ms / opts.bin_ms).ceil() as usize;
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < n {
+        if (counts[i] as f64) <= thr {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        let mut end = i;
+        let mut gap = 0;
+        while i < n && gap <= 2 {
+            if counts[i] as f64 > thr {
+                end = i;
+                gap = 0;
+            } else {
+                gap += 1;
+            }
+            i += 1;
+        }
+        if end + 1 - start >= min_bins {
+            out.push((
+                first.t_us + start as i64 * bin_us,
+                first.t_us + (end as i64 + 1) * bin_us,
+            ));
+        }
+    }
+    out
+}
+
+/// Weight of each pixel's OFF events relative to its ON events, so that a pixel's ON and OFF
+/// steps are equal in log intensity. Pixels' ON and OFF thresholds differ (mismatch of a few
+/// per cent), which integration along the flow would add up into streaks; over a whole
+/// session a pixel returns to its starting brightness, so `n_on C_on = n_off C_off` and
+/// `C_off / C_on = n_on / n_off`. A prior of 20 events each keeps rarely firing pixels at 1.
+pub fn polarity_balance(events: &[Event], sensor: (u32, u32)) -> Vec<f32> {
+    let n = (sensor.0 * sensor.1) as usize;
+    let mut on = vec![0u32; n];
+    let mut off = vec![0u32; n];
+    for e in events {
+        if e.in_sensor(sensor) {
+            let i = e.y as usize * sensor.0 as usize + e.x as usize;
+            if e.on {
+                on[i] += 1;
+            } else {
+                off[i] += 1;
+            }
+        }
+    }
+    on.iter()
+        .zip(&off)
+        .map(|(&a, &b)| (a as f32 + 20.0) / (b as f32 + 20.0))
+        .collect()
+}
+
+/// Events as `(x, y, dt_ms, polarity)` relative to `t_ref`.
+struct Windowed {
+    ev: Vec<[f32; 4]>,
+    centre: [f32; 2],
+}
+
+fn window(events: &[Event], t_ref: i64, half_us: i64, balance: Option<(&[f32], u32)>) -> Windowed {
+    let a = events.partition_point(|e| e.t_us < t_ref - half_us);
+    let b = events.partition_point(|e| e.t_us <= t_ref + half_us);
+    // Each event is placed at a deterministic random point of its pixel: at integer positions,
+    // zero flow would stack every pixel's events on one grid point and win the contrast.
+    let dither = |i: usize, k: u64| {
+        let h = (i as u64 ^ k).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        ((h >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    };
+    let ev: Vec<[f32; 4]> = events[a..b]
+        .iter()
+        .enumerate()
+        .map(|(i, e)| {
+            [
+                e.x as f32 + dither(i, 0x5151),
+                e.y as f32 + dither(i, 0xA3A3_0000_0000),
+                ((e.t_us - t_ref) as f64 * 1e-3) as f32,
+                match (e.on, balance) {
+                    (true, _) => 1.0,
+                    (false, None) => -1.0,
+                    (false, Some((b, w))) => -b[e.y as usize * w as usize + e.x as usize],
+                },
+            ]
+        })
+        .collect();
+    let n = ev.len().max(1) as f32;
+    let centre = [
+        ev.iter().map(|e| e[0]).sum::<f32>() / n,
+        ev.iter().map(|e| e[1]).sum::<f32>() / n,
+    ];
+    Windowed { ev, centre }
+}
+
+/// Flow at `(x, y)`: `p = [vx, vy, a11, a12, a21, a22]`, the affine part per 100 px.
+#[inline]
+fn flow(p: &[f64], c: [f32; 2], x: f32, y: f32) -> (f32, f32) {
+    let (dx, dy) = ((x - c[0]) * 0.01, (y - c[1]) * 0.01);
+    let a = |i: usize| p.get(i).copied().unwrap_or(0.0) as f32;
+    (a(0) + a(2) * dx + a(3) * dy, a(1) + a(4) * dx + a(5) * dy)
+}
+
+/// Image of warped events (bilinear votes) on a `w x h` grid; `signed` weights by polarity.
+fn warped_image(
+    win: &Windowed,
+    p: &[f64],
+    w: usize,
+    h: usize,
+    signed: bool,
+    step: usize,
+) -> Vec<f32> {
+    let mut img = vec![0f32; w * h];
+    for e in win.ev.iter().step_by(step.max(1)) {
+        let (vx, vy) = flow(p, win.centre, e[0], e[1]);
+        let x = e[0] - vx * e[2];
+        let y = e[1] - vy * e[2];
+        if x < 0.0 || y < 0.0 || x >= (w - 1) as f32 || y >= (h - 1) as f32 {
+            continue;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let wt = if signed { e[3] } else { 1.0 };
+        let i = y0 * w + x0;
+        img[i] += wt * (1.0 - fx) * (1.0 - fy);
+        img[i + 1] += wt * fx * (1.0 - fy);
+        img[i + w] += wt * (1.0 - fx) * fy;
+        img[i + w + 1] += wt * fx * fy;
+    }
+    img
+}
+
+/// The contrast of the warped-event image, negated for minimisation: the sum of squared
+/// votes per event, on a crop around the events. (The variance over any region that holds
+/// every vote differs from it by constants: the votes' sum does not depend on the flow.)
+struct Contrast<'a> {
+    win: &'a Windowed,
+    step: usize,
+    /// The crop: origin and size, pixels.
+    x0: f32,
+    y0: f32,
+    cw: usize,
+    ch: usize,
+}
+
+impl<'a> Contrast<'a> {
+    fn new(win: &'a Windowed, step: usize, margin: f32) -> Self {
+        let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+        for e in win.ev.iter().step_by(step) {
+            x0 = x0.min(e[0]);
+            y0 = y0.min(e[1]);
+            x1 = x1.max(e[0]);
+            y1 = y1.max(e[1]);
+        }
+        let (x0, y0) = ((x0 - margin).floor(), (y0 - margin).floor());
+        Self {
+            win,
+            step,
+            x0,
+            y0,
+            cw: (x1 + margin - x0).ceil().max(2.0) as usize + 2,
+            ch: (y1 + margin - y0).ceil().max(2.0) as usize + 2,
+        }
+    }
+}
+
+impl CostFunction for Contrast<'_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, p: &Self::Param) -> std::result::Result<f64, argmin::core::Error> {
+        let (cw, ch) = (self.cw, self.ch);
+        let mut img = vec![0f32; cw * ch];
+        let mut n = 0usize;
+        for e in self.win.ev.iter().step_by(self.step) {
+            let (vx, vy) = flow(p, self.win.centre, e[0], e[1]);
+            let x = e[0] - vx * e[2] - self.x0;
+            let y = e[1] - vy * e[2] - self.y0;
+            if x < 0.0 || y < 0.0 || x >= (cw - 1) as f32 || y >= (ch - 1) as f32 {
+                continue;
+            }
+            let (xi, yi) = (x as usize, y as usize);
+            let (fx, fy) = (x - xi as f32, y - yi as f32);
+            let i = yi * cw + xi;
+            img[i] += (1.0 - fx) * (1.0 - fy);
+            img[i + 1] += fx * (1.0 - fy);
+            img[i + cw] += (1.0 - fx) * fy;
+            img[i + cw + 1] += fx * fy;
+            n += 1;
+        }
+        let s2: f64 = img.iter().map(|&v| (v * v) as f64).sum();
+        Ok(-s2 / n.max(1) as f64)
+    }
+}
+
+fn nelder_mead(
+    problem: Contrast<'_>,
+    start: Vec<f64>,
+    scale: &[f64],
+    iters: u64,
+) -> Result<Vec<f64>> {
+    let mut simplex = vec![start.clone()];
+    for (i, s) in scale.iter().enumerate() {
+        let mut v = start.clone();
+        v[i] += s;
+        simplex.push(v);
+    }
+    let solver = NelderMead::new(simplex).with_sd_tolerance(1e-9)?;
+    let res = Executor::new(problem, solver)
+        .configure(|s| s.max_iters(iters))
+        .run()
+        .map_err(|e| anyhow::anyhow!("contrast maximisation failed: {e}"))?;
+    Ok(res.state().best_param.clone().unwrap_or(start))
+}
+
+/// The affine flow of the events within `half_us` of `t_ref`, by contrast maximisation.
+fn estimate_flow(win: &Windowed, half_ms: f64) -> Result<Vec<f64>> {
+    // Enough events for a clear contrast; the objective's cost grows with them.
+    let vmax = 20.0 / half_ms.max(1e-3);
+    let coarse = Contrast::new(win, (win.ev.len() / 15_000).max(1), 25.0);
+    let fine_step = (win.ev.len() / 60_000).max(1);
+    let problem = || Contrast::new(win, fine_step, 25.0);
+    // A grid of translations up to 20 px over the half window finds the basin.
+    let cost = |v: &[f64]| coarse.cost(&v.to_vec()).unwrap_or(f64::INFINITY);
+    let k = 8;
+    let mut best = (f64::INFINITY, vec![0.0, 0.0]);
+    for i in -k..=k {
+        for j in -k..=k {
+            let v = vec![vmax * i as f64 / k as f64, vmax * j as f64 / k as f64];
+            let c = cost(&v);
+            if c < best.0 {
+                best = (c, v);
+            }
+        }
+    }
+    let cell = vmax / k as f64;
+    let v = nelder_mead(problem(), best.1, &[cell, cell], 80)?;
+    let mut p = vec![v[0], v[1], 0.0, 0.0, 0.0, 0.0];
+    let a = 0.1 * v[0].hypot(v[1]).max(cell);
+    p = nelder_mead(problem(), p, &[cell * 0.3, cell * 0.3, a, a, a, a], 400)?;
+    Ok(p)
+}
+
+/// Integrate the signed warped-event image along the flow from both sides with a leak:
+/// an intensity-like image (arbitrary offset and scale).
+fn integrate_along_flow(
+    g: &[f32],
+    w: usize,
+    h: usize,
+    (p, c): (&[f64], [f32; 2]),
+    half_ms: f64,
+    leak_px: f64,
+    support: &[bool],
+) -> Vec<f32> {
+    let sample = |x: f32, y: f32| -> Option<f32> {
+        if x < 0.0 || y < 0.0 || x >= (w - 1) as f32 || y >= (h - 1) as f32 {
+            return None;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let i = y0 * w + x0;
+        Some(
+            g[i] * (1.0 - fx) * (1.0 - fy)
+                + g[i + 1] * fx * (1.0 - fy)
+                + g[i + w] * (1.0 - fx) * fy
+                + g[i + w + 1] * fx * fy,
+        )
+    };
+    let k_max = (3.0 * leak_px) as usize;
+    let decay = (-1.0 / leak_px as f32).exp();
+    (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            if !support[i] {
+                return 0.0;
+            }
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            let (vx, vy) = flow(p, c, x, y);
+            let speed = vx.hypot(vy);
+            if speed < 1e-6 {
+                return 0.0;
+            }
+            let (ux, uy) = (vx / speed, vy / speed);
+            // Displacement over the window at this pixel.
+            let d = speed * 2.0 * half_ms as f32;
+            // The pixel itself counts half to each side, so a step sits on its edge and not
+            // half a pixel behind it.
+            let (mut back, mut fwd, mut wt) = (0f32, 0f32, decay);
+            for k in 1..k_max {
+                let kf = k as f32;
+                if let Some(v) = sample(x - kf * ux, y - kf * uy) {
+                    back += wt * v;
+                }
+                if let Some(v) = sample(x + kf * ux, y + kf * uy) {
+                    fwd += wt * v;
+                }
+                wt *= decay;
+            }
+            // B(x) - B(far behind) = -(C/d) sum behind; B(x) - B(far ahead) = (C/d) sum ahead.
+            0.5 * (fwd - back) / d
+        })
+        .collect()
+}
+
+/// The half window around `t_ref` that holds a quarter of the moment's events, at most 30 k:
+/// enough for the first flow estimate whatever the speed.
+fn initial_half_window_ms(events: &[Event], t_ref: i64, moment: (i64, i64)) -> f64 {
+    let a = events.partition_point(|e| e.t_us < moment.0);
+    let b = events.partition_point(|e| e.t_us <= moment.1);
+    let want = ((b - a) / 4).clamp(500, 30_000);
+    let mid = events.partition_point(|e| e.t_us < t_ref);
+    let lo = mid.saturating_sub(want / 2).max(a);
+    let hi = (mid + want / 2).min(b.saturating_sub(1)).max(lo);
+    let half_us = (t_ref - events[lo].t_us)
+        .max(events[hi].t_us - t_ref)
+        .max(250);
+    half_us as f64 * 1e-3
+}
+
+/// Pixels where warped events gather well above the background rate (board edges), with a
+/// 2 px margin: noise events elsewhere would add streaks along the integration.
+fn event_support(win: &Windowed, p: &[f64], w: usize, h: usize) -> Vec<bool> {
+    let count = warped_image(win, p, w, h, false, 1);
+    let boxed = box_sum(&count, w, h, 1);
+    let mut sorted: Vec<f32> = boxed.iter().step_by(7).copied().collect();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let nu = sorted[sorted.len() / 2].max(0.0);
+    let busy = sorted[sorted.len() * 995 / 1000];
+    // Above the background (Poisson) and a fair part of the busiest edges' density.
+    let thr = (nu + 4.0 * nu.sqrt() + 2.0).max(0.15 * busy);
+    let dense: Vec<bool> = boxed.iter().map(|v| *v > thr).collect();
+    dilate(&dense, w, h, 2)
+}
+
+/// Sum over the `(2r+1)^2` box around each pixel (clipped at the border).
+fn box_sum(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let mut rows = vec![0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (a, b) = (x.saturating_sub(r), (x + r).min(w - 1));
+            rows[y * w + x] = v[y * w + a..=y * w + b].iter().sum();
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    for y in 0..h {
+        let (a, b) = (y.saturating_sub(r), (y + r).min(h - 1));
+        for x in 0..w {
+            out[y * w + x] = (a..=b).map(|yy| rows[yy * w + x]).sum();
+        }
+    }
+    out
+}
+
+/// Set every pixel within `r` (a square) of a set pixel.
+fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
+    let f: Vec<f32> = m.iter().map(|&b| b as u8 as f32).collect();
+    box_sum(&f, w, h, r).into_iter().map(|v| v > 0.0).collect()
+}
+
+/// The image of the moment `(t_start, t_end)` at its middle, with what was measured.
+pub fn reconstruct(
+    events: &[Event],
+    sensor: (u32, u32),
+    moment: (i64, i64),
+    opts: &EventFrameOptions,
+    balance: Option<&[f32]>,
+) -> Result<Option<(GrayImage, Moment)>> {
+    let balance = balance.map(|b| (b, sensor.0));
+    let (w, h) = (sensor.0 as usize, sensor.1 as usize);
+    if w < 8 || h < 8 {
+        bail!("sensor {}x{} is too small", w, h);
+    }
+    let t_ref = moment.0 + (moment.1 - moment.0) / 2;
+    let dur_ms = ((moment.1 - moment.0) as f64 * 1e-3).max(2.0);
+    let mut half_ms = match opts.window_ms {
+        Some(m) => m / 2.0,
+        None => initial_half_window_ms(events, t_ref, moment),
+    };
+    let mut win = window(events, t_ref, (half_ms * 1000.0) as i64, balance);
+    if win.ev.len() < 500 {
+        return Ok(None);
+    }
+    let mut p = estimate_flow(&win, half_ms)?;
+    let shift = |win: &Windowed, p: &[f64], half_ms: f64| {
+        win.ev
+            .iter()
+            .step_by((win.ev.len() / 2000).max(1))
+            .map(|e| {
+                let (vx, vy) = flow(p, win.centre, e[0], e[1]);
+                (vx.hypot(vy) as f64) * 2.0 * half_ms
+            })
+            .fold(0.0, f64::max)
+    };
+    if opts.window_ms.is_none() {
+        // Rescale the window so the fastest part moves `shift_px`, and fit again.
+        for _ in 0..2 {
+            let s = shift(&win, &p, half_ms).max(1e-3);
+            let next = (half_ms * opts.shift_px / s).clamp(0.5, 0.5 * dur_ms);
+            if (next / half_ms - 1.0).abs() < 0.15 {
+                break;
+            }
+            half_ms = next;
+            win = window(events, t_ref, (half_ms * 1000.0) as i64, balance);
+            if win.ev.len() < 500 {
+                return Ok(None);
+            }
+            p = estimate_flow(&win, half_ms)?;
+        }
+    }
+    let mut g = warped_image(&win, &p, w, h, true, 1);
+    let dense = event_support(&win, &p, w, h);
+    for (v, s) in g.iter_mut().zip(&dense) {
+        if !*s {
+            *v = 0.0;
+        }
+    }
+    let support = dilate(&dense, w, h, 10);
+    let b = integrate_along_flow(&g, w, h, (&p, win.centre), half_ms, opts.leak_px, &support);
+    // To 8 bits by robust percentiles of the supported pixels; grey outside.
+    let mut vals: Vec<f32> = b
+        .iter()
+        .zip(&support)
+        .filter(|(_, s)| **s)
+        .map(|(v, _)| *v)
+        .collect();
+    vals.sort_by(|a, b| a.total_cmp(b));
+    let lo = vals[vals.len() / 100];
+    let hi = vals[vals.len() * 99 / 100];
+    let scale = if hi > lo { 1.0 / (hi - lo) } else { 1.0 };
+    let mid = 0.5 * (lo + hi);
+    let data: Vec<u8> = b
+        .iter()
+        .zip(&support)
+        .map(|(v, s)| {
+            let u = if *s {
+                (v - lo) * scale
+            } else {
+                (mid - lo) * scale
+            };
+            (u.clamp(0.0, 1.0) * 255.0).round() as u8
+        })
+        .collect();
+    let shift_px = shift(&win, &p, half_ms);
+    Ok(Some((
+        GrayImage {
+            width: sensor.0,
+            height: sensor.1,
+            data,
+        },
+        Moment {
+            t_start_us: moment.0,
+            t_end_us: moment.1,
+            t_ref_us: t_ref,
+            window_ms: 2.0 * half_ms,
+            events: win.ev.len(),
+            flow_px_per_ms: [p[0], p[1]],
+            flow_affine: [p[2], p[3], p[4], p[5]],
+            shift_px,
+        },
+    )))
+}

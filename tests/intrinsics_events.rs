@@ -1,0 +1,248 @@
+//! Calibrating straight from a raw event stream: the simulator of `hmdkit synth board --raw`
+//! (per-pixel thresholds, refractory period, noise, carries between slides), the moments and
+//! images of `hmdkit intrinsics --events`, against the true corners at each image's time.
+
+mod common;
+
+use hmdkit::calib::event_frames::{EventFrameOptions, find_moments, polarity_balance, reconstruct};
+use hmdkit::camera::CameraModel;
+use hmdkit::events::Event;
+use hmdkit::synth::RenderOptions;
+use hmdkit::synth::board::random_board_poses;
+use hmdkit::synth::raw::{RawOptions, SlideTruth, simulate_session_seeded, slide_pose_at};
+use hmdkit::target::detect::detect_board;
+use rand::SeedableRng;
+
+struct Session {
+    events: Vec<Event>,
+    slides: Vec<SlideTruth>,
+    poses: Vec<nalgebra::Isometry3<f64>>,
+}
+
+fn session(count: usize, seed: u64, raw: &RawOptions) -> Session {
+    let cam = common::headset();
+    let target = common::board6x8();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let poses = random_board_poses(&cam, &target, count, 80.0, &mut rng);
+    let render = RenderOptions {
+        supersample: 2,
+        ..RenderOptions::default()
+    };
+    let (events, slides) =
+        simulate_session_seeded(&cam, &target, &poses, raw, &render, seed).unwrap();
+    Session {
+        events,
+        slides,
+        poses,
+    }
+}
+
+/// Per slide: the image's corner errors against the truth at its time and their mean vector
+/// (`None`: no board found).
+type Errors = Option<(Vec<f64>, nalgebra::Vector2<f64>)>;
+
+fn corner_errors(s: &Session, raw: &RawOptions, opts: &EventFrameOptions) -> Vec<Errors> {
+    let cam = common::headset();
+    let target = common::board6x8();
+    let balance = polarity_balance(&s.events, (640, 480));
+    s.slides
+        .iter()
+        .zip(&s.poses)
+        .map(|(sl, end)| {
+            let (img, m) = reconstruct(
+                &s.events,
+                (640, 480),
+                (sl.t_start_us, sl.t_end_us),
+                opts,
+                Some(&balance),
+            )
+            .unwrap()?;
+            let det = detect_board(&img, &target).ok().flatten()?;
+            let pose = slide_pose_at(sl, end, raw.slide_m, m.t_ref_us);
+            let truth: Vec<_> = target
+                .corners_board()
+                .iter()
+                .map(|p| cam.project(&(pose * p).coords).unwrap())
+                .collect();
+            // The 7x9 board maps onto itself under a half turn: either order is right.
+            let n = truth.len();
+            let at = |rev: bool, i: usize| det.corners[if rev { n - 1 - i } else { i }];
+            let total = |rev: bool| (0..n).map(|i| (at(rev, i) - truth[i]).norm()).sum::<f64>();
+            let rev = total(true) < total(false);
+            let errs = (0..n).map(|i| (at(rev, i) - truth[i]).norm()).collect();
+            let bias = (0..n)
+                .map(|i| at(rev, i) - truth[i])
+                .sum::<nalgebra::Vector2<f64>>()
+                / n as f64;
+            Some((errs, bias))
+        })
+        .collect()
+}
+
+fn summary(errs: &[Errors]) -> (usize, f64, f64) {
+    let found: Vec<_> = errs.iter().flatten().collect();
+    let all: Vec<f64> = found.iter().flat_map(|(e, _)| e.iter().copied()).collect();
+    let mean = all.iter().sum::<f64>() / all.len().max(1) as f64;
+    let bias = found.iter().map(|(_, b)| b.norm()).sum::<f64>() / found.len().max(1) as f64;
+    for (k, e) in errs.iter().enumerate() {
+        match e {
+            Some((e, b)) => eprintln!(
+                "slide {k}: mean {:.3} px, max {:.3} px, mean vector ({:.3}, {:.3})",
+                e.iter().sum::<f64>() / e.len() as f64,
+                e.iter().cloned().fold(0.0, f64::max),
+                b.x,
+                b.y
+            ),
+            None => eprintln!("slide {k}: not found"),
+        }
+    }
+    (found.len(), mean, bias)
+}
+
+/// Two differently configured sensors (the default, and a coarser, noisier one without
+/// mismatch compensation help): the board is found on most slides, and the image shows it
+/// where it was at the image's time, with no lag along the motion (the mean error vector).
+#[test]
+fn images_of_raw_slides_put_corners_where_the_board_was() {
+    let noisy = RawOptions {
+        threshold: 0.3,
+        threshold_sigma: 0.05,
+        refractory_us: 1000.0,
+        noise_hz: 0.5,
+        ..RawOptions::default()
+    };
+    for (name, raw) in [("default", RawOptions::default()), ("coarse", noisy)] {
+        let s = session(6, 3, &raw);
+        let (found, mean, bias) = summary(&corner_errors(&s, &raw, &EventFrameOptions::default()));
+        eprintln!("{name}: found {found} of 6, mean {mean:.3} px, mean |bias| {bias:.3} px");
+        assert!(found >= 3, "{name}: found {found} of 6");
+        assert!(mean < 1.0, "{name}: mean corner error {mean:.3} px");
+        assert!(
+            bias < 0.35,
+            "{name}: the image lags the board by {bias:.3} px"
+        );
+    }
+}
+
+/// The rate segmentation finds every slide (and the carries), each within a few bins of
+/// where the board moved.
+#[test]
+fn moments_are_the_slides_and_carries() {
+    let raw = RawOptions::default();
+    let s = session(4, 5, &raw);
+    let moments = find_moments(&s.events, &EventFrameOptions::default());
+    eprintln!("{} moments for {} slides", moments.len(), s.slides.len());
+    for sl in &s.slides {
+        let m = moments
+            .iter()
+            .find(|m| m.0 < sl.t_end_us && m.1 > sl.t_start_us)
+            .unwrap_or_else(|| panic!("slide {:?} not found in {moments:?}", sl.t_start_us));
+        // The slide starts and stops smoothly: its first and last few per cent are slow.
+        let dur = (sl.t_end_us - sl.t_start_us) as f64;
+        assert!(
+            ((m.0 - sl.t_start_us) as f64).abs() < 0.25 * dur
+                && ((m.1 - sl.t_end_us) as f64).abs() < 0.25 * dur,
+            "moment {m:?} vs slide {}..{}",
+            sl.t_start_us,
+            sl.t_end_us
+        );
+    }
+    // Slides and carries, nothing in the holds.
+    assert_eq!(moments.len(), 2 * s.slides.len() - 1, "{moments:?}");
+}
+
+fn write_session(dir: &std::path::Path, s: &Session, name: &str) -> std::path::PathBuf {
+    let p = dir.join(name);
+    let bytes = hmdkit::events::aedat4::write_aedat4(
+        &s.events,
+        (640, 480),
+        hmdkit::events::aedat4::Compression::Lz4,
+        8192,
+    )
+    .unwrap();
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+/// Bad recordings: each a clear message, exit status 1 and no camera file.
+#[test]
+fn bad_recordings_fail_cleanly_without_output() {
+    let dir = common::tmp();
+    let d = dir.path();
+    let target = common::root().join("calib_targets/fisheye2-6x8-117mm.yaml");
+    let target = target.to_str().unwrap();
+    let fails = |rec: &str, extra: &[&str], want: &str| {
+        let mut args = vec![
+            "intrinsics",
+            "--target",
+            target,
+            "--events",
+            rec,
+            "-o",
+            "cam.yaml",
+        ];
+        args.extend_from_slice(extra);
+        let se = common::hmdkit_fails_in(d, &args);
+        assert!(se.contains(want), "{rec}: expected '{want}' in: {se}");
+        assert!(!d.join("cam.yaml").exists(), "{rec}: wrote a camera");
+    };
+    // Background noise only: no moment of motion.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    use rand::Rng;
+    let mut noise: Vec<Event> = (0..50_000)
+        .map(|_| Event {
+            t_us: rng.random_range(0..5_000_000),
+            x: rng.random_range(0..640),
+            y: rng.random_range(0..480),
+            on: rng.random_bool(0.5),
+        })
+        .collect();
+    noise.sort_by_key(|e| e.t_us);
+    common::write_events(&d.join("noise.aedat4"), &noise, (640, 480));
+    fails("noise.aedat4", &[], "no moment of motion");
+    // Motion without a board: a bar sweeping over the sensor twice.
+    let mut bar = noise.clone();
+    for pass in 0..2i64 {
+        for x in 0..600i64 {
+            for y in (100..300).step_by(2) {
+                bar.push(Event {
+                    t_us: 1_000_000 + pass * 2_000_000 + x * 500,
+                    x: x as i16,
+                    y,
+                    on: true,
+                });
+            }
+        }
+    }
+    bar.sort_by_key(|e| e.t_us);
+    common::write_events(&d.join("bar.aedat4"), &bar, (640, 480));
+    fails("bar.aedat4", &[], "was not found in any");
+    // A session of one slide: too few views.
+    let s = session(1, 7, &RawOptions::default());
+    write_session(d, &s, "two.aedat4");
+    fails("two.aedat4", &[], "at least 3 views");
+    // events.h5 without its sensor size beside it.
+    hmdkit::events::convert::convert(&d.join("two.aedat4"), &d.join("two.h5"), (640, 480), None)
+        .unwrap();
+    std::fs::remove_file(d.join("two.event_meta.json")).unwrap();
+    fails("two.h5", &[], "--sensor WxH");
+    // Truncated: what was read is used, and said.
+    let full = std::fs::read(d.join("two.aedat4")).unwrap();
+    std::fs::write(d.join("cut.aedat4"), &full[..full.len() * 2 / 3]).unwrap();
+    let se = common::hmdkit_fails_in(
+        d,
+        &[
+            "intrinsics",
+            "--target",
+            target,
+            "--events",
+            "cut.aedat4",
+            "-o",
+            "cam.yaml",
+        ],
+    );
+    assert!(se.contains("ends early"), "{se}");
+    // Malformed --slides.
+    fails("two.aedat4", &["--slides", "0.5"], "START-END");
+    fails("two.aedat4", &["--slides", "2-1"], "0 <= START < END");
+}
