@@ -4,6 +4,7 @@
 
 mod common;
 
+use hmdkit::calib::event_corners::refine_corners;
 use hmdkit::calib::event_frames::{EventFrameOptions, find_moments, polarity_balance, reconstruct};
 use hmdkit::camera::CameraModel;
 use hmdkit::events::Event;
@@ -49,7 +50,7 @@ fn corner_errors(s: &Session, raw: &RawOptions, opts: &EventFrameOptions) -> Vec
         .iter()
         .zip(&s.poses)
         .map(|(sl, end)| {
-            let (img, m) = reconstruct(
+            let f = reconstruct(
                 &s.events,
                 (640, 480),
                 (sl.t_start_us, sl.t_end_us),
@@ -57,8 +58,12 @@ fn corner_errors(s: &Session, raw: &RawOptions, opts: &EventFrameOptions) -> Vec
                 Some(&balance),
             )
             .unwrap()?;
-            let det = detect_board(&img, &target).ok().flatten()?;
-            let pose = slide_pose_at(sl, end, raw.slide_m, m.t_ref_us);
+            let mut det = detect_board(&f.image, &target).ok().flatten()?;
+            if opts.refine_on_events {
+                let rc = &target.inner_corners;
+                det.corners = refine_corners(&f, &det.corners, rc.rows, rc.cols).0;
+            }
+            let pose = slide_pose_at(sl, end, raw.slide_m, f.moment.t_ref_us);
             let truth: Vec<_> = target
                 .corners_board()
                 .iter()

@@ -90,7 +90,10 @@ fn render_and_calibrate(
     let (det, cal) = calibrate_folder(
         dir.path(),
         &target,
-        &IntrinsicsOptions::default(),
+        &IntrinsicsOptions {
+            bootstrap_resamples: 0,
+            ..IntrinsicsOptions::default()
+        },
         None,
         true,
     )
@@ -143,5 +146,113 @@ fn one_direction_slides_bias_the_model_and_opposite_slides_remove_it() {
         "one-direction slides: {:.3} px mean; alternating: {:.3} px mean",
         biased.mean_px,
         paired.mean_px
+    );
+}
+
+/// Corners of `poses` with errors that a view shares (a shift of N(0, 0.15) px and a scale
+/// about the board's centre of N(0, 0.002)) over independent N(0, 0.08) px noise.
+fn views_with_correlated_errors<R: rand::Rng>(
+    cam: &hmdkit::camera::Scaramuzza,
+    poses: &[nalgebra::Isometry3<f64>],
+    board: &[nalgebra::Point3<f64>],
+    rng: &mut R,
+) -> Vec<View> {
+    let (shift, scale, noise) = (
+        Normal::new(0.0, 0.15).unwrap(),
+        Normal::new(0.0, 0.002).unwrap(),
+        Normal::new(0.0, 0.08).unwrap(),
+    );
+    poses
+        .iter()
+        .enumerate()
+        .map(|(k, t)| {
+            let px: Vec<Point2<f64>> = board
+                .iter()
+                .map(|p| cam.project(&(t * p).coords).unwrap())
+                .collect();
+            let c = px
+                .iter()
+                .fold(nalgebra::Vector2::zeros(), |a, p| a + p.coords)
+                / px.len() as f64;
+            let (dx, dy, s) = (shift.sample(rng), shift.sample(rng), scale.sample(rng));
+            View {
+                name: format!("view{k}"),
+                corners_px: px
+                    .iter()
+                    .map(|p| {
+                        let q = p.coords + (p.coords - c) * s;
+                        Point2::new(q.x + dx + noise.sample(rng), q.y + dy + noise.sample(rng))
+                    })
+                    .collect(),
+            }
+        })
+        .collect()
+}
+
+/// The bootstrap over views predicts the spread of repeated calibrations on independent views
+/// when a view's corners err together; the `J'J` figure (independent corners) does not.
+#[test]
+fn bootstrap_uncertainty_covers_repeated_calibrations() {
+    use hmdkit::calib::bootstrap::{RAY_ANGLES_DEG, bootstrap, ray_spread};
+    let cam = common::headset();
+    let target = common::board6x8();
+    let board = target.corners_board();
+    let opts = IntrinsicsOptions::default();
+    let repeats = 12;
+    let mut cams = Vec::new();
+    let mut reported = vec![0.0; RAY_ANGLES_DEG.len()];
+    let mut jtj_centre = 0.0;
+    let mut boot_centre = 0.0;
+    for r in 0..repeats {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + r);
+        let poses = random_board_poses(&cam, &target, 12, 78.0, &mut rng);
+        let views = views_with_correlated_errors(&cam, &poses, &board, &mut rng);
+        let cal = calibrate(&views, &board, 640, 480, &opts).unwrap();
+        let b = bootstrap(&cal, &views, &board, &opts, 30, r)
+            .unwrap()
+            .unwrap();
+        for (acc, s) in reported.iter_mut().zip(&b.ray_px) {
+            *acc += s * s / repeats as f64;
+        }
+        jtj_centre += cal.std.centre[0].hypot(cal.std.centre[1]) / repeats as f64;
+        boot_centre += b.centre[0].hypot(b.centre[1]) / repeats as f64;
+        cams.push(cal.camera);
+    }
+    let (observed, _) = ray_spread(&cams);
+    let centres: Vec<[f64; 2]> = cams.iter().map(|c| c.centre).collect();
+    let n = centres.len() as f64;
+    let m = [
+        centres.iter().map(|c| c[0]).sum::<f64>() / n,
+        centres.iter().map(|c| c[1]).sum::<f64>() / n,
+    ];
+    let centre_spread = (centres
+        .iter()
+        .map(|c| (c[0] - m[0]).powi(2) + (c[1] - m[1]).powi(2))
+        .sum::<f64>()
+        / (n - 1.0))
+        .sqrt();
+    eprintln!(
+        "centre: observed {centre_spread:.3} px, bootstrap {boot_centre:.3}, J'J {jtj_centre:.3}"
+    );
+    let (mut num, mut den) = (0.0, 0.0);
+    for (i, a) in RAY_ANGLES_DEG.iter().enumerate() {
+        let rep = reported[i].sqrt();
+        eprintln!(
+            "rays at {a:>4.0} deg: observed {:.3} px, bootstrap {rep:.3} px (ratio {:.2})",
+            observed[i],
+            rep / observed[i]
+        );
+        num += rep * rep;
+        den += observed[i] * observed[i];
+    }
+    let ratio = (num / den).sqrt();
+    eprintln!("over all rays: bootstrap / observed = {ratio:.3}");
+    assert!(
+        (1.0 / 1.3..=1.3).contains(&ratio),
+        "the bootstrap reports {ratio:.2} times the observed spread"
+    );
+    assert!(
+        jtj_centre < 0.8 * centre_spread,
+        "J'J {jtj_centre:.3} px was expected to miss the correlated errors ({centre_spread:.3})"
     );
 }

@@ -51,3 +51,63 @@ fn fisheye2_matches_or_beats_the_independent_calibration() {
     let d = (c[0] - 384.10).hypot(c[1] - 239.60);
     assert!(d <= 1.5, "centre {c:?} is {d:.2} px from the reference");
 }
+
+/// Real images: two calibrations on disjoint halves of the 15 views differ, ray by ray, by
+/// about what their bootstraps report (the difference of two independent calibrations has the
+/// variance `sigma_a^2 + sigma_b^2`), over several random splits.
+#[test]
+fn fisheye2_bootstrap_matches_disjoint_halves() {
+    use hmdkit::calib::bootstrap::{RAY_ANGLES_DEG, bootstrap, probe_rays};
+    use hmdkit::calib::calibrate;
+    use hmdkit::camera::CameraModel;
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let Some(dir) = common::shared_data("fisheye2") else {
+        return;
+    };
+    let target = common::board6x8();
+    let board = target.corners_board();
+    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
+    let det = hmdkit::calib::pipeline::detect_folder(&files, &target, None, true).unwrap();
+    assert_eq!(det.views.len(), 15);
+    let opts = IntrinsicsOptions::default();
+    let rays = probe_rays();
+    let (mut diff2, mut pred2, mut n) = (0.0, 0.0, 0usize);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    for split in 0..6 {
+        let mut idx: Vec<usize> = (0..15).collect();
+        idx.shuffle(&mut rng);
+        let halves = [&idx[..7], &idx[7..]];
+        let mut fits = Vec::new();
+        for h in halves {
+            let views: Vec<_> = h.iter().map(|&i| det.views[i].clone()).collect();
+            let cal = calibrate(&views, &board, det.width, det.height, &opts).unwrap();
+            let b = bootstrap(&cal, &views, &board, &opts, 30, split)
+                .unwrap()
+                .unwrap();
+            fits.push((cal, b));
+        }
+        let (a, b) = (&fits[0], &fits[1]);
+        for (i, r) in &rays {
+            // The rays the images cover: the boards reach about 100 deg off-axis.
+            if RAY_ANGLES_DEG[*i] > 85.0 {
+                continue;
+            }
+            let (Some(pa), Some(pb)) = (a.0.camera.project(r), b.0.camera.project(r)) else {
+                continue;
+            };
+            diff2 += (pa - pb).norm_squared();
+            pred2 += a.1.ray_px[*i].powi(2) + b.1.ray_px[*i].powi(2);
+            n += 1;
+        }
+    }
+    let (observed, predicted) = ((diff2 / n as f64).sqrt(), (pred2 / n as f64).sqrt());
+    eprintln!(
+        "disjoint halves: rays differ by {observed:.3} px RMS; bootstraps predict {predicted:.3} px (ratio {:.2})",
+        predicted / observed
+    );
+    assert!(
+        (1.0 / 1.3..=1.3).contains(&(predicted / observed)),
+        "bootstrap predicts {predicted:.3} px, halves differ by {observed:.3} px"
+    );
+}

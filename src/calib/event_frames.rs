@@ -40,6 +40,8 @@ pub struct EventFrameOptions {
     pub slides: Option<Vec<(i64, i64)>>,
     /// Leak length of the integration along the flow, pixels.
     pub leak_px: f64,
+    /// Refine the detected corners against the events ([`super::event_corners`]).
+    pub refine_on_events: bool,
 }
 
 impl Default for EventFrameOptions {
@@ -51,6 +53,7 @@ impl Default for EventFrameOptions {
             shift_px: 15.0,
             slides: None,
             leak_px: 60.0,
+            refine_on_events: true,
         }
     }
 }
@@ -304,6 +307,42 @@ fn nelder_mead(
     Ok(res.state().best_param.clone().unwrap_or(start))
 }
 
+/// The events of a window that lie where events are dense (the board's edges), for the flow
+/// fit: isolated background events add nothing to the contrast but widen its crop.
+fn dense_events(win: &Windowed, w: usize, h: usize) -> Windowed {
+    let mut count = vec![0f32; w * h];
+    let at = |e: &[f32; 4]| {
+        let (x, y) = (
+            e[0].round().clamp(0.0, (w - 1) as f32),
+            e[1].round().clamp(0.0, (h - 1) as f32),
+        );
+        y as usize * w + x as usize
+    };
+    for e in &win.ev {
+        count[at(e)] += 1.0;
+    }
+    let boxed = box_sum(&count, w, h, 2);
+    // Background alone: the window's events spread evenly would put this many in a 5x5 box.
+    let even = 25.0 * win.ev.len() as f32 / (w * h) as f32;
+    let thr = (4.0 * even).max(3.0);
+    let ev: Vec<[f32; 4]> = win
+        .ev
+        .iter()
+        .filter(|e| boxed[at(e)] >= thr)
+        .copied()
+        .collect();
+    if ev.len() < 200 {
+        return Windowed {
+            ev: win.ev.clone(),
+            centre: win.centre,
+        };
+    }
+    Windowed {
+        ev,
+        centre: win.centre,
+    }
+}
+
 /// The affine flow of the events within `half_us` of `t_ref`, by contrast maximisation.
 fn estimate_flow(win: &Windowed, half_ms: f64) -> Result<Vec<f64>> {
     // Enough events for a clear contrast; the objective's cost grows with them.
@@ -455,7 +494,7 @@ pub fn reconstruct(
     moment: (i64, i64),
     opts: &EventFrameOptions,
     balance: Option<&[f32]>,
-) -> Result<Option<(GrayImage, Moment)>> {
+) -> Result<Option<Frame>> {
     let balance = balance.map(|b| (b, sensor.0));
     let (w, h) = (sensor.0 as usize, sensor.1 as usize);
     if w < 8 || h < 8 {
@@ -471,7 +510,7 @@ pub fn reconstruct(
     if win.ev.len() < 500 {
         return Ok(None);
     }
-    let mut p = estimate_flow(&win, half_ms)?;
+    let mut p = estimate_flow(&dense_events(&win, w, h), half_ms)?;
     let shift = |win: &Windowed, p: &[f64], half_ms: f64| {
         win.ev
             .iter()
@@ -495,7 +534,7 @@ pub fn reconstruct(
             if win.ev.len() < 500 {
                 return Ok(None);
             }
-            p = estimate_flow(&win, half_ms)?;
+            p = estimate_flow(&dense_events(&win, w, h), half_ms)?;
         }
     }
     let mut g = warped_image(&win, &p, w, h, true, 1);
@@ -532,13 +571,16 @@ pub fn reconstruct(
         })
         .collect();
     let shift_px = shift(&win, &p, half_ms);
-    Ok(Some((
-        GrayImage {
+    Ok(Some(Frame {
+        image: GrayImage {
             width: sensor.0,
             height: sensor.1,
             data,
         },
-        Moment {
+        edges: g,
+        flow: p.clone(),
+        centre: win.centre,
+        moment: Moment {
             t_start_us: moment.0,
             t_end_us: moment.1,
             t_ref_us: t_ref,
@@ -548,5 +590,27 @@ pub fn reconstruct(
             flow_affine: [p[2], p[3], p[4], p[5]],
             shift_px,
         },
-    )))
+    }))
+}
+
+/// The image of one moment, with what made it.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// The intensity-like image the board is detected on.
+    pub image: GrayImage,
+    /// The signed image of warped events (the brightness derivative along the motion, scaled
+    /// by the displacement), row-major over the sensor; zero away from the board's edges.
+    pub edges: Vec<f32>,
+    flow: Vec<f64>,
+    centre: [f32; 2],
+    pub moment: Moment,
+}
+
+impl Frame {
+    /// Unit direction of the board's image motion at a pixel.
+    pub fn motion_direction(&self, x: f64, y: f64) -> [f64; 2] {
+        let (vx, vy) = flow(&self.flow, self.centre, x as f32, y as f32);
+        let n = vx.hypot(vy).max(1e-12);
+        [(vx / n) as f64, (vy / n) as f64]
+    }
 }

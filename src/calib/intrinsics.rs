@@ -41,6 +41,9 @@ pub struct IntrinsicsOptions {
     pub view_outlier_fraction: f64,
     /// Iteration limit of each refinement.
     pub max_iterations: usize,
+    /// Resamples of the bootstrap over views ([`super::bootstrap`]) that the calibration
+    /// commands run after the fit; 0: none.
+    pub bootstrap_resamples: usize,
 }
 
 impl Default for IntrinsicsOptions {
@@ -53,6 +56,7 @@ impl Default for IntrinsicsOptions {
             outlier_min_px: 1.0,
             view_outlier_fraction: 0.25,
             max_iterations: 60,
+            bootstrap_resamples: 30,
         }
     }
 }
@@ -107,13 +111,15 @@ pub struct Intrinsics {
     pub inverse_poly_max_error_px: f64,
     /// Per-corner residuals `(view, corner, du, dv, inlier)` for reports.
     pub residuals: Vec<(usize, usize, f64, f64, bool)>,
+    /// Standard deviations from resampling views (set by the calibration commands).
+    pub bootstrap: Option<super::bootstrap::BootstrapStd>,
 }
 
 /// One corner's reprojection residual, for the least-squares core.
-struct CornerFactor {
-    board: [f64; 3],
-    observed: [f64; 2],
-    rho_lim: f64,
+pub(crate) struct CornerFactor {
+    pub(crate) board: [f64; 3],
+    pub(crate) observed: [f64; 2],
+    pub(crate) rho_lim: f64,
 }
 
 impl<T: nalgebra::RealField> Factor<T> for CornerFactor {
@@ -693,5 +699,6 @@ pub fn calibrate(
         std,
         inverse_poly_max_error_px: inv_err,
         residuals,
+        bootstrap: None,
     })
 }

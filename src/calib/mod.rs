@@ -1,7 +1,9 @@
 //! Calibration: the differentiable projection, intrinsics, and comparison with the truth.
 
+pub mod bootstrap;
 pub mod capture;
 pub mod compare;
+pub mod event_corners;
 pub mod event_frames;
 pub mod handeye;
 pub mod intrinsics;

@@ -257,8 +257,10 @@ pub fn calibrate_folder(
     }
     let t = std::time::Instant::now();
     let board = target.corners_board();
-    let cal = calibrate(&det.views, &board, det.width, det.height, opts)
+    let mut cal = calibrate(&det.views, &board, det.width, det.height, opts)
         .with_context(|| format!("{}: calibration failed", dir.display()))?;
+    cal.bootstrap =
+        super::bootstrap::bootstrap(&cal, &det.views, &board, opts, opts.bootstrap_resamples, 1)?;
     det.timings.calibrate_s = t.elapsed().as_secs_f64();
     Ok((det, cal))
 }
@@ -276,6 +278,9 @@ pub struct FitStatistics<'a> {
     pub views_used: usize,
     pub inverse_poly_max_error_px: f64,
     pub std_dev: &'a super::intrinsics::IntrinsicsStd,
+    /// The spread of calibrations on resampled views: the uncertainty to quote.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub std_dev_bootstrap: Option<&'a super::bootstrap::BootstrapStd>,
     pub options: &'a IntrinsicsOptions,
     pub views: &'a [super::intrinsics::ViewReport],
     pub images: &'a [ImageStatus],
@@ -299,6 +304,7 @@ pub fn camera_meta(
         views_used: cal.views.iter().filter(|v| v.used).count(),
         inverse_poly_max_error_px: cal.inverse_poly_max_error_px,
         std_dev: &cal.std,
+        std_dev_bootstrap: cal.bootstrap.as_ref(),
         options: opts,
         views: &cal.views,
         images: &det.status,
@@ -368,7 +374,7 @@ pub fn detect_recording(
     let segment_s = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
     let pb = crate::util::progress(moments.len() as u64, "reconstructing", quiet);
-    let made: Vec<Option<(GrayImage, super::event_frames::Moment)>> = moments
+    let made: Vec<Option<super::event_frames::Frame>> = moments
         .par_iter()
         .map(|m| {
             let r = reconstruct(&rec.events, rec.sensor, *m, opts, Some(&balance));
@@ -383,8 +389,14 @@ pub fn detect_recording(
         .par_iter()
         .map(|m| match m {
             // A grid past the target's corners on one moment is that moment's failure.
-            Some((img, _)) => match detect_board(img, target) {
+            Some(f) => match detect_board(&f.image, target) {
                 Err(e) if is_grid_mismatch(&e) => Ok(None),
+                Ok(Some(mut d)) if opts.refine_on_events => {
+                    let rc = &target.inner_corners;
+                    d.corners =
+                        super::event_corners::refine_corners(f, &d.corners, rc.rows, rc.cols).0;
+                    Ok(Some(d))
+                }
                 r => r,
             },
             None => Ok(None),
@@ -396,9 +408,9 @@ pub fn detect_recording(
     let mut kept = Vec::new();
     for (k, (m, d)) in made.into_iter().zip(found).enumerate() {
         let name = format!("moment_{k:03}");
-        if let (Some(dir), Some((img, _))) = (debug_dir, &m) {
-            crate::imageio::write_png(&dir.join(format!("{name}.png")), img)?;
-            let o = overlay(img, target, d.as_ref())?;
+        if let (Some(dir), Some(f)) = (debug_dir, &m) {
+            crate::imageio::write_png(&dir.join(format!("{name}.png")), &f.image)?;
+            let o = overlay(&f.image, target, d.as_ref())?;
             crate::imageio::write_png_mat(&dir.join(format!("{name}_corners.png")), &o)?;
         }
         let st = match (&m, &d) {
@@ -417,9 +429,18 @@ pub fn detect_recording(
                 corners_px: d.corners,
             });
         }
-        if let Some((_, mo)) = m {
-            kept.push(mo);
-        }
+        // One entry per moment, aligned with `status`.
+        let (a, b) = moments[k];
+        kept.push(m.map(|f| f.moment).unwrap_or(super::event_frames::Moment {
+            t_start_us: a,
+            t_end_us: b,
+            t_ref_us: a + (b - a) / 2,
+            window_ms: 0.0,
+            events: 0,
+            flow_px_per_ms: [0.0; 2],
+            flow_affine: [0.0; 4],
+            shift_px: 0.0,
+        }));
     }
     Ok((
         Detections {
@@ -508,8 +529,10 @@ pub fn calibrate_moments(
     }
     let t = std::time::Instant::now();
     let board = target.corners_board();
-    let cal = calibrate(&det.views, &board, det.width, det.height, opts)
+    let mut cal = calibrate(&det.views, &board, det.width, det.height, opts)
         .with_context(|| format!("{}: calibration failed", path.display()))?;
+    cal.bootstrap =
+        super::bootstrap::bootstrap(&cal, &det.views, &board, opts, opts.bootstrap_resamples, 1)?;
     det.timings.calibrate_s = t.elapsed().as_secs_f64();
     Ok(cal)
 }

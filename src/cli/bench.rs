@@ -228,10 +228,14 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
     let (mut read, mut det, mut cal, mut wall) = (vec![], vec![], vec![], vec![]);
     for _ in 0..repeats {
         let t = std::time::Instant::now();
+        // Without the bootstrap, so that the figures compare with earlier ones.
         let (d, _) = calibrate_folder(
             dir.path(),
             &target,
-            &IntrinsicsOptions::default(),
+            &IntrinsicsOptions {
+                bootstrap_resamples: 0,
+                ..IntrinsicsOptions::default()
+            },
             None,
             true,
         )?;

@@ -50,6 +50,9 @@ pub struct Args {
     /// Keep the stretch matrix at the identity.
     #[arg(long)]
     fix_stretch: bool,
+    /// Resamples of the bootstrap over views that gives the reported uncertainty (0: none).
+    #[arg(long, default_value_t = IntrinsicsOptions::default().bootstrap_resamples)]
+    bootstrap: usize,
     /// Report PNG (default: <out stem>_report.png beside the output).
     #[arg(long)]
     report: Option<PathBuf>,
@@ -73,6 +76,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let opts = IntrinsicsOptions {
         degree: a.degree,
         fix_stretch: a.fix_stretch,
+        bootstrap_resamples: a.bootstrap,
         ..Default::default()
     };
     if let Some(d) = &a.debug_dir {
@@ -160,6 +164,21 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         c.stretch[1],
         c.stretch[2]
     );
+    if let Some(b) = &cal.bootstrap {
+        println!(
+            "bootstrap over views ({} resamples): centre +- ({:.3}, {:.3}) px; a ray projects to within (1 sigma) {} px, {:.3} px at most",
+            b.resamples,
+            b.centre[0],
+            b.centre[1],
+            crate::calib::bootstrap::RAY_ANGLES_DEG
+                .iter()
+                .zip(&b.ray_px)
+                .map(|(a, s)| format!("{s:.3} at {a:.0} deg"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            b.ray_max_px
+        );
+    }
     println!("poly a0 a2.. = {:?}", [&c.poly[..1], &c.poly[2..]].concat());
     println!(
         "inverse polynomial: {} terms, max error {:.4} px over {:.1} deg off-axis",
