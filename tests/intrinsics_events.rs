@@ -58,6 +58,11 @@ fn corner_errors(s: &Session, raw: &RawOptions, opts: &EventFrameOptions) -> Vec
                 Some(&balance),
             )
             .unwrap()?;
+            if let Ok(d) = std::env::var("HMDKIT_TEST_DUMP") {
+                let p = std::path::Path::new(&d).join(format!("slide_{}.png", sl.t_start_us));
+                hmdkit::imageio::write_png(&p, &f.image).unwrap();
+                eprintln!("{}: {:?}", p.display(), f.moment);
+            }
             let mut det = detect_board(&f.image, &target).ok().flatten()?;
             if opts.refine_on_events {
                 let rc = &target.inner_corners;
@@ -104,9 +109,9 @@ fn summary(errs: &[Errors]) -> (usize, f64, f64) {
     (found.len(), mean, bias)
 }
 
-/// Two differently configured sensors (the default, and a coarser, noisier one without
-/// mismatch compensation help): the board is found on most slides, and the image shows it
-/// where it was at the image's time, with no lag along the motion (the mean error vector).
+/// Two differently configured sensors (the default, and a coarser, noisier one with a longer
+/// refractory period): the board is found on most slides, and its corners are where the board
+/// was at the image's time, with no lag along the motion (the mean error vector).
 #[test]
 fn images_of_raw_slides_put_corners_where_the_board_was() {
     let noisy = RawOptions {
@@ -116,17 +121,36 @@ fn images_of_raw_slides_put_corners_where_the_board_was() {
         noise_hz: 0.5,
         ..RawOptions::default()
     };
-    for (name, raw) in [("default", RawOptions::default()), ("coarse", noisy)] {
+    // (sensor, views found at least, mean corner error below, mean error vector below)
+    let cases = [
+        ("default", RawOptions::default(), 4, 0.16, 0.10),
+        ("coarse", noisy, 3, 0.22, 0.15),
+    ];
+    let mut default_session = None;
+    for (name, raw, min_found, max_mean, max_bias) in cases {
         let s = session(6, 3, &raw);
         let (found, mean, bias) = summary(&corner_errors(&s, &raw, &EventFrameOptions::default()));
         eprintln!("{name}: found {found} of 6, mean {mean:.3} px, mean |bias| {bias:.3} px");
-        assert!(found >= 3, "{name}: found {found} of 6");
-        assert!(mean < 1.0, "{name}: mean corner error {mean:.3} px");
+        assert!(found >= min_found, "{name}: found {found} of 6");
+        assert!(mean < max_mean, "{name}: mean corner error {mean:.3} px");
         assert!(
-            bias < 0.35,
+            bias < max_bias,
             "{name}: the image lags the board by {bias:.3} px"
         );
+        default_session.get_or_insert(s);
     }
+    // Without the corner fit on the events, the image alone places corners worse.
+    let s = default_session.expect("the default case ran");
+    let plain = EventFrameOptions {
+        refine_on_events: false,
+        ..EventFrameOptions::default()
+    };
+    let (_, mean, _) = summary(&corner_errors(&s, &RawOptions::default(), &plain));
+    eprintln!("default, image corners only: mean {mean:.3} px");
+    assert!(
+        mean > 0.2,
+        "the corner fit should matter: {mean:.3} px without it"
+    );
 }
 
 /// The rate segmentation finds every slide (and the carries), each within a few bins of

@@ -153,21 +153,53 @@ pub fn polarity_balance(events: &[Event], sensor: (u32, u32)) -> Vec<f32> {
 struct Windowed {
     ev: Vec<[f32; 4]>,
     centre: [f32; 2],
+    /// Per event, `dt_ms` moved to the middle of its threshold step (see [`window`]).
+    corrected: Vec<f32>,
 }
 
-fn window(events: &[Event], t_ref: i64, half_us: i64, balance: Option<(&[f32], u32)>) -> Windowed {
+/// A pixel's events more than this far apart belong to different edges (no time correction).
+const SAME_EDGE_US: i64 = 30_000;
+
+fn window(
+    events: &[Event],
+    t_ref: i64,
+    half_us: i64,
+    sensor: (u32, u32),
+    balance: Option<&[f32]>,
+) -> Windowed {
     let a = events.partition_point(|e| e.t_us < t_ref - half_us);
     let b = events.partition_point(|e| e.t_us <= t_ref + half_us);
+    let w = sensor.0 as usize;
+    // An event fires when the pixel's log intensity has moved a whole threshold; it stands
+    // for the crossing of the middle of that step, half the interval since the pixel's last
+    // event of the same polarity earlier (unless that was another edge). Without this, every
+    // edge shows up about half a threshold late, i.e. behind the board.
+    let mut last = vec![i64::MIN; 2 * w * sensor.1 as usize];
+    let pre = events.partition_point(|e| e.t_us < t_ref - half_us - SAME_EDGE_US);
+    let slot = |e: &Event| 2 * (e.y as usize * w + e.x as usize) + e.on as usize;
+    for e in &events[pre..a] {
+        last[slot(e)] = e.t_us;
+    }
     // Each event is placed at a deterministic random point of its pixel: at integer positions,
     // zero flow would stack every pixel's events on one grid point and win the contrast.
     let dither = |i: usize, k: u64| {
         let h = (i as u64 ^ k).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         ((h >> 40) as f32 / (1u64 << 24) as f32) - 0.5
     };
+    let mut corrected = Vec::with_capacity(b - a);
     let ev: Vec<[f32; 4]> = events[a..b]
         .iter()
         .enumerate()
         .map(|(i, e)| {
+            let k = slot(e);
+            let prev = last[k];
+            last[k] = e.t_us;
+            let t = if prev != i64::MIN && e.t_us - prev <= SAME_EDGE_US {
+                e.t_us as f64 - 0.5 * (e.t_us - prev) as f64
+            } else {
+                e.t_us as f64
+            };
+            corrected.push(((t - t_ref as f64) * 1e-3) as f32);
             [
                 e.x as f32 + dither(i, 0x5151),
                 e.y as f32 + dither(i, 0xA3A3_0000_0000),
@@ -175,7 +207,7 @@ fn window(events: &[Event], t_ref: i64, half_us: i64, balance: Option<(&[f32], u
                 match (e.on, balance) {
                     (true, _) => 1.0,
                     (false, None) => -1.0,
-                    (false, Some((b, w))) => -b[e.y as usize * w as usize + e.x as usize],
+                    (false, Some(b)) => -b[e.y as usize * w + e.x as usize],
                 },
             ]
         })
@@ -185,7 +217,11 @@ fn window(events: &[Event], t_ref: i64, half_us: i64, balance: Option<(&[f32], u
         ev.iter().map(|e| e[0]).sum::<f32>() / n,
         ev.iter().map(|e| e[1]).sum::<f32>() / n,
     ];
-    Windowed { ev, centre }
+    Windowed {
+        ev,
+        centre,
+        corrected,
+    }
 }
 
 /// Flow at `(x, y)`: `p = [vx, vy, a11, a12, a21, a22]`, the affine part per 100 px.
@@ -335,11 +371,13 @@ fn dense_events(win: &Windowed, w: usize, h: usize) -> Windowed {
         return Windowed {
             ev: win.ev.clone(),
             centre: win.centre,
+            corrected: Vec::new(),
         };
     }
     Windowed {
         ev,
         centre: win.centre,
+        corrected: Vec::new(),
     }
 }
 
@@ -495,7 +533,6 @@ pub fn reconstruct(
     opts: &EventFrameOptions,
     balance: Option<&[f32]>,
 ) -> Result<Option<Frame>> {
-    let balance = balance.map(|b| (b, sensor.0));
     let (w, h) = (sensor.0 as usize, sensor.1 as usize);
     if w < 8 || h < 8 {
         bail!("sensor {}x{} is too small", w, h);
@@ -506,7 +543,7 @@ pub fn reconstruct(
         Some(m) => m / 2.0,
         None => initial_half_window_ms(events, t_ref, moment),
     };
-    let mut win = window(events, t_ref, (half_ms * 1000.0) as i64, balance);
+    let mut win = window(events, t_ref, (half_ms * 1000.0) as i64, sensor, balance);
     if win.ev.len() < 500 {
         return Ok(None);
     }
@@ -530,7 +567,7 @@ pub fn reconstruct(
                 break;
             }
             half_ms = next;
-            win = window(events, t_ref, (half_ms * 1000.0) as i64, balance);
+            win = window(events, t_ref, (half_ms * 1000.0) as i64, sensor, balance);
             if win.ev.len() < 500 {
                 return Ok(None);
             }
@@ -546,6 +583,24 @@ pub fn reconstruct(
     }
     let support = dilate(&dense, w, h, 10);
     let b = integrate_along_flow(&g, w, h, (&p, win.centre), half_ms, opts.leak_px, &support);
+    // The events' image for the corner fit, at the middle of each threshold step: the image
+    // above is for finding the board, this one for placing its corners.
+    let timed = Windowed {
+        ev: win
+            .ev
+            .iter()
+            .zip(&win.corrected)
+            .map(|(e, t)| [e[0], e[1], *t, e[3]])
+            .collect(),
+        centre: win.centre,
+        corrected: Vec::new(),
+    };
+    let mut edges = warped_image(&timed, &p, w, h, true, 1);
+    for (v, s) in edges.iter_mut().zip(&dense) {
+        if !*s {
+            *v = 0.0;
+        }
+    }
     // To 8 bits by robust percentiles of the supported pixels; grey outside.
     let mut vals: Vec<f32> = b
         .iter()
@@ -577,7 +632,7 @@ pub fn reconstruct(
             height: sensor.1,
             data,
         },
-        edges: g,
+        edges,
         flow: p.clone(),
         centre: win.centre,
         moment: Moment {
