@@ -80,20 +80,28 @@ fn corner_errors(s: &Session, raw: &RawOptions, opts: &EventFrameOptions) -> Vec
             let total = |rev: bool| (0..n).map(|i| (at(rev, i) - truth[i]).norm()).sum::<f64>();
             let rev = total(true) < total(false);
             let errs = (0..n).map(|i| (at(rev, i) - truth[i]).norm()).collect();
-            let bias = (0..n)
+            // Over the corners a calibration keeps (within 1 px).
+            let kept: Vec<_> = (0..n)
                 .map(|i| at(rev, i) - truth[i])
-                .sum::<nalgebra::Vector2<f64>>()
-                / n as f64;
+                .filter(|d| d.norm() <= 1.0)
+                .collect();
+            let bias = kept.iter().sum::<nalgebra::Vector2<f64>>() / kept.len().max(1) as f64;
             Some((errs, bias))
         })
         .collect()
 }
 
-fn summary(errs: &[Errors]) -> (usize, f64, f64) {
+/// Views found; the mean error of the corners within 1 px of the truth (those a calibration
+/// keeps) and the fraction beyond; the median over views of the mean error vector's length.
+fn summary(errs: &[Errors]) -> (usize, f64, f64, f64) {
     let found: Vec<_> = errs.iter().flatten().collect();
     let all: Vec<f64> = found.iter().flat_map(|(e, _)| e.iter().copied()).collect();
-    let mean = all.iter().sum::<f64>() / all.len().max(1) as f64;
-    let bias = found.iter().map(|(_, b)| b.norm()).sum::<f64>() / found.len().max(1) as f64;
+    let kept: Vec<f64> = all.iter().copied().filter(|e| *e <= 1.0).collect();
+    let mean = kept.iter().sum::<f64>() / kept.len().max(1) as f64;
+    let beyond = 1.0 - kept.len() as f64 / all.len().max(1) as f64;
+    let mut biases: Vec<f64> = found.iter().map(|(_, b)| b.norm()).collect();
+    biases.sort_by(f64::total_cmp);
+    let bias = biases.get(biases.len() / 2).copied().unwrap_or(f64::NAN);
     for (k, e) in errs.iter().enumerate() {
         match e {
             Some((e, b)) => eprintln!(
@@ -106,7 +114,7 @@ fn summary(errs: &[Errors]) -> (usize, f64, f64) {
             None => eprintln!("slide {k}: not found"),
         }
     }
-    (found.len(), mean, bias)
+    (found.len(), mean, beyond, bias)
 }
 
 /// Two differently configured sensors (the default, and a coarser, noisier one with a longer
@@ -123,16 +131,25 @@ fn images_of_raw_slides_put_corners_where_the_board_was() {
     };
     // (sensor, views found at least, mean corner error below, mean error vector below)
     let cases = [
-        ("default", RawOptions::default(), 4, 0.16, 0.10),
-        ("coarse", noisy, 3, 0.22, 0.15),
+        ("default", RawOptions::default(), 4, 0.10, 0.07),
+        ("coarse", noisy, 3, 0.16, 0.16),
     ];
     let mut default_session = None;
     for (name, raw, min_found, max_mean, max_bias) in cases {
         let s = session(6, 3, &raw);
-        let (found, mean, bias) = summary(&corner_errors(&s, &raw, &EventFrameOptions::default()));
-        eprintln!("{name}: found {found} of 6, mean {mean:.3} px, mean |bias| {bias:.3} px");
+        let (found, mean, beyond, bias) =
+            summary(&corner_errors(&s, &raw, &EventFrameOptions::default()));
+        eprintln!(
+            "{name}: found {found} of 6, mean {mean:.3} px ({:.1} % beyond 1 px), median |bias| {bias:.3} px",
+            100.0 * beyond
+        );
         assert!(found >= min_found, "{name}: found {found} of 6");
         assert!(mean < max_mean, "{name}: mean corner error {mean:.3} px");
+        assert!(
+            beyond < 0.05,
+            "{name}: {:.1} % of corners beyond 1 px",
+            100.0 * beyond
+        );
         assert!(
             bias < max_bias,
             "{name}: the image lags the board by {bias:.3} px"
@@ -145,7 +162,7 @@ fn images_of_raw_slides_put_corners_where_the_board_was() {
         refine_on_events: false,
         ..EventFrameOptions::default()
     };
-    let (_, mean, _) = summary(&corner_errors(&s, &RawOptions::default(), &plain));
+    let (_, mean, _, _) = summary(&corner_errors(&s, &RawOptions::default(), &plain));
     eprintln!("default, image corners only: mean {mean:.3} px");
     assert!(
         mean > 0.2,

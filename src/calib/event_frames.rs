@@ -50,9 +50,9 @@ impl Default for EventFrameOptions {
             bin_ms: 5.0,
             min_moment_ms: 60.0,
             window_ms: None,
-            shift_px: 15.0,
+            shift_px: 40.0,
             slides: None,
-            leak_px: 60.0,
+            leak_px: 30.0,
             refine_on_events: true,
         }
     }
@@ -186,6 +186,17 @@ fn window(
         let h = (i as u64 ^ k).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         ((h >> 40) as f32 / (1u64 << 24) as f32) - 0.5
     };
+    // The first event of an edge has no earlier one: it takes half the interval to the next.
+    let post = events.partition_point(|e| e.t_us <= t_ref + half_us + SAME_EDGE_US);
+    let mut next_t = vec![i64::MAX; 2 * w * sensor.1 as usize];
+    let mut next_of = vec![i64::MAX; b - a];
+    for j in (a..post).rev() {
+        let k = slot(&events[j]);
+        if j < b {
+            next_of[j - a] = next_t[k];
+        }
+        next_t[k] = events[j].t_us;
+    }
     let mut corrected = Vec::with_capacity(b - a);
     let ev: Vec<[f32; 4]> = events[a..b]
         .iter()
@@ -194,8 +205,11 @@ fn window(
             let k = slot(e);
             let prev = last[k];
             last[k] = e.t_us;
+            let next = next_of[i];
             let t = if prev != i64::MIN && e.t_us - prev <= SAME_EDGE_US {
                 e.t_us as f64 - 0.5 * (e.t_us - prev) as f64
+            } else if next != i64::MAX && next - e.t_us <= SAME_EDGE_US {
+                e.t_us as f64 - 0.5 * (next - e.t_us) as f64
             } else {
                 e.t_us as f64
             };
@@ -381,32 +395,36 @@ fn dense_events(win: &Windowed, w: usize, h: usize) -> Windowed {
     }
 }
 
-/// The affine flow of the events within `half_us` of `t_ref`, by contrast maximisation.
-fn estimate_flow(win: &Windowed, half_ms: f64) -> Result<Vec<f64>> {
+/// The affine flow of a window's events by contrast maximisation: from the best of a grid of
+/// translations up to 20 px over the half window, or from `warm` (a fit of an overlapping
+/// window: the flow in pixels per millisecond does not depend on the window's length).
+fn estimate_flow(win: &Windowed, half_ms: f64, warm: Option<&[f64]>) -> Result<Vec<f64>> {
     // Enough events for a clear contrast; the objective's cost grows with them.
     let vmax = 20.0 / half_ms.max(1e-3);
-    let coarse = Contrast::new(win, (win.ev.len() / 15_000).max(1), 25.0);
-    let fine_step = (win.ev.len() / 60_000).max(1);
-    let problem = || Contrast::new(win, fine_step, 25.0);
-    // A grid of translations up to 20 px over the half window finds the basin.
-    let cost = |v: &[f64]| coarse.cost(&v.to_vec()).unwrap_or(f64::INFINITY);
     let k = 8;
-    let mut best = (f64::INFINITY, vec![0.0, 0.0]);
-    for i in -k..=k {
-        for j in -k..=k {
-            let v = vec![vmax * i as f64 / k as f64, vmax * j as f64 / k as f64];
-            let c = cost(&v);
-            if c < best.0 {
-                best = (c, v);
-            }
-        }
-    }
     let cell = vmax / k as f64;
-    let v = nelder_mead(problem(), best.1, &[cell, cell], 80)?;
-    let mut p = vec![v[0], v[1], 0.0, 0.0, 0.0, 0.0];
-    let a = 0.1 * v[0].hypot(v[1]).max(cell);
-    p = nelder_mead(problem(), p, &[cell * 0.3, cell * 0.3, a, a, a, a], 400)?;
-    Ok(p)
+    let problem = || Contrast::new(win, (win.ev.len() / 20_000).max(1), 25.0);
+    let start = match warm {
+        Some(p) => p.to_vec(),
+        None => {
+            let coarse = Contrast::new(win, (win.ev.len() / 8_000).max(1), 25.0);
+            let mut best = (f64::INFINITY, vec![0.0, 0.0]);
+            for i in -k..=k {
+                for j in -k..=k {
+                    let v = vec![vmax * i as f64 / k as f64, vmax * j as f64 / k as f64];
+                    let c = coarse.cost(&v).unwrap_or(f64::INFINITY);
+                    if c < best.0 {
+                        best = (c, v);
+                    }
+                }
+            }
+            let v = nelder_mead(problem(), best.1, &[cell, cell], 60)?;
+            vec![v[0], v[1], 0.0, 0.0, 0.0, 0.0]
+        }
+    };
+    let speed = start[0].hypot(start[1]).max(cell);
+    let (t, a) = (0.1 * speed, 0.1 * speed);
+    nelder_mead(problem(), start, &[t, t, a, a, a, a], 250)
 }
 
 /// Integrate the signed warped-event image along the flow from both sides with a leak:
@@ -547,7 +565,7 @@ pub fn reconstruct(
     if win.ev.len() < 500 {
         return Ok(None);
     }
-    let mut p = estimate_flow(&dense_events(&win, w, h), half_ms)?;
+    let mut p = estimate_flow(&dense_events(&win, w, h), half_ms, None)?;
     let shift = |win: &Windowed, p: &[f64], half_ms: f64| {
         win.ev
             .iter()
@@ -571,7 +589,7 @@ pub fn reconstruct(
             if win.ev.len() < 500 {
                 return Ok(None);
             }
-            p = estimate_flow(&dense_events(&win, w, h), half_ms)?;
+            p = estimate_flow(&dense_events(&win, w, h), half_ms, Some(&p))?;
         }
     }
     let mut g = warped_image(&win, &p, w, h, true, 1);

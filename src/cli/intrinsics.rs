@@ -34,7 +34,7 @@ pub struct Args {
     /// Events: sensor size WxH, for a recording that does not declare it.
     #[arg(long, value_parser = crate::cli::run::parse_size, requires = "events")]
     sensor: Option<(u32, u32)>,
-    /// Events: reconstruction window, milliseconds (default: the board moves 15 px over it).
+    /// Events: reconstruction window, milliseconds (default: the board moves 40 px over it, at most the whole moment).
     #[arg(long, requires = "events")]
     window_ms: Option<f64>,
     /// Events: the moments by hand, seconds from the first event, e.g. 0.3-0.8,1.9-2.4
@@ -98,6 +98,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
                 window_ms: a.window_ms,
                 ..Default::default()
             };
+
             if let Some(s) = &a.slides {
                 fo.slides = Some(parse_slides(s, path)?);
             }
