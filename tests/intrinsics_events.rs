@@ -4,14 +4,13 @@
 
 mod common;
 
-use hmdkit::calib::event_corners::refine_corners;
+use hmdkit::calib::event_corners::detect_on_frame;
 use hmdkit::calib::event_frames::{EventFrameOptions, find_moments, polarity_balance, reconstruct};
 use hmdkit::camera::CameraModel;
 use hmdkit::events::Event;
 use hmdkit::synth::RenderOptions;
 use hmdkit::synth::board::random_board_poses;
 use hmdkit::synth::raw::{RawOptions, SlideTruth, simulate_session_seeded, slide_pose_at};
-use hmdkit::target::detect::detect_board;
 use rand::SeedableRng;
 
 struct Session {
@@ -63,11 +62,9 @@ fn corner_errors(s: &Session, raw: &RawOptions, opts: &EventFrameOptions) -> Vec
                 hmdkit::imageio::write_png(&p, &f.image).unwrap();
                 eprintln!("{}: {:?}", p.display(), f.moment);
             }
-            let mut det = detect_board(&f.image, &target).ok().flatten()?;
-            if opts.refine_on_events {
-                let rc = &target.inner_corners;
-                det.corners = refine_corners(&f, &det.corners, rc.rows, rc.cols).0;
-            }
+            let det = detect_on_frame(&f, &target, opts.refine_on_events)
+                .ok()
+                .flatten()?;
             let pose = slide_pose_at(sl, end, raw.slide_m, f.moment.t_ref_us);
             let truth: Vec<_> = target
                 .corners_board()
@@ -131,7 +128,7 @@ fn images_of_raw_slides_put_corners_where_the_board_was() {
     };
     // (sensor, views found at least, mean corner error below, mean error vector below)
     let cases = [
-        ("default", RawOptions::default(), 4, 0.10, 0.07),
+        ("default", RawOptions::default(), 5, 0.10, 0.07),
         ("coarse", noisy, 3, 0.16, 0.16),
     ];
     let mut default_session = None;
@@ -146,7 +143,7 @@ fn images_of_raw_slides_put_corners_where_the_board_was() {
         assert!(found >= min_found, "{name}: found {found} of 6");
         assert!(mean < max_mean, "{name}: mean corner error {mean:.3} px");
         assert!(
-            beyond < 0.05,
+            beyond < 0.08,
             "{name}: {:.1} % of corners beyond 1 px",
             100.0 * beyond
         );

@@ -15,6 +15,30 @@ use nalgebra::Point2;
 use rayon::prelude::*;
 
 use super::event_frames::Frame;
+use crate::target::Target;
+use crate::target::detect::{Detection, detect_board};
+
+/// Detect the board on a frame's image (cut to where it holds anything) and, with `refine`,
+/// refit its corners on the events ([`refine_corners`]).
+pub fn detect_on_frame(
+    frame: &Frame,
+    target: &Target,
+    refine: bool,
+) -> anyhow::Result<Option<Detection>> {
+    let (img, [ox, oy]) = frame.board_image(24);
+    let Some(mut d) = detect_board(&img, target)? else {
+        return Ok(None);
+    };
+    for c in &mut d.corners {
+        c.x += ox as f64;
+        c.y += oy as f64;
+    }
+    if refine {
+        let rc = &target.inner_corners;
+        d.corners = refine_corners(frame, &d.corners, rc.rows, rc.cols).0;
+    }
+    Ok(Some(d))
+}
 
 /// erf by Abramowitz and Stegun 7.1.26 (absolute error below 1.5e-7).
 fn erf(x: f64) -> f64 {

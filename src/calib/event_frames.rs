@@ -78,48 +78,64 @@ pub struct Moment {
 
 /// Runs of activity: `(t_start_us, t_end_us)` of every moment in a time-sorted stream.
 pub fn find_moments(events: &[Event], opts: &EventFrameOptions) -> Vec<(i64, i64)> {
-    let (Some(first), Some(last)) = (events.first(), events.last()) else {
+    let Some(first) = events.first() else {
         return Vec::new();
     };
     let bin_us = (opts.bin_ms * 1000.0).max(100.0) as i64;
-    let n = ((last.t_us - first.t_us) / bin_us + 1) as usize;
-    let mut counts = vec![0u32; n];
+    // Non-empty bins only, `(index, count)` (the events are time-sorted): a pause of hours, or a
+    // corrupt timestamp far from the others, costs nothing.
+    let mut bins: Vec<(i64, u32)> = Vec::new();
     for e in events {
-        counts[((e.t_us - first.t_us) / bin_us) as usize] += 1;
+        let k = (e.t_us - first.t_us) / bin_us;
+        match bins.last_mut() {
+            Some((j, c)) if *j == k => *c += 1,
+            _ => bins.push((k, 1)),
+        }
     }
-    let mut sorted: Vec<u32> = counts.clone();
+    // Empty bins count towards the floor, except within a pause of over a second (a paused
+    // recording, a corrupt timestamp): those say nothing about the sensor's noise.
+    let pause = (1_000_000 / bin_us).max(1);
+    let empty: i64 = bins
+        .windows(2)
+        .map(|w| w[1].0 - w[0].0 - 1)
+        .filter(|gap| *gap <= pause)
+        .sum();
+    let total = empty + bins.len() as i64;
+    let mut sorted: Vec<u32> = bins.iter().map(|(_, c)| *c).collect();
     sorted.sort_unstable();
-    let q = |f: f64| sorted[((sorted.len() - 1) as f64 * f) as usize] as f64;
+    // Quantile over every bin, the empty ones being the smallest.
+    let q = |f: f64| {
+        let i = ((total - 1) as f64 * f) as i64;
+        if i < empty {
+            0.0
+        } else {
+            sorted[(i - empty) as usize] as f64
+        }
+    };
     // The noise floor: the rate while the board is held (at least a tenth of the time).
     let floor = q(0.1);
     // Active: clearly above the floor (a Poisson count's 8 sigma, or 40 % more).
     let thr = floor + (8.0 * floor.sqrt()).max(0.4 * floor).max(20.0);
-    let min_bins = (opts.min_moment_ms / opts.bin_ms).ceil() as usize;
+    let min_bins = (opts.min_moment_ms / opts.bin_ms).ceil() as i64;
     let mut out = Vec::new();
-    let mut i = 0;
-    while i < n {
-        if (counts[i] as f64) <= thr {
-            i += 1;
-            continue;
-        }
-        let start = i;
-        let mut end = i;
-        let mut gap = 0;
-        while i < n && gap <= 2 {
-            if counts[i] as f64 > thr {
-                end = i;
-                gap = 0;
-            } else {
-                gap += 1;
+    // Runs of active bins, bridging gaps of up to two quiet (or empty) bins.
+    let mut run: Option<(i64, i64)> = None;
+    for &(k, _) in bins.iter().filter(|(_, c)| *c as f64 > thr) {
+        run = match run {
+            Some((start, end)) if k - end <= 3 => Some((start, k)),
+            Some((start, end)) => {
+                if end + 1 - start >= min_bins {
+                    out.push((first.t_us + start * bin_us, first.t_us + (end + 1) * bin_us));
+                }
+                Some((k, k))
             }
-            i += 1;
-        }
-        if end + 1 - start >= min_bins {
-            out.push((
-                first.t_us + start as i64 * bin_us,
-                first.t_us + (end as i64 + 1) * bin_us,
-            ));
-        }
+            None => Some((k, k)),
+        };
+    }
+    if let Some((start, end)) = run
+        && end + 1 - start >= min_bins
+    {
+        out.push((first.t_us + start * bin_us, first.t_us + (end + 1) * bin_us));
     }
     out
 }
@@ -644,12 +660,26 @@ pub fn reconstruct(
         })
         .collect();
     let shift_px = shift(&win, &p, half_ms);
+    let (mut bx0, mut by0, mut bx1, mut by1) = (w, h, 0, 0);
+    for (i, _) in support.iter().enumerate().filter(|(_, s)| **s) {
+        let (x, y) = (i % w, i / w);
+        bx0 = bx0.min(x);
+        by0 = by0.min(y);
+        bx1 = bx1.max(x);
+        by1 = by1.max(y);
+    }
     Ok(Some(Frame {
         image: GrayImage {
             width: sensor.0,
             height: sensor.1,
             data,
         },
+        board_box: [
+            bx0 as u32,
+            by0 as u32,
+            bx1.max(bx0) as u32,
+            by1.max(by0) as u32,
+        ],
         edges,
         flow: p.clone(),
         centre: win.centre,
@@ -671,6 +701,9 @@ pub fn reconstruct(
 pub struct Frame {
     /// The intensity-like image the board is detected on.
     pub image: GrayImage,
+    /// Where it holds anything (events gathered): `[x0, y0, x1, y1]`, inclusive; uniform grey
+    /// elsewhere.
+    pub board_box: [u32; 4],
     /// The signed image of warped events (the brightness derivative along the motion, scaled
     /// by the displacement), row-major over the sensor; zero away from the board's edges.
     pub edges: Vec<f32>,
@@ -680,10 +713,118 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// The image cut to [`Frame::board_box`] with a margin, and the cut's origin: detectors
+    /// spend their time in proportion to the area.
+    pub fn board_image(&self, margin: u32) -> (GrayImage, [u32; 2]) {
+        let [x0, y0, x1, y1] = self.board_box;
+        let (w, h) = (self.image.width, self.image.height);
+        let (x0, y0) = (x0.saturating_sub(margin), y0.saturating_sub(margin));
+        let (x1, y1) = ((x1 + margin).min(w - 1), (y1 + margin).min(h - 1));
+        let (cw, ch) = (x1 + 1 - x0, y1 + 1 - y0);
+        let mut data = Vec::with_capacity((cw * ch) as usize);
+        for y in y0..=y1 {
+            let row = (y * w) as usize;
+            data.extend_from_slice(&self.image.data[row + x0 as usize..=row + x1 as usize]);
+        }
+        (
+            GrayImage {
+                width: cw,
+                height: ch,
+                data,
+            },
+            [x0, y0],
+        )
+    }
+
     /// Unit direction of the board's image motion at a pixel.
     pub fn motion_direction(&self, x: f64, y: f64) -> [f64; 2] {
         let (vx, vy) = flow(&self.flow, self.centre, x as f32, y as f32);
         let n = vx.hypot(vy).max(1e-12);
         [(vx / n) as f64, (vy / n) as f64]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn noise(rng: &mut impl Rng, t0: i64, t1: i64, n: usize) -> Vec<Event> {
+        (0..n)
+            .map(|_| Event {
+                t_us: rng.random_range(t0..t1),
+                x: rng.random_range(0..640),
+                y: rng.random_range(0..480),
+                on: rng.random_bool(0.5),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn moments_are_the_bursts_even_with_a_corrupt_far_timestamp() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut ev = noise(&mut rng, 0, 3_000_000, 90_000);
+        ev.extend(noise(&mut rng, 1_000_000, 1_300_000, 300_000));
+        ev.extend(noise(&mut rng, 2_000_000, 2_200_000, 200_000));
+        ev.sort_by_key(|e| e.t_us);
+        let opts = EventFrameOptions::default();
+        let m = find_moments(&ev, &opts);
+        assert_eq!(m.len(), 2, "{m:?}");
+        for ((a, b), (ta, tb)) in m
+            .iter()
+            .zip([(1_000_000, 1_300_000), (2_000_000, 2_200_000)])
+        {
+            assert!(
+                (a - ta).abs() <= 5_000 && (b - tb).abs() <= 5_000,
+                "{a}..{b}"
+            );
+        }
+        // One event 2^52 us later: bins are sparse, nothing is allocated for the gap.
+        ev.push(Event {
+            t_us: 1 << 52,
+            x: 0,
+            y: 0,
+            on: true,
+        });
+        assert_eq!(find_moments(&ev, &opts), m);
+    }
+
+    /// Dots moving at a known velocity fire events along their path: contrast maximisation
+    /// recovers the velocity.
+    #[test]
+    fn contrast_maximisation_recovers_a_known_flow() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let v = [0.31f64, -0.17]; // px per ms
+        let dots: Vec<[f64; 2]> = (0..400)
+            .map(|_| {
+                [
+                    rng.random_range(100.0..500.0),
+                    rng.random_range(100.0..380.0),
+                ]
+            })
+            .collect();
+        let t_ref = 10_000_000i64;
+        let mut ev = Vec::new();
+        for k in -40..=40i64 {
+            let t_ms = k as f64 * 0.5;
+            for d in &dots {
+                ev.push(Event {
+                    t_us: t_ref + (t_ms * 1000.0) as i64,
+                    x: (d[0] + v[0] * t_ms).round() as i16,
+                    y: (d[1] + v[1] * t_ms).round() as i16,
+                    on: true,
+                });
+            }
+        }
+        ev.sort_by_key(|e| e.t_us);
+        let win = window(&ev, t_ref, 20_000, (640, 480), None);
+        let p = estimate_flow(&win, 20.0, None).unwrap();
+        assert!(
+            (p[0] - v[0]).abs() < 0.01 && (p[1] - v[1]).abs() < 0.01,
+            "flow {:?} against {v:?}",
+            &p[..2]
+        );
+        let a = p[2..].iter().map(|x| x.abs()).fold(0.0, f64::max);
+        assert!(a < 0.01, "a uniform flow has no affine part: {:?}", &p[2..]);
     }
 }

@@ -315,6 +315,10 @@ pub fn camera_meta(
     })
 }
 
+/// The most events [`read_recording`] holds (4.8 GB): a calibration session of a minute is a
+/// few tens of millions.
+pub const MAX_CALIBRATION_EVENTS: usize = 300_000_000;
+
 /// A recording read whole into memory for calibration.
 pub struct Recording {
     pub events: Vec<crate::events::Event>,
@@ -341,6 +345,12 @@ pub fn read_recording(path: &Path, sensor: Option<(u32, u32)>, quiet: bool) -> R
     while src.next_batch(&mut batch)? {
         events.extend(batch.drain(..).filter(|e| e.in_sensor(sensor)));
         pb.set_position(events.len() as u64);
+        if events.len() > MAX_CALIBRATION_EVENTS {
+            bail!(
+                "{}: more than {MAX_CALIBRATION_EVENTS} events; calibration holds the recording in memory (16 bytes an event): give a recording of the calibration session alone",
+                path.display()
+            );
+        }
     }
     pb.finish_and_clear();
     if !events.is_sorted_by_key(|e| e.t_us) {
@@ -389,16 +399,12 @@ pub fn detect_recording(
         .par_iter()
         .map(|m| match m {
             // A grid past the target's corners on one moment is that moment's failure.
-            Some(f) => match detect_board(&f.image, target) {
-                Err(e) if is_grid_mismatch(&e) => Ok(None),
-                Ok(Some(mut d)) if opts.refine_on_events => {
-                    let rc = &target.inner_corners;
-                    d.corners =
-                        super::event_corners::refine_corners(f, &d.corners, rc.rows, rc.cols).0;
-                    Ok(Some(d))
+            Some(f) => {
+                match super::event_corners::detect_on_frame(f, target, opts.refine_on_events) {
+                    Err(e) if is_grid_mismatch(&e) => Ok(None),
+                    r => r,
                 }
-                r => r,
-            },
+            }
             None => Ok(None),
         })
         .collect::<Result<_>>()?;
