@@ -289,3 +289,85 @@ fn bad_recordings_fail_cleanly_without_output() {
     fails("two.aedat4", &["--slides", "0.5"], "START-END");
     fails("two.aedat4", &["--slides", "2-1"], "0 <= START < END");
 }
+
+/// Odd streams through moments, images and detection: never a panic, and nothing found where
+/// there is no board.
+#[test]
+fn odd_streams_never_panic() {
+    use hmdkit::calib::pipeline::{Recording, detect_recording};
+    use rand::Rng;
+    let target = common::board6x8();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let ev = |t: i64, x: i16, y: i16, on: bool| Event { t_us: t, x, y, on };
+    let mut cases: Vec<(&str, (u32, u32), Vec<Event>, Option<Vec<(i64, i64)>>)> = vec![
+        ("one event", (640, 480), vec![ev(5, 1, 1, true)], None),
+        (
+            "one timestamp",
+            (640, 480),
+            (0..100_000)
+                .map(|i| ev(7, (i % 640) as i16, (i / 640 % 480) as i16, i % 2 == 0))
+                .collect(),
+            None,
+        ),
+        (
+            "tiny sensor",
+            (8, 8),
+            (0..50_000)
+                .map(|i| ev(i * 3, (i % 8) as i16, (i / 8 % 8) as i16, true))
+                .collect(),
+            None,
+        ),
+        (
+            "moment outside",
+            (640, 480),
+            (0..1000).map(|i| ev(i, 5, 5, true)).collect(),
+            Some(vec![(1 << 40, (1 << 40) + 10), (-5, -1)]),
+        ),
+        (
+            "moment of 1 us",
+            (640, 480),
+            (0..1000).map(|i| ev(i, 5, 5, true)).collect(),
+            Some(vec![(10, 11)]),
+        ),
+        (
+            "on only",
+            (640, 480),
+            (0..200_000)
+                .map(|i| ev(i * 10, (i % 640) as i16, ((i / 640) % 480) as i16, true))
+                .collect(),
+            None,
+        ),
+    ];
+    let mut bursts: Vec<Event> = Vec::new();
+    for b in 0..6i64 {
+        for _ in 0..40_000 {
+            bursts.push(ev(
+                b * 500_000 + rng.random_range(0..200_000),
+                rng.random_range(0..640),
+                rng.random_range(0..480),
+                rng.random_bool(0.5),
+            ));
+        }
+    }
+    bursts.sort_by_key(|e| e.t_us);
+    cases.push(("noise bursts", (640, 480), bursts, None));
+    for (name, sensor, events, slides) in cases {
+        let rec = Recording {
+            events,
+            sensor,
+            stopped: None,
+            read_s: 0.0,
+        };
+        let opts = EventFrameOptions {
+            slides,
+            ..EventFrameOptions::default()
+        };
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            detect_recording(&rec, &target, &opts, None, true)
+        }));
+        let (det, _, _) = r
+            .unwrap_or_else(|_| panic!("{name}: panicked"))
+            .unwrap_or_else(|e| panic!("{name}: {e:#}"));
+        assert!(det.views.is_empty(), "{name}: a board in no board");
+    }
+}

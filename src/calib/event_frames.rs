@@ -509,6 +509,9 @@ fn integrate_along_flow(
 fn initial_half_window_ms(events: &[Event], t_ref: i64, moment: (i64, i64)) -> f64 {
     let a = events.partition_point(|e| e.t_us < moment.0);
     let b = events.partition_point(|e| e.t_us <= moment.1);
+    if b <= a {
+        return 1.0;
+    }
     let want = ((b - a) / 4).clamp(500, 30_000);
     let mid = events.partition_point(|e| e.t_us < t_ref);
     let lo = mid.saturating_sub(want / 2).max(a);
@@ -643,6 +646,10 @@ pub fn reconstruct(
         .map(|(v, _)| *v)
         .collect();
     vals.sort_by(|a, b| a.total_cmp(b));
+    if vals.is_empty() {
+        // No pixel gathered events above the background: nothing to show.
+        return Ok(None);
+    }
     let lo = vals[vals.len() / 100];
     let hi = vals[vals.len() * 99 / 100];
     let scale = if hi > lo { 1.0 / (hi - lo) } else { 1.0 };

@@ -236,8 +236,8 @@ fn parse_slides(s: &str, path: &std::path::Path) -> Result<Vec<(i64, i64)>> {
                     .with_context(|| format!("--slides: '{b}' is not a number"))?,
             );
             anyhow::ensure!(
-                a.is_finite() && b.is_finite() && 0.0 <= a && a < b,
-                "--slides: '{r}' must be START-END with 0 <= START < END"
+                a.is_finite() && b.is_finite() && 0.0 <= a && a < b && b <= 1e7,
+                "--slides: '{r}' must be START-END with 0 <= START < END <= 1e7 (seconds)"
             );
             Ok((t0 + (a * 1e6) as i64, t0 + (b * 1e6) as i64))
         })
