@@ -299,7 +299,14 @@ fn odd_streams_never_panic() {
     let target = common::board6x8();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let ev = |t: i64, x: i16, y: i16, on: bool| Event { t_us: t, x, y, on };
-    let mut cases: Vec<(&str, (u32, u32), Vec<Event>, Option<Vec<(i64, i64)>>)> = vec![
+    // (name, sensor, events, moments given by hand)
+    type Case = (
+        &'static str,
+        (u32, u32),
+        Vec<Event>,
+        Option<Vec<(i64, i64)>>,
+    );
+    let mut cases: Vec<Case> = vec![
         ("one event", (640, 480), vec![ev(5, 1, 1, true)], None),
         (
             "one timestamp",
