@@ -440,7 +440,7 @@ fn estimate_flow(win: &Windowed, half_ms: f64, warm: Option<&[f64]>) -> Result<V
     };
     let speed = start[0].hypot(start[1]).max(cell);
     let (t, a) = (0.1 * speed, 0.1 * speed);
-    nelder_mead(problem(), start, &[t, t, a, a, a, a], 250)
+    nelder_mead(problem(), start, &[t, t, a, a, a, a], 150)
 }
 
 /// Integrate the signed warped-event image along the flow from both sides with a leak:
