@@ -16,7 +16,7 @@ use crate::target::detect::{Detection, canonical_order, detect_board, detect_boa
 pub enum Command {
     /// Time `intrinsics` end to end on synthetic frames, against a baseline detector.
     #[command(
-        after_help = "Example:\n  hmdkit bench intrinsics --frames 40 --repeats 5\n\n\
+        after_help = "Example:\n  hmdkit bench intrinsics --frames 40 --repeats 5\n  hmdkit bench intrinsics --raw-session --frames 16 --repeats 3\n\n\
 Renders the frames once (not timed), then calibrates them REPEATS times and prints medians: \
 read, detect, calibrate, total wall; and detection against the baseline (OpenCV's SB in its own \
 accuracy mode), in the same process, as a ratio, with each detector's corner error vs the truth."
@@ -31,6 +31,10 @@ accuracy mode), in the same process, as a ratio, with each detector's corner err
         /// Frames reconstructed from event slides instead of plain renders.
         #[arg(long)]
         events: bool,
+        /// Calibrate straight from a simulated raw event session of FRAMES slides
+        /// (`intrinsics --events`), against decoding the recording alone.
+        #[arg(long, conflicts_with = "events")]
+        raw_session: bool,
         /// Folder holding `fixtures/` and `calib_targets/`.
         #[arg(long)]
         root: Option<std::path::PathBuf>,
@@ -161,8 +165,16 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
         Command::Intrinsics {
             frames,
             repeats,
+            raw_session: true,
+            root,
+            ..
+        } => return bench_raw_session(frames, repeats, &super::fixtures_root(root)?, quiet),
+        Command::Intrinsics {
+            frames,
+            repeats,
             events,
             root,
+            ..
         } => (frames, repeats, events, super::fixtures_root(root)?),
         Command::Track { frames, repeats } => return bench_track(frames, repeats),
         Command::Capture { frames, repeats } => return bench_capture(frames, repeats, quiet),
@@ -1166,5 +1178,89 @@ fn print_profile(
     for (op, name, s) in slow.iter().take(12) {
         println!("| {name} | {op} | {:.2} |", per(*s));
     }
+    Ok(())
+}
+
+/// `intrinsics --events` on a simulated session, stage by stage, against decoding alone.
+fn bench_raw_session(
+    slides: usize,
+    repeats: usize,
+    root: &std::path::Path,
+    quiet: bool,
+) -> Result<()> {
+    use crate::calib::event_frames::EventFrameOptions;
+    use crate::calib::pipeline::{calibrate_moments, detect_in_recording};
+    if repeats == 0 || slides < 3 {
+        bail!("--repeats must be at least 1 and --frames (slides) at least 3");
+    }
+    let (camera, _) = read_camera(
+        &root.join("fixtures/cameras/eventego3d-intrinsics.json"),
+        None,
+    )?;
+    let target = Target::load(&root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?;
+    let dir = tempfile::tempdir()?;
+    let rec = dir.path().join("session.aedat4");
+    let opts = BoardSetOptions {
+        count: slides,
+        seed: 1,
+        max_off_axis_deg: 80.0,
+        render: RenderOptions::default(),
+        from_events: None,
+        poses: None,
+    };
+    let (_, n) = crate::synth::write_raw_session(
+        &camera,
+        &target,
+        &opts,
+        &crate::synth::raw::RawOptions::default(),
+        &rec,
+        dir.path(),
+        quiet,
+    )?;
+    let iopts = IntrinsicsOptions::default();
+    let fo = EventFrameOptions::default();
+    let (mut dec, mut wall, mut read, mut images, mut det, mut cal) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let mut last = None;
+    for _ in 0..repeats {
+        let t = std::time::Instant::now();
+        let _ = crate::events::stats_of_file(&rec, 100_000)?;
+        dec.push(t.elapsed().as_secs_f64());
+        let t = std::time::Instant::now();
+        let (mut d, r) = detect_in_recording(&rec, None, &target, &fo, None, true)?;
+        let c = calibrate_moments(&rec, &mut d, &r, &target, &iopts)?;
+        wall.push(t.elapsed().as_secs_f64());
+        read.push(d.timings.read_s);
+        images.push(r.reconstruct_s);
+        det.push(d.timings.detect_s);
+        cal.push(d.timings.calibrate_s);
+        last = Some((d.views.len(), r.moments.len(), c));
+    }
+    let (found, moments, c) = last.expect("at least one repeat");
+    let Camera::Scaramuzza(truth) = &camera else {
+        bail!("bench camera must be Scaramuzza")
+    };
+    let cmp = crate::calib::compare_models(truth, &c.camera, 90.0)?;
+    println!(
+        "intrinsics --events on a simulated session: {slides} slides, {n} events, {moments} moments, board found in {found}; {repeats} repeats, medians, {} threads",
+        rayon::current_num_threads()
+    );
+    println!(
+        "  read {:.2} s, moments and images {:.2} s, detect {:.2} s, calibrate (with the bootstrap) {:.2} s; end to end {:.2} s",
+        median(&read),
+        median(&images),
+        median(&det),
+        median(&cal),
+        median(&wall)
+    );
+    println!(
+        "  baseline: decoding the recording alone (events info) {:.2} s; calibration takes {:.1}x that",
+        median(&dec),
+        median(&wall) / median(&dec)
+    );
+    println!(
+        "  vs truth, rays up to 90 deg: mean {:.4} px, max {:.4} px after the best rotation",
+        cmp.mean_px, cmp.max_px
+    );
     Ok(())
 }
