@@ -329,7 +329,8 @@ pub struct Recording {
 }
 
 /// Read `path` (any format [`crate::events::open`] reads) into memory, time-sorted, inside the
-/// sensor. The sensor size comes from the file, else `sensor`; neither is an error.
+/// sensor. The sensor size comes from the file, else `sensor`; with neither, an error asks for
+/// `--sensor`.
 pub fn read_recording(path: &Path, sensor: Option<(u32, u32)>, quiet: bool) -> Result<Recording> {
     let t0 = std::time::Instant::now();
     let mut src = crate::events::open(path)?;
