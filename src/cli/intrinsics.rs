@@ -12,8 +12,10 @@ use crate::camera::Camera;
 use crate::camera::formats::{read_camera, write_camera};
 use crate::target::Target;
 
-/// Calibrate Scaramuzza fisheye intrinsics from a folder of checkerboard images.
+/// Calibrate Scaramuzza fisheye intrinsics from a folder of checkerboard images or an event
+/// recording.
 #[derive(clap::Args)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["images", "events"])))]
 #[command(
     after_help = "Example:\n  hmdkit intrinsics --target calib_targets/fisheye2-6x8-117mm.yaml --images frames/ -o cam.yaml\n\n\
 Or from an event recording (no E2VID): hmdkit intrinsics --target T --events session.aedat4 -o cam.yaml\n\n\
@@ -25,7 +27,7 @@ pub struct Args {
     #[arg(long)]
     target: PathBuf,
     /// Folder of images (png, jpg, bmp, tif), all of one size.
-    #[arg(long, required_unless_present = "events", conflicts_with = "events")]
+    #[arg(long)]
     images: Option<PathBuf>,
     /// Calibrate straight from an event recording (.aedat4, .mcap, .raw, .h5): the board
     /// slid in view, held and carried between places.

@@ -29,7 +29,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Calibrate Scaramuzza fisheye intrinsics from checkerboard images.
+    /// Calibrate Scaramuzza fisheye intrinsics from checkerboard images or an event recording.
     Intrinsics(intrinsics::Args),
     /// Pose of a checkerboard in one image (any camera model, beyond 90 deg off-axis).
     Pose(pose::Args),
