@@ -15,7 +15,9 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::intrinsics::{CornerFactor, Intrinsics, IntrinsicsOptions, View, pose_vec};
+use super::intrinsics::{
+    Intrinsics, IntrinsicsOptions, View, add_view_corners, fix_gauge, pose_vec,
+};
 use super::model;
 use crate::camera::{CameraModel, Scaramuzza};
 use crate::solve::Problem;
@@ -127,23 +129,10 @@ pub fn bootstrap(
                 let name = format!("pose{j:04}");
                 problem.add_parameter(&name, pose_vec(&cal.poses[k]));
                 let rejected = &cal.views[k].rejected_corners;
-                for (i, (o, q)) in views[k].corners_px.iter().zip(board).enumerate() {
-                    if rejected.contains(&i) {
-                        continue;
-                    }
-                    let f = CornerFactor {
-                        board: [q.x, q.y, q.z],
-                        observed: [o.x, o.y],
-                        rho_lim,
-                    };
-                    problem.add_residual(2, &["intr", &name], Box::new(f), Some(opts.huber_px));
-                }
+                let keep = |i: usize| !rejected.contains(&i);
+                add_view_corners(&mut problem, &name, &views[k], board, keep, rho_lim, opts);
             }
-            problem.fix("intr", 4);
-            if opts.fix_stretch {
-                problem.fix("intr", 2);
-                problem.fix("intr", 3);
-            }
+            fix_gauge(&mut problem, opts);
             problem.solve(opts.max_iterations.min(30)).ok()?;
             let v: Vec<f64> = problem.values["intr"].iter().copied().collect();
             v.iter().all(|x| x.is_finite()).then_some(v)

@@ -116,10 +116,10 @@ pub struct Intrinsics {
 }
 
 /// One corner's reprojection residual, for the least-squares core.
-pub(crate) struct CornerFactor {
-    pub(crate) board: [f64; 3],
-    pub(crate) observed: [f64; 2],
-    pub(crate) rho_lim: f64,
+struct CornerFactor {
+    board: [f64; 3],
+    observed: [f64; 2],
+    rho_lim: f64,
 }
 
 impl<T: nalgebra::RealField> Factor<T> for CornerFactor {
@@ -127,6 +127,40 @@ impl<T: nalgebra::RealField> Factor<T> for CornerFactor {
         let intr = model::to_t(&params[0]);
         let p = model::transform(&params[1], self.board);
         model::pixel_residual(model::project(&intr, &p, self.rho_lim), self.observed)
+    }
+}
+
+/// Add the reprojection residuals of `view`'s corners that `keep` accepts (by corner index),
+/// against the parameters `intr` and `pose` (Huber loss of `opts`).
+pub(crate) fn add_view_corners(
+    problem: &mut Problem,
+    pose: &str,
+    view: &View,
+    board: &[Point3<f64>],
+    keep: impl Fn(usize) -> bool,
+    rho_lim: f64,
+    opts: &IntrinsicsOptions,
+) {
+    for (i, (o, q)) in view.corners_px.iter().zip(board).enumerate() {
+        if keep(i) {
+            let f = CornerFactor {
+                board: [q.x, q.y, q.z],
+                observed: [o.x, o.y],
+                rho_lim,
+            };
+            problem.add_residual(2, &["intr", pose], Box::new(f), Some(opts.huber_px));
+        }
+    }
+}
+
+/// Hold the intrinsics' fixed entries: `e` always, the stretch with `fix_stretch`.
+pub(crate) fn fix_gauge(problem: &mut Problem, opts: &IntrinsicsOptions) {
+    // e = 0 is a gauge, not a restriction: the rotation part of a general stretch is a
+    // rotation of the camera about its axis, which the board poses absorb.
+    problem.fix("intr", 4);
+    if opts.fix_stretch {
+        problem.fix("intr", 2);
+        problem.fix("intr", 3);
     }
 }
 
@@ -524,29 +558,20 @@ pub fn calibrate(
             }
         }
         for (k, view) in views.iter().enumerate() {
-            if !used[k] {
-                continue;
-            }
-            let name = format!("pose{k:04}");
-            for (i, (o, q)) in view.corners_px.iter().zip(board).enumerate() {
-                if !inlier[k][i] {
-                    continue;
-                }
-                let f = CornerFactor {
-                    board: [q.x, q.y, q.z],
-                    observed: [o.x, o.y],
+            if used[k] {
+                let name = format!("pose{k:04}");
+                add_view_corners(
+                    &mut problem,
+                    &name,
+                    view,
+                    board,
+                    |i| inlier[k][i],
                     rho_lim,
-                };
-                problem.add_residual(2, &["intr", &name], Box::new(f), Some(opts.huber_px));
+                    opts,
+                );
             }
         }
-        // e = 0 is a gauge, not a restriction: the rotation part of a general stretch is a
-        // rotation of the camera about its axis, which the board poses absorb.
-        problem.fix("intr", 4);
-        if opts.fix_stretch {
-            problem.fix("intr", 2);
-            problem.fix("intr", 3);
-        }
+        fix_gauge(&mut problem, opts);
         problem.solve(opts.max_iterations)?;
         if debug {
             eprintln!("pass {pass} solved {:.3} s", clock.elapsed().as_secs_f64());
