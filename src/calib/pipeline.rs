@@ -255,14 +255,26 @@ pub fn calibrate_folder(
                 .join(", ")
         );
     }
+    let cal = calibrate_detections(&mut det, target, opts, dir)?;
+    Ok((det, cal))
+}
+
+/// Calibrate the detected views and resample them for the uncertainty
+/// ([`super::bootstrap`]); the time goes to `det.timings`. `source` names the input in errors.
+fn calibrate_detections(
+    det: &mut Detections,
+    target: &Target,
+    opts: &IntrinsicsOptions,
+    source: &Path,
+) -> Result<Intrinsics> {
     let t = std::time::Instant::now();
     let board = target.corners_board();
     let mut cal = calibrate(&det.views, &board, det.width, det.height, opts)
-        .with_context(|| format!("{}: calibration failed", dir.display()))?;
+        .with_context(|| format!("{}: calibration failed", source.display()))?;
     cal.bootstrap =
         super::bootstrap::bootstrap(&cal, &det.views, &board, opts, opts.bootstrap_resamples, 1)?;
     det.timings.calibrate_s = t.elapsed().as_secs_f64();
-    Ok((det, cal))
+    Ok(cal)
 }
 
 /// Fit statistics stored in the camera file.
@@ -534,14 +546,7 @@ pub fn calibrate_moments(
             rec.moments.len()
         );
     }
-    let t = std::time::Instant::now();
-    let board = target.corners_board();
-    let mut cal = calibrate(&det.views, &board, det.width, det.height, opts)
-        .with_context(|| format!("{}: calibration failed", path.display()))?;
-    cal.bootstrap =
-        super::bootstrap::bootstrap(&cal, &det.views, &board, opts, opts.bootstrap_resamples, 1)?;
-    det.timings.calibrate_s = t.elapsed().as_secs_f64();
-    Ok(cal)
+    calibrate_detections(det, target, opts, path)
 }
 
 /// What calibrating from a recording saw.
