@@ -53,6 +53,23 @@ impl GrayImage {
                 .collect(),
         }
     }
+
+    /// The `width x height` part whose top-left pixel is `(x0, y0)`, clipped to the image.
+    pub fn crop(&self, x0: u32, y0: u32, width: u32, height: u32) -> Self {
+        let x0 = x0.min(self.width);
+        let y0 = y0.min(self.height);
+        let (w, h) = (width.min(self.width - x0), height.min(self.height - y0));
+        let mut data = Vec::with_capacity((w * h) as usize);
+        for y in y0..y0 + h {
+            let at = (y * self.width + x0) as usize;
+            data.extend_from_slice(&self.data[at..at + w as usize]);
+        }
+        Self {
+            width: w,
+            height: h,
+            data,
+        }
+    }
 }
 
 /// Read an image file as grey (PNG, JPEG, BMP, TIFF); names the file in every error.

@@ -353,18 +353,5 @@ fn crop_around(img: &GrayImage, corners: &[Point2<f64>]) -> (u32, u32, GrayImage
     let x1 = ((hi.x + grow).ceil() as u32).min(img.width);
     let y1 = ((hi.y + grow).ceil() as u32).min(img.height);
     let (w, h) = (x1.saturating_sub(x0), y1.saturating_sub(y0));
-    let mut data = Vec::with_capacity((w * h) as usize);
-    for y in y0..y0 + h {
-        let at = (y * img.width + x0) as usize;
-        data.extend_from_slice(&img.data[at..at + w as usize]);
-    }
-    (
-        x0,
-        y0,
-        GrayImage {
-            width: w,
-            height: h,
-            data,
-        },
-    )
+    (x0, y0, img.crop(x0, y0, w, h))
 }

@@ -727,20 +727,7 @@ impl Frame {
         let (w, h) = (self.image.width, self.image.height);
         let (x0, y0) = (x0.saturating_sub(margin), y0.saturating_sub(margin));
         let (x1, y1) = ((x1 + margin).min(w - 1), (y1 + margin).min(h - 1));
-        let (cw, ch) = (x1 + 1 - x0, y1 + 1 - y0);
-        let mut data = Vec::with_capacity((cw * ch) as usize);
-        for y in y0..=y1 {
-            let row = (y * w) as usize;
-            data.extend_from_slice(&self.image.data[row + x0 as usize..=row + x1 as usize]);
-        }
-        (
-            GrayImage {
-                width: cw,
-                height: ch,
-                data,
-            },
-            [x0, y0],
-        )
+        (self.image.crop(x0, y0, x1 + 1 - x0, y1 + 1 - y0), [x0, y0])
     }
 
     /// Unit direction of the board's image motion at a pixel.
