@@ -274,21 +274,27 @@ fn warped_image(
     let mut img = vec![0f32; w * h];
     for e in win.ev.iter().step_by(step.max(1)) {
         let (vx, vy) = flow(p, win.centre, e[0], e[1]);
-        let x = e[0] - vx * e[2];
-        let y = e[1] - vy * e[2];
-        if x < 0.0 || y < 0.0 || x >= (w - 1) as f32 || y >= (h - 1) as f32 {
-            continue;
-        }
-        let (x0, y0) = (x as usize, y as usize);
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
         let wt = if signed { e[3] } else { 1.0 };
-        let i = y0 * w + x0;
-        img[i] += wt * (1.0 - fx) * (1.0 - fy);
-        img[i + 1] += wt * fx * (1.0 - fy);
-        img[i + w] += wt * (1.0 - fx) * fy;
-        img[i + w + 1] += wt * fx * fy;
+        vote(&mut img, w, h, e[0] - vx * e[2], e[1] - vy * e[2], wt);
     }
     img
+}
+
+/// Add `wt` at `(x, y)` of a `w x h` image, shared bilinearly among the four nearest pixels;
+/// `false` (nothing added) outside.
+#[inline]
+fn vote(img: &mut [f32], w: usize, h: usize, x: f32, y: f32, wt: f32) -> bool {
+    if x < 0.0 || y < 0.0 || x >= (w - 1) as f32 || y >= (h - 1) as f32 {
+        return false;
+    }
+    let (x0, y0) = (x as usize, y as usize);
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let i = y0 * w + x0;
+    img[i] += wt * (1.0 - fx) * (1.0 - fy);
+    img[i + 1] += wt * fx * (1.0 - fy);
+    img[i + w] += wt * (1.0 - fx) * fy;
+    img[i + w + 1] += wt * fx * fy;
+    true
 }
 
 /// The contrast of the warped-event image, negated for minimisation: the sum of squared
@@ -334,19 +340,8 @@ impl CostFunction for Contrast<'_> {
         let mut n = 0usize;
         for e in self.win.ev.iter().step_by(self.step) {
             let (vx, vy) = flow(p, self.win.centre, e[0], e[1]);
-            let x = e[0] - vx * e[2] - self.x0;
-            let y = e[1] - vy * e[2] - self.y0;
-            if x < 0.0 || y < 0.0 || x >= (cw - 1) as f32 || y >= (ch - 1) as f32 {
-                continue;
-            }
-            let (xi, yi) = (x as usize, y as usize);
-            let (fx, fy) = (x - xi as f32, y - yi as f32);
-            let i = yi * cw + xi;
-            img[i] += (1.0 - fx) * (1.0 - fy);
-            img[i + 1] += fx * (1.0 - fy);
-            img[i + cw] += (1.0 - fx) * fy;
-            img[i + cw + 1] += fx * fy;
-            n += 1;
+            let (x, y) = (e[0] - vx * e[2] - self.x0, e[1] - vy * e[2] - self.y0);
+            n += usize::from(vote(&mut img, cw, ch, x, y, 1.0));
         }
         let s2: f64 = img.iter().map(|&v| (v * v) as f64).sum();
         Ok(-s2 / n.max(1) as f64)
