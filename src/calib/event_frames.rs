@@ -36,7 +36,7 @@ pub struct EventFrameOptions {
     pub window_ms: Option<f64>,
     /// Board motion over an automatic window, pixels.
     pub shift_px: f64,
-    /// Moments given by hand (microseconds, the recording's clock) instead of found.
+    /// Moments given by hand instead of found: microseconds from the recording's first event.
     pub slides: Option<Vec<(i64, i64)>>,
     /// Leak length of the integration along the flow, pixels.
     pub leak_px: f64,

@@ -390,7 +390,12 @@ pub fn detect_recording(
     use super::event_frames::{find_moments, reconstruct};
     let t0 = std::time::Instant::now();
     let moments = match &opts.slides {
-        Some(s) => s.clone(),
+        Some(s) => {
+            let t0 = rec.events.first().map_or(0, |e| e.t_us);
+            s.iter()
+                .map(|(a, b)| (t0.saturating_add(*a), t0.saturating_add(*b)))
+                .collect()
+        }
         None => find_moments(&rec.events, opts),
     };
     let balance = super::event_frames::polarity_balance(&rec.events, rec.sensor);

@@ -102,7 +102,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             };
 
             if let Some(s) = &a.slides {
-                fo.slides = Some(parse_slides(s, path)?);
+                fo.slides = Some(parse_slides(s)?);
             }
             let (mut det, rec) =
                 detect_in_recording(path, a.sensor, &target, &fo, a.debug_dir.as_deref(), quiet)?;
@@ -215,15 +215,8 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-/// `A-B,C-D` (seconds from the recording's first event) as absolute microsecond ranges.
-fn parse_slides(s: &str, path: &std::path::Path) -> Result<Vec<(i64, i64)>> {
-    let mut src = crate::events::open(path)?;
-    let mut batch = Vec::new();
-    let mut t0 = None;
-    while t0.is_none() && src.next_batch(&mut batch)? {
-        t0 = batch.first().map(|e| e.t_us);
-    }
-    let t0 = t0.with_context(|| format!("{}: no events", path.display()))?;
+/// `A-B,C-D` (seconds from the recording's first event) as microseconds from it.
+fn parse_slides(s: &str) -> Result<Vec<(i64, i64)>> {
     s.split(',')
         .map(|r| {
             let (a, b) = r
@@ -241,7 +234,7 @@ fn parse_slides(s: &str, path: &std::path::Path) -> Result<Vec<(i64, i64)>> {
                 a.is_finite() && b.is_finite() && 0.0 <= a && a < b && b <= 1e7,
                 "--slides: '{r}' must be START-END with 0 <= START < END <= 1e7 (seconds)"
             );
-            Ok((t0 + (a * 1e6) as i64, t0 + (b * 1e6) as i64))
+            Ok(((a * 1e6) as i64, (b * 1e6) as i64))
         })
         .collect()
 }
