@@ -219,11 +219,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
     if repeats == 0 || frames < 3 {
         bail!("--repeats must be at least 1 and --frames at least 3");
     }
-    let (camera, _) = read_camera(
-        &root.join("fixtures/cameras/eventego3d-intrinsics.json"),
-        None,
-    )?;
-    let target = Target::load(&root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?;
+    let (camera, target) = headset_and_board(&root)?;
     let dir = tempfile::tempdir()?;
     let opts = BoardSetOptions {
         count: frames,
@@ -1181,6 +1177,18 @@ fn print_profile(
     Ok(())
 }
 
+/// The calibration benches' camera (the authors' headset) and board, from the fixtures.
+fn headset_and_board(root: &std::path::Path) -> Result<(Camera, Target)> {
+    let (camera, _) = read_camera(
+        &root.join("fixtures/cameras/eventego3d-intrinsics.json"),
+        None,
+    )?;
+    Ok((
+        camera,
+        Target::load(&root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?,
+    ))
+}
+
 /// `intrinsics --events` on a simulated session, stage by stage, against decoding alone.
 fn bench_raw_session(
     slides: usize,
@@ -1193,11 +1201,7 @@ fn bench_raw_session(
     if repeats == 0 || slides < 3 {
         bail!("--repeats must be at least 1 and --frames (slides) at least 3");
     }
-    let (camera, _) = read_camera(
-        &root.join("fixtures/cameras/eventego3d-intrinsics.json"),
-        None,
-    )?;
-    let target = Target::load(&root.join("calib_targets/fisheye2-6x8-117mm.yaml"))?;
+    let (camera, target) = headset_and_board(root)?;
     let dir = tempfile::tempdir()?;
     let rec = dir.path().join("session.aedat4");
     let opts = BoardSetOptions {
