@@ -42,6 +42,9 @@ pub struct EventFrameOptions {
     pub leak_px: f64,
     /// Refine the detected corners against the events ([`super::event_corners`]).
     pub refine_on_events: bool,
+    /// Each moment's view is where its motion ends, from images along it
+    /// ([`super::event_rest`]): the floor board of the hand-eye chain.
+    pub at_rest: bool,
 }
 
 impl Default for EventFrameOptions {
@@ -54,6 +57,7 @@ impl Default for EventFrameOptions {
             slides: None,
             leak_px: 30.0,
             refine_on_events: true,
+            at_rest: false,
         }
     }
 }
@@ -64,7 +68,7 @@ pub struct Moment {
     /// Where the activity starts and ends, microseconds.
     pub t_start_us: i64,
     pub t_end_us: i64,
-    /// The time the image shows.
+    /// The time the image (or the view, at rest) shows.
     pub t_ref_us: i64,
     /// The reconstruction window, milliseconds, and the events in it.
     pub window_ms: f64,
@@ -176,22 +180,24 @@ struct Windowed {
 /// A pixel's events more than this far apart belong to different edges (no time correction).
 const SAME_EDGE_US: i64 = 30_000;
 
+/// The events between `lo_us` and `hi_us`, with `rel_ms(t_us)` their time relative to the
+/// image's reference time, milliseconds (of real time or of [`ProgressClock`] time).
 fn window(
     events: &[Event],
-    t_ref: i64,
-    half_us: i64,
+    (lo_us, hi_us): (i64, i64),
+    rel_ms: &dyn Fn(f64) -> f64,
     sensor: (u32, u32),
     balance: Option<&[f32]>,
 ) -> Windowed {
-    let a = events.partition_point(|e| e.t_us < t_ref - half_us);
-    let b = events.partition_point(|e| e.t_us <= t_ref + half_us);
+    let a = events.partition_point(|e| e.t_us < lo_us);
+    let b = events.partition_point(|e| e.t_us <= hi_us);
     let w = sensor.0 as usize;
     // An event fires when the pixel's log intensity has moved a whole threshold; it stands
     // for the crossing of the middle of that step, half the interval since the pixel's last
     // event of the same polarity earlier (unless that was another edge). Without this, every
     // edge shows up about half a threshold late, i.e. behind the board.
     let mut last = vec![i64::MIN; 2 * w * sensor.1 as usize];
-    let pre = events.partition_point(|e| e.t_us < t_ref - half_us - SAME_EDGE_US);
+    let pre = events.partition_point(|e| e.t_us < lo_us.saturating_sub(SAME_EDGE_US));
     let slot = |e: &Event| 2 * (e.y as usize * w + e.x as usize) + e.on as usize;
     for e in &events[pre..a] {
         last[slot(e)] = e.t_us;
@@ -203,7 +209,7 @@ fn window(
         ((h >> 40) as f32 / (1u64 << 24) as f32) - 0.5
     };
     // The first event of an edge has no earlier one: it takes half the interval to the next.
-    let post = events.partition_point(|e| e.t_us <= t_ref + half_us + SAME_EDGE_US);
+    let post = events.partition_point(|e| e.t_us <= hi_us.saturating_add(SAME_EDGE_US));
     let mut next_t = vec![i64::MAX; 2 * w * sensor.1 as usize];
     let mut next_of = vec![i64::MAX; b - a];
     for j in (a..post).rev() {
@@ -229,11 +235,11 @@ fn window(
             } else {
                 e.t_us as f64
             };
-            corrected.push(((t - t_ref as f64) * 1e-3) as f32);
+            corrected.push(rel_ms(t) as f32);
             [
                 e.x as f32 + dither(i, 0x5151),
                 e.y as f32 + dither(i, 0xA3A3_0000_0000),
-                ((e.t_us - t_ref) as f64 * 1e-3) as f32,
+                rel_ms(e.t_us as f64) as f32,
                 match (e.on, balance) {
                     (true, _) => 1.0,
                     (false, None) => -1.0,
@@ -251,6 +257,102 @@ fn window(
         ev,
         centre,
         corrected,
+    }
+}
+
+/// Time measured in how far the board has moved: while a board slides, every pixel it
+/// crosses fires events in proportion to the distance, so the count of events above the
+/// background, scaled to the moment's duration, runs at a constant rate while the board
+/// speeds up and slows down. A window that ends where the board stops needs it: in real time
+/// the last part of the motion is slower and slower.
+pub struct ProgressClock {
+    t0_us: i64,
+    bin_us: i64,
+    /// Progress at each bin's start, milliseconds; one more entry than bins.
+    at_bin_ms: Vec<f64>,
+}
+
+impl ProgressClock {
+    /// Bins of progress clock time, microseconds.
+    const BIN_US: i64 = 1000;
+    /// How long after a moment's end its clock still runs (the last events of the stop).
+    const TAIL_US: i64 = 30_000;
+
+    /// The clock of `moment` in a time-sorted stream; `None` without events above the
+    /// background.
+    pub fn new(events: &[Event], moment: (i64, i64)) -> Option<Self> {
+        let bin_us = Self::BIN_US;
+        let (t0, t1) = (moment.0, moment.1.saturating_add(Self::TAIL_US));
+        let n_bins = usize::try_from((t1 - t0) / bin_us + 1).ok()?.min(1 << 24);
+        let count = |lo: i64, hi: i64| {
+            events.partition_point(|e| e.t_us < hi) - events.partition_point(|e| e.t_us < lo)
+        };
+        // The background: the quieter of the two stretches beside the moment (the board is
+        // held before and after a slide), per bin.
+        let quiet = [
+            (t0.saturating_sub(150_000), t0.saturating_sub(50_000)),
+            (t1.saturating_add(20_000), t1.saturating_add(120_000)),
+        ]
+        .iter()
+        .filter(|(lo, hi)| {
+            events.first().is_some_and(|e| e.t_us <= *lo)
+                && events.last().is_some_and(|e| e.t_us >= *hi)
+        })
+        .map(|(lo, hi)| count(*lo, *hi) as f64 * bin_us as f64 / (hi - lo) as f64)
+        .fold(f64::INFINITY, f64::min);
+        let floor = if quiet.is_finite() { quiet } else { 0.0 };
+        let mut at_bin_ms = Vec::with_capacity(n_bins + 1);
+        let mut cum = 0.0;
+        at_bin_ms.push(0.0);
+        for k in 0..n_bins as i64 {
+            let lo = t0 + k * bin_us;
+            cum += (count(lo, lo + bin_us) as f64 - floor).max(0.0);
+            at_bin_ms.push(cum);
+        }
+        if cum <= 0.0 {
+            return None;
+        }
+        let scale = (moment.1 - moment.0).max(1) as f64 * 1e-3 / cum;
+        at_bin_ms.iter_mut().for_each(|v| *v *= scale);
+        Some(Self {
+            t0_us: t0,
+            bin_us,
+            at_bin_ms,
+        })
+    }
+
+    /// Progress at `t_us`, milliseconds (linear within a bin; constant outside the moment).
+    pub fn ms(&self, t_us: f64) -> f64 {
+        let f = (t_us - self.t0_us as f64) / self.bin_us as f64;
+        let last = self.at_bin_ms.len() - 1;
+        if f <= 0.0 {
+            return 0.0;
+        }
+        if f >= last as f64 {
+            return self.at_bin_ms[last];
+        }
+        let k = f as usize;
+        let a = self.at_bin_ms[k];
+        a + (self.at_bin_ms[k + 1] - a) * (f - k as f64)
+    }
+
+    /// The progress when the board has stopped.
+    pub fn end_ms(&self) -> f64 {
+        self.at_bin_ms[self.at_bin_ms.len() - 1]
+    }
+
+    /// The real time (microseconds) at which the progress reaches `ms`.
+    pub fn time_at(&self, ms: f64) -> i64 {
+        let k = self.at_bin_ms.partition_point(|v| *v < ms);
+        if k == 0 {
+            return self.t0_us;
+        }
+        let (a, b) = (
+            self.at_bin_ms[k - 1],
+            self.at_bin_ms.get(k).copied().unwrap_or(f64::MAX),
+        );
+        let f = if b > a { (ms - a) / (b - a) } else { 0.0 };
+        self.t0_us + (((k - 1) as f64 + f) * self.bin_us as f64) as i64
     }
 }
 
@@ -557,6 +659,71 @@ fn dilate(m: &[bool], w: usize, h: usize, r: usize) -> Vec<bool> {
     box_sum(&f, w, h, r).into_iter().map(|v| v > 0.0).collect()
 }
 
+/// The time base of an image: real time, or progress ([`ProgressClock`]).
+#[derive(Clone, Copy)]
+pub enum Timebase<'a> {
+    /// The image at the middle of the moment, in real time.
+    Real,
+    /// The image where the board has made fraction `at` of its progress, from a window that
+    /// stays inside the moment.
+    Progress { clock: &'a ProgressClock, at: f64 },
+}
+
+/// A time base placed on one moment: the reference time, and the longest half window that
+/// stays inside the moment.
+struct Resolved<'a> {
+    base: Timebase<'a>,
+    t_ref: i64,
+    /// The reference on the progress clock, milliseconds.
+    ref_progress_ms: f64,
+    max_half_ms: f64,
+}
+
+impl<'a> Resolved<'a> {
+    fn new(base: Timebase<'a>, moment: (i64, i64)) -> Self {
+        match base {
+            Timebase::Real => Self {
+                base,
+                t_ref: moment.0 + (moment.1 - moment.0) / 2,
+                ref_progress_ms: 0.0,
+                max_half_ms: 0.5 * ((moment.1 - moment.0) as f64 * 1e-3).max(2.0),
+            },
+            Timebase::Progress { clock, at } => {
+                let at = at.clamp(0.0, 1.0);
+                let r = at * clock.end_ms();
+                Self {
+                    base,
+                    t_ref: clock.time_at(r),
+                    ref_progress_ms: r,
+                    max_half_ms: (at.min(1.0 - at) * clock.end_ms()).max(1.0),
+                }
+            }
+        }
+    }
+
+    /// A time relative to the reference, milliseconds (of real time or of progress).
+    fn rel_ms(&self, t_us: f64) -> f64 {
+        match self.base {
+            Timebase::Real => (t_us - self.t_ref as f64) * 1e-3,
+            Timebase::Progress { clock, .. } => clock.ms(t_us) - self.ref_progress_ms,
+        }
+    }
+
+    /// The window of half length `half_ms` about the reference, microseconds.
+    fn bounds(&self, half_ms: f64) -> (i64, i64) {
+        match self.base {
+            Timebase::Real => {
+                let half_us = (half_ms * 1000.0) as i64;
+                (self.t_ref - half_us, self.t_ref + half_us)
+            }
+            Timebase::Progress { clock, .. } => (
+                clock.time_at(self.ref_progress_ms - half_ms),
+                clock.time_at(self.ref_progress_ms + half_ms),
+            ),
+        }
+    }
+}
+
 /// The image of the moment `(t_start, t_end)` at its middle, with what was measured.
 pub fn reconstruct(
     events: &[Event],
@@ -565,17 +732,34 @@ pub fn reconstruct(
     opts: &EventFrameOptions,
     balance: Option<&[f32]>,
 ) -> Result<Option<Frame>> {
+    reconstruct_at(events, sensor, moment, Timebase::Real, opts, balance)
+}
+
+/// The image of a moment at the time `base` says, with what was measured. The window is
+/// symmetric about that time, so flow errors blur edges without shifting them.
+pub fn reconstruct_at(
+    events: &[Event],
+    sensor: (u32, u32),
+    moment: (i64, i64),
+    base: Timebase<'_>,
+    opts: &EventFrameOptions,
+    balance: Option<&[f32]>,
+) -> Result<Option<Frame>> {
     let (w, h) = (sensor.0 as usize, sensor.1 as usize);
     if w < 8 || h < 8 {
         bail!("sensor {}x{} is too small", w, h);
     }
-    let t_ref = moment.0 + (moment.1 - moment.0) / 2;
-    let dur_ms = ((moment.1 - moment.0) as f64 * 1e-3).max(2.0);
-    let mut half_ms = match opts.window_ms {
-        Some(m) => m / 2.0,
-        None => initial_half_window_ms(events, t_ref, moment),
+    let r = Resolved::new(base, moment);
+    let (t_ref, max_half_ms) = (r.t_ref, r.max_half_ms);
+    let rel_ms = |t: f64| r.rel_ms(t);
+    let bounds = |half_ms: f64| r.bounds(half_ms);
+    let mut half_ms = match (opts.window_ms, base) {
+        (Some(m), Timebase::Real) => m / 2.0,
+        (Some(m), Timebase::Progress { .. }) => (m / 2.0).min(max_half_ms),
+        (None, Timebase::Real) => initial_half_window_ms(events, t_ref, moment),
+        (None, Timebase::Progress { .. }) => 0.5 * max_half_ms,
     };
-    let mut win = window(events, t_ref, (half_ms * 1000.0) as i64, sensor, balance);
+    let mut win = window(events, bounds(half_ms), &rel_ms, sensor, balance);
     if win.ev.len() < 500 {
         return Ok(None);
     }
@@ -594,12 +778,12 @@ pub fn reconstruct(
         // Rescale the window so the fastest part moves `shift_px`, and fit again.
         for _ in 0..2 {
             let s = shift(&win, &p, half_ms).max(1e-3);
-            let next = (half_ms * opts.shift_px / s).clamp(0.5, 0.5 * dur_ms);
+            let next = (half_ms * opts.shift_px / s).clamp(0.5, max_half_ms);
             if (next / half_ms - 1.0).abs() < 0.15 {
                 break;
             }
             half_ms = next;
-            win = window(events, t_ref, (half_ms * 1000.0) as i64, sensor, balance);
+            win = window(events, bounds(half_ms), &rel_ms, sensor, balance);
             if win.ev.len() < 500 {
                 return Ok(None);
             }
@@ -806,7 +990,14 @@ mod tests {
             }
         }
         ev.sort_by_key(|e| e.t_us);
-        let win = window(&ev, t_ref, 20_000, (640, 480), None);
+        let rel = |t: f64| (t - t_ref as f64) * 1e-3;
+        let win = window(
+            &ev,
+            (t_ref - 20_000, t_ref + 20_000),
+            &rel,
+            (640, 480),
+            None,
+        );
         let p = estimate_flow(&win, 20.0, None).unwrap();
         assert!(
             (p[0] - v[0]).abs() < 0.01 && (p[1] - v[1]).abs() < 0.01,

@@ -220,23 +220,13 @@ fn check_size(cam: &Camera, img: &crate::imageio::GrayImage, p: &Path) -> Result
     Ok(())
 }
 
-/// Detect the boards, solve every pose and combine them. Images where a board is missing are
-/// skipped with a warning on stderr.
-pub fn handeye_from_images(
+/// Floor-board poses in the event camera, one per frame where the board is found; frames
+/// without it are skipped with a warning on stderr.
+pub fn event_floor_poses_from_images(
     event_camera: &Camera,
     event_images: &[PathBuf],
-    rgb_camera: &Camera,
-    rgb_images: &[PathBuf],
     floor: &Target,
-    head: &Target,
-) -> Result<HandEye> {
-    if floor.inner_corners == head.inner_corners {
-        bail!(
-            "the floor and head targets have the same size ({}x{}): one image cannot tell them apart",
-            floor.inner_corners.rows,
-            floor.inner_corners.cols
-        );
-    }
+) -> Result<Vec<(String, Isometry3<f64>)>> {
     let mut ev = Vec::new();
     let mut mismatched = GridMismatches::default();
     for p in event_images {
@@ -260,6 +250,109 @@ pub fn handeye_from_images(
             "the floor board '{}' was not found in any of the {} event frame(s)",
             floor.name,
             event_images.len()
+        );
+    }
+    Ok(ev)
+}
+
+/// Where the floor board came to rest in an event recording.
+pub struct RestPoses {
+    /// Every moment of motion, with its image made where the motion ends.
+    pub detections: crate::calib::pipeline::Detections,
+    pub recording: crate::calib::pipeline::RecordingReport,
+    /// `(moment name, T_event_from_floor at its end)` of every moment showing the board.
+    pub poses: Vec<(String, Isometry3<f64>)>,
+}
+
+impl RestPoses {
+    /// The board's final place: the end of the last moment that shows it (the paper's
+    /// procedure slides the board and leaves it there for the RGB images).
+    pub fn last(&self) -> &(String, Isometry3<f64>) {
+        self.poses.last().expect("at least one pose")
+    }
+}
+
+/// The floor board's pose at the end of each slide of an event recording
+/// ([`super::event_frames::FrameTime::End`]). A recording that does not declare its sensor
+/// size is taken to be the camera's.
+pub fn event_floor_poses_from_recording(
+    event_camera: &Camera,
+    path: &Path,
+    floor: &Target,
+    opts: &super::event_frames::EventFrameOptions,
+    debug_dir: Option<&Path>,
+    quiet: bool,
+) -> Result<RestPoses> {
+    let (w, h) = crate::camera::CameraModel::image_size(event_camera);
+    let camera_size = ((w, h) != (0, 0)).then_some((w, h));
+    let opts = super::event_frames::EventFrameOptions {
+        at_rest: true,
+        ..opts.clone()
+    };
+    let (detections, recording) = crate::calib::pipeline::detect_in_recording(
+        path,
+        camera_size,
+        floor,
+        &opts,
+        debug_dir,
+        quiet,
+    )?;
+    if let Some(size) = camera_size
+        && (detections.width, detections.height) != size
+    {
+        bail!(
+            "{}: the sensor is {}x{} but the event camera is {}x{}",
+            path.display(),
+            detections.width,
+            detections.height,
+            size.0,
+            size.1
+        );
+    }
+    if recording.moments.is_empty() {
+        bail!(
+            "{}: no moment of motion found in {} events (slide the floor board in view, then leave it; --slides gives the slide by hand)",
+            path.display(),
+            recording.events
+        );
+    }
+    let mut poses = Vec::new();
+    for v in &detections.views {
+        let pose = board_pose_estimate(event_camera, &floor.corners_board(), &v.corners_px)
+            .with_context(|| format!("{}: {}", path.display(), v.name))?;
+        poses.push((v.name.clone(), pose));
+    }
+    if poses.is_empty() {
+        bail!(
+            "{}: the floor board '{}' was not found at the end of any of the {} moment(s) of motion; check the target file, or look at the images --debug-dir writes",
+            path.display(),
+            floor.name,
+            recording.moments.len()
+        );
+    }
+    Ok(RestPoses {
+        detections,
+        recording,
+        poses,
+    })
+}
+
+/// One RGB image's board poses: `(image, T_rgb_from_floor, T_rgb_from_head)`.
+pub type RgbBoards = (String, Isometry3<f64>, Isometry3<f64>);
+
+/// RGB images' floor and head board poses;
+/// images without both boards are skipped with a warning on stderr.
+pub fn rgb_board_poses_from_images(
+    rgb_camera: &Camera,
+    rgb_images: &[PathBuf],
+    floor: &Target,
+    head: &Target,
+) -> Result<Vec<RgbBoards>> {
+    if floor.inner_corners == head.inner_corners {
+        bail!(
+            "the floor and head targets have the same size ({}x{}): one image cannot tell them apart",
+            floor.inner_corners.rows,
+            floor.inner_corners.cols
         );
     }
     let mut rgb = Vec::new();
@@ -296,6 +389,22 @@ pub fn handeye_from_images(
             rgb_images.len()
         );
     }
+    Ok(rgb)
+}
+
+/// Detect the boards, solve every pose and combine them. Images where a board is missing are
+/// skipped with a warning on stderr.
+pub fn handeye_from_images(
+    event_camera: &Camera,
+    event_images: &[PathBuf],
+    rgb_camera: &Camera,
+    rgb_images: &[PathBuf],
+    floor: &Target,
+    head: &Target,
+) -> Result<HandEye> {
+    // The RGB images first: they also check that the two targets differ.
+    let rgb = rgb_board_poses_from_images(rgb_camera, rgb_images, floor, head)?;
+    let ev = event_floor_poses_from_images(event_camera, event_images, floor)?;
     handeye(&ev, &rgb, &AverageOptions::default())
 }
 

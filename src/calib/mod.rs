@@ -5,6 +5,7 @@ pub mod capture;
 pub mod compare;
 pub mod event_corners;
 pub mod event_frames;
+pub mod event_rest;
 pub mod handeye;
 pub mod intrinsics;
 pub mod model;

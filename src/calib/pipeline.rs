@@ -402,12 +402,25 @@ pub fn detect_recording(
     let segment_s = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
     let pb = crate::util::progress(moments.len() as u64, "reconstructing", quiet);
-    let made: Vec<Option<super::event_frames::Frame>> = moments
+    // Per moment, its images and the progress fraction each shows (one, at the middle,
+    // unless the view is where the motion ends), and the time the view shows.
+    type Made = Option<(Vec<(f64, super::event_frames::Frame)>, i64)>;
+    let made: Vec<Made> = moments
         .par_iter()
         .map(|m| {
-            let r = reconstruct(&rec.events, rec.sensor, *m, opts, Some(&balance));
+            let r = if opts.at_rest {
+                super::event_rest::slide_frames(&rec.events, rec.sensor, *m, opts, Some(&balance))
+                    .map(|s| s.map(|s| (s.frames, s.t_rest_us)))
+            } else {
+                reconstruct(&rec.events, rec.sensor, *m, opts, Some(&balance)).map(|f| {
+                    f.map(|f| {
+                        let t = f.moment.t_ref_us;
+                        (vec![(0.5, f)], t)
+                    })
+                })
+            };
             pb.inc(1);
-            r
+            r.map(|m| m.filter(|(frames, _)| !frames.is_empty()))
         })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
@@ -415,15 +428,21 @@ pub fn detect_recording(
     let t2 = std::time::Instant::now();
     let found: Vec<Option<Detection>> = made
         .par_iter()
-        .map(|m| match m {
-            // A grid past the target's corners on one moment is that moment's failure.
-            Some(f) => {
-                match super::event_corners::detect_on_frame(f, target, opts.refine_on_events) {
-                    Err(e) if is_grid_mismatch(&e) => Ok(None),
-                    r => r,
-                }
+        .map(|m| {
+            let Some((frames, _)) = m else {
+                return Ok(None);
+            };
+            let r = if opts.at_rest {
+                super::event_rest::rest_corners(frames, target, opts.refine_on_events)
+                    .map(|d| d.map(|(d, _)| d))
+            } else {
+                super::event_corners::detect_on_frame(&frames[0].1, target, opts.refine_on_events)
+            };
+            match r {
+                // A grid past the target's corners on one moment is that moment's failure.
+                Err(e) if is_grid_mismatch(&e) => Ok(None),
+                r => r,
             }
-            None => Ok(None),
         })
         .collect::<Result<_>>()?;
     let detect_s = t2.elapsed().as_secs_f64();
@@ -432,7 +451,13 @@ pub fn detect_recording(
     let mut kept = Vec::new();
     for (k, (m, d)) in made.into_iter().zip(found).enumerate() {
         let name = format!("moment_{k:03}");
-        if let (Some(dir), Some(f)) = (debug_dir, &m) {
+        if let (Some(dir), Some((frames, _))) = (debug_dir, &m) {
+            for (at, f) in frames.iter().filter(|_| frames.len() > 1) {
+                let p = dir.join(format!("{name}_at_{:02.0}.png", 100.0 * at));
+                crate::imageio::write_png(&p, &f.image)?;
+            }
+            // The last image carries the view's corners (at rest: where they end).
+            let f = &frames[frames.len() - 1].1;
             crate::imageio::write_png(&dir.join(format!("{name}.png")), &f.image)?;
             let o = overlay(&f.image, target, d.as_ref())?;
             crate::imageio::write_png_mat(&dir.join(format!("{name}_corners.png")), &o)?;
@@ -453,18 +478,27 @@ pub fn detect_recording(
                 corners_px: d.corners,
             });
         }
-        // One entry per moment, aligned with `status`.
+        // One entry per moment, aligned with `status`: the middle image's measures, at the
+        // time the view shows.
         let (a, b) = moments[k];
-        kept.push(m.map(|f| f.moment).unwrap_or(super::event_frames::Moment {
-            t_start_us: a,
-            t_end_us: b,
-            t_ref_us: a + (b - a) / 2,
-            window_ms: 0.0,
-            events: 0,
-            flow_px_per_ms: [0.0; 2],
-            flow_affine: [0.0; 4],
-            shift_px: 0.0,
-        }));
+        kept.push(match m {
+            Some((frames, t_view)) => {
+                let mid = frames.len() / 2;
+                let mut moment = frames.into_iter().nth(mid).expect("not empty").1.moment;
+                moment.t_ref_us = t_view;
+                moment
+            }
+            None => super::event_frames::Moment {
+                t_start_us: a,
+                t_end_us: b,
+                t_ref_us: a + (b - a) / 2,
+                window_ms: 0.0,
+                events: 0,
+                flow_px_per_ms: [0.0; 2],
+                flow_affine: [0.0; 4],
+                shift_px: 0.0,
+            },
+        });
     }
     Ok((
         Detections {

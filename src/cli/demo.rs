@@ -111,6 +111,7 @@ fn run_in(a: Args, root: &std::path::Path, quiet: bool) -> Result<()> {
         cameras: 4,
         frames: 8,
         video: false,
+        event_recording: false,
         seed: 11,
     };
     let t = std::time::Instant::now();

@@ -1,15 +1,22 @@
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 
-use crate::calib::handeye::{handeye_from_images, hmd_yaml, images_of};
+use crate::calib::event_frames::EventFrameOptions;
+use crate::calib::handeye::{
+    AverageOptions, event_floor_poses_from_images, event_floor_poses_from_recording, handeye,
+    hmd_yaml, images_of, rgb_board_poses_from_images,
+};
 use crate::camera::formats::read_camera;
 use crate::target::Target;
 
 /// Hand-eye calibration of the headset: M_CE = M_E * M_F^-1 * M_H.
 #[derive(clap::Args)]
+#[command(group(clap::ArgGroup::new("event_input").required(true).args(["event_images", "event_recording"])))]
 #[command(
     after_help = "Example:\n  hmdkit handeye --event-camera cam.yaml --event-images e2vid/ \\\n      --rgb-camera rgb.yaml --rgb-images rgb/ \\\n      --floor-target calib_targets/floor.yaml --head-target calib_targets/head.yaml -o hmd.yaml\n\n\
+Or straight from the event recording of the slide (no E2VID): --event-recording slide.aedat4 \
+instead of --event-images; the board's pose is taken where the last slide ends.\n\n\
 M_E: floor board in the event camera (frames after a diagonal slide); M_F, M_H: floor and head \
 boards in one external RGB camera (images showing both; the two targets must differ in size). \
 Several images are averaged robustly on SE(3); inconsistent ones are rejected and named."
@@ -20,7 +27,22 @@ pub struct Args {
     event_camera: PathBuf,
     /// Folder (or one image) of event-camera frames showing the floor board.
     #[arg(long)]
-    event_images: PathBuf,
+    event_images: Option<PathBuf>,
+    /// An event recording (.aedat4, .mcap, .raw, .h5) of the floor board slid diagonally and
+    /// left where the RGB images see it: its pose is taken where the last slide ends.
+    #[arg(long)]
+    event_recording: Option<PathBuf>,
+    /// Recording: the slides by hand, seconds from the first event, e.g. 1.2-1.9 (default:
+    /// found from the event rate).
+    #[arg(long, requires = "event_recording")]
+    slides: Option<String>,
+    /// Recording: reconstruction window, milliseconds of the board's progress (default: the
+    /// board moves 40 px over it).
+    #[arg(long, requires = "event_recording")]
+    window_ms: Option<f64>,
+    /// Recording: write the image made at the end of every slide, with its corners, here.
+    #[arg(long, requires = "event_recording")]
+    debug_dir: Option<PathBuf>,
     /// External RGB camera calibration (pinhole, hmdkit YAML).
     #[arg(long)]
     rgb_camera: PathBuf,
@@ -38,7 +60,7 @@ pub struct Args {
     out: PathBuf,
 }
 
-pub fn run(a: Args) -> Result<()> {
+pub fn run(a: Args, quiet: bool) -> Result<()> {
     let (event_cam, _) = read_camera(&a.event_camera, None)?;
     let (rgb_cam, _) = read_camera(&a.rgb_camera, None)?;
     let floor = Target::load(&a.floor_target)?;
@@ -53,14 +75,50 @@ pub fn run(a: Args) -> Result<()> {
             );
         }
     }
-    let he = handeye_from_images(
-        &event_cam,
-        &images_of(&a.event_images)?,
-        &rgb_cam,
-        &images_of(&a.rgb_images)?,
-        &floor,
-        &head,
-    )?;
+    // The RGB images first: they also check that the two targets differ.
+    let rgb = rgb_board_poses_from_images(&rgb_cam, &images_of(&a.rgb_images)?, &floor, &head)?;
+    let (events, event_source) = match (&a.event_images, &a.event_recording) {
+        (Some(dir), _) => (
+            event_floor_poses_from_images(&event_cam, &images_of(dir)?, &floor)?,
+            format!("--event-images {}", dir.display()),
+        ),
+        (None, Some(path)) => {
+            let mut fo = EventFrameOptions {
+                window_ms: a.window_ms,
+                ..Default::default()
+            };
+            if let Some(s) = &a.slides {
+                fo.slides = Some(crate::cli::intrinsics::parse_slides(s)?);
+            }
+            if let Some(d) = &a.debug_dir {
+                std::fs::create_dir_all(d)
+                    .with_context(|| format!("{}: cannot create folder", d.display()))?;
+            }
+            let rest = event_floor_poses_from_recording(
+                &event_cam,
+                path,
+                &floor,
+                &fo,
+                a.debug_dir.as_deref(),
+                quiet,
+            )?;
+            crate::cli::intrinsics::print_moments(&rest.detections, &rest.recording);
+            let (last, pose) = rest.last().clone();
+            for (name, p) in &rest.poses[..rest.poses.len() - 1] {
+                let (mm, deg) = crate::calib::pose_difference(p, &pose);
+                println!(
+                    "  {name}: the board rests {mm:.1} mm / {deg:.2} deg from where {last} leaves it (not used: the last slide ends where the RGB images see it)"
+                );
+            }
+            println!("floor board pose taken at the end of {last}");
+            (
+                vec![(last, pose)],
+                format!("--event-recording {}", path.display()),
+            )
+        }
+        (None, None) => bail!("give --event-images DIR or --event-recording REC"),
+    };
+    let he = handeye(&events, &rgb, &AverageOptions::default())?;
     for (label, table) in [
         ("event frames", &he.event_table),
         ("RGB images", &he.rgb_table),
@@ -77,8 +135,7 @@ pub fn run(a: Args) -> Result<()> {
         }
     }
     let source = format!(
-        "hmdkit handeye --event-images {} --rgb-images {}",
-        a.event_images.display(),
+        "hmdkit handeye {event_source} --rgb-images {}",
         a.rgb_images.display()
     );
     crate::util::write_atomic(&a.out, hmd_yaml(&he, &source)?.as_bytes())?;

@@ -216,7 +216,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
 }
 
 /// `A-B,C-D` (seconds from the recording's first event) as microseconds from it.
-fn parse_slides(s: &str) -> Result<Vec<(i64, i64)>> {
+pub(crate) fn parse_slides(s: &str) -> Result<Vec<(i64, i64)>> {
     s.split(',')
         .map(|r| {
             let (a, b) = r
@@ -239,7 +239,7 @@ fn parse_slides(s: &str) -> Result<Vec<(i64, i64)>> {
         .collect()
 }
 
-fn print_moments(det: &Detections, r: &RecordingReport) {
+pub(crate) fn print_moments(det: &Detections, r: &RecordingReport) {
     let found = det.status.iter().filter(|s| s.status == "found").count();
     println!(
         "{} events, {} moment(s) of motion; board found in {found}",

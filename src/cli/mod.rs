@@ -95,7 +95,7 @@ pub fn main() -> i32 {
     let res = match cli.command {
         Command::Intrinsics(a) => intrinsics::run(a, cli.quiet),
         Command::Pose(a) => pose::run(a),
-        Command::Handeye(a) => handeye::run(a),
+        Command::Handeye(a) => handeye::run(a, cli.quiet),
         Command::Track(a) => track::run(a, cli.quiet),
         Command::Run(a) => run::run(a),
         Command::Eval(a) => eval::run(a),

@@ -66,6 +66,10 @@ pub struct StudioArgs {
     /// Write the recording as Motion-JPEG videos (videos/<camera>.avi) instead of images.
     #[arg(long)]
     video: bool,
+    /// Also write handeye/slide.aedat4: the raw events of the floor board slid into place
+    /// (for `hmdkit handeye --event-recording`).
+    #[arg(long)]
+    event_recording: bool,
     /// Random seed (the output is a function of the arguments).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -161,6 +165,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                 cameras: a.cameras,
                 frames: a.frames,
                 video: a.video,
+                event_recording: a.event_recording,
                 seed: a.seed,
             };
             studio.write_all(&camera, &a.out, &opts)?;

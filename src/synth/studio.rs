@@ -153,6 +153,35 @@ impl Studio {
 }
 
 impl Studio {
+    /// The raw event recording (AEDAT 4 or events.h5, by extension) of the floor board slid
+    /// diagonally into its place (`T_event_from_floor`) and held there, as the paper's hand-eye
+    /// procedure records it, simulated as [`super::raw::simulate_session`] does. Returns the
+    /// slide's truth.
+    pub fn write_event_recording(
+        &self,
+        event_camera: &Camera,
+        raw: &super::raw::RawOptions,
+        path: &Path,
+        seed: u64,
+    ) -> Result<super::raw::SlideTruth> {
+        let (events, mut slides) = super::raw::simulate_session_seeded(
+            event_camera,
+            &self.floor,
+            &[self.t_world_from_event.inverse()],
+            raw,
+            &RenderOptions::default(),
+            seed,
+        )?;
+        let sensor = crate::camera::CameraModel::image_size(event_camera);
+        crate::events::convert::convert_source(
+            Box::new(crate::events::MemorySource::new(events, Some(sensor))),
+            path,
+            sensor,
+            None,
+        )?;
+        Ok(slides.remove(0))
+    }
+
     /// The RGB camera places as a calibrated rig (cameras `01`, `02`, …).
     pub fn rig(&self, cameras: usize) -> Vec<crate::camera::easymocap::RigCamera> {
         self.t_world_from_rgb
@@ -235,6 +264,9 @@ pub struct StudioOptions {
     pub frames: usize,
     /// Write the recording as videos instead of images.
     pub video: bool,
+    /// Also write `handeye/slide.aedat4`, the raw events of the floor board slid into place
+    /// (see [`Studio::write_event_recording`]).
+    pub event_recording: bool,
     pub seed: u64,
 }
 
@@ -264,6 +296,14 @@ impl Studio {
             &dir.join("handeye"),
             opts.seed,
         )?;
+        if opts.event_recording {
+            self.write_event_recording(
+                event_camera,
+                &super::raw::RawOptions::default(),
+                &dir.join("handeye/slide.aedat4"),
+                opts.seed,
+            )?;
+        }
         let truth: Vec<Isometry3<f64>> =
             (0..opts.frames).map(|k| self.head_trajectory(k)).collect();
         let rig = self.write_capture(
