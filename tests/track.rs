@@ -426,3 +426,53 @@ fn a_rig_with_fewer_cameras_than_views_needed() {
         "{err}"
     );
 }
+
+/// `track` killed with SIGKILL while it tracks leaves neither the trajectory nor the MCAP file,
+/// nor a temporary file that could pass for one.
+#[test]
+fn killed_track_leaves_no_output() {
+    let s = Studio::reference();
+    let t = common::tmp();
+    let root = t.path();
+    let truth: Vec<Isometry3<f64>> = (0..24).map(head_pose).collect();
+    s.write_capture(2, &truth, root, 5, false).unwrap();
+    write_truth_inputs(&s, root);
+    let before: Vec<_> = std::fs::read_dir(root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args([
+            "track",
+            "--quiet",
+            "--rig",
+            ".",
+            "--target",
+            "head.yaml",
+            "--hmd",
+            "hmd.yaml",
+            "-o",
+            "traj.csv",
+            "--mcap",
+            "traj.mcap",
+        ])
+        .current_dir(root)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "track ended within 1.5 s: give it more frames so that the kill lands mid-work"
+    );
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let after: Vec<String> = std::fs::read_dir(root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .filter(|n| !before.contains(n))
+        .map(|n| n.to_string_lossy().into_owned())
+        .collect();
+    assert!(after.is_empty(), "left behind: {after:?}");
+}

@@ -52,7 +52,7 @@ fn matrix(doc: &BTreeMap<String, Value>, key: &str) -> Result<(usize, usize, Vec
         .collect::<Option<_>>()
         .with_context(|| format!("'{key}': data holds something that is not a number"))?;
     ensure!(
-        data.len() == rows * cols,
+        rows.checked_mul(cols) == Some(data.len()),
         "'{key}': {} values for a {rows}x{cols} matrix",
         data.len()
     );
@@ -123,17 +123,20 @@ pub fn read_rig(intri: &Path, extri: &Path) -> Result<Vec<RigCamera>> {
             ctx_i(),
             d.len()
         );
+        // An absent or unreadable size is 0 (taken from the images); one beyond u32 too.
         let dim = |k: &str| {
             di.get(&format!("{k}_{name}"))
                 .and_then(|v| v.as_u64())
-                .unwrap_or(0) as u32
+                .and_then(|v| u32::try_from(v).ok())
+                .unwrap_or(0)
         };
         let mut dist = [0.0; 5];
         dist[..d.len()].copy_from_slice(&d);
         let camera = Pinhole::new(dim("W"), dim("H"), [k[0], k[4]], [k[2], k[5]], dist)
             .with_context(ctx_i)?;
         let rot = if de.contains_key(&format!("Rot_{name}")) {
-            let (_, _, m) = matrix(&de, &format!("Rot_{name}")).with_context(ctx_e)?;
+            let (r, c, m) = matrix(&de, &format!("Rot_{name}")).with_context(ctx_e)?;
+            ensure!(r == 3 && c == 3, "{}: Rot is {r}x{c}, not 3x3", ctx_e());
             let m = Matrix3::from_row_slice(&m);
             ensure!(
                 (m.transpose() * m - Matrix3::identity()).norm() < 1e-4,

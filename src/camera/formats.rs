@@ -443,9 +443,10 @@ fn parse_ocamcalib(text: &str) -> Result<Scaramuzza> {
             "{}: first value must be the coefficient count",
             NAMES[i]
         );
+        // `n` may be any huge whole number: compare without adding to it.
         let n = n as usize;
         ensure!(
-            v.len() == n + 1,
+            v.len() - 1 == n,
             "truncated: {} announces {n} coefficients but has {}",
             NAMES[i],
             v.len() - 1
@@ -460,8 +461,11 @@ fn parse_ocamcalib(text: &str) -> Result<Scaramuzza> {
     ensure!(centre.len() == 2, "{} needs 2 values", NAMES[2]);
     ensure!(aff.len() == 3, "{} needs 3 values", NAMES[3]);
     ensure!(
-        size.len() == 2 && size.iter().all(|s| *s >= 1.0 && s.fract() == 0.0),
-        "{} needs 2 integers",
+        size.len() == 2
+            && size
+                .iter()
+                .all(|s| (1.0..=65_535.0).contains(s) && s.fract() == 0.0),
+        "{} needs 2 integers from 1 to 65535",
         NAMES[4]
     );
     ensure!(
