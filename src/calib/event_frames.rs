@@ -273,7 +273,7 @@ pub struct ProgressClock {
 }
 
 impl ProgressClock {
-    /// Bins of progress clock time, microseconds.
+    /// The event count is taken in bins of real time this long, microseconds.
     const BIN_US: i64 = 1000;
     /// How long after a moment's end its clock still runs (the last events of the stop).
     const TAIL_US: i64 = 30_000;
