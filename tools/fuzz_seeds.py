@@ -7,7 +7,8 @@ Seeds are small files of every format hmdkit reads, written where possible by th
 write them in the field: AEDAT 4 by iniVation's dv-processing, ROS 2 bags by mcap-ros2-support
 (tools/ros2_events_write.py), events.h5 by h5py in the authors' layout, .npy/.npz by numpy,
 pickles by Python's pickle; EVT 3.0, BVH, CSV, OBJ, PLY and JSON from their specifications;
-camera files, EasyMocap rigs, SMPL parameters and trajectories by hmdkit itself (the formats
+camera files, EasyMocap rigs, SMPL parameters, trajectories (CSV and JSON) and hmd.yaml by
+hmdkit itself (the formats
 other tools write are tested in tests/formats.rs and tests/easymocap.rs). Needs numpy, h5py,
 dv-processing and mcap-ros2-support (PyPI). Deterministic: the same files on every run.
 """
@@ -194,6 +195,14 @@ def by_hmdkit(hmdkit, out):
             shutil.copy(os.path.join(studio, "capture", n), os.path.join(out, "easymocap_rig", n))
         rows = open(os.path.join(studio, "capture", "truth.csv")).read()
         put(out, "trajectory", "truth.csv", rows)
+        # The JSON trajectory `track` writes, and the hmd.yaml it reads (T_event_from_head).
+        hmd = os.path.join(studio, "handeye", "truth.yaml")
+        subprocess.run([hmdkit, "track", "--quiet", "--rig", os.path.join(studio, "capture"),
+                        "--target", os.path.join(studio, "handeye", "head.yaml"), "--hmd", hmd,
+                        "-o", os.path.join(out, "trajectory", "track.json")],
+                       check=True, stdout=subprocess.DEVNULL)
+        os.makedirs(os.path.join(out, "hmd_yaml"), exist_ok=True)
+        shutil.copy(hmd, os.path.join(out, "hmd_yaml", "hmd.yaml"))
 
 
 def main():
