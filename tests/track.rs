@@ -476,3 +476,58 @@ fn killed_track_leaves_no_output() {
         .collect();
     assert!(after.is_empty(), "left behind: {after:?}");
 }
+
+/// A view whose grid runs past the target's corners (here: a larger board in camera 03's
+/// frame 0) is skipped and named, and the frame is solved from the other views; a target that
+/// no view agrees with is still the error, naming the target.
+#[test]
+fn a_view_with_a_larger_board_is_skipped_not_fatal() {
+    let s = Studio::reference();
+    let t = common::tmp();
+    let root = t.path();
+    let truth: Vec<Isometry3<f64>> = (0..3).map(|k| head_pose(4 * k)).collect();
+    s.write_capture(3, &truth, root, 2, false).unwrap();
+    write_truth_inputs(&s, root);
+    // The same capture with a board of 7x8 inner corners in place of the 5x6 head board.
+    let big = Studio {
+        head: hmdkit::target::Target::checkerboard("big-7x8-50mm", 7, 8, 0.05),
+        ..Studio::reference()
+    };
+    let other = common::tmp();
+    big.write_capture(3, &truth, other.path(), 2, false)
+        .unwrap();
+    std::fs::copy(
+        other.path().join("images/03/000000.png"),
+        root.join("images/03/000000.png"),
+    )
+    .unwrap();
+    let args = [
+        "track",
+        "--rig",
+        ".",
+        "--target",
+        "head.yaml",
+        "--hmd",
+        "hmd.yaml",
+        "-o",
+        "traj.json",
+    ];
+    let (so, se) = common::hmdkit_ok_both(root, &args);
+    assert_eq!(se.matches("view skipped").count(), 1, "{se}");
+    assert!(se.contains("images/03/000000.png"), "{se}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("traj.json")).unwrap()).unwrap();
+    assert_eq!(v[0]["status"], "solved", "{so}\n{v}");
+    assert_eq!(v[0]["views"], serde_json::json!(["01", "02"]), "{v}");
+    // Every view shows the larger board: no frame gets a pose, and the error names the
+    // target instead of writing a trajectory without poses.
+    write_truth_inputs(&s, other.path());
+    let err = common::hmdkit_fails_in(other.path(), &args);
+    assert!(
+        err.contains("no frame has a pose")
+            && err.contains("of 9 view(s)")
+            && err.contains("check the target file"),
+        "{err}"
+    );
+    assert!(!other.path().join("traj.json").exists());
+}

@@ -186,6 +186,7 @@ pub fn detect_capture(
 ) -> Result<CaptureCorners> {
     let quiet = opts.quiet;
     let start = std::time::Instant::now();
+    let mismatches = Mismatches::default();
     // (frame name, camera, corners if found).
     let found: Vec<Found> = match source(dir, rig)? {
         Source::Images(files) => {
@@ -201,7 +202,7 @@ pub fn detect_capture(
             let out: Vec<Vec<_>> = jobs
                 .par_iter()
                 .map(|(ci, run)| {
-                    let mut near = Near::new(opts.roi);
+                    let mut near = Near::new(opts.roi, &mismatches);
                     run.iter()
                         .map(|f| {
                             let img = read_gray(f)?;
@@ -222,12 +223,13 @@ pub fn detect_capture(
                 .par_iter()
                 .enumerate()
                 .filter_map(|(ci, f)| f.as_ref().map(|f| (ci, f)))
-                .map(|(ci, f)| detect_video(f, ci, &rig[ci], target, opts.roi, &pb))
+                .map(|(ci, f)| detect_video(f, ci, &rig[ci], target, (opts.roi, &mismatches), &pb))
                 .collect::<Result<_>>()?;
             pb.finish_and_clear();
             per_camera.into_iter().flatten().collect()
         }
     };
+    mismatches.fail_if_no_view(found.len(), found.iter().filter(|f| f.2.is_some()).count())?;
     let frames: Vec<String> = found
         .iter()
         .map(|f| f.0.clone())
@@ -260,11 +262,11 @@ fn detect_video(
     ci: usize,
     cam: &RigCamera,
     target: &Target,
-    roi: bool,
+    (roi, mismatches): (bool, &Mismatches),
     pb: &indicatif::ProgressBar,
 ) -> Result<Vec<Found>> {
     let mut reader = VideoReader::open(path)?;
-    let mut near = Near::new(roi);
+    let mut near = Near::new(roi, mismatches);
     let mut out = Vec::new();
     while let Some(img) = reader.next_frame()? {
         let k = reader.decoded() - 1;
@@ -286,22 +288,66 @@ const RUN: usize = 16;
 /// Detection that searches a frame first around the board of the previous frame of the same
 /// camera (the board bounding box grown by [`ROI_GROWTH`] of its size on each side), and the
 /// whole frame when it is not found there.
-struct Near {
+struct Near<'a> {
     enabled: bool,
     last: Option<Vec<Point2<f64>>>,
     /// Whether the previous frame (or none: the start of a run) had the board.
     seen_before: bool,
+    mismatches: &'a Mismatches,
+}
+
+/// Views whose grid ran past the target's corners (a board partly hidden or cut by the image
+/// edge can look so): each is skipped with a warning; when no view shows the board as the
+/// target says, the first is the error (then the target file is wrong).
+#[derive(Default)]
+struct Mismatches {
+    count: std::sync::atomic::AtomicUsize,
+    first: std::sync::Mutex<Option<anyhow::Error>>,
+}
+
+impl Mismatches {
+    /// The detection, or `None` (counted, warned) on a grid mismatch.
+    fn skip<T>(&self, r: Result<Option<T>>) -> Result<Option<T>> {
+        match r {
+            Err(e) if crate::target::detect::is_grid_mismatch(&e) => {
+                eprintln!("warning: {e:#}; view skipped");
+                self.count
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                self.first
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .get_or_insert(e);
+                Ok(None)
+            }
+            r => r,
+        }
+    }
+
+    /// The first mismatch as the error when no view shows the board as the target says
+    /// (`found` views did).
+    fn fail_if_no_view(&self, views: usize, found: usize) -> Result<()> {
+        let n = self.count.load(std::sync::atomic::Ordering::Relaxed);
+        match self.first.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            Some(e) if found == 0 => Err(e.context(if n == views {
+                format!("in every one of the {views} view(s)")
+            } else {
+                format!("in {n} of the {views} view(s); no view shows the board as the target says")
+            })),
+            _ => Ok(()),
+        }
+    }
 }
 
 /// Growth of the previous board's bounding box on each side, as a fraction of its size.
 const ROI_GROWTH: f64 = 0.5;
 
-impl Near {
-    fn new(enabled: bool) -> Self {
+impl<'a> Near<'a> {
+    fn new(enabled: bool, mismatches: &'a Mismatches) -> Self {
         Self {
             enabled,
             last: None,
             seen_before: true,
+            mismatches,
         }
     }
 
@@ -319,7 +365,15 @@ impl Near {
                 scale: Some(search_scale_of(img.width, img.height)),
                 exhaustive: true,
             };
-            if let Some(d) = detect_board_with(&crop, target, &search).with_context(what)? {
+            let r = detect_board_with(&crop, target, &search).with_context(what);
+            if r.as_ref()
+                .is_err_and(crate::target::detect::is_grid_mismatch)
+            {
+                // The whole frame holds the same larger grid: one warning for the view.
+                self.last = None;
+                return self.mismatches.skip(r.map(|_| None));
+            }
+            if let Some(d) = r? {
                 let c: Vec<Point2<f64>> = d
                     .corners
                     .iter()
@@ -335,8 +389,9 @@ impl Near {
             scale: None,
             exhaustive: !self.enabled || self.seen_before,
         };
-        let c = detect_board_with(img, target, &search)
-            .with_context(what)?
+        let c = self
+            .mismatches
+            .skip(detect_board_with(img, target, &search).with_context(what))?
             .map(|d| d.corners);
         self.seen_before = c.is_some();
         self.last = c.clone();

@@ -89,6 +89,18 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let frames = track_frames(&rig, &target.corners_board(), &corners.observations, &opts);
     let solve_s = t.elapsed().as_secs_f64();
     let rows = rows_of(&frames, &corners.frames, a.fps, &t_event_from_head);
+    if !rows.iter().any(|f| f.status == "solved") {
+        let views: usize = corners.observations.iter().map(Vec::len).sum();
+        anyhow::bail!(
+            "{}: no frame has a pose: the board '{}' ({}x{} inner corners) was found in {views} of {} view(s), and a frame needs {} (--min-views); check the target file",
+            a.rig.display(),
+            target.name,
+            target.inner_corners.rows,
+            target.inner_corners.cols,
+            corners.images,
+            a.min_views
+        );
+    }
     if let Some(path) = &a.mcap {
         crate::export::mcap::write_trajectory(path, &rows)?;
     }
