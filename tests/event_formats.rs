@@ -496,61 +496,10 @@ fn small_events_h5_reads_back() {
     }
 }
 
-/// What one mutated recording does to the whole pipeline behind `events info`, `events
-/// convert` and `run`: statistics, windows and LNES frames through a model, and both writers.
-/// Errors are fine; a panic is not (nor an abort, which would end the test binary).
-fn whole_commands(path: &std::path::Path, model: &mut dyn hmdkit::infer::Backend) {
-    // A corrupt size can claim billions of rows of fill values: a bounded read is enough.
-    const MAX_EVENTS: u64 = 2_000_000;
-    struct Bounded(Box<dyn EventSource>, u64);
-    impl EventSource for Bounded {
-        fn sensor_size(&self) -> Option<(u32, u32)> {
-            self.0.sensor_size()
-        }
-        fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool> {
-            let n = out.len();
-            let more = self.0.next_batch(out)?;
-            self.1 += (out.len() - n) as u64;
-            Ok(more && self.1 < MAX_EVENTS)
-        }
-        fn stopped(&self) -> Option<String> {
-            self.0.stopped()
-        }
-    }
-    let open = || -> Option<Box<dyn EventSource>> {
-        hmdkit::events::open(path)
-            .ok()
-            .map(|s| Box::new(Bounded(s, 0)) as Box<dyn EventSource>)
-    };
-    if let Some(s) = open() {
-        let _ = hmdkit::events::stats_of_source(s, 100_000);
-    }
-    if let Some(s) = open() {
-        let _ = hmdkit::infer::runner::run_stream(
-            s,
-            model,
-            hmdkit::infer::runner::RunOptions::default(),
-            &mut |_, _| Ok(()),
-        );
-    }
-    let dir = path.parent().unwrap();
-    for out in ["out.h5", "out.aedat4"] {
-        if let Some(s) = open() {
-            let frames = [0i64, 1_000_000_000_000_000];
-            let _ = hmdkit::events::convert::convert_source(
-                s,
-                &dir.join(out),
-                (640, 480),
-                Some(&frames),
-            );
-        }
-    }
-}
-
 /// Bytes flipped, fields overwritten with extreme values, truncated and spliced: 120 mutants
 /// of each of a real DVXplorer AEDAT 4 file (../shared; SKIPPED without it), an uncompressed
 /// AEDAT 4 file, a chunked ROS 2 bag, an EVT 3.0 file and an events.h5 (hmdkit's writer),
-/// each through [`whole_commands`].
+/// each through [`common::whole_event_commands`].
 #[test]
 fn mutated_recordings_through_whole_commands_never_panic() {
     use rand::{Rng, SeedableRng};
@@ -667,7 +616,7 @@ fn mutated_recordings_through_whole_commands_never_panic() {
             let path = dir.path().join(format!("m.{ext}"));
             std::fs::write(&path, &b).unwrap();
             let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                whole_commands(&path, &mut model)
+                common::whole_event_commands(&path, &mut model)
             }));
             if r.is_err() {
                 let keep = dir.path().join(format!("panic_{case}.{ext}"));

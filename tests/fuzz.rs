@@ -16,7 +16,6 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use hmdkit::camera::CameraModel;
-use hmdkit::events::{Event, EventSource};
 use rand::{Rng, SeedableRng};
 
 /// One mutation of `b` (never empty afterwards).
@@ -245,35 +244,9 @@ fn fuzz_target(
     crashes
 }
 
-/// What `events info`, `events convert` and `run` do with a recording: statistics, windows and
-/// LNES frames through a model, both writers. Bounded to 2 M events (a corrupt size may claim
-/// billions of rows of fill values).
+/// [`common::whole_event_commands`] with one model for every case (loading it costs more
+/// than a case).
 fn whole_event_commands(path: &Path) {
-    const MAX_EVENTS: u64 = 2_000_000;
-    struct Bounded(Box<dyn EventSource>, u64);
-    impl EventSource for Bounded {
-        fn sensor_size(&self) -> Option<(u32, u32)> {
-            self.0.sensor_size()
-        }
-        fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool> {
-            let n = out.len();
-            let more = self.0.next_batch(out)?;
-            self.1 += (out.len() - n) as u64;
-            Ok(more && self.1 < MAX_EVENTS)
-        }
-        fn stopped(&self) -> Option<String> {
-            self.0.stopped()
-        }
-    }
-    let open = || -> Option<Box<dyn EventSource>> {
-        hmdkit::events::open(path)
-            .ok()
-            .map(|s| Box::new(Bounded(s, 0)) as Box<dyn EventSource>)
-    };
-    if let Some(s) = open() {
-        let _ = hmdkit::events::stats_of_source(s, 100_000);
-    }
-    // One model for every case (loading it costs more than a case).
     static MODEL: std::sync::OnceLock<std::sync::Mutex<hmdkit::infer::tract::TractModel>> =
         std::sync::OnceLock::new();
     let model = MODEL.get_or_init(|| {
@@ -284,35 +257,9 @@ fn whole_event_commands(path: &Path) {
             .unwrap(),
         )
     });
-    if let Some(s) = open() {
-        // A panic in an earlier case may have poisoned the lock; the model is still whole.
-        let mut m = model.lock().unwrap_or_else(|e| e.into_inner());
-        let _ = hmdkit::infer::runner::run_stream(
-            s,
-            &mut *m,
-            hmdkit::infer::runner::RunOptions::default(),
-            &mut |_, _| Ok(()),
-        );
-    }
-    let dir = path.parent().unwrap();
-    for out in ["out.h5", "out.aedat4"] {
-        if let Some(s) = open() {
-            let frames = [0i64, 1_000_000_000_000_000];
-            let _ = hmdkit::events::convert::convert_source(
-                s,
-                &dir.join(out),
-                (640, 480),
-                Some(&frames),
-            );
-        }
-    }
-    // Calibration reads the whole recording into memory and looks for moments.
-    if let Ok(rec) = hmdkit::calib::pipeline::read_recording(path, Some((640, 480)), true) {
-        let _ = hmdkit::calib::event_frames::find_moments(
-            &rec.events,
-            &hmdkit::calib::event_frames::EventFrameOptions::default(),
-        );
-    }
+    // A panic in an earlier case may have poisoned the lock; the model is still whole.
+    let mut m = model.lock().unwrap_or_else(|e| e.into_inner());
+    common::whole_event_commands(path, &mut *m);
 }
 
 /// What the commands do with a camera: project and unproject across the image.

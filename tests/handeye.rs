@@ -160,11 +160,7 @@ fn handeye_command_on_rendered_images() {
             "hmd.yaml",
         ],
     );
-    let v: serde_yaml_ng::Value =
-        serde_yaml_ng::from_str(&std::fs::read_to_string(root.join("hmd.yaml")).unwrap()).unwrap();
-    let m: Vec<Vec<f64>> = serde_yaml_ng::from_value(v["T_event_from_head"].clone()).unwrap();
-    let rows: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| m[i][j]));
-    let est = hmdkit::synth::board::rows_to_iso(&rows);
+    let est = hmdkit::calib::handeye::read_hmd(&root.join("hmd.yaml")).unwrap();
     let (mm, deg) = pose_difference(&est, &s.t_event_from_head);
     eprintln!("{so}\nhandeye from rendered images: {mm:.3} mm, {deg:.4} deg");
     assert!(!so.contains("REJECTED"), "{so}");

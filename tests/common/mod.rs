@@ -143,3 +143,63 @@ pub fn blank_png(path: &Path) {
     };
     hmdkit::imageio::write_png(path, &img).unwrap();
 }
+
+/// What one recording (a damaged one, in the fuzzing tests) does to the whole pipeline behind
+/// `events info`, `run`, `events convert` and `intrinsics --events`: statistics, windows and
+/// LNES frames through `model`, both writers, reading into memory and finding moments. Errors
+/// are fine; a panic is not. Bounded to 2 M events (a corrupt size may claim billions of rows of
+/// fill values).
+#[allow(dead_code)]
+pub fn whole_event_commands(path: &Path, model: &mut dyn hmdkit::infer::Backend) {
+    use hmdkit::events::{Event, EventSource};
+    const MAX_EVENTS: u64 = 2_000_000;
+    struct Bounded(Box<dyn EventSource>, u64);
+    impl EventSource for Bounded {
+        fn sensor_size(&self) -> Option<(u32, u32)> {
+            self.0.sensor_size()
+        }
+        fn next_batch(&mut self, out: &mut Vec<Event>) -> anyhow::Result<bool> {
+            let n = out.len();
+            let more = self.0.next_batch(out)?;
+            self.1 += (out.len() - n) as u64;
+            Ok(more && self.1 < MAX_EVENTS)
+        }
+        fn stopped(&self) -> Option<String> {
+            self.0.stopped()
+        }
+    }
+    let open = || -> Option<Box<dyn EventSource>> {
+        hmdkit::events::open(path)
+            .ok()
+            .map(|s| Box::new(Bounded(s, 0)) as Box<dyn EventSource>)
+    };
+    if let Some(s) = open() {
+        let _ = hmdkit::events::stats_of_source(s, 100_000);
+    }
+    if let Some(s) = open() {
+        let _ = hmdkit::infer::runner::run_stream(
+            s,
+            model,
+            hmdkit::infer::runner::RunOptions::default(),
+            &mut |_, _| Ok(()),
+        );
+    }
+    let dir = path.parent().unwrap();
+    for out in ["out.h5", "out.aedat4"] {
+        if let Some(s) = open() {
+            let frames = [0i64, 1_000_000_000_000_000];
+            let _ = hmdkit::events::convert::convert_source(
+                s,
+                &dir.join(out),
+                (640, 480),
+                Some(&frames),
+            );
+        }
+    }
+    if let Ok(rec) = hmdkit::calib::pipeline::read_recording(path, Some((640, 480)), true) {
+        let _ = hmdkit::calib::event_frames::find_moments(
+            &rec.events,
+            &hmdkit::calib::event_frames::EventFrameOptions::default(),
+        );
+    }
+}
