@@ -97,6 +97,7 @@ fn render_set(dir: &Path, count: usize) {
         render: RenderOptions::default(),
         from_events: None,
         poses: None,
+        close_ups: 0,
     };
     write_board_set(
         &Camera::Scaramuzza(common::headset()),

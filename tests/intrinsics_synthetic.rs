@@ -37,6 +37,7 @@ fn noisy_corners_recover_the_headset_model() {
                     Point2::new(q.x + noise.sample(&mut rng), q.y + noise.sample(&mut rng))
                 })
                 .collect(),
+            board_m: None,
         })
         .collect();
     assert!(
@@ -78,6 +79,7 @@ fn render_and_calibrate(
         render: RenderOptions::default(),
         from_events: events,
         poses: None,
+        close_ups: 0,
     };
     write_board_set(
         &Camera::Scaramuzza(cam.clone()),
@@ -184,6 +186,7 @@ fn views_with_correlated_errors<R: rand::Rng>(
                         Point2::new(q.x + dx + noise.sample(rng), q.y + dy + noise.sample(rng))
                     })
                     .collect(),
+                board_m: None,
             }
         })
         .collect()
@@ -255,4 +258,237 @@ fn bootstrap_uncertainty_covers_repeated_calibrations() {
         jtj_centre < 0.8 * centre_spread,
         "J'J {jtj_centre:.3} px was expected to miss the correlated errors ({centre_spread:.3})"
     );
+}
+
+/// Each corner's distance to the nearest true corner of its view, and whether the grid found
+/// (`rows x cols`) is wired as the board is: every corner on a different true corner, and
+/// neighbours in the grid neighbours on the board (`board_cols` corners per board row).
+fn errors_to_truth(
+    found: &[Point2<f64>],
+    (rows, cols): (usize, usize),
+    truth: &hmdkit::synth::BoardView,
+    board_cols: usize,
+) -> (Vec<f64>, bool) {
+    let mut taken = std::collections::HashSet::new();
+    let mut index = Vec::new();
+    let errs: Vec<f64> = found
+        .iter()
+        .map(|p| {
+            let (i, e) = truth
+                .corners_px
+                .iter()
+                .enumerate()
+                .filter_map(|(i, c)| c.map(|c| (i, (c[0] - p.x).hypot(c[1] - p.y))))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
+            taken.insert(i);
+            index.push(((i / board_cols) as i64, (i % board_cols) as i64));
+            e
+        })
+        .collect();
+    let adjacent = |a: usize, b: usize| {
+        let (p, q) = (index[a], index[b]);
+        (p.0 - q.0).abs() + (p.1 - q.1).abs() == 1
+    };
+    let wired = (0..rows * cols).all(|i| {
+        (i % cols + 1 == cols || adjacent(i, i + 1))
+            && (i + cols >= rows * cols || adjacent(i, i + cols))
+    });
+    (errs, taken.len() == found.len() && wired)
+}
+
+/// What the detectors find on a rendered set of whole boards and close-ups with the board
+/// partly outside the image.
+struct CloseUpSet {
+    dir: tempfile::TempDir,
+    parts: usize,
+    part_err: Vec<f64>,
+    whole_err: Vec<f64>,
+}
+
+/// Render `n_whole` whole boards and `n_close` close-ups with `render` and `seed` and check
+/// each image against the truth: no detector finds the whole board in a close-up, the part
+/// found is wired as the board is.
+fn close_up_set(render: RenderOptions, seed: u64, n_whole: usize, n_close: usize) -> CloseUpSet {
+    use hmdkit::synth::random_close_up_poses;
+    use hmdkit::target::detect::{Detector, detect_board, detect_board_or_part};
+    use rayon::prelude::*;
+    let cam = common::headset();
+    let target = common::board6x8();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let whole = random_board_poses(&cam, &target, n_whole, 78.0, &mut rng);
+    let close = random_close_up_poses(&cam, &target, n_close, 20, &mut rng);
+    assert_eq!(close.len(), n_close);
+    let dir = common::tmp();
+    let opts = BoardSetOptions {
+        count: n_whole + n_close,
+        seed,
+        max_off_axis_deg: 78.0,
+        render,
+        from_events: None,
+        poses: Some([whole, close].concat()),
+        close_ups: 0,
+    };
+    let truth = write_board_set(
+        &Camera::Scaramuzza(cam.clone()),
+        &target,
+        &opts,
+        dir.path(),
+        true,
+    )
+    .unwrap();
+    let found: Vec<_> = truth
+        .views
+        .par_iter()
+        .enumerate()
+        .map(|(k, t)| {
+            let img = hmdkit::imageio::read_gray(&dir.path().join(&t.image)).unwrap();
+            // A close-up's part comes from `SbPart` only where no detector found the whole
+            // board (`detect_board_or_part` tries the whole first).
+            if k < n_whole {
+                detect_board(&img, &target).unwrap()
+            } else {
+                detect_board_or_part(&img, &target).unwrap()
+            }
+        })
+        .collect();
+    let (mut whole_err, mut part_err, mut parts) = (Vec::new(), Vec::new(), 0);
+    for (k, (t, d)) in truth.views.iter().zip(found).enumerate() {
+        let Some(d) = d else { continue };
+        let (errs, wired) = errors_to_truth(&d.corners, d.grid, t, 8);
+        assert!(
+            wired,
+            "{}: the grid found is not wired as the board",
+            t.image
+        );
+        if k < n_whole {
+            whole_err.extend(errs);
+        } else {
+            assert_eq!(d.detector, Detector::SbPart, "{}", t.image);
+            assert!(d.corners.len() >= 12 && d.corners.len() < 48);
+            assert_eq!(d.corners.len(), d.grid.0 * d.grid.1);
+            parts += 1;
+            part_err.extend(errs);
+        }
+    }
+    eprintln!(
+        "parts found in {parts} of {n_close} close-ups; corners vs truth: parts {:.3} px mean ({:.1} % within 1 px), whole boards {:.3} px ({:.1} %)",
+        mean_of(&part_err),
+        100.0 * within_1px(&part_err),
+        mean_of(&whole_err),
+        100.0 * within_1px(&whole_err)
+    );
+    CloseUpSet {
+        dir,
+        parts,
+        part_err,
+        whole_err,
+    }
+}
+
+fn mean_of(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+fn within_1px(v: &[f64]) -> f64 {
+    v.iter().filter(|e| **e <= 1.0).count() as f64 / v.len() as f64
+}
+
+/// Close-ups with the board partly outside the image: no detector finds the whole board,
+/// the part detector finds the largest rectangular part with corners as accurate as a whole
+/// board's, and a calibration that uses them stays within the bounds of whole boards.
+#[test]
+fn close_ups_with_part_of_the_board_are_found_and_used() {
+    use hmdkit::calib::pipeline::{detect_folder, list_images};
+    use hmdkit::target::detect::Detector;
+    let cam = common::headset();
+    let target = common::board6x8();
+    let set = close_up_set(RenderOptions::default(), 21, 16, 16);
+    let (dir, parts) = (&set.dir, set.parts);
+    assert!(parts >= 12, "parts found in {parts} of 16 close-ups");
+    // Parts lie near the image's edge, where squares are small and curved: as accurate as
+    // whole boards within a third, and none astray.
+    let (part, whole) = (mean_of(&set.part_err), mean_of(&set.whole_err));
+    assert!(
+        part <= 0.1 && part <= 1.35 * whole,
+        "part corners {part:.3} px mean, whole boards {whole:.3}"
+    );
+    assert!(within_1px(&set.part_err) >= 0.99);
+
+    // The folder, with and without parts.
+    let files = list_images(dir.path()).unwrap();
+    let det = detect_folder(&files, &target, None, true, true).unwrap();
+    let named: Vec<_> = det
+        .status
+        .iter()
+        .filter(|s| s.detector == Some(Detector::SbPart))
+        .collect();
+    assert_eq!(
+        named.len(),
+        parts,
+        "each part is reported as found by sb_part"
+    );
+    assert!(
+        named
+            .iter()
+            .all(|s| s.grid.unwrap()[0] * s.grid.unwrap()[1] < 48)
+    );
+    let calibrate_with = |board_parts: bool| {
+        let o = IntrinsicsOptions {
+            bootstrap_resamples: 0,
+            board_parts,
+            ..IntrinsicsOptions::default()
+        };
+        let (det, cal) = calibrate_folder(dir.path(), &target, &o, None, true).unwrap();
+        let cmp = compare_models(&cam, &cal.camera, 90.0).unwrap();
+        eprintln!(
+            "board_parts {board_parts}: {} views, residual {:.3} px mean; vs truth {:.3} / {:.3} px mean / max",
+            det.views.len(),
+            cal.mean_error_px,
+            cmp.mean_px,
+            cmp.max_px
+        );
+        (det.views.len(), cal, cmp)
+    };
+    let (n_with, cal, with) = calibrate_with(true);
+    let (n_without, _, without) = calibrate_with(false);
+    assert_eq!(n_with, n_without + parts);
+    assert!(cal.views.iter().filter(|v| v.used).count() >= n_with - 2);
+    assert!(with.max_px <= 0.3 && with.mean_px <= 0.12, "{with:?}");
+    assert!(without.max_px <= 0.3, "{without:?}");
+    // The parts reach the edge of the field that whole boards leave out.
+    assert!(
+        with.max_px < without.max_px,
+        "with parts {:.3} px max, without {:.3}",
+        with.max_px,
+        without.max_px
+    );
+}
+
+/// The same on a second render configuration: more blur and noise, less contrast, a brighter
+/// background, other poses.
+#[test]
+fn parts_of_boards_on_a_blurred_noisy_low_contrast_render() {
+    let render = RenderOptions {
+        blur_sigma_px: 1.3,
+        noise_sigma: 0.03,
+        black: 0.3,
+        white: 0.75,
+        background: 0.6,
+        ..RenderOptions::default()
+    };
+    let set = close_up_set(render, 8, 6, 10);
+    // At least half: low contrast and blur cost detections, whole boards as well.
+    assert!(
+        set.parts >= 5,
+        "parts found in {} of 10 close-ups",
+        set.parts
+    );
+    let part = mean_of(&set.part_err);
+    let whole = mean_of(&set.whole_err);
+    assert!(
+        part <= 0.2 && part <= 1.35 * whole,
+        "part corners {part:.3} px mean, whole boards {whole:.3}"
+    );
+    assert!(within_1px(&set.part_err) >= 0.99);
 }

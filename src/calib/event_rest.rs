@@ -108,11 +108,12 @@ pub fn rest_corners(
         rest.push(Point2::from(mean + slope * (1.0 - mean_at)));
     }
     let dof = ((seen.len() - 2) * n).max(1) as f64;
-    let detector = seen.last().expect("two or more").1.detector;
+    let last = &seen.last().expect("two or more").1;
     Ok(Some((
         Detection {
             corners: rest,
-            detector,
+            detector: last.detector,
+            grid: last.grid,
         },
         if seen.len() > 2 {
             (ss / dof).sqrt()

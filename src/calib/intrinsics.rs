@@ -23,6 +23,34 @@ pub const FRONTO_PARALLEL_DEG: f64 = 12.0;
 pub struct View {
     pub name: String,
     pub corners_px: Vec<Point2<f64>>,
+    /// The board points of `corners_px` where they are not the whole target's (a part of the
+    /// board, [`crate::target::detect::detect_board_or_part`]), metres.
+    pub board_m: Option<Vec<Point3<f64>>>,
+}
+
+impl View {
+    /// A view of the whole board.
+    pub fn whole(name: String, corners_px: Vec<Point2<f64>>) -> Self {
+        Self {
+            name,
+            corners_px,
+            board_m: None,
+        }
+    }
+
+    /// The board point of each corner: `board_m`, or the whole target's `whole`.
+    pub fn board<'a>(&'a self, whole: &'a [Point3<f64>]) -> &'a [Point3<f64>] {
+        self.board_m.as_deref().unwrap_or(whole)
+    }
+
+    /// Each corner as `[u - cx, v - cy, X, Y]`: pixel about `centre`, board point (z = 0).
+    fn centred(&self, whole: &[Point3<f64>], centre: [f64; 2]) -> Vec<[f64; 4]> {
+        self.corners_px
+            .iter()
+            .zip(self.board(whole))
+            .map(|(p, q)| [p.x - centre[0], p.y - centre[1], q.x, q.y])
+            .collect()
+    }
 }
 
 /// Settings of the intrinsic calibration.
@@ -44,6 +72,10 @@ pub struct IntrinsicsOptions {
     /// Resamples of the bootstrap over views ([`super::bootstrap`]) that the calibration
     /// commands run after the fit; 0: none.
     pub bootstrap_resamples: usize,
+    /// Where no detector finds the whole board in an image, use the largest part of it that
+    /// shows (close-ups, boards past the image or the lens's field), which reaches the edge of
+    /// the field of view whole boards leave out.
+    pub board_parts: bool,
 }
 
 impl Default for IntrinsicsOptions {
@@ -57,6 +89,7 @@ impl Default for IntrinsicsOptions {
             view_outlier_fraction: 0.25,
             max_iterations: 60,
             bootstrap_resamples: 30,
+            board_parts: true,
         }
     }
 }
@@ -141,7 +174,7 @@ pub(crate) fn add_view_corners(
     rho_lim: f64,
     opts: &IntrinsicsOptions,
 ) {
-    for (i, (o, q)) in view.corners_px.iter().zip(board).enumerate() {
+    for (i, (o, q)) in view.corners_px.iter().zip(view.board(board)).enumerate() {
         if keep(i) {
             let f = CornerFactor {
                 board: [q.x, q.y, q.z],
@@ -202,17 +235,12 @@ fn linear_init(
         t1: f64,
         t2: f64,
     }
-    let centred = |v: &View| -> Vec<(f64, f64)> {
-        v.corners_px
-            .iter()
-            .map(|p| (p.x - centre[0], p.y - centre[1]))
-            .collect()
-    };
+    let centred = |v: &View| v.centred(board, centre);
     // Solve the unknown t3's and polynomial for given partial poses. Each equation row has
     // nonzeros only in the polynomial columns and its own view's t3, so the normal equations
     // are accumulated row by row instead of forming the tall matrix.
     let solve_poly =
-        |parts: &[&Partial], obs: &[Vec<(f64, f64)>]| -> Option<(Vec<f64>, Vec<f64>, f64)> {
+        |parts: &[&Partial], obs: &[Vec<[f64; 4]>]| -> Option<(Vec<f64>, Vec<f64>, f64)> {
             let k = parts.len();
             let nc = degree; // a0, a2..a_deg
             let ncol = nc + k;
@@ -222,8 +250,7 @@ fn linear_init(
             let mut row = vec![0.0; nc + 1];
             for (vi, (p, o)) in parts.iter().zip(obs).enumerate() {
                 let tcol = nc + vi;
-                for (&(u, v), q) in o.iter().zip(board) {
-                    let (x, y) = (q.x, q.y);
+                for &[u, v, x, y] in o {
                     let aa = p.r21 * x + p.r22 * y + p.t2;
                     let cc = p.r11 * x + p.r12 * y + p.t1;
                     let dd = p.r31 * x + p.r32 * y;
@@ -282,7 +309,7 @@ fn linear_init(
     let mut chosen: Vec<Partial> = Vec::with_capacity(views.len());
     for view in views {
         let o = centred(view);
-        let [r11, r12, r21, r22, t1, t2, r31a, r32a] = first_rows(&o, board)?;
+        let [r11, r12, r21, r22, t1, t2, r31a, r32a] = first_rows(&o)?;
         let mut best: Option<(Partial, f64)> = None;
         for sgn in [1.0, -1.0] {
             let (r31, r32) = (sgn * r31a, sgn * r32a);
@@ -290,10 +317,7 @@ fn linear_init(
             // The ray's xy direction must point the same way as the pixel's.
             let test: f64 = o
                 .iter()
-                .zip(board)
-                .map(|(&(u, v), q)| {
-                    u * (r11 * q.x + r12 * q.y + t1) + v * (r21 * q.x + r22 * q.y + t2)
-                })
+                .map(|&[u, v, x, y]| u * (r11 * x + r12 * y + t1) + v * (r21 * x + r22 * y + t2))
                 .sum();
             let lam = if test >= 0.0 { lam0 } else { -lam0 };
             let p = Partial {
@@ -316,7 +340,7 @@ fn linear_init(
         let (p, _) = best?;
         chosen.push(p);
     }
-    let obs: Vec<Vec<(f64, f64)>> = views.iter().map(centred).collect();
+    let obs: Vec<Vec<[f64; 4]>> = views.iter().map(centred).collect();
     let parts: Vec<&Partial> = chosen.iter().collect();
     let (poly, t3, _) = solve_poly(&parts, &obs)?;
     if poly[0].is_nan() || poly[0] <= 0.0 {
@@ -341,13 +365,13 @@ fn linear_init(
     Some(Linear { poly, poses })
 }
 
-/// The scale-free first step of Scaramuzza's linear solution for one view (centred pixels):
+/// The scale-free first step of Scaramuzza's linear solution for one view (centred pixels
+/// and board points, [`View::centred`]):
 /// `[r11, r12, r21, r22, t1, t2]` up to scale from `u (r21 X + r22 Y + t2) = v (r11 X + r12 Y + t1)`,
 /// and `(r31, r32)` from orthonormality, up to a common sign.
-fn first_rows(o: &[(f64, f64)], board: &[Point3<f64>]) -> Option<[f64; 8]> {
+fn first_rows(o: &[[f64; 4]]) -> Option<[f64; 8]> {
     let mut m = DMatrix::<f64>::zeros(o.len(), 6);
-    for (i, (&(u, v), q)) in o.iter().zip(board).enumerate() {
-        let (x, y) = (q.x, q.y);
+    for (i, &[u, v, x, y]) in o.iter().enumerate() {
         m.row_mut(i)
             .copy_from_slice(&[-v * x, -v * y, u * x, u * y, -v, u]);
     }
@@ -374,12 +398,7 @@ fn max_board_tilt_deg(views: &[View], board: &[Point3<f64>], centre: [f64; 2]) -
     views
         .iter()
         .filter_map(|v| {
-            let o: Vec<(f64, f64)> = v
-                .corners_px
-                .iter()
-                .map(|p| (p.x - centre[0], p.y - centre[1]))
-                .collect();
-            let [r11, r12, r21, r22, _, _, r31, _] = first_rows(&o, board)?;
+            let [r11, r12, r21, r22, _, _, r31, _] = first_rows(&v.centred(board, centre))?;
             let lam2 = 1.0 / (r11 * r11 + r21 * r21 + r31 * r31);
             Some(
                 (lam2 * (r11 * r22 - r21 * r12))
@@ -424,7 +443,7 @@ fn reprojection_errors(
         .map(|(v, t)| {
             v.corners_px
                 .iter()
-                .zip(board)
+                .zip(v.board(board))
                 .map(|(o, q)| {
                     let p = t * q;
                     match model::project_f64(intr, [p.x, p.y, p.z], rho_lim) {
@@ -473,11 +492,11 @@ pub fn calibrate(
     );
     for v in views {
         ensure!(
-            v.corners_px.len() == board.len(),
+            v.corners_px.len() == v.board(board).len(),
             "{}: {} corners for a board of {}",
             v.name,
             v.corners_px.len(),
-            board.len()
+            v.board(board).len()
         );
     }
     let rho_lim = 1.5 * (width as f64).hypot(height as f64);
@@ -670,7 +689,7 @@ pub fn calibrate(
         if used[k] {
             kept.extend(&ek);
             all.extend(&errs[k]);
-            for (i, (o, q)) in view.corners_px.iter().zip(board).enumerate() {
+            for (i, (o, q)) in view.corners_px.iter().zip(view.board(board)).enumerate() {
                 let p = poses[k] * q;
                 if let Some(px) = model::project_f64(&intr, [p.x, p.y, p.z], rho_lim) {
                     residuals.push((k, i, px[0] - o.x, px[1] - o.y, inlier[k][i]));

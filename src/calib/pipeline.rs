@@ -13,7 +13,8 @@ use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
 use crate::target::detect::{
-    Detection, Detector, GridMismatches, detect_board, is_grid_mismatch, overlay,
+    Detection, Detector, GridMismatches, detect_board, detect_board_or_part, is_grid_mismatch,
+    overlay,
 };
 
 /// What happened to one input image.
@@ -24,6 +25,9 @@ pub struct ImageStatus {
     pub status: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detector: Option<Detector>,
+    /// Rows and columns of inner corners found: the target's, or fewer for a part of the board.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grid: Option<[usize; 2]>,
 }
 
 /// Detected views plus per-image status.
@@ -102,11 +106,14 @@ fn file_name(p: &Path) -> String {
         .unwrap_or_default()
 }
 
-/// Read every image, check sizes, drop exact duplicates, detect the board in parallel.
+/// Read every image, check sizes, drop exact duplicates, detect the board in parallel; with
+/// `parts`, the largest part of a board where the whole is not found
+/// ([`detect_board_or_part`]).
 pub fn detect_folder(
     files: &[PathBuf],
     target: &Target,
     debug_dir: Option<&Path>,
+    parts: bool,
     quiet: bool,
 ) -> Result<Detections> {
     let t0 = std::time::Instant::now();
@@ -146,6 +153,8 @@ pub fn detect_folder(
         .map(|(i, im)| {
             let r = if duplicate_of[i].is_some() {
                 Ok(None)
+            } else if parts {
+                detect_board_or_part(im, target)
             } else {
                 detect_board(im, target)
             };
@@ -172,7 +181,7 @@ pub fn detect_folder(
     let detect_s = t1.elapsed().as_secs_f64();
     if let Some(dir) = debug_dir {
         for (i, im) in images.iter().enumerate() {
-            let m = overlay(im, target, dets[i].as_ref())?;
+            let m = overlay(im, dets[i].as_ref())?;
             let stem = files[i]
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
@@ -187,12 +196,16 @@ pub fn detect_folder(
         let (st, det) = match (duplicate_of[i], d) {
             (Some(j), _) => (format!("duplicate_of:{}", file_name(&files[j])), None),
             (None, Some(d)) => {
-                let det = d.detector;
+                let found = (d.detector, [d.grid.0, d.grid.1]);
+                let part = d
+                    .is_part()
+                    .then(|| target.corners_of_grid(d.grid.0, d.grid.1));
                 views.push(View {
                     name: name.clone(),
                     corners_px: d.corners,
+                    board_m: part,
                 });
-                ("found".to_string(), Some(det))
+                ("found".to_string(), Some(found))
             }
             (None, None) if mismatch[i] => ("grid_mismatch".to_string(), None),
             (None, None) => ("not_found".to_string(), None),
@@ -200,7 +213,8 @@ pub fn detect_folder(
         status.push(ImageStatus {
             image: name,
             status: st,
-            detector: det,
+            detector: det.map(|d| d.0),
+            grid: det.map(|d| d.1),
         });
     }
     Ok(Detections {
@@ -225,7 +239,7 @@ pub fn calibrate_folder(
     quiet: bool,
 ) -> Result<(Detections, Intrinsics)> {
     let files = list_images(dir)?;
-    let mut det = detect_folder(&files, target, debug_dir, quiet)?;
+    let mut det = detect_folder(&files, target, debug_dir, opts.board_parts, quiet)?;
     if det.views.is_empty() {
         // A few images are enough to tell a miscounted target.
         let sample: Vec<_> = files
@@ -459,7 +473,7 @@ pub fn detect_recording(
             // The last image carries the view's corners (at rest: where they end).
             let f = &frames[frames.len() - 1].1;
             crate::imageio::write_png(&dir.join(format!("{name}.png")), &f.image)?;
-            let o = overlay(&f.image, target, d.as_ref())?;
+            let o = overlay(&f.image, d.as_ref())?;
             crate::imageio::write_png_mat(&dir.join(format!("{name}_corners.png")), &o)?;
         }
         let st = match (&m, &d) {
@@ -471,12 +485,10 @@ pub fn detect_recording(
             image: name.clone(),
             status: st.to_string(),
             detector: d.as_ref().map(|d| d.detector),
+            grid: d.as_ref().map(|d| [d.grid.0, d.grid.1]),
         });
         if let Some(d) = d {
-            views.push(View {
-                name,
-                corners_px: d.corners,
-            });
+            views.push(View::whole(name, d.corners));
         }
         // One entry per moment, aligned with `status`: the middle image's measures, at the
         // time the view shows.

@@ -228,6 +228,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
         render: RenderOptions::default(),
         from_events: events.then(SlideOptions::default),
         poses: None,
+        close_ups: 0,
     };
     let truth = write_board_set(&camera, &target, &opts, dir.path(), quiet)?;
     let Camera::Scaramuzza(_) = camera else {
@@ -1211,6 +1212,7 @@ fn bench_raw_session(
         render: RenderOptions::default(),
         from_events: None,
         poses: None,
+        close_ups: 0,
     };
     let (_, n) = crate::synth::write_raw_session(
         &camera,

@@ -65,6 +65,7 @@ fn run_in(a: Args, root: &std::path::Path, quiet: bool) -> Result<()> {
             render: RenderOptions::default(),
             from_events: events.then(SlideOptions::default),
             poses: None,
+            close_ups: 0,
         };
         let t = std::time::Instant::now();
         let set = write_board_set(&camera, &target, &opts, &dir, quiet)?;

@@ -52,6 +52,10 @@ pub struct Args {
     /// Keep the stretch matrix at the identity.
     #[arg(long)]
     fix_stretch: bool,
+    /// Images: use whole boards only (by default, where the whole board is not found, the
+    /// largest part of it that shows is used: close-ups, boards past the image's edge).
+    #[arg(long, requires = "images")]
+    whole_boards: bool,
     /// Resamples of the bootstrap over views that gives the reported uncertainty (0: none).
     #[arg(long, default_value_t = IntrinsicsOptions::default().bootstrap_resamples)]
     bootstrap: usize,
@@ -79,6 +83,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         degree: a.degree,
         fix_stretch: a.fix_stretch,
         bootstrap_resamples: a.bootstrap,
+        board_parts: !a.whole_boards,
         ..Default::default()
     };
     if let Some(d) = &a.debug_dir {
@@ -130,9 +135,23 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     write_camera(&a.out, &Camera::Scaramuzza(cal.camera.clone()), &meta, None)?;
     let found = det.status.iter().filter(|s| s.status == "found").count();
     if rec.is_none() {
+        let parts: Vec<String> = det
+            .status
+            .iter()
+            .filter(|s| s.detector == Some(crate::target::detect::Detector::SbPart))
+            .map(|s| {
+                let [r, c] = s.grid.unwrap_or_default();
+                format!("{} ({r}x{c})", s.image)
+            })
+            .collect();
         println!("board found in {found} of {} image(s)", det.status.len());
-    }
-    if rec.is_none() {
+        if !parts.is_empty() {
+            println!(
+                "  part of the board in {}: {}",
+                parts.len(),
+                parts.join(", ")
+            );
+        }
         for s in det.status.iter().filter(|s| s.status != "found") {
             println!("  {}: {}", s.image, s.status);
         }

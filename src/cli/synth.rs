@@ -14,7 +14,7 @@ use crate::target::Target;
 pub enum Command {
     /// Render a calibration target through a camera model, with the truth.
     #[command(
-        after_help = "Examples:\n  hmdkit synth board --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --target calib_targets/fisheye2-6x8-117mm.yaml --count 40 --out synth/\n  hmdkit synth board ... --from-events   # frames reconstructed from simulated slides\n  hmdkit synth board ... --from-events --raw synth/session.aedat4   # the raw event stream\n\n\
+        after_help = "Examples:\n  hmdkit synth board --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --target calib_targets/fisheye2-6x8-117mm.yaml --count 40 --out synth/\n  hmdkit synth board ... --close-ups 8   # and 8 close-ups partly outside the image\n  hmdkit synth board ... --from-events   # frames reconstructed from simulated slides\n  hmdkit synth board ... --from-events --raw synth/session.aedat4   # the raw event stream\n\n\
 Writes frame_NNNN.png, camera.yaml (the true camera) and truth.json (board poses \
 T_camera_from_board, corner pixels, visibility)."
     )]
@@ -98,6 +98,11 @@ pub struct BoardArgs {
     /// Re-use the poses of an earlier truth.json.
     #[arg(long)]
     poses: Option<PathBuf>,
+    /// Add this many close-ups after the random views: the board near the lens and partly
+    /// outside the image (20 or more of its corners showing), as people hold it to cover the
+    /// edge of the field of view.
+    #[arg(long, default_value_t = 0, conflicts_with = "poses")]
+    close_ups: usize,
     /// Samples per pixel along each axis.
     #[arg(long, default_value_t = 3)]
     supersample: u32,
@@ -215,6 +220,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                     ..SlideOptions::default()
                 }),
                 poses,
+                close_ups: a.close_ups,
             };
             if let Some(rec) = &a.raw {
                 std::fs::create_dir_all(&a.out)

@@ -325,3 +325,60 @@ pub fn random_board_poses<R: Rng>(
     }
     out
 }
+
+/// Random close-ups that a person holds near the lens: the board 0.3 to 0.6 of its diagonal
+/// away, its centre up to 63 deg off-axis, tilted and spun, and partly outside the image or
+/// the lens's field: between `min_visible` corners and all but one show, the way close-ups
+/// reach the edge of the field of view that whole boards leave out.
+pub fn random_close_up_poses<R: Rng>(
+    cam: &dyn CameraModel,
+    target: &Target,
+    count: usize,
+    min_visible: usize,
+    rng: &mut R,
+) -> Vec<Isometry3<f64>> {
+    let s = target.square_size_m;
+    let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
+    let centre_b = Vector3::new(
+        0.5 * (cols - 1) as f64 * s,
+        0.5 * (rows - 1) as f64 * s,
+        0.0,
+    );
+    let diag = ((cols + 1) as f64).hypot((rows + 1) as f64) * s;
+    let mut out = Vec::with_capacity(count);
+    let mut tries = 0;
+    while out.len() < count && tries < count * 2000 {
+        tries += 1;
+        let alpha: f64 = rng.random_range(0.0..1.1);
+        let phi = rng.random::<f64>() * std::f64::consts::TAU;
+        let dir = Vector3::new(
+            alpha.sin() * phi.cos(),
+            alpha.sin() * phi.sin(),
+            alpha.cos(),
+        );
+        let face = UnitQuaternion::rotation_between(&Vector3::z(), &dir)
+            .unwrap_or_else(UnitQuaternion::identity);
+        let axis = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0);
+        let tilt = if axis.norm() > 1e-6 {
+            UnitQuaternion::from_axis_angle(
+                &nalgebra::Unit::new_normalize(axis),
+                rng.random_range(0.15..0.85),
+            )
+        } else {
+            UnitQuaternion::identity()
+        };
+        let spin = UnitQuaternion::from_axis_angle(
+            &Vector3::z_axis(),
+            rng.random::<f64>() * std::f64::consts::TAU,
+        );
+        let rot = face * tilt * spin;
+        let dist = diag * rng.random_range(0.3..0.6);
+        let pose = Isometry3::from_parts(Translation3::from(dir * dist - rot * centre_b), rot);
+        let truth = board_truth(cam, target, &pose, String::new());
+        let shown = truth.visible.iter().filter(|v| **v).count();
+        if (min_visible..truth.visible.len()).contains(&shown) {
+            out.push(pose);
+        }
+    }
+    out
+}

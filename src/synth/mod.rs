@@ -9,7 +9,9 @@ pub mod sequence;
 pub mod stream;
 pub mod studio;
 
-pub use board::{BoardView, RenderOptions, random_board_poses, render_board};
+pub use board::{
+    BoardView, RenderOptions, random_board_poses, random_close_up_poses, render_board,
+};
 
 use std::path::Path;
 
@@ -36,6 +38,40 @@ pub struct BoardSetOptions {
     pub from_events: Option<SlideOptions>,
     /// Use these poses instead of random ones.
     pub poses: Option<Vec<Isometry3<f64>>>,
+    /// Close-ups added after the random views ([`board::random_close_up_poses`], at least
+    /// 20 corners showing); not with `poses`.
+    pub close_ups: usize,
+}
+
+impl BoardSetOptions {
+    /// The views' poses: `poses`, or `count` random ones and `close_ups` close-ups drawn
+    /// from `rng`.
+    fn choose_poses<R: rand::Rng>(
+        &self,
+        camera: &Camera,
+        target: &Target,
+        rng: &mut R,
+    ) -> Result<Vec<Isometry3<f64>>> {
+        if let Some(p) = &self.poses {
+            return Ok(p.clone());
+        }
+        let mut poses = random_board_poses(camera, target, self.count, self.max_off_axis_deg, rng);
+        if poses.len() < self.count.min(1) {
+            bail!(
+                "could not place any board view inside the image: the camera or target is unsuitable"
+            );
+        }
+        let close = board::random_close_up_poses(camera, target, self.close_ups, 20, rng);
+        if close.len() < self.close_ups {
+            bail!(
+                "could place only {} of {} close-ups with 20 or more corners in the image: the camera or target is unsuitable",
+                close.len(),
+                self.close_ups
+            );
+        }
+        poses.extend(close);
+        Ok(poses)
+    }
 }
 
 /// The truth file written beside the frames (`truth.json`).
@@ -81,15 +117,7 @@ pub fn write_board_set(
     quiet: bool,
 ) -> Result<BoardSetTruth> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
-    let poses = match &opts.poses {
-        Some(p) => p.clone(),
-        None => random_board_poses(camera, target, opts.count, opts.max_off_axis_deg, &mut rng),
-    };
-    if poses.len() < opts.count.min(1) {
-        bail!(
-            "could not place any board view inside the image: the camera or target is unsuitable"
-        );
-    }
+    let poses = opts.choose_poses(camera, target, &mut rng)?;
     let rays = RayCache::new(camera, opts.render.supersample);
     let slide_rays = opts.from_events.as_ref().map(|_| RayCache::new(camera, 2));
     let pb = crate::util::progress(poses.len() as u64, "rendering", quiet);
@@ -167,10 +195,7 @@ pub fn write_raw_session(
     quiet: bool,
 ) -> Result<(BoardSetTruth, u64)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
-    let poses = match &opts.poses {
-        Some(p) => p.clone(),
-        None => random_board_poses(camera, target, opts.count, opts.max_off_axis_deg, &mut rng),
-    };
+    let poses = opts.choose_poses(camera, target, &mut rng)?;
     if poses.is_empty() {
         bail!(
             "could not place any board view inside the image: the camera or target is unsuitable"

@@ -121,12 +121,15 @@ impl Target {
 
     /// Inner corners in the board frame, metres, row-major.
     pub fn corners_board(&self) -> Vec<Point3<f64>> {
+        self.corners_of_grid(self.inner_corners.rows, self.inner_corners.cols)
+    }
+
+    /// A `rows x cols` grid of this board's squares from corner 0, metres, row-major: the
+    /// corners of a part of the board ([`detect::detect_board_or_part`]).
+    pub fn corners_of_grid(&self, rows: usize, cols: usize) -> Vec<Point3<f64>> {
         let s = self.square_size_m;
-        (0..self.inner_corners.rows)
-            .flat_map(|i| {
-                (0..self.inner_corners.cols)
-                    .map(move |j| Point3::new(j as f64 * s, i as f64 * s, 0.0))
-            })
+        (0..rows)
+            .flat_map(|i| (0..cols).map(move |j| Point3::new(j as f64 * s, i as f64 * s, 0.0)))
             .collect()
     }
 
