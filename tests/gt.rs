@@ -324,7 +324,7 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
     );
     let ce = hmdkit::synth::studio::Studio::reference().t_event_from_head;
     let m: [[f64; 4]; 4] = serde_json::from_value(s["marker_to_fisheye_matrix"].clone()).unwrap();
-    let d = hmdkit::synth::board::rows_to_iso(&m).inverse() * ce;
+    let d = hmdkit::util::geometry::rows_to_iso(&m).inverse() * ce;
     assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
     let seq = sequence(&root.join("gt"));
     let rows = hmdkit::calib::trajectory::read_trajectory(&root.join("trajectory.csv")).unwrap();
@@ -353,7 +353,7 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
             Some(wc) => {
                 let m: [[f64; 4]; 4] =
                     serde_json::from_value(e["global_to_board_space"].clone()).unwrap();
-                let d = hmdkit::synth::board::rows_to_iso(&m).inverse() * wc;
+                let d = hmdkit::util::geometry::rows_to_iso(&m).inverse() * wc;
                 assert!(d.translation.vector.norm() < 1e-9, "frame {k}");
             }
             None => assert!(e["global_to_board_space"][0][0].is_null()),

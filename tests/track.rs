@@ -247,7 +247,7 @@ fn track_command_on_a_rendered_capture() {
     for (k, th) in truth.iter().enumerate() {
         let f = &v[k];
         let m: [[f64; 4]; 4] = serde_json::from_value(f["M_WE"].clone()).unwrap();
-        let we = hmdkit::synth::board::rows_to_iso(&m);
+        let we = hmdkit::util::geometry::rows_to_iso(&m);
         let truth_we = s.t_event_from_head * th.inverse();
         let (mm, deg) = pose_difference(&we, &truth_we);
         eprintln!(
@@ -308,7 +308,7 @@ fn track_command_on_a_rendered_capture() {
 fn write_truth_inputs(s: &Studio, root: &std::path::Path) {
     let hmd = format!(
         "T_event_from_head: {:?}\n",
-        hmdkit::synth::board::iso_to_rows(&s.t_event_from_head)
+        hmdkit::util::geometry::iso_to_rows(&s.t_event_from_head)
     );
     std::fs::write(root.join("hmd.yaml"), hmd).unwrap();
     std::fs::write(
@@ -513,7 +513,7 @@ fn a_view_with_a_larger_board_is_skipped_not_fatal() {
         "traj.json",
     ];
     let (so, se) = common::hmdkit_ok_both(root, &args);
-    assert_eq!(se.matches("view skipped").count(), 1, "{se}");
+    assert_eq!(se.matches("; skipped").count(), 1, "{se}");
     assert!(se.contains("images/03/000000.png"), "{se}");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("traj.json")).unwrap()).unwrap();

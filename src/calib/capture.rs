@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use crate::camera::easymocap::RigCamera;
 use crate::imageio::{GrayImage, VIDEO_EXTENSIONS, VideoReader, read_gray};
 use crate::target::Target;
-use crate::target::detect::{Search, detect_board_with, search_scale_of};
+use crate::target::detect::{GridMismatches, Search, detect_board_with, search_scale_of};
 
 /// Corners of one camera in one frame, in target order.
 pub type Observation = (usize, Vec<Point2<f64>>);
@@ -186,7 +186,7 @@ pub fn detect_capture(
 ) -> Result<CaptureCorners> {
     let quiet = opts.quiet;
     let start = std::time::Instant::now();
-    let mismatches = Mismatches::default();
+    let mismatches = GridMismatches::default();
     // (frame name, camera, corners if found).
     let found: Vec<Found> = match source(dir, rig)? {
         Source::Images(files) => {
@@ -229,7 +229,7 @@ pub fn detect_capture(
             per_camera.into_iter().flatten().collect()
         }
     };
-    mismatches.fail_if_no_view(found.len(), found.iter().filter(|f| f.2.is_some()).count())?;
+    mismatches.fail_if_none_found(found.len(), found.iter().filter(|f| f.2.is_some()).count())?;
     let frames: Vec<String> = found
         .iter()
         .map(|f| f.0.clone())
@@ -262,7 +262,7 @@ fn detect_video(
     ci: usize,
     cam: &RigCamera,
     target: &Target,
-    (roi, mismatches): (bool, &Mismatches),
+    (roi, mismatches): (bool, &GridMismatches),
     pb: &indicatif::ProgressBar,
 ) -> Result<Vec<Found>> {
     let mut reader = VideoReader::open(path)?;
@@ -293,56 +293,14 @@ struct Near<'a> {
     last: Option<Vec<Point2<f64>>>,
     /// Whether the previous frame (or none: the start of a run) had the board.
     seen_before: bool,
-    mismatches: &'a Mismatches,
-}
-
-/// Views whose grid ran past the target's corners (a board partly hidden or cut by the image
-/// edge can look so): each is skipped with a warning; when no view shows the board as the
-/// target says, the first is the error (then the target file is wrong).
-#[derive(Default)]
-struct Mismatches {
-    count: std::sync::atomic::AtomicUsize,
-    first: std::sync::Mutex<Option<anyhow::Error>>,
-}
-
-impl Mismatches {
-    /// The detection, or `None` (counted, warned) on a grid mismatch.
-    fn skip<T>(&self, r: Result<Option<T>>) -> Result<Option<T>> {
-        match r {
-            Err(e) if crate::target::detect::is_grid_mismatch(&e) => {
-                eprintln!("warning: {e:#}; view skipped");
-                self.count
-                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                self.first
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .get_or_insert(e);
-                Ok(None)
-            }
-            r => r,
-        }
-    }
-
-    /// The first mismatch as the error when no view shows the board as the target says
-    /// (`found` views did).
-    fn fail_if_no_view(&self, views: usize, found: usize) -> Result<()> {
-        let n = self.count.load(std::sync::atomic::Ordering::Relaxed);
-        match self.first.lock().unwrap_or_else(|p| p.into_inner()).take() {
-            Some(e) if found == 0 => Err(e.context(if n == views {
-                format!("in every one of the {views} view(s)")
-            } else {
-                format!("in {n} of the {views} view(s); no view shows the board as the target says")
-            })),
-            _ => Ok(()),
-        }
-    }
+    mismatches: &'a GridMismatches,
 }
 
 /// Growth of the previous board's bounding box on each side, as a fraction of its size.
 const ROI_GROWTH: f64 = 0.5;
 
 impl<'a> Near<'a> {
-    fn new(enabled: bool, mismatches: &'a Mismatches) -> Self {
+    fn new(enabled: bool, mismatches: &'a GridMismatches) -> Self {
         Self {
             enabled,
             last: None,
@@ -365,14 +323,16 @@ impl<'a> Near<'a> {
                 scale: Some(search_scale_of(img.width, img.height)),
                 exhaustive: true,
             };
-            let r = detect_board_with(&crop, target, &search).with_context(what);
+            let r = detect_board_with(&crop, target, &search);
             if r.as_ref()
                 .is_err_and(crate::target::detect::is_grid_mismatch)
             {
                 // The whole frame holds the same larger grid: one warning for the view.
                 self.last = None;
-                return self.mismatches.skip(r.map(|_| None));
+                self.mismatches.skip(&what(), r)?;
+                return Ok(None);
             }
+            let r = r.with_context(what);
             if let Some(d) = r? {
                 let c: Vec<Point2<f64>> = d
                     .corners
@@ -391,7 +351,8 @@ impl<'a> Near<'a> {
         };
         let c = self
             .mismatches
-            .skip(detect_board_with(img, target, &search).with_context(what))?
+            .skip(&what(), detect_board_with(img, target, &search))?
+            .flatten()
             .map(|d| d.corners);
         self.seen_before = c.is_some();
         self.last = c.clone();

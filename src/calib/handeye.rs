@@ -188,9 +188,9 @@ use crate::calib::pnp::board_pose_estimate;
 use crate::camera::Camera;
 use crate::camera::formats::Provenance;
 use crate::imageio::read_gray;
-use crate::synth::board::iso_to_rows;
 use crate::target::Target;
 use crate::target::detect::{GridMismatches, detect_board, detect_boards};
+use crate::util::geometry::iso_to_rows;
 
 /// Image files of a folder, or the one file given.
 pub fn images_of(p: &Path) -> Result<Vec<PathBuf>> {
@@ -228,11 +228,11 @@ pub fn event_floor_poses_from_images(
     floor: &Target,
 ) -> Result<Vec<(String, Isometry3<f64>)>> {
     let mut ev = Vec::new();
-    let mut mismatched = GridMismatches::default();
+    let mismatched = GridMismatches::default();
     for p in event_images {
         let img = read_gray(p)?;
         check_size(event_camera, &img, p)?;
-        let Some(found) = mismatched.skip(p, detect_board(&img, floor))? else {
+        let Some(found) = mismatched.skip(&p.display(), detect_board(&img, floor))? else {
             continue;
         };
         match found {
@@ -356,11 +356,12 @@ pub fn rgb_board_poses_from_images(
         );
     }
     let mut rgb = Vec::new();
-    let mut mismatched = GridMismatches::default();
+    let mismatched = GridMismatches::default();
     for p in rgb_images {
         let img = read_gray(p)?;
         check_size(rgb_camera, &img, p)?;
-        let Some(found) = mismatched.skip(p, detect_boards(&img, &[floor, head]))? else {
+        let Some(found) = mismatched.skip(&p.display(), detect_boards(&img, &[floor, head]))?
+        else {
             continue;
         };
         match (&found[0], &found[1]) {

@@ -13,6 +13,7 @@ use serde::Serialize;
 use super::model::{self, POLY_SCALE, POLY_START};
 use crate::camera::Scaramuzza;
 use crate::solve::{Factor, Problem};
+use crate::util::geometry::nearest_rotation;
 use crate::util::median;
 
 /// Below this largest board tilt (degrees) a view set is taken as all fronto-parallel.
@@ -353,12 +354,8 @@ fn linear_init(
             let r1 = Vector3::new(p.r11, p.r21, p.r31);
             let r2 = Vector3::new(p.r12, p.r22, p.r32);
             let m = Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]);
-            let svd = m.svd(true, true);
-            let mut r = svd.u.unwrap() * svd.v_t.unwrap();
-            if r.determinant() < 0.0 {
-                r = -r;
-            }
-            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+            let rot = nearest_rotation(&m).unwrap_or_else(Rotation3::identity);
+            let rot = UnitQuaternion::from_rotation_matrix(&rot);
             Isometry3::from_parts(Translation3::new(p.t1, p.t2, t3), rot)
         })
         .collect();

@@ -169,11 +169,11 @@ pub fn detect_folder(
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
     let distinct = duplicate_of.iter().filter(|d| d.is_none()).count();
-    let mut mismatches = GridMismatches::default();
+    let mismatches = GridMismatches::default();
     let mut dets = Vec::with_capacity(found.len());
     let mut mismatch = vec![false; found.len()];
     for (i, r) in found.into_iter().enumerate() {
-        let d = mismatches.skip(&files[i], r)?;
+        let d = mismatches.skip(&files[i].display(), r)?;
         mismatch[i] = d.is_none();
         dets.push(d.flatten());
     }
@@ -240,13 +240,39 @@ pub fn calibrate_folder(
 ) -> Result<(Detections, Intrinsics)> {
     let files = list_images(dir)?;
     let mut det = detect_folder(&files, target, debug_dir, opts.board_parts, quiet)?;
-    if det.views.is_empty() {
-        // A few images are enough to tell a miscounted target.
+    // A few images are enough to tell a miscounted target.
+    let count_hint = || {
         let sample: Vec<_> = files
             .iter()
             .take(3)
             .filter_map(|f| crate::imageio::read_gray(f).ok())
             .collect();
+        crate::target::detect::count_hint(&sample, target)
+    };
+    // Parts add views to whole boards; parts alone are more often a target file that counts
+    // more corners than the board has (the whole board then looks like a part).
+    if !det.views.is_empty() && det.views.iter().all(|v| v.board_m.is_some()) {
+        let largest = det
+            .status
+            .iter()
+            .filter_map(|s| s.grid)
+            .max_by_key(|g| g[0] * g[1])
+            .unwrap_or_default();
+        bail!(
+            "{}: the {}x{} board '{}' was found whole in none of {} image(s), only parts of it \
+             (in {}, the largest {}x{}); {}; parts are used beside views of the whole board",
+            dir.display(),
+            target.inner_corners.rows,
+            target.inner_corners.cols,
+            target.name,
+            files.len(),
+            det.views.len(),
+            largest[0],
+            largest[1],
+            count_hint()
+        );
+    }
+    if det.views.is_empty() {
         bail!(
             "{}: the {}x{} board '{}' was not found in any of {} image(s); {}",
             dir.display(),
@@ -254,7 +280,7 @@ pub fn calibrate_folder(
             target.inner_corners.cols,
             target.name,
             files.len(),
-            crate::target::detect::count_hint(&sample, target)
+            count_hint()
         );
     }
     if det.views.len() < 3 {

@@ -5,8 +5,7 @@
 
 use anyhow::{Result, bail, ensure};
 use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion,
-    Vector3,
+    DMatrix, DVector, Isometry3, Matrix3, Point2, Point3, Translation3, UnitQuaternion, Vector3,
 };
 use serde::Serialize;
 
@@ -14,6 +13,7 @@ use super::intrinsics::{pose_vec, vec_pose};
 use super::model::{self, DiffCamera};
 use crate::camera::{Camera, CameraModel};
 use crate::solve::{Factor, Problem};
+use crate::util::geometry::nearest_rotation;
 
 /// A board pose with its uncertainty.
 #[derive(Debug, Clone, Serialize)]
@@ -94,12 +94,7 @@ pub(crate) fn linear_from_bearings(
     let r2 = hm.column(1) * lam;
     let t = hm.column(2) * lam;
     let m = Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]);
-    let svd = m.svd(true, true);
-    let mut r = svd.u? * svd.v_t?;
-    if r.determinant() < 0.0 {
-        r = -r;
-    }
-    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let rot = UnitQuaternion::from_rotation_matrix(&nearest_rotation(&m)?);
     Some(Isometry3::from_parts(
         Translation3::from(t.into_owned()),
         rot,

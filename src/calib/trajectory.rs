@@ -9,7 +9,7 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::track::TrackedFrame;
-use crate::synth::board::{iso_to_rows, rows_to_iso};
+use crate::util::geometry::{iso_to_rows, rows_to_iso};
 
 /// One frame of the trajectory.
 #[derive(Debug, Clone, PartialEq)]

@@ -55,7 +55,7 @@ pub fn run(a: Args) -> Result<()> {
         );
     };
     let pose = board_pose(&camera, &target.corners_board(), &det.corners)?;
-    let m = crate::synth::board::iso_to_rows(&pose.t_camera_from_board);
+    let m = crate::util::geometry::iso_to_rows(&pose.t_camera_from_board);
     if a.json {
         let v = serde_json::json!({"image": a.image.display().to_string(), "T_camera_from_board": m, "fit": pose});
         println!("{}", serde_json::to_string_pretty(&v)?);

@@ -25,14 +25,8 @@ pub fn procrustes(pred: &[Vector3<f64>], truth: &[Vector3<f64>]) -> Option<Vec<V
         .zip(truth)
         .map(|(p, t)| (p - mp) * (t - mt).transpose())
         .sum();
-    let svd = k.svd(true, true);
-    let (u, vt) = (svd.u?, svd.v_t?);
-    let v = vt.transpose();
-    let mut z = Matrix3::identity();
-    if (v * u.transpose()).determinant() < 0.0 {
-        z[(2, 2)] = -1.0;
-    }
-    let r = v * z * u.transpose();
+    // The rotation taking the prediction onto the truth: the nearest to K' (Umeyama).
+    let r = *crate::util::geometry::nearest_rotation(&k.transpose())?.matrix();
     let scale = (r * k).trace() / var;
     let t = mt - scale * (r * mp);
     Some(pred.iter().map(|p| scale * (r * p) + t).collect())

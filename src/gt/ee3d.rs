@@ -14,7 +14,7 @@ use super::sequence::Sequence;
 use crate::body::skeleton::JOINTS;
 use crate::calib::trajectory::TrajectoryRow;
 use crate::camera::CameraModel;
-use crate::synth::board::iso_to_rows;
+use crate::util::geometry::iso_to_rows;
 use crate::util::pickle::{Py, pickle};
 
 fn mat4(m: &Isometry3<f64>) -> Py {

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::{CameraModel, off_axis_angle};
 use crate::imageio::{GrayImage, blur_f32};
 use crate::target::Target;
+use crate::util::geometry::iso_to_rows;
 
 /// How a board image is rendered.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -50,30 +51,6 @@ pub struct BoardView {
     pub corners_px: Vec<Option<[f64; 2]>>,
     /// Whether each corner is visible (in front, inside the image and the field of view).
     pub visible: Vec<bool>,
-}
-
-/// 4x4 row-major matrix of an isometry.
-pub fn iso_to_rows(t: &Isometry3<f64>) -> [[f64; 4]; 4] {
-    let m = t.to_homogeneous();
-    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
-}
-
-/// Isometry from a row-major 4x4 (its rotation is re-orthonormalised).
-pub fn rows_to_iso(m: &[[f64; 4]; 4]) -> Isometry3<f64> {
-    // The nearest rotation by SVD (nalgebra's iterative `from_matrix` starts at the identity
-    // and does not reach rotations near 180 deg).
-    let r = nalgebra::Matrix3::from_fn(|i, j| m[i][j]);
-    let svd = r.svd(true, true);
-    let (u, vt) = (svd.u.expect("u"), svd.v_t.expect("v_t"));
-    let mut d = nalgebra::Matrix3::identity();
-    if (u * vt).determinant() < 0.0 {
-        d[(2, 2)] = -1.0;
-    }
-    let rot = nalgebra::Rotation3::from_matrix_unchecked(u * d * vt);
-    Isometry3::from_parts(
-        Translation3::new(m[0][3], m[1][3], m[2][3]),
-        UnitQuaternion::from_rotation_matrix(&rot),
-    )
 }
 
 /// Pixels of the target's corners at a pose, with visibility.

@@ -9,11 +9,12 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 
 use super::RenderOptions;
-use super::board::{RayCache, finish_image, iso_to_rows, render_scene};
+use super::board::{RayCache, finish_image, render_scene};
 use crate::camera::formats::{CameraFormat, CameraMeta, format_camera};
 use crate::camera::{Camera, Pinhole};
 use crate::imageio::{GrayImage, write_png};
 use crate::target::Target;
+use crate::util::geometry::iso_to_rows;
 use rayon::prelude::*;
 
 /// The studio's geometry. World = the floor board's frame (z into the floor), metres.

@@ -65,36 +65,59 @@ pub fn count_hint(images: &[GrayImage], target: &Target) -> String {
     base
 }
 
-/// Images whose grid runs past a target's corners ([`GridContinues`]): each is skipped and
-/// named, and only when every image of a set does it is the target file called wrong.
+/// Images or views whose grid runs past a target's corners ([`GridContinues`]: a bigger board
+/// partly outside the frame, a second board): each is skipped with a warning that names it,
+/// and only when no image shows the board as the target says is the target file called
+/// wrong. Shared by parallel detections (`&self`).
 #[derive(Default)]
 pub struct GridMismatches {
-    first: Option<anyhow::Error>,
-    count: usize,
+    count: std::sync::atomic::AtomicUsize,
+    first: std::sync::Mutex<Option<anyhow::Error>>,
 }
 
 impl GridMismatches {
-    /// The detection of image `p`; `None` (skipped, with a warning) on a grid mismatch.
-    pub fn skip<T>(&mut self, p: &std::path::Path, r: Result<T>) -> Result<Option<T>> {
+    /// The detection of the image or view `what`: `None` (skipped, warned, counted) on a grid
+    /// mismatch; other errors name `what`.
+    pub fn skip<T>(&self, what: &dyn std::fmt::Display, r: Result<T>) -> Result<Option<T>> {
         match r {
             Ok(v) => Ok(Some(v)),
             Err(e) if is_grid_mismatch(&e) => {
-                eprintln!("warning: {}: {e:#}; image skipped", p.display());
-                self.count += 1;
-                self.first.get_or_insert(e.context(p.display().to_string()));
+                eprintln!("warning: {what}: {e:#}; skipped");
+                self.count
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                self.first
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .get_or_insert(e.context(what.to_string()));
                 Ok(None)
             }
-            Err(e) => Err(e.context(p.display().to_string())),
+            Err(e) => Err(e.context(what.to_string())),
+        }
+    }
+
+    /// After a set of `images` of which `found` showed the board as the target says: the
+    /// first mismatch as the error when none did.
+    pub fn fail_if_none_found(&self, images: usize, found: usize) -> Result<()> {
+        let n = self.count.load(std::sync::atomic::Ordering::Relaxed);
+        match self.first.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            Some(e) if found == 0 => Err(e.context(if n == images {
+                format!("in every one of the {images} image(s)")
+            } else {
+                format!(
+                    "in {n} of the {images} image(s); no image shows the board as the target says"
+                )
+            })),
+            _ => Ok(()),
         }
     }
 
     /// After a set of `images`: the first mismatch as the error when every image showed one.
-    pub fn fail_if_every_image(&mut self, images: usize) -> Result<()> {
-        match self.first.take() {
-            Some(e) if self.count == images => {
-                Err(e.context(format!("in every one of the {images} image(s)")))
-            }
-            _ => Ok(()),
+    pub fn fail_if_every_image(&self, images: usize) -> Result<()> {
+        let n = self.count.load(std::sync::atomic::Ordering::Relaxed);
+        if n == images {
+            self.fail_if_none_found(images, 0)
+        } else {
+            Ok(())
         }
     }
 }

@@ -1,5 +1,7 @@
-//! Small helpers shared by the modules: atomic file output, progress bars, pickles.
+//! Small helpers shared by the modules: atomic file output, progress bars, pickles, rigid
+//! motions.
 
+pub mod geometry;
 pub mod pickle;
 
 use std::io::Write;
