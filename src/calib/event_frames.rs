@@ -384,7 +384,7 @@ fn warped_image(
 
 /// Add `wt` at `(x, y)` of a `w x h` image, shared bilinearly among the four nearest pixels;
 /// `false` (nothing added) outside.
-#[inline]
+#[inline(always)]
 fn vote(img: &mut [f32], w: usize, h: usize, x: f32, y: f32, wt: f32) -> bool {
     if x < 0.0 || y < 0.0 || x >= (w - 1) as f32 || y >= (h - 1) as f32 {
         return false;
@@ -402,46 +402,63 @@ fn vote(img: &mut [f32], w: usize, h: usize, x: f32, y: f32, wt: f32) -> bool {
 /// The contrast of the warped-event image, negated for minimisation: the sum of squared
 /// votes per event, on a crop around the events. (The variance over any region that holds
 /// every vote differs from it by constants: the votes' sum does not depend on the flow.)
-struct Contrast<'a> {
-    win: &'a Windowed,
-    step: usize,
+/// The optimiser evaluates it hundreds of times per image, so the events it uses are copied
+/// once with their offsets from the flow's centre, and one image buffer is reused.
+struct Contrast {
+    /// Per event: `x, y, t` (as in [`Windowed`]) and `(x, y)` minus the flow's centre, per
+    /// 100 px (the affine part's unit, [`flow`]).
+    ev: Vec<[f32; 5]>,
     /// The crop: origin and size, pixels.
     x0: f32,
     y0: f32,
     cw: usize,
     ch: usize,
+    img: std::cell::RefCell<Vec<f32>>,
 }
 
-impl<'a> Contrast<'a> {
-    fn new(win: &'a Windowed, step: usize, margin: f32) -> Self {
+impl Contrast {
+    fn new(win: &Windowed, step: usize, margin: f32) -> Self {
         let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
-        for e in win.ev.iter().step_by(step) {
-            x0 = x0.min(e[0]);
-            y0 = y0.min(e[1]);
-            x1 = x1.max(e[0]);
-            y1 = y1.max(e[1]);
-        }
+        let c = win.centre;
+        let ev: Vec<[f32; 5]> = win
+            .ev
+            .iter()
+            .step_by(step)
+            .map(|e| {
+                x0 = x0.min(e[0]);
+                y0 = y0.min(e[1]);
+                x1 = x1.max(e[0]);
+                y1 = y1.max(e[1]);
+                [e[0], e[1], e[2], (e[0] - c[0]) * 0.01, (e[1] - c[1]) * 0.01]
+            })
+            .collect();
         let (x0, y0) = ((x0 - margin).floor(), (y0 - margin).floor());
+        let cw = (x1 + margin - x0).ceil().max(2.0) as usize + 2;
+        let ch = (y1 + margin - y0).ceil().max(2.0) as usize + 2;
         Self {
-            win,
-            step,
+            ev,
             x0,
             y0,
-            cw: (x1 + margin - x0).ceil().max(2.0) as usize + 2,
-            ch: (y1 + margin - y0).ceil().max(2.0) as usize + 2,
+            cw,
+            ch,
+            img: std::cell::RefCell::new(vec![0f32; cw * ch]),
         }
     }
 }
 
-impl CostFunction for Contrast<'_> {
+impl CostFunction for Contrast {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, p: &Self::Param) -> std::result::Result<f64, argmin::core::Error> {
         let (cw, ch) = (self.cw, self.ch);
-        let mut img = vec![0f32; cw * ch];
+        let mut img = self.img.borrow_mut();
+        img.fill(0.0);
+        let a = |i: usize| p.get(i).copied().unwrap_or(0.0) as f32;
+        let (a0, a1, a2, a3, a4, a5) = (a(0), a(1), a(2), a(3), a(4), a(5));
         let mut n = 0usize;
-        for e in self.win.ev.iter().step_by(self.step) {
-            let (vx, vy) = flow(p, self.win.centre, e[0], e[1]);
+        for e in &self.ev {
+            // The flow of [`flow`], on the offsets computed once.
+            let (vx, vy) = (a0 + a2 * e[3] + a3 * e[4], a1 + a4 * e[3] + a5 * e[4]);
             let (x, y) = (e[0] - vx * e[2] - self.x0, e[1] - vy * e[2] - self.y0);
             n += usize::from(vote(&mut img, cw, ch, x, y, 1.0));
         }
@@ -451,7 +468,7 @@ impl CostFunction for Contrast<'_> {
 }
 
 fn nelder_mead(
-    problem: Contrast<'_>,
+    problem: Contrast,
     start: Vec<f64>,
     scale: &[f64],
     iters: u64,
