@@ -1150,3 +1150,32 @@ fn bad_input_table() {
     println!("{}", rows.join("\n"));
     assert!(cases.len() >= 40, "{} cases", cases.len());
 }
+
+/// `-v` and `-vv` add messages through the logging facade; without them only warnings and
+/// errors reach stderr.
+#[test]
+fn verbosity_flags_add_messages() {
+    let t = common::tmp();
+    let images = t.path().join("frames");
+    render_set(&images, 4);
+    let run = |flags: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .env_remove("HMDKIT_DEBUG")
+            .args(flags)
+            .args(["--quiet", "intrinsics", "--bootstrap", "0", "--target"])
+            .arg(common::root().join("calib_targets/fisheye2-6x8-117mm.yaml"))
+            .arg("--images")
+            .arg(&images)
+            .arg("-o")
+            .arg(t.path().join("cam.yaml"))
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let plain = run(&[]);
+    assert!(!plain.contains("debug:"), "{plain}");
+    let debug = run(&["-vv"]);
+    assert!(debug.contains("debug: largest board tilt"), "{debug}");
+    assert!(debug.contains("debug: pass 0 solved"), "{debug}");
+}

@@ -467,12 +467,7 @@ impl CostFunction for Contrast {
     }
 }
 
-fn nelder_mead(
-    problem: Contrast,
-    start: Vec<f64>,
-    scale: &[f64],
-    iters: u64,
-) -> Result<Vec<f64>> {
+fn nelder_mead(problem: Contrast, start: Vec<f64>, scale: &[f64], iters: u64) -> Result<Vec<f64>> {
     let mut simplex = vec![start.clone()];
     for (i, s) in scale.iter().enumerate() {
         let mut v = start.clone();

@@ -241,7 +241,7 @@ pub fn event_floor_poses_from_images(
                     .with_context(|| p.display().to_string())?;
                 ev.push((name(p), pose));
             }
-            None => eprintln!("warning: {}: floor board not found, skipped", p.display()),
+            None => log::warn!("{}: floor board not found, skipped", p.display()),
         }
     }
     mismatched.fail_if_every_image(event_images.len())?;
@@ -372,8 +372,8 @@ pub fn rgb_board_poses_from_images(
                     .with_context(|| p.display().to_string())?;
                 rgb.push((name(p), pf, ph));
             }
-            _ => eprintln!(
-                "warning: {}: {} not found, skipped",
+            _ => log::warn!(
+                "{}: {} not found, skipped",
                 p.display(),
                 if found[0].is_none() {
                     "floor board"

@@ -500,9 +500,7 @@ pub fn calibrate(
 
     let image_centre = [0.5 * (width as f64 - 1.0), 0.5 * (height as f64 - 1.0)];
     let tilt = max_board_tilt_deg(views, board, image_centre);
-    if std::env::var_os("HMDKIT_DEBUG").is_some() {
-        eprintln!("largest board tilt {tilt:.2} deg");
-    }
+    log::debug!("largest board tilt {tilt:.2} deg");
     // The first linear step measures small tilts poorly (a few degrees of noise), so the
     // threshold sits well above it; real calibration sets tilt boards by 30 deg or more.
     if tilt < FRONTO_PARALLEL_DEG {
@@ -511,7 +509,6 @@ pub fn calibrate(
         );
     }
     let clock = std::time::Instant::now();
-    let debug = std::env::var_os("HMDKIT_DEBUG").is_some();
     // Centre search on the linear solution, coarse to fine.
     let mut best_c = [0.5 * (width as f64 - 1.0), 0.5 * (height as f64 - 1.0)];
     let mut best: Option<(f64, Linear)> = None;
@@ -552,9 +549,7 @@ pub fn calibrate(
         );
     };
 
-    if debug {
-        eprintln!("centre search {:.3} s", clock.elapsed().as_secs_f64());
-    }
+    log::debug!("centre search {:.3} s", clock.elapsed().as_secs_f64());
     let mut intr = intr_vec(best_c, [1.0, 0.0, 0.0], &lin.poly);
     let mut poses = lin.poses.clone();
     let mut inlier: Vec<Vec<bool>> = views
@@ -589,9 +584,7 @@ pub fn calibrate(
         }
         fix_gauge(&mut problem, opts);
         problem.solve(opts.max_iterations)?;
-        if debug {
-            eprintln!("pass {pass} solved {:.3} s", clock.elapsed().as_secs_f64());
-        }
+        log::debug!("pass {pass} solved {:.3} s", clock.elapsed().as_secs_f64());
         intr = problem.values["intr"].iter().copied().collect();
         for (k, t) in poses.iter_mut().enumerate() {
             if used[k] {
@@ -599,9 +592,7 @@ pub fn calibrate(
             }
         }
         std_devs = Some(problem.standard_deviations()?);
-        if debug {
-            eprintln!("pass {pass} std {:.3} s", clock.elapsed().as_secs_f64());
-        }
+        log::debug!("pass {pass} std {:.3} s", clock.elapsed().as_secs_f64());
         if pass == 2 {
             break;
         }

@@ -75,8 +75,8 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     let (ours, files): (Vec<PathBuf>, Vec<PathBuf>) =
         files.into_iter().partition(|p| written_by_hmdkit(p));
     if !ours.is_empty() {
-        eprintln!(
-            "note: {}: skipped {} image(s) hmdkit wrote (*_report.png, *_corners.png), e.g. {}",
+        log::warn!(
+            "{}: skipped {} image(s) hmdkit wrote (*_report.png, *_corners.png), e.g. {}",
             dir.display(),
             ours.len(),
             file_name(&ours[0])
@@ -567,8 +567,8 @@ pub fn detect_in_recording(
 ) -> Result<(Detections, RecordingReport)> {
     let rec = read_recording(path, sensor, quiet)?;
     if let Some(why) = &rec.stopped {
-        eprintln!(
-            "warning: {}: the recording ends early ({why}); calibrating from the {} events read",
+        log::warn!(
+            "{}: the recording ends early ({why}); calibrating from the {} events read",
             path.display(),
             rec.events.len()
         );

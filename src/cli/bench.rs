@@ -105,7 +105,7 @@ the same command; skipped with a notice when onnxruntime is not importable), pri
 A roofline follows: the model's multiply-adds per step (convolutions and matrix products, \
 counted on tract's graph) against this CPU's fused multiply-add peak, measured on 1 and 2 \
 threads, as the fastest rate any engine computing the graph directly could reach. \
---profile prints tract's time per operator instead (HMDKIT_DEBUG=1: every node, on stderr). \
+--profile prints tract's time per operator instead (-vv: every node, on stderr). \
 On a CPU with AVX-512, HMDKIT_AVX512=0 keeps hmdkit's AVX2 kernels, to compare the two."
     )]
     Run {
@@ -1164,9 +1164,9 @@ fn print_profile(
             100.0 * s / total
         );
     }
-    if std::env::var_os("HMDKIT_DEBUG").is_some() {
+    if log::log_enabled!(log::Level::Debug) {
         for (op, name, s) in &nodes {
-            eprintln!("{name}\t{op}\t{:.3}", per(*s));
+            log::debug!("{name}\t{op}\t{:.3}", per(*s));
         }
     }
     let mut slow = nodes.clone();

@@ -8,6 +8,7 @@ mod events;
 mod gt;
 mod handeye;
 mod intrinsics;
+mod logger;
 mod pose;
 mod run;
 mod synth;
@@ -23,6 +24,10 @@ struct Cli {
     /// No progress bars.
     #[arg(long, global = true)]
     quiet: bool,
+    /// More messages on stderr: -v what each stage does, -vv debugging detail (as
+    /// HMDKIT_DEBUG=1). Warnings and errors are always shown.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -92,6 +97,7 @@ fn fixtures_root(given: Option<std::path::PathBuf>) -> anyhow::Result<std::path:
 /// Run the CLI; returns the process exit code. Errors are printed as one chain, no backtrace.
 pub fn main() -> i32 {
     let cli = Cli::parse();
+    logger::init(cli.verbose);
     let res = match cli.command {
         Command::Intrinsics(a) => intrinsics::run(a, cli.quiet),
         Command::Pose(a) => pose::run(a),

@@ -72,8 +72,8 @@ fn warn_unsuitable(name: &str, suitable: &[Suitable]) {
             .iter()
             .map(|(k, _, _)| k.name().to_string())
             .collect();
-        eprintln!(
-            "warning: HMDKIT_MMM_KERNEL={name} cannot run a matrix product of this model, so \
+        log::warn!(
+            "HMDKIT_MMM_KERNEL={name} cannot run a matrix product of this model, so \
              tract chooses for it (and for any other it cannot run); kernels that can run it: {}",
             names.join(", ")
         );

@@ -142,14 +142,14 @@ impl Problem {
         let d: Vec<f64> = (0..n).map(|i| jtj[(i, i)].sqrt().max(1e-300)).collect();
         let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] / (d[i] * d[j]));
         let Some(chol) = scaled.clone().cholesky() else {
-            if std::env::var_os("HMDKIT_DEBUG").is_some() {
+            if log::log_enabled!(log::Level::Debug) {
                 let ev = scaled.symmetric_eigen();
                 let mut e: Vec<(f64, usize)> = ev.eigenvalues.iter().copied().zip(0..).collect();
                 e.sort_by(|a, b| a.0.total_cmp(&b.0));
                 for (v, k) in e.iter().take(3) {
                     let col = ev.eigenvectors.column(*k);
                     let (imax, _) = col.iamax_full();
-                    eprintln!(
+                    log::debug!(
                         "eigen {v:e} largest component at column {imax:?} of {n}; cols {cols:?}"
                     );
                 }

@@ -82,7 +82,7 @@ impl GridMismatches {
         match r {
             Ok(v) => Ok(Some(v)),
             Err(e) if is_grid_mismatch(&e) => {
-                eprintln!("warning: {what}: {e:#}; skipped");
+                log::warn!("{what}: {e:#}; skipped");
                 self.count
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 self.first
@@ -414,11 +414,9 @@ fn trim_and_grow(
     let worst = (0..flat.len())
         .map(|i| grid_deviation(&flat, rows, cols, i).0)
         .fold(0.0, f64::max);
-    if std::env::var_os("HMDKIT_DEBUG").is_some() {
-        eprintln!(
-            "part {rows}x{cols}: {centres} cell centres are corners; largest grid deviation {worst:.2} of the spacing"
-        );
-    }
+    log::debug!(
+        "part {rows}x{cols}: {centres} cell centres are corners; largest grid deviation {worst:.2} of the spacing"
+    );
     if centres * 4 > (rows - 1) * (cols - 1) || worst > PART_GRID_TOLERANCE {
         return Ok(None);
     }
@@ -650,9 +648,7 @@ fn grid_continues(
                 hits += 1;
             }
         }
-        if std::env::var_os("HMDKIT_DEBUG").is_some() {
-            eprintln!("grid_continues: {name}: {hits} of {} probes", probes.len());
-        }
+        log::debug!("grid_continues: {name}: {hits} of {} probes", probes.len());
         if hits * 4 >= probes.len() * 3 {
             return Ok(Some(name));
         }
@@ -674,12 +670,10 @@ fn grid_continues(
                 saddle(img, q, rad).is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
             })
             .count();
-        if std::env::var_os("HMDKIT_DEBUG").is_some() {
-            eprintln!(
-                "grid_continues: {name}: {hits} of {} midpoints",
-                pairs.len()
-            );
-        }
+        log::debug!(
+            "grid_continues: {name}: {hits} of {} midpoints",
+            pairs.len()
+        );
         if !pairs.is_empty() && hits * 4 >= pairs.len() * 3 {
             return Ok(Some(name));
         }

@@ -65,7 +65,7 @@ impl Target {
         t.validate()
             .with_context(|| format!("{}: invalid target", path.display()))?;
         if let Some(w) = t.size_warning() {
-            eprintln!("warning: {}: {w}", path.display());
+            log::warn!("{}: {w}", path.display());
         }
         Ok(t)
     }
