@@ -311,7 +311,8 @@ struct CloseUpSet {
 /// found is wired as the board is.
 fn close_up_set(render: RenderOptions, seed: u64, n_whole: usize, n_close: usize) -> CloseUpSet {
     use hmdkit::synth::random_close_up_poses;
-    use hmdkit::target::detect::{Detector, detect_board, detect_board_or_part};
+    use hmdkit::target::detect::{Detector, detect_board};
+    use hmdkit::target::part::detect_board_or_part;
     use rayon::prelude::*;
     let cam = common::headset();
     let target = common::board6x8();

@@ -25,7 +25,7 @@ pub struct View {
     pub name: String,
     pub corners_px: Vec<Point2<f64>>,
     /// The board points of `corners_px` where they are not the whole target's (a part of the
-    /// board, [`crate::target::detect::detect_board_or_part`]), metres.
+    /// board, [`crate::target::part::detect_board_or_part`]), metres.
     pub board_m: Option<Vec<Point3<f64>>>,
 }
 

@@ -13,9 +13,9 @@ use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
 use crate::target::detect::{
-    Detection, Detector, GridMismatches, detect_board, detect_board_or_part, is_grid_mismatch,
-    overlay,
+    Detection, Detector, GridMismatches, detect_board, is_grid_mismatch, overlay,
 };
+use crate::target::part::detect_board_or_part;
 
 /// What happened to one input image.
 #[derive(Debug, Clone, Serialize)]

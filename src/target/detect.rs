@@ -131,7 +131,8 @@ pub enum Detector {
     /// `findChessboardCorners` and `cornerSubPix`.
     Classic,
     /// SB allowed to grow a grid from a 3x3 seed (`CALIB_CB_LARGER`) where no detector finds
-    /// the whole board: the largest rectangular part of it ([`detect_board_or_part`]).
+    /// the whole board: the largest rectangular part of it
+    /// ([`super::part::detect_board_or_part`]).
     SbPart,
 }
 
@@ -208,288 +209,6 @@ pub fn detect_board_with(
     Ok(Some(d))
 }
 
-/// The fewest corners a part of a board must show to be kept: its view adds a pose (six
-/// unknowns) to the calibration, and the grid checks need 3x3 corners.
-pub const MIN_PART_CORNERS: usize = 12;
-
-/// [`detect_board`], or, where no detector finds the whole board, the largest rectangular part
-/// of it: a board partly outside the image or beyond the lens's field of view, as close-ups
-/// are. For intrinsics only, where a part is a smaller board of the same squares: which of
-/// the board's corners a part starts at is unknown, so its corners come in the canonical order
-/// of their own grid ([`Detection::grid`]) and no colour orientation is applied.
-pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
-    if let Some(d) = detect_board(img, target)? {
-        return Ok(Some(d));
-    }
-    let mat = img.to_mat()?;
-    let (small, scale) = search_image(&mat, None)?;
-    let mut found = Vector::<Point2f>::new();
-    let mut meta = Mat::default();
-    let flags =
-        calib3d::CALIB_CB_NORMALIZE_IMAGE | calib3d::CALIB_CB_EXHAUSTIVE | calib3d::CALIB_CB_LARGER;
-    if !calib3d::find_chessboard_corners_sb_with_meta(
-        &small,
-        Size::new(3, 3),
-        &mut found,
-        flags,
-        &mut meta,
-    )? {
-        return Ok(None);
-    }
-    // The grid found: `meta` has one entry per corner, `found` lists them row by row.
-    let (rows, cols) = (meta.rows().max(0) as usize, meta.cols().max(0) as usize);
-    if rows < 3 || cols < 3 || rows * cols != found.len() || found.len() < MIN_PART_CORNERS {
-        return Ok(None);
-    }
-    let (tr, tc) = (target.inner_corners.rows, target.inner_corners.cols);
-    if !((rows <= tr && cols <= tc) || (rows <= tc && cols <= tr)) {
-        return Err(GridContinues {
-            target: target.name.clone(),
-            rows: tr,
-            cols: tc,
-            side: "the grid found is larger than the target",
-        }
-        .into());
-    }
-    let max_move = if scale < 1.0 { 0.3 } else { 0.15 };
-    let refined = refine_subpix(&mat, &to_full(&found, scale), rows, cols, max_move)?;
-    let refined = repair_grid(&mat, refined, rows, cols)?;
-    let fits = |r: usize, c: usize| (r <= tr && c <= tc) || (r <= tc && c <= tr);
-    let Some(grid) = trim_and_grow(img, &mat, refined, cols, fits)? else {
-        return Ok(None);
-    };
-    let (rows, cols) = (grid.len(), grid[0].len());
-    if rows * cols < MIN_PART_CORNERS {
-        return Ok(None);
-    }
-    let pts: Vec<Point2<f64>> = grid.concat();
-    Ok(Some(Detection {
-        corners: canonical_order(&pts, rows, cols),
-        detector: Detector::SbPart,
-        grid: (rows, cols),
-    }))
-}
-
-/// A side of a grid of corners, in corner order.
-#[derive(Clone, Copy)]
-enum Side {
-    Top,
-    Bottom,
-    Left,
-    Right,
-}
-
-/// A part's grid checked corner by corner and grown to what the image shows. Outer rows and
-/// columns holding a corner that is no checker corner are cut (SB can take the board's outer
-/// squares against the margin for a line of the grid), and a grid with such a corner inside
-/// is refused; then each side is extended by one line at a time while every corner its
-/// neighbouring cells predict there is refined to a checker corner inside the image (SB's own
-/// growth stops early on strongly curved boards), as long as the grid `fits` the target;
-/// last, the wiring is checked (no line of the board skipped, not along the diagonals, each
-/// corner where its cells predict it). `None` when fewer than 3x3 corners remain or the wiring
-/// is wrong. Rows of corners, each of the same length.
-fn trim_and_grow(
-    img: &GrayImage,
-    mat: &Mat,
-    pts: Vec<Point2<f64>>,
-    cols: usize,
-    fits: impl Fn(usize, usize) -> bool,
-) -> Result<Option<Vec<Vec<Point2<f64>>>>> {
-    let Some(contrast) = corner_contrast(img, &pts) else {
-        return Ok(None);
-    };
-    let mut grid: Vec<Vec<Point2<f64>>> = pts.chunks(cols).map(<[_]>::to_vec).collect();
-    let shape = |g: &[Vec<Point2<f64>>]| (g.len(), g.first().map_or(0, Vec::len));
-    loop {
-        let (rows, cols) = shape(&grid);
-        if rows < 3 || cols < 3 {
-            return Ok(None);
-        }
-        let flat = grid.concat();
-        let ok: Vec<bool> = (0..flat.len())
-            .map(|i| is_checker_corner(img, flat[i], local_spacing(&flat, rows, cols, i), contrast))
-            .collect();
-        if ok.iter().all(|x| *x) {
-            break;
-        }
-        let bad_row = |r: usize| (0..cols).filter(|&c| !ok[r * cols + c]).count();
-        let bad_col = |c: usize| (0..rows).filter(|&r| !ok[r * cols + c]).count();
-        let sides = [
-            (bad_row(0), Side::Top),
-            (bad_row(rows - 1), Side::Bottom),
-            (bad_col(0), Side::Left),
-            (bad_col(cols - 1), Side::Right),
-        ];
-        let (worst, side) = sides.into_iter().max_by_key(|s| s.0).expect("four sides");
-        if worst == 0 {
-            return Ok(None);
-        }
-        cut(&mut grid, side);
-    }
-    let crit = subpix_criteria()?;
-    loop {
-        let mut grown = false;
-        for side in [Side::Top, Side::Bottom, Side::Left, Side::Right] {
-            let (rows, cols) = shape(&grid);
-            let wider = matches!(side, Side::Left | Side::Right);
-            if !fits(rows + usize::from(!wider), cols + usize::from(wider)) {
-                continue;
-            }
-            let Some(line) = next_line(&grid, side, |q, sp| {
-                if bilinear(img, q).is_none() {
-                    return Ok(None);
-                }
-                Ok(refine_one(mat, q, sp, 0.35, crit)?
-                    .filter(|p| bilinear(img, *p).is_some())
-                    .filter(|p| is_checker_corner(img, *p, sp, contrast)))
-            })?
-            else {
-                continue;
-            };
-            match side {
-                Side::Top => grid.insert(0, line),
-                Side::Bottom => grid.push(line),
-                Side::Left => grid.iter_mut().zip(line).for_each(|(r, p)| r.insert(0, p)),
-                Side::Right => grid.iter_mut().zip(line).for_each(|(r, p)| r.push(p)),
-            }
-            grown = true;
-        }
-        if !grown {
-            break;
-        }
-    }
-    // SB can wire a grid wrongly. A gap that skips a line of the board has checker corners
-    // half-way across it: an outer one is cut, an inner one refuses the grid.
-    let mid = |ps: &[Point2<f64>]| {
-        Point2::from(ps.iter().map(|p| p.coords).sum::<nalgebra::Vector2<f64>>() / ps.len() as f64)
-    };
-    let skips = |a: Point2<f64>, b: Point2<f64>| {
-        is_checker_corner(img, mid(&[a, b]), 0.5 * (b - a).norm(), contrast)
-    };
-    loop {
-        let (rows, cols) = shape(&grid);
-        if rows < 3 || cols < 3 {
-            return Ok(None);
-        }
-        let col_gap = (0..cols - 1).find(|&c| {
-            2 * (0..rows)
-                .filter(|&r| skips(grid[r][c], grid[r][c + 1]))
-                .count()
-                > rows
-        });
-        let row_gap = (0..rows - 1).find(|&r| {
-            2 * (0..cols)
-                .filter(|&c| skips(grid[r][c], grid[r + 1][c]))
-                .count()
-                > cols
-        });
-        let side = match (col_gap, row_gap) {
-            (None, None) => break,
-            (Some(0), _) => Side::Left,
-            (Some(c), _) if c == cols - 2 => Side::Right,
-            (None, Some(0)) => Side::Top,
-            (None, Some(r)) if r == rows - 2 => Side::Bottom,
-            _ => return Ok(None),
-        };
-        cut(&mut grid, side);
-    }
-    // A grid along the squares' diagonals has a checker corner at the centre of each cell
-    // (a true grid has a square's centre there); a row that turns into a column puts a
-    // corner far from where the cells next to it predict it.
-    let (rows, cols) = shape(&grid);
-    let centres = (0..rows - 1)
-        .flat_map(|r| (0..cols - 1).map(move |c| (r, c)))
-        .filter(|&(r, c)| {
-            let q = [
-                grid[r][c],
-                grid[r][c + 1],
-                grid[r + 1][c],
-                grid[r + 1][c + 1],
-            ];
-            let spacing = 0.25 * ((q[3] - q[0]).norm() + (q[2] - q[1]).norm());
-            is_checker_corner(img, mid(&q), spacing, contrast)
-        })
-        .count();
-    let flat = grid.concat();
-    let worst = (0..flat.len())
-        .map(|i| grid_deviation(&flat, rows, cols, i).0)
-        .fold(0.0, f64::max);
-    log::debug!(
-        "part {rows}x{cols}: {centres} cell centres are corners; largest grid deviation {worst:.2} of the spacing"
-    );
-    if centres * 4 > (rows - 1) * (cols - 1) || worst > PART_GRID_TOLERANCE {
-        return Ok(None);
-    }
-    Ok(Some(grid))
-}
-
-/// Remove the outer line of corners at `side`.
-fn cut(grid: &mut Vec<Vec<Point2<f64>>>, side: Side) {
-    match side {
-        Side::Top => {
-            grid.remove(0);
-        }
-        Side::Bottom => {
-            grid.pop();
-        }
-        Side::Left => grid.iter_mut().for_each(|r| {
-            r.remove(0);
-        }),
-        Side::Right => grid.iter_mut().for_each(|r| {
-            r.pop();
-        }),
-    }
-}
-
-/// The largest deviation (of the local spacing) of a part's corner from where the cells next
-/// to it predict it: a grid wired wrongly misses by a square or more, a curved one by a
-/// fraction.
-const PART_GRID_TOLERANCE: f64 = 0.5;
-
-/// The line of corners one step past `side` of `grid`, each predicted by the homography of
-/// the cell next to it and accepted by `accept(prediction, local spacing)`, which returns
-/// the corner found there; `None` when any corner of the line is refused.
-fn next_line(
-    grid: &[Vec<Point2<f64>>],
-    side: Side,
-    mut accept: impl FnMut(Point2<f64>, f64) -> Result<Option<Point2<f64>>>,
-) -> Result<Option<Vec<Point2<f64>>>> {
-    let (rows, cols) = (grid.len(), grid[0].len());
-    let along = match side {
-        Side::Top | Side::Bottom => cols,
-        Side::Left | Side::Right => rows,
-    };
-    let mut line = Vec::with_capacity(along);
-    for k in 0..along {
-        let k0 = k.min(along - 2);
-        // The cell (r0, c0) and the grid position (column, row) of the corner to predict.
-        let (r0, c0, at, edge) = match side {
-            Side::Top => (0, k0, (k as f64, -1.0), (0, k)),
-            Side::Bottom => (rows - 2, k0, (k as f64, rows as f64), (rows - 1, k)),
-            Side::Left => (k0, 0, (-1.0, k as f64), (k, 0)),
-            Side::Right => (k0, cols - 2, (cols as f64, k as f64), (k, cols - 1)),
-        };
-        let cell = [(r0, c0), (r0, c0 + 1), (r0 + 1, c0), (r0 + 1, c0 + 1)];
-        let Some(h) = homography4(
-            &cell.map(|(y, x)| (x as f64, y as f64)),
-            &cell.map(|(y, x)| grid[y][x]),
-        ) else {
-            return Ok(None);
-        };
-        let q = h * nalgebra::Vector3::new(at.0, at.1, 1.0);
-        if q.z.abs() < 1e-12 {
-            return Ok(None);
-        }
-        let q = Point2::new(q.x / q.z, q.y / q.z);
-        let spacing = (q - grid[edge.0][edge.1]).norm();
-        match accept(q, spacing)? {
-            Some(p) => line.push(p),
-            None => return Ok(None),
-        }
-    }
-    Ok(Some(line))
-}
-
 /// The corners of the axis-aligned box around `pts` (top-left, bottom-right).
 pub fn bounding_box(pts: &[Point2<f64>]) -> (Point2<f64>, Point2<f64>) {
     pts.iter().fold(
@@ -507,7 +226,7 @@ pub fn bounding_box(pts: &[Point2<f64>]) -> (Point2<f64>, Point2<f64>) {
 }
 
 /// Bilinear grey level at `p`; `None` outside the image.
-fn bilinear(img: &GrayImage, p: Point2<f64>) -> Option<f64> {
+pub(super) fn bilinear(img: &GrayImage, p: Point2<f64>) -> Option<f64> {
     let (x0, y0) = (p.x.floor(), p.y.floor());
     if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= img.width as f64 || y0 + 1.0 >= img.height as f64 {
         return None;
@@ -550,7 +269,7 @@ fn saddle(img: &GrayImage, p: Point2<f64>, radius: f64) -> Option<(usize, f64)> 
 /// The contrast to expect at a checker corner: the mean deviation on a circle through two black
 /// and two white sectors, half the black-white difference, taken from the spread of grey levels
 /// over the bounding box of `pts` (5th to 95th percentile); `None` for a box of a few pixels.
-fn corner_contrast(img: &GrayImage, pts: &[Point2<f64>]) -> Option<f64> {
+pub(super) fn corner_contrast(img: &GrayImage, pts: &[Point2<f64>]) -> Option<f64> {
     let (lo, hi) = bounding_box(pts);
     let mut grey: Vec<f64> = Vec::new();
     let (x0, x1) = (
@@ -577,7 +296,12 @@ fn corner_contrast(img: &GrayImage, pts: &[Point2<f64>]) -> Option<f64> {
 /// Whether `p` is a checker corner: four balanced sectors on a circle of 0.3 `spacing` with at
 /// least 0.4 of the expected `contrast` ([`corner_contrast`]). The corners of the board's
 /// outer squares against its margin or the background have two sectors and fail.
-fn is_checker_corner(img: &GrayImage, p: Point2<f64>, spacing: f64, contrast: f64) -> bool {
+pub(super) fn is_checker_corner(
+    img: &GrayImage,
+    p: Point2<f64>,
+    spacing: f64,
+    contrast: f64,
+) -> bool {
     saddle(img, p, 0.3 * spacing).is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
 }
 
@@ -752,7 +476,7 @@ fn detect_board_unoriented(
 /// 0.6 MP, since the detectors' cost grows fast with the pixel count (minutes for SB's
 /// exhaustive mode and 15 s for the classic detector on a 2 MP frame with two boards).
 /// Corners are refined at full resolution afterwards.
-fn search_image(mat: &Mat, search_scale: Option<f64>) -> Result<(Mat, f64)> {
+pub(super) fn search_image(mat: &Mat, search_scale: Option<f64>) -> Result<(Mat, f64)> {
     let scale = search_scale.map_or_else(
         || search_scale_of(mat.cols() as u32, mat.rows() as u32),
         |s| s.clamp(0.05, 1.0),
@@ -784,7 +508,7 @@ pub fn search_scale_of(width: u32, height: u32) -> f64 {
 
 /// Corners found on the search image, in full-resolution pixels (pixel centres map as
 /// `(x + 0.5) / scale - 0.5`).
-fn to_full(found: &Vector<Point2f>, scale: f64) -> Vec<Point2<f64>> {
+pub(super) fn to_full(found: &Vector<Point2f>, scale: f64) -> Vec<Point2<f64>> {
     to_points(found)
         .into_iter()
         .map(|p| Point2::new((p.x + 0.5) / scale - 0.5, (p.y + 0.5) / scale - 0.5))
@@ -858,7 +582,7 @@ fn to_points(v: &Vector<Point2f>) -> Vec<Point2<f64>> {
 }
 
 /// Distance from corner `i` to its nearest grid neighbour, pixels.
-fn local_spacing(pts: &[Point2<f64>], rows: usize, cols: usize, i: usize) -> f64 {
+pub(super) fn local_spacing(pts: &[Point2<f64>], rows: usize, cols: usize, i: usize) -> f64 {
     let (r, c) = (i / cols, i % cols);
     let mut d = f64::INFINITY;
     for (dr, dc) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
@@ -874,7 +598,7 @@ fn local_spacing(pts: &[Point2<f64>], rows: usize, cols: usize, i: usize) -> f64
 ///
 /// A refinement that moves a corner by more than `max_move` of the local spacing is taken as
 /// a failure (the window caught another edge) and the detector's corner is kept.
-fn refine_subpix(
+pub(super) fn refine_subpix(
     mat: &Mat,
     pts: &[Point2<f64>],
     rows: usize,
@@ -891,7 +615,7 @@ fn refine_subpix(
 }
 
 /// `cornerSubPix` of one corner; `None` when it moved more than `max_move` of `spacing`.
-fn refine_one(
+pub(super) fn refine_one(
     mat: &Mat,
     p: Point2<f64>,
     spacing: f64,
@@ -912,7 +636,7 @@ fn refine_one(
     Ok(((q - p).norm() <= (max_move * spacing).max(1.5)).then_some(q))
 }
 
-fn subpix_criteria() -> Result<TermCriteria> {
+pub(super) fn subpix_criteria() -> Result<TermCriteria> {
     Ok(TermCriteria::new(
         TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
         40,
@@ -921,7 +645,10 @@ fn subpix_criteria() -> Result<TermCriteria> {
 }
 
 /// Homography from four grid points `(col, row)` to their pixels.
-fn homography4(grid: &[(f64, f64); 4], px: &[Point2<f64>; 4]) -> Option<nalgebra::Matrix3<f64>> {
+pub(super) fn homography4(
+    grid: &[(f64, f64); 4],
+    px: &[Point2<f64>; 4],
+) -> Option<nalgebra::Matrix3<f64>> {
     let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
     let mut b = nalgebra::SVector::<f64, 8>::zeros();
     for k in 0..4 {
@@ -967,7 +694,7 @@ fn grid_predictions(pts: &[Point2<f64>], rows: usize, cols: usize, i: usize) -> 
 /// `tol` of the local spacing away.
 const GRID_TOLERANCE: f64 = 0.25;
 
-fn grid_deviation(
+pub(super) fn grid_deviation(
     pts: &[Point2<f64>],
     rows: usize,
     cols: usize,
@@ -990,7 +717,7 @@ fn grid_deviation(
 /// that caught another edge, or a detector's slip) is refined again from the place its
 /// neighbours predict, and the new corner is kept when it agrees with the grid. Where it does
 /// not (strong distortion can bend a board beyond the cells' reach), the corner stays.
-fn repair_grid(
+pub(super) fn repair_grid(
     mat: &Mat,
     mut pts: Vec<Point2<f64>>,
     rows: usize,

@@ -1,6 +1,7 @@
 //! Calibration targets (`calib_targets/*.yaml`) and their detection in images.
 
 pub mod detect;
+pub mod part;
 
 use std::path::Path;
 
@@ -125,7 +126,7 @@ impl Target {
     }
 
     /// A `rows x cols` grid of this board's squares from corner 0, metres, row-major: the
-    /// corners of a part of the board ([`detect::detect_board_or_part`]).
+    /// corners of a part of the board ([`part::detect_board_or_part`]).
     pub fn corners_of_grid(&self, rows: usize, cols: usize) -> Vec<Point3<f64>> {
         let s = self.square_size_m;
         (0..rows)
