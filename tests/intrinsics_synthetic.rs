@@ -8,7 +8,9 @@ use hmdkit::calib::pipeline::calibrate_folder;
 use hmdkit::calib::{IntrinsicsOptions, calibrate, compare_models};
 use hmdkit::camera::{Camera, CameraModel, off_axis_angle};
 use hmdkit::synth::events::SlideOptions;
-use hmdkit::synth::{BoardSetOptions, RenderOptions, random_board_poses, write_board_set};
+use hmdkit::synth::{
+    BoardSetOptions, BoardSetTruth, RenderOptions, random_board_poses, write_board_set,
+};
 use nalgebra::Point2;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -64,6 +66,12 @@ fn noisy_corners_recover_the_headset_model() {
     assert!(cal.inverse_poly_max_error_px <= 0.01);
 }
 
+/// Render a board set of the 6x8 board through the authors' headset camera into `dir`.
+fn write_headset_set(opts: &BoardSetOptions, dir: &std::path::Path) -> BoardSetTruth {
+    let camera = Camera::Scaramuzza(common::headset());
+    write_board_set(&camera, &common::board6x8(), opts, dir, true).unwrap()
+}
+
 fn render_and_calibrate(
     events: Option<SlideOptions>,
     count: usize,
@@ -81,14 +89,7 @@ fn render_and_calibrate(
         poses: None,
         close_ups: 0,
     };
-    write_board_set(
-        &Camera::Scaramuzza(cam.clone()),
-        &target,
-        &opts,
-        dir.path(),
-        true,
-    )
-    .unwrap();
+    write_headset_set(&opts, dir.path());
     let (det, cal) = calibrate_folder(
         dir.path(),
         &target,
@@ -330,14 +331,7 @@ fn close_up_set(render: RenderOptions, seed: u64, n_whole: usize, n_close: usize
         poses: Some([whole, close].concat()),
         close_ups: 0,
     };
-    let truth = write_board_set(
-        &Camera::Scaramuzza(cam.clone()),
-        &target,
-        &opts,
-        dir.path(),
-        true,
-    )
-    .unwrap();
+    let truth = write_headset_set(&opts, dir.path());
     let found: Vec<_> = truth
         .views
         .par_iter()

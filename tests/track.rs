@@ -201,20 +201,7 @@ fn track_command_on_a_rendered_capture() {
     write_truth_inputs(&s, root);
     common::hmdkit_ok_in(
         root,
-        &[
-            "track",
-            "--quiet",
-            "--rig",
-            ".",
-            "--target",
-            "head.yaml",
-            "--hmd",
-            "hmd.yaml",
-            "-o",
-            "traj.json",
-            "--mcap",
-            "traj.mcap",
-        ],
+        &track_here("traj.json", &["--quiet", "--mcap", "traj.mcap"]),
     );
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("traj.json")).unwrap()).unwrap();
@@ -275,17 +262,7 @@ fn track_command_on_a_rendered_capture() {
         .map(|l| format!("{l}\n"))
         .collect();
     std::fs::write(root.join("intri.yml"), &bare).unwrap();
-    let args = [
-        "track",
-        "--rig",
-        ".",
-        "--target",
-        "head.yaml",
-        "--hmd",
-        "hmd.yaml",
-        "-o",
-        "bare.json",
-    ];
+    let args = track_here("bare.json", &[]);
     let (_, stderr) = common::hmdkit_ok_both(root, &args);
     assert!(
         stderr.contains("no H_/W_ for camera(s) 01, 02, 03"),
@@ -305,6 +282,24 @@ fn track_command_on_a_rendered_capture() {
 }
 
 /// `hmd.yaml` with the true `T_event_from_head` and the head target, in `root`.
+/// `hmdkit track` on the capture in the working folder (its `head.yaml` and `hmd.yaml`),
+/// writing `out`, with `extra` arguments.
+fn track_here<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "track",
+        "--rig",
+        ".",
+        "--target",
+        "head.yaml",
+        "--hmd",
+        "hmd.yaml",
+        "-o",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
 fn write_truth_inputs(s: &Studio, root: &std::path::Path) {
     let hmd = format!(
         "T_event_from_head: {:?}\n",
@@ -442,20 +437,7 @@ fn killed_track_leaves_no_output() {
         .map(|e| e.unwrap().file_name())
         .collect();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
-        .args([
-            "track",
-            "--quiet",
-            "--rig",
-            ".",
-            "--target",
-            "head.yaml",
-            "--hmd",
-            "hmd.yaml",
-            "-o",
-            "traj.csv",
-            "--mcap",
-            "traj.mcap",
-        ])
+        .args(track_here("traj.csv", &["--quiet", "--mcap", "traj.mcap"]))
         .current_dir(root)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -501,17 +483,7 @@ fn a_view_with_a_larger_board_is_skipped_not_fatal() {
         root.join("images/03/000000.png"),
     )
     .unwrap();
-    let args = [
-        "track",
-        "--rig",
-        ".",
-        "--target",
-        "head.yaml",
-        "--hmd",
-        "hmd.yaml",
-        "-o",
-        "traj.json",
-    ];
+    let args = track_here("traj.json", &[]);
     let (so, se) = common::hmdkit_ok_both(root, &args);
     assert_eq!(se.matches("; skipped").count(), 1, "{se}");
     assert!(se.contains("images/03/000000.png"), "{se}");

@@ -2,7 +2,7 @@
 //! blur, noise and contrast.
 
 use anyhow::Result;
-use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -210,6 +210,49 @@ pub fn render_board<R: Rng>(
     Ok((img, board_truth(cam, target, pose, image_name)))
 }
 
+/// The board's centre in its own frame (metres) and the diagonal of its squares including the
+/// outer ones, the size that sets how far away it is placed.
+fn centre_and_diagonal(target: &Target) -> (Vector3<f64>, f64) {
+    let s = target.square_size_m;
+    let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
+    let centre = Vector3::new(
+        0.5 * (cols - 1) as f64 * s,
+        0.5 * (rows - 1) as f64 * s,
+        0.0,
+    );
+    (centre, ((cols + 1) as f64).hypot((rows + 1) as f64) * s)
+}
+
+/// The unit direction `alpha` radians off the optical axis at azimuth `phi`.
+fn direction(alpha: f64, phi: f64) -> Vector3<f64> {
+    Vector3::new(
+        alpha.sin() * phi.cos(),
+        alpha.sin() * phi.sin(),
+        alpha.cos(),
+    )
+}
+
+/// A board orientation as people hold one: facing the camera along `dir`, then tilted by
+/// 0.15-0.85 rad about a random in-plane axis and spun about its normal.
+fn facing_tilted_spun<R: Rng>(dir: Vector3<f64>, rng: &mut R) -> UnitQuaternion<f64> {
+    let face = UnitQuaternion::rotation_between(&Vector3::z(), &dir)
+        .unwrap_or_else(UnitQuaternion::identity);
+    let axis = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0);
+    let tilt = if axis.norm() > 1e-6 {
+        UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(axis),
+            rng.random_range(0.15..0.85),
+        )
+    } else {
+        UnitQuaternion::identity()
+    };
+    let spin = UnitQuaternion::from_axis_angle(
+        &Vector3::z_axis(),
+        rng.random::<f64>() * std::f64::consts::TAU,
+    );
+    face * tilt * spin
+}
+
 /// Random board poses that keep every corner inside the image with a margin, spread over
 /// the field of view up to `max_off_axis_deg` for the board centre.
 pub fn random_board_poses<R: Rng>(
@@ -220,14 +263,7 @@ pub fn random_board_poses<R: Rng>(
     rng: &mut R,
 ) -> Vec<Isometry3<f64>> {
     let corners = target.corners_board();
-    let s = target.square_size_m;
-    let centre_b = Point3::new(
-        0.5 * (target.inner_corners.cols - 1) as f64 * s,
-        0.5 * (target.inner_corners.rows - 1) as f64 * s,
-        0.0,
-    );
-    let diag =
-        ((target.inner_corners.cols + 1) as f64).hypot((target.inner_corners.rows + 1) as f64) * s;
+    let (centre_b, diag) = centre_and_diagonal(target);
     let mut out = Vec::with_capacity(count);
     let mut tries = 0;
     while out.len() < count && tries < count * 2000 {
@@ -236,31 +272,10 @@ pub fn random_board_poses<R: Rng>(
         let k = out.len() as f64;
         let frac = ((k * 0.618_033_988_75) % 1.0 + rng.random::<f64>() * 0.1) % 1.0;
         let alpha = max_off_axis_deg.to_radians() * frac.sqrt();
-        let phi = rng.random::<f64>() * std::f64::consts::TAU;
-        let dir = Vector3::new(
-            alpha.sin() * phi.cos(),
-            alpha.sin() * phi.sin(),
-            alpha.cos(),
-        );
+        let dir = direction(alpha, rng.random::<f64>() * std::f64::consts::TAU);
         let dist = diag * rng.random_range(0.9..2.2);
-        // Face the camera, then tilt and spin.
-        let face = UnitQuaternion::rotation_between(&Vector3::z(), &dir)
-            .unwrap_or_else(UnitQuaternion::identity);
-        let tilt_axis = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0);
-        let tilt = if tilt_axis.norm() > 1e-6 {
-            UnitQuaternion::from_axis_angle(
-                &nalgebra::Unit::new_normalize(tilt_axis),
-                rng.random_range(0.15..0.85),
-            )
-        } else {
-            UnitQuaternion::identity()
-        };
-        let spin = UnitQuaternion::from_axis_angle(
-            &Vector3::z_axis(),
-            rng.random::<f64>() * std::f64::consts::TAU,
-        );
-        let rot = face * tilt * spin;
-        let t = dir * dist - rot * centre_b.coords;
+        let rot = facing_tilted_spun(dir, rng);
+        let t = dir * dist - rot * centre_b;
         let pose = Isometry3::from_parts(Translation3::from(t), rot);
         let normal = rot * Vector3::z();
         let mut ok = true;
@@ -314,41 +329,14 @@ pub fn random_close_up_poses<R: Rng>(
     min_visible: usize,
     rng: &mut R,
 ) -> Vec<Isometry3<f64>> {
-    let s = target.square_size_m;
-    let (rows, cols) = (target.inner_corners.rows, target.inner_corners.cols);
-    let centre_b = Vector3::new(
-        0.5 * (cols - 1) as f64 * s,
-        0.5 * (rows - 1) as f64 * s,
-        0.0,
-    );
-    let diag = ((cols + 1) as f64).hypot((rows + 1) as f64) * s;
+    let (centre_b, diag) = centre_and_diagonal(target);
     let mut out = Vec::with_capacity(count);
     let mut tries = 0;
     while out.len() < count && tries < count * 2000 {
         tries += 1;
         let alpha: f64 = rng.random_range(0.0..1.1);
-        let phi = rng.random::<f64>() * std::f64::consts::TAU;
-        let dir = Vector3::new(
-            alpha.sin() * phi.cos(),
-            alpha.sin() * phi.sin(),
-            alpha.cos(),
-        );
-        let face = UnitQuaternion::rotation_between(&Vector3::z(), &dir)
-            .unwrap_or_else(UnitQuaternion::identity);
-        let axis = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, 0.0);
-        let tilt = if axis.norm() > 1e-6 {
-            UnitQuaternion::from_axis_angle(
-                &nalgebra::Unit::new_normalize(axis),
-                rng.random_range(0.15..0.85),
-            )
-        } else {
-            UnitQuaternion::identity()
-        };
-        let spin = UnitQuaternion::from_axis_angle(
-            &Vector3::z_axis(),
-            rng.random::<f64>() * std::f64::consts::TAU,
-        );
-        let rot = face * tilt * spin;
+        let dir = direction(alpha, rng.random::<f64>() * std::f64::consts::TAU);
+        let rot = facing_tilted_spun(dir, rng);
         let dist = diag * rng.random_range(0.3..0.6);
         let pose = Isometry3::from_parts(Translation3::from(dir * dist - rot * centre_b), rot);
         let truth = board_truth(cam, target, &pose, String::new());
