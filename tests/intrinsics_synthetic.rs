@@ -261,43 +261,6 @@ fn bootstrap_uncertainty_covers_repeated_calibrations() {
     );
 }
 
-/// Each corner's distance to the nearest true corner of its view, and whether the grid found
-/// (`rows x cols`) is wired as the board is: every corner on a different true corner, and
-/// neighbours in the grid neighbours on the board (`board_cols` corners per board row).
-fn errors_to_truth(
-    found: &[Point2<f64>],
-    (rows, cols): (usize, usize),
-    truth: &hmdkit::synth::BoardView,
-    board_cols: usize,
-) -> (Vec<f64>, bool) {
-    let mut taken = std::collections::HashSet::new();
-    let mut index = Vec::new();
-    let errs: Vec<f64> = found
-        .iter()
-        .map(|p| {
-            let (i, e) = truth
-                .corners_px
-                .iter()
-                .enumerate()
-                .filter_map(|(i, c)| c.map(|c| (i, (c[0] - p.x).hypot(c[1] - p.y))))
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .unwrap();
-            taken.insert(i);
-            index.push(((i / board_cols) as i64, (i % board_cols) as i64));
-            e
-        })
-        .collect();
-    let adjacent = |a: usize, b: usize| {
-        let (p, q) = (index[a], index[b]);
-        (p.0 - q.0).abs() + (p.1 - q.1).abs() == 1
-    };
-    let wired = (0..rows * cols).all(|i| {
-        (i % cols + 1 == cols || adjacent(i, i + 1))
-            && (i + cols >= rows * cols || adjacent(i, i + cols))
-    });
-    (errs, taken.len() == found.len() && wired)
-}
-
 /// What the detectors find on a rendered set of whole boards and close-ups with the board
 /// partly outside the image.
 struct CloseUpSet {
@@ -350,7 +313,7 @@ fn close_up_set(render: RenderOptions, seed: u64, n_whole: usize, n_close: usize
     let (mut whole_err, mut part_err, mut parts) = (Vec::new(), Vec::new(), 0);
     for (k, (t, d)) in truth.views.iter().zip(found).enumerate() {
         let Some(d) = d else { continue };
-        let (errs, wired) = errors_to_truth(&d.corners, d.grid, t, 8);
+        let (errs, wired) = common::errors_to_truth(&d.corners, d.grid, &t.corners_px, 8);
         assert!(
             wired,
             "{}: the grid found is not wired as the board",

@@ -111,3 +111,109 @@ fn fisheye2_bootstrap_matches_disjoint_halves() {
         "bootstrap predicts {predicted:.3} px, halves differ by {observed:.3} px"
     );
 }
+
+/// Real images cut through the board (the image cropped left of the board's middle, as a
+/// close-up past the image's edge shows it): the part detector finds a part in most, wired as
+/// the board is, its corners where the whole board's detection puts them.
+#[test]
+fn parts_of_real_boards_agree_with_the_whole_board() {
+    use hmdkit::target::detect::{Detector, detect_board};
+    use hmdkit::target::part::detect_board_or_part;
+    use rayon::prelude::*;
+    let Some(dir) = common::shared_data("fisheye2") else {
+        return;
+    };
+    let target = common::board6x8();
+    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
+    let results: Vec<_> = files
+        .par_iter()
+        .map(|f| {
+            let img = hmdkit::imageio::read_gray(f).unwrap();
+            let whole = detect_board(&img, &target).unwrap()?;
+            // The crop keeps the left half of the board and a little more.
+            let mid = whole.corners.iter().map(|p| p.x).sum::<f64>() / whole.corners.len() as f64;
+            let cut = img.crop(0, 0, mid.round() as u32, img.height);
+            let part = detect_board_or_part(&cut, &target).unwrap();
+            Some((f.clone(), whole, part))
+        })
+        .collect();
+    let (mut found, mut errs) = (0, Vec::new());
+    for (f, whole, part) in results.into_iter().flatten() {
+        let Some(part) = part else {
+            eprintln!("{}: no part found", f.display());
+            continue;
+        };
+        assert_eq!(part.detector, Detector::SbPart, "{}", f.display());
+        assert!(part.corners.len() < 48, "{}", f.display());
+        let truth: Vec<_> = whole.corners.iter().map(|p| Some([p.x, p.y])).collect();
+        let (e, wired) = common::errors_to_truth(&part.corners, part.grid, &truth, 8);
+        assert!(wired, "{}: the part is not wired as the board", f.display());
+        let max = e.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "{}: part {}x{}, {:.3} px mean / {max:.3} max from the whole board's corners",
+            f.display(),
+            part.grid.0,
+            part.grid.1,
+            e.iter().sum::<f64>() / e.len() as f64
+        );
+        found += 1;
+        errs.extend(e);
+    }
+    let mean = errs.iter().sum::<f64>() / errs.len().max(1) as f64;
+    let max = errs.iter().copied().fold(0.0, f64::max);
+    eprintln!("parts found in {found} of 15 cut images; {mean:.3} px mean, {max:.3} max");
+    // Found in 7 (5 before the corners were tested along the grid's own axes); on the others
+    // SB's seed is refused or does not grow to 12 corners (docs/intrinsics.md).
+    assert!(found >= 6, "parts found in {found} of 15 cut images");
+    assert!(
+        mean <= 0.02 && max <= 0.1,
+        "{mean:.3} px mean, {max:.3} max"
+    );
+}
+
+/// A detection depends on its image only: not on which images were detected before it on the
+/// same thread (SB draws from OpenCV's per-thread random generator), so a folder gives the
+/// same corners whatever order rayon hands its images out in.
+#[test]
+fn detections_do_not_depend_on_what_ran_before() {
+    use hmdkit::target::part::detect_board_or_part;
+    use rayon::prelude::*;
+    let Some(dir) = common::shared_data("fisheye2") else {
+        return;
+    };
+    let target = common::board6x8();
+    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
+    // Cut images: where whole-board detection fails, SB runs with its random start points.
+    let mut imgs = Vec::new();
+    for f in &files {
+        let img = hmdkit::imageio::read_gray(f).unwrap();
+        imgs.push(img.crop(0, 0, img.width / 2, img.height));
+        imgs.push(img.crop(img.width / 4, 0, img.width / 2, img.height));
+    }
+    let detect = |i: &hmdkit::imageio::GrayImage| {
+        detect_board_or_part(i, &target)
+            .unwrap()
+            .map(|d| (d.grid, d.corners))
+    };
+    // As a folder is detected: images spread over a pool of threads, each thread's history
+    // different from run to run.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(4)
+        .build()
+        .unwrap();
+    let run = || -> Vec<_> { pool.install(|| imgs.par_iter().map(detect).collect()) };
+    let forward = run();
+    let differ: usize = (0..3)
+        .map(|_| {
+            let again = run();
+            (0..imgs.len()).filter(|&k| forward[k] != again[k]).count()
+        })
+        .sum();
+    let found = forward.iter().filter(|d| d.is_some()).count();
+    eprintln!(
+        "{found} of {} cut images found; {differ} differ between runs",
+        imgs.len()
+    );
+    assert!(found >= 10);
+    assert_eq!(differ, 0, "detections changed between runs");
+}

@@ -240,20 +240,23 @@ pub(super) fn bilinear(img: &GrayImage, p: Point2<f64>) -> Option<f64> {
     )
 }
 
-/// Checker-corner evidence at `p`: on a circle of `radius`, the number of sign changes of the
-/// grey level about its mean (4 at an X-corner) and the mean absolute deviation.
-fn saddle(img: &GrayImage, p: Point2<f64>, radius: f64) -> Option<(usize, f64)> {
+/// Checker-corner evidence at `p`: on the ellipse `p + cos(a) u + sin(a) v`, the number of
+/// sign changes of the grey level about its mean (4 at an X-corner) and the mean absolute
+/// deviation.
+fn saddle(
+    img: &GrayImage,
+    p: Point2<f64>,
+    u: nalgebra::Vector2<f64>,
+    v: nalgebra::Vector2<f64>,
+) -> Option<(usize, f64)> {
     const N: usize = 24;
-    let mut v = Vec::with_capacity(N);
+    let mut s = Vec::with_capacity(N);
     for k in 0..N {
         let a = std::f64::consts::TAU * k as f64 / N as f64;
-        v.push(bilinear(
-            img,
-            p + nalgebra::Vector2::new(a.cos(), a.sin()) * radius,
-        )?);
+        s.push(bilinear(img, p + u * a.cos() + v * a.sin())?);
     }
-    let m = v.iter().sum::<f64>() / N as f64;
-    let above: Vec<bool> = v.iter().map(|x| *x > m).collect();
+    let m = s.iter().sum::<f64>() / N as f64;
+    let above: Vec<bool> = s.iter().map(|x| *x > m).collect();
     let flips: Vec<usize> = (0..N).filter(|&k| above[k] != above[(k + 1) % N]).collect();
     // An X-corner has four sectors of about 90 deg each; a run shorter than 60 deg (a thin
     // white margin against a dark background, say) does not count as a sector.
@@ -262,7 +265,7 @@ fn saddle(img: &GrayImage, p: Point2<f64>, radius: f64) -> Option<(usize, f64)> 
     let changes = if balanced { 4 } else { flips.len().max(1) * 10 };
     Some((
         changes,
-        v.iter().map(|x| (x - m).abs()).sum::<f64>() / N as f64,
+        s.iter().map(|x| (x - m).abs()).sum::<f64>() / N as f64,
     ))
 }
 
@@ -302,7 +305,72 @@ pub(super) fn is_checker_corner(
     spacing: f64,
     contrast: f64,
 ) -> bool {
-    saddle(img, p, 0.3 * spacing).is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
+    let r = 0.3 * spacing;
+    is_saddle(
+        saddle(
+            img,
+            p,
+            nalgebra::Vector2::new(r, 0.0),
+            nalgebra::Vector2::new(0.0, r),
+        ),
+        contrast,
+    )
+}
+
+/// [`is_checker_corner`] for a corner of a grid whose steps at `p` are `u` (to the next
+/// corner along a row) and `v` (along a column), pixels: sampled on the ellipse a circle of
+/// 0.3 square about the corner maps to, so that the four sectors stay balanced where the
+/// view shears or foreshortens the squares (near a fisheye's rim, where a circle sees
+/// sectors of 40 and 140 deg).
+pub(super) fn is_checker_corner_in_grid(
+    img: &GrayImage,
+    p: Point2<f64>,
+    u: nalgebra::Vector2<f64>,
+    v: nalgebra::Vector2<f64>,
+    contrast: f64,
+) -> bool {
+    is_saddle(saddle(img, p, 0.3 * u, 0.3 * v), contrast)
+}
+
+/// Whether the image shows anything at `p` for a grid with steps `u`, `v` there: inside the
+/// image by half a step, and not flat (the grey level on the ellipse of 0.3 steps deviates by
+/// at least 0.15 of the corner `contrast`; outside a fisheye's circle it does not).
+pub(super) fn shows_something(
+    img: &GrayImage,
+    p: Point2<f64>,
+    u: nalgebra::Vector2<f64>,
+    v: nalgebra::Vector2<f64>,
+    contrast: f64,
+) -> bool {
+    let m = 0.5 * u.norm().min(v.norm());
+    let inside = p.x >= m
+        && p.y >= m
+        && p.x <= img.width as f64 - 1.0 - m
+        && p.y <= img.height as f64 - 1.0 - m;
+    inside && saddle(img, p, 0.3 * u, 0.3 * v).is_some_and(|(_, dev)| dev >= 0.15 * contrast)
+}
+
+fn is_saddle(s: Option<(usize, f64)>, contrast: f64) -> bool {
+    s.is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
+}
+
+/// The grid steps at corner `i` of a `rows x cols` grid: to the next corner along its row and
+/// along its column (central differences inside, one-sided on the edges), pixels.
+pub(super) fn grid_steps(
+    pts: &[Point2<f64>],
+    rows: usize,
+    cols: usize,
+    i: usize,
+) -> (nalgebra::Vector2<f64>, nalgebra::Vector2<f64>) {
+    let (r, c) = (i / cols, i % cols);
+    let at = |r: usize, c: usize| pts[r * cols + c];
+    let step = |a: Point2<f64>, b: Point2<f64>, n: f64| (b - a) / n;
+    let (c0, c1) = (c.saturating_sub(1), (c + 1).min(cols - 1));
+    let (r0, r1) = (r.saturating_sub(1), (r + 1).min(rows - 1));
+    (
+        step(at(r, c0), at(r, c1), (c1 - c0).max(1) as f64),
+        step(at(r0, c), at(r1, c), (r1 - r0).max(1) as f64),
+    )
 }
 
 /// Where a detected grid misses checker corners of the board: one step past an outer row or
@@ -390,8 +458,7 @@ fn grid_continues(
             .filter(|&&i| {
                 let (a, b) = (pts[i], pts[i + step]);
                 let q = Point2::from((a.coords + b.coords) / 2.0);
-                let rad = 0.15 * (b - a).norm();
-                saddle(img, q, rad).is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
+                is_checker_corner(img, q, 0.5 * (b - a).norm(), contrast)
             })
             .count();
         log::debug!(
@@ -535,6 +602,7 @@ fn detect_sb_refined(
     for flags in &modes[..if exhaustive { 2 } else { 1 }] {
         let flags = *flags;
         let mut found = Vector::<Point2f>::new();
+        seed_opencv_rng()?;
         if calib3d::find_chessboard_corners_sb(small, size, &mut found, flags)?
             && found.len() == rows * cols
         {
@@ -551,6 +619,14 @@ fn detect_sb_refined(
     Ok(None)
 }
 
+/// Seed OpenCV's random generator of this thread (`cv::theRNG`). SB draws from it, so
+/// without a fixed seed its result depends on what ran on the thread before: a detection
+/// would change with the order rayon hands images to threads. Called before every SB call.
+pub(super) fn seed_opencv_rng() -> Result<()> {
+    opencv::core::set_rng_seed(-1)?;
+    Ok(())
+}
+
 /// The baseline for benchmarks: SB in its own accuracy mode, no further refinement.
 pub fn detect_board_sb_accuracy(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
     let mat = img.to_mat()?;
@@ -559,6 +635,7 @@ pub fn detect_board_sb_accuracy(img: &GrayImage, target: &Target) -> Result<Opti
     let flags = calib3d::CALIB_CB_NORMALIZE_IMAGE
         | calib3d::CALIB_CB_ACCURACY
         | calib3d::CALIB_CB_EXHAUSTIVE;
+    seed_opencv_rng()?;
     if calib3d::find_chessboard_corners_sb(
         &mat,
         Size::new(cols as i32, rows as i32),

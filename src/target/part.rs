@@ -3,7 +3,7 @@
 //! shows, for intrinsics.
 
 use anyhow::Result;
-use nalgebra::Point2;
+use nalgebra::{Point2, Vector2};
 use opencv::calib3d;
 use opencv::core::{Point2f, Size, Vector};
 use opencv::prelude::*;
@@ -11,8 +11,8 @@ use opencv::prelude::*;
 use super::Target;
 use super::detect::{
     Detection, Detector, GridContinues, bilinear, canonical_order, corner_contrast, detect_board,
-    grid_deviation, homography4, is_checker_corner, local_spacing, refine_one, refine_subpix,
-    repair_grid, search_image, subpix_criteria, to_full,
+    grid_deviation, grid_steps, homography4, is_checker_corner_in_grid, local_spacing, refine_one,
+    repair_grid, search_image, seed_opencv_rng, shows_something, subpix_criteria, to_full,
 };
 use crate::imageio::GrayImage;
 
@@ -33,6 +33,7 @@ pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<D
     let (small, scale) = search_image(&mat, None)?;
     let mut found = Vector::<Point2f>::new();
     let mut meta = Mat::default();
+    seed_opencv_rng()?;
     let flags =
         calib3d::CALIB_CB_NORMALIZE_IMAGE | calib3d::CALIB_CB_EXHAUSTIVE | calib3d::CALIB_CB_LARGER;
     if !calib3d::find_chessboard_corners_sb_with_meta(
@@ -44,9 +45,11 @@ pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<D
     )? {
         return Ok(None);
     }
-    // The grid found: `meta` has one entry per corner, `found` lists them row by row.
+    // The grid found: `meta` has one entry per corner, `found` lists them row by row. On real
+    // images SB often returns its 3x3 seed only; growth below takes it further, and the
+    // minimum applies to what it grew to.
     let (rows, cols) = (meta.rows().max(0) as usize, meta.cols().max(0) as usize);
-    if rows < 3 || cols < 3 || rows * cols != found.len() || found.len() < MIN_PART_CORNERS {
+    if rows < 3 || cols < 3 || rows * cols != found.len() {
         return Ok(None);
     }
     let (tr, tc) = (target.inner_corners.rows, target.inner_corners.cols);
@@ -59,11 +62,21 @@ pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<D
         }
         .into());
     }
-    let max_move = if scale < 1.0 { 0.3 } else { 0.15 };
-    let refined = refine_subpix(&mat, &to_full(&found, scale), rows, cols, max_move)?;
+    // Each of SB's corners refined as the growth refines new ones; where the refinement runs
+    // off (SB's corner is more than a third of a square out, as on the foreshortened far rows
+    // of a real board), the corner is not trusted and its line is cut like a margin corner's.
+    let raw = to_full(&found, scale);
+    let crit = subpix_criteria()?;
+    let mut refined = Vec::with_capacity(raw.len());
+    let mut trusted = Vec::with_capacity(raw.len());
+    for (i, p) in raw.iter().enumerate() {
+        let r = refine_one(&mat, *p, local_spacing(&raw, rows, cols, i), 0.35, crit)?;
+        trusted.push(r.is_some());
+        refined.push(r.unwrap_or(*p));
+    }
     let refined = repair_grid(&mat, refined, rows, cols)?;
     let fits = |r: usize, c: usize| (r <= tr && c <= tc) || (r <= tc && c <= tr);
-    let Some(grid) = trim_and_grow(img, &mat, refined, cols, fits)? else {
+    let Some(grid) = trim_and_grow(img, &mat, refined, &trusted, cols, fits)? else {
         return Ok(None);
     };
     let (rows, cols) = (grid.len(), grid[0].len());
@@ -100,6 +113,7 @@ fn trim_and_grow(
     img: &GrayImage,
     mat: &Mat,
     pts: Vec<Point2<f64>>,
+    trusted: &[bool],
     cols: usize,
     fits: impl Fn(usize, usize) -> bool,
 ) -> Result<Option<Vec<Vec<Point2<f64>>>>> {
@@ -107,15 +121,19 @@ fn trim_and_grow(
         return Ok(None);
     };
     let mut grid: Vec<Vec<Point2<f64>>> = pts.chunks(cols).map(<[_]>::to_vec).collect();
+    let mut trusted: Vec<Vec<bool>> = trusted.chunks(cols).map(<[_]>::to_vec).collect();
     let shape = |g: &[Vec<Point2<f64>>]| (g.len(), g.first().map_or(0, Vec::len));
     loop {
         let (rows, cols) = shape(&grid);
         if rows < 3 || cols < 3 {
             return Ok(None);
         }
-        let flat = grid.concat();
+        let (flat, flat_trusted) = (grid.concat(), trusted.concat());
         let ok: Vec<bool> = (0..flat.len())
-            .map(|i| is_checker_corner(img, flat[i], local_spacing(&flat, rows, cols, i), contrast))
+            .map(|i| {
+                let (u, v) = grid_steps(&flat, rows, cols, i);
+                flat_trusted[i] && is_checker_corner_in_grid(img, flat[i], u, v, contrast)
+            })
             .collect();
         if ok.iter().all(|x| *x) {
             break;
@@ -133,6 +151,7 @@ fn trim_and_grow(
             return Ok(None);
         }
         cut(&mut grid, side);
+        cut(&mut trusted, side);
     }
     let crit = subpix_criteria()?;
     loop {
@@ -143,13 +162,13 @@ fn trim_and_grow(
             if !fits(rows + usize::from(!wider), cols + usize::from(wider)) {
                 continue;
             }
-            let Some(line) = next_line(&grid, side, |q, sp| {
+            let Some(line) = next_line(&grid, side, |q, sp, (u, v)| {
                 if bilinear(img, q).is_none() {
                     return Ok(None);
                 }
                 Ok(refine_one(mat, q, sp, 0.35, crit)?
                     .filter(|p| bilinear(img, *p).is_some())
-                    .filter(|p| is_checker_corner(img, *p, sp, contrast)))
+                    .filter(|p| is_checker_corner_in_grid(img, *p, u, v, contrast)))
             })?
             else {
                 continue;
@@ -166,28 +185,48 @@ fn trim_and_grow(
             break;
         }
     }
+    // A part is a part because the board runs out of what the image shows: past the image's
+    // edge or the fisheye's circle on at least one side. A board in full view found only in
+    // part is a poor image (blur, trails), not a part.
+    let cut_off = [Side::Top, Side::Bottom, Side::Left, Side::Right]
+        .into_iter()
+        .map(|side| {
+            next_line(&grid, side, |q, _, (u, v)| {
+                Ok(shows_something(img, q, u, v, contrast).then_some(q))
+            })
+            .map(|line| line.is_none())
+        })
+        .collect::<Result<Vec<bool>>>()?;
+    if !cut_off.iter().any(|c| *c) {
+        log::debug!("part {:?}: the board continues on every side", shape(&grid));
+        return Ok(None);
+    }
     // SB can wire a grid wrongly. A gap that skips a line of the board has checker corners
     // half-way across it: an outer one is cut, an inner one refuses the grid.
     let mid = |ps: &[Point2<f64>]| {
         Point2::from(ps.iter().map(|p| p.coords).sum::<nalgebra::Vector2<f64>>() / ps.len() as f64)
     };
-    let skips = |a: Point2<f64>, b: Point2<f64>| {
-        is_checker_corner(img, mid(&[a, b]), 0.5 * (b - a).norm(), contrast)
+    // Half-way between neighbours `a` and `b`, the true grid's step along them is half theirs;
+    // `across` is the grid's step the other way.
+    let skips = |a: Point2<f64>, b: Point2<f64>, across: Vector2<f64>| {
+        is_checker_corner_in_grid(img, mid(&[a, b]), 0.5 * (b - a), across, contrast)
     };
     loop {
         let (rows, cols) = shape(&grid);
         if rows < 3 || cols < 3 {
             return Ok(None);
         }
+        let flat = grid.concat();
+        let steps = |r: usize, c: usize| grid_steps(&flat, rows, cols, r * cols + c);
         let col_gap = (0..cols - 1).find(|&c| {
             2 * (0..rows)
-                .filter(|&r| skips(grid[r][c], grid[r][c + 1]))
+                .filter(|&r| skips(grid[r][c], grid[r][c + 1], steps(r, c).1))
                 .count()
                 > rows
         });
         let row_gap = (0..rows - 1).find(|&r| {
             2 * (0..cols)
-                .filter(|&c| skips(grid[r][c], grid[r + 1][c]))
+                .filter(|&c| skips(grid[r][c], grid[r + 1][c], steps(r, c).0))
                 .count()
                 > cols
         });
@@ -214,8 +253,14 @@ fn trim_and_grow(
                 grid[r + 1][c],
                 grid[r + 1][c + 1],
             ];
-            let spacing = 0.25 * ((q[3] - q[0]).norm() + (q[2] - q[1]).norm());
-            is_checker_corner(img, mid(&q), spacing, contrast)
+            // A diagonal grid's cell is a diamond of the board, its diagonals two squares.
+            is_checker_corner_in_grid(
+                img,
+                mid(&q),
+                0.5 * (q[3] - q[0]),
+                0.5 * (q[2] - q[1]),
+                contrast,
+            )
         })
         .count();
     let flat = grid.concat();
@@ -232,7 +277,7 @@ fn trim_and_grow(
 }
 
 /// Remove the outer line of corners at `side`.
-fn cut(grid: &mut Vec<Vec<Point2<f64>>>, side: Side) {
+fn cut<T>(grid: &mut Vec<Vec<T>>, side: Side) {
     match side {
         Side::Top => {
             grid.remove(0);
@@ -255,12 +300,16 @@ fn cut(grid: &mut Vec<Vec<Point2<f64>>>, side: Side) {
 const PART_GRID_TOLERANCE: f64 = 0.5;
 
 /// The line of corners one step past `side` of `grid`, each predicted by the homography of
-/// the cell next to it and accepted by `accept(prediction, local spacing)`, which returns
-/// the corner found there; `None` when any corner of the line is refused.
+/// the cell next to it and accepted by `accept(prediction, local spacing, grid steps there)`,
+/// which returns the corner found there; `None` when any corner of the line is refused.
 fn next_line(
     grid: &[Vec<Point2<f64>>],
     side: Side,
-    mut accept: impl FnMut(Point2<f64>, f64) -> Result<Option<Point2<f64>>>,
+    mut accept: impl FnMut(
+        Point2<f64>,
+        f64,
+        (Vector2<f64>, Vector2<f64>),
+    ) -> Result<Option<Point2<f64>>>,
 ) -> Result<Option<Vec<Point2<f64>>>> {
     let (rows, cols) = (grid.len(), grid[0].len());
     let along = match side {
@@ -284,13 +333,27 @@ fn next_line(
         ) else {
             return Ok(None);
         };
-        let q = h * nalgebra::Vector3::new(at.0, at.1, 1.0);
-        if q.z.abs() < 1e-12 {
+        let map = |x: f64, y: f64| {
+            let q = h * nalgebra::Vector3::new(x, y, 1.0);
+            (q.z.abs() >= 1e-12).then(|| Point2::new(q.x / q.z, q.y / q.z))
+        };
+        let (Some(q), Some(l), Some(r), Some(t), Some(b)) = (
+            map(at.0, at.1),
+            map(at.0 - 0.5, at.1),
+            map(at.0 + 0.5, at.1),
+            map(at.0, at.1 - 0.5),
+            map(at.0, at.1 + 0.5),
+        ) else {
             return Ok(None);
-        }
-        let q = Point2::new(q.x / q.z, q.y / q.z);
-        let spacing = (q - grid[edge.0][edge.1]).norm();
-        match accept(q, spacing)? {
+        };
+        // The shorter of the two steps: far rows of a tilted board are foreshortened, and a
+        // refinement window sized by the longer one reaches the next corner.
+        let (u, v) = (r - l, b - t);
+        let spacing = (q - grid[edge.0][edge.1])
+            .norm()
+            .min(u.norm())
+            .min(v.norm());
+        match accept(q, spacing, (u, v))? {
             Some(p) => line.push(p),
             None => return Ok(None),
         }

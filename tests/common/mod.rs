@@ -203,3 +203,39 @@ pub fn whole_event_commands(path: &Path, model: &mut dyn hmdkit::infer::Backend)
         );
     }
 }
+
+/// Each corner's distance to the nearest true corner (`None`: not in the image), and whether the grid found
+/// (`rows x cols`) is wired as the board is: every corner on a different true corner, and
+/// neighbours in the grid neighbours on the board (`board_cols` corners per board row).
+pub fn errors_to_truth(
+    found: &[nalgebra::Point2<f64>],
+    (rows, cols): (usize, usize),
+    truth: &[Option<[f64; 2]>],
+    board_cols: usize,
+) -> (Vec<f64>, bool) {
+    let mut taken = std::collections::HashSet::new();
+    let mut index = Vec::new();
+    let errs: Vec<f64> = found
+        .iter()
+        .map(|p| {
+            let (i, e) = truth
+                .iter()
+                .enumerate()
+                .filter_map(|(i, c)| c.map(|c| (i, (c[0] - p.x).hypot(c[1] - p.y))))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
+            taken.insert(i);
+            index.push(((i / board_cols) as i64, (i % board_cols) as i64));
+            e
+        })
+        .collect();
+    let adjacent = |a: usize, b: usize| {
+        let (p, q) = (index[a], index[b]);
+        (p.0 - q.0).abs() + (p.1 - q.1).abs() == 1
+    };
+    let wired = (0..rows * cols).all(|i| {
+        (i % cols + 1 == cols || adjacent(i, i + 1))
+            && (i + cols >= rows * cols || adjacent(i, i + cols))
+    });
+    (errs, taken.len() == found.len() && wired)
+}
