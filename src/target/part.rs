@@ -106,9 +106,12 @@ enum Side {
 /// is refused; then each side is extended by one line at a time while every corner its
 /// neighbouring cells predict there is refined to a checker corner inside the image (SB's own
 /// growth stops early on strongly curved boards), as long as the grid `fits` the target;
-/// last, the wiring is checked (no line of the board skipped, not along the diagonals, each
-/// corner where its cells predict it). `None` when fewer than 3x3 corners remain or the wiring
-/// is wrong. Rows of corners, each of the same length.
+/// then a grid the image shows something beyond on every side is refused (not cut off by the
+/// image or the fisheye's circle: a poor view of a whole board); last, the wiring is checked
+/// (no line of the board skipped, not along the diagonals, each corner where its cells
+/// predict it). `None` when fewer than 3x3 corners remain, the grid is not cut off or the
+/// wiring is wrong. `trusted`: per corner of `pts`, whether its refinement held. Rows of
+/// corners, each of the same length.
 fn trim_and_grow(
     img: &GrayImage,
     mat: &Mat,
