@@ -202,14 +202,14 @@ fn detections_do_not_depend_on_what_ran_before() {
         .build()
         .unwrap();
     let run = || -> Vec<_> { pool.install(|| imgs.par_iter().map(detect).collect()) };
-    let forward = run();
+    let first = run();
     let differ: usize = (0..3)
         .map(|_| {
             let again = run();
-            (0..imgs.len()).filter(|&k| forward[k] != again[k]).count()
+            (0..imgs.len()).filter(|&k| first[k] != again[k]).count()
         })
         .sum();
-    let found = forward.iter().filter(|d| d.is_some()).count();
+    let found = first.iter().filter(|d| d.is_some()).count();
     eprintln!(
         "{found} of {} cut images found; {differ} differ between runs",
         imgs.len()
