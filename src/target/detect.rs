@@ -321,7 +321,7 @@ pub(super) fn is_checker_corner(
 /// corner along a row) and `v` (along a column), pixels: sampled on the ellipse a circle of
 /// 0.3 square about the corner maps to, so that the four sectors stay balanced where the
 /// view shears or foreshortens the squares (near a fisheye's rim, where a circle sees
-/// sectors of 40 and 140 deg).
+/// unequal sectors).
 pub(super) fn is_checker_corner_in_grid(
     img: &GrayImage,
     p: Point2<f64>,
