@@ -183,7 +183,7 @@ fn detections_do_not_depend_on_what_ran_before() {
     };
     let target = common::board6x8();
     let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
-    // Cut images: where whole-board detection fails, SB runs with its random start points.
+    // Cut images: where the whole board is not found, SB is run again for a part.
     let mut imgs = Vec::new();
     for f in &files {
         let img = hmdkit::imageio::read_gray(f).unwrap();

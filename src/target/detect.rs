@@ -305,16 +305,11 @@ pub(super) fn is_checker_corner(
     spacing: f64,
     contrast: f64,
 ) -> bool {
-    let r = 0.3 * spacing;
-    is_saddle(
-        saddle(
-            img,
-            p,
-            nalgebra::Vector2::new(r, 0.0),
-            nalgebra::Vector2::new(0.0, r),
-        ),
-        contrast,
-    )
+    let (u, v) = (
+        nalgebra::Vector2::new(spacing, 0.0),
+        nalgebra::Vector2::new(0.0, spacing),
+    );
+    is_checker_corner_in_grid(img, p, u, v, contrast)
 }
 
 /// [`is_checker_corner`] for a corner of a grid whose steps at `p` are `u` (to the next
@@ -329,7 +324,7 @@ pub(super) fn is_checker_corner_in_grid(
     v: nalgebra::Vector2<f64>,
     contrast: f64,
 ) -> bool {
-    is_saddle(saddle(img, p, 0.3 * u, 0.3 * v), contrast)
+    saddle(img, p, 0.3 * u, 0.3 * v).is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
 }
 
 /// Whether the image shows anything at `p` for a grid with steps `u`, `v` there: inside the
@@ -348,10 +343,6 @@ pub(super) fn shows_something(
         && p.x <= img.width as f64 - 1.0 - m
         && p.y <= img.height as f64 - 1.0 - m;
     inside && saddle(img, p, 0.3 * u, 0.3 * v).is_some_and(|(_, dev)| dev >= 0.15 * contrast)
-}
-
-fn is_saddle(s: Option<(usize, f64)>, contrast: f64) -> bool {
-    s.is_some_and(|(n, dev)| n == 4 && dev > 0.4 * contrast)
 }
 
 /// The grid steps at corner `i` of a `rows x cols` grid: to the next corner along its row and
@@ -682,13 +673,34 @@ pub(super) fn refine_subpix(
     cols: usize,
     max_move: f64,
 ) -> Result<Vec<Point2<f64>>> {
+    Ok(refine_each(mat, pts, rows, cols, max_move)?
+        .into_iter()
+        .zip(pts)
+        .map(|(r, p)| r.unwrap_or(*p))
+        .collect())
+}
+
+/// [`refine_one`] for each corner of a `rows x cols` grid with its local spacing: `None`
+/// where the refinement moved a corner more than `max_move` of it.
+pub(super) fn refine_each(
+    mat: &Mat,
+    pts: &[Point2<f64>],
+    rows: usize,
+    cols: usize,
+    max_move: f64,
+) -> Result<Vec<Option<Point2<f64>>>> {
     let crit = subpix_criteria()?;
-    let mut out = Vec::with_capacity(pts.len());
-    for (i, p) in pts.iter().enumerate() {
-        let spacing = local_spacing(pts, rows, cols, i);
-        out.push(refine_one(mat, *p, spacing, max_move, crit)?.unwrap_or(*p));
-    }
-    Ok(out)
+    (0..pts.len())
+        .map(|i| {
+            refine_one(
+                mat,
+                pts[i],
+                local_spacing(pts, rows, cols, i),
+                max_move,
+                crit,
+            )
+        })
+        .collect()
 }
 
 /// `cornerSubPix` of one corner; `None` when it moved more than `max_move` of `spacing`.

@@ -11,7 +11,7 @@ use opencv::prelude::*;
 use super::Target;
 use super::detect::{
     Detection, Detector, GridContinues, bilinear, canonical_order, corner_contrast, detect_board,
-    grid_deviation, grid_steps, homography4, is_checker_corner_in_grid, local_spacing, refine_one,
+    grid_deviation, grid_steps, homography4, is_checker_corner_in_grid, refine_each, refine_one,
     repair_grid, search_image, seed_opencv_rng, shows_something, subpix_criteria, to_full,
 };
 use crate::imageio::GrayImage;
@@ -66,14 +66,13 @@ pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<D
     // off (SB's corner is more than a third of a square out, as on the foreshortened far rows
     // of a real board), the corner is not trusted and its line is cut like a margin corner's.
     let raw = to_full(&found, scale);
-    let crit = subpix_criteria()?;
-    let mut refined = Vec::with_capacity(raw.len());
-    let mut trusted = Vec::with_capacity(raw.len());
-    for (i, p) in raw.iter().enumerate() {
-        let r = refine_one(&mat, *p, local_spacing(&raw, rows, cols, i), 0.35, crit)?;
-        trusted.push(r.is_some());
-        refined.push(r.unwrap_or(*p));
-    }
+    let each = refine_each(&mat, &raw, rows, cols, 0.35)?;
+    let trusted: Vec<bool> = each.iter().map(Option::is_some).collect();
+    let refined = each
+        .iter()
+        .zip(&raw)
+        .map(|(r, p)| r.unwrap_or(*p))
+        .collect();
     let refined = repair_grid(&mat, refined, rows, cols)?;
     let fits = |r: usize, c: usize| (r <= tr && c <= tc) || (r <= tc && c <= tr);
     let Some(grid) = trim_and_grow(img, &mat, refined, &trusted, cols, fits)? else {
