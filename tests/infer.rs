@@ -931,13 +931,74 @@ fn live_poses_leave_before_the_next_window() {
     );
 }
 
+/// At 140 poses/s (`--stride-ms 7`, overlapping windows) live input runs the model as two
+/// pipelined halves in latency mode, and still writes the poses of the windows it ran while
+/// the stream stays open (a pose leaves when its second half ends, not at the next window).
+#[test]
+fn live_poses_at_140_hz_leave_as_soon_as_computed() {
+    use std::io::{BufRead, Write};
+    let dir = tmp();
+    let rec = sweep_recording(dir.path(), 6, 0);
+    let file = std::fs::read(&rec).unwrap();
+    // Every line written while the stream stays open (until none came for 4 s), and the
+    // end-of-run figures once it is closed.
+    let model = fixture_model();
+    let lines_while_open = |extra: &[&str]| -> (usize, serde_json::Value) {
+        let mut args = run_args(model.to_str().unwrap(), "-", "-", extra);
+        args.extend(["--stride-ms", "7", "--json-stats"]);
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(args)
+            .current_dir(dir.path())
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        stdin.write_all(&file[..file.len() - 1500]).unwrap();
+        stdin.flush().unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for l in std::io::BufReader::new(stdout).lines() {
+                let _ = tx.send(l.unwrap());
+            }
+        });
+        let mut n = 0;
+        while rx.recv_timeout(std::time::Duration::from_secs(4)).is_ok() {
+            n += 1;
+        }
+        drop(stdin);
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let stats = serde_json::from_str(stderr.lines().last().unwrap()).unwrap();
+        (n, stats)
+    };
+    let (latency, stats) = lines_while_open(&[]);
+    assert_eq!(stats["mode"], "latency", "{stats}");
+    assert_eq!(stats["pipelined"], true, "{stats}");
+    // Windows that find the queue full are dropped (the stream comes as one burst), so the
+    // number that run varies; those that ran before the end came out while it was open.
+    assert!(
+        latency >= 2,
+        "only {latency} poses while the stream was open, {} in all",
+        stats["poses"]
+    );
+    let (_, stats) = lines_while_open(&["--mode", "throughput"]);
+    assert_eq!(stats["pipelined"], true, "{stats}");
+}
+
 /// `--json-stats`: the end-of-run figures as one JSON object, with the loop's mode (latency
-/// for `--realtime`, throughput offline) and the latency distribution.
+/// for `--realtime`, throughput offline), how the model ran, and the latency distribution.
 #[test]
 fn json_stats_give_the_mode_and_the_latency_distribution() {
     let dir = tmp();
     let rec = sweep_recording(dir.path(), 4, 0);
-    for (extra, mode) in [(&["--realtime"][..], "latency"), (&[][..], "throughput")] {
+    for (extra, mode, pipelined) in [
+        (&["--realtime"][..], "latency", false),
+        (&["--realtime", "--stride-ms", "7"][..], "latency", true),
+        (&[][..], "throughput", true),
+    ] {
         let mut args = vec!["--json-stats"];
         args.extend_from_slice(extra);
         let (_, stderr) = hmdkit_ok_both(
@@ -951,7 +1012,10 @@ fn json_stats_give_the_mode_and_the_latency_distribution() {
         );
         let v: serde_json::Value = serde_json::from_str(stderr.lines().last().unwrap()).unwrap();
         assert_eq!(v["mode"], mode, "{stderr}");
-        assert_eq!(v["poses"], 4);
+        assert_eq!(v["pipelined"], pipelined, "{stderr}");
+        if !pipelined {
+            assert_eq!(v["poses"], 4);
+        }
         let l = &v["latency_ms"];
         let (p50, p99, max) = (
             l["p50"].as_f64().unwrap(),

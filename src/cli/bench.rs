@@ -829,12 +829,16 @@ fn bench_latency(model: &std::path::Path, threads: usize, seconds: f64) -> Resul
     synthetic_recording(&rec, (seconds * 1e6 / 33_000.0).ceil() as i64, &mut s)?;
     println!(
         "\nreal-time replay of {seconds} s (20 000 events per 33 ms), tract with {threads} threads:\n\
-         | mode | stride | poses/s | dropped | step ms p50 | latency ms p50 | p90 | p99 | max | p50 / step |\n\
-         |---|---|---|---|---|---|---|---|---|---|"
+         | mode | model | stride | poses/s | dropped | step ms p50 | latency ms p50 | p90 | p99 | max | p50 / step |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|"
     );
     for (stride, what) in [(Stride::Window, "33 ms"), (Stride::Time(7_000), "7 ms")] {
-        for mode in [Mode::Latency, Mode::Throughput] {
-            let mut m = crate::infer::load_backend("tract", model, threads, mode)?;
+        for (mode, pipelined) in [
+            (Mode::Latency, false),
+            (Mode::Latency, true),
+            (Mode::Throughput, true),
+        ] {
+            let mut m = crate::infer::load_backend("tract", model, threads, pipelined)?;
             let st = run_stream(
                 crate::events::open(&rec)?,
                 m.as_mut(),
@@ -849,7 +853,8 @@ fn bench_latency(model: &std::path::Path, threads: usize, seconds: f64) -> Resul
             let step = median(&st.step_ms);
             let l = |q: f64| crate::util::quantile(&st.latency_ms, q);
             println!(
-                "| {mode:?} | {what} | {:.1} | {} | {step:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                "| {mode:?} | {} | {what} | {:.1} | {} | {step:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                if pipelined { "two halves" } else { "whole" },
                 st.steps as f64 / st.wall_s,
                 st.dropped,
                 l(0.5),

@@ -88,8 +88,10 @@ pub struct Args {
     #[arg(long)]
     j3d_frame: Option<crate::infer::J3dFrame>,
     /// `latency`: each pose is written the moment its step ends (the default for live input
-    /// and --realtime); `throughput`: a pose is written once the next window has started, so
-    /// that a split model's halves always overlap (the default for files read offline).
+    /// and --realtime; the model runs whole, or as two pipelined halves when windows overlap
+    /// or are counted in events, so that 140 poses/s keep up); `throughput`: the two halves,
+    /// a pose written once the next window has started, so that they always overlap (the
+    /// default for files read offline).
     #[arg(long)]
     mode: Option<crate::infer::runner::Mode>,
     /// Print the end-of-run figures as one JSON object on stderr instead of text: poses,
@@ -123,10 +125,15 @@ fn distribution(v: &[f64]) -> serde_json::Value {
 }
 
 /// The end-of-run figures as JSON.
-pub fn stats_json(s: &RunStats, backend: &str, mode: crate::infer::runner::Mode) -> String {
+pub fn stats_json(
+    s: &RunStats,
+    backend: &dyn crate::infer::Backend,
+    mode: crate::infer::runner::Mode,
+) -> String {
     serde_json::json!({
-        "backend": backend,
+        "backend": backend.name(),
         "mode": format!("{mode:?}").to_lowercase(),
+        "pipelined": backend.pipelined(),
         "poses": s.steps,
         "wall_s": s.wall_s,
         "poses_per_s": s.steps as f64 / s.wall_s.max(1e-9),
@@ -146,13 +153,19 @@ pub fn stats_json(s: &RunStats, backend: &str, mode: crate::infer::runner::Mode)
     .to_string()
 }
 
-pub fn print_stats(s: &RunStats, backend: &str) {
+pub fn print_stats(s: &RunStats, backend: &dyn crate::infer::Backend) {
     eprintln!(
-        "{} poses in {:.2} s: {:.1} poses/s ({backend}); model {:.2} ms median per step \
+        "{} poses in {:.2} s: {:.1} poses/s ({}{}); model {:.2} ms median per step \
          (p90 {:.2}, p99 {:.2})",
         s.steps,
         s.wall_s,
         s.steps as f64 / s.wall_s.max(1e-9),
+        backend.name(),
+        if backend.pipelined() {
+            ", two halves pipelined"
+        } else {
+            ""
+        },
         quantile(&s.step_ms, 0.5),
         quantile(&s.step_ms, 0.9),
         quantile(&s.step_ms, 0.99)
@@ -218,7 +231,8 @@ pub fn run(a: Args) -> Result<()> {
     };
     let (source, live) = crate::events::open_source(&a.events, reconnect)?;
     let opts = RunOptions { live, ..opts };
-    let mut backend = crate::infer::load_backend(&a.backend, &a.model, a.threads, opts.mode())?;
+    let mut backend =
+        crate::infer::load_backend(&a.backend, &a.model, a.threads, opts.pipelined())?;
     if a.j3d_frame.is_none() && !backend.contract().j3d_frame_declared {
         eprintln!(
             "note: {} declares no {} metadata: its joints are taken as the EventEgo3D++ \
@@ -267,9 +281,9 @@ pub fn run(a: Args) -> Result<()> {
     }
     out.finish()?;
     if a.json_stats {
-        eprintln!("{}", stats_json(&stats, backend.name(), opts.mode()));
+        eprintln!("{}", stats_json(&stats, backend.as_ref(), opts.mode()));
     } else {
-        print_stats(&stats, backend.name());
+        print_stats(&stats, backend.as_ref());
     }
     Ok(())
 }

@@ -12,22 +12,22 @@ pub mod runner;
 pub mod tract;
 pub mod tract_ops;
 
-/// Load `path` with the named backend (`tract`, or `ort` when built with the `ort` feature),
-/// for the loop's mode: in [`runner::Mode::Throughput`] tract runs a recurrent model's two
-/// halves side by side on two or more threads (each window's pose then needs the next
-/// window's step to overlap with); in [`runner::Mode::Latency`] it runs each step whole,
-/// split across the threads, so that a pose is done one step after its window.
+/// Load `path` with the named backend (`tract`, or `ort` when built with the `ort` feature).
+/// With `pipelined` and two or more threads, tract runs a recurrent model's two halves side
+/// by side (the tail of one window beside the head of the next: the most steps per second,
+/// each pose two half-steps after its window); otherwise each step runs whole, split across
+/// the threads (a pose one step after its window). [`runner::RunOptions::pipelined`] chooses.
 pub fn load_backend(
     name: &str,
     path: &std::path::Path,
     threads: usize,
-    mode: runner::Mode,
+    pipelined: bool,
 ) -> Result<Box<dyn Backend>> {
     match name {
         "tract" => Ok(Box::new(tract::TractModel::load_with(
             path,
             tract::LoadOptions {
-                pipeline: threads >= 2 && mode == runner::Mode::Throughput,
+                pipeline: threads >= 2 && pipelined,
                 ..tract::LoadOptions::for_threads(threads)
             },
         )?)),
@@ -110,6 +110,15 @@ pub trait Backend: Send {
     /// default it waits until the step is done.
     fn receive_within(&mut self, _timeout: std::time::Duration) -> Result<Option<StepOutput>> {
         self.receive().map(Some)
+    }
+    /// A pipelined backend unparks `thread` whenever one of its pending steps ends, so that
+    /// a loop waiting on both its steps and new input can park instead of polling. By
+    /// default nothing: the whole step ends inside [`Backend::submit`].
+    fn wake_when_done(&mut self, _thread: std::thread::Thread) {}
+    /// Whether steps run as two pipelined halves (their poses then come from
+    /// [`Backend::receive`]).
+    fn pipelined(&self) -> bool {
+        false
     }
 }
 
@@ -204,7 +213,8 @@ impl Recurrence {
         self.received(backend, out, last_event_us)
     }
 
-    /// [`Self::receive`], waiting at most `timeout` for the step to end (`None`: not yet).
+    /// [`Self::receive`], waiting at most `timeout` for the step to end (`None`: not yet;
+    /// a zero `timeout` only looks).
     pub fn receive_within(
         &mut self,
         backend: &mut dyn Backend,

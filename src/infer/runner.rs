@@ -35,8 +35,10 @@ impl std::str::FromStr for Mode {
     }
 }
 
-/// How often a loop in [`Mode::Latency`] that waits on a pose looks for a new window.
-const POLL: Duration = Duration::from_micros(200);
+/// The longest a loop in [`Mode::Latency`] parks between looks at its steps and the queue.
+/// The reader and a pipelined backend unpark it when a window or a pose is ready, so this
+/// only bounds the cost of a wake-up that never comes.
+const PARK: Duration = Duration::from_millis(2);
 
 /// How `hmdkit run` cuts and paces windows.
 #[derive(Debug, Clone, Copy)]
@@ -66,6 +68,22 @@ impl RunOptions {
         } else {
             Mode::Throughput
         })
+    }
+
+    /// Whether the model runs as two pipelined halves: always in [`Mode::Throughput`], and in
+    /// [`Mode::Latency`] when windows may come faster than one per window length (a stride
+    /// shorter than the window, or counted in events). Run whole, a step barely gains from a
+    /// second thread, so only the halves keep up with overlapping windows (140 poses/s); with
+    /// one window after the other, the whole model's step is the shorter wait.
+    pub fn pipelined(&self) -> bool {
+        match self.mode() {
+            Mode::Throughput => true,
+            Mode::Latency => match self.stride {
+                Stride::Window => false,
+                Stride::Time(us) => us < self.spec.window_us,
+                Stride::Events(_) => true,
+            },
+        }
     }
 }
 
@@ -139,7 +157,10 @@ fn read_windows(
     mut source: Box<dyn EventSource>,
     opts: RunOptions,
     tx: mpsc::SyncSender<Window>,
+    model_loop: Option<std::thread::Thread>,
 ) -> Result<ReaderEnd> {
+    // Only the loop in latency mode parks; an unpark would wake a channel's wait for nothing.
+    let wake = || model_loop.as_ref().map(std::thread::Thread::unpark);
     let sensor = source.sensor_size().unwrap_or(opts.spec.sensor);
     let spec = LnesSpec {
         sensor,
@@ -185,11 +206,15 @@ fn read_windows(
         };
         if opts.realtime || opts.live {
             match tx.try_send(w) {
-                Ok(()) => {}
+                Ok(()) => {
+                    wake();
+                }
                 Err(mpsc::TrySendError::Full(_)) => end.dropped += 1,
                 Err(mpsc::TrySendError::Disconnected(_)) => closed = true,
             }
-        } else if tx.send(w).is_err() {
+        } else if tx.send(w).is_ok() {
+            wake();
+        } else {
             closed = true;
         }
         Ok(())
@@ -215,9 +240,14 @@ pub fn run_stream(
 ) -> Result<RunStats> {
     let started = Instant::now();
     let (tx, rx) = mpsc::sync_channel::<Window>(opts.queue.max(1));
+    let latency = opts.mode() == Mode::Latency;
+    let model_loop = latency.then(std::thread::current);
+    if let Some(t) = &model_loop {
+        backend.wake_when_done(t.clone());
+    }
     let reader = std::thread::Builder::new()
         .name("hmdkit-events".into())
-        .spawn(move || read_windows(source, opts, tx))
+        .spawn(move || read_windows(source, opts, tx, model_loop))
         .context("cannot start the event reader")?;
     let mut rec = Recurrence::new(opts.reset_gap_us);
     rec.j3d_frame = opts.j3d_frame;
@@ -232,7 +262,6 @@ pub fn run_stream(
         stats.steps += 1;
         Ok::<(), anyhow::Error>(())
     };
-    let latency = opts.mode() == Mode::Latency;
     let mut run = || -> Result<()> {
         if latency {
             // Windows submitted and not yet out, with when their step started.
@@ -247,7 +276,7 @@ pub fn run_stream(
             loop {
                 // The oldest pose goes out the moment its step ends...
                 if !flight.is_empty()
-                    && let Some(out) = rec.receive_within(backend, POLL)?
+                    && let Some(out) = rec.receive_within(backend, Duration::ZERO)?
                 {
                     out_oldest!(out);
                     continue;
@@ -258,7 +287,11 @@ pub fn run_stream(
                 } else {
                     match rx.try_recv() {
                         Ok(w) => Ok(w),
-                        Err(mpsc::TryRecvError::Empty) => continue,
+                        Err(mpsc::TryRecvError::Empty) => {
+                            // Neither is ready: until the reader or the backend unparks us.
+                            std::thread::park_timeout(PARK);
+                            continue;
+                        }
                         Err(mpsc::TryRecvError::Disconnected) => Err(()),
                     }
                 };

@@ -90,6 +90,8 @@ struct Split {
     outputs: usize,
     /// Where `buffer_out` and `key_out` are among the head's outputs.
     state_at: (usize, usize),
+    /// The thread the tail's loop unparks after each tail ([`Backend::wake_when_done`]).
+    waker: std::sync::Arc<std::sync::Mutex<Option<std::thread::Thread>>>,
 }
 
 /// What the head's thread sends the tail's thread.
@@ -271,6 +273,7 @@ impl Split {
         let (tail_tx, tail_results) = mpsc::channel();
         let (started_tx, started) = mpsc::channel();
         let head_busy = Arc::new(AtomicBool::new(false));
+        let waker: Arc<std::sync::Mutex<Option<std::thread::Thread>>> = Default::default();
         let n = head_outputs.len();
         {
             let (started_tx, head_busy) = (started_tx.clone(), head_busy.clone());
@@ -296,6 +299,7 @@ impl Split {
                 }
             });
         }
+        let tail_waker = waker.clone();
         pool.spawn(move || {
             let _ = started_tx.send(());
             for job in tail_rx {
@@ -322,6 +326,9 @@ impl Split {
                 if tail_tx.send(r).is_err() {
                     break;
                 }
+                if let Some(t) = tail_waker.lock().ok().as_deref().and_then(Option::as_ref) {
+                    t.unpark();
+                }
             }
         });
         // Both loops must hold their threads before a head splits work: a loop still queued
@@ -340,6 +347,7 @@ impl Split {
             pending: VecDeque::new(),
             outputs,
             state_at,
+            waker,
         })
     }
 
@@ -633,6 +641,18 @@ impl Backend for TractModel {
 
     fn receive_within(&mut self, timeout: std::time::Duration) -> Result<Option<StepOutput>> {
         self.receive_within_opt(Some(timeout))
+    }
+
+    fn pipelined(&self) -> bool {
+        self.is_split()
+    }
+
+    fn wake_when_done(&mut self, thread: std::thread::Thread) {
+        if let Engine::Split(split) = &self.engine
+            && let Ok(mut w) = split.waker.lock()
+        {
+            *w = Some(thread);
+        }
     }
 }
 
