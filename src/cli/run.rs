@@ -43,8 +43,9 @@ pub struct Args {
     #[arg(long)]
     reconnect_s: Option<f64>,
     /// Threads for the model. tract: 1 runs it whole; 2 or more run the recurrent half of
-    /// each window beside the pose half of the window before (a model that does not split
-    /// uses them for its matrix products). ort: the intra-op pool.
+    /// each window beside the pose half of the window before, or the model whole on these
+    /// threads, as --mode chooses (a model that does not split always runs whole). ort: the
+    /// intra-op pool.
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Inference engine: tract (built in), or ort (onnxruntime; needs a build with
