@@ -436,9 +436,10 @@ fn parts_of_boards_on_a_blurred_noisy_low_contrast_render() {
         ..RenderOptions::default()
     };
     let set = close_up_set(render, 8, 6, 10);
-    // At least half: low contrast and blur cost detections, whole boards as well.
+    // Low contrast and blur cost detections, whole boards as well: 8 of 10 found (6 before
+    // a seed trimmed to two lines could grow back).
     assert!(
-        set.parts >= 5,
+        set.parts >= 7,
         "parts found in {} of 10 close-ups",
         set.parts
     );

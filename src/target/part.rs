@@ -43,6 +43,7 @@ pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<D
         flags,
         &mut meta,
     )? {
+        log::debug!("part: SB finds no 3x3 seed");
         return Ok(None);
     }
     // The grid found: `meta` has one entry per corner, `found` lists them row by row. On real
@@ -75,11 +76,16 @@ pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<D
         .collect();
     let refined = repair_grid(&mat, refined, rows, cols)?;
     let fits = |r: usize, c: usize| (r <= tr && c <= tc) || (r <= tc && c <= tr);
+    log::debug!(
+        "part: SB's seed {rows}x{cols}, {} of its corners refined",
+        trusted.iter().filter(|t| **t).count()
+    );
     let Some(grid) = trim_and_grow(img, &mat, refined, &trusted, cols, fits)? else {
         return Ok(None);
     };
     let (rows, cols) = (grid.len(), grid[0].len());
     if rows * cols < MIN_PART_CORNERS {
+        log::debug!("part {rows}x{cols}: fewer than {MIN_PART_CORNERS} corners");
         return Ok(None);
     }
     let pts: Vec<Point2<f64>> = grid.concat();
@@ -101,8 +107,9 @@ enum Side {
 
 /// A part's grid checked corner by corner and grown to what the image shows. Outer rows and
 /// columns holding a corner that is no checker corner are cut (SB can take the board's outer
-/// squares against the margin for a line of the grid), and a grid with such a corner inside
-/// is refused; then each side is extended by one line at a time while every corner its
+/// squares against the margin for a line of the grid, or put a corner past the image's edge;
+/// a 3x3 seed may so come down to two lines, which growth can take back to three), and a grid
+/// with such a corner inside is refused; then each side is extended by one line at a time while every corner its
 /// neighbouring cells predict there is refined to a checker corner inside the image (SB's own
 /// growth stops early on strongly curved boards), as long as the grid `fits` the target;
 /// then a grid the image shows something beyond on every side is refused (not cut off by the
@@ -127,7 +134,8 @@ fn trim_and_grow(
     let shape = |g: &[Vec<Point2<f64>>]| (g.len(), g.first().map_or(0, Vec::len));
     loop {
         let (rows, cols) = shape(&grid);
-        if rows < 3 || cols < 3 {
+        if rows < 2 || cols < 2 {
+            log::debug!("part: trimmed below 2x2 (corners that are no checker corners)");
             return Ok(None);
         }
         let (flat, flat_trusted) = (grid.concat(), trusted.concat());
@@ -150,6 +158,7 @@ fn trim_and_grow(
         ];
         let (worst, side) = sides.into_iter().max_by_key(|s| s.0).expect("four sides");
         if worst == 0 {
+            log::debug!("part {rows}x{cols}: an inner corner is no checker corner");
             return Ok(None);
         }
         cut(&mut grid, side);
@@ -216,6 +225,7 @@ fn trim_and_grow(
     loop {
         let (rows, cols) = shape(&grid);
         if rows < 3 || cols < 3 {
+            log::debug!("part: cut below 3x3 (a line of the board skipped)");
             return Ok(None);
         }
         let flat = grid.concat();
@@ -238,7 +248,10 @@ fn trim_and_grow(
             (Some(c), _) if c == cols - 2 => Side::Right,
             (None, Some(0)) => Side::Top,
             (None, Some(r)) if r == rows - 2 => Side::Bottom,
-            _ => return Ok(None),
+            _ => {
+                log::debug!("part {rows}x{cols}: an inner line of the board is skipped");
+                return Ok(None);
+            }
         };
         cut(&mut grid, side);
     }
