@@ -887,39 +887,57 @@ fn run_converts_the_training_frame_named_by_the_model() {
     }
 }
 
+/// `hmdkit ARGS` with `bytes` written to its stdin, which stays open: the child, its stdin
+/// (drop it to end the stream) and its stdout's lines as they come.
+fn hmdkit_on_open_stdin(
+    dir: &std::path::Path,
+    args: &[&str],
+    bytes: &[u8],
+) -> (
+    std::process::Child,
+    std::process::ChildStdin,
+    std::sync::mpsc::Receiver<String>,
+) {
+    use std::io::{BufRead, Write};
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+        .args(args)
+        .current_dir(dir)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all(bytes).unwrap();
+    stdin.flush().unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for l in std::io::BufReader::new(stdout).lines() {
+            let _ = tx.send(l.unwrap());
+        }
+    });
+    (child, stdin, rx)
+}
+
 /// Live input (stdin) runs in latency mode: a window's pose is written as soon as its step
 /// ends, while the stream stays open and before the next window is complete. With `--mode
 /// throughput` the same pose waits for the next window's step.
 #[test]
 fn live_poses_leave_before_the_next_window() {
-    use std::io::{BufRead, Write};
     let dir = tmp();
     // Two windows; all but the tail of the file is sent, so window 1 is complete (an event
     // of window 2 has arrived) and window 2 is not.
     let rec = sweep_recording(dir.path(), 2, 0);
     let file = std::fs::read(&rec).unwrap();
+    let model = fixture_model();
     let first_line_within = |extra: &[&str], secs: u64| -> Option<String> {
-        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
-            .args(run_args(fixture_model().to_str().unwrap(), "-", "-", extra))
-            .current_dir(dir.path())
-            .stdin(std::process::Stdio::piped())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut stdin = child.stdin.take().unwrap();
-        stdin.write_all(&file[..file.len() - 1500]).unwrap();
-        stdin.flush().unwrap();
-        let stdout = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for l in std::io::BufReader::new(stdout).lines() {
-                let _ = tx.send(l.unwrap());
-            }
-        });
+        let args = run_args(model.to_str().unwrap(), "-", "-", extra);
+        let (child, stdin, rx) =
+            hmdkit_on_open_stdin(dir.path(), &args, &file[..file.len() - 1500]);
         let line = rx.recv_timeout(std::time::Duration::from_secs(secs)).ok();
         drop(stdin);
-        child.wait().unwrap();
+        child.wait_with_output().unwrap();
         line
     };
     let line = first_line_within(&[], 20).expect("no pose while the stream stayed open");
@@ -936,7 +954,6 @@ fn live_poses_leave_before_the_next_window() {
 /// the stream stays open (a pose leaves when its second half ends, not at the next window).
 #[test]
 fn live_poses_at_140_hz_leave_as_soon_as_computed() {
-    use std::io::{BufRead, Write};
     let dir = tmp();
     let rec = sweep_recording(dir.path(), 6, 0);
     let file = std::fs::read(&rec).unwrap();
@@ -946,24 +963,8 @@ fn live_poses_at_140_hz_leave_as_soon_as_computed() {
     let lines_while_open = |extra: &[&str]| -> (usize, serde_json::Value) {
         let mut args = run_args(model.to_str().unwrap(), "-", "-", extra);
         args.extend(["--stride-ms", "7", "--json-stats"]);
-        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_hmdkit"))
-            .args(args)
-            .current_dir(dir.path())
-            .stdin(std::process::Stdio::piped())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut stdin = child.stdin.take().unwrap();
-        stdin.write_all(&file[..file.len() - 1500]).unwrap();
-        stdin.flush().unwrap();
-        let stdout = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for l in std::io::BufReader::new(stdout).lines() {
-                let _ = tx.send(l.unwrap());
-            }
-        });
+        let (child, stdin, rx) =
+            hmdkit_on_open_stdin(dir.path(), &args, &file[..file.len() - 1500]);
         let mut n = 0;
         while rx.recv_timeout(std::time::Duration::from_secs(4)).is_ok() {
             n += 1;

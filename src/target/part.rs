@@ -109,11 +109,12 @@ enum Side {
 /// columns holding a corner that is no checker corner are cut (SB can take the board's outer
 /// squares against the margin for a line of the grid, or put a corner past the image's edge;
 /// a 3x3 seed may so come down to two lines, which growth can take back to three), and a grid
-/// with such a corner inside is refused; then each side is extended by one line at a time while every corner its
-/// neighbouring cells predict there is refined to a checker corner inside the image (SB's own
-/// growth stops early on strongly curved boards), as long as the grid `fits` the target;
-/// then a grid the image shows something beyond on every side is refused (not cut off by the
-/// image or the fisheye's circle: a poor view of a whole board); last, the wiring is checked
+/// with such a corner inside is refused; then each side is extended by one line at a time
+/// while every corner its neighbouring cells predict there is refined to a checker corner
+/// inside the image (SB's own growth stops early on strongly curved boards), as long as the
+/// grid `fits` the target; then a grid the image shows something beyond on every side is
+/// refused (not cut off by the image or the fisheye's circle: a poor view of a whole board);
+/// last, the wiring is checked
 /// (no line of the board skipped, not along the diagonals, each corner where its cells
 /// predict it). `None` when fewer than 3x3 corners remain, the grid is not cut off or the
 /// wiring is wrong. `trusted`: per corner of `pts`, whether its refinement held. Rows of
