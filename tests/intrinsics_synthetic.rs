@@ -77,8 +77,12 @@ fn render_and_calibrate(
     count: usize,
     seed: u64,
 ) -> (hmdkit::calib::ModelComparison, usize) {
-    let cam = common::headset();
-    let target = common::board6x8();
+    let dir = render_set(events, count, seed);
+    calibrate_set(dir.path(), false)
+}
+
+/// Render `count` views (from events when `events` is given) into a temporary folder.
+fn render_set(events: Option<SlideOptions>, count: usize, seed: u64) -> tempfile::TempDir {
     let dir = common::tmp();
     let opts = BoardSetOptions {
         count,
@@ -90,11 +94,20 @@ fn render_and_calibrate(
         close_ups: 0,
     };
     write_headset_set(&opts, dir.path());
+    dir
+}
+
+/// Calibrate a folder rendered by [`render_set`] (with the trail fit when `trails`) and
+/// compare the model with the truth: the comparison and the views found.
+fn calibrate_set(dir: &std::path::Path, trails: bool) -> (hmdkit::calib::ModelComparison, usize) {
+    let cam = common::headset();
+    let target = common::board6x8();
     let (det, cal) = calibrate_folder(
-        dir.path(),
+        dir,
         &target,
         &IntrinsicsOptions {
             bootstrap_resamples: 0,
+            trail_fit: trails,
             ..IntrinsicsOptions::default()
         },
         None,
@@ -103,8 +116,9 @@ fn render_and_calibrate(
     .unwrap();
     let cmp = compare_models(&cam, &cal.camera, 90.0).unwrap();
     eprintln!(
-        "found {} of {count}; mean {:.4} px rms {:.4} px; vs truth {cmp:?}",
+        "trails {trails}: found {} of {}; mean {:.4} px rms {:.4} px; vs truth {cmp:?}",
         det.views.len(),
+        det.status.len(),
         cal.mean_error_px,
         cal.rms_error_px
     );
@@ -121,35 +135,100 @@ fn rendered_boards_with_own_detection_recover_the_headset_model() {
 
 #[test]
 fn frames_from_event_slides_recover_the_headset_model() {
-    let (cmp, found) = render_and_calibrate(Some(SlideOptions::default()), 40, 5);
+    // Alternating slides, the default lag: the trail fit puts every ray within 0.3 px.
+    let dir = render_set(Some(SlideOptions::default()), 40, 5);
+    let (cmp, found) = calibrate_set(dir.path(), true);
     assert!(found >= 36, "board found in {found} of 40");
     assert!(
-        cmp.max_px <= 0.5,
-        "every ray up to 90 deg within 0.5 px, got max {} px",
-        cmp.max_px
+        cmp.max_px <= 0.3 && cmp.mean_px <= 0.12,
+        "every ray up to 90 deg within 0.3 px, mean within 0.12: got {cmp:?}"
     );
 }
 
 #[test]
-fn one_direction_slides_bias_the_model_and_opposite_slides_remove_it() {
-    // The same poses with long trails, slid one way only: the trails bias every corner the
-    // same way, and pairing opposite slides removes most of it.
-    let long = SlideOptions {
+fn the_trail_fit_removes_the_bias_of_one_direction_slides() {
+    // Long trails, every view slid the same way: `cornerSubPix` corners bias the model by
+    // more than half a pixel; the trail fit brings every ray within 0.3 px.
+    let one = SlideOptions {
         leak_tau: 0.15,
+        one_direction: true,
         ..SlideOptions::default()
     };
-    let one = SlideOptions {
-        one_direction: true,
-        ..long.clone()
-    };
-    let (biased, _) = render_and_calibrate(Some(one), 40, 5);
-    let (paired, _) = render_and_calibrate(Some(long), 40, 5);
+    let dir = render_set(Some(one), 40, 5);
+    let (biased, _) = calibrate_set(dir.path(), false);
+    let (fitted, found) = calibrate_set(dir.path(), true);
+    assert!(found >= 30, "board found in {found} of 40");
     assert!(
-        biased.mean_px > 1.5 * paired.mean_px,
-        "one-direction slides: {:.3} px mean; alternating: {:.3} px mean",
-        biased.mean_px,
-        paired.mean_px
+        biased.max_px > 0.5,
+        "without the trail fit the model is biased: {biased:?}"
     );
+    assert!(
+        fitted.max_px <= 0.3 && fitted.mean_px <= 0.12,
+        "with the trail fit every ray within 0.3 px, mean within 0.12: {fitted:?}"
+    );
+}
+
+/// The trail fit on frames from differently configured simulations (lag, threshold, slide
+/// length, direction pattern), each against `cornerSubPix`: the figures of docs/benchmarks.md.
+/// Slow (about a minute per setting on two cores), so run by hand:
+/// `cargo test --test intrinsics_synthetic -- --ignored trail_fit_across --nocapture`.
+#[test]
+#[ignore]
+fn trail_fit_across_simulator_settings() {
+    let settings: Vec<(&str, SlideOptions)> = vec![
+        ("default, alternating", SlideOptions::default()),
+        (
+            "default, one direction",
+            SlideOptions {
+                one_direction: true,
+                ..SlideOptions::default()
+            },
+        ),
+        (
+            "lag 0.15, alternating",
+            SlideOptions {
+                leak_tau: 0.15,
+                ..SlideOptions::default()
+            },
+        ),
+        (
+            "lag 0.15, one direction",
+            SlideOptions {
+                leak_tau: 0.15,
+                one_direction: true,
+                ..SlideOptions::default()
+            },
+        ),
+        (
+            "threshold 0.2, 1-square slides, lag 0.12, one direction",
+            SlideOptions {
+                threshold: 0.2,
+                slide_squares: 1.0,
+                leak_tau: 0.12,
+                one_direction: true,
+                ..SlideOptions::default()
+            },
+        ),
+        (
+            "threshold 0.08, 2-square slides, lag 0.05, 48 sub-frames, alternating",
+            SlideOptions {
+                threshold: 0.08,
+                slide_squares: 2.0,
+                leak_tau: 0.05,
+                sub_frames: 48,
+                ..SlideOptions::default()
+            },
+        ),
+    ];
+    for (name, s) in settings {
+        let dir = render_set(Some(s), 40, 5);
+        let (plain, n0) = calibrate_set(dir.path(), false);
+        let (fit, n1) = calibrate_set(dir.path(), true);
+        println!(
+            "| {name} | {n0} / {n1} | {:.3} / {:.3} | {:.3} / {:.3} |",
+            plain.mean_px, plain.max_px, fit.mean_px, fit.max_px
+        );
+    }
 }
 
 /// Corners of `poses` with errors that a view shares (a shift of N(0, 0.15) px and a scale
@@ -375,7 +454,17 @@ fn close_ups_with_part_of_the_board_are_found_and_used() {
 
     // The folder, with and without parts.
     let files = list_images(dir.path()).unwrap();
-    let det = detect_folder(&files, &target, None, true, true).unwrap();
+    let det = detect_folder(
+        &files,
+        &target,
+        None,
+        hmdkit::calib::pipeline::FolderDetection {
+            parts: true,
+            trails: false,
+        },
+        true,
+    )
+    .unwrap();
     let named: Vec<_> = det
         .status
         .iter()

@@ -68,7 +68,17 @@ fn fisheye2_bootstrap_matches_disjoint_halves() {
     let target = common::board6x8();
     let board = target.corners_board();
     let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
-    let det = hmdkit::calib::pipeline::detect_folder(&files, &target, None, true, true).unwrap();
+    let det = hmdkit::calib::pipeline::detect_folder(
+        &files,
+        &target,
+        None,
+        hmdkit::calib::pipeline::FolderDetection {
+            parts: true,
+            trails: false,
+        },
+        true,
+    )
+    .unwrap();
     assert_eq!(det.views.len(), 15);
     let opts = IntrinsicsOptions::default();
     let rays = probe_rays();

@@ -11,6 +11,7 @@
 
 use argmin::core::{CostFunction, Executor};
 use argmin::solver::neldermead::NelderMead;
+use libm::erf;
 use nalgebra::Point2;
 use rayon::prelude::*;
 
@@ -38,17 +39,6 @@ pub fn detect_on_frame(
         d.corners = refine_corners(frame, &d.corners, rc.rows, rc.cols).0;
     }
     Ok(Some(d))
-}
-
-/// erf by Abramowitz and Stegun 7.1.26 (absolute error below 1.5e-7).
-fn erf(x: f64) -> f64 {
-    let t = 1.0 / (1.0 + 0.327_591_1 * x.abs());
-    let y = 1.0
-        - t * (0.254_829_592
-            + t * (-0.284_496_736
-                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))))
-            * (-x * x).exp();
-    if x >= 0.0 { y } else { -y }
 }
 
 /// One corner's neighbourhood: pixels `(x, y, g)` and the motion direction there.

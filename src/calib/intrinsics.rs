@@ -77,6 +77,11 @@ pub struct IntrinsicsOptions {
     /// shows (close-ups, boards past the image or the lens's field), which reaches the edge of
     /// the field of view whole boards leave out.
     pub board_parts: bool,
+    /// The images are frames reconstructed from events of a board slid in front of the
+    /// camera (E2VID and the like), whose edges trail along the slide: fit each corner with
+    /// the trail on a patch resampled in the board's frame
+    /// ([`crate::target::board_frame::refine_with_trail`]).
+    pub trail_fit: bool,
 }
 
 impl Default for IntrinsicsOptions {
@@ -91,6 +96,7 @@ impl Default for IntrinsicsOptions {
             max_iterations: 60,
             bootstrap_resamples: 30,
             board_parts: true,
+            trail_fit: false,
         }
     }
 }

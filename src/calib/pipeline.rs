@@ -12,6 +12,7 @@ use super::intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};
 use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
+use crate::target::board_frame::refine_with_trail;
 use crate::target::detect::{
     Detection, Detector, GridMismatches, detect_board, is_grid_mismatch, overlay,
 };
@@ -100,20 +101,50 @@ fn written_by_hmdkit(p: &Path) -> bool {
             .is_some_and(|s| s.ends_with("_report") || s.ends_with("_corners"))
 }
 
+/// `d` with its corners fitted with the image's trail ([`refine_with_trail`]).
+fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Result<Detection> {
+    let (rows, cols) = d.grid;
+    let (corners, trail) = refine_with_trail(img, &d.corners, rows, cols, !d.is_part())?;
+    match trail {
+        Some(t) => log::debug!(
+            "{}: trail ({:.3}, {:.3}) squares along the grid's columns and rows, blur {:.3} squares",
+            file.display(),
+            t.w[0],
+            t.w[1],
+            t.sigma
+        ),
+        None => log::debug!(
+            "{}: too few interior corners to fit a trail on; corners kept",
+            file.display()
+        ),
+    }
+    d.corners = corners;
+    Ok(d)
+}
+
 fn file_name(p: &Path) -> String {
     p.file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default()
 }
 
-/// Read every image, check sizes, drop exact duplicates, detect the board in parallel; with
-/// `parts`, the largest part of a board where the whole is not found
-/// ([`detect_board_or_part`]).
+/// How [`detect_folder`] finds and refines boards.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FolderDetection {
+    /// The largest part of a board where the whole is not found ([`detect_board_or_part`]).
+    pub parts: bool,
+    /// The images are frames reconstructed from events of a sliding board: fit each corner
+    /// with the trail the reconstruction leaves ([`refine_with_trail`]).
+    pub trails: bool,
+}
+
+/// Read every image, check sizes, drop exact duplicates, detect the board in parallel, as
+/// `how` says.
 pub fn detect_folder(
     files: &[PathBuf],
     target: &Target,
     debug_dir: Option<&Path>,
-    parts: bool,
+    how: FolderDetection,
     quiet: bool,
 ) -> Result<Detections> {
     let t0 = std::time::Instant::now();
@@ -153,10 +184,14 @@ pub fn detect_folder(
         .map(|(i, im)| {
             let r = if duplicate_of[i].is_some() {
                 Ok(None)
-            } else if parts {
+            } else if how.parts {
                 detect_board_or_part(im, target)
             } else {
                 detect_board(im, target)
+            };
+            let r = match r {
+                Ok(Some(d)) if how.trails => with_trail(im, d, &files[i]).map(Some),
+                r => r,
             };
             pb.inc(1);
             match r {
@@ -239,7 +274,11 @@ pub fn calibrate_folder(
     quiet: bool,
 ) -> Result<(Detections, Intrinsics)> {
     let files = list_images(dir)?;
-    let mut det = detect_folder(&files, target, debug_dir, opts.board_parts, quiet)?;
+    let how = FolderDetection {
+        parts: opts.board_parts,
+        trails: opts.trail_fit,
+    };
+    let mut det = detect_folder(&files, target, debug_dir, how, quiet)?;
     // A few images are enough to tell a miscounted target.
     let count_hint = || {
         let sample: Vec<_> = files

@@ -19,6 +19,7 @@ use crate::target::Target;
 #[command(
     after_help = "Example:\n  hmdkit intrinsics --target calib_targets/fisheye2-6x8-117mm.yaml --images frames/ -o cam.yaml\n\n\
 Or from an event recording (no E2VID): hmdkit intrinsics --target T --events session.aedat4 -o cam.yaml\n\n\
+Or from E2VID frames of slides: hmdkit intrinsics --target T --images e2vid/ --trails -o cam.yaml\n\n\
 Writes cam.yaml (hmdkit YAML; other formats by extension: .txt OCamCalib, .json MATLAB/ocam_python) \
 and cam_report.png. Errors are mean and RMS Euclidean reprojection errors in pixels."
 )]
@@ -56,6 +57,13 @@ pub struct Args {
     /// largest part of it that shows is used: close-ups, boards past the image's edge).
     #[arg(long, requires = "images")]
     whole_boards: bool,
+    /// Images: they are frames reconstructed from events of a board slid in front of the
+    /// camera (E2VID and the like), whose edges trail along the slide. Fit each corner with
+    /// the trail (its direction and length fitted per image) on a patch resampled in the
+    /// board's frame, so that slides in one direction do not bias the model. About a second
+    /// per image.
+    #[arg(long, requires = "images")]
+    trails: bool,
     /// Resamples of the bootstrap over views that gives the reported uncertainty (0: none).
     #[arg(long, default_value_t = IntrinsicsOptions::default().bootstrap_resamples)]
     bootstrap: usize,
@@ -84,6 +92,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         fix_stretch: a.fix_stretch,
         bootstrap_resamples: a.bootstrap,
         board_parts: !a.whole_boards,
+        trail_fit: a.trails,
         ..Default::default()
     };
     if let Some(d) = &a.debug_dir {

@@ -1,5 +1,6 @@
 //! Calibration targets (`calib_targets/*.yaml`) and their detection in images.
 
+pub mod board_frame;
 pub mod detect;
 pub mod part;
 
