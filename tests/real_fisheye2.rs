@@ -227,3 +227,60 @@ fn detections_do_not_depend_on_what_ran_before() {
     assert!(found >= 10);
     assert_eq!(differ, 0, "detections changed between runs");
 }
+
+/// Real, sharp images: the trail fit of `intrinsics --trails` finds no trail where there is
+/// none (at most 0.06 of a square per axis; the simulated E2VID frames of
+/// `intrinsics_synthetic` show 0.2-0.26), and a calibration on its corners stays as good as
+/// the reference.
+#[test]
+fn the_trail_fit_finds_no_trail_on_sharp_real_images() {
+    let Some(dir) = common::shared_data("fisheye2") else {
+        return;
+    };
+    let target = common::board6x8();
+    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
+    for f in &files {
+        let img = hmdkit::imageio::read_gray(f).unwrap();
+        let Some(d) = hmdkit::target::detect::detect_board(&img, &target).unwrap() else {
+            continue;
+        };
+        let (rows, cols) = d.grid;
+        let (_, trail) =
+            hmdkit::target::board_frame::refine_with_trail(&img, &d.corners, rows, cols, true)
+                .unwrap();
+        let t = trail.unwrap_or_else(|| panic!("{}: no trail fitted", f.display()));
+        assert!(
+            t.w[0].abs() <= 0.06 && t.w[1].abs() <= 0.06,
+            "{}: trail {:?}",
+            f.display(),
+            t
+        );
+    }
+    let (det, cal) = calibrate_folder(
+        &dir,
+        &target,
+        &IntrinsicsOptions {
+            bootstrap_resamples: 0,
+            trail_fit: true,
+            ..IntrinsicsOptions::default()
+        },
+        None,
+        true,
+    )
+    .unwrap();
+    eprintln!(
+        "with the trail fit: found {}; kept corners mean {:.4} RMS {:.4}; all corners mean {:.4} RMS {:.4}",
+        det.views.len(),
+        cal.mean_error_px,
+        cal.rms_error_px,
+        cal.mean_error_all_px,
+        cal.rms_error_all_px
+    );
+    assert_eq!(det.views.len(), 15);
+    assert!(
+        cal.mean_error_all_px <= 0.192 && cal.rms_error_all_px <= 0.289,
+        "{} / {}",
+        cal.mean_error_all_px,
+        cal.rms_error_all_px
+    );
+}
