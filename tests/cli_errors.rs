@@ -253,6 +253,42 @@ fn truncated_calib_results() {
     convert_fails(&txt, &t.path().join("cam.yaml"), "truncated");
 }
 
+/// `--version` names the commit, the optional features, the kernels this CPU runs and the
+/// OpenCV linked; `-V` stays one line.
+#[test]
+fn version_names_commit_features_kernels_and_opencv() {
+    let dir = common::tmp();
+    let long = common::hmdkit_ok_in(dir.path(), &["--version"]);
+    assert!(
+        long.starts_with(&format!("hmdkit {}", env!("CARGO_PKG_VERSION"))),
+        "{long}"
+    );
+    for key in ["commit:", "features:", "kernels:", "OpenCV:"] {
+        assert!(long.contains(key), "no {key} in\n{long}");
+    }
+    assert!(long.contains("OpenCV:   4."), "{long}");
+    let commit = long
+        .lines()
+        .find_map(|l| l.strip_prefix("commit:"))
+        .unwrap()
+        .trim()
+        .to_string();
+    // Built from this checkout: the commit is HEAD's (or says why there is none).
+    if let Ok(o) = std::process::Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        && o.status.success()
+    {
+        assert_eq!(commit, String::from_utf8_lossy(&o.stdout).trim(), "{long}");
+    }
+    let short = common::hmdkit_ok_in(dir.path(), &["-V"]);
+    assert_eq!(
+        short.trim(),
+        format!("hmdkit {}", env!("CARGO_PKG_VERSION"))
+    );
+}
+
 #[test]
 fn every_subcommand_help_has_an_example_and_every_option_a_description() {
     /// Subcommands listed under "Commands:" in a help text.

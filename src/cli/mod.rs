@@ -16,9 +16,35 @@ mod track;
 
 use clap::{Parser, Subcommand};
 
+/// `--version`: the release, the git commit, the optional features built in, the kernels
+/// this CPU runs and the OpenCV linked, which are what a bug report needs.
+fn long_version() -> &'static str {
+    static TEXT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    TEXT.get_or_init(|| {
+        let features: Vec<&str> = [("ort", cfg!(feature = "ort"))]
+            .iter()
+            .filter(|f| f.1)
+            .map(|f| f.0)
+            .collect();
+        let opencv = opencv::core::get_version_string().unwrap_or_else(|_| "unknown".into());
+        format!(
+            "{}\ncommit:   {}\nfeatures: {}\nkernels:  {}\nOpenCV:   {}",
+            env!("CARGO_PKG_VERSION"),
+            env!("HMDKIT_GIT_COMMIT"),
+            if features.is_empty() {
+                "none (ort off)".to_string()
+            } else {
+                features.join(", ")
+            },
+            crate::infer::tract_ops::kernel_path(),
+            opencv
+        )
+    })
+}
+
 /// Calibration, ground truth and real-time pose tools for head-mounted fisheye event cameras.
 #[derive(Parser)]
-#[command(name = "hmdkit", version, propagate_version = true)]
+#[command(name = "hmdkit", version, long_version = long_version(), propagate_version = true)]
 #[command(after_help = "Start with `hmdkit demo`, then see `hmdkit <command> --help`.")]
 struct Cli {
     /// No progress bars.

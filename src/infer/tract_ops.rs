@@ -165,6 +165,18 @@ kernel_op!(StemConv3x3S2, "HmdkitStemConv3x3S2", Validation::Rounding);
 kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
 kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
 
+/// The kernels this CPU runs, as `hmdkit --version` names them: AVX-512 tiles, AVX2 with
+/// FMA, or tract's own portable ones.
+pub fn kernel_path() -> &'static str {
+    if tiles::avx512_available() {
+        "AVX-512 (with AVX2+FMA)"
+    } else if tiles::available() {
+        "AVX2+FMA"
+    } else {
+        "portable (no AVX2+FMA: tract's own kernels)"
+    }
+}
+
 mod conv3x3;
 mod depthwise3x3;
 mod pointwise;
