@@ -101,10 +101,17 @@ fn written_by_hmdkit(p: &Path) -> bool {
             .is_some_and(|s| s.ends_with("_report") || s.ends_with("_corners"))
 }
 
-/// `d` with its corners fitted with the image's trail ([`refine_with_trail`]).
-fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Result<Detection> {
+/// `d` with its corners fitted with the image's trail ([`refine_with_trail`]); where the fit
+/// fails, the detector's corners with a warning (one image's fit does not sink the run).
+fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Detection {
     let (rows, cols) = d.grid;
-    let (corners, trail) = refine_with_trail(img, &d.corners, rows, cols, !d.is_part())?;
+    let (corners, trail) = match refine_with_trail(img, &d.corners, rows, cols, !d.is_part()) {
+        Ok(r) => r,
+        Err(e) => {
+            log::warn!("{}: trail fit failed ({e:#}); corners kept", file.display());
+            return d;
+        }
+    };
     match trail {
         Some(t) => log::debug!(
             "{}: trail ({:.3}, {:.3}) squares along the grid's columns and rows, blur {:.3} squares",
@@ -119,7 +126,7 @@ fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Result<Detectio
         ),
     }
     d.corners = corners;
-    Ok(d)
+    d
 }
 
 fn file_name(p: &Path) -> String {
@@ -190,7 +197,7 @@ pub fn detect_folder(
                 detect_board(im, target)
             };
             let r = match r {
-                Ok(Some(d)) if how.trails => with_trail(im, d, &files[i]).map(Some),
+                Ok(Some(d)) if how.trails => Ok(Some(with_trail(im, d, &files[i]))),
                 r => r,
             };
             pb.inc(1);
