@@ -182,3 +182,62 @@ fn same_size_targets_are_refused() {
     .unwrap_err();
     assert!(format!("{err:#}").contains("same size"));
 }
+
+/// The floor board in frames reconstructed from events of its slide (the simulator of
+/// `synth board --from-events`, long trails, every slide the same way): with the trail fit
+/// (`handeye --trails`) its pose is where the board came to rest; the detector's corners put it
+/// part-way back along the slide.
+#[test]
+fn floor_board_pose_from_trailed_frames_with_the_trail_fit() {
+    use hmdkit::calib::handeye::event_floor_poses_from_images;
+    use hmdkit::synth::board::{RayCache, RenderOptions, random_board_poses};
+    use hmdkit::synth::events::{SlideOptions, render_from_slide, slide_direction};
+    let cam = common::headset();
+    let floor = common::board6x8();
+    let render = RenderOptions::default();
+    let rays = RayCache::new(&cam, render.supersample);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let poses = random_board_poses(&cam, &floor, 6, 60.0, &mut rng);
+    let slide = SlideOptions {
+        leak_tau: 0.15,
+        one_direction: true,
+        ..SlideOptions::default()
+    };
+    let dir = common::tmp();
+    let mut files = Vec::new();
+    for (k, pose) in poses.iter().enumerate() {
+        let dir_k = slide_direction(k, true);
+        let img = render_from_slide(&rays, &floor, pose, dir_k, &slide, &render, &mut rng).unwrap();
+        let f = dir.path().join(format!("ev{k}.png"));
+        hmdkit::imageio::write_png(&f, &img).unwrap();
+        files.push(f);
+    }
+    let camera = Camera::Scaramuzza(cam.clone());
+    // The board's centre: the same point whichever way round a half-turn-symmetric board is
+    // labelled.
+    let corners = floor.corners_board();
+    let centre = corners
+        .iter()
+        .fold(Point3::origin(), |a, p| a + p.coords / corners.len() as f64);
+    let errors_mm = |trails: bool| -> Vec<f64> {
+        event_floor_poses_from_images(&camera, &files, &floor, trails)
+            .unwrap()
+            .iter()
+            .map(|(name, pose)| {
+                let k: usize = name[2..name.len() - 4].parse().unwrap();
+                ((pose * centre) - (poses[k] * centre)).norm() * 1000.0
+            })
+            .collect()
+    };
+    let (plain, fitted) = (errors_mm(false), errors_mm(true));
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    eprintln!("floor board from trailed frames, mm: plain {plain:.2?}, trail fit {fitted:.2?}");
+    assert!(
+        fitted.len() >= 5 && fitted.len() == plain.len(),
+        "{fitted:?}"
+    );
+    assert!(
+        mean(&fitted) <= 0.5 * mean(&plain) && fitted.iter().all(|e| *e <= 6.0),
+        "trail fit {fitted:.2?} mm against {plain:.2?}"
+    );
+}

@@ -221,11 +221,15 @@ fn check_size(cam: &Camera, img: &crate::imageio::GrayImage, p: &Path) -> Result
 }
 
 /// Floor-board poses in the event camera, one per frame where the board is found; frames
-/// without it are skipped with a warning on stderr.
+/// without it are skipped with a warning on stderr. With `trails`, the frames are
+/// reconstructed from events of the board's slide (E2VID and the like) and each corner is
+/// fitted with the trail ([`crate::target::board_frame::refine_with_trail`]), so the pose is
+/// where the board came to rest rather than part-way back along the slide.
 pub fn event_floor_poses_from_images(
     event_camera: &Camera,
     event_images: &[PathBuf],
     floor: &Target,
+    trails: bool,
 ) -> Result<Vec<(String, Isometry3<f64>)>> {
     let mut ev = Vec::new();
     let mismatched = GridMismatches::default();
@@ -237,6 +241,11 @@ pub fn event_floor_poses_from_images(
         };
         match found {
             Some(d) => {
+                let d = if trails {
+                    crate::calib::pipeline::with_trail(&img, d, p)
+                } else {
+                    d
+                };
                 let pose = board_pose_estimate(event_camera, &floor.corners_board(), &d.corners)
                     .with_context(|| p.display().to_string())?;
                 ev.push((name(p), pose));
@@ -405,7 +414,7 @@ pub fn handeye_from_images(
 ) -> Result<HandEye> {
     // The RGB images first: they also check that the two targets differ.
     let rgb = rgb_board_poses_from_images(rgb_camera, rgb_images, floor, head)?;
-    let ev = event_floor_poses_from_images(event_camera, event_images, floor)?;
+    let ev = event_floor_poses_from_images(event_camera, event_images, floor, false)?;
     handeye(&ev, &rgb, &AverageOptions::default())
 }
 

@@ -103,7 +103,7 @@ fn written_by_hmdkit(p: &Path) -> bool {
 
 /// `d` with its corners fitted with the image's trail ([`refine_with_trail`]); where the fit
 /// fails, the detector's corners with a warning (one image's fit does not sink the run).
-fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Detection {
+pub(crate) fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Detection {
     let (rows, cols) = d.grid;
     let (corners, trail) = match refine_with_trail(img, &d.corners, rows, cols, !d.is_part()) {
         Ok(r) => r,

@@ -16,7 +16,8 @@ use crate::target::Target;
 #[command(
     after_help = "Example:\n  hmdkit handeye --event-camera cam.yaml --event-images e2vid/ \\\n      --rgb-camera rgb.yaml --rgb-images rgb/ \\\n      --floor-target calib_targets/floor.yaml --head-target calib_targets/head.yaml -o hmd.yaml\n\n\
 Or straight from the event recording of the slide (no E2VID): --event-recording slide.aedat4 \
-instead of --event-images; the board's pose is taken where the last slide ends.\n\n\
+instead of --event-images; the board's pose is taken where the last slide ends. With E2VID \
+frames, add --trails so that their trail does not pull the pose back along the slide.\n\n\
 M_E: floor board in the event camera (frames after a diagonal slide); M_F, M_H: floor and head \
 boards in one external RGB camera (images showing both; the two targets must differ in size). \
 Several images are averaged robustly on SE(3); inconsistent ones are rejected and named."
@@ -28,6 +29,11 @@ pub struct Args {
     /// Folder (or one image) of event-camera frames showing the floor board.
     #[arg(long)]
     event_images: Option<PathBuf>,
+    /// Event images: they are reconstructed from events of the board's slide (E2VID and the
+    /// like), whose edges trail along it; fit each corner with the trail so that the pose is
+    /// where the board came to rest (as `intrinsics --trails`).
+    #[arg(long, requires = "event_images")]
+    trails: bool,
     /// An event recording (.aedat4, .mcap, .raw, .h5) of the floor board slid diagonally and
     /// left where the RGB images see it: its pose is taken where the last slide ends.
     #[arg(long)]
@@ -79,7 +85,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let rgb = rgb_board_poses_from_images(&rgb_cam, &images_of(&a.rgb_images)?, &floor, &head)?;
     let (events, event_source) = match (&a.event_images, &a.event_recording) {
         (Some(dir), _) => (
-            event_floor_poses_from_images(&event_cam, &images_of(dir)?, &floor)?,
+            event_floor_poses_from_images(&event_cam, &images_of(dir)?, &floor, a.trails)?,
             format!("--event-images {}", dir.display()),
         ),
         (None, Some(path)) => {
