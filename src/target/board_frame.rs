@@ -168,6 +168,7 @@ impl Patch {
         ((sv - b * sm) / n, b)
     }
 }
+
 /// The checker's square wave along one axis (+1 on (0, 1), period 2) blurred by a Gaussian
 /// of `sigma` squares, with its derivative, tabulated over one period.
 struct Wave {
@@ -440,6 +441,8 @@ pub fn refine_with_trail(
     Ok((out, Some(found)))
 }
 
+/// Nelder-Mead's objective for the trail, `q = [w_x, w_y, ln sigma]`: the sum over the interior
+/// corners of each one's least squares with the corner tabulated for that trail.
 struct TrailCost<'a> {
     patches: &'a [&'a Patch],
 }
