@@ -77,13 +77,9 @@ impl Patch {
     }
 
     /// Least-squares fit of `v = a + b m(g - g0)` by Levenberg-Marquardt on `a, b, g0`
-    /// from `g0 = start`, `model` giving `m` and its gradient at an offset: `(g0, sum of
-    /// squared residuals, b)`; an infinite sum where the corner left `MAX_MOVE_SQUARES`.
-    fn fit_with(
-        &self,
-        model: &dyn Fn(f64, f64) -> (f64, f64, f64),
-        start: [f64; 2],
-    ) -> ([f64; 2], f64, f64) {
+    /// from the patch's centre, `model` giving `m` and its gradient at an offset: `(g0, sum
+    /// of squared residuals, b)`; an infinite sum where the corner left `MAX_MOVE_SQUARES`.
+    fn fit_with(&self, model: &dyn Fn(f64, f64) -> (f64, f64, f64)) -> ([f64; 2], f64, f64) {
         let eval = |g0: [f64; 2]| -> Vec<(f64, f64, f64)> {
             self.g
                 .iter()
@@ -96,7 +92,7 @@ impl Patch {
                 .map(|(m, v)| (v - a - b * m.0).powi(2))
                 .sum()
         };
-        let mut g0 = start;
+        let mut g0 = [0.0, 0.0];
         let mut m = eval(g0);
         let (mut a, mut b) = self.linear(&m);
         let mut sse = sse_of(&m, a, b);
@@ -144,9 +140,9 @@ impl Patch {
         (g0, sse, b)
     }
 
-    /// [`Self::fit_with`] on the tabulated corner, from the patch's centre.
+    /// [`Self::fit_with`] on the tabulated corner.
     fn fit(&self, t: &Template) -> ([f64; 2], f64, f64) {
-        self.fit_with(&|x, y| t.at(x, y), [0.0, 0.0])
+        self.fit_with(&|x, y| t.at(x, y))
     }
 
     /// The best `a, b` of `v = a + b m` for model values `m`.
@@ -396,28 +392,28 @@ pub fn refine_with_trail(
             -1.0
         }
     };
-    let parity: f64 = fitting
+    // The interior corners' fits with the tabulated corner serve both the colours and the
+    // corners themselves: the margin is two squares away, where the trail's weight is spent.
+    let tabulated: Vec<Option<([f64; 2], f64, f64)>> = patches
+        .par_iter()
+        .map(|p| p.as_ref().filter(|p| p.interior).map(|p| p.fit(&t)))
+        .collect();
+    let parity: f64 = patches
         .iter()
-        .map(|p| {
-            let (_, sse, b) = p.fit(&t);
-            if sse.is_finite() {
-                parity_sign(p) * b
-            } else {
-                0.0
-            }
-        })
+        .zip(&tabulated)
+        .filter_map(|(p, f)| Some((p.as_ref()?, (*f)?)))
+        .filter(|(_, (_, sse, _))| sse.is_finite())
+        .map(|(p, (_, _, b))| parity_sign(p) * b)
         .sum();
     let kappa = if parity >= 0.0 { 1.0 } else { -1.0 };
     let wave = Wave::new(found.sigma);
     let weights = trail_weights(found.w);
     let moved: Vec<Option<Point2<f64>>> = patches
         .par_iter()
-        .map(|p| {
+        .zip(&tabulated)
+        .map(|(p, tab)| {
             let p = p.as_ref()?;
-            if p.interior {
-                // The margin is two squares away, where the trail's weight is spent: the tabulated
-                // corner is the model.
-                let (g0, sse, b) = p.fit(&t);
+            if let Some((g0, sse, b)) = *tab {
                 return (sse.is_finite() && b * parity_sign(p) * kappa > 0.0).then(|| p.h.at(g0));
             }
             let model = BoardModel {
@@ -429,7 +425,7 @@ pub fn refine_with_trail(
                 margin: whole,
                 kappa,
             };
-            let (g0, sse, b) = p.fit_with(&|x, y| model.at(x, y), [0.0, 0.0]);
+            let (g0, sse, b) = p.fit_with(&|x, y| model.at(x, y));
             (sse.is_finite() && b > 0.0).then(|| p.h.at(g0))
         })
         .collect();
@@ -508,30 +504,29 @@ struct LocalMap {
     cy: [f64; 6],
 }
 
+/// The quadratic's terms at a grid offset: `1, x, y, x^2, xy, y^2`.
+fn monomials(g: [f64; 2]) -> [f64; 6] {
+    let (x, y) = (g[0], g[1]);
+    [1.0, x, y, x * x, x * y, y * y]
+}
+
 impl LocalMap {
+    /// Fitted to the 3x3 block about corner `(r, c)` of a grid of at least 3x3 corners.
     fn fit(pts: &[Point2<f64>], rows: usize, cols: usize, r: usize, c: usize) -> Option<Self> {
         let span = |k: usize, n: usize| {
             let lo = k.saturating_sub(1).min(n.saturating_sub(3));
             lo..(lo + 3).min(n)
         };
-        let mut a = DMatrix::<f64>::zeros(0, 6);
-        let (mut bx, mut by) = (Vec::new(), Vec::new());
+        let (mut terms, mut bx, mut by) = (Vec::new(), Vec::new(), Vec::new());
         for rr in span(r, rows) {
             for cc in span(c, cols) {
-                let (x, y) = (cc as f64 - c as f64, rr as f64 - r as f64);
-                let n = a.nrows();
-                a = a.insert_row(n, 0.0);
-                a.row_mut(n)
-                    .copy_from_slice(&[1.0, x, y, x * x, x * y, y * y]);
+                terms.extend(monomials([cc as f64 - c as f64, rr as f64 - r as f64]));
                 let p = pts[rr * cols + cc];
                 bx.push(p.x);
                 by.push(p.y);
             }
         }
-        if a.nrows() < 6 {
-            return None;
-        }
-        let svd = a.svd(true, true);
+        let svd = DMatrix::from_row_slice(bx.len(), 6, &terms).svd(true, true);
         let sx = svd.solve(&nalgebra::DVector::from_vec(bx), 1e-9).ok()?;
         let sy = svd.solve(&nalgebra::DVector::from_vec(by), 1e-9).ok()?;
         let mut cx = [0.0; 6];
@@ -542,8 +537,7 @@ impl LocalMap {
     }
 
     fn at(&self, g: [f64; 2]) -> Point2<f64> {
-        let (x, y) = (g[0], g[1]);
-        let m = [1.0, x, y, x * x, x * y, y * y];
+        let m = monomials(g);
         let dot = |c: &[f64; 6]| c.iter().zip(&m).map(|(a, b)| a * b).sum::<f64>();
         Point2::new(dot(&self.cx), dot(&self.cy))
     }
