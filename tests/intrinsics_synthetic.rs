@@ -72,15 +72,6 @@ fn write_headset_set(opts: &BoardSetOptions, dir: &std::path::Path) -> BoardSetT
     write_board_set(&camera, &common::board6x8(), opts, dir, true).unwrap()
 }
 
-fn render_and_calibrate(
-    events: Option<SlideOptions>,
-    count: usize,
-    seed: u64,
-) -> (hmdkit::calib::ModelComparison, usize) {
-    let dir = render_set(events, count, seed);
-    calibrate_set(dir.path(), false)
-}
-
 /// Render `count` views (from events when `events` is given) into a temporary folder.
 fn render_set(events: Option<SlideOptions>, count: usize, seed: u64) -> tempfile::TempDir {
     let dir = common::tmp();
@@ -127,7 +118,8 @@ fn calibrate_set(dir: &std::path::Path, trails: bool) -> (hmdkit::calib::ModelCo
 
 #[test]
 fn rendered_boards_with_own_detection_recover_the_headset_model() {
-    let (cmp, found) = render_and_calibrate(None, 40, 3);
+    let dir = render_set(None, 40, 3);
+    let (cmp, found) = calibrate_set(dir.path(), false);
     assert!(found >= 38, "board found in {found} of 40");
     assert!(cmp.max_px <= 0.3, "max {} px", cmp.max_px);
     assert!(cmp.mean_px <= 0.15, "mean {} px", cmp.mean_px);
@@ -436,7 +428,7 @@ fn within_1px(v: &[f64]) -> f64 {
 /// board's, and a calibration that uses them stays within the bounds of whole boards.
 #[test]
 fn close_ups_with_part_of_the_board_are_found_and_used() {
-    use hmdkit::calib::pipeline::{detect_folder, list_images};
+    use hmdkit::calib::pipeline::list_images;
     use hmdkit::target::detect::Detector;
     let cam = common::headset();
     let target = common::board6x8();
@@ -454,17 +446,7 @@ fn close_ups_with_part_of_the_board_are_found_and_used() {
 
     // The folder, with and without parts.
     let files = list_images(dir.path()).unwrap();
-    let det = detect_folder(
-        &files,
-        &target,
-        None,
-        hmdkit::calib::pipeline::FolderDetection {
-            parts: true,
-            trails: false,
-        },
-        true,
-    )
-    .unwrap();
+    let det = common::detect_with_parts(&files, &target);
     let named: Vec<_> = det
         .status
         .iter()

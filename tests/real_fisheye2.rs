@@ -62,23 +62,12 @@ fn fisheye2_bootstrap_matches_disjoint_halves() {
     use hmdkit::camera::CameraModel;
     use rand::SeedableRng;
     use rand::seq::SliceRandom;
-    let Some(dir) = common::shared_data("fisheye2") else {
+    let Some((_, files)) = common::fisheye2_images() else {
         return;
     };
     let target = common::board6x8();
     let board = target.corners_board();
-    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
-    let det = hmdkit::calib::pipeline::detect_folder(
-        &files,
-        &target,
-        None,
-        hmdkit::calib::pipeline::FolderDetection {
-            parts: true,
-            trails: false,
-        },
-        true,
-    )
-    .unwrap();
+    let det = common::detect_with_parts(&files, &target);
     assert_eq!(det.views.len(), 15);
     let opts = IntrinsicsOptions::default();
     let rays = probe_rays();
@@ -130,11 +119,10 @@ fn parts_of_real_boards_agree_with_the_whole_board() {
     use hmdkit::target::detect::{Detector, detect_board};
     use hmdkit::target::part::detect_board_or_part;
     use rayon::prelude::*;
-    let Some(dir) = common::shared_data("fisheye2") else {
+    let Some((_, files)) = common::fisheye2_images() else {
         return;
     };
     let target = common::board6x8();
-    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
     let results: Vec<_> = files
         .par_iter()
         .map(|f| {
@@ -188,11 +176,10 @@ fn parts_of_real_boards_agree_with_the_whole_board() {
 fn detections_do_not_depend_on_what_ran_before() {
     use hmdkit::target::part::detect_board_or_part;
     use rayon::prelude::*;
-    let Some(dir) = common::shared_data("fisheye2") else {
+    let Some((_, files)) = common::fisheye2_images() else {
         return;
     };
     let target = common::board6x8();
-    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
     // Cut images: where the whole board is not found, SB is run again for a part.
     let mut imgs = Vec::new();
     for f in &files {
@@ -234,11 +221,10 @@ fn detections_do_not_depend_on_what_ran_before() {
 /// the reference.
 #[test]
 fn the_trail_fit_finds_no_trail_on_sharp_real_images() {
-    let Some(dir) = common::shared_data("fisheye2") else {
+    let Some((dir, files)) = common::fisheye2_images() else {
         return;
     };
     let target = common::board6x8();
-    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
     for f in &files {
         let img = hmdkit::imageio::read_gray(f).unwrap();
         let Some(d) = hmdkit::target::detect::detect_board(&img, &target).unwrap() else {

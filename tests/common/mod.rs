@@ -46,6 +46,26 @@ pub fn shared_data(name: &str) -> Option<PathBuf> {
     }
 }
 
+/// The real images of `../shared/data/fisheye2`: the folder and its image files, or `None`
+/// (said loudly) where the shared data is missing.
+pub fn fisheye2_images() -> Option<(PathBuf, Vec<PathBuf>)> {
+    let dir = shared_data("fisheye2")?;
+    let files = hmdkit::calib::pipeline::list_images(&dir).unwrap();
+    Some((dir, files))
+}
+
+/// The detections of `files`, whole boards or, where none is found, the largest part.
+pub fn detect_with_parts(
+    files: &[PathBuf],
+    target: &Target,
+) -> hmdkit::calib::pipeline::Detections {
+    let how = hmdkit::calib::pipeline::FolderDetection {
+        parts: true,
+        trails: false,
+    };
+    hmdkit::calib::pipeline::detect_folder(files, target, None, how, true).unwrap()
+}
+
 /// A fresh temporary folder.
 pub fn tmp() -> tempfile::TempDir {
     tempfile::tempdir().unwrap()
