@@ -5,7 +5,9 @@
 mod common;
 
 use hmdkit::calib::event_corners::detect_on_frame;
-use hmdkit::calib::event_frames::{EventFrameOptions, find_moments, polarity_balance, reconstruct};
+use hmdkit::calib::event_frames::{
+    EventFrameOptions, carries, find_moments, first_flow, polarity_balance, reconstruct,
+};
 use hmdkit::camera::CameraModel;
 use hmdkit::events::Event;
 use hmdkit::synth::RenderOptions;
@@ -192,6 +194,27 @@ fn moments_are_the_slides_and_carries() {
     }
     // Slides and carries, nothing in the holds.
     assert_eq!(moments.len(), 2 * s.slides.len() - 1, "{moments:?}");
+    // Told apart by the board's speed in each moment's first flow fit: every moment over a
+    // slide is a slide, every other one a carry.
+    let balance = polarity_balance(&s.events, (640, 480));
+    let opts = EventFrameOptions::default();
+    let speeds: Vec<Option<f64>> = moments
+        .iter()
+        .map(|m| {
+            first_flow(&s.events, (640, 480), *m, &opts, Some(&balance))
+                .unwrap()
+                .map(|f| f.speed_px_per_ms)
+        })
+        .collect();
+    let carry = carries(&speeds);
+    for ((m, c), v) in moments.iter().zip(&carry).zip(&speeds) {
+        let slide = s
+            .slides
+            .iter()
+            .any(|sl| m.0 < sl.t_end_us && m.1 > sl.t_start_us);
+        eprintln!("moment {m:?}: {v:?} px/ms, slide {slide}, carry {c}");
+        assert_eq!(*c, !slide, "moment {m:?} at {v:?} px/ms");
+    }
 }
 
 fn write_session(dir: &std::path::Path, s: &Session, name: &str) -> std::path::PathBuf {

@@ -133,7 +133,9 @@ pub fn bootstrap(
                 add_view_corners(&mut problem, &name, &views[k], board, keep, rho_lim, opts);
             }
             fix_gauge(&mut problem, opts);
-            problem.solve(opts.max_iterations.min(30)).ok()?;
+            // Stopped at a cost change of 1e-6: the parameters then sit far closer to the
+            // resample's optimum than the resamples' spread.
+            problem.solve_to(opts.max_iterations.min(30), 1e-6).ok()?;
             let v: Vec<f64> = problem.values["intr"].iter().copied().collect();
             v.iter().all(|x| x.is_finite()).then_some(v)
         })

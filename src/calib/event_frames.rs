@@ -45,6 +45,9 @@ pub struct EventFrameOptions {
     /// Each moment's view is where its motion ends, from images along it
     /// ([`super::event_rest`]): the floor board of the hand-eye chain.
     pub at_rest: bool,
+    /// Calibrate from the carries between slides too ([`carries`]); by default found moments
+    /// that move far faster than the rest are left out.
+    pub keep_carries: bool,
 }
 
 impl Default for EventFrameOptions {
@@ -58,6 +61,7 @@ impl Default for EventFrameOptions {
             leak_px: 30.0,
             refine_on_events: true,
             at_rest: false,
+            keep_carries: false,
         }
     }
 }
@@ -142,6 +146,40 @@ pub fn find_moments(events: &[Event], opts: &EventFrameOptions) -> Vec<(i64, i64
         out.push((first.t_us + start * bin_us, first.t_us + (end + 1) * bin_us));
     }
     out
+}
+
+/// How much faster the carries between slides move than the slides themselves, at least:
+/// in the sessions measured (docs/intrinsics.md) slides move the board's image 0.02-0.12
+/// px/ms and carries 1-16 px/ms, 8 times the fastest slide or more.
+pub const CARRY_SPEED_RATIO: f64 = 5.0;
+
+/// Which moments are carries, from each moment's board speed on its image (pixels per
+/// millisecond; `None` where no image was made): sorted, the speeds split at the largest ratio
+/// between neighbours; where that ratio is at least [`CARRY_SPEED_RATIO`] and at least three
+/// moments are slower, the faster ones are carries. Otherwise none is: every moment is then of
+/// one kind. Carries are fast and turn the board, so their images fit the flow's affine model
+/// less well than a slide's, and calibrating on them biased the model (docs/intrinsics.md).
+pub fn carries(speed_px_per_ms: &[Option<f64>]) -> Vec<bool> {
+    let mut v: Vec<f64> = speed_px_per_ms
+        .iter()
+        .flatten()
+        .copied()
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .collect();
+    v.sort_by(f64::total_cmp);
+    let split = (3..v.len())
+        .map(|k| (v[k] / v[k - 1], k))
+        .max_by(|a, b| a.0.total_cmp(&b.0));
+    match split {
+        Some((ratio, k)) if ratio >= CARRY_SPEED_RATIO => {
+            let limit = v[k - 1];
+            speed_px_per_ms
+                .iter()
+                .map(|s| s.is_some_and(|s| s > limit))
+                .collect()
+        }
+        _ => vec![false; speed_px_per_ms.len()],
+    }
 }
 
 /// Weight of each pixel's OFF events relative to its ON events, so that a pixel's ON and OFF
@@ -405,12 +443,10 @@ fn vote(img: &mut [f32], w: usize, h: usize, x: f32, y: f32, wt: f32) -> bool {
 /// The optimiser evaluates it hundreds of times per image, so the events it uses are copied
 /// once with their offsets from the flow's centre, and one image buffer is reused.
 struct Contrast {
-    /// Per event: `x, y, t` (as in [`Windowed`]) and `(x, y)` minus the flow's centre, per
-    /// 100 px (the affine part's unit, [`flow`]).
+    /// Per event: `x, y` in the crop, `t` (as in [`Windowed`]) and `(x, y)` minus the flow's
+    /// centre, per 100 px (the affine part's unit, [`flow`]).
     ev: Vec<[f32; 5]>,
-    /// The crop: origin and size, pixels.
-    x0: f32,
-    y0: f32,
+    /// The crop's size, pixels.
     cw: usize,
     ch: usize,
     img: std::cell::RefCell<Vec<f32>>,
@@ -435,10 +471,12 @@ impl Contrast {
         let (x0, y0) = ((x0 - margin).floor(), (y0 - margin).floor());
         let cw = (x1 + margin - x0).ceil().max(2.0) as usize + 2;
         let ch = (y1 + margin - y0).ceil().max(2.0) as usize + 2;
+        let ev = ev
+            .into_iter()
+            .map(|e| [e[0] - x0, e[1] - y0, e[2], e[3], e[4]])
+            .collect();
         Self {
             ev,
-            x0,
-            y0,
             cw,
             ch,
             img: std::cell::RefCell::new(vec![0f32; cw * ch]),
@@ -451,18 +489,42 @@ impl CostFunction for Contrast {
     type Output = f64;
     fn cost(&self, p: &Self::Param) -> std::result::Result<f64, argmin::core::Error> {
         let (cw, ch) = (self.cw, self.ch);
-        let mut img = self.img.borrow_mut();
+        let mut guard = self.img.borrow_mut();
+        let img = guard.as_mut_slice();
         img.fill(0.0);
         let a = |i: usize| p.get(i).copied().unwrap_or(0.0) as f32;
         let (a0, a1, a2, a3, a4, a5) = (a(0), a(1), a(2), a(3), a(4), a(5));
+        let (xmax, ymax) = ((cw - 1) as f32, (ch - 1) as f32);
         let mut n = 0usize;
         for e in &self.ev {
             // The flow of [`flow`], on the offsets computed once.
             let (vx, vy) = (a0 + a2 * e[3] + a3 * e[4], a1 + a4 * e[3] + a5 * e[4]);
-            let (x, y) = (e[0] - vx * e[2] - self.x0, e[1] - vy * e[2] - self.y0);
-            n += usize::from(vote(&mut img, cw, ch, x, y, 1.0));
+            let (x, y) = (e[0] - vx * e[2], e[1] - vy * e[2]);
+            // [`vote`] inlined on two row slices, so that the four adds need no further
+            // bounds checks: this loop is most of `intrinsics --events`' time.
+            if !(x >= 0.0 && y >= 0.0 && x < xmax && y < ymax) {
+                continue;
+            }
+            let (xi, yi) = (x as usize, y as usize);
+            let (fx, fy) = (x - xi as f32, y - yi as f32);
+            let (r0, r1) = img[yi * cw + xi..].split_at_mut(cw);
+            let (top, bottom) = (1.0 - fy, fy);
+            r0[0] += (1.0 - fx) * top;
+            r0[1] += fx * top;
+            r1[0] += (1.0 - fx) * bottom;
+            r1[1] += fx * bottom;
+            n += 1;
         }
-        let s2: f64 = img.iter().map(|&v| (v * v) as f64).sum();
+        // Eight sums side by side: one chain of dependent adds would wait on itself.
+        let mut acc = [0f64; 8];
+        let chunks = img.chunks_exact(8);
+        let rest: f64 = chunks.remainder().iter().map(|&v| (v * v) as f64).sum();
+        for c in chunks {
+            for k in 0..8 {
+                acc[k] += (c[k] * c[k]) as f64;
+            }
+        }
+        let s2 = acc.iter().sum::<f64>() + rest;
         Ok(-s2 / n.max(1) as f64)
     }
 }
@@ -549,7 +611,12 @@ fn estimate_flow(win: &Windowed, half_ms: f64, warm: Option<&[f64]>) -> Result<V
     };
     let speed = start[0].hypot(start[1]).max(cell);
     let (t, a) = (0.1 * speed, 0.1 * speed);
-    nelder_mead(problem(), start, &[t, t, a, a, a, a], 150)
+    // Coarse to fine: most iterations on a quarter of the events, the last on all of them
+    // from a smaller simplex.
+    let coarse = Contrast::new(win, (win.ev.len() / 5_000).max(1), 25.0);
+    let p = nelder_mead(coarse, start, &[t, t, a, a, a, a], 100)?;
+    let (t, a) = (0.3 * t, 0.3 * a);
+    nelder_mead(problem(), p, &[t, t, a, a, a, a], 50)
 }
 
 /// Integrate the signed warped-event image along the flow from both sides with a leak:
@@ -689,6 +756,7 @@ struct Resolved<'a> {
     /// The reference on the progress clock, milliseconds.
     ref_progress_ms: f64,
     max_half_ms: f64,
+    moment: (i64, i64),
 }
 
 impl<'a> Resolved<'a> {
@@ -699,6 +767,7 @@ impl<'a> Resolved<'a> {
                 t_ref: moment.0 + (moment.1 - moment.0) / 2,
                 ref_progress_ms: 0.0,
                 max_half_ms: 0.5 * ((moment.1 - moment.0) as f64 * 1e-3).max(2.0),
+                moment,
             },
             Timebase::Progress { clock, at } => {
                 let at = at.clamp(0.0, 1.0);
@@ -708,6 +777,7 @@ impl<'a> Resolved<'a> {
                     t_ref: clock.time_at(r),
                     ref_progress_ms: r,
                     max_half_ms: (at.min(1.0 - at) * clock.end_ms()).max(1.0),
+                    moment,
                 }
             }
         }
@@ -747,6 +817,92 @@ pub fn reconstruct(
     reconstruct_at(events, sensor, moment, Timebase::Real, opts, balance)
 }
 
+/// The first flow fit of a moment's image at its middle ([`first_flow`]): enough to tell a
+/// carry from a slide ([`carries`]) before the rest of the image is made
+/// ([`reconstruct_from`]).
+#[derive(Debug, Clone)]
+pub struct FirstFlow {
+    half_ms: f64,
+    flow: Vec<f64>,
+    /// The fastest board pixel's speed on the image, pixels per millisecond.
+    pub speed_px_per_ms: f64,
+    /// Events in the fitted window.
+    pub events: usize,
+}
+
+impl FirstFlow {
+    /// What was measured of the moment `(t_start, t_end)` this fit belongs to, for a moment
+    /// whose image is not made (a carry).
+    pub fn moment(&self, (t_start_us, t_end_us): (i64, i64)) -> Moment {
+        let p = |i: usize| self.flow.get(i).copied().unwrap_or(0.0);
+        Moment {
+            t_start_us,
+            t_end_us,
+            t_ref_us: t_start_us + (t_end_us - t_start_us) / 2,
+            window_ms: 2.0 * self.half_ms,
+            events: self.events,
+            flow_px_per_ms: [p(0), p(1)],
+            flow_affine: [p(2), p(3), p(4), p(5)],
+            shift_px: self.speed_px_per_ms * 2.0 * self.half_ms,
+        }
+    }
+}
+
+/// The largest displacement of `win`'s events (a sample of them) over a window of
+/// `2 half_ms` under the flow `p`, pixels.
+fn largest_shift(win: &Windowed, p: &[f64], half_ms: f64) -> f64 {
+    win.ev
+        .iter()
+        .step_by((win.ev.len() / 2000).max(1))
+        .map(|e| {
+            let (vx, vy) = flow(p, win.centre, e[0], e[1]);
+            (vx.hypot(vy) as f64) * 2.0 * half_ms
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The first flow fit of the moment `(t_start, t_end)` at its middle; `None` where the window
+/// holds too few events for an image.
+pub fn first_flow(
+    events: &[Event],
+    sensor: (u32, u32),
+    moment: (i64, i64),
+    opts: &EventFrameOptions,
+    balance: Option<&[f32]>,
+) -> Result<Option<FirstFlow>> {
+    let r = Resolved::new(Timebase::Real, moment);
+    Ok(
+        fit_first(events, sensor, &r, Timebase::Real, opts, balance)?.map(
+            |(half_ms, win, flow)| FirstFlow {
+                half_ms,
+                speed_px_per_ms: largest_shift(&win, &flow, half_ms) / (2.0 * half_ms),
+                events: win.ev.len(),
+                flow,
+            },
+        ),
+    )
+}
+
+/// [`reconstruct`], going on from the moment's [`first_flow`].
+pub fn reconstruct_from(
+    events: &[Event],
+    sensor: (u32, u32),
+    moment: (i64, i64),
+    opts: &EventFrameOptions,
+    balance: Option<&[f32]>,
+    first: FirstFlow,
+) -> Result<Option<Frame>> {
+    reconstruct_with(
+        events,
+        sensor,
+        moment,
+        Timebase::Real,
+        opts,
+        balance,
+        Some(first),
+    )
+}
+
 /// The image of a moment at the time `base` says, with what was measured. The window is
 /// symmetric about that time, so flow errors blur edges without shifting them.
 pub fn reconstruct_at(
@@ -757,35 +913,61 @@ pub fn reconstruct_at(
     opts: &EventFrameOptions,
     balance: Option<&[f32]>,
 ) -> Result<Option<Frame>> {
+    reconstruct_with(events, sensor, moment, base, opts, balance, None)
+}
+
+/// The first window of a moment and its flow: `(half window ms, window, flow)`.
+fn fit_first(
+    events: &[Event],
+    sensor: (u32, u32),
+    r: &Resolved<'_>,
+    base: Timebase<'_>,
+    opts: &EventFrameOptions,
+    balance: Option<&[f32]>,
+) -> Result<Option<(f64, Windowed, Vec<f64>)>> {
     let (w, h) = (sensor.0 as usize, sensor.1 as usize);
     if w < 8 || h < 8 {
         bail!("sensor {}x{} is too small", w, h);
     }
+    let half_ms = match (opts.window_ms, base) {
+        (Some(m), Timebase::Real) => m / 2.0,
+        (Some(m), Timebase::Progress { .. }) => (m / 2.0).min(r.max_half_ms),
+        (None, Timebase::Real) => initial_half_window_ms(events, r.t_ref, r.moment),
+        (None, Timebase::Progress { .. }) => 0.5 * r.max_half_ms,
+    };
+    let win = window(events, r.bounds(half_ms), &|t| r.rel_ms(t), sensor, balance);
+    if win.ev.len() < 500 {
+        return Ok(None);
+    }
+    let p = estimate_flow(&dense_events(&win, w, h), half_ms, None)?;
+    Ok(Some((half_ms, win, p)))
+}
+
+fn reconstruct_with(
+    events: &[Event],
+    sensor: (u32, u32),
+    moment: (i64, i64),
+    base: Timebase<'_>,
+    opts: &EventFrameOptions,
+    balance: Option<&[f32]>,
+    first: Option<FirstFlow>,
+) -> Result<Option<Frame>> {
+    let (w, h) = (sensor.0 as usize, sensor.1 as usize);
     let r = Resolved::new(base, moment);
     let (t_ref, max_half_ms) = (r.t_ref, r.max_half_ms);
     let rel_ms = |t: f64| r.rel_ms(t);
     let bounds = |half_ms: f64| r.bounds(half_ms);
-    let mut half_ms = match (opts.window_ms, base) {
-        (Some(m), Timebase::Real) => m / 2.0,
-        (Some(m), Timebase::Progress { .. }) => (m / 2.0).min(max_half_ms),
-        (None, Timebase::Real) => initial_half_window_ms(events, t_ref, moment),
-        (None, Timebase::Progress { .. }) => 0.5 * max_half_ms,
+    let fitted = match first {
+        Some(f) => {
+            let win = window(events, bounds(f.half_ms), &rel_ms, sensor, balance);
+            (win.ev.len() >= 500).then_some((f.half_ms, win, f.flow))
+        }
+        None => fit_first(events, sensor, &r, base, opts, balance)?,
     };
-    let mut win = window(events, bounds(half_ms), &rel_ms, sensor, balance);
-    if win.ev.len() < 500 {
+    let Some((mut half_ms, mut win, mut p)) = fitted else {
         return Ok(None);
-    }
-    let mut p = estimate_flow(&dense_events(&win, w, h), half_ms, None)?;
-    let shift = |win: &Windowed, p: &[f64], half_ms: f64| {
-        win.ev
-            .iter()
-            .step_by((win.ev.len() / 2000).max(1))
-            .map(|e| {
-                let (vx, vy) = flow(p, win.centre, e[0], e[1]);
-                (vx.hypot(vy) as f64) * 2.0 * half_ms
-            })
-            .fold(0.0, f64::max)
     };
+    let shift = largest_shift;
     if opts.window_ms.is_none() {
         // Rescale the window so the fastest part moves `shift_px`, and fit again.
         for _ in 0..2 {
@@ -943,6 +1125,30 @@ mod tests {
                 on: rng.random_bool(0.5),
             })
             .collect()
+    }
+
+    #[test]
+    fn carries_are_the_moments_far_faster_than_the_slides() {
+        // Speeds of a simulated session (px/ms): slides, carries, a moment without an image.
+        let slides = [0.021, 0.09, 0.044, 0.057, 0.033];
+        let fast = [1.1, 5.1, 15.8, 2.2];
+        let speeds: Vec<Option<f64>> = slides
+            .iter()
+            .chain(&fast)
+            .map(|&s| Some(s))
+            .chain([None])
+            .collect();
+        let c = carries(&speeds);
+        assert_eq!(c, [[false; 5].as_slice(), &[true; 4], &[false]].concat());
+        // One kind of moment only, spread over a few times in speed: nothing is a carry.
+        let even: Vec<Option<f64>> = [0.02, 0.03, 0.05, 0.06, 0.08, 0.1]
+            .iter()
+            .map(|&s| Some(s))
+            .collect();
+        assert!(carries(&even).iter().all(|c| !c));
+        // Fewer than three slower moments: no split.
+        let two = [Some(0.02), Some(0.03), Some(2.0), Some(3.0), Some(4.0)];
+        assert!(carries(&two).iter().all(|c| !c));
     }
 
     #[test]

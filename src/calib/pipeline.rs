@@ -22,7 +22,8 @@ use crate::target::part::detect_board_or_part;
 #[derive(Debug, Clone, Serialize)]
 pub struct ImageStatus {
     pub image: String,
-    /// `found`, `not_found` or `duplicate_of:<name>`.
+    /// `found`, `not_found` or `duplicate_of:<name>`; for the moments of a recording also
+    /// `too_few_events` and `carry` (left out: [`super::event_frames::carries`]).
     pub status: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detector: Option<Detector>,
@@ -473,7 +474,7 @@ pub fn detect_recording(
     debug_dir: Option<&Path>,
     quiet: bool,
 ) -> Result<(Detections, Vec<super::event_frames::Moment>, f64)> {
-    use super::event_frames::{find_moments, reconstruct};
+    use super::event_frames::{carries, find_moments, first_flow, reconstruct, reconstruct_from};
     let t0 = std::time::Instant::now();
     let moments = match &opts.slides {
         Some(s) => {
@@ -487,23 +488,63 @@ pub fn detect_recording(
     let balance = super::event_frames::polarity_balance(&rec.events, rec.sensor);
     let segment_s = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
-    let pb = crate::util::progress(moments.len() as u64, "reconstructing", quiet);
+    // Found moments are told apart first, from their first flow fit, so that no image is made
+    // of a carry. Moments given by hand are the user's choice, and at rest (the floor board)
+    // every moment is a move to a view.
+    let classify = opts.slides.is_none() && !opts.at_rest && !opts.keep_carries;
+    let passes = if classify { 2 } else { 1 };
+    let pb = crate::util::progress(passes * moments.len() as u64, "reconstructing", quiet);
+    let firsts: Vec<Option<super::event_frames::FirstFlow>> = if classify {
+        moments
+            .par_iter()
+            .map(|m| {
+                let f = first_flow(&rec.events, rec.sensor, *m, opts, Some(&balance));
+                pb.inc(1);
+                f
+            })
+            .collect::<Result<_>>()?
+    } else {
+        Vec::new()
+    };
+    let carry = match classify {
+        true => carries(
+            &firsts
+                .iter()
+                .map(|f| f.as_ref().map(|f| f.speed_px_per_ms))
+                .collect::<Vec<_>>(),
+        ),
+        false => vec![false; moments.len()],
+    };
     // Per moment, its images and the progress fraction each shows (one, at the middle,
     // unless the view is where the motion ends), and the time the view shows.
     type Made = Option<(Vec<(f64, super::event_frames::Frame)>, i64)>;
     let made: Vec<Made> = moments
         .par_iter()
-        .map(|m| {
-            let r = if opts.at_rest {
-                super::event_rest::slide_frames(&rec.events, rec.sensor, *m, opts, Some(&balance))
-                    .map(|s| s.map(|s| (s.frames, s.t_rest_us)))
-            } else {
-                reconstruct(&rec.events, rec.sensor, *m, opts, Some(&balance)).map(|f| {
-                    f.map(|f| {
-                        let t = f.moment.t_ref_us;
-                        (vec![(0.5, f)], t)
-                    })
+        .enumerate()
+        .map(|(k, m)| {
+            if carry[k] {
+                pb.inc(1);
+                return Ok(None);
+            }
+            let one = |f: Option<super::event_frames::Frame>| {
+                f.map(|f| {
+                    let t = f.moment.t_ref_us;
+                    (vec![(0.5, f)], t)
                 })
+            };
+            let balance = Some(balance.as_slice());
+            let r = if opts.at_rest {
+                super::event_rest::slide_frames(&rec.events, rec.sensor, *m, opts, balance)
+                    .map(|s| s.map(|s| (s.frames, s.t_rest_us)))
+            } else if classify {
+                match firsts[k].clone() {
+                    Some(f) => {
+                        reconstruct_from(&rec.events, rec.sensor, *m, opts, balance, f).map(one)
+                    }
+                    None => Ok(None),
+                }
+            } else {
+                reconstruct(&rec.events, rec.sensor, *m, opts, balance).map(one)
             };
             pb.inc(1);
             r.map(|m| m.filter(|(frames, _)| !frames.is_empty()))
@@ -535,7 +576,7 @@ pub fn detect_recording(
     let mut views = Vec::new();
     let mut status = Vec::new();
     let mut kept = Vec::new();
-    for (k, (m, d)) in made.into_iter().zip(found).enumerate() {
+    for (k, ((m, d), carry)) in made.into_iter().zip(found).zip(carry).enumerate() {
         let name = format!("moment_{k:03}");
         if let (Some(dir), Some((frames, _))) = (debug_dir, &m) {
             for (at, f) in frames.iter().filter(|_| frames.len() > 1) {
@@ -549,6 +590,7 @@ pub fn detect_recording(
             crate::imageio::write_png_mat(&dir.join(format!("{name}_corners.png")), &o)?;
         }
         let st = match (&m, &d) {
+            (None, _) if carry => "carry",
             (None, _) => "too_few_events",
             (Some(_), None) => "not_found",
             (Some(_), Some(_)) => "found",
@@ -572,15 +614,19 @@ pub fn detect_recording(
                 moment.t_ref_us = t_view;
                 moment
             }
-            None => super::event_frames::Moment {
-                t_start_us: a,
-                t_end_us: b,
-                t_ref_us: a + (b - a) / 2,
-                window_ms: 0.0,
-                events: 0,
-                flow_px_per_ms: [0.0; 2],
-                flow_affine: [0.0; 4],
-                shift_px: 0.0,
+            None => match firsts.get(k).and_then(Option::as_ref) {
+                // A carry: what its first fit measured.
+                Some(f) => f.moment((a, b)),
+                None => super::event_frames::Moment {
+                    t_start_us: a,
+                    t_end_us: b,
+                    t_ref_us: a + (b - a) / 2,
+                    window_ms: 0.0,
+                    events: 0,
+                    flow_px_per_ms: [0.0; 2],
+                    flow_affine: [0.0; 4],
+                    shift_px: 0.0,
+                },
             },
         });
     }
@@ -652,9 +698,13 @@ pub fn calibrate_moments(
             (rec.last_t_us - rec.first_t_us) as f64 * 1e-6
         );
     }
+    let carries = match det.status.iter().filter(|s| s.status == "carry").count() {
+        0 => String::new(),
+        n => format!(" ({n} of them carries between slides, left out: --keep-carries uses them)"),
+    };
     if found == 0 {
         bail!(
-            "{}: the {}x{} board '{}' was not found in any of the {} moment(s) of motion; check the target file, or look at the images --debug-dir writes",
+            "{}: the {}x{} board '{}' was not found in any of the {} moment(s) of motion{carries}; check the target file, or look at the images --debug-dir writes",
             path.display(),
             target.inner_corners.rows,
             target.inner_corners.cols,
@@ -664,7 +714,7 @@ pub fn calibrate_moments(
     }
     if found < 3 {
         bail!(
-            "{}: the board was found in only {found} of {} moment(s); at least 3 views are needed (slide the board in more places)",
+            "{}: the board was found in only {found} of {} moment(s){carries}; at least 3 views are needed (slide the board in more places)",
             path.display(),
             rec.moments.len()
         );

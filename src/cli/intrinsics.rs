@@ -44,6 +44,11 @@ pub struct Args {
     /// (default: found from the event rate).
     #[arg(long, requires = "events")]
     slides: Option<String>,
+    /// Events: calibrate from the carries between slides too. By default found moments that
+    /// move far faster than the others (carries: fast, turning) are left out; they biased the
+    /// model in simulated sessions.
+    #[arg(long, requires = "events", conflicts_with = "slides")]
+    keep_carries: bool,
     /// Output camera file.
     #[arg(short, long)]
     out: PathBuf,
@@ -112,9 +117,9 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         (None, Some(path)) => {
             let mut fo = EventFrameOptions {
                 window_ms: a.window_ms,
+                keep_carries: a.keep_carries,
                 ..Default::default()
             };
-
             if let Some(s) = &a.slides {
                 fo.slides = Some(parse_slides(s)?);
             }
@@ -268,9 +273,14 @@ pub(crate) fn parse_slides(s: &str) -> Result<Vec<(i64, i64)>> {
 }
 
 pub(crate) fn print_moments(det: &Detections, r: &RecordingReport) {
-    let found = det.status.iter().filter(|s| s.status == "found").count();
+    let count = |st: &str| det.status.iter().filter(|s| s.status == st).count();
+    let (found, carries) = (count("found"), count("carry"));
+    let left_out = match carries {
+        0 => String::new(),
+        n => format!(" ({n} carries between slides left out; --keep-carries uses them)"),
+    };
     println!(
-        "{} events, {} moment(s) of motion; board found in {found}",
+        "{} events, {} moment(s) of motion; board found in {found}{left_out}",
         r.events,
         r.moments.len()
     );

@@ -149,6 +149,11 @@ pub struct BoardArgs {
     /// Raw stream: slide duration, seconds.
     #[arg(long, default_value_t = RawOptions::default().slide_s)]
     slide_s: f64,
+    /// Raw stream: largest board motion between rendered sub-frames while carrying the board
+    /// to the next view, pixels (slides use 0.5). Smaller is closer to a real sensor, and
+    /// slower to simulate.
+    #[arg(long, default_value_t = RawOptions::default().carry_step_px)]
+    carry_step_px: f64,
 }
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
@@ -232,6 +237,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                     noise_hz: a.noise_hz,
                     slide_m: a.slide_m,
                     slide_s: a.slide_s,
+                    carry_step_px: a.carry_step_px,
                     one_direction: a.one_direction,
                     ..RawOptions::default()
                 };

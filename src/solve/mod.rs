@@ -72,12 +72,23 @@ impl Problem {
 
     /// Run Levenberg-Marquardt from the current values.
     pub fn solve(&mut self, max_iterations: usize) -> Result<SolveReport> {
+        self.solve_to(max_iterations, 1e-10)
+    }
+
+    /// [`Problem::solve`], stopping once an iteration lowers the cost by less than
+    /// `min_rel_decrease` of it: refits that start at a solution (a bootstrap's) need far less
+    /// than a solve's full tolerance.
+    pub fn solve_to(
+        &mut self,
+        max_iterations: usize,
+        min_rel_decrease: f64,
+    ) -> Result<SolveReport> {
         let blocks = self.inner.initialize_parameter_blocks(&self.values);
         let initial_cost = self.inner.compute_cost(&blocks);
         let opts = tiny_solver::OptimizerOptions {
             max_iteration: max_iterations,
             min_abs_error_decrease_threshold: 1e-12,
-            min_rel_error_decrease_threshold: 1e-10,
+            min_rel_error_decrease_threshold: min_rel_decrease,
             min_error_threshold: 1e-20,
             ..Default::default()
         };

@@ -166,6 +166,12 @@ pub fn simulate_session<R: Rng>(
         opts.slide_s > 0.0 && opts.hold_s >= 0.0 && opts.carry_s > 0.0,
         "slide and carry durations must be positive"
     );
+    ensure!(
+        opts.max_step_px >= 0.05 && opts.carry_step_px >= 0.05,
+        "the sub-frame steps must be at least 0.05 px (got {} and {} px)",
+        opts.max_step_px,
+        opts.carry_step_px
+    );
     let (w, h) = cam.image_size();
     let rays = RayCache::new(cam, 2);
     let mut pieces: Vec<(Piece, f64, f64)> = Vec::new(); // (piece, duration s, step px)
