@@ -421,19 +421,20 @@ fn warped_image(
 }
 
 /// Add `wt` at `(x, y)` of a `w x h` image, shared bilinearly among the four nearest pixels;
-/// `false` (nothing added) outside.
+/// `false` (nothing added) outside. The four adds go to two row slices, so that they need no
+/// further bounds checks: this is the inner loop of the contrast's every evaluation.
 #[inline(always)]
 fn vote(img: &mut [f32], w: usize, h: usize, x: f32, y: f32, wt: f32) -> bool {
-    if x < 0.0 || y < 0.0 || x >= (w - 1) as f32 || y >= (h - 1) as f32 {
+    if !(x >= 0.0 && y >= 0.0 && x < (w - 1) as f32 && y < (h - 1) as f32) {
         return false;
     }
     let (x0, y0) = (x as usize, y as usize);
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let i = y0 * w + x0;
-    img[i] += wt * (1.0 - fx) * (1.0 - fy);
-    img[i + 1] += wt * fx * (1.0 - fy);
-    img[i + w] += wt * (1.0 - fx) * fy;
-    img[i + w + 1] += wt * fx * fy;
+    let (r0, r1) = img[y0 * w + x0..].split_at_mut(w);
+    r0[0] += wt * (1.0 - fx) * (1.0 - fy);
+    r0[1] += wt * fx * (1.0 - fy);
+    r1[0] += wt * (1.0 - fx) * fy;
+    r1[1] += wt * fx * fy;
     true
 }
 
@@ -494,26 +495,12 @@ impl CostFunction for Contrast {
         img.fill(0.0);
         let a = |i: usize| p.get(i).copied().unwrap_or(0.0) as f32;
         let (a0, a1, a2, a3, a4, a5) = (a(0), a(1), a(2), a(3), a(4), a(5));
-        let (xmax, ymax) = ((cw - 1) as f32, (ch - 1) as f32);
         let mut n = 0usize;
         for e in &self.ev {
             // The flow of [`flow`], on the offsets computed once.
             let (vx, vy) = (a0 + a2 * e[3] + a3 * e[4], a1 + a4 * e[3] + a5 * e[4]);
             let (x, y) = (e[0] - vx * e[2], e[1] - vy * e[2]);
-            // [`vote`] inlined on two row slices, so that the four adds need no further
-            // bounds checks: this loop is most of `intrinsics --events`' time.
-            if !(x >= 0.0 && y >= 0.0 && x < xmax && y < ymax) {
-                continue;
-            }
-            let (xi, yi) = (x as usize, y as usize);
-            let (fx, fy) = (x - xi as f32, y - yi as f32);
-            let (r0, r1) = img[yi * cw + xi..].split_at_mut(cw);
-            let (top, bottom) = (1.0 - fy, fy);
-            r0[0] += (1.0 - fx) * top;
-            r0[1] += fx * top;
-            r1[0] += (1.0 - fx) * bottom;
-            r1[1] += fx * bottom;
-            n += 1;
+            n += usize::from(vote(img, cw, ch, x, y, 1.0));
         }
         // Eight sums side by side: one chain of dependent adds would wait on itself.
         let mut acc = [0f64; 8];
@@ -967,11 +954,10 @@ fn reconstruct_with(
     let Some((mut half_ms, mut win, mut p)) = fitted else {
         return Ok(None);
     };
-    let shift = largest_shift;
     if opts.window_ms.is_none() {
         // Rescale the window so the fastest part moves `shift_px`, and fit again.
         for _ in 0..2 {
-            let s = shift(&win, &p, half_ms).max(1e-3);
+            let s = largest_shift(&win, &p, half_ms).max(1e-3);
             let next = (half_ms * opts.shift_px / s).clamp(0.5, max_half_ms);
             if (next / half_ms - 1.0).abs() < 0.15 {
                 break;
@@ -1039,7 +1025,7 @@ fn reconstruct_with(
             (u.clamp(0.0, 1.0) * 255.0).round() as u8
         })
         .collect();
-    let shift_px = shift(&win, &p, half_ms);
+    let shift_px = largest_shift(&win, &p, half_ms);
     let (mut bx0, mut by0, mut bx1, mut by1) = (w, h, 0, 0);
     for (i, _) in support.iter().enumerate().filter(|(_, s)| **s) {
         let (x, y) = (i % w, i / w);
