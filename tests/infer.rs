@@ -1115,3 +1115,27 @@ fn live_tcp_input_under_abuse() {
     eprintln!("peak RSS of hmdkit children: {peak_mb:.0} MB");
     assert!(peak_mb < 1024.0, "{peak_mb} MB");
 }
+
+/// `bench run`'s latency table runs every stride live from a loopback DV network stream too,
+/// in the model `run` picks for live input (whole at 33 ms, the two halves at 7 ms).
+#[test]
+fn bench_latency_table_has_live_tcp_rows() {
+    let dir = tmp();
+    let model = fixture_model();
+    let (out, _) = hmdkit_ok_both(
+        dir.path(),
+        &[
+            "bench",
+            "run",
+            "--model",
+            model.to_str().unwrap(),
+            "--latency-only",
+            "--realtime-s",
+            "0.5",
+        ],
+    );
+    let live: Vec<&str> = out.lines().filter(|l| l.contains("live TCP")).collect();
+    assert_eq!(live.len(), 2, "{out}");
+    assert!(live[0].contains("| whole | 33 ms |"), "{out}");
+    assert!(live[1].contains("| two halves | 7 ms |"), "{out}");
+}

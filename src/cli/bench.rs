@@ -124,7 +124,8 @@ On a CPU with AVX-512, HMDKIT_AVX512=0 keeps hmdkit's AVX2 kernels, to compare t
         /// Print tract's time per operator type (one thread) and the slowest nodes, then stop.
         #[arg(long)]
         profile: bool,
-        /// Seconds of real-time replay for the latency table (0: none).
+        /// Seconds of real-time replay, and of live loopback TCP input, for the latency table (0:
+        /// none).
         #[arg(long, default_value_t = 10.0)]
         realtime_s: f64,
         /// Only the latency table.
@@ -796,7 +797,8 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
 }
 
 /// A synthetic recording of `windows` windows of 33 ms, 20 000 events each, into `path`.
-fn synthetic_recording(path: &std::path::Path, windows: i64, s: &mut u64) -> Result<()> {
+/// 20 000 random 640x480 events per 33 ms, evenly spaced in time, for `windows` windows.
+fn synthetic_events(windows: i64, s: &mut u64) -> Vec<crate::events::Event> {
     let mut events = Vec::new();
     for k in 0..windows {
         for i in 0..20_000i64 {
@@ -806,6 +808,11 @@ fn synthetic_recording(path: &std::path::Path, windows: i64, s: &mut u64) -> Res
             ));
         }
     }
+    events
+}
+
+fn synthetic_recording(path: &std::path::Path, windows: i64, s: &mut u64) -> Result<()> {
+    let events = synthetic_events(windows, s);
     crate::util::write_atomic(
         path,
         &crate::events::aedat4::write_aedat4(
@@ -818,7 +825,9 @@ fn synthetic_recording(path: &std::path::Path, windows: i64, s: &mut u64) -> Res
 }
 
 /// `run --realtime` on a synthetic recording of `seconds`, in both loop modes, with windows of
-/// 33 ms cut every 33 ms and every 7 ms (140 poses/s): latency from a window's completion to
+/// 33 ms cut every 33 ms and every 7 ms (140 poses/s), then the same events live from a
+/// loopback DV network stream (1 ms packets sent at their time, as `run --events tcp://..`
+/// reads them, in the mode and model `run` picks): latency from a window's completion to
 /// its pose written, as a distribution, beside the model's time per step.
 fn bench_latency(model: &std::path::Path, threads: usize, seconds: f64) -> Result<()> {
     use crate::events::lnes::Stride;
@@ -832,28 +841,48 @@ fn bench_latency(model: &std::path::Path, threads: usize, seconds: f64) -> Resul
          | mode | model | stride | poses/s | dropped | step ms p50 | latency ms p50 | p90 | p99 | max | p50 / step |\n\
          |---|---|---|---|---|---|---|---|---|---|---|"
     );
+    let windows = (seconds * 1e6 / 33_000.0).ceil() as i64;
     for (stride, what) in [(Stride::Window, "33 ms"), (Stride::Time(7_000), "7 ms")] {
-        for (mode, pipelined) in [
-            (Mode::Latency, false),
-            (Mode::Latency, true),
-            (Mode::Throughput, true),
+        for (mode, pipelined, live) in [
+            (Mode::Latency, false, false),
+            (Mode::Latency, true, false),
+            (Mode::Throughput, true, false),
+            (Mode::Latency, false, true),
         ] {
+            let opts = RunOptions {
+                stride,
+                realtime: !live,
+                live,
+                mode: Some(mode),
+                ..RunOptions::default()
+            };
+            // Live rows run what `run` would load; replay rows the model named.
+            let pipelined = if live { opts.pipelined() } else { pipelined };
             let mut m = crate::infer::load_backend("tract", model, threads, pipelined)?;
-            let st = run_stream(
-                crate::events::open(&rec)?,
-                m.as_mut(),
-                RunOptions {
-                    stride,
-                    realtime: true,
-                    mode: Some(mode),
-                    ..RunOptions::default()
-                },
-                &mut |_, _| Ok(()),
-            )?;
+            let (source, sender) = if live {
+                let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+                let addr = format!("tcp://{}", listener.local_addr()?);
+                let events = synthetic_events(windows, &mut 0x9e37_79b9u64);
+                let sender = std::thread::spawn(move || -> Result<()> {
+                    let (stream, _) = listener.accept()?;
+                    stream.set_nodelay(true)?;
+                    crate::events::live::serve_dv_stream(stream, &events, (640, 480), 1000)
+                });
+                (crate::events::open_source(&addr, None)?.0, Some(sender))
+            } else {
+                (crate::events::open(&rec)?, None)
+            };
+            let st = run_stream(source, m.as_mut(), opts, &mut |_, _| Ok(()))?;
+            if let Some(sender) = sender {
+                sender
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the loopback sender panicked"))??;
+            }
             let step = median(&st.step_ms);
             let l = |q: f64| crate::util::quantile(&st.latency_ms, q);
             println!(
-                "| {mode:?} | {} | {what} | {:.1} | {} | {step:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                "| {}{mode:?} | {} | {what} | {:.1} | {} | {step:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                if live { "live TCP, " } else { "" },
                 if pipelined { "two halves" } else { "whole" },
                 st.steps as f64 / st.wall_s,
                 st.dropped,

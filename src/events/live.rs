@@ -109,3 +109,87 @@ pub fn stdin_source() -> Result<Box<dyn EventSource>> {
         Some(_) => Ok(Box::new(Aedat4Reader::new_stream(r).context("stdin")?)),
     }
 }
+
+/// Writes `events` (time-sorted) to `out` as DV's network stream does: the AEDAT 4 header
+/// without the file's magic line, then one uncompressed packet per `packet_us` of events,
+/// each sent when its last event's time has come on the wall clock (the first event at the
+/// call). A loopback stand-in for a camera, for benchmarks and tests of live input.
+pub fn serve_dv_stream<W: std::io::Write>(
+    out: W,
+    events: &[Event],
+    sensor: (u32, u32),
+    packet_us: i64,
+) -> Result<()> {
+    /// Drops the magic line the file writer starts with.
+    struct AfterMagic<W> {
+        out: W,
+        skip: usize,
+    }
+    impl<W: std::io::Write> std::io::Write for AfterMagic<W> {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            let n = self.skip.min(buf.len());
+            self.skip -= n;
+            if n == buf.len() {
+                return Ok(n);
+            }
+            Ok(n + self.out.write(&buf[n..])?)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            self.out.flush()
+        }
+    }
+    let Some(first) = events.first() else {
+        return Ok(());
+    };
+    let out = AfterMagic {
+        out,
+        skip: super::aedat4::MAGIC.len(),
+    };
+    let mut w = super::aedat4::Aedat4Writer::new(out, sensor, super::aedat4::Compression::None)?;
+    let started = Instant::now();
+    let mut rest = events;
+    while !rest.is_empty() {
+        let end_us = rest[0].t_us.saturating_add(packet_us.max(1));
+        let n = rest.partition_point(|e| e.t_us < end_us).max(1);
+        let (packet, next) = rest.split_at(n);
+        let due = Duration::from_micros((packet[n - 1].t_us - first.t_us).max(0) as u64);
+        if let Some(wait) = due.checked_sub(started.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        w.packet(packet)?;
+        rest = next;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn served_stream_reads_back_as_sent_and_at_its_pace() {
+        // 30 ms of events, 500 per ms, over pixels and both polarities.
+        let events: Vec<Event> = (0..15_000i64)
+            .map(|i| Event {
+                t_us: 1_000_000 + i * 2,
+                x: (i % 320) as i16,
+                y: (i / 320 % 240) as i16,
+                on: i % 3 == 0,
+            })
+            .collect();
+        let started = Instant::now();
+        let mut bytes = Vec::new();
+        serve_dv_stream(&mut bytes, &events, (320, 240), 1000).unwrap();
+        // The last packet waits for its time: the stream spans 30 ms.
+        assert!(started.elapsed() >= Duration::from_micros(29_998));
+        assert!(!bytes.starts_with(super::super::aedat4::MAGIC));
+        let mut r = Aedat4Reader::new_stream(std::io::Cursor::new(bytes)).unwrap();
+        assert_eq!(r.sensor_size(), Some((320, 240)));
+        let (mut back, mut packets) = (Vec::new(), 0);
+        while r.next_packet(&mut back).unwrap() {
+            packets += 1;
+        }
+        assert_eq!(back, events);
+        assert_eq!(packets, 30, "one packet per millisecond");
+    }
+}
