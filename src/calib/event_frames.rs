@@ -546,9 +546,8 @@ struct SmoothContrast {
     ev: Vec<[f32; 5]>,
     cw: usize,
     ch: usize,
-    /// The image of the last parameters evaluated: the line search asks for the cost and
-    /// then the gradient at the same point.
-    /// `(parameters, image, cost, gradient)`.
+    /// The last point evaluated, `(parameters, image, cost, gradient)`: the line search asks
+    /// for the cost and then the gradient at the same point.
     #[allow(clippy::type_complexity)]
     cache: std::cell::RefCell<(Vec<f64>, Vec<f32>, f64, Vec<f64>)>,
 }
@@ -1321,8 +1320,8 @@ mod tests {
         assert_eq!(find_moments(&ev, &opts), m);
     }
 
-    /// Dots moving at a known velocity fire events along their path: contrast maximisation
-    /// recovers the velocity.
+    /// The spline-vote contrast's gradient is the derivative of its cost, for every affine
+    /// parameter.
     #[test]
     fn smooth_contrast_gradient_matches_finite_differences() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
@@ -1362,6 +1361,8 @@ mod tests {
         }
     }
 
+    /// Dots moving at a known velocity fire events along their path: contrast maximisation
+    /// recovers the velocity.
     #[test]
     fn contrast_maximisation_recovers_a_known_flow() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);

@@ -796,7 +796,6 @@ fn bench_events(n: usize, repeats: usize, recording: Option<&std::path::Path>) -
     Ok(())
 }
 
-/// A synthetic recording of `windows` windows of 33 ms, 20 000 events each, into `path`.
 /// 20 000 random 640x480 events per 33 ms, evenly spaced in time, for `windows` windows.
 fn synthetic_events(windows: i64, s: &mut u64) -> Vec<crate::events::Event> {
     let mut events = Vec::new();
@@ -811,6 +810,7 @@ fn synthetic_events(windows: i64, s: &mut u64) -> Vec<crate::events::Event> {
     events
 }
 
+/// A synthetic recording of `windows` windows of 33 ms, 20 000 events each, into `path`.
 fn synthetic_recording(path: &std::path::Path, windows: i64, s: &mut u64) -> Result<()> {
     let events = synthetic_events(windows, s);
     crate::util::write_atomic(
@@ -834,14 +834,13 @@ fn bench_latency(model: &std::path::Path, threads: usize, seconds: f64) -> Resul
     use crate::infer::runner::{Mode, RunOptions, run_stream};
     let dir = tempfile::tempdir()?;
     let rec = dir.path().join("realtime.aedat4");
-    let mut s = 0x9e37_79b9u64;
-    synthetic_recording(&rec, (seconds * 1e6 / 33_000.0).ceil() as i64, &mut s)?;
+    let (windows, seed) = ((seconds * 1e6 / 33_000.0).ceil() as i64, 0x9e37_79b9u64);
+    synthetic_recording(&rec, windows, &mut seed.clone())?;
     println!(
-        "\nreal-time replay of {seconds} s (20 000 events per 33 ms), tract with {threads} threads:\n\
+        "\nreal-time replay, then live loopback TCP, of {seconds} s (20 000 events per 33 ms), tract with {threads} threads:\n\
          | mode | model | stride | poses/s | dropped | step ms p50 | latency ms p50 | p90 | p99 | max | p50 / step |\n\
          |---|---|---|---|---|---|---|---|---|---|---|"
     );
-    let windows = (seconds * 1e6 / 33_000.0).ceil() as i64;
     for (stride, what) in [(Stride::Window, "33 ms"), (Stride::Time(7_000), "7 ms")] {
         for (mode, pipelined, live) in [
             (Mode::Latency, false, false),
@@ -862,7 +861,8 @@ fn bench_latency(model: &std::path::Path, threads: usize, seconds: f64) -> Resul
             let (source, sender) = if live {
                 let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
                 let addr = format!("tcp://{}", listener.local_addr()?);
-                let events = synthetic_events(windows, &mut 0x9e37_79b9u64);
+                // The replayed recording's events: the same seed.
+                let events = synthetic_events(windows, &mut seed.clone());
                 let sender = std::thread::spawn(move || -> Result<()> {
                     let (stream, _) = listener.accept()?;
                     stream.set_nodelay(true)?;
