@@ -1215,3 +1215,40 @@ fn verbosity_flags_add_messages() {
     assert!(debug.contains("debug: largest board tilt"), "{debug}");
     assert!(debug.contains("debug: pass 0 solved"), "{debug}");
 }
+
+/// `hmdkit completions SHELL` prints a script that knows the subcommands; `hmdkit man` a roff
+/// page, and with `--out` one page per command (not clap's `help` entries).
+#[test]
+fn completions_and_man_pages() {
+    let dir = common::tmp();
+    for (shell, marker) in [
+        ("bash", "_hmdkit()"),
+        ("zsh", "#compdef hmdkit"),
+        ("fish", "complete -c hmdkit"),
+    ] {
+        let out = common::hmdkit_ok_in(dir.path(), &["completions", shell]);
+        assert!(out.contains(marker), "{shell}: no {marker}");
+        for sub in ["intrinsics", "handeye", "keep-carries"] {
+            assert!(out.contains(sub), "{shell}: no {sub}");
+        }
+    }
+    let (code, _, err) = hmdkit(&["completions", "tcsh"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("invalid value 'tcsh'"), "{err}");
+    let page = common::hmdkit_ok_in(dir.path(), &["man"]);
+    assert!(
+        page.contains(".TH hmdkit 1") && page.contains(".SH NAME"),
+        "{page}"
+    );
+    common::hmdkit_ok_in(dir.path(), &["man", "--out", "man"]);
+    let names: Vec<String> = std::fs::read_dir(dir.path().join("man"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    for want in ["hmdkit.1", "hmdkit-intrinsics.1", "hmdkit-gt-run.1"] {
+        assert!(names.iter().any(|n| n == want), "no {want} in {names:?}");
+    }
+    assert!(!names.iter().any(|n| n.contains("-help")), "{names:?}");
+    let intr = std::fs::read_to_string(dir.path().join("man/hmdkit-intrinsics.1")).unwrap();
+    assert!(intr.contains("keep\\-carries"), "{intr}");
+}

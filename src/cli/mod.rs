@@ -14,7 +14,7 @@ mod run;
 mod synth;
 mod track;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 
 /// `--version`: the release, the git commit, the optional features built in, the kernels
 /// this CPU runs and the OpenCV linked, which are what a bug report needs.
@@ -89,6 +89,71 @@ enum Command {
     /// Benchmarks (speed as medians, against a baseline in the same process).
     #[command(subcommand)]
     Bench(bench::Command),
+    /// Shell completions for hmdkit, on stdout.
+    #[command(
+        after_help = "Example:\n  hmdkit completions bash > ~/.local/share/bash-completion/completions/hmdkit\n  \
+                      hmdkit completions zsh > ~/.zfunc/_hmdkit\n  \
+                      hmdkit completions fish > ~/.config/fish/completions/hmdkit.fish"
+    )]
+    Completions {
+        /// The shell: bash, zsh, fish, elvish or powershell.
+        shell: clap_complete::Shell,
+    },
+    /// The manual page (roff) on stdout, or one page per command into a folder.
+    #[command(
+        after_help = "Example:\n  hmdkit man | man -l -\n  hmdkit man --out man/ && man -l man/hmdkit-intrinsics.1"
+    )]
+    Man {
+        /// Write `hmdkit.1` and a page per subcommand (`hmdkit-intrinsics.1`, ...) here.
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+    },
+}
+
+/// `hmdkit completions`: the script clap_complete writes for `shell`.
+fn completions(shell: clap_complete::Shell) -> anyhow::Result<()> {
+    clap_complete::generate(shell, &mut Cli::command(), "hmdkit", &mut std::io::stdout());
+    Ok(())
+}
+
+/// `hmdkit man`: the page of the whole command on stdout, or every page into `out`, each
+/// written whole (a temporary file, then renamed).
+fn man(out: Option<std::path::PathBuf>) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let mut cmd = Cli::command();
+    cmd.build();
+    let Some(dir) = out else {
+        let mut page = Vec::new();
+        clap_mangen::Man::new(cmd).render(&mut page)?;
+        std::io::Write::write_all(&mut std::io::stdout(), &page)?;
+        return Ok(());
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    /// Every page of `cmd` and its subcommands, as `(file name, roff)`.
+    fn pages(cmd: &clap::Command, out: &mut Vec<(String, Vec<u8>)>) -> anyhow::Result<()> {
+        let name = cmd
+            .get_display_name()
+            .unwrap_or_else(|| cmd.get_name())
+            .to_string();
+        let mut page = Vec::new();
+        clap_mangen::Man::new(cmd.clone()).render(&mut page)?;
+        out.push((format!("{name}.1"), page));
+        // clap's own `help` subcommands would get pages of their own.
+        for sub in cmd
+            .get_subcommands()
+            .filter(|s| !s.is_hide_set() && s.get_name() != "help")
+        {
+            pages(sub, out)?;
+        }
+        Ok(())
+    }
+    let mut all = Vec::new();
+    pages(&cmd, &mut all)?;
+    for (name, page) in &all {
+        crate::util::write_atomic(&dir.join(name), page)?;
+    }
+    eprintln!("wrote {} pages to {}", all.len(), dir.display());
+    Ok(())
 }
 
 /// The folder holding the bundled `fixtures/` and `calib_targets/`: `--root` when given, else
@@ -137,6 +202,8 @@ pub fn main() -> i32 {
         Command::Camera(c) => camera::run(c),
         Command::Demo(a) => demo::run(a, cli.quiet),
         Command::Bench(c) => bench::run(c, cli.quiet),
+        Command::Completions { shell } => completions(shell),
+        Command::Man { out } => man(out),
     };
     match res {
         Ok(()) => 0,
