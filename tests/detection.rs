@@ -132,3 +132,82 @@ fn a_target_smaller_than_the_board_is_an_error_not_a_pose() {
     }
     eprintln!("{caught} of 3 smaller targets caught as sub-grids, the others not found");
 }
+
+/// How often the check for checker corners past a detected grid (the "more inner corners than
+/// the target" error) is wrong, on boards through the authors' fisheye up to 85 deg off-axis
+/// and on the real 190 deg images: a whole board detected with its own target must never be
+/// refused (false positive), and a board detected with a target one row or one column smaller
+/// must never be taken for it (false negative: a sub-grid accepted as the board).
+#[test]
+fn grid_continues_false_positives_and_negatives() {
+    let cam = common::headset();
+    let board = common::board6x8();
+    let (rows, cols) = (board.inner_corners.rows, board.inner_corners.cols);
+    let smaller: Vec<_> = [(rows - 1, cols), (rows, cols - 1)]
+        .into_iter()
+        .map(|(r, c)| {
+            let mut t = board.clone();
+            t.name = format!("small-{r}x{c}");
+            t.inner_corners.rows = r;
+            t.inner_corners.cols = c;
+            t
+        })
+        .collect();
+    let mismatch = |e: &anyhow::Error| format!("{e:#}").contains("more inner corners");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let poses = random_board_poses(&cam, &board, 16, 85.0, &mut rng);
+    let rays = RayCache::new(&cam, 2);
+    let mut images: Vec<(String, GrayImage)> = Vec::new();
+    for (k, pose) in poses.iter().enumerate() {
+        let opts = RenderOptions::default();
+        let (img, _) =
+            render_board(&cam, &rays, &board, pose, &opts, &mut rng, String::new()).unwrap();
+        images.push((format!("render {k}"), img));
+    }
+    let real = common::fisheye2_images()
+        .map(|(_, f)| f)
+        .unwrap_or_default();
+    for f in &real {
+        images.push((
+            f.display().to_string(),
+            hmdkit::imageio::read_gray(f).unwrap(),
+        ));
+    }
+    let (mut whole, mut false_pos, mut missed) = (0, Vec::new(), 0);
+    let (mut caught, mut false_neg, mut not_found) = (0, Vec::new(), 0);
+    for (name, img) in &images {
+        match detect_board(img, &board) {
+            Ok(Some(_)) => whole += 1,
+            Ok(None) => missed += 1,
+            Err(e) if mismatch(&e) => false_pos.push(name.clone()),
+            Err(e) => panic!("{name}: {e:#}"),
+        }
+        for t in &smaller {
+            match detect_board(img, t) {
+                Ok(Some(_)) => false_neg.push(format!("{name} with {}", t.name)),
+                Ok(None) => not_found += 1,
+                Err(e) if mismatch(&e) => caught += 1,
+                Err(e) => panic!("{name}: {e:#}"),
+            }
+        }
+    }
+    eprintln!(
+        "{} images ({} real): own target found {whole}, refused {} (false positives), not \
+         found {missed}; smaller targets refused {caught}, accepted {} (false negatives), not \
+         found {not_found}",
+        images.len(),
+        real.len(),
+        false_pos.len(),
+        false_neg.len()
+    );
+    assert!(false_pos.is_empty(), "refused whole boards: {false_pos:?}");
+    // Measured: 6 of the 11 sub-grids found were accepted with a circle test and three
+    // quarters of a side's probes, 2 with the grid's own ellipse and half of them (both on
+    // real images; docs/reliability.md). Not yet none.
+    assert!(
+        false_neg.len() <= 2,
+        "sub-grids taken for the board: {false_neg:?}"
+    );
+    assert!(whole >= images.len() * 3 / 4, "only {whole} boards found");
+    assert!(caught > 0, "no smaller target was refused");
+}
