@@ -194,7 +194,7 @@ fn grid_continues_false_positives_and_negatives() {
     eprintln!(
         "{} images ({} real): own target found {whole}, refused {} (false positives), not \
          found {missed}; smaller targets refused {caught}, accepted {} (false negatives), not \
-         found {not_found}",
+         found {not_found}; accepted: {false_neg:?}",
         images.len(),
         real.len(),
         false_pos.len(),
@@ -202,8 +202,8 @@ fn grid_continues_false_positives_and_negatives() {
     );
     assert!(false_pos.is_empty(), "refused whole boards: {false_pos:?}");
     // Measured: 6 of the 11 sub-grids found were accepted with a circle test and three
-    // quarters of a side's probes, 2 with the grid's own ellipse and half of them (both on
-    // real images; docs/reliability.md). Not yet none.
+    // quarters of a side's probes, 2 with the grid's own ellipse and half of them
+    // (docs/reliability.md). Not yet none.
     assert!(
         false_neg.len() <= 2,
         "sub-grids taken for the board: {false_neg:?}"
