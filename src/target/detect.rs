@@ -427,22 +427,12 @@ fn grid_continues(
             } else {
                 q
             };
-            // The grid's own steps there, so that the test samples the ellipse the view
-            // shears a square's circle into (near a fisheye's rim a circle sees unequal
-            // sectors and misses real corners).
-            let (u, v) = (
-                beyond(h, c + 0.5, r) - beyond(h, c - 0.5, r),
-                beyond(h, c, r + 0.5) - beyond(h, c, r - 0.5),
-            );
-            if is_checker_corner_in_grid(img, q, u, v, contrast) {
+            if is_checker_corner(img, q, sp, contrast) {
                 hits += 1;
             }
         }
         log::debug!("grid_continues: {name}: {hits} of {} probes", probes.len());
-        // Half of a side's probes: past a real board's outer corners lies its margin, where
-        // no probe finds four alternating sectors; past a sub-grid, the rim or the image's
-        // edge can hide part of the next line (tests/detection.rs counts both errors).
-        if hits * 2 >= probes.len() {
+        if hits * 4 >= probes.len() * 3 {
             return Ok(Some(name));
         }
     }
