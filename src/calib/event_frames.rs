@@ -457,29 +457,37 @@ struct Contrast {
     img: std::cell::RefCell<Vec<f32>>,
 }
 
+/// Every `step`-th event of `win` for a contrast: `x, y` in a crop holding them all with
+/// `margin` pixels around, `t`, and `(x, y)` minus the flow's centre per 100 px; and the
+/// crop's size.
+fn crop_events(win: &Windowed, step: usize, margin: f32) -> (Vec<[f32; 5]>, usize, usize) {
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    let c = win.centre;
+    let ev: Vec<[f32; 5]> = win
+        .ev
+        .iter()
+        .step_by(step)
+        .map(|e| {
+            x0 = x0.min(e[0]);
+            y0 = y0.min(e[1]);
+            x1 = x1.max(e[0]);
+            y1 = y1.max(e[1]);
+            [e[0], e[1], e[2], (e[0] - c[0]) * 0.01, (e[1] - c[1]) * 0.01]
+        })
+        .collect();
+    let (x0, y0) = ((x0 - margin).floor(), (y0 - margin).floor());
+    let cw = (x1 + margin - x0).ceil().max(2.0) as usize + 2;
+    let ch = (y1 + margin - y0).ceil().max(2.0) as usize + 2;
+    let ev = ev
+        .into_iter()
+        .map(|e| [e[0] - x0, e[1] - y0, e[2], e[3], e[4]])
+        .collect();
+    (ev, cw, ch)
+}
+
 impl Contrast {
     fn new(win: &Windowed, step: usize, margin: f32) -> Self {
-        let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
-        let c = win.centre;
-        let ev: Vec<[f32; 5]> = win
-            .ev
-            .iter()
-            .step_by(step)
-            .map(|e| {
-                x0 = x0.min(e[0]);
-                y0 = y0.min(e[1]);
-                x1 = x1.max(e[0]);
-                y1 = y1.max(e[1]);
-                [e[0], e[1], e[2], (e[0] - c[0]) * 0.01, (e[1] - c[1]) * 0.01]
-            })
-            .collect();
-        let (x0, y0) = ((x0 - margin).floor(), (y0 - margin).floor());
-        let cw = (x1 + margin - x0).ceil().max(2.0) as usize + 2;
-        let ch = (y1 + margin - y0).ceil().max(2.0) as usize + 2;
-        let ev = ev
-            .into_iter()
-            .map(|e| [e[0] - x0, e[1] - y0, e[2], e[3], e[4]])
-            .collect();
+        let (ev, cw, ch) = crop_events(win, step, margin);
         Self {
             ev,
             cw,
@@ -554,23 +562,14 @@ struct SmoothContrast {
 
 impl SmoothContrast {
     fn new(win: &Windowed, step: usize, margin: f32, half_ms: f64) -> Self {
-        let base = Contrast::new(win, step, margin);
+        let (mut ev, cw, ch) = crop_events(win, step, margin);
         let inv = (1.0 / half_ms.max(1e-6)) as f32;
-        let ev = base
-            .ev
-            .iter()
-            .map(|e| [e[0], e[1], e[2] * inv, e[3], e[4]])
-            .collect();
+        ev.iter_mut().for_each(|e| e[2] *= inv);
         Self {
             ev,
-            cw: base.cw,
-            ch: base.ch,
-            cache: std::cell::RefCell::new((
-                Vec::new(),
-                vec![0f32; base.cw * base.ch],
-                0.0,
-                Vec::new(),
-            )),
+            cw,
+            ch,
+            cache: std::cell::RefCell::new((Vec::new(), vec![0f32; cw * ch], 0.0, Vec::new())),
         }
     }
 
