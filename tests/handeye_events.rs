@@ -71,7 +71,9 @@ fn floor_board_at_rest_on_two_simulators() {
             assert_eq!(sf.frames.len(), 3, "{label}");
             // Each image along the slide against the truth at its own time.
             for (at, f) in &sf.frames {
-                let d = detect_on_frame(f, &s.floor, true).unwrap().expect("board");
+                let d = detect_on_frame(f, &s.floor, false, true)
+                    .unwrap()
+                    .expect("board");
                 let at_t = slide_pose_at(&slides[0], &end, raw.slide_m, f.moment.t_ref_us);
                 let (mean, max) = errors(&s, &at_t, &d.corners);
                 eprintln!("{label} {seed} at {at:.2}: mean {mean:.3} max {max:.3} px");
@@ -126,7 +128,7 @@ fn the_last_image_alone_is_short_of_the_rest() {
     let sf = slide_frames(&events, (640, 480), m, &opts, None)
         .unwrap()
         .unwrap();
-    let last = detect_on_frame(&sf.frames[2].1, &s.floor, true)
+    let last = detect_on_frame(&sf.frames[2].1, &s.floor, false, true)
         .unwrap()
         .unwrap();
     let (mean, _) = errors(&s, &end, &last.corners);

@@ -6,7 +6,8 @@ mod common;
 
 use hmdkit::calib::event_corners::detect_on_frame;
 use hmdkit::calib::event_frames::{
-    EventFrameOptions, carries, find_moments, first_flow, polarity_balance, reconstruct,
+    EventFrameOptions, carries, find_moments, first_flow, motion_score, polarity_balance,
+    reconstruct,
 };
 use hmdkit::camera::CameraModel;
 use hmdkit::events::Event;
@@ -64,7 +65,7 @@ fn corner_errors(s: &Session, raw: &RawOptions, opts: &EventFrameOptions) -> Vec
                 hmdkit::imageio::write_png(&p, &f.image).unwrap();
                 eprintln!("{}: {:?}", p.display(), f.moment);
             }
-            let det = detect_on_frame(&f, &target, opts.refine_on_events)
+            let det = detect_on_frame(&f, &target, false, opts.refine_on_events)
                 .ok()
                 .flatten()?;
             let pose = slide_pose_at(sl, end, raw.slide_m, f.moment.t_ref_us);
@@ -194,26 +195,26 @@ fn moments_are_the_slides_and_carries() {
     }
     // Slides and carries, nothing in the holds.
     assert_eq!(moments.len(), 2 * s.slides.len() - 1, "{moments:?}");
-    // Told apart by the board's speed in each moment's first flow fit: every moment over a
-    // slide is a slide, every other one a carry.
+    // Told apart by the board's speed times the event rate in each moment's first flow fit:
+    // every moment over a slide is a slide, every other one a carry.
     let balance = polarity_balance(&s.events, (640, 480));
     let opts = EventFrameOptions::default();
-    let speeds: Vec<Option<f64>> = moments
+    let scores: Vec<Option<[f64; 2]>> = moments
         .iter()
         .map(|m| {
             first_flow(&s.events, (640, 480), *m, &opts, Some(&balance))
                 .unwrap()
-                .map(|f| f.speed_px_per_ms)
+                .map(|f| motion_score(&f))
         })
         .collect();
-    let carry = carries(&speeds);
-    for ((m, c), v) in moments.iter().zip(&carry).zip(&speeds) {
+    let carry = carries(&scores);
+    for ((m, c), v) in moments.iter().zip(&carry).zip(&scores) {
         let slide = s
             .slides
             .iter()
             .any(|sl| m.0 < sl.t_end_us && m.1 > sl.t_start_us);
-        eprintln!("moment {m:?}: {v:?} px/ms, slide {slide}, carry {c}");
-        assert_eq!(*c, !slide, "moment {m:?} at {v:?} px/ms");
+        eprintln!("moment {m:?}: score {v:?}, slide {slide}, carry {c}");
+        assert_eq!(*c, !slide, "moment {m:?} at score {v:?}");
     }
 }
 
@@ -400,4 +401,84 @@ fn odd_streams_never_panic() {
             .unwrap_or_else(|e| panic!("{name}: {e:#}"));
         assert!(det.views.is_empty(), "{name}: a board in no board");
     }
+}
+
+/// A session from an event simulator written apart from hmdkit's (tools/esim_board.py, numpy
+/// and h5py: rays cast per pixel, minimum-jerk slides in random directions with a twist and a
+/// tremor, carries along curved paths, vignetting, a textured background, intensity-dependent
+/// latency), read as an `events.h5` that h5py wrote: every carry is told from the slides, the
+/// board is found on most slides (parts of it included) and the model is within P5's bounds of
+/// the truth.
+#[test]
+fn calibrates_a_session_of_an_independent_simulator() {
+    let Some(py) = common::python_with(&["numpy", "h5py"]) else {
+        return;
+    };
+    let dir = common::tmp();
+    let d = dir.path();
+    let root = common::root();
+    let camera = root.join("fixtures/cameras/eventego3d-intrinsics.json");
+    let target = root.join("calib_targets/fisheye2-6x8-117mm.yaml");
+    let out = std::process::Command::new(&py)
+        .arg(root.join("tools/esim_board.py"))
+        .args(["--camera", camera.to_str().unwrap()])
+        .args(["--target", target.to_str().unwrap()])
+        .args([
+            "--out",
+            d.to_str().unwrap(),
+            "--moments",
+            "8",
+            "--seed",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "esim_board.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (so, se) = common::hmdkit_ok_both(
+        d,
+        &[
+            "intrinsics",
+            "--events",
+            "session.h5",
+            "--target",
+            target.to_str().unwrap(),
+            "--truth",
+            camera.to_str().unwrap(),
+            "--bootstrap",
+            "0",
+            "-o",
+            "cam.yaml",
+            "-v",
+        ],
+    );
+    let text = format!("{so}\n{se}");
+    eprintln!("{text}");
+    // "board found in 7 (7 carries ...)" and "vs truth, rays up to 90 deg: mean X px, max Y px".
+    let number_after = |from: &str, key: &str| -> f64 {
+        let at = from
+            .find(key)
+            .unwrap_or_else(|| panic!("no '{key}' in:\n{text}"))
+            + key.len();
+        let rest = from[at..].trim_start();
+        let end = rest
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap_or(rest.len());
+        rest[..end].parse().unwrap()
+    };
+    let found = number_after(&text, "board found in");
+    assert!(
+        text.contains("(7 carries between slides left out"),
+        "every carry left out:\n{text}"
+    );
+    assert!(found >= 6.0, "board found in {found} of 8 slides");
+    let truth = &text[text.find("vs truth").expect("a comparison with the truth")..];
+    let (mean, max) = (number_after(truth, "mean"), number_after(truth, "max"));
+    assert!(
+        mean <= 0.12 && max <= 0.3,
+        "vs truth mean {mean} / max {max} px"
+    );
 }

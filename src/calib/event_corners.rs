@@ -19,15 +19,21 @@ use super::event_frames::Frame;
 use crate::target::Target;
 use crate::target::detect::{Detection, detect_board};
 
-/// Detect the board on a frame's image (cut to where it holds anything) and, with `refine`,
-/// refit its corners on the events ([`refine_corners`]).
+/// Detect the board on a frame's image (cut to where it holds anything), with `parts` the
+/// largest part of it where the whole is not found, and, with `refine`, refit its corners on
+/// the events ([`refine_corners`]).
 pub fn detect_on_frame(
     frame: &Frame,
     target: &Target,
+    parts: bool,
     refine: bool,
 ) -> anyhow::Result<Option<Detection>> {
     let (img, [ox, oy]) = frame.board_image(24);
-    let Some(mut d) = detect_board(&img, target)? else {
+    let found = match parts {
+        true => crate::target::part::detect_board_or_part(&img, target)?,
+        false => detect_board(&img, target)?,
+    };
+    let Some(mut d) = found else {
         return Ok(None);
     };
     for c in &mut d.corners {
@@ -35,8 +41,7 @@ pub fn detect_on_frame(
         c.y += oy as f64;
     }
     if refine {
-        let rc = &target.inner_corners;
-        d.corners = refine_corners(frame, &d.corners, rc.rows, rc.cols).0;
+        d.corners = refine_corners(frame, &d.corners, d.grid.0, d.grid.1).0;
     }
     Ok(Some(d))
 }

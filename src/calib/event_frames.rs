@@ -45,6 +45,10 @@ pub struct EventFrameOptions {
     pub leak_px: f64,
     /// Refine the detected corners against the events ([`super::event_corners`]).
     pub refine_on_events: bool,
+    /// Where the whole board is not found on a moment's image, use the largest part of it
+    /// that shows ([`crate::target::part::detect_board_or_part`]): boards past the image's
+    /// edge or the fisheye's circle.
+    pub parts: bool,
     /// Each moment's view is where its motion ends, from images along it
     /// ([`super::event_rest`]): the floor board of the hand-eye chain.
     pub at_rest: bool,
@@ -63,6 +67,7 @@ impl Default for EventFrameOptions {
             slides: None,
             leak_px: 30.0,
             refine_on_events: true,
+            parts: true,
             at_rest: false,
             keep_carries: false,
         }
@@ -125,63 +130,123 @@ pub fn find_moments(events: &[Event], opts: &EventFrameOptions) -> Vec<(i64, i64
     };
     // The noise floor: the rate while the board is held (at least a tenth of the time).
     let floor = q(0.1);
-    // Active: clearly above the floor (a Poisson count's 8 sigma, or 40 % more).
-    let thr = floor + (8.0 * floor.sqrt()).max(0.4 * floor).max(20.0);
+    // Each bin's count averaged over the 11 bins around it: a slow slide of a far board under
+    // a noisy sensor adds only 15-40 % to the noise's rate (the independent simulator's
+    // coarse sensor, docs/intrinsics.md), within a single bin's Poisson spread but well
+    // outside that of the average.
+    const HALF: i64 = 5;
+    let boxed = box_mean_sparse(&bins, HALF);
+    // Active: clearly above the floor (the average's 8 sigma for a Poisson count, 10 % of the
+    // floor, and at least 20 events a bin).
+    let n = (2 * HALF + 1) as f64;
+    let thr = floor + (8.0 * (floor / n).sqrt()).max(0.1 * floor).max(20.0);
     let min_bins = (opts.min_moment_ms / opts.bin_ms).ceil() as i64;
-    let mut out = Vec::new();
     // Runs of active bins, bridging gaps of up to two quiet (or empty) bins.
-    let mut run: Option<(i64, i64)> = None;
-    for &(k, _) in bins.iter().filter(|(_, c)| *c as f64 > thr) {
-        run = match run {
-            Some((start, end)) if k - end <= 3 => Some((start, k)),
-            Some((start, end)) => {
-                if end + 1 - start >= min_bins {
-                    out.push((first.t_us + start * bin_us, first.t_us + (end + 1) * bin_us));
-                }
-                Some((k, k))
-            }
-            None => Some((k, k)),
-        };
+    let mut runs: Vec<(i64, i64)> = Vec::new();
+    for (b, _) in bins.iter().zip(&boxed).filter(|(_, m)| **m > thr) {
+        match runs.last_mut() {
+            Some((_, end)) if b.0 - *end <= 3 => *end = b.0,
+            _ => runs.push((b.0, b.0)),
+        }
     }
-    if let Some((start, end)) = run
-        && end + 1 - start >= min_bins
-    {
-        out.push((first.t_us + start * bin_us, first.t_us + (end + 1) * bin_us));
-    }
-    out
+    // The average runs up to half its width (25 ms) past a sharp start or stop; trimming the
+    // runs to their outermost active bins was tried and cut slow slides' ends, which made
+    // their images worse (docs/intrinsics.md).
+    runs.iter()
+        .filter(|(start, end)| end + 1 - start >= min_bins)
+        .map(|&(start, end)| (first.t_us + start * bin_us, first.t_us + (end + 1) * bin_us))
+        .collect()
 }
 
-/// How much faster the carries between slides move than the slides themselves, at least:
-/// in the sessions measured (docs/intrinsics.md) slides move the board's image 0.02-0.12
-/// px/ms and carries 1-16 px/ms, 8 times the fastest slide or more.
-pub const CARRY_SPEED_RATIO: f64 = 5.0;
+/// Per non-empty bin `(index, count)` (indices increasing), the mean count over the bins
+/// `index - half ..= index + half`, the missing ones counting zero.
+fn box_mean_sparse(bins: &[(i64, u32)], half: i64) -> Vec<f64> {
+    let (mut lo, mut hi, mut sum) = (0usize, 0usize, 0u64);
+    bins.iter()
+        .map(|&(k, _)| {
+            while hi < bins.len() && bins[hi].0 <= k + half {
+                sum += u64::from(bins[hi].1);
+                hi += 1;
+            }
+            while bins[lo].0 < k - half {
+                sum -= u64::from(bins[lo].1);
+                lo += 1;
+            }
+            sum as f64 / (2 * half + 1) as f64
+        })
+        .collect()
+}
 
-/// Which moments are carries, from each moment's board speed on its image (pixels per
-/// millisecond; `None` where no image was made): sorted, the speeds split at the largest ratio
-/// between neighbours; where that ratio is at least [`CARRY_SPEED_RATIO`] and at least three
-/// moments are slower, the faster ones are carries. Otherwise none is: every moment is then of
-/// one kind. Carries are fast and turn the board, so their images fit the flow's affine model
-/// less well than a slide's, and calibrating on them biased the model (docs/intrinsics.md).
-pub fn carries(speed_px_per_ms: &[Option<f64>]) -> Vec<bool> {
-    let mut v: Vec<f64> = speed_px_per_ms
+/// How far apart slides and carries are, at least, in the product of a moment's board speed
+/// and event rate ([`motion_score`]): the geometric means of the two groups differ by this
+/// factor. Both factors grow with the board's image speed (the event rate is the speed times
+/// the edges' length), so the product separates the kinds where both are measured well; in
+/// the sessions measured (docs/intrinsics.md) slides score 3-140 and carries 460-120,000.
+pub const CARRY_SCORE_RATIO: f64 = 25.0;
+
+/// The same for the event rate alone, which needs no flow fit: a carry whose fit failed (its
+/// speed measured as a slide's) still has a carry's rate, 3-20 times a slide's.
+pub const CARRY_RATE_RATIO: f64 = 5.0;
+
+/// The smallest gap, as a ratio of neighbouring sorted values, where slides and carries split.
+pub const CARRY_GAP_RATIO: f64 = 3.0;
+
+/// A moment's board speed on its image (px/ms) and its event rate (events/ms), from its first
+/// flow fit.
+pub fn motion_score(f: &FirstFlow) -> [f64; 2] {
+    [
+        f.speed_px_per_ms,
+        f.events as f64 / (2.0 * f.half_ms).max(1e-3),
+    ]
+}
+
+/// Which moments are carries, from each moment's speed and event rate ([`motion_score`];
+/// `None` where no image was made): those in the fast group of the product of the two, or of
+/// the rate alone ([`fast_group`]). Otherwise none is: every moment is then of one kind. A
+/// slide wrongly called a carry costs one view; a carry kept as a slide biases the model:
+/// carries are fast and turn the board, so their images fit the flow's affine model less
+/// well than a slide's (docs/intrinsics.md).
+pub fn carries(score: &[Option<[f64; 2]>]) -> Vec<bool> {
+    let product: Vec<Option<f64>> = score.iter().map(|s| s.map(|[v, r]| v * r)).collect();
+    let rate: Vec<Option<f64>> = score.iter().map(|s| s.map(|[_, r]| r)).collect();
+    fast_group(&product, CARRY_SCORE_RATIO)
+        .into_iter()
+        .zip(fast_group(&rate, CARRY_RATE_RATIO))
+        .map(|(a, b)| a || b)
+        .collect()
+}
+
+/// The values above a split of their logarithms in two groups as Otsu's threshold does (the
+/// split with the largest variance between the groups, at least three values below), where
+/// the values on either side of the split are [`CARRY_GAP_RATIO`] apart and the groups'
+/// geometric means `group_ratio`; else none.
+fn fast_group(values: &[Option<f64>], group_ratio: f64) -> Vec<bool> {
+    let mut v: Vec<f64> = values
         .iter()
         .flatten()
         .copied()
         .filter(|s| s.is_finite() && *s > 0.0)
         .collect();
     v.sort_by(f64::total_cmp);
-    let split = (3..v.len())
-        .map(|k| (v[k] / v[k - 1], k))
-        .max_by(|a, b| a.0.total_cmp(&b.0));
+    let ln: Vec<f64> = v.iter().map(|s| s.ln()).collect();
+    let mean_ln = |a: &[f64]| a.iter().sum::<f64>() / a.len() as f64;
+    let between = |k: usize| {
+        let d = mean_ln(&ln[k..]) - mean_ln(&ln[..k]);
+        (k * (v.len() - k)) as f64 * d * d
+    };
+    let split = (3..v.len()).max_by(|&a, &b| between(a).total_cmp(&between(b)));
     match split {
-        Some((ratio, k)) if ratio >= CARRY_SPEED_RATIO => {
+        Some(k)
+            if v[k] / v[k - 1] >= CARRY_GAP_RATIO
+                && mean_ln(&ln[k..]) - mean_ln(&ln[..k]) >= group_ratio.ln() =>
+        {
             let limit = v[k - 1];
-            speed_px_per_ms
+            values
                 .iter()
                 .map(|s| s.is_some_and(|s| s > limit))
                 .collect()
         }
-        _ => vec![false; speed_px_per_ms.len()],
+        _ => vec![false; values.len()],
     }
 }
 
@@ -962,7 +1027,8 @@ pub fn reconstruct(
 /// ([`reconstruct_from`]).
 #[derive(Debug, Clone)]
 pub struct FirstFlow {
-    half_ms: f64,
+    /// Half the fitted window, milliseconds.
+    pub half_ms: f64,
     flow: Vec<f64>,
     /// The fastest board pixel's speed on the image, pixels per millisecond.
     pub speed_px_per_ms: f64,
@@ -1268,25 +1334,60 @@ mod tests {
 
     #[test]
     fn carries_are_the_moments_far_faster_than_the_slides() {
-        // Speeds of a simulated session (px/ms): slides, carries, a moment without an image.
-        let slides = [0.021, 0.09, 0.044, 0.057, 0.033];
-        let fast = [1.1, 5.1, 15.8, 2.2];
-        let speeds: Vec<Option<f64>> = slides
+        // Speed (px/ms) and event rate (events/ms) of a session of the independent simulator
+        // (tools/esim_board.py): slides, carries, a moment without an image. One carry's flow
+        // fit failed ([0.066, 3489]: a slide's speed): the product puts it with the slides,
+        // its rate with the carries.
+        let slides = [
+            [0.026, 167.0],
+            [0.068, 317.0],
+            [0.047, 245.0],
+            [0.051, 133.0],
+            [0.055, 241.0],
+            [0.028, 231.0],
+            [0.046, 254.0],
+            [0.076, 375.0],
+        ];
+        let fast = [
+            [2.539, 3594.0],
+            [12.0, 10042.0],
+            [4.23, 2249.0],
+            [0.999, 3553.0],
+            [0.066, 3489.0],
+        ];
+        let score: Vec<Option<[f64; 2]>> = slides
             .iter()
             .chain(&fast)
             .map(|&s| Some(s))
             .chain([None])
             .collect();
-        let c = carries(&speeds);
-        assert_eq!(c, [[false; 5].as_slice(), &[true; 4], &[false]].concat());
-        // One kind of moment only, spread over a few times in speed: nothing is a carry.
-        let even: Vec<Option<f64>> = [0.02, 0.03, 0.05, 0.06, 0.08, 0.1]
-            .iter()
-            .map(|&s| Some(s))
-            .collect();
+        let c = carries(&score);
+        assert_eq!(c, [[false; 8].as_slice(), &[true; 5], &[false]].concat());
+        // One kind of moment only, spread over forty times in product and 10 in rate, with
+        // gaps of 3.3: the groups' means are not far enough apart, so nothing is a carry.
+        let even: Vec<Option<[f64; 2]>> = [
+            [0.02, 150.0],
+            [0.03, 130.0],
+            [0.04, 125.0],
+            [0.05, 140.0],
+            [0.06, 150.0],
+            [0.09, 330.0],
+            [0.1, 400.0],
+            [0.12, 500.0],
+            [0.15, 800.0],
+        ]
+        .iter()
+        .map(|&s| Some(s))
+        .collect();
         assert!(carries(&even).iter().all(|c| !c));
         // Fewer than three slower moments: no split.
-        let two = [Some(0.02), Some(0.03), Some(2.0), Some(3.0), Some(4.0)];
+        let two = [
+            Some([0.02, 100.0]),
+            Some([0.03, 100.0]),
+            Some([2.0, 1000.0]),
+            Some([3.0, 1000.0]),
+            Some([4.0, 1000.0]),
+        ];
         assert!(carries(&two).iter().all(|c| !c));
     }
 
@@ -1300,12 +1401,13 @@ mod tests {
         let opts = EventFrameOptions::default();
         let m = find_moments(&ev, &opts);
         assert_eq!(m.len(), 2, "{m:?}");
+        // Within a bin and the averaging's half width of each burst's start and end.
         for ((a, b), (ta, tb)) in m
             .iter()
             .zip([(1_000_000, 1_300_000), (2_000_000, 2_200_000)])
         {
             assert!(
-                (a - ta).abs() <= 5_000 && (b - tb).abs() <= 5_000,
+                (a - ta).abs() <= 30_000 && (b - tb).abs() <= 30_000,
                 "{a}..{b}"
             );
         }

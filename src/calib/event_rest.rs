@@ -63,7 +63,7 @@ pub fn rest_corners(
 ) -> Result<Option<(Detection, f64)>> {
     let mut seen: Vec<(f64, Detection)> = Vec::new();
     for (at, f) in frames {
-        if let Some(mut d) = detect_on_frame(f, target, refine)? {
+        if let Some(mut d) = detect_on_frame(f, target, false, refine)? {
             // A board that a half turn maps onto itself may be labelled either way round:
             // follow the first image's labels.
             if let Some((_, first)) = seen.first() {

@@ -506,11 +506,21 @@ pub fn detect_recording(
     } else {
         Vec::new()
     };
+    for (k, f) in firsts.iter().enumerate() {
+        if let Some(f) = f {
+            log::debug!(
+                "moment {k}: first flow {:.3} px/ms, {} events over {:.1} ms",
+                f.speed_px_per_ms,
+                f.events,
+                2.0 * f.half_ms,
+            );
+        }
+    }
     let carry = match classify {
         true => carries(
             &firsts
                 .iter()
-                .map(|f| f.as_ref().map(|f| f.speed_px_per_ms))
+                .map(|f| f.as_ref().map(super::event_frames::motion_score))
                 .collect::<Vec<_>>(),
         ),
         false => vec![false; moments.len()],
@@ -563,7 +573,12 @@ pub fn detect_recording(
                 super::event_rest::rest_corners(frames, target, opts.refine_on_events)
                     .map(|d| d.map(|(d, _)| d))
             } else {
-                super::event_corners::detect_on_frame(&frames[0].1, target, opts.refine_on_events)
+                super::event_corners::detect_on_frame(
+                    &frames[0].1,
+                    target,
+                    opts.parts,
+                    opts.refine_on_events,
+                )
             };
             match r {
                 // A grid past the target's corners on one moment is that moment's failure.
@@ -602,7 +617,14 @@ pub fn detect_recording(
             grid: d.as_ref().map(|d| [d.grid.0, d.grid.1]),
         });
         if let Some(d) = d {
-            views.push(View::whole(name, d.corners));
+            let part = d
+                .is_part()
+                .then(|| target.corners_of_grid(d.grid.0, d.grid.1));
+            views.push(View {
+                name,
+                corners_px: d.corners,
+                board_m: part,
+            });
         }
         // One entry per moment, aligned with `status`: the middle image's measures, at the
         // time the view shows.

@@ -58,9 +58,10 @@ pub struct Args {
     /// Keep the stretch matrix at the identity.
     #[arg(long)]
     fix_stretch: bool,
-    /// Images: use whole boards only (by default, where the whole board is not found, the
-    /// largest part of it that shows is used: close-ups, boards past the image's edge).
-    #[arg(long, requires = "images")]
+    /// Use whole boards only (by default, where the whole board is not found on an image or a
+    /// moment's image, the largest part of it that shows is used: close-ups, boards past the
+    /// image's edge).
+    #[arg(long)]
     whole_boards: bool,
     /// Images: they are frames reconstructed from events of a board slid in front of the
     /// camera (E2VID and the like), whose edges trail along the slide. Fit each corner with
@@ -118,6 +119,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             let mut fo = EventFrameOptions {
                 window_ms: a.window_ms,
                 keep_carries: a.keep_carries,
+                parts: !a.whole_boards,
                 ..Default::default()
             };
             if let Some(s) = &a.slides {
