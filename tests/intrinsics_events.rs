@@ -481,4 +481,105 @@ fn calibrates_a_session_of_an_independent_simulator() {
         mean <= 0.12 && max <= 0.3,
         "vs truth mean {mean} / max {max} px"
     );
+    high_pass_frames_put_corners_where_the_board_was(&py, d);
+}
+
+/// Frames of the same session from the events' high-pass filter (tools/events_to_frames.py),
+/// whose trail is a negative ghost: the trail fit with its mix puts the corners where the
+/// board ended its slide (truth.json), closer than the detector's corners, and finds a
+/// high-pass mix (below 0), not a lag.
+fn high_pass_frames_put_corners_where_the_board_was(py: &str, d: &std::path::Path) {
+    let root = common::root();
+    let out = std::process::Command::new(py)
+        .arg(root.join("tools/events_to_frames.py"))
+        .arg(d)
+        .args(["--tau-s", "0.3"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "events_to_frames.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("truth.json")).unwrap()).unwrap();
+    let target = common::board6x8();
+    let (mut fitted, mut detected, mut mixes) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, m) in truth["moments"].as_array().unwrap().iter().enumerate() {
+        let img = hmdkit::imageio::read_gray(&d.join(format!("frames/slide_{i:02}.png"))).unwrap();
+        let Some(det) = hmdkit::target::part::detect_board_or_part(&img, &target).unwrap() else {
+            continue;
+        };
+        let (rows, cols) = det.grid;
+        let (corners, trail) = hmdkit::target::board_frame::refine_with_trail(
+            &img,
+            &det.corners,
+            rows,
+            cols,
+            !det.is_part(),
+            None,
+        )
+        .unwrap();
+        let truth_px: Vec<[f64; 2]> = m["corners_px"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()])
+            .collect();
+        // Against the nearest true corner (a board is symmetric under a half turn, so the
+        // grid's order may differ from the truth's): the mean distance, and the mean distance
+        // once the frame's mean offset is taken out (the view's pose absorbs a shift common to
+        // its corners, not their spread).
+        let error = |pts: &[nalgebra::Point2<f64>]| -> (f64, f64) {
+            let d: Vec<nalgebra::Vector2<f64>> = pts
+                .iter()
+                .map(|p| {
+                    let t = truth_px
+                        .iter()
+                        .min_by(|a, b| {
+                            (p.x - a[0])
+                                .hypot(p.y - a[1])
+                                .total_cmp(&(p.x - b[0]).hypot(p.y - b[1]))
+                        })
+                        .unwrap();
+                    nalgebra::Vector2::new(p.x - t[0], p.y - t[1])
+                })
+                .collect();
+            let shift = d.iter().sum::<nalgebra::Vector2<f64>>() / d.len() as f64;
+            let spread = d.iter().map(|v| (v - shift).norm()).sum::<f64>() / d.len() as f64;
+            (
+                d.iter().map(|v| v.norm()).sum::<f64>() / d.len() as f64,
+                spread,
+            )
+        };
+        let Some(trail) = trail else {
+            continue;
+        };
+        let ((e_fit, s_fit), (e_det, s_det)) = (error(&corners), error(&det.corners));
+        eprintln!(
+            "high-pass slide {i}: corners {e_fit:.3} px from the truth ({s_fit:.3} about their \
+             mean offset) with the trail fit, {e_det:.3} ({s_det:.3}) as detected; {trail:?}"
+        );
+        fitted.push([e_fit, s_fit]);
+        detected.push([e_det, s_det]);
+        mixes.push(trail.mix);
+    }
+    assert!(
+        fitted.len() >= 3,
+        "a trail fitted on {} high-pass frames",
+        fitted.len()
+    );
+    let mean = |v: &[[f64; 2]], k: usize| v.iter().map(|e| e[k]).sum::<f64>() / v.len() as f64;
+    let (e_fit, e_det) = (mean(&fitted, 0), mean(&detected, 0));
+    let (s_fit, s_det) = (mean(&fitted, 1), mean(&detected, 1));
+    // Measured: 0.23 px against 0.64, spread 0.19 against 0.28.
+    assert!(
+        e_fit <= 0.3 && e_fit < 0.6 * e_det && s_fit <= 0.25 && s_fit <= s_det,
+        "high-pass frames: {e_fit:.3} ({s_fit:.3}) px with the trail fit, {e_det:.3} ({s_det:.3}) as detected"
+    );
+    let below = mixes.iter().filter(|&&m| m < 0.0).count();
+    assert!(
+        2 * below > mixes.len(),
+        "a high-pass mix in most frames: {mixes:?}"
+    );
 }

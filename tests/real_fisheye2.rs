@@ -231,9 +231,10 @@ fn the_trail_fit_finds_no_trail_on_sharp_real_images() {
             continue;
         };
         let (rows, cols) = d.grid;
-        let (_, trail) =
-            hmdkit::target::board_frame::refine_with_trail(&img, &d.corners, rows, cols, true)
-                .unwrap();
+        let (_, trail) = hmdkit::target::board_frame::refine_with_trail(
+            &img, &d.corners, rows, cols, true, None,
+        )
+        .unwrap();
         let t = trail.unwrap_or_else(|| panic!("{}: no trail fitted", f.display()));
         assert!(
             t.w[0].abs() <= 0.06 && t.w[1].abs() <= 0.06,

@@ -15,7 +15,8 @@ a refractory period, background noise.
 
 Usage: esim_board.py --camera CAM.json --target T.yaml --out DIR [--moments 16] [--seed 1] ...
 Writes DIR/session.h5 (dataset `event`: x, y, t_us, p; int64), DIR/session.event_meta.json
-(sensor size) and DIR/truth.json (the camera file's path, the moments' times, the settings).
+(sensor size) and DIR/truth.json (the camera file's path, the settings, and per slide its
+times, the board's pose at its end and the inner corners' pixels there).
 """
 import argparse
 import json
@@ -496,6 +497,15 @@ def main():
     os.replace(tmp, h5_path)
     with open(os.path.join(args.out, "session.event_meta.json"), "w") as m:
         json.dump({"width": cam.w, "height": cam.h}, m)
+    # Where the board is at each slide's end: its inner corner 0 and axes (columns, rows) in
+    # the camera frame, and the inner corners' pixels (0-based, as `project`).
+    sq_m = target[2]
+    for mo in session.moments:
+        r, tv, _ = pose_at(mo["slide_s"][1])
+        mo["R_cam_from_board"] = r.tolist()
+        mo["t_cam_from_board_m"] = tv.tolist()
+        pts = np.array([[c * sq_m, rr * sq_m, 0.0] for rr in range(rows) for c in range(cols)])
+        mo["corners_px"] = cam.project((r @ pts.T).T + tv).tolist()
     with open(os.path.join(args.out, "truth.json"), "w") as m:
         json.dump({"camera": os.path.abspath(args.camera), "moments": session.moments,
                    "events": int(total), "subframes": frames, "events_by_phase": events_kind,

@@ -242,7 +242,7 @@ pub fn event_floor_poses_from_images(
         match found {
             Some(d) => {
                 let d = if trails {
-                    crate::calib::pipeline::with_trail(&img, d, p)
+                    crate::calib::pipeline::with_trail(&img, d, p, None).0
                 } else {
                     d
                 };

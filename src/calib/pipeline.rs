@@ -12,7 +12,7 @@ use super::intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};
 use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
-use crate::target::board_frame::refine_with_trail;
+use crate::target::board_frame::{Trail, refine_with_trail};
 use crate::target::detect::{
     Detection, Detector, GridMismatches, detect_board, is_grid_mismatch, overlay,
 };
@@ -102,23 +102,30 @@ fn written_by_hmdkit(p: &Path) -> bool {
             .is_some_and(|s| s.ends_with("_report") || s.ends_with("_corners"))
 }
 
-/// `d` with its corners fitted with the image's trail ([`refine_with_trail`]); where the fit
-/// fails, the detector's corners with a warning (one image's fit does not sink the run).
-pub(crate) fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Detection {
+/// `d` with its corners fitted with the image's trail ([`refine_with_trail`]), the mix of
+/// lag and high-pass fitted unless `mix` gives it; where the fit fails, the detector's corners
+/// with a warning (one image's fit does not sink the run).
+pub(crate) fn with_trail(
+    img: &GrayImage,
+    mut d: Detection,
+    file: &Path,
+    mix: Option<f64>,
+) -> (Detection, Option<Trail>) {
     let (rows, cols) = d.grid;
-    let (corners, trail) = match refine_with_trail(img, &d.corners, rows, cols, !d.is_part()) {
+    let (corners, trail) = match refine_with_trail(img, &d.corners, rows, cols, !d.is_part(), mix) {
         Ok(r) => r,
         Err(e) => {
             log::warn!("{}: trail fit failed ({e:#}); corners kept", file.display());
-            return d;
+            return (d, None);
         }
     };
     match trail {
         Some(t) => log::debug!(
-            "{}: trail ({:.3}, {:.3}) squares along the grid's columns and rows, blur {:.3} squares",
+            "{}: trail ({:.3}, {:.3}) squares along the grid's columns and rows, mix {:.2} rad, blur {:.3} squares",
             file.display(),
             t.w[0],
             t.w[1],
+            t.mix,
             t.sigma
         ),
         None => log::debug!(
@@ -127,7 +134,76 @@ pub(crate) fn with_trail(img: &GrayImage, mut d: Detection, file: &Path) -> Dete
         ),
     }
     d.corners = corners;
-    d
+    (d, trail)
+}
+
+/// A trail at least this long (squares per unit of the lag's time constant) tells the mix of
+/// lag and high-pass apart; a shorter one fits any mix about as well.
+const MIX_TRAIL_SQUARES: f64 = 0.05;
+
+/// How far (radians) one image's fitted mix may lie from the set's median before the image is
+/// fitted again with the median's: one reconstruction made the whole set, and a single
+/// frame's fit can settle on the other kind of trail (an oblique view near the rim, beside a
+/// carry's ghost).
+const MIX_OUTLIER_RAD: f64 = 0.3;
+
+/// [`with_trail`] over a set of images, then again with the set's median mix for the images
+/// whose own mix lies more than [`MIX_OUTLIER_RAD`] from it.
+fn with_trails(
+    images: &[GrayImage],
+    files: &[PathBuf],
+    found: Vec<std::result::Result<Option<Detection>, anyhow::Error>>,
+    quiet: bool,
+) -> Vec<std::result::Result<Option<Detection>, anyhow::Error>> {
+    let boards = found.iter().filter(|r| matches!(r, Ok(Some(_)))).count();
+    let pb = crate::util::progress(boards as u64, "trails", quiet);
+    let first: Vec<_> = found
+        .into_par_iter()
+        .enumerate()
+        .map(|(i, r)| match r {
+            Ok(Some(d)) => {
+                let raw = d.clone();
+                let (d, t) = with_trail(&images[i], d, &files[i], None);
+                pb.inc(1);
+                (Ok(Some(d)), Some(raw), t)
+            }
+            r => (r, None, None),
+        })
+        .collect();
+    pb.finish_and_clear();
+    let mut mixes: Vec<f64> = first
+        .iter()
+        .filter_map(|(_, _, t)| *t)
+        .filter(|t| t.w[0].hypot(t.w[1]) >= MIX_TRAIL_SQUARES)
+        .map(|t| t.mix)
+        .collect();
+    if mixes.len() < 3 {
+        return first.into_iter().map(|(r, _, _)| r).collect();
+    }
+    mixes.sort_by(f64::total_cmp);
+    let median = mixes[mixes.len() / 2];
+    log::debug!(
+        "median mix of lag and high-pass over {} frames: {median:.2} rad",
+        mixes.len()
+    );
+    first
+        .into_par_iter()
+        .enumerate()
+        .map(|(i, (r, raw, t))| match (raw, t) {
+            (Some(raw), Some(t))
+                if t.w[0].hypot(t.w[1]) >= MIX_TRAIL_SQUARES
+                    && (t.mix - median).abs() > MIX_OUTLIER_RAD =>
+            {
+                log::debug!(
+                    "{}: mix {:.2} rad far from the set's {median:.2}: fitted again with it",
+                    files[i].display(),
+                    t.mix
+                );
+                Ok(Some(with_trail(&images[i], raw, &files[i], Some(median)).0))
+            }
+            _ => r,
+        })
+        .collect()
 }
 
 fn file_name(p: &Path) -> String {
@@ -197,10 +273,6 @@ pub fn detect_folder(
             } else {
                 detect_board(im, target)
             };
-            let r = match r {
-                Ok(Some(d)) if how.trails => Ok(Some(with_trail(im, d, &files[i]))),
-                r => r,
-            };
             pb.inc(1);
             match r {
                 Err(e) if is_grid_mismatch(&e) => Ok(Err(e)),
@@ -211,6 +283,11 @@ pub fn detect_folder(
         })
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
+    let found = if how.trails {
+        with_trails(&images, files, found, quiet)
+    } else {
+        found
+    };
     let distinct = duplicate_of.iter().filter(|d| d.is_none()).count();
     let mismatches = GridMismatches::default();
     let mut dets = Vec::with_capacity(found.len());

@@ -11,9 +11,13 @@
 //! Here each corner's neighbourhood is resampled on a grid of board offsets (squares) through a
 //! quadratic map fitted to its 3x3 block of corners, and fitted with a model of the corner seen
 //! through the trail: the checker blurred by a Gaussian, integrated over where the board was
-//! with weights `exp(-s)` (a first-order lag), `a + b m(g - g0)`. The trail vector and the blur
-//! are one per image, fitted by Nelder-Mead (argmin) over the interior corners; each corner's
-//! `g0`, `a`, `b` by Levenberg-Marquardt. Corners on the grid's edge see the board's white
+//! with weights `exp(-s)` (a first-order lag), `a + b m(g - g0)`. Reconstructions differ in
+//! the sign of the trail: a lagged image (E2VID-like) shows where the board was as a fading
+//! positive ghost, while a high-pass filter of the events shows the image now minus a lagged
+//! one (a negative ghost). So `m` mixes the two: `cos(mix)` of the board now and `sin(mix)` of
+//! the lagged board, `mix = pi/2` a pure lag, `-pi/4` a high-pass filter. The trail vector, the
+//! mix and the blur are one per image, fitted by Nelder-Mead (argmin) over the interior
+//! corners; each corner's `g0`, `a`, `b` by Levenberg-Marquardt. Corners on the grid's edge see the board's white
 //! margin through the trail, and are fitted with it.
 
 use anyhow::Result;
@@ -222,9 +226,9 @@ impl Wave {
 }
 
 /// Trail weights `(s, q)`: the board was at offset `s w` from where it is now with weight
-/// `q`, `exp(-s)` integrated over steps of at most 0.05 squares of motion to `s = 6`, summing
-/// to 1.
-fn trail_weights(w: [f64; 2]) -> Vec<(f64, f64)> {
+/// `q`: `sin(mix)` times `exp(-s)` integrated over steps of at most 0.05 squares of motion to
+/// `s = 6` (summing to 1), plus `cos(mix)` at `s = 0` (the board now).
+fn trail_weights(w: [f64; 2], mix: f64) -> Vec<(f64, f64)> {
     let len = w[0].hypot(w[1]);
     if len < 1e-4 {
         return vec![(0.0, 1.0)];
@@ -238,7 +242,13 @@ fn trail_weights(w: [f64; 2]) -> Vec<(f64, f64)> {
         })
         .collect();
     let total: f64 = raw.iter().map(|r| r.1).sum();
-    raw.into_iter().map(|(s, q)| (s, q / total)).collect()
+    let (now, lag) = (mix.cos(), mix.sin());
+    let lagged = raw.into_iter().map(|(s, q)| (s, lag * q / total));
+    if now.abs() < 1e-12 {
+        lagged.collect()
+    } else {
+        std::iter::once((0.0, now)).chain(lagged).collect()
+    }
 }
 
 /// The whole board seen through the trail, about inner corner `(col, row)`: squares of
@@ -303,9 +313,9 @@ struct Template {
 }
 
 impl Template {
-    fn new(w: [f64; 2], sigma: f64) -> Self {
+    fn new(w: [f64; 2], sigma: f64, mix: f64) -> Self {
         let wave = Wave::new(sigma);
-        let trail = trail_weights(w);
+        let trail = trail_weights(w, mix);
         let model = BoardModel {
             wave: &wave,
             trail: &trail,
@@ -355,11 +365,15 @@ pub struct Trail {
     pub w: [f64; 2],
     /// The Gaussian blur besides the trail, squares.
     pub sigma: f64,
+    /// How the image mixes the board now and the lagged board ([`trail_weights`]), radians:
+    /// pi/2 for a lagged image, -pi/4 for the image now minus a lagged one.
+    pub mix: f64,
 }
 
 /// Each corner of a `rows x cols` grid fitted on a board-frame patch with a model of a checker
-/// corner that trails along the motion; the trail and the blur are one per image, fitted by
-/// Nelder-Mead over the interior corners. `whole`: the grid is the whole board, so its outer
+/// corner that trails along the motion; the trail, the mix and the blur are one per image,
+/// fitted by Nelder-Mead over the interior corners, the mix only where `mix` does not give it
+/// (one reconstruction made every frame of a set). `whole`: the grid is the whole board, so its outer
 /// squares border the white margin (a part's grid continues into more squares). A corner
 /// whose patch leaves the image or whose fit fails keeps its position. `None` for the trail
 /// where fewer than 3 interior corners have a patch inside the image.
@@ -369,6 +383,7 @@ pub fn refine_with_trail(
     rows: usize,
     cols: usize,
     whole: bool,
+    mix: Option<f64>,
 ) -> Result<(Vec<Point2<f64>>, Option<Trail>)> {
     let mut out = pts.to_vec();
     if rows < 3 || cols < 3 || pts.len() != rows * cols {
@@ -381,8 +396,8 @@ pub fn refine_with_trail(
     if fitting.len() < 3 {
         return Ok((out, None));
     }
-    let found = fit_trail(&fitting)?;
-    let t = Template::new(found.w, found.sigma);
+    let found = fit_trail(&fitting, mix.map(mix_of))?;
+    let t = Template::new(found.w, found.sigma, found.mix);
     // Which colour the squares are: the tabulated corner is white where both offsets have the
     // same sign, so its contrast is positive at the interior corners of one parity.
     let parity_sign = |p: &Patch| {
@@ -407,7 +422,7 @@ pub fn refine_with_trail(
         .sum();
     let kappa = if parity >= 0.0 { 1.0 } else { -1.0 };
     let wave = Wave::new(found.sigma);
-    let weights = trail_weights(found.w);
+    let weights = trail_weights(found.w, found.mix);
     let moved: Vec<Option<Point2<f64>>> = patches
         .par_iter()
         .zip(&tabulated)
@@ -437,10 +452,12 @@ pub fn refine_with_trail(
     Ok((out, Some(found)))
 }
 
-/// Nelder-Mead's objective for the trail, `q = [w_x, w_y, ln sigma]`: the sum over the interior
-/// corners of each one's least squares with the corner tabulated for that trail.
+/// Nelder-Mead's objective for the trail, `q = [w_x, w_y, ln sigma, mix]` (without the mix
+/// where it is `fixed`): the sum over the interior corners of each one's least squares with the
+/// corner tabulated for that trail.
 struct TrailCost<'a> {
     patches: &'a [&'a Patch],
+    fixed: Option<f64>,
 }
 
 impl CostFunction for TrailCost<'_> {
@@ -448,7 +465,11 @@ impl CostFunction for TrailCost<'_> {
     type Output = f64;
     fn cost(&self, q: &Self::Param) -> std::result::Result<f64, argmin::core::Error> {
         let sigma = q[2].exp().clamp(0.005, 0.3);
-        let t = Template::new([q[0], q[1]], sigma);
+        let t = Template::new(
+            [q[0], q[1]],
+            sigma,
+            self.fixed.unwrap_or_else(|| mix_of(q[3])),
+        );
         Ok(self
             .patches
             .par_iter()
@@ -460,37 +481,61 @@ impl CostFunction for TrailCost<'_> {
     }
 }
 
-fn fit_trail(patches: &[&Patch]) -> Result<Trail> {
-    let cost = TrailCost { patches };
+/// The mix as fitted, kept between a high-pass filter's and a lag's (`[-pi/4, pi/2]`): beyond
+/// either end the lagged board would outweigh the board now with the opposite sign, an
+/// inverted image, which flips the squares' colours the corners are told apart by.
+fn mix_of(q: f64) -> f64 {
+    q.clamp(-1.2, std::f64::consts::FRAC_PI_2)
+}
+
+fn fit_trail(patches: &[&Patch], fixed: Option<f64>) -> Result<Trail> {
+    let cost = TrailCost { patches, fixed };
     // The trail's sign matters little to a fit that starts without one (a corner moved by the
     // trail's length explains most of the image either way), so the fit starts from the best
-    // of eight directions and no trail.
+    // of eight directions and no trail, for a lag and for a high-pass filter.
     let sigma = (0.06f64).ln();
-    let mut s = vec![0.0, 0.0, sigma];
+    let (lag, high_pass) = (std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_4);
+    let mixes: Vec<f64> = fixed.map_or(vec![lag, high_pass], |m| vec![m]);
+    let with_mix = |mut q: Vec<f64>, mix: f64| {
+        if fixed.is_none() {
+            q.push(mix);
+        }
+        q
+    };
+    let mut s = with_mix(vec![0.0, 0.0, sigma], mixes[0]);
     let mut best = cost.cost(&s)?;
-    for k in 0..8 {
-        let a = std::f64::consts::TAU * k as f64 / 8.0;
-        let q = vec![0.15 * a.cos(), 0.15 * a.sin(), sigma];
-        let c = cost.cost(&q)?;
-        if c < best {
-            (best, s) = (c, q);
+    for &mix in &mixes {
+        for k in 0..8 {
+            let a = std::f64::consts::TAU * k as f64 / 8.0;
+            let q = with_mix(vec![0.15 * a.cos(), 0.15 * a.sin(), sigma], mix);
+            let c = cost.cost(&q)?;
+            if c < best {
+                (best, s) = (c, q);
+            }
         }
     }
     let mut simplex = vec![s.clone()];
-    for (i, d) in [0.06, 0.06, 0.4].iter().enumerate() {
+    // The mix's step points inwards from whichever end the search started at.
+    let step_mix = if s.get(3).is_some_and(|&m| m > 0.0) {
+        -0.3
+    } else {
+        0.3
+    };
+    for (i, d) in [0.06, 0.06, 0.4, step_mix].iter().take(s.len()).enumerate() {
         let mut v = s.clone();
         v[i] += d;
         simplex.push(v);
     }
     let solver = NelderMead::new(simplex).with_sd_tolerance(1e-6)?;
     let res = Executor::new(cost, solver)
-        .configure(|st| st.max_iters(50))
+        .configure(|st| st.max_iters(80))
         .run()
         .map_err(|e| anyhow::anyhow!("trail fit failed: {e}"))?;
     let q = res.state().best_param.clone().unwrap_or(s);
     Ok(Trail {
         w: [q[0], q[1]],
         sigma: q[2].exp().clamp(0.005, 0.3),
+        mix: fixed.unwrap_or_else(|| mix_of(q[3])),
     })
 }
 
@@ -540,5 +585,129 @@ impl LocalMap {
         let m = monomials(g);
         let dot = |c: &[f64; 6]| c.iter().zip(&m).map(|(a, b)| a * b).sum::<f64>();
         Point2::new(dot(&self.cx), dot(&self.cy))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A whole board's log intensity at board offset `(gx, gy)` (squares from inner corner 0):
+    /// checker squares, the white margin, a grey background beyond.
+    fn log_board(gx: f64, gy: f64, rows: usize, cols: usize) -> f64 {
+        let (white, black, background) = (0.85f64.ln(), 0.08f64.ln(), 0.3f64.ln());
+        let (lo, hi_x, hi_y) = (-1.0, cols as f64, rows as f64);
+        let m = 0.6;
+        if gx < lo - m || gx > hi_x + m || gy < lo - m || gy > hi_y + m {
+            background
+        } else if gx < lo
+            || gx > hi_x
+            || gy < lo
+            || gy > hi_y
+            || (gx.floor() + gy.floor()) as i64 % 2 == 0
+        {
+            white
+        } else {
+            black
+        }
+    }
+
+    /// A frame of a high-pass filter of events (Scheerlinck et al.): the sum over time of each
+    /// step's change of log intensity, weighted by `exp(-(T - t) / tau)`, for a board slid by
+    /// `slide` squares along a minimum-jerk path in one second, after a hold of 0.3 s; the
+    /// board appeared before the hold. Pixels: 3 x 3 samples each; returns the image and the
+    /// inner corners where the slide ended.
+    fn high_pass_frame(slide: [f64; 2]) -> (GrayImage, Vec<Point2<f64>>, usize, usize) {
+        let (rows, cols, sq, w, h) = (5usize, 6usize, 22.0, 240usize, 200usize);
+        let origin = [58.3, 51.7];
+        let tau = 0.5;
+        let steps = 80;
+        let at = |s: f64| {
+            let m = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+            [slide[0] * m, slide[1] * m]
+        };
+        let render = |off: [f64; 2]| -> Vec<f64> {
+            let mut img = vec![0.0; w * h];
+            for (k, v) in img.iter_mut().enumerate() {
+                let (x, y) = ((k % w) as f64, (k / w) as f64);
+                let mut sum = 0.0;
+                for a in 0..3 {
+                    for b in 0..3 {
+                        let gx = (x + (a as f64 - 1.0) / 3.0 - origin[0]) / sq - off[0];
+                        let gy = (y + (b as f64 - 1.0) / 3.0 - origin[1]) / sq - off[1];
+                        sum += log_board(gx, gy, rows, cols);
+                    }
+                }
+                *v = sum / 9.0;
+            }
+            img
+        };
+        let background = vec![0.3f64.ln(); w * h];
+        let mut prev = background;
+        let mut est = vec![0.0; w * h];
+        // (time before the frame, board offset): the hold, then the slide's steps.
+        let times = std::iter::once((1.3, at(0.0))).chain((1..=steps).map(|k| {
+            let s = k as f64 / steps as f64;
+            (1.0 - s, at(s))
+        }));
+        for (age, off) in times {
+            let now = render(off);
+            let weight = (-age / tau).exp();
+            for ((e, n), p) in est.iter_mut().zip(&now).zip(&prev) {
+                *e += weight * (n - p);
+            }
+            prev = now;
+        }
+        let peak = est.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let data = est
+            .iter()
+            .map(|v| (128.0 + 120.0 * v / peak).round().clamp(0.0, 255.0) as u8)
+            .collect();
+        let end = at(1.0);
+        let corners = (0..rows * cols)
+            .map(|i| {
+                let (r, c) = ((i / cols) as f64, (i % cols) as f64);
+                Point2::new(origin[0] + (c + end[0]) * sq, origin[1] + (r + end[1]) * sq)
+            })
+            .collect();
+        let img = GrayImage {
+            width: w as u32,
+            height: h as u32,
+            data,
+        };
+        (img, corners, rows, cols)
+    }
+
+    fn mean_error(a: &[Point2<f64>], b: &[Point2<f64>]) -> f64 {
+        a.iter().zip(b).map(|(p, q)| (p - q).norm()).sum::<f64>() / a.len() as f64
+    }
+
+    #[test]
+    fn the_mix_fits_a_high_pass_frame_that_a_lag_does_not() {
+        let (img, truth, rows, cols) = high_pass_frame([0.45, 0.25]);
+        // The detector's corners: off by up to 0.4 px.
+        let start: Vec<Point2<f64>> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                p + nalgebra::Vector2::new(0.4 * (i as f64).sin(), 0.3 * (i as f64).cos())
+            })
+            .collect();
+        let (free, t) = refine_with_trail(&img, &start, rows, cols, true, None).unwrap();
+        let t = t.unwrap();
+        let (lag, _) = refine_with_trail(
+            &img,
+            &start,
+            rows,
+            cols,
+            true,
+            Some(std::f64::consts::FRAC_PI_2),
+        )
+        .unwrap();
+        let (e_free, e_lag) = (mean_error(&free, &truth), mean_error(&lag, &truth));
+        eprintln!("trail {t:?}: mean error {e_free:.3} px with the mix, {e_lag:.3} px with a lag");
+        assert!(t.mix < 0.0, "a high-pass frame fitted as {t:?}");
+        assert!(e_free < 0.1, "{e_free}");
+        assert!(e_lag > 2.0 * e_free, "{e_lag} against {e_free}");
     }
 }
