@@ -15,10 +15,10 @@
 //! the sign of the trail: a lagged image (E2VID-like) shows where the board was as a fading
 //! positive ghost, while a high-pass filter of the events shows the image now minus a lagged
 //! one (a negative ghost). So `m` mixes the two: `cos(mix)` of the board now and `sin(mix)` of
-//! the lagged board, `mix = pi/2` a pure lag, `-pi/4` a high-pass filter. The trail vector, the
-//! mix and the blur are one per image, fitted by Nelder-Mead (argmin) over the interior
-//! corners; each corner's `g0`, `a`, `b` by Levenberg-Marquardt. Corners on the grid's edge see the board's white
-//! margin through the trail, and are fitted with it.
+//! the lagged board, `mix = pi/2` a pure lag, `-pi/4` a high-pass filter. The trail vector,
+//! the mix and the blur are one per image, fitted by Nelder-Mead (argmin) over the interior
+//! corners; each corner's `g0`, `a`, `b` by Levenberg-Marquardt. Corners on the grid's edge
+//! see the board's white margin through the trail, and are fitted with it.
 
 use anyhow::Result;
 use argmin::core::{CostFunction, Executor};
@@ -373,10 +373,10 @@ pub struct Trail {
 /// Each corner of a `rows x cols` grid fitted on a board-frame patch with a model of a checker
 /// corner that trails along the motion; the trail, the mix and the blur are one per image,
 /// fitted by Nelder-Mead over the interior corners, the mix only where `mix` does not give it
-/// (one reconstruction made every frame of a set). `whole`: the grid is the whole board, so its outer
-/// squares border the white margin (a part's grid continues into more squares). A corner
-/// whose patch leaves the image or whose fit fails keeps its position. `None` for the trail
-/// where fewer than 3 interior corners have a patch inside the image.
+/// (one reconstruction made every frame of a set). `whole`: the grid is the whole board, so
+/// its outer squares border the white margin (a part's grid continues into more squares). A
+/// corner whose patch leaves the image or whose fit fails keeps its position. `None` for the
+/// trail where fewer than 3 interior corners have a patch inside the image.
 pub fn refine_with_trail(
     img: &GrayImage,
     pts: &[Point2<f64>],
@@ -481,9 +481,11 @@ impl CostFunction for TrailCost<'_> {
     }
 }
 
-/// The mix as fitted, kept between a high-pass filter's and a lag's (`[-pi/4, pi/2]`): beyond
-/// either end the lagged board would outweigh the board now with the opposite sign, an
-/// inverted image, which flips the squares' colours the corners are told apart by.
+/// The mix as fitted, kept to `[-1.2, pi/2]`: from a little past a high-pass filter's (-pi/4;
+/// frames of a slide that slows to a stop fit there, their recent positions weighing as much
+/// as the board now) to a lag's. Further, the lagged board would outweigh the board now with
+/// the opposite sign: an inverted image, which flips the squares' colours the corners are
+/// told apart by.
 fn mix_of(q: f64) -> f64 {
     q.clamp(-1.2, std::f64::consts::FRAC_PI_2)
 }
