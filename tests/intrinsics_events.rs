@@ -419,24 +419,21 @@ fn calibrates_a_session_of_an_independent_simulator() {
     let root = common::root();
     let camera = root.join("fixtures/cameras/eventego3d-intrinsics.json");
     let target = root.join("calib_targets/fisheye2-6x8-117mm.yaml");
-    let out = std::process::Command::new(&py)
-        .arg(root.join("tools/esim_board.py"))
-        .args(["--camera", camera.to_str().unwrap()])
-        .args(["--target", target.to_str().unwrap()])
-        .args([
+    run_tool(
+        &py,
+        "esim_board.py",
+        &[
+            "--camera",
+            camera.to_str().unwrap(),
+            "--target",
+            target.to_str().unwrap(),
             "--out",
             d.to_str().unwrap(),
             "--moments",
             "8",
             "--seed",
             "3",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "esim_board.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
     );
     let (so, se) = common::hmdkit_ok_both(
         d,
@@ -481,25 +478,36 @@ fn calibrates_a_session_of_an_independent_simulator() {
         mean <= 0.12 && max <= 0.3,
         "vs truth mean {mean} / max {max} px"
     );
-    high_pass_frames_put_corners_where_the_board_was(&py, d);
+    high_pass_frames_put_corners_where_the_board_was(d);
+}
+
+/// Run `tools/<script>` with `args` through `py`; its failure fails the test with its stderr.
+fn run_tool(py: &str, script: &str, args: &[&str]) {
+    let out = std::process::Command::new(py)
+        .arg(common::root().join("tools").join(script))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{script} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// Frames of the same session from the events' high-pass filter (tools/events_to_frames.py),
 /// whose trail is a negative ghost: the trail fit with its mix puts the corners where the
 /// board ended its slide (truth.json), closer than the detector's corners, and finds a
 /// high-pass mix (below 0), not a lag.
-fn high_pass_frames_put_corners_where_the_board_was(py: &str, d: &std::path::Path) {
-    let root = common::root();
-    let out = std::process::Command::new(py)
-        .arg(root.join("tools/events_to_frames.py"))
-        .arg(d)
-        .args(["--tau-s", "0.3"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "events_to_frames.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+fn high_pass_frames_put_corners_where_the_board_was(d: &std::path::Path) {
+    // The frames are written as PNG by PIL.
+    let Some(py) = common::python_with(&["numpy", "h5py", "PIL"]) else {
+        return;
+    };
+    run_tool(
+        &py,
+        "events_to_frames.py",
+        &[d.to_str().unwrap(), "--tau-s", "0.3"],
     );
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("truth.json")).unwrap()).unwrap();
