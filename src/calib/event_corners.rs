@@ -17,7 +17,7 @@ use rayon::prelude::*;
 
 use super::event_frames::Frame;
 use crate::target::Target;
-use crate::target::detect::{Detection, detect_board};
+use crate::target::detect::Detection;
 
 /// Detect the board on a frame's image (cut to where it holds anything), with `parts` the
 /// largest part of it where the whole is not found, and, with `refine`, refit its corners on
@@ -29,11 +29,7 @@ pub fn detect_on_frame(
     refine: bool,
 ) -> anyhow::Result<Option<Detection>> {
     let (img, [ox, oy]) = frame.board_image(24);
-    let found = match parts {
-        true => crate::target::part::detect_board_or_part(&img, target)?,
-        false => detect_board(&img, target)?,
-    };
-    let Some(mut d) = found else {
+    let Some(mut d) = crate::target::part::detect_whole_or_part(&img, target, parts)? else {
         return Ok(None);
     };
     for c in &mut d.corners {

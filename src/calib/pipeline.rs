@@ -13,10 +13,8 @@ use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
 use crate::target::board_frame::{Trail, refine_with_trail};
-use crate::target::detect::{
-    Detection, Detector, GridMismatches, detect_board, is_grid_mismatch, overlay,
-};
-use crate::target::part::detect_board_or_part;
+use crate::target::detect::{Detection, Detector, GridMismatches, is_grid_mismatch, overlay};
+use crate::target::part::detect_whole_or_part;
 
 /// What happened to one input image.
 #[derive(Debug, Clone, Serialize)]
@@ -141,6 +139,11 @@ pub(crate) fn with_trail(
 /// lag and high-pass apart; a shorter one fits any mix about as well.
 const MIX_TRAIL_SQUARES: f64 = 0.05;
 
+/// Whether `t` is long enough to tell the mix ([`MIX_TRAIL_SQUARES`]).
+fn tells_mix(t: &Trail) -> bool {
+    t.w[0].hypot(t.w[1]) >= MIX_TRAIL_SQUARES
+}
+
 /// How far (radians) one image's fitted mix may lie from the set's median before the image is
 /// fitted again with the median's: one reconstruction made the whole set, and a single
 /// frame's fit can settle on the other kind of trail (an oblique view near the rim, beside a
@@ -174,7 +177,7 @@ fn with_trails(
     let mut mixes: Vec<f64> = first
         .iter()
         .filter_map(|(_, _, t)| *t)
-        .filter(|t| t.w[0].hypot(t.w[1]) >= MIX_TRAIL_SQUARES)
+        .filter(tells_mix)
         .map(|t| t.mix)
         .collect();
     if mixes.len() < 3 {
@@ -190,10 +193,7 @@ fn with_trails(
         .into_par_iter()
         .enumerate()
         .map(|(i, (r, raw, t))| match (raw, t) {
-            (Some(raw), Some(t))
-                if t.w[0].hypot(t.w[1]) >= MIX_TRAIL_SQUARES
-                    && (t.mix - median).abs() > MIX_OUTLIER_RAD =>
-            {
+            (Some(raw), Some(t)) if tells_mix(&t) && (t.mix - median).abs() > MIX_OUTLIER_RAD => {
                 log::debug!(
                     "{}: mix {:.2} rad far from the set's {median:.2}: fitted again with it",
                     files[i].display(),
@@ -215,7 +215,8 @@ fn file_name(p: &Path) -> String {
 /// How [`detect_folder`] finds and refines boards.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct FolderDetection {
-    /// The largest part of a board where the whole is not found ([`detect_board_or_part`]).
+    /// The largest part of a board where the whole is not found
+    /// ([`crate::target::part::detect_board_or_part`]).
     pub parts: bool,
     /// The images are frames reconstructed from events of a sliding board: fit each corner
     /// with the trail the reconstruction leaves ([`refine_with_trail`]).
@@ -268,10 +269,8 @@ pub fn detect_folder(
         .map(|(i, im)| {
             let r = if duplicate_of[i].is_some() {
                 Ok(None)
-            } else if how.parts {
-                detect_board_or_part(im, target)
             } else {
-                detect_board(im, target)
+                detect_whole_or_part(im, target, how.parts)
             };
             pb.inc(1);
             match r {

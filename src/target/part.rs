@@ -26,8 +26,20 @@ pub const MIN_PART_CORNERS: usize = 12;
 /// the board's corners a part starts at is unknown, so its corners come in the canonical order
 /// of their own grid ([`Detection::grid`]) and no colour orientation is applied.
 pub fn detect_board_or_part(img: &GrayImage, target: &Target) -> Result<Option<Detection>> {
+    detect_whole_or_part(img, target, true)
+}
+
+/// [`detect_board_or_part`] where `parts` is set, else [`detect_board`] (whole boards only).
+pub fn detect_whole_or_part(
+    img: &GrayImage,
+    target: &Target,
+    parts: bool,
+) -> Result<Option<Detection>> {
     if let Some(d) = detect_board(img, target)? {
         return Ok(Some(d));
+    }
+    if !parts {
+        return Ok(None);
     }
     let mat = img.to_mat()?;
     let (small, scale) = search_image(&mat, None)?;
