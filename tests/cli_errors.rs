@@ -759,6 +759,19 @@ fn bad_input_table() {
     w("nan.jsonl", b"{\"t_us\": 0, \"j3d\": [[NaN, 0, 0]]}\n");
     w("notes.txt", b"no camera here\n");
     w("model.onnx", b"\x08\x07garbage");
+    // A header (or camera file) whose size would allocate terabytes of pixels.
+    w(
+        "huge.raw",
+        b"% format EVT3;height=400000;width=400000\n% end\n\x00\x00\x00\x00",
+    );
+    let huge_camera = std::fs::read_to_string(fixture_camera())
+        .unwrap()
+        .replace("\"width\": 640", "\"width\": 4000000");
+    w("huge.json", huge_camera.as_bytes());
+    w(
+        "huge_target.yaml",
+        b"name: t\nkind: checkerboard\ninner_corners: {rows: 100000000, cols: 100000000}\nsquare_size_m: 0.03\n",
+    );
     std::fs::create_dir_all(d.join("noimages")).unwrap();
     // (arguments, a word of the message, the output that must not appear)
     let cases: Vec<(Vec<String>, &str, Option<&str>)> = [
@@ -1148,6 +1161,58 @@ fn bad_input_table() {
             "missing.json",
             Some("o28.h5"),
         ),
+        (
+            vec!["events", "convert", "huge.raw", "o29.h5"],
+            "declares a 400000x400000 sensor",
+            Some("o29.h5"),
+        ),
+        (
+            vec![
+                "intrinsics",
+                "--events",
+                "huge.raw",
+                "--target",
+                &target,
+                "-o",
+                "o30.yaml",
+            ],
+            "declares a 400000x400000 sensor",
+            Some("o30.yaml"),
+        ),
+        (
+            vec![
+                "run",
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o31.jsonl",
+                "--sensor",
+                "100000x100000",
+            ],
+            "each side must be from 1 to 16384",
+            Some("o31.jsonl"),
+        ),
+        (
+            vec!["camera", "convert", "huge.json", "o32.yaml"],
+            "4000000x480",
+            Some("o32.yaml"),
+        ),
+        (
+            vec![
+                "synth",
+                "board",
+                "--camera",
+                &cam,
+                "--target",
+                "huge_target.yaml",
+                "--out",
+                "o33",
+            ],
+            "at most 1000 a side",
+            Some("o33"),
+        ),
     ]
     .into_iter()
     .map(|(a, m, o)| (a.into_iter().map(str::to_string).collect(), m, o))
@@ -1251,4 +1316,286 @@ fn completions_and_man_pages() {
     assert!(!names.iter().any(|n| n.contains("-help")), "{names:?}");
     let intr = std::fs::read_to_string(dir.path().join("man/hmdkit-intrinsics.1")).unwrap();
     assert!(intr.contains("keep\\-carries"), "{intr}");
+}
+
+/// Every option of the common commands, given an extreme value (zero, negative, NaN, huge,
+/// past 32 and 64 bits): each run ends within its time limit with exit status 0, 1 or 2 and
+/// no panic. The options are read from each command's `--help`, so a new option is covered
+/// without editing this test.
+#[test]
+fn extreme_option_values_never_panic_or_hang() {
+    let t = common::tmp();
+    let d = t.path();
+    let cam = fixture_camera().display().to_string();
+    let target = target_path();
+    let model = common::root()
+        .join("fixtures/model/stateless_tiny.onnx")
+        .display()
+        .to_string();
+    let ev: Vec<hmdkit::events::Event> = (0..3000)
+        .map(|i| hmdkit::events::Event {
+            t_us: i * 40,
+            x: (i % 640) as i16,
+            y: (i % 480) as i16,
+            on: i % 3 == 0,
+        })
+        .collect();
+    common::write_events(&d.join("ok.aedat4"), &ev, (640, 480));
+    let joints = vec!["[0.0, 0.1, 1.0]"; 16].join(", ");
+    std::fs::write(
+        d.join("good.jsonl"),
+        format!("{{\"t_us\": 0, \"j3d\": [{joints}]}}\n"),
+    )
+    .unwrap();
+    let (code, _, err) = hmdkit(&[
+        "synth",
+        "board",
+        "--camera",
+        &cam,
+        "--target",
+        &target,
+        "--count",
+        "1",
+        "--out",
+        &d.join("view").display().to_string(),
+        "--quiet",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let view = "view/frame_0000.png";
+    for args in [
+        vec![
+            "synth",
+            "studio",
+            "--camera",
+            &cam,
+            "--out",
+            "st",
+            "--frames",
+            "2",
+            "--cameras",
+            "2",
+        ],
+        vec!["synth", "sequence", "--out", "seq", "--frames", "2"],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(&args)
+            .current_dir(d)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // (subcommand words, the rest of a run that works)
+    let bases: Vec<(Vec<&str>, Vec<&str>)> = vec![
+        (
+            vec!["run"],
+            vec![
+                "--model",
+                &model,
+                "--events",
+                "ok.aedat4",
+                "--out",
+                "o.jsonl",
+            ],
+        ),
+        (vec!["events", "info"], vec!["ok.aedat4"]),
+        (vec!["events", "convert"], vec!["ok.aedat4", "o.h5"]),
+        (
+            vec!["intrinsics"],
+            vec!["--events", "ok.aedat4", "--target", &target, "-o", "c.yaml"],
+        ),
+        (
+            vec!["eval"],
+            vec!["--pred", "good.jsonl", "--gt", "good.jsonl"],
+        ),
+        (
+            vec!["pose"],
+            vec!["--camera", &cam, "--target", &target, view],
+        ),
+        (vec!["camera", "project"], vec!["--camera", &cam, "0,0,1"]),
+        (
+            vec!["camera", "unproject"],
+            vec!["--camera", &cam, "320,240"],
+        ),
+        (
+            vec!["camera", "undistort"],
+            vec!["--camera", &cam, view, "-o", "u.png"],
+        ),
+        (
+            vec!["handeye"],
+            vec![
+                "--event-camera",
+                "st/handeye/event.yaml",
+                "--event-images",
+                "st/handeye/ev",
+                "--rgb-camera",
+                "st/handeye/rgb.yaml",
+                "--rgb-images",
+                "st/handeye/rgb",
+                "--floor-target",
+                "st/handeye/floor.yaml",
+                "--head-target",
+                "st/handeye/head.yaml",
+                "-o",
+                "hmd.yaml",
+            ],
+        ),
+        (
+            vec!["track"],
+            vec![
+                "--rig",
+                "st/capture",
+                "--target",
+                "st/handeye/head.yaml",
+                "--hmd",
+                "st/handeye/truth.yaml",
+                "-o",
+                "traj.csv",
+            ],
+        ),
+        (
+            vec!["gt", "run"],
+            vec![
+                "--trajectory",
+                "seq/trajectory.csv",
+                "--camera",
+                &cam,
+                "--smpl-model",
+                "seq/model.npz",
+                "--smpl",
+                "seq/smpl",
+                "--out",
+                "g",
+            ],
+        ),
+        (
+            vec!["synth", "board"],
+            vec![
+                "--camera", &cam, "--target", &target, "--count", "2", "--out", "sb",
+            ],
+        ),
+        (
+            vec!["synth", "sequence"],
+            vec!["--out", "sq", "--frames", "2"],
+        ),
+        (
+            vec!["synth", "studio"],
+            vec![
+                "--camera",
+                &cam,
+                "--out",
+                "st2",
+                "--frames",
+                "1",
+                "--cameras",
+                "1",
+            ],
+        ),
+    ];
+    let values = [
+        "0",
+        "-1",
+        "nan",
+        "1e300",
+        "4000000000",
+        "18446744073709551617",
+    ];
+    let limit = std::time::Duration::from_secs(60);
+    let mut runs: Vec<Vec<String>> = Vec::new();
+    for (command, rest) in &bases {
+        // The base run itself works (the recording has no board for intrinsics to find), so
+        // that each option below is tried on a command that gets to use it.
+        let out = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(command)
+            .arg("--quiet")
+            .args(rest)
+            .current_dir(d)
+            .output()
+            .unwrap();
+        let expected = if command[0] == "intrinsics" { 1 } else { 0 };
+        assert_eq!(
+            out.status.code(),
+            Some(expected),
+            "{command:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let (_, help, _) = hmdkit(&[&command[..], &["--help"]].concat());
+        let options: Vec<String> = help
+            .lines()
+            .filter_map(|l| {
+                let l = l.trim_start();
+                let l = l.strip_prefix("-o, ").unwrap_or(l);
+                let (name, rest) = l.split_once(' ')?;
+                (name.starts_with("--") && rest.starts_with('<')).then(|| name.to_string())
+            })
+            .collect();
+        assert!(!options.is_empty(), "{command:?}: no options in its help");
+        for opt in &options {
+            for v in values {
+                // Options before the positional arguments, which may take several values.
+                let quiet = "--quiet".to_string();
+                let args: Vec<String> = command
+                    .iter()
+                    .map(|s| s.to_string())
+                    .chain([quiet, format!("{opt}={v}")])
+                    .chain(rest.iter().map(|s| s.to_string()))
+                    .collect();
+                runs.push(args);
+            }
+        }
+    }
+    let one = |args: &Vec<String>| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
+            .args(args)
+            .current_dir(d)
+            .env("RUST_BACKTRACE", "1")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let start = std::time::Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if start.elapsed() > limit {
+                child.kill().unwrap();
+                return Some(format!("{args:?}: still running after {limit:?}"));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        };
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        (!matches!(status.code(), Some(0..=2)) || err.contains("panicked"))
+            .then(|| format!("{args:?}: {status} {err}"))
+    };
+    // Two at a time; each worker takes every other run.
+    let (runs, one) = (&runs, &one);
+    let failures: Vec<String> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..2)
+            .map(|k| {
+                s.spawn(move || {
+                    runs.iter()
+                        .skip(k)
+                        .step_by(2)
+                        .filter_map(one)
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().unwrap())
+            .collect()
+    });
+    println!("{} runs with extreme option values", runs.len());
+    assert!(
+        failures.is_empty(),
+        "{} failed:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }

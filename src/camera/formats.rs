@@ -4,6 +4,8 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
+
+use super::MAX_IMAGE_SIDE;
 use serde::{Deserialize, Serialize};
 
 use super::{Camera, Pinhole, Scaramuzza};
@@ -464,8 +466,8 @@ fn parse_ocamcalib(text: &str) -> Result<Scaramuzza> {
         size.len() == 2
             && size
                 .iter()
-                .all(|s| (1.0..=65_535.0).contains(s) && s.fract() == 0.0),
-        "{} needs 2 integers from 1 to 65535",
+                .all(|s| (1.0..=MAX_IMAGE_SIDE as f64).contains(s) && s.fract() == 0.0),
+        "{} needs 2 integers from 1 to {MAX_IMAGE_SIDE}",
         NAMES[4]
     );
     ensure!(

@@ -15,6 +15,20 @@ use nalgebra::{Point2, Vector3};
 pub use pinhole::Pinhole;
 pub use scaramuzza::Scaramuzza;
 
+/// The longest image side hmdkit accepts, pixels, for cameras and event sensors alike: twice
+/// the width of an 8K video frame, so that every real camera fits, while a corrupt or mistyped
+/// size (read from a file) is refused before a buffer of `width x height` is allocated.
+pub const MAX_IMAGE_SIDE: u32 = 16_384;
+
+/// An error unless both sides of `(width, height)` are from 1 to [`MAX_IMAGE_SIDE`].
+pub fn check_image_size((width, height): (u32, u32)) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=MAX_IMAGE_SIDE).contains(&width) && (1..=MAX_IMAGE_SIDE).contains(&height),
+        "image size {width}x{height}: each side must be from 1 to {MAX_IMAGE_SIDE} pixels"
+    );
+    Ok(())
+}
+
 /// A central camera: maps camera-frame directions to pixels and back.
 pub trait CameraModel: Send + Sync {
     /// Sensor size in pixels, `(width, height)`.

@@ -38,6 +38,11 @@ impl Pinhole {
         if focal[0] <= 0.0 || focal[1] <= 0.0 {
             bail!("focal lengths must be positive, got {focal:?}");
         }
+        // 0 x 0 stands for a size the file does not give (EasyMocap's intri.yml without
+        // H_/W_): it is taken from the images later.
+        if (width, height) != (0, 0) {
+            super::check_image_size((width, height))?;
+        }
         Ok(Self {
             width,
             height,

@@ -76,10 +76,7 @@ impl Scaramuzza {
         poly: Vec<f64>,
         inv_poly: Vec<f64>,
     ) -> Result<Self> {
-        ensure!(
-            width > 0 && height > 0,
-            "image size {width}x{height} is empty"
-        );
+        super::check_image_size((width, height))?;
         let all = centre
             .iter()
             .chain(stretch.iter())

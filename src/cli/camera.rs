@@ -53,10 +53,10 @@ hmdkit camera undistort --camera cam.yaml frame.png -o pano.png --view equirect 
         #[arg(long, default_value_t = 150.0)]
         vfov: f64,
         /// Output width (default: the input's).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..=crate::camera::MAX_IMAGE_SIDE as i64))]
         width: Option<u32>,
         /// Output height (default: the input's).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..=crate::camera::MAX_IMAGE_SIDE as i64))]
         height: Option<u32>,
         /// Look direction of a perspective view: yaw right, pitch down, degrees.
         #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]

@@ -19,7 +19,7 @@ packet with a message."
         #[arg(long)]
         json: bool,
         /// Report gaps between events longer than this, milliseconds.
-        #[arg(long, default_value_t = 100.0)]
+        #[arg(long, default_value_t = 100.0, value_parser = super::parse_ms)]
         gap_ms: f64,
     },
     /// Convert a recording to AEDAT 4 (.aedat4) or the authors' events.h5 (.h5).

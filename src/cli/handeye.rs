@@ -44,7 +44,7 @@ pub struct Args {
     slides: Option<String>,
     /// Recording: reconstruction window, milliseconds of the board's progress (default: the
     /// board moves 40 px over it).
-    #[arg(long, requires = "event_recording")]
+    #[arg(long, requires = "event_recording", value_parser = super::parse_ms)]
     window_ms: Option<f64>,
     /// Recording: write the image made at the end of every slide, with its corners, here.
     #[arg(long, requires = "event_recording")]

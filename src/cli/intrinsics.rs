@@ -38,7 +38,7 @@ pub struct Args {
     #[arg(long, value_parser = crate::cli::run::parse_size, requires = "events")]
     sensor: Option<(u32, u32)>,
     /// Events: reconstruction window, milliseconds (default: the board moves 40 px over it, at most the whole moment).
-    #[arg(long, requires = "events")]
+    #[arg(long, requires = "events", value_parser = super::parse_ms)]
     window_ms: Option<f64>,
     /// Events: the moments by hand, seconds from the first event, e.g. 0.3-0.8,1.9-2.4
     /// (default: found from the event rate).

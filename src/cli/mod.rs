@@ -111,6 +111,36 @@ enum Command {
 }
 
 /// `hmdkit completions`: the script clap_complete writes for `shell`.
+/// A duration in milliseconds given on the command line (a clap value parser): finite and from
+/// a microsecond to an hour, so that the microsecond arithmetic downstream cannot overflow and
+/// a zero or NaN window is refused where it is typed.
+fn parse_ms(s: &str) -> Result<f64, String> {
+    const MAX_MS: f64 = 3_600_000.0;
+    match s.trim().parse::<f64>() {
+        Ok(v) if (1e-3..=MAX_MS).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "{s:?}: expected milliseconds from 0.001 (a microsecond) to {MAX_MS} (an hour)"
+        )),
+    }
+}
+
+/// A clap value parser for a finite number from `lo` to `hi`: options whose value scales work
+/// or memory (samples, durations, rates) refuse what no session needs, with the range named.
+fn number_in(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
+    move |s: &str| match s.trim().parse::<f64>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("{s:?}: expected a number from {lo} to {hi}")),
+    }
+}
+
+/// [`number_in`] for counts: a whole number from `lo` to `hi`.
+fn count_in(lo: usize, hi: usize) -> impl Fn(&str) -> Result<usize, String> + Clone + Send + Sync {
+    move |s: &str| match s.trim().parse::<usize>() {
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("{s:?}: expected a whole number from {lo} to {hi}")),
+    }
+}
+
 fn completions(shell: clap_complete::Shell) -> anyhow::Result<()> {
     clap_complete::generate(shell, &mut Cli::command(), "hmdkit", &mut std::io::stdout());
     Ok(())

@@ -39,8 +39,8 @@ pub struct Args {
     #[arg(long)]
     events: String,
     /// After a live TCP stream disconnects, keep trying to reconnect for this many seconds
-    /// (default: end cleanly at the disconnect).
-    #[arg(long)]
+    /// (default: end cleanly at the disconnect; at most a day).
+    #[arg(long, value_parser = parse_reconnect_s)]
     reconnect_s: Option<f64>,
     /// Threads for the model. tract: 1 runs it whole; 2 or more run the recurrent half of
     /// each window beside the pose half of the window before, or the model whole on these
@@ -65,16 +65,16 @@ pub struct Args {
     #[arg(long)]
     overlay: Option<PathBuf>,
     /// LNES window length, milliseconds.
-    #[arg(long, default_value_t = 33.0)]
+    #[arg(long, default_value_t = 33.0, value_parser = super::parse_ms)]
     window_ms: f64,
     /// A window every this many milliseconds (overlapping when shorter than the window).
-    #[arg(long, conflicts_with = "stride_events")]
+    #[arg(long, conflicts_with = "stride_events", value_parser = super::parse_ms)]
     stride_ms: Option<f64>,
     /// A window every this many events (the authors cut one every 8192).
     #[arg(long)]
     stride_events: Option<usize>,
     /// Reset the recurrent state after a pause in the events longer than this, milliseconds.
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, value_parser = super::parse_ms)]
     reset_gap_ms: f64,
     /// Replay at recorded speed; drop windows when inference is behind.
     #[arg(long)]
@@ -102,6 +102,18 @@ pub struct Args {
     json_stats: bool,
 }
 
+/// The most model threads `--threads` takes: beyond any machine's cores, so that a mistyped
+/// count is refused instead of spawning a thread pool that size.
+const MAX_THREADS: usize = 1024;
+
+/// `--reconnect-s`: seconds from 0 to a day.
+fn parse_reconnect_s(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if (0.0..=86_400.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s:?}: expected seconds from 0 to 86400 (a day)")),
+    }
+}
+
 pub fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s
         .split_once('x')
@@ -112,7 +124,9 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
             .filter(|v| *v > 0)
             .with_context(|| format!("--sensor {s:?}: expected WxH, e.g. 640x480"))
     };
-    Ok((p(w)?, p(h)?))
+    let size = (p(w)?, p(h)?);
+    crate::camera::check_image_size(size).with_context(|| format!("--sensor {s:?}"))?;
+    Ok(size)
 }
 
 /// p50, p90, p99 and max of `v`, milliseconds.
@@ -197,12 +211,8 @@ pub fn print_stats(s: &RunStats, backend: &dyn crate::infer::Backend) {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    ensure_positive(a.window_ms, "--window-ms")?;
     let stride = match (a.stride_ms, a.stride_events) {
-        (Some(ms), _) => {
-            ensure_positive(ms, "--stride-ms")?;
-            Stride::Time((ms * 1e3).round() as i64)
-        }
+        (Some(ms), _) => Stride::Time((ms * 1e3).round() as i64),
         (None, Some(0)) => bail!("--stride-events must be at least 1"),
         (None, Some(n)) => Stride::Events(n),
         (None, None) => Stride::Window,
@@ -224,12 +234,12 @@ pub fn run(a: Args) -> Result<()> {
         Some(p) => Some(crate::camera::formats::read_camera(p, None)?.0),
         None => None,
     };
-    anyhow::ensure!(a.threads >= 1, "--threads must be at least 1");
-    let reconnect = match a.reconnect_s {
-        Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
-        Some(s) => bail!("--reconnect-s must be >= 0, got {s}"),
-        None => None,
-    };
+    anyhow::ensure!(
+        (1..=MAX_THREADS).contains(&a.threads),
+        "--threads must be from 1 to {MAX_THREADS}, got {}",
+        a.threads
+    );
+    let reconnect = a.reconnect_s.map(std::time::Duration::from_secs_f64);
     let (source, live) = crate::events::open_source(&a.events, reconnect)?;
     let opts = RunOptions { live, ..opts };
     let mut backend =
@@ -286,10 +296,5 @@ pub fn run(a: Args) -> Result<()> {
     } else {
         print_stats(&stats, backend.as_ref());
     }
-    Ok(())
-}
-
-fn ensure_positive(v: f64, name: &str) -> Result<()> {
-    anyhow::ensure!(v.is_finite() && v > 0.0, "{name} must be positive, got {v}");
     Ok(())
 }

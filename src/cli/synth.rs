@@ -41,7 +41,7 @@ in a z-up world, and trajectory.csv (M_WE of a headset camera rigid with the bod
         #[arg(long)]
         out: PathBuf,
         /// Frames of the sequence.
-        #[arg(long, default_value_t = 30)]
+        #[arg(long, default_value_t = 30, value_parser = super::count_in(1, 100_000))]
         frames: usize,
     },
 }
@@ -55,13 +55,13 @@ pub struct StudioArgs {
     #[arg(long)]
     out: PathBuf,
     /// Event-camera frames of the floor board.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = super::count_in(1, 1000))]
     event_frames: usize,
     /// RGB cameras in the tracking rig (1 to 6).
     #[arg(long, default_value_t = 4)]
     cameras: usize,
     /// Frames of the tracked recording.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = super::count_in(1, 100_000))]
     frames: usize,
     /// Write the recording as Motion-JPEG videos (videos/<camera>.avi) instead of images.
     #[arg(long)]
@@ -87,13 +87,13 @@ pub struct BoardArgs {
     #[arg(long)]
     out: PathBuf,
     /// Number of random views.
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 40, value_parser = super::count_in(1, 10_000))]
     count: usize,
     /// Random seed (the output is a function of the arguments).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Largest off-axis angle of a board centre, degrees.
-    #[arg(long, default_value_t = 78.0)]
+    #[arg(long, default_value_t = 78.0, value_parser = super::number_in(0.0, 180.0))]
     max_off_axis: f64,
     /// Re-use the poses of an earlier truth.json.
     #[arg(long)]
@@ -101,28 +101,28 @@ pub struct BoardArgs {
     /// Add this many close-ups after the random views: the board near the lens and partly
     /// outside the image (20 or more of its corners showing), as people hold it to cover the
     /// edge of the field of view.
-    #[arg(long, default_value_t = 0, conflicts_with = "poses")]
+    #[arg(long, default_value_t = 0, conflicts_with = "poses", value_parser = super::count_in(0, 1000))]
     close_ups: usize,
     /// Samples per pixel along each axis.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=16))]
     supersample: u32,
     /// Gaussian blur sigma, pixels.
-    #[arg(long, default_value_t = 0.7)]
+    #[arg(long, default_value_t = 0.7, value_parser = super::number_in(0.0, 50.0))]
     blur: f64,
     /// Noise sigma, in units of full scale.
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, value_parser = super::number_in(0.0, 1.0))]
     noise: f64,
     /// Contrast: white minus black reflectance (0..1).
-    #[arg(long, default_value_t = 0.76)]
+    #[arg(long, default_value_t = 0.76, value_parser = super::number_in(0.0, 1.0))]
     contrast: f64,
     /// Reconstruct each frame from the events of a diagonal slide ending at the pose.
     #[arg(long)]
     from_events: bool,
     /// Events: lag of the reconstruction, as a fraction of the slide duration.
-    #[arg(long, default_value_t = SlideOptions::default().leak_tau)]
+    #[arg(long, default_value_t = SlideOptions::default().leak_tau, value_parser = super::number_in(0.001, 10.0))]
     leak_tau: f64,
     /// Events: slide length along each board axis, squares.
-    #[arg(long, default_value_t = SlideOptions::default().slide_squares)]
+    #[arg(long, default_value_t = SlideOptions::default().slide_squares, value_parser = super::number_in(0.0, 20.0))]
     slide_squares: f64,
     /// Events: slide every view the same way instead of in alternating opposite directions.
     #[arg(long)]
@@ -132,34 +132,33 @@ pub struct BoardArgs {
     #[arg(long, requires = "from_events")]
     raw: Option<PathBuf>,
     /// Raw stream: mean contrast threshold (log intensity) of the pixels.
-    #[arg(long, default_value_t = RawOptions::default().threshold)]
+    #[arg(long, default_value_t = RawOptions::default().threshold, value_parser = super::number_in(0.01, 5.0))]
     threshold: f64,
     /// Raw stream: per-pixel standard deviation of the threshold.
-    #[arg(long, default_value_t = RawOptions::default().threshold_sigma)]
+    #[arg(long, default_value_t = RawOptions::default().threshold_sigma, value_parser = super::number_in(0.0, 1.0))]
     threshold_sigma: f64,
     /// Raw stream: refractory period of a pixel, microseconds.
-    #[arg(long, default_value_t = RawOptions::default().refractory_us)]
+    #[arg(long, default_value_t = RawOptions::default().refractory_us, value_parser = super::number_in(0.0, 1e6))]
     refractory_us: f64,
     /// Raw stream: background events per pixel per second.
-    #[arg(long, default_value_t = RawOptions::default().noise_hz)]
+    #[arg(long, default_value_t = RawOptions::default().noise_hz, value_parser = super::number_in(0.0, 1000.0))]
     noise_hz: f64,
     /// Raw stream: slide length, metres.
-    #[arg(long, default_value_t = RawOptions::default().slide_m)]
+    #[arg(long, default_value_t = RawOptions::default().slide_m, value_parser = super::number_in(0.001, 1.0))]
     slide_m: f64,
     /// Raw stream: slide duration, seconds.
-    #[arg(long, default_value_t = RawOptions::default().slide_s)]
+    #[arg(long, default_value_t = RawOptions::default().slide_s, value_parser = super::number_in(0.01, 60.0))]
     slide_s: f64,
     /// Raw stream: largest board motion between rendered sub-frames while carrying the board
     /// to the next view, pixels (slides use 0.5). Smaller is closer to a real sensor, and
     /// slower to simulate.
-    #[arg(long, default_value_t = RawOptions::default().carry_step_px)]
+    #[arg(long, default_value_t = RawOptions::default().carry_step_px, value_parser = super::number_in(0.05, 100.0))]
     carry_step_px: f64,
 }
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
     match c {
         Command::Sequence { out, frames } => {
-            anyhow::ensure!(frames >= 1, "--frames must be at least 1");
             crate::synth::sequence::write_sequence(&out, frames, &[])?;
             println!(
                 "wrote model.npz, smpl/ ({frames} frames) and trajectory.csv to {}",

@@ -176,6 +176,23 @@ impl PlausibleTimes {
     }
 }
 
+/// `src` unless the sensor size it declares is outside [`crate::camera::MAX_IMAGE_SIDE`]: the
+/// statistics, event images and LNES frames allocate `width x height` cells, so a corrupt
+/// header must stop here, named, rather than abort an allocation later.
+fn declared_sensor_checked(
+    name: &str,
+    src: Box<dyn EventSource>,
+) -> anyhow::Result<Box<dyn EventSource>> {
+    if let Some((w, h)) = src.sensor_size() {
+        let max = crate::camera::MAX_IMAGE_SIDE;
+        anyhow::ensure!(
+            crate::camera::check_image_size((w, h)).is_ok(),
+            "{name}: the recording declares a {w}x{h} sensor; each side must be from 1 to {max} pixels (a corrupt header?)"
+        );
+    }
+    Ok(src)
+}
+
 impl EventSource for PlausibleTimes {
     fn sensor_size(&self) -> Option<(u32, u32)> {
         self.inner.sensor_size()
@@ -228,11 +245,13 @@ pub fn open_source(
     reconnect: Option<std::time::Duration>,
 ) -> anyhow::Result<(Box<dyn EventSource>, bool)> {
     if name == "-" {
-        return Ok((PlausibleTimes::wrap(live::stdin_source()?), true));
+        let src = declared_sensor_checked("stdin", live::stdin_source()?)?;
+        return Ok((PlausibleTimes::wrap(src), true));
     }
     if let Some(addr) = name.strip_prefix("tcp://") {
         let tcp = live::TcpSource::connect(addr, reconnect)?;
-        return Ok((PlausibleTimes::wrap(Box::new(tcp)), true));
+        let src = declared_sensor_checked(name, Box::new(tcp))?;
+        return Ok((PlausibleTimes::wrap(src), true));
     }
     Ok((open(std::path::Path::new(name))?, false))
 }
@@ -256,6 +275,7 @@ pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
             path.display()
         ),
     };
+    let decoder = declared_sensor_checked(&path.display().to_string(), decoder)?;
     Ok(PlausibleTimes::wrap(decoder))
 }
 

@@ -7,6 +7,10 @@ pub mod part;
 use std::path::Path;
 
 use anyhow::{Context, Result, ensure};
+
+/// The most inner corners a side of a target may have: far beyond any printed board (tens a
+/// side), so that a mistyped count is refused before the corners are allocated and rendered.
+pub const MAX_INNER_CORNERS: usize = 1000;
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
@@ -98,6 +102,13 @@ impl Target {
         ensure!(
             self.inner_corners.rows >= 2 && self.inner_corners.cols >= 2,
             "needs at least 2x2 inner corners"
+        );
+        ensure!(
+            self.inner_corners.rows <= MAX_INNER_CORNERS
+                && self.inner_corners.cols <= MAX_INNER_CORNERS,
+            "{}x{} inner corners: at most {MAX_INNER_CORNERS} a side",
+            self.inner_corners.rows,
+            self.inner_corners.cols
         );
         ensure!(
             self.square_size_m.is_finite() && self.square_size_m > 0.0,
