@@ -1,5 +1,8 @@
 //! hmdkit: calibration, ground truth and real-time pose tools for head-mounted fisheye
 //! event cameras. One module per concern; the `hmdkit` binary is a thin CLI over them.
+//! The inference kernels, the only code that needs `unsafe`, are the `hmdkit-kernels` crate.
+
+#![forbid(unsafe_code)]
 
 pub mod body;
 pub mod calib;

@@ -39,7 +39,7 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     // convolutions (stride 2) run on the tiles, each with the ReLU after it fused in, and the
     // stem kernel is left unused.
     let r = model.rewrites;
-    let simd = |n: usize| match hmdkit::infer::tract_ops::avx2_fma_kernels() {
+    let simd = |n: usize| match hmdkit_kernels::avx2_fma_kernels() {
         true => n,
         false => 0,
     };
@@ -1105,13 +1105,8 @@ fn live_tcp_input_under_abuse() {
         }
     }
     // The children's peak resident memory (the largest of every child this test binary ran).
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: getrusage writes the struct it is given.
-    assert_eq!(
-        unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut usage) },
-        0
-    );
-    let peak_mb = usage.ru_maxrss as f64 / 1024.0;
+    let peak_kib = hmdkit_kernels::platform::children_peak_rss_kib().expect("getrusage");
+    let peak_mb = peak_kib as f64 / 1024.0;
     eprintln!("peak RSS of hmdkit children: {peak_mb:.0} MB");
     assert!(peak_mb < 1024.0, "{peak_mb} MB");
 }

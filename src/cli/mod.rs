@@ -36,7 +36,7 @@ fn long_version() -> &'static str {
             } else {
                 features.join(", ")
             },
-            crate::infer::tract_ops::kernel_path(),
+            hmdkit_kernels::kernel_path(),
             opencv
         )
     })

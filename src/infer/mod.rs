@@ -3,14 +3,14 @@
 //! ([`runner`]) behind `hmdkit run`.
 
 pub mod contract;
-mod mmm_tier;
 #[cfg(feature = "ort")]
 pub mod ort;
 pub mod output;
-pub mod roofline;
 pub mod runner;
 pub mod tract;
-pub mod tract_ops;
+
+/// The multiply-add count and FMA peak of `bench run`'s roofline ([`hmdkit_kernels::roofline`]).
+pub use hmdkit_kernels::roofline;
 
 /// Load `path` with the named backend (`tract`, or `ort` when built with the `ort` feature).
 /// With `pipelined` and two or more threads, tract runs a recurrent model's two halves side

@@ -10,15 +10,15 @@ use tract_onnx::pb;
 use tract_onnx::prelude::*;
 
 use super::contract::{self, Contract, Signature, TensorSig};
-use super::tract_ops::Rewrites;
 use super::{Backend, StepInput, StepOutput, Submitted};
+use hmdkit_kernels::Rewrites;
 
 /// A loaded, optimised model with its reusable run state.
 pub struct TractModel {
     engine: Engine,
     contract: Contract,
     input_shapes: Vec<Vec<usize>>,
-    /// The nodes hmdkit's own kernels replaced at load ([`super::tract_ops`]).
+    /// The nodes hmdkit's own kernels replaced at load ([`hmdkit_kernels::rewrite`]).
     pub rewrites: Rewrites,
     /// The multiply-adds of one step, counted before the rewrites; `None` where they could
     /// not be counted (a diagnostic for `bench run`, never a reason to refuse a model).
@@ -478,7 +478,7 @@ impl TractModel {
 
     /// [`Self::load`] with the choices of [`LoadOptions`].
     pub fn load_with(path: &Path, opts: LoadOptions) -> Result<Self> {
-        super::mmm_tier::linked();
+        hmdkit_kernels::mmm_tier::linked();
         let what = || format!("{}", path.display());
         let onnx = tract_onnx::onnx();
         let proto = read_onnx(path)?;
@@ -518,7 +518,7 @@ impl TractModel {
         let mut rewrites = Rewrites::default();
         let mut rewrite = |m: &mut TypedModel, parallel: bool| -> Result<()> {
             if opts.rewrite {
-                rewrites += super::tract_ops::rewrite(m, parallel).map_err(|e| anyhow!("{e:#}"))?;
+                rewrites += hmdkit_kernels::rewrite(m, parallel).map_err(|e| anyhow!("{e:#}"))?;
             }
             Ok(())
         };

@@ -1,3 +1,9 @@
+//! hmdkit's inference kernels, apart from the library so that all of hmdkit's `unsafe` code
+//! lives in one crate: the load-time rewrites of the tract graph and their SIMD kernels,
+//! the CPU probes that choose them, tract's matrix-product tier ([`mmm_tier`]), the FMA peak
+//! probe of the roofline ([`roofline`]), and one libc call ([`platform`]). The `hmdkit`
+//! library itself forbids `unsafe`.
+//!
 //! Load-time rewrites of the tract graph: operators that dominate the EventEgo3D++ network's
 //! time in tract 0.23 are replaced by direct f32 kernels that compute the same function
 //! (docs/model.md, "Speed").
@@ -179,8 +185,11 @@ pub fn kernel_path() -> &'static str {
 
 mod conv3x3;
 mod depthwise3x3;
+pub mod mmm_tier;
+pub mod platform;
 mod pointwise;
 mod resize;
+pub mod roofline;
 mod stride2;
 mod tiles;
 mod winograd;

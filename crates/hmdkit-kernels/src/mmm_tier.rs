@@ -112,7 +112,7 @@ inventory::submit! {
 /// Called by the model loader: the linker keeps this module's object, and with it the tier,
 /// only if something refers to it.
 #[inline(never)]
-pub(crate) fn linked() {
+pub fn linked() {
     std::hint::black_box(ZEN1_KERNEL);
 }
 

@@ -85,9 +85,9 @@ impl MultiplyAdds {
 const PEAK_ITERATIONS: u64 = 20_000_000;
 
 /// The vector width hmdkit's kernels run at here, in f32 lanes: 16 where they use AVX-512
-/// ([`super::tract_ops::avx512_kernels`]), else 8 (AVX2).
+/// ([`crate::avx512_kernels`]), else 8 (AVX2).
 pub fn fma_lanes() -> usize {
-    match super::tract_ops::avx512_kernels() {
+    match crate::avx512_kernels() {
         true => 16,
         false => 8,
     }
