@@ -709,6 +709,30 @@ fn outputs_written_into_the_image_folder_are_not_read_as_views() {
 /// names the problem (and the file, where there is one), no panic or backtrace, and leaves
 /// no output under the name it was asked for. `cargo test bad_input_table -- --nocapture`
 /// prints the table (docs/reliability.md).
+/// The fixture model with no recurrence, and a folder's working inputs: `ok.aedat4` (3,000
+/// events over a 640x480 sensor) and `good.jsonl` (one pose of 16 joints).
+fn tiny_model_and_good_inputs(d: &Path) -> String {
+    let ev: Vec<hmdkit::events::Event> = (0..3000)
+        .map(|i| hmdkit::events::Event {
+            t_us: i * 40,
+            x: (i % 640) as i16,
+            y: (i % 480) as i16,
+            on: i % 3 == 0,
+        })
+        .collect();
+    common::write_events(&d.join("ok.aedat4"), &ev, (640, 480));
+    let joints = vec!["[0.0, 0.1, 1.0]"; 16].join(", ");
+    std::fs::write(
+        d.join("good.jsonl"),
+        format!("{{\"t_us\": 0, \"j3d\": [{joints}]}}\n"),
+    )
+    .unwrap();
+    common::root()
+        .join("fixtures/model/stateless_tiny.onnx")
+        .display()
+        .to_string()
+}
+
 #[test]
 fn bad_input_table() {
     let t = common::tmp();
@@ -716,19 +740,7 @@ fn bad_input_table() {
     let w = |name: &str, text: &[u8]| std::fs::write(d.join(name), text).unwrap();
     let cam = fixture_camera().display().to_string();
     let target = target_path();
-    let model = common::root()
-        .join("fixtures/model/stateless_tiny.onnx")
-        .display()
-        .to_string();
-    let ev: Vec<hmdkit::events::Event> = (0..2000)
-        .map(|i| hmdkit::events::Event {
-            t_us: i * 50,
-            x: (i % 640) as i16,
-            y: 9,
-            on: i % 2 == 0,
-        })
-        .collect();
-    common::write_events(&d.join("ok.aedat4"), &ev, (640, 480));
+    let model = tiny_model_and_good_inputs(d);
     w("empty.aedat4", b"");
     w("text.h5", b"this is not an HDF5 file");
     w(
@@ -751,11 +763,6 @@ fn bad_input_table() {
     );
     w("actions.csv", b"name,start,end\nwalk,0\n");
     w("pred.jsonl", b"{\"t_us\": 0, \"j3d\": 5}\n");
-    let joints = vec!["[0.0, 0.1, 1.0]"; 16].join(", ");
-    w(
-        "good.jsonl",
-        format!("{{\"t_us\": 0, \"j3d\": [{joints}]}}\n").as_bytes(),
-    );
     w("nan.jsonl", b"{\"t_us\": 0, \"j3d\": [[NaN, 0, 0]]}\n");
     w("notes.txt", b"no camera here\n");
     w("model.onnx", b"\x08\x07garbage");
@@ -1328,25 +1335,7 @@ fn extreme_option_values_never_panic_or_hang() {
     let d = t.path();
     let cam = fixture_camera().display().to_string();
     let target = target_path();
-    let model = common::root()
-        .join("fixtures/model/stateless_tiny.onnx")
-        .display()
-        .to_string();
-    let ev: Vec<hmdkit::events::Event> = (0..3000)
-        .map(|i| hmdkit::events::Event {
-            t_us: i * 40,
-            x: (i % 640) as i16,
-            y: (i % 480) as i16,
-            on: i % 3 == 0,
-        })
-        .collect();
-    common::write_events(&d.join("ok.aedat4"), &ev, (640, 480));
-    let joints = vec!["[0.0, 0.1, 1.0]"; 16].join(", ");
-    std::fs::write(
-        d.join("good.jsonl"),
-        format!("{{\"t_us\": 0, \"j3d\": [{joints}]}}\n"),
-    )
-    .unwrap();
+    let model = tiny_model_and_good_inputs(d);
     let (code, _, err) = hmdkit(&[
         "synth",
         "board",

@@ -459,12 +459,9 @@ fn reprojection_errors(
         .collect()
 }
 
+/// The mean, 0 for no values (an error over no corners).
 fn mean(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        0.0
-    } else {
-        v.iter().sum::<f64>() / v.len() as f64
-    }
+    crate::util::mean(v).unwrap_or(0.0)
 }
 
 fn rms(v: &[f64]) -> f64 {

@@ -15,9 +15,10 @@ use nalgebra::{Point2, Vector3};
 pub use pinhole::Pinhole;
 pub use scaramuzza::Scaramuzza;
 
-/// The longest image side hmdkit accepts, pixels, for cameras and event sensors alike: twice
-/// the width of an 8K video frame, so that every real camera fits, while a corrupt or mistyped
-/// size (read from a file) is refused before a buffer of `width x height` is allocated.
+/// The longest image side hmdkit accepts, pixels, for cameras and event sensors alike: over
+/// twice the width of an 8K video frame (7,680), so that every real camera fits, while a
+/// corrupt or mistyped size (read from a file) is refused before a buffer of `width x height`
+/// is allocated.
 pub const MAX_IMAGE_SIDE: u32 = 16_384;
 
 /// An error unless both sides of `(width, height)` are from 1 to [`MAX_IMAGE_SIDE`].

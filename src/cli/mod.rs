@@ -110,7 +110,6 @@ enum Command {
     },
 }
 
-/// `hmdkit completions`: the script clap_complete writes for `shell`.
 /// A duration in milliseconds given on the command line (a clap value parser): finite and from
 /// a microsecond to an hour, so that the microsecond arithmetic downstream cannot overflow and
 /// a zero or NaN window is refused where it is typed.
@@ -141,6 +140,7 @@ fn count_in(lo: usize, hi: usize) -> impl Fn(&str) -> Result<usize, String> + Cl
     }
 }
 
+/// `hmdkit completions`: the script clap_complete writes for `shell`.
 fn completions(shell: clap_complete::Shell) -> anyhow::Result<()> {
     clap_complete::generate(shell, &mut Cli::command(), "hmdkit", &mut std::io::stdout());
     Ok(())

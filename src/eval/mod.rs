@@ -85,12 +85,9 @@ pub struct Report {
     pub mean_of_actions: Option<Scores>,
 }
 
+/// The mean, NaN for no values (a metric with nothing to score).
 fn mean(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        f64::NAN
-    } else {
-        v.iter().sum::<f64>() / v.len() as f64
-    }
+    crate::util::mean(v).unwrap_or(f64::NAN)
 }
 
 /// For each ground-truth time, the index of the prediction nearest in time, if one lies within

@@ -475,9 +475,53 @@ pub fn write_aedat4(
     Ok(w.into_inner())
 }
 
+/// The packets' payloads (compressed as written) of an AEDAT 4.0 file in memory, in file
+/// order: the header is skipped and each packet's 8-byte head (stream id, size) read, nothing
+/// decompressed. For timing decompression apart from decoding.
+pub fn packet_payloads(file: &[u8]) -> Result<Vec<&[u8]>> {
+    ensure!(
+        file.starts_with(MAGIC),
+        "not an AEDAT 4 file (no {MAGIC:?} line)"
+    );
+    let le32 = |at: usize| -> Result<u32> {
+        let b = file.get(at..at + 4).context("the file is truncated")?;
+        Ok(u32::from_le_bytes(b.try_into().expect("4 bytes")))
+    };
+    let mut at = MAGIC.len() + 4 + le32(MAGIC.len())? as usize;
+    let mut out = Vec::new();
+    while at < file.len() {
+        let size = le32(at + 4)? as usize;
+        let body = file
+            .get(at + 8..at + 8 + size)
+            .with_context(|| format!("packet {} is truncated", out.len()))?;
+        out.push(body);
+        at += 8 + size;
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn packet_payloads_are_the_packets_as_written() {
+        let events: Vec<Event> = (0..25)
+            .map(|i| Event {
+                t_us: i,
+                x: i as i16,
+                y: 1,
+                on: i % 2 == 0,
+            })
+            .collect();
+        let file = write_aedat4(&events, (64, 48), Compression::None, 10).unwrap();
+        let p = packet_payloads(&file).unwrap();
+        // Uncompressed packets: a flatbuffer around 16 bytes per event.
+        assert_eq!(p.len(), 3);
+        assert!(p[0].len() >= 160 && p[2].len() >= 80 && p[2].len() < p[0].len());
+        assert!(packet_payloads(&file[..file.len() - 3]).is_err());
+        assert!(packet_payloads(b"not aedat").is_err());
+    }
 
     #[test]
     fn written_files_read_back_in_every_compression() {

@@ -9,6 +9,12 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
+/// The mean of `v`, `None` when it is empty (callers say what an empty set stands for: NaN
+/// for a metric with no frames, 0 for an error over no corners).
+pub fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
 /// A temporary file beside `path` (same folder, created if needed), to be renamed over it.
 pub fn temp_beside(path: &Path) -> Result<tempfile::NamedTempFile> {
     let dir = match path.parent() {
