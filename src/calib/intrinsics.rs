@@ -473,6 +473,39 @@ fn rms(v: &[f64]) -> f64 {
 }
 
 /// Calibrate a Scaramuzza camera of `width x height` from board views.
+///
+/// ```
+/// use hmdkit::calib::IntrinsicsOptions;
+/// use hmdkit::calib::intrinsics::{View, calibrate};
+/// use hmdkit::camera::CameraModel;
+/// use rand::SeedableRng;
+///
+/// // Views of the 6x8 board through the authors' headset camera, from random poses.
+/// let (truth, _) = hmdkit::camera::formats::read_camera(
+///     std::path::Path::new("fixtures/cameras/eventego3d-intrinsics.json"),
+///     None,
+/// )?;
+/// let target = hmdkit::target::Target::load(std::path::Path::new(
+///     "calib_targets/fisheye2-6x8-117mm.yaml",
+/// ))?;
+/// let board = target.corners_board();
+/// let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+/// let poses = hmdkit::synth::board::random_board_poses(&truth, &target, 12, 70.0, &mut rng);
+/// let views: Vec<View> = poses
+///     .iter()
+///     .enumerate()
+///     .map(|(i, pose)| {
+///         let px = board.iter().map(|p| truth.project(&(pose * p).coords).unwrap()).collect();
+///         View::whole(format!("view {i}"), px)
+///     })
+///     .collect();
+/// let fit = calibrate(&views, &board, 640, 480, &IntrinsicsOptions::default())?;
+/// // Noise-free corners: the centre comes back to a small fraction of a pixel.
+/// let hmdkit::camera::Camera::Scaramuzza(t) = &truth else { unreachable!() };
+/// let dc = (fit.camera.centre[0] - t.centre[0]).hypot(fit.camera.centre[1] - t.centre[1]);
+/// assert!(dc < 0.05, "centre {dc} px from the truth");
+/// # Ok::<(), anyhow::Error>(())
+/// ```
 pub fn calibrate(
     views: &[View],
     board: &[Point3<f64>],

@@ -31,6 +31,22 @@ pub fn check_image_size((width, height): (u32, u32)) -> anyhow::Result<()> {
 }
 
 /// A central camera: maps camera-frame directions to pixels and back.
+///
+/// ```
+/// use hmdkit::camera::CameraModel;
+/// use nalgebra::Point2;
+///
+/// // The authors' headset camera (MATLAB / ocam_python JSON), 190 deg across.
+/// let path = std::path::Path::new("fixtures/cameras/eventego3d-intrinsics.json");
+/// let (cam, _) = hmdkit::camera::formats::read_camera(path, None)?;
+/// assert_eq!(cam.image_size(), (640, 480));
+/// // A pixel near the rim sees a ray beyond 90 deg off-axis (z < 0), and projects back.
+/// let ray = cam.unproject(&Point2::new(5.0, 240.0)).expect("inside the image circle");
+/// assert!(ray.z < 0.0);
+/// let px = cam.project(&ray).expect("in the field of view");
+/// assert!((px - Point2::new(5.0, 240.0)).norm() < 1e-3);
+/// # Ok::<(), anyhow::Error>(())
+/// ```
 pub trait CameraModel: Send + Sync {
     /// Sensor size in pixels, `(width, height)`.
     fn image_size(&self) -> (u32, u32);

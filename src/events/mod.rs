@@ -259,6 +259,27 @@ pub fn open_source(
 /// Open a recording by its extension as a streaming source: `.aedat4` (AEDAT 4.0), `.raw`
 /// (Prophesee EVT 3.0), `.mcap` (ROS 2 bag with event_camera_msgs or dvs_msgs), `.h5` (the authors'
 /// `events.h5`).
+///
+/// ```
+/// use hmdkit::events::{Event, aedat4::{Compression, write_aedat4}};
+///
+/// // 1,000 events of a 64x48 sensor, written as AEDAT 4 (LZ4) and read back in batches.
+/// let events: Vec<Event> = (0..1000)
+///     .map(|i| Event { t_us: 10 * i, x: (i % 64) as i16, y: (i % 48) as i16, on: i % 2 == 0 })
+///     .collect();
+/// let dir = tempfile::tempdir()?;
+/// let path = dir.path().join("rec.aedat4");
+/// std::fs::write(&path, write_aedat4(&events, (64, 48), Compression::Lz4, 256)?)?;
+/// let mut src = hmdkit::events::open(&path)?;
+/// assert_eq!(src.sensor_size(), Some((64, 48)));
+/// let (mut all, mut batch) = (Vec::new(), Vec::new());
+/// while src.next_batch(&mut batch)? {
+///     all.append(&mut batch);
+/// }
+/// all.append(&mut batch);
+/// assert_eq!(all, events);
+/// # Ok::<(), anyhow::Error>(())
+/// ```
 pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
     let ext = path
         .extension()

@@ -126,6 +126,25 @@ pub trait Backend: Send {
 /// `buffer_out`/`key_out` back, starting from buffer zeros and key ones, and starts again
 /// after a pause in the events longer than `reset_gap_us`. Every `j3d` it returns is in
 /// hmdkit's camera frame: this is the one place where the model's output frame is converted.
+///
+/// ```
+/// use hmdkit::events::{Event, lnes::{LnesSpec, lnes_frame}};
+/// use hmdkit::infer::{Recurrence, load_backend};
+///
+/// // The bundled EventEgo3D++ export (random weights), one thread, on one 33 ms window.
+/// let model = std::path::Path::new("fixtures/model/eventego3d_random.onnx");
+/// let mut backend = load_backend("tract", model, 1, false)?;
+/// let events: Vec<Event> = (0..5000)
+///     .map(|i| Event { t_us: 6 * i, x: (i % 640) as i16, y: (i % 480) as i16, on: i % 3 == 0 })
+///     .collect();
+/// let spec = LnesSpec::eventego3d();
+/// let mut lnes = vec![0.0f32; spec.len()];
+/// assert!(lnes_frame(&events, &spec, &mut lnes));
+/// let mut recurrence = Recurrence::new(100_000);
+/// let out = recurrence.step(backend.as_mut(), &lnes, 0, events[4999].t_us)?;
+/// assert_eq!(out.j3d.len(), 16 * 3); // 16 joints, metres, camera frame
+/// # Ok::<(), anyhow::Error>(())
+/// ```
 pub struct Recurrence {
     buffer: Vec<f32>,
     key: Vec<f32>,
