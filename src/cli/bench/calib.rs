@@ -1,4 +1,5 @@
-//! Benchmarks of calibration and tracking: `bench intrinsics`, `track`, `capture` and the raw-session calibration.
+//! `bench track`, `bench capture`, and `bench intrinsics --raw-session` (a simulated raw
+//! session calibrated end to end); `bench intrinsics` on images stays with the dispatch.
 
 use super::*;
 

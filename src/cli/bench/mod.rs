@@ -1,3 +1,7 @@
+//! `hmdkit bench`: speed as medians, against a baseline run in the same command. The
+//! dispatch and `bench intrinsics` on rendered images here; each other benchmark in a file of
+//! its own.
+
 use anyhow::{Result, bail};
 use nalgebra::Point2;
 use rayon::prelude::*;
