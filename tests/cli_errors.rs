@@ -1245,6 +1245,8 @@ fn bad_input_table() {
             !err.contains("panicked") && !err.contains("backtrace"),
             "{a:?}: {err}"
         );
+        // Piped stderr: plain text, no colour codes.
+        assert!(!err.contains('\u{1b}'), "{a:?}: colour codes in {err:?}");
         assert!(err.contains(needle), "{a:?}: expected {needle:?} in {err}");
         if let Some(o) = output {
             assert!(!d.join(o).exists(), "{a:?}: {o} was written");
@@ -1257,6 +1259,33 @@ fn bad_input_table() {
     }
     println!("{}", rows.join("\n"));
     assert!(cases.len() >= 40, "{} cases", cases.len());
+}
+
+/// `error:` is coloured where colour is asked for (a terminal; `CLICOLOR_FORCE=1` stands for
+/// one here) and plain where stderr is a pipe, as clap's own messages are.
+#[test]
+fn errors_are_coloured_on_a_terminal_only() {
+    let run = |force: bool| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_hmdkit"));
+        c.args(["events", "info", "missing.aedat4"])
+            .env_remove("CLICOLOR_FORCE")
+            .env_remove("NO_COLOR");
+        if force {
+            c.env("CLICOLOR_FORCE", "1");
+        }
+        let out = c.output().unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let plain = run(false);
+    assert!(plain.starts_with("error: missing.aedat4"), "{plain:?}");
+    let coloured = run(true);
+    assert!(
+        coloured.starts_with("\u{1b}[")
+            && coloured.contains("error:")
+            && coloured.contains("missing.aedat4"),
+        "{coloured:?}"
+    );
 }
 
 /// `-v` and `-vv` add messages through the logging facade; without them only warnings and

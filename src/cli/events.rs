@@ -99,7 +99,7 @@ pub fn run(c: Command) -> Result<()> {
                 );
             }
             if let Some(why) = r.stopped {
-                eprintln!("warning: {}: decoding stopped early: {why}", input);
+                log::warn!("{}: decoding stopped early: {why}", input);
             }
             Ok(())
         }
@@ -159,7 +159,7 @@ pub fn run(c: Command) -> Result<()> {
                 s.out_of_bounds, s.non_monotonic, s.implausible_time
             );
             if let Some(why) = &s.stopped {
-                eprintln!("warning: {}: decoding stopped early: {why}", file);
+                log::warn!("{}: decoding stopped early: {why}", file);
             }
             Ok(())
         }

@@ -1,5 +1,7 @@
 //! Messages from the library (the `log` facade) on stderr: warnings always, `-v` adds what
-//! each stage does, `-vv` (or `HMDKIT_DEBUG=1`) debugging detail.
+//! each stage does, `-vv` (or `HMDKIT_DEBUG=1`) debugging detail. `error:` and `warning:` are
+//! coloured on a terminal only (anstream: not when stderr is a pipe or a file, nor with
+//! `NO_COLOR` set), as clap colours its own messages.
 
 use log::{Level, LevelFilter, Log, Metadata, Record};
 
@@ -15,14 +17,23 @@ impl Log for Stderr {
             return;
         }
         match record.level() {
-            Level::Error => eprintln!("error: {}", record.args()),
-            Level::Warn => eprintln!("warning: {}", record.args()),
+            Level::Error => error(record.args()),
+            Level::Warn => {
+                let s = anstyle::AnsiColor::Yellow.on_default().bold();
+                anstream::eprintln!("{s}warning:{s:#} {}", record.args())
+            }
             Level::Info => eprintln!("{}", record.args()),
             Level::Debug | Level::Trace => eprintln!("debug: {}", record.args()),
         }
     }
 
     fn flush(&self) {}
+}
+
+/// Print `error: <message>` on stderr, the label in red on a terminal.
+pub fn error(message: impl std::fmt::Display) {
+    let s = anstyle::AnsiColor::Red.on_default().bold();
+    anstream::eprintln!("{s}error:{s:#} {message}");
 }
 
 /// Install the logger: warnings, plus `verbose` levels of detail.

@@ -238,7 +238,7 @@ pub fn main() -> i32 {
     match res {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            logger::error(format_args!("{e:#}"));
             1
         }
     }

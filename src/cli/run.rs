@@ -206,7 +206,7 @@ pub fn print_stats(s: &RunStats, backend: &dyn crate::infer::Backend) {
         s.implausible_time
     );
     if let Some(why) = &s.stopped {
-        eprintln!("warning: the recording ended early: {why}");
+        log::warn!("the recording ended early: {why}");
     }
 }
 
