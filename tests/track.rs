@@ -205,6 +205,27 @@ fn track_command_on_a_rendered_capture() {
     );
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("traj.json")).unwrap()).unwrap();
+    // `--json`: the summary as one object on stdout, the same trajectory written.
+    let summary: serde_json::Value = serde_json::from_str(&common::hmdkit_ok_in(
+        root,
+        &track_here("traj_j.json", &["--quiet", "--json"]),
+    ))
+    .unwrap();
+    assert_eq!(
+        (
+            &summary["frames"],
+            &summary["solved"],
+            &summary["interpolated"],
+            &summary["without_pose"]
+        ),
+        (&3.into(), &2.into(), &1.into(), &0.into()),
+        "{summary}"
+    );
+    assert!(summary["detect_s"].as_f64().unwrap() > 0.0, "{summary}");
+    assert_eq!(
+        std::fs::read_to_string(root.join("traj_j.json")).unwrap(),
+        std::fs::read_to_string(root.join("traj.json")).unwrap()
+    );
     // The MCAP holds two transforms per frame, readable by the mcap crate's reader.
     let bytes = std::fs::read(root.join("traj.mcap")).unwrap();
     let msgs: Vec<mcap::Message> = mcap::MessageStream::new(&bytes)

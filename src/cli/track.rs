@@ -17,7 +17,7 @@ capture/ is in EasyMocap layout: intri.yml, extri.yml, and images/<camera>/<fram
 videos/<camera>.mp4 (also .avi, .mkv, .mov, .webm; frames numbered from 000000). Writes one row \
 per frame: frame, name, time_s, status (solved / interpolated / too_few_views / failed), views, \
 residual_px, M_WC = T_head_from_world and M_WE = T_event_from_world (row-major 4x4, metres). \
-.json output by extension. Prints the time spent detecting and solving."
+.json output by extension. Prints the time spent detecting and solving (--json: as one JSON object)."
 )]
 pub struct Args {
     /// Capture folder (intri.yml, extri.yml, images/<camera>/ or videos/<camera>.mp4).
@@ -49,6 +49,10 @@ pub struct Args {
     /// frame (slower; the same result where both find the board).
     #[arg(long)]
     full_frame: bool,
+    /// Print the summary as one JSON object on stdout (frames solved, interpolated and
+    /// without a pose, images, seconds detecting and solving) instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<()> {
@@ -107,6 +111,20 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     write_trajectory(&a.out, &rows)?;
     let solved = rows.iter().filter(|f| f.status == "solved").count();
     let interp = rows.iter().filter(|f| f.status == "interpolated").count();
+    if a.json {
+        let v = serde_json::json!({
+            "frames": rows.len(),
+            "solved": solved,
+            "interpolated": interp,
+            "without_pose": rows.len() - solved - interp,
+            "out": a.out.display().to_string(),
+            "images": corners.images,
+            "detect_s": corners.detect_s,
+            "solve_s": solve_s,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
     println!(
         "{} frames: {solved} solved, {interp} interpolated, {} without a pose; wrote {}",
         rows.len(),
