@@ -1365,22 +1365,12 @@ fn extreme_option_values_never_panic_or_hang() {
     let cam = fixture_camera().display().to_string();
     let target = target_path();
     let model = tiny_model_and_good_inputs(d);
-    let (code, _, err) = hmdkit(&[
-        "synth",
-        "board",
-        "--camera",
-        &cam,
-        "--target",
-        &target,
-        "--count",
-        "1",
-        "--out",
-        &d.join("view").display().to_string(),
-        "--quiet",
-    ]);
-    assert_eq!(code, 0, "{err}");
     let view = "view/frame_0000.png";
     for args in [
+        vec![
+            "synth", "board", "--camera", &cam, "--target", &target, "--count", "1", "--out",
+            "view", "--quiet",
+        ],
         vec![
             "synth",
             "studio",
@@ -1395,16 +1385,7 @@ fn extreme_option_values_never_panic_or_hang() {
         ],
         vec!["synth", "sequence", "--out", "seq", "--frames", "2"],
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_hmdkit"))
-            .args(&args)
-            .current_dir(d)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{args:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        common::hmdkit_ok_in(d, &args);
     }
     // (subcommand words, the rest of a run that works)
     let bases: Vec<(Vec<&str>, Vec<&str>)> = vec![

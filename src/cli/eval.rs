@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long)]
     json: bool,
     /// Pair frames by time within this many milliseconds (when both sides carry times).
-    #[arg(long, default_value_t = 20.0, value_parser = super::number_in(0.0, 3_600_000.0))]
+    #[arg(long, default_value_t = 20.0, value_parser = super::number_in(0.0, super::MAX_MS))]
     max_dt_ms: f64,
     /// Seconds added to the ground truth's times before pairing: the predictions' clock at
     /// the ground truth's time 0 (for example the Unix time of a recording's first frame, when

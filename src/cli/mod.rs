@@ -114,22 +114,30 @@ enum Command {
 /// a microsecond to an hour, so that the microsecond arithmetic downstream cannot overflow and
 /// a zero or NaN window is refused where it is typed.
 fn parse_ms(s: &str) -> Result<f64, String> {
-    const MAX_MS: f64 = 3_600_000.0;
+    number_within(
+        s,
+        1e-3,
+        MAX_MS,
+        "milliseconds from 0.001 (a microsecond) to 3600000 (an hour)",
+    )
+}
+
+/// The longest duration an option takes, milliseconds (an hour).
+const MAX_MS: f64 = 3_600_000.0;
+
+/// `s` as a number from `lo` to `hi`, else the message `"s": expected <expected>`: the one
+/// check behind the numeric value parsers.
+fn number_within(s: &str, lo: f64, hi: f64, expected: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
-        Ok(v) if (1e-3..=MAX_MS).contains(&v) => Ok(v),
-        _ => Err(format!(
-            "{s:?}: expected milliseconds from 0.001 (a microsecond) to {MAX_MS} (an hour)"
-        )),
+        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("{s:?}: expected {expected}")),
     }
 }
 
 /// A clap value parser for a finite number from `lo` to `hi`: options whose value scales work
 /// or memory (samples, durations, rates) refuse what no session needs, with the range named.
 fn number_in(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
-    move |s: &str| match s.trim().parse::<f64>() {
-        Ok(v) if (lo..=hi).contains(&v) => Ok(v),
-        _ => Err(format!("{s:?}: expected a number from {lo} to {hi}")),
-    }
+    move |s: &str| number_within(s, lo, hi, &format!("a number from {lo} to {hi}"))
 }
 
 /// [`number_in`] for counts: a whole number from `lo` to `hi`.

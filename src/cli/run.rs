@@ -108,10 +108,7 @@ const MAX_THREADS: usize = 1024;
 
 /// `--reconnect-s`: seconds from 0 to a day.
 fn parse_reconnect_s(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if (0.0..=86_400.0).contains(&v) => Ok(v),
-        _ => Err(format!("{s:?}: expected seconds from 0 to 86400 (a day)")),
-    }
+    super::number_within(s, 0.0, 86_400.0, "seconds from 0 to 86400 (a day)")
 }
 
 pub fn parse_size(s: &str) -> Result<(u32, u32)> {
