@@ -12,8 +12,11 @@ use crate::camera::views::ViewMap;
 /// An 8-bit grey image, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GrayImage {
+    /// Width, pixels.
     pub width: u32,
+    /// Height, pixels.
     pub height: u32,
+    /// Grey levels, row-major.
     pub data: Vec<u8>,
 }
 
@@ -73,15 +76,17 @@ impl GrayImage {
 }
 
 /// Read an image file as grey (PNG, JPEG, BMP, TIFF); names the file in every error.
-pub fn read_gray(path: &Path) -> Result<GrayImage> {
+pub fn read_gray(path: &Path) -> Result<GrayImage, crate::error::FileError> {
+    use crate::error::FileError;
     let reader = image::ImageReader::open(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?
+        .map_err(|e| FileError::unreadable(path, e))?
         .with_guessed_format()
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    let img = reader.decode().with_context(|| {
-        format!(
-            "{}: not a readable image (corrupt or unsupported format)",
-            path.display()
+        .map_err(|e| FileError::unreadable(path, e))?;
+    let img = reader.decode().map_err(|e| {
+        FileError::invalid(
+            path,
+            "not a readable image (corrupt or unsupported format)",
+            e,
         )
     })?;
     let g = img.to_luma8();

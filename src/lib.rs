@@ -3,11 +3,13 @@
 //! The inference kernels, the only code that needs `unsafe`, are the `hmdkit-kernels` crate.
 
 #![forbid(unsafe_code)]
+#![deny(missing_docs)]
 
 pub mod body;
 pub mod calib;
 pub mod camera;
 pub mod cli;
+pub mod error;
 pub mod eval;
 pub mod events;
 pub mod export;

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Multiply-adds of one step of an ONNX model, by kind: the independent count that
-tests/infer.rs checks hmdkit's (crates/hmdkit-kernels/src/roofline.rs) against.
+tests/it/infer.rs checks hmdkit's (crates/hmdkit-kernels/src/roofline.rs) against.
 
 Usage: count_multiply_adds.py MODEL.onnx [-v]
 Shapes come from onnxruntime: every Conv and Gemm/MatMul output is made a graph output and

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Fuzz every reader (tests/fuzz.rs) for MINUTES minutes per target, in both build profiles:
+# Fuzz every reader (tests/it/fuzz.rs) for MINUTES minutes per target, in both build profiles:
 # dev (the README's: hmdkit's own code with overflow checks and debug assertions) and release
 # (no checks: arithmetic wraps silently, so only crashes that survive it show). Figures go to
 # target/fuzz-report-<profile>.jsonl (cases, seconds, crashes per target); crashing cases are
@@ -19,7 +19,7 @@ for profile in $profiles; do
     [ "$profile" = release ] && flag=(--release)
     echo "== $profile profile, $minutes min per target"
     HMDKIT_FUZZ_SECONDS=$((minutes * 60)) HMDKIT_FUZZ_REPORT="$report" \
-        cargo test "${flag[@]}" --test fuzz -- --test-threads=2 --skip planted fuzz_ || status=1
+        cargo test "${flag[@]}" --test it -- --test-threads=2 --skip planted fuzz::fuzz_ || status=1
     cat "$report"
 done
 exit $status

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Write the seed corpus of hmdkit's fuzz targets (tests/fuzz.rs) into fixtures/fuzz/.
+"""Write the seed corpus of hmdkit's fuzz targets (tests/it/fuzz.rs) into fixtures/fuzz/.
 
 Usage: fuzz_seeds.py HMDKIT_BINARY OUT_DIR   (OUT_DIR: fixtures/fuzz)
 
@@ -9,7 +9,7 @@ write them in the field: AEDAT 4 by iniVation's dv-processing, ROS 2 bags by mca
 pickles by Python's pickle; EVT 3.0, BVH, CSV, OBJ, PLY and JSON from their specifications;
 camera files, EasyMocap rigs, SMPL parameters, trajectories (CSV and JSON) and hmd.yaml by
 hmdkit itself (the formats
-other tools write are tested in tests/formats.rs and tests/easymocap.rs). Needs numpy, h5py,
+other tools write are tested in tests/it/formats.rs and tests/it/easymocap.rs). Needs numpy, h5py,
 dv-processing and mcap-ros2-support (PyPI). Deterministic: the same files on every run.
 """
 import json

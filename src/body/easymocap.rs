@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 /// (`[[x, y, z]]`); many other scripts write flat vectors (`[x, y, z]`): both are read.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SmplParams {
+    /// The person's id in the frame (EasyMocap's `id`).
     pub id: i64,
     /// Global rotation (axis-angle, 1x3).
     #[serde(rename = "Rh", deserialize_with = "rows")]
@@ -21,6 +22,7 @@ pub struct SmplParams {
     /// Body pose (1x72: 24 axis-angle vectors, or 1x69 without the root, which Rh then holds).
     #[serde(deserialize_with = "rows")]
     pub poses: Vec<Vec<f64>>,
+    /// Shape coefficients (1 x betas).
     #[serde(deserialize_with = "rows")]
     pub shapes: Vec<Vec<f64>>,
 }
@@ -46,10 +48,12 @@ impl SmplParams {
         Ok(Vector3::new(r[0], r[1], r[2]))
     }
 
+    /// The global rotation `Rh` as one axis-angle vector.
     pub fn rh(&self) -> Result<Vector3<f64>> {
         Self::vec3(&self.rh, "Rh")
     }
 
+    /// The global translation `Th`, metres.
     pub fn th(&self) -> Result<Vector3<f64>> {
         Self::vec3(&self.th, "Th")
     }
@@ -68,6 +72,7 @@ impl SmplParams {
             .collect())
     }
 
+    /// The shape coefficients (empty when the file has none).
     pub fn betas(&self) -> Vec<f64> {
         self.shapes.first().cloned().unwrap_or_default()
     }
@@ -124,10 +129,8 @@ trait Person: serde::de::DeserializeOwned {
 /// file (e.g. `smpl file ([{id, ...}])`) in the error when it does not parse.
 fn read_person<T: Person>(path: &Path, id: Option<i64>, layout: &str) -> Result<T> {
     let p = path.display();
-    let people: Vec<T> = serde_json::from_str(
-        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
-    )
-    .with_context(|| format!("{p}: not an EasyMocap {layout}"))?;
+    let people: Vec<T> = serde_json::from_str(&crate::error::read_text(path)?)
+        .with_context(|| format!("{p}: not an EasyMocap {layout}"))?;
     let person = match id {
         Some(id) => people.into_iter().find(|k| k.id() == id),
         None => people.into_iter().next(),

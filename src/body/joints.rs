@@ -12,7 +12,9 @@ use super::skeleton::{JOINTS, Mapping, Source};
 /// Joint positions of every frame of a source skeleton; `None` marks a missing joint.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JointTable {
+    /// Joint names, in the file's order.
     pub names: Vec<String>,
+    /// Per frame, each joint's position (`None` where missing), file units.
     pub frames: Vec<Vec<Option<Point3<f64>>>>,
 }
 
@@ -20,11 +22,14 @@ pub struct JointTable {
 /// for a y-up file, turn y up into z up (`(x, y, z) -> (x, -z, y)`).
 #[derive(Debug, Clone, Copy)]
 pub struct Units {
+    /// Factor from file units to metres (0.001 for millimetres).
     pub scale: f64,
+    /// Whether the file's up axis is y (BVH, Unity) rather than z.
     pub y_up: bool,
 }
 
 impl Units {
+    /// A file point in world coordinates (metres, z up).
     pub fn apply(&self, p: Point3<f64>) -> Point3<f64> {
         let p = p * self.scale;
         if self.y_up {
@@ -66,7 +71,7 @@ pub fn read_joints(path: &Path, units: Units) -> Result<JointTable> {
 /// NaN cells mark a missing joint.
 pub fn read_csv(path: &Path) -> Result<JointTable> {
     let p = path.display();
-    let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
+    let text = crate::error::read_text(path)?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
     let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
     ensure!(
@@ -107,7 +112,7 @@ pub fn read_csv(path: &Path) -> Result<JointTable> {
 /// by index.
 pub fn read_npy(path: &Path) -> Result<JointTable> {
     let p = path.display();
-    let bytes = std::fs::read(path).with_context(|| format!("{p}: cannot read"))?;
+    let bytes = crate::error::read_bytes(path)?;
     let f = npyz::NpyFile::new(&bytes[..]).with_context(|| format!("{p}: not a .npy file"))?;
     let shape: Vec<usize> = f.shape().iter().map(|s| *s as usize).collect();
     ensure!(
@@ -156,7 +161,7 @@ struct BvhJoint {
 /// applied in the listed order). End sites are joints named `<parent>_end`.
 pub fn read_bvh(path: &Path) -> Result<JointTable> {
     let p = path.display();
-    let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
+    let text = crate::error::read_text(path)?;
     let mut tok = text.split_whitespace().peekable();
     let mut joints: Vec<BvhJoint> = Vec::new();
     let mut stack: Vec<usize> = Vec::new();
@@ -302,10 +307,9 @@ pub fn read_bvh(path: &Path) -> Result<JointTable> {
 /// each of the 16 joints given as a source joint name or index, or a list (their mean).
 pub fn load_mapping(path: &Path, names: &[String]) -> Result<Mapping> {
     let p = path.display();
-    let v: serde_json::Map<String, serde_json::Value> = serde_json::from_str(
-        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
-    )
-    .with_context(|| format!("{p}: not a JSON object of joint -> source joint(s)"))?;
+    let v: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(&crate::error::read_text(path)?)
+            .with_context(|| format!("{p}: not a JSON object of joint -> source joint(s)"))?;
     let index = |x: &serde_json::Value| -> Result<usize> {
         match x {
             serde_json::Value::String(s) => names.iter().position(|n| n == s).with_context(|| {

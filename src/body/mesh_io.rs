@@ -14,7 +14,7 @@ pub fn read_mesh_vertices(path: &Path) -> Result<Vec<Point3<f64>>> {
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase)
         .unwrap_or_default();
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let bytes = crate::error::read_bytes(path)?;
     let v = match ext.as_str() {
         "obj" => obj(&bytes),
         "ply" => ply(&bytes),

@@ -9,7 +9,9 @@ use npyz::WriterBuilder;
 /// An array in C order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Array<T> {
+    /// Dimensions, outermost first.
     pub shape: Vec<usize>,
+    /// The values, row-major.
     pub data: Vec<T>,
 }
 
@@ -70,6 +72,7 @@ macro_rules! read_as {
 }
 
 impl Npz {
+    /// Open an `.npz` archive; arrays are read by name on demand.
     pub fn open(path: &Path) -> Result<Self> {
         let archive = npyz::npz::NpzArchive::open(path)
             .with_context(|| format!("{}: not a readable .npz archive", path.display()))?;
@@ -119,6 +122,7 @@ pub struct NpzOut {
 }
 
 impl NpzOut {
+    /// Add a float64 array `name` of `shape`.
     pub fn f64(&mut self, name: &str, shape: &[usize], data: Vec<f64>) -> &mut Self {
         self.f64s.push((
             name.into(),
@@ -130,6 +134,7 @@ impl NpzOut {
         self
     }
 
+    /// Add an int64 array `name` of `shape`.
     pub fn i64(&mut self, name: &str, shape: &[usize], data: Vec<i64>) -> &mut Self {
         self.i64s.push((
             name.into(),

@@ -49,16 +49,20 @@ pub const SMPL_PARENTS: [i32; 24] = [
 /// One of the 16 joints taken from a source skeleton: a joint, or the mean of several.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Source {
+    /// One joint of the source skeleton, by index.
     Joint(usize),
+    /// The mean of these source joints (a joint the source does not have).
     Mean(Vec<usize>),
 }
 
 /// A mapping from a source skeleton to the 16 joints.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mapping {
+    /// The source skeleton's name (as `--mapping` takes it).
     pub name: &'static str,
     /// Joints in the source skeleton.
     pub source_joints: usize,
+    /// Where each of the 16 joints comes from, in EventEgo3D++'s order.
     pub sources: [Source; 16],
 }
 

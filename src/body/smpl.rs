@@ -18,6 +18,7 @@ pub struct SmplModel {
     pub v_template: Vec<Vector3<f64>>,
     /// Shape directions, `[v][c][b]` flattened (`V x 3 x B`).
     pub shapedirs: Vec<f64>,
+    /// Shape coefficients the model has (`B`).
     pub num_betas: usize,
     /// Pose-corrective directions, `V x 3 x 207`.
     pub posedirs: Vec<f64>,
@@ -50,6 +51,7 @@ pub fn rodrigues(w: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 impl SmplModel {
+    /// Vertices of the template mesh (6,890 for SMPL).
     pub fn vertex_count(&self) -> usize {
         self.v_template.len()
     }

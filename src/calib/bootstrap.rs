@@ -32,6 +32,7 @@ const AZIMUTHS: usize = 12;
 pub struct BootstrapStd {
     /// Resamples that converged, of those tried.
     pub resamples: usize,
+    /// 1-sigma of the principal point `(u, v)`, pixels.
     pub centre: [f64; 2],
     /// Of `[a0, a2, a3, ...]`.
     pub poly: Vec<f64>,

@@ -17,12 +17,15 @@ use crate::solve::{Factor, Problem};
 pub struct ModelComparison {
     /// Rays compared, and the largest off-axis angle among them (deg).
     pub rays: usize,
+    /// The largest off-axis angle among the rays, degrees.
     pub max_off_axis_deg: f64,
     /// After the best rotation of the recovered frame.
     pub mean_px: f64,
+    /// The largest disagreement after the best rotation, pixels.
     pub max_px: f64,
     /// Without any rotation.
     pub raw_mean_px: f64,
+    /// The largest disagreement without any rotation, pixels.
     pub raw_max_px: f64,
     /// Angle of that best rotation, degrees.
     pub rotation_deg: f64,

@@ -414,7 +414,13 @@ pub enum Timebase<'a> {
     Real,
     /// The image where the board has made fraction `at` of its progress, from a window that
     /// stays inside the moment.
-    Progress { clock: &'a ProgressClock, at: f64 },
+    /// At fraction `at` of the progress `clock` measures.
+    Progress {
+        /// The board's progress over time.
+        clock: &'a ProgressClock,
+        /// The fraction, 0 to 1.
+        at: f64,
+    },
 }
 
 /// A time base placed on one moment: the reference time, and the longest half window that
@@ -758,6 +764,7 @@ pub struct Frame {
     pub edges: Vec<f32>,
     flow: Vec<f64>,
     centre: [f32; 2],
+    /// The moment this image was made from.
     pub moment: Moment,
 }
 

@@ -24,6 +24,7 @@ pub const REST_FRACTIONS: [f64; 3] = [1.0 / 6.0, 0.5, 5.0 / 6.0];
 
 /// The images along one slide and their progress fractions.
 pub struct SlideFrames {
+    /// `(progress fraction, image)` pairs, at [`REST_FRACTIONS`].
     pub frames: Vec<(f64, Frame)>,
     /// Real time where the board comes to rest (99.5 % of the progress), microseconds.
     pub t_rest_us: i64,

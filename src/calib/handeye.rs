@@ -10,10 +10,13 @@ use serde::Serialize;
 /// Deviation of one image's estimate from the combined one.
 #[derive(Debug, Clone, Serialize)]
 pub struct Consistency {
+    /// The image's name.
     pub image: String,
     /// Translation difference, mm, and rotation difference, degrees.
     pub translation_mm: f64,
+    /// Rotation difference, degrees.
     pub rotation_deg: f64,
+    /// Whether the image's estimate took part in the average.
     pub used: bool,
 }
 
@@ -22,7 +25,9 @@ pub struct Consistency {
 pub struct AverageOptions {
     /// An estimate is rejected beyond `max(min, sigmas × median deviation)`.
     pub sigmas: f64,
+    /// Smallest translation threshold, millimetres.
     pub min_translation_mm: f64,
+    /// Smallest rotation threshold, degrees.
     pub min_rotation_deg: f64,
 }
 
@@ -134,8 +139,11 @@ pub struct HandEye {
     pub t_floor_from_head: Isometry3<f64>,
     /// `M_F`, `M_H` of the RGB image closest to the combined `T_floor_from_head`.
     pub t_rgb_from_floor: Isometry3<f64>,
+    /// `M_H` of that RGB image: `T_rgb_from_head`.
     pub t_rgb_from_head: Isometry3<f64>,
+    /// Each event image's deviation from the combined `T_event_from_floor`.
     pub event_table: Vec<Consistency>,
+    /// Each RGB image's deviation from the combined `T_floor_from_head`.
     pub rgb_table: Vec<Consistency>,
 }
 
@@ -268,6 +276,7 @@ pub fn event_floor_poses_from_images(
 pub struct RestPoses {
     /// Every moment of motion, with its image made where the motion ends.
     pub detections: crate::calib::pipeline::Detections,
+    /// What was read from the recording and the moments found in it.
     pub recording: crate::calib::pipeline::RecordingReport,
     /// `(moment name, T_event_from_floor at its end)` of every moment showing the board.
     pub poses: Vec<(String, Isometry3<f64>)>,
@@ -457,10 +466,8 @@ rgb: the external RGB camera. T_event_from_head = M_CE = M_E * M_F^-1 * M_H.",
 /// `T_event_from_head` (`M_CE`) from an `hmd.yaml` written by `hmdkit handeye`.
 pub fn read_hmd(path: &Path) -> Result<Isometry3<f64>> {
     let p = path.display();
-    let hmd: serde_yaml_ng::Value = serde_yaml_ng::from_str(
-        &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
-    )
-    .with_context(|| format!("{p}: not a YAML file"))?;
+    let hmd: serde_yaml_ng::Value = serde_yaml_ng::from_str(&crate::error::read_text(path)?)
+        .with_context(|| format!("{p}: not a YAML file"))?;
     let m: [[f64; 4]; 4] = serde_yaml_ng::from_value(hmd["T_event_from_head"].clone())
         .with_context(|| format!("{p}: no 4x4 T_event_from_head (write it with hmdkit handeye)"))?;
     crate::calib::trajectory::rigid(&m, &|| format!("{p}: T_event_from_head"))

@@ -22,7 +22,9 @@ pub const FRONTO_PARALLEL_DEG: f64 = 12.0;
 /// Observed corners of one view, in the target's canonical order.
 #[derive(Debug, Clone)]
 pub struct View {
+    /// The view's name (its image or moment).
     pub name: String,
+    /// Observed corners, pixels (column, row; 0-based).
     pub corners_px: Vec<Point2<f64>>,
     /// The board points of `corners_px` where they are not the whole target's (a part of the
     /// board, [`crate::target::part::detect_board_or_part`]), metres.
@@ -65,6 +67,7 @@ pub struct IntrinsicsOptions {
     pub huber_px: f64,
     /// A corner is an outlier above `max(outlier_min_px, outlier_sigmas × σ)`.
     pub outlier_sigmas: f64,
+    /// The smallest outlier threshold, pixels.
     pub outlier_min_px: f64,
     /// A view is rejected when more than this fraction of its corners are outliers.
     pub view_outlier_fraction: f64,
@@ -104,6 +107,7 @@ impl Default for IntrinsicsOptions {
 /// Reprojection figures of one view.
 #[derive(Debug, Clone, Serialize)]
 pub struct ViewReport {
+    /// The view's name.
     pub name: String,
     /// Whether the view took part in the final solve.
     pub used: bool,
@@ -111,7 +115,9 @@ pub struct ViewReport {
     pub inlier_corners: usize,
     /// Mean and RMS Euclidean reprojection error over the kept corners, and the largest.
     pub mean_error_px: f64,
+    /// RMS reprojection error over the kept corners, pixels.
     pub rms_error_px: f64,
+    /// Largest reprojection error over the kept corners, pixels.
     pub max_error_px: f64,
     /// Indices (target order) of the corners rejected as outliers.
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -124,7 +130,9 @@ pub struct ViewReport {
 /// Standard deviations of the intrinsic parameters.
 #[derive(Debug, Clone, Serialize)]
 pub struct IntrinsicsStd {
+    /// Of the principal point `(u, v)`, pixels.
     pub centre: [f64; 2],
+    /// Of the stretch `(c, d, e)`; `None` where it is fixed.
     pub stretch: [Option<f64>; 3],
     /// Of `[a0, a2, a3, …]`.
     pub poly: Vec<f64>,
@@ -133,19 +141,27 @@ pub struct IntrinsicsStd {
 /// Result of an intrinsic calibration.
 #[derive(Debug, Clone)]
 pub struct Intrinsics {
+    /// The calibrated model.
     pub camera: Scaramuzza,
     /// `T_camera_from_board` of each view (identity for rejected ones).
     pub poses: Vec<Isometry3<f64>>,
+    /// Per-view figures, in input order.
     pub views: Vec<ViewReport>,
     /// Mean / RMS / max Euclidean reprojection error over the kept corners of the used views.
     pub mean_error_px: f64,
+    /// RMS reprojection error over the kept corners, pixels.
     pub rms_error_px: f64,
+    /// Largest reprojection error over the kept corners, pixels.
     pub max_error_px: f64,
     /// The same over every corner of the used views, outliers included.
     pub mean_error_all_px: f64,
+    /// RMS over every corner of the used views, pixels.
     pub rms_error_all_px: f64,
+    /// Corners in the final solve.
     pub corners_used: usize,
+    /// Corners rejected as outliers.
     pub corners_rejected: usize,
+    /// Standard deviations from `J'J` (independent corner noise assumed).
     pub std: IntrinsicsStd,
     /// Largest error of the fitted inverse polynomial over the field of view, pixels.
     pub inverse_poly_max_error_px: f64,

@@ -228,8 +228,18 @@ pub fn pinhole_project<T: RealField>(k: &[T], p: &[T; 3]) -> Option<[T; 2]> {
 /// A fixed camera whose projection can be differentiated with respect to the point.
 #[derive(Debug, Clone)]
 pub enum DiffCamera {
-    Scaramuzza { intr: Vec<f64>, rho_lim: f64 },
-    Pinhole { k: [f64; 9] },
+    /// A Scaramuzza model as its packed parameters and the largest radius it images.
+    Scaramuzza {
+        /// The packed intrinsics (centre, stretch, polynomial).
+        intr: Vec<f64>,
+        /// The largest image radius the model images, pixels.
+        rho_lim: f64,
+    },
+    /// A pinhole model as its row-major camera matrix `K`.
+    Pinhole {
+        /// Row-major `K`.
+        k: [f64; 9],
+    },
 }
 
 impl DiffCamera {

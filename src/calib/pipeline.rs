@@ -19,10 +19,12 @@ use crate::target::part::detect_whole_or_part;
 /// What happened to one input image.
 #[derive(Debug, Clone, Serialize)]
 pub struct ImageStatus {
+    /// The image's (or moment's) name.
     pub image: String,
     /// `found`, `not_found` or `duplicate_of:<name>`; for the moments of a recording also
     /// `too_few_events` and `carry` (left out: [`super::event_frames::carries`]).
     pub status: String,
+    /// The detector that found the board, where one did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detector: Option<Detector>,
     /// Rows and columns of inner corners found: the target's, or fewer for a part of the board.
@@ -32,18 +34,26 @@ pub struct ImageStatus {
 
 /// Detected views plus per-image status.
 pub struct Detections {
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
+    /// The views found, in input order.
     pub views: Vec<View>,
+    /// What happened to every input.
     pub status: Vec<ImageStatus>,
+    /// Where the time went.
     pub timings: Timings,
 }
 
 /// Wall-clock breakdown, seconds.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Timings {
+    /// Reading images or events.
     pub read_s: f64,
+    /// Detecting corners.
     pub detect_s: f64,
+    /// Calibrating.
     pub calibrate_s: f64,
 }
 
@@ -236,7 +246,7 @@ pub fn detect_folder(
     let images: Vec<GrayImage> = files
         .par_iter()
         .map(|p| read_gray(p))
-        .collect::<Result<_>>()?;
+        .collect::<Result<_, _>>()?;
     let (w, h) = (images[0].width, images[0].height);
     for (p, im) in files.iter().zip(&images) {
         if (im.width, im.height) != (w, h) {
@@ -443,21 +453,34 @@ fn calibrate_detections(
 /// Fit statistics stored in the camera file.
 #[derive(Debug, Serialize)]
 pub struct FitStatistics<'a> {
+    /// Mean reprojection error over the kept corners, pixels.
     pub mean_reprojection_error_px: f64,
+    /// RMS reprojection error over the kept corners, pixels.
     pub rms_reprojection_error_px: f64,
+    /// Largest reprojection error over the kept corners, pixels.
     pub max_reprojection_error_px: f64,
+    /// Mean over every corner of the used views, outliers included, pixels.
     pub mean_reprojection_error_all_corners_px: f64,
+    /// RMS over every corner of the used views, outliers included, pixels.
     pub rms_reprojection_error_all_corners_px: f64,
+    /// Corners in the final solve.
     pub corners_used: usize,
+    /// Corners rejected as outliers.
     pub corners_rejected: usize,
+    /// Views in the final solve.
     pub views_used: usize,
+    /// Largest error of the fitted inverse polynomial over the field of view, pixels.
     pub inverse_poly_max_error_px: f64,
+    /// Standard deviations from `J'J`.
     pub std_dev: &'a super::intrinsics::IntrinsicsStd,
     /// The spread of calibrations on resampled views: the uncertainty to quote.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub std_dev_bootstrap: Option<&'a super::bootstrap::BootstrapStd>,
+    /// The options the calibration ran with.
     pub options: &'a IntrinsicsOptions,
+    /// Per-view figures.
     pub views: &'a [super::intrinsics::ViewReport],
+    /// What happened to every input.
     pub images: &'a [ImageStatus],
 }
 
@@ -496,10 +519,13 @@ pub const MAX_CALIBRATION_EVENTS: usize = 300_000_000;
 
 /// A recording read whole into memory for calibration.
 pub struct Recording {
+    /// Every event, in file order.
     pub events: Vec<crate::events::Event>,
+    /// Sensor size `(width, height)`, pixels.
     pub sensor: (u32, u32),
     /// Why the reader stopped early (a truncated or corrupt file), if it did.
     pub stopped: Option<String>,
+    /// Reading and decoding, seconds.
     pub read_s: f64,
 }
 
@@ -825,11 +851,15 @@ pub fn calibrate_moments(
 pub struct RecordingReport {
     /// The first and last event's time, microseconds (moments are printed from the first).
     pub first_t_us: i64,
+    /// The last event's time, microseconds.
     pub last_t_us: i64,
+    /// Events read.
     pub events: usize,
+    /// Why the reader stopped early, if it did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stopped: Option<String>,
     /// Finding moments and making their images, seconds.
     pub reconstruct_s: f64,
+    /// The moments found, in time order.
     pub moments: Vec<super::event_frames::Moment>,
 }

@@ -23,9 +23,11 @@ pub struct BoardPose {
     pub t_camera_from_board: Isometry3<f64>,
     /// Euclidean reprojection error of each corner, pixels.
     pub residuals_px: Vec<f64>,
+    /// RMS of `residuals_px`.
     pub rms_px: f64,
     /// 1-sigma of the rotation vector (deg) and of the translation (mm).
     pub std_rotation_deg: [f64; 3],
+    /// 1-sigma of the translation, millimetres.
     pub std_translation_mm: [f64; 3],
 }
 

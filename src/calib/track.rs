@@ -43,6 +43,7 @@ impl Default for TrackOptions {
 /// One solved (or flagged) frame.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrackedFrame {
+    /// The frame's index in the capture.
     pub frame: usize,
     /// `T_world_from_board`; `None` when the frame could not be solved.
     #[serde(skip)]

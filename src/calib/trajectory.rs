@@ -167,8 +167,7 @@ pub(crate) fn rigid(m: &[[f64; 4]; 4], what: &dyn Fn() -> String) -> Result<Isom
 
 /// Read a trajectory written by [`write_trajectory`] (CSV, or JSON by extension).
 pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryRow>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let text = crate::error::read_text(path)?;
     let p = path.display();
     if is_json(path) {
         let v: Vec<JsonRow> = serde_json::from_str(&text)

@@ -15,6 +15,7 @@ use super::Pinhole;
 /// One camera of a calibrated rig.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RigCamera {
+    /// The camera's name in the rig files (EasyMocap's `names`).
     pub name: String,
     /// Intrinsics; width and height are 0 when the file does not give them.
     pub camera: Pinhole,
@@ -64,8 +65,7 @@ fn matrix(doc: &BTreeMap<String, Value>, key: &str) -> Result<(usize, usize, Vec
 }
 
 fn parse_doc(path: &Path) -> Result<BTreeMap<String, Value>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let text = crate::error::read_text(path)?;
     // `%YAML:1.0` is not a valid YAML directive; drop directive lines.
     let body: String = text
         .lines()

@@ -6,6 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail, ensure};
 
 use super::MAX_IMAGE_SIDE;
+use crate::error::FileError;
 use serde::{Deserialize, Serialize};
 
 use super::{Camera, Pinhole, Scaramuzza};
@@ -26,7 +27,7 @@ pub enum CameraFormat {
 impl CameraFormat {
     /// The format a file name implies (for JSON on reading, the keys decide between
     /// [`CameraFormat::OcamJson`] and [`CameraFormat::Matlab`]).
-    pub fn from_path(path: &Path) -> Result<Self> {
+    pub fn from_path(path: &Path) -> Result<Self, FileError> {
         let ext = path
             .extension()
             .and_then(|e| e.to_str())
@@ -36,10 +37,13 @@ impl CameraFormat {
             "yaml" | "yml" => CameraFormat::Hmdkit,
             "txt" => CameraFormat::Ocamcalib,
             "json" => CameraFormat::OcamJson,
-            _ => bail!(
-                "{}: cannot tell the camera format from the name (use .yaml, .txt, .json, or --from/--to)",
-                path.display()
-            ),
+            _ => {
+                return Err(FileError::UnknownType {
+                    path: path.to_path_buf(),
+                    what: "camera",
+                    hint: "cannot tell the camera format from the name (use .yaml, .txt, .json, or --from/--to)",
+                });
+            }
         })
     }
 }
@@ -156,15 +160,17 @@ struct MatlabJson {
 }
 
 /// Read a camera file; `format` overrides what the file name implies.
-pub fn read_camera(path: &Path, format: Option<CameraFormat>) -> Result<(Camera, CameraMeta)> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
+pub fn read_camera(
+    path: &Path,
+    format: Option<CameraFormat>,
+) -> Result<(Camera, CameraMeta), FileError> {
+    let text = crate::error::read_text(path)?;
     let format = match format {
         Some(f) => f,
         None => CameraFormat::from_path(path)?,
     };
     parse_camera(&text, format)
-        .with_context(|| format!("{}: not a valid {format:?} camera file", path.display()))
+        .map_err(|e| FileError::invalid(path, format!("not a valid {format:?} camera file"), e))
 }
 
 /// Parse camera text in a given format.

@@ -68,7 +68,9 @@ pub trait CameraModel: Send + Sync {
 /// Any camera hmdkit can load from a file.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Camera {
+    /// A Scaramuzza omnidirectional model (fisheye).
     Scaramuzza(Scaramuzza),
+    /// A pinhole model with OpenCV distortion.
     Pinhole(Pinhole),
 }
 

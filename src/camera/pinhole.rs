@@ -8,7 +8,9 @@ use super::CameraModel;
 /// Pinhole camera with OpenCV's five-coefficient distortion.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pinhole {
+    /// Image width, pixels (0 when unknown).
     pub width: u32,
+    /// Image height, pixels (0 when unknown).
     pub height: u32,
     /// Focal lengths `(fx, fy)` in pixels.
     pub focal: [f64; 2],

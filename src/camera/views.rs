@@ -9,8 +9,11 @@ use super::CameraModel;
 
 /// Per-output-pixel source coordinates, row-major, `width * height` entries.
 pub struct ViewMap {
+    /// Output width, pixels.
     pub width: u32,
+    /// Output height, pixels.
     pub height: u32,
+    /// Source pixel `(x, y)` of each output pixel; NaN where nothing is imaged.
     pub src: Vec<[f32; 2]>,
 }
 

@@ -69,7 +69,9 @@ pub fn frame_errors(
 pub struct Scores {
     /// Frames that scored at least one joint.
     pub frames: usize,
+    /// Mean per-joint position error, millimetres.
     pub mpjpe_mm: f64,
+    /// The same after Procrustes alignment per frame, millimetres.
     pub pa_mpjpe_mm: f64,
 }
 
@@ -82,6 +84,7 @@ pub struct Report {
     pub per_joint: Vec<(String, Scores)>,
     /// Per action range, and the mean of the per-action means (how EE3D-R/W are scored).
     pub per_action: Vec<(String, Scores)>,
+    /// The mean of the per-action scores, when there are actions.
     pub mean_of_actions: Option<Scores>,
 }
 

@@ -25,18 +25,24 @@ const MAX_BODY: usize = 1 << 28;
 /// How packets are compressed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Compression {
+    /// Uncompressed packets.
     None,
+    /// LZ4 frames.
     Lz4,
+    /// Zstandard frames.
     Zstd,
 }
 
 /// One stream of the file's info node.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StreamInfo {
+    /// The stream's id, as packets name it.
     pub id: i32,
     /// FlatBuffer identifier: `EVTS`, `FRME`, `IMUS`, `TRIG`, ...
     pub type_identifier: String,
+    /// Sensor size `(width, height)` for event and frame streams.
     pub size: Option<(u32, u32)>,
+    /// The recording device's name.
     pub source: Option<String>,
 }
 
@@ -78,10 +84,13 @@ impl<'a> Fb<'a> {
 /// A streaming AEDAT 4 reader over any byte source.
 pub struct Aedat4Reader<R: Read> {
     src: R,
+    /// How the file's packets are compressed.
     pub compression: Compression,
+    /// The streams the header lists.
     pub streams: Vec<StreamInfo>,
     /// Set when the stream ended early: why (a truncated or corrupt packet).
     pub stopped: Option<String>,
+    /// Packets read so far.
     pub packets: usize,
     /// Byte offset of the file's data table (the end of the packets), when the header has one.
     pub data_table_position: Option<u64>,
@@ -107,8 +116,10 @@ fn read_exact_or_eof<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usiz
 }
 
 impl Aedat4Reader<std::io::BufReader<std::fs::File>> {
-    pub fn open(path: &Path) -> Result<Self> {
-        Self::new(super::open_buffered(path)?).with_context(|| path.display().to_string())
+    /// Open `path` and read its header; the error names the file.
+    pub fn open(path: &Path) -> Result<Self, crate::error::FileError> {
+        Self::new(super::open_buffered(path)?)
+            .map_err(|e| crate::error::FileError::malformed(path, e))
     }
 }
 
@@ -455,6 +466,7 @@ impl<W: std::io::Write> Aedat4Writer<W> {
         Ok(())
     }
 
+    /// The underlying writer, after the last packet.
     pub fn into_inner(self) -> W {
         self.out
     }

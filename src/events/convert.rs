@@ -11,17 +11,22 @@ use super::h5::EventsH5Writer;
 /// What a conversion wrote and dropped.
 #[derive(Debug, Clone, Default)]
 pub struct Converted {
+    /// Sensor size of the output, pixels.
     pub sensor: (u32, u32),
     /// Whether the input declared its sensor size (else the caller's was used).
     pub sensor_declared: bool,
+    /// Events written.
     pub written: u64,
+    /// Events outside the sensor (dropped).
     pub out_of_sensor: u64,
+    /// Events earlier than the one before them (kept, counted).
     pub non_monotonic: u64,
     /// Events with a corrupt timestamp ([`super::MAX_ABS_T_US`]), dropped.
     pub implausible_time: u64,
     /// Events after the last ground-truth frame (frame_index = the number of frames in
     /// events.h5).
     pub after_last_frame: u64,
+    /// Why the input ended early, if it did.
     pub stopped: Option<String>,
 }
 

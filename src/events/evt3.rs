@@ -7,7 +7,7 @@
 use std::io::{BufRead, Read};
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use super::{Event, EventSource};
 
@@ -31,10 +31,12 @@ pub struct Evt3Decoder {
     polarity: bool,
     /// Sensor size, when known: events outside it are dropped and counted.
     pub sensor: Option<(u32, u32)>,
+    /// Events outside `sensor` so far.
     pub out_of_sensor: u64,
 }
 
 impl Evt3Decoder {
+    /// A decoder for a sensor of this size, if known.
     pub fn new(sensor: Option<(u32, u32)>) -> Self {
         Self {
             sensor,
@@ -139,8 +141,10 @@ pub fn header_geometry(lines: &[String]) -> Option<(u32, u32)> {
 }
 
 impl RawReader<std::io::BufReader<std::fs::File>> {
-    pub fn open(path: &Path) -> Result<Self> {
-        Self::new(super::open_buffered(path)?).with_context(|| path.display().to_string())
+    /// Open `path` and read its header; the error names the file.
+    pub fn open(path: &Path) -> Result<Self, crate::error::FileError> {
+        Self::new(super::open_buffered(path)?)
+            .map_err(|e| crate::error::FileError::malformed(path, e))
     }
 }
 

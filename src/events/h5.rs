@@ -4,10 +4,11 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Context, Result};
 use hdf5_metno as hdf5;
 
 use super::{Event, EventSource};
+use crate::error::FileError;
 
 const BLOCK: usize = 1 << 16;
 
@@ -23,6 +24,7 @@ pub struct EventsH5Writer {
 }
 
 impl EventsH5Writer {
+    /// Create `path` (atomically: a temporary file renamed on finish).
     pub fn create(path: &Path) -> Result<Self> {
         let tmp = crate::util::temp_beside(path)?.into_temp_path();
         let what = || format!("{}: cannot write HDF5", path.display());
@@ -109,21 +111,32 @@ pub struct EventsH5Reader {
 }
 
 impl EventsH5Reader {
-    pub fn open(path: &Path) -> Result<Self> {
+    /// Open `path` and check the `event` dataset's shape; the error names the file.
+    pub fn open(path: &Path) -> Result<Self, FileError> {
         let name = path.display().to_string();
+        if let Err(e) = std::fs::metadata(path) {
+            return Err(FileError::unreadable(path, e));
+        }
         let file = hdf5_reader::Hdf5File::open(path)
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("{name}: not a readable HDF5 file"))?;
-        let ds = file
-            .dataset("event")
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("{name}: no dataset 'event' (the EventEgo3D++ layout)"))?;
+            .map_err(|e| FileError::invalid(path, "not a readable HDF5 file", e.to_string()))?;
+        let ds = file.dataset("event").map_err(|e| {
+            FileError::invalid(
+                path,
+                "no dataset 'event' (the EventEgo3D++ layout)",
+                e.to_string(),
+            )
+        })?;
         let shape = ds.shape().to_vec();
-        ensure!(
-            shape.len() == 2 && (4..=6).contains(&shape[1]),
-            "{name}: dataset 'event' has shape {shape:?}, expected N x 4..6 (x, y, t, p[, frame_index, label])"
-        );
-        let rows = usize::try_from(shape[0]).context("too many rows")?;
+        if !(shape.len() == 2 && (4..=6).contains(&shape[1])) {
+            return Err(FileError::malformed(
+                path,
+                anyhow::anyhow!(
+                    "dataset 'event' has shape {shape:?}, expected N x 4..6 (x, y, t, p[, frame_index, label])"
+                ),
+            ));
+        }
+        let rows = usize::try_from(shape[0])
+            .map_err(|_| FileError::malformed(path, anyhow::anyhow!("too many rows")))?;
         let shared = path.with_file_name("event_meta.json");
         let sensor = [meta_path(path), shared]
             .iter()

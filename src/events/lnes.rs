@@ -35,6 +35,7 @@ impl LnesSpec {
         2 * (self.frame.0 * self.frame.1) as usize
     }
 
+    /// Whether the frame has no cells.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -58,6 +59,7 @@ pub struct LnesWriter {
 }
 
 impl LnesWriter {
+    /// A writer of frames of `spec`.
     pub fn new(spec: LnesSpec) -> Self {
         let (w, h) = (spec.frame.0 as usize, spec.frame.1 as usize);
         let (sw, sh) = (spec.sensor.0 as usize, spec.sensor.1 as usize);
@@ -194,6 +196,7 @@ fn since(live: &[Event], from: i64) -> &[Event] {
 }
 
 impl WindowCutter {
+    /// A cutter of windows of `spec` every `stride`; a window or stride of zero is an error.
     pub fn new(spec: LnesSpec, stride: Stride) -> Result<Self> {
         ensure!(spec.window_us > 0, "the LNES window must be positive");
         match stride {

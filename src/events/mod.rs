@@ -11,20 +11,26 @@ pub mod ros2;
 
 use serde::Serialize;
 
+use crate::error::FileError;
+
 /// One event: time in microseconds (Unix time for AEDAT 4), pixel, polarity (`true` = ON).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Event {
+    /// Time, microseconds.
     pub t_us: i64,
+    /// Column, pixels (0 at the left).
     pub x: i16,
+    /// Row, pixels (0 at the top).
     pub y: i16,
+    /// Polarity: `true` for a brightness increase (ON).
     pub on: bool,
 }
 
 /// A recording opened for buffered reading; the error names the file.
-pub fn open_buffered(path: &std::path::Path) -> anyhow::Result<std::io::BufReader<std::fs::File>> {
-    use anyhow::Context as _;
-    let f =
-        std::fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
+pub fn open_buffered(
+    path: &std::path::Path,
+) -> Result<std::io::BufReader<std::fs::File>, FileError> {
+    let f = std::fs::File::open(path).map_err(|e| FileError::unreadable(path, e))?;
     Ok(std::io::BufReader::new(f))
 }
 
@@ -51,12 +57,15 @@ impl Event {
 /// What a recording holds.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct EventStats {
+    /// The sensor size the recording declares, if it does.
     pub sensor: Option<(u32, u32)>,
     /// Events inside the sensor.
     pub events: u64,
+    /// ON events among them.
     pub on: u64,
     /// First and last event `(t_us, x, y, on)`.
     pub first: Option<(i64, i16, i16, bool)>,
+    /// The last event, as `first`.
     pub last: Option<(i64, i16, i16, bool)>,
     /// Events outside the declared sensor size (dropped, not counted in `events`).
     pub out_of_bounds: u64,
@@ -66,13 +75,16 @@ pub struct EventStats {
     pub non_monotonic: u64,
     /// Gaps between consecutive events longer than `gap_us`, and the longest, microseconds.
     pub gaps: u64,
+    /// The gap threshold, microseconds.
     pub gap_us: i64,
+    /// The longest gap, microseconds.
     pub longest_gap_us: i64,
     /// Why decoding stopped early, if it did.
     pub stopped: Option<String>,
 }
 
 impl EventStats {
+    /// Empty statistics for a sensor of this size, counting gaps over `gap_us`.
     pub fn new(sensor: Option<(u32, u32)>, gap_us: i64) -> Self {
         Self {
             sensor,
@@ -136,6 +148,7 @@ pub struct MemorySource {
 }
 
 impl MemorySource {
+    /// A source over `events`, in batches.
     pub fn new(events: Vec<Event>, sensor: Option<(u32, u32)>) -> Self {
         Self {
             events,
@@ -171,6 +184,7 @@ pub struct PlausibleTimes {
 }
 
 impl PlausibleTimes {
+    /// Wrap `inner`.
     pub fn wrap(inner: Box<dyn EventSource>) -> Box<dyn EventSource> {
         Box::new(Self { inner, dropped: 0 })
     }
@@ -182,13 +196,16 @@ impl PlausibleTimes {
 fn declared_sensor_checked(
     name: &str,
     src: Box<dyn EventSource>,
-) -> anyhow::Result<Box<dyn EventSource>> {
-    if let Some((w, h)) = src.sensor_size() {
-        let max = crate::camera::MAX_IMAGE_SIDE;
-        anyhow::ensure!(
-            crate::camera::check_image_size((w, h)).is_ok(),
-            "{name}: the recording declares a {w}x{h} sensor; each side must be from 1 to {max} pixels (a corrupt header?)"
-        );
+) -> Result<Box<dyn EventSource>, FileError> {
+    if let Some((width, height)) = src.sensor_size()
+        && crate::camera::check_image_size((width, height)).is_err()
+    {
+        return Err(FileError::SensorSize {
+            path: name.into(),
+            width,
+            height,
+            max: crate::camera::MAX_IMAGE_SIDE,
+        });
     }
     Ok(src)
 }
@@ -280,7 +297,10 @@ pub fn open_source(
 /// assert_eq!(all, events);
 /// # Ok::<(), anyhow::Error>(())
 /// ```
-pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
+///
+/// Errors are typed ([`FileError`]): a file that cannot be read, an unknown extension, a
+/// decoder that stops on the header, a declared sensor size out of range.
+pub fn open(path: &std::path::Path) -> Result<Box<dyn EventSource>, FileError> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -291,10 +311,13 @@ pub fn open(path: &std::path::Path) -> anyhow::Result<Box<dyn EventSource>> {
         "raw" => Box::new(evt3::RawReader::open(path)?),
         "mcap" => Box::new(ros2::Ros2McapReader::open(path)?),
         "h5" | "hdf5" => Box::new(h5::EventsH5Reader::open(path)?),
-        _ => anyhow::bail!(
-            "{}: unknown event file type (expected .aedat4, .raw, .mcap or .h5)",
-            path.display()
-        ),
+        _ => {
+            return Err(FileError::UnknownType {
+                path: path.to_path_buf(),
+                what: "event",
+                hint: "unknown event file type (expected .aedat4, .raw, .mcap or .h5)",
+            });
+        }
     };
     let decoder = declared_sensor_checked(&path.display().to_string(), decoder)?;
     Ok(PlausibleTimes::wrap(decoder))

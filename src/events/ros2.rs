@@ -12,6 +12,7 @@ use anyhow::{Context, Result, bail, ensure};
 
 use super::evt3::Evt3Decoder;
 use super::{Event, EventSource};
+use crate::error::FileError;
 
 /// Little-endian CDR, alignment counted from the end of the 4-byte encapsulation header.
 struct Cdr<'a> {
@@ -259,7 +260,7 @@ pub struct Ros2McapReader {
 
 impl Ros2McapReader {
     /// Open `path` and read up to its first event message (for the sensor size).
-    pub fn open(path: &Path) -> Result<Self> {
+    pub fn open(path: &Path) -> Result<Self, FileError> {
         let mut r = Self {
             messages: mcap::io::MessageReader::new_with_options(
                 super::open_buffered(path)?,
@@ -276,12 +277,15 @@ impl Ros2McapReader {
             name: path.display().to_string(),
         };
         let mut first = Vec::new();
-        let got = r.read_message(&mut first)?;
-        ensure!(
-            got || r.stopped.is_some(),
-            "{}: no event_camera_msgs/EventPacket or dvs_msgs/EventArray messages",
-            r.name
-        );
+        let got = r
+            .read_message(&mut first)
+            .map_err(|e| FileError::malformed(path, e))?;
+        if !(got || r.stopped.is_some()) {
+            return Err(FileError::malformed(
+                path,
+                anyhow::anyhow!("no event_camera_msgs/EventPacket or dvs_msgs/EventArray messages"),
+            ));
+        }
         r.pending = first;
         Ok(r)
     }
@@ -312,10 +316,10 @@ impl Ros2McapReader {
                 self.other_messages += 1;
                 continue;
             }
+            // Named by the caller: `open` as a `FileError`, `next_batch` with the file's name.
             ensure!(
                 ch.message_encoding == "cdr",
-                "{}: topic {} is encoded as {:?}, not cdr",
-                self.name,
+                "topic {} is encoded as {:?}, not cdr",
                 ch.topic,
                 ch.message_encoding
             );
@@ -349,7 +353,7 @@ impl EventSource for Ros2McapReader {
             out.append(&mut self.pending);
             return Ok(true);
         }
-        self.read_message(out)
+        self.read_message(out).with_context(|| self.name.clone())
     }
     fn stopped(&self) -> Option<String> {
         self.stopped.clone()

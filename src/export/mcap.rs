@@ -13,9 +13,13 @@ const FRAME_TRANSFORM_SCHEMA: &str = r#"{"title":"foxglove.FrameTransform","desc
 
 /// One transform: the pose of `child` in `parent` (`T_parent_from_child`) at `t_ns`.
 pub struct Transform<'a> {
+    /// Time, nanoseconds.
     pub t_ns: u64,
+    /// The parent frame's name.
     pub parent: &'a str,
+    /// The child frame's name.
     pub child: &'a str,
+    /// The child's pose in the parent.
     pub t_parent_from_child: Isometry3<f64>,
 }
 
@@ -42,6 +46,7 @@ pub struct McapOut {
 }
 
 impl McapOut {
+    /// Create `path` (atomically: a temporary file renamed on finish).
     pub fn create(path: &Path) -> Result<Self> {
         let tmp = crate::util::temp_beside(path)?;
         let file = tmp.as_file().try_clone()?;
@@ -276,6 +281,7 @@ pub struct PoseMcap {
 }
 
 impl PoseMcap {
+    /// Create `path` (atomically: a temporary file renamed on finish).
     pub fn create(path: &Path) -> Result<Self> {
         let mut out = McapOut::create(path)?;
         out.channel(
@@ -333,6 +339,7 @@ impl PoseMcap {
         Ok(())
     }
 
+    /// Write the summary and rename the file into place.
     pub fn finish(self) -> Result<()> {
         self.out.finish()
     }

@@ -60,18 +60,23 @@ pub fn authors_j2d(camera: &dyn CameraModel, p: &[f64; 3]) -> Option<[f64; 2]> {
 
 /// What the sequence writer needs besides the ground truth.
 pub struct Ee3dSequence<'a> {
+    /// The ground truth.
     pub seq: &'a Sequence,
     /// hmdkit's output folder (for the masks).
     pub gt_dir: &'a Path,
+    /// The headset trajectory it was made with.
     pub trajectory: &'a [TrajectoryRow],
     /// `M_CE`, head board -> event camera.
     pub t_event_from_head: Isometry3<f64>,
+    /// Sensor width, pixels.
     pub width: u32,
+    /// Sensor height, pixels.
     pub height: u32,
     /// Offset of the first frame in the allocentric recording.
     pub frame_start_index: i64,
     /// How `ego_j2d` is written, with the event camera for [`J2dConvention::Authors`].
     pub j2d: J2dConvention,
+    /// The event camera, needed for [`J2dConvention::Authors`].
     pub camera: Option<&'a dyn CameraModel>,
 }
 
@@ -221,7 +226,7 @@ pub fn read_poses(path: &Path) -> Result<Vec<Vec<Option<[f64; 3]>>>> {
         (path.to_path_buf(), path.parent().map(Path::to_path_buf))
     };
     let p = pickle_path.display();
-    let bytes = std::fs::read(&pickle_path).with_context(|| format!("{p}: cannot read"))?;
+    let bytes = crate::error::read_bytes(&pickle_path)?;
     let v = unpickle(&bytes).with_context(|| format!("{p}: not a readable pickle"))?;
     let joints = |a: &Value, i: usize| -> Result<Vec<Option<[f64; 3]>>> {
         match a {

@@ -10,12 +10,16 @@ use crate::camera::{Camera, CameraModel};
 /// A binary image, row-major, 255 where the body is.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mask {
+    /// Width, pixels.
     pub width: u32,
+    /// Height, pixels.
     pub height: u32,
+    /// 0 or 255 per pixel, row-major.
     pub data: Vec<u8>,
 }
 
 impl Mask {
+    /// An empty (all 0) mask.
     pub fn new(width: u32, height: u32) -> Self {
         Self {
             width,

@@ -25,22 +25,29 @@ use crate::camera::Camera;
 
 /// Everything one sequence needs.
 pub struct GtJob {
+    /// The event camera.
     pub camera: Camera,
+    /// The headset's trajectory in the mocap world.
     pub trajectory: Vec<TrajectoryRow>,
     /// The user's SMPL model and the per-frame `smpl/*.json` files (or `vertices/*.json`
     /// files when `vertices` is set: posed world-frame vertices, the model giving faces,
     /// parts and the joint regressor).
     pub smpl: Option<(Arc<SmplModel>, Vec<PathBuf>)>,
+    /// The SMPL files hold posed vertices rather than parameters.
     pub vertices: bool,
     /// Per-frame `keypoints3d/*.json` files and the mapping to the 16 joints.
     pub keypoints: Option<(Vec<PathBuf>, Mapping)>,
     /// Joints from a BVH, CSV or NPY file (one row per mocap frame) and their mapping.
     pub table: Option<(crate::body::joints::JointTable, Mapping)>,
+    /// Body parts of the mesh, for visibility by part.
     pub parts: Option<BodyParts>,
+    /// How trajectory frames map to mocap frames.
     pub align: Alignment,
     /// The image circle: half the lens's field of view, degrees.
     pub max_off_axis_deg: f64,
+    /// Write body masks.
     pub masks: bool,
+    /// The person to take from multi-person files (EasyMocap's `id`).
     pub person: Option<i64>,
     /// Frames of the mocap recording (set by [`GtJob::check`]).
     pub mocap_frames: usize,
@@ -52,7 +59,13 @@ pub enum Alignment {
     /// Mocap frame = trajectory frame + offset; the lengths must then match.
     Offset(i64),
     /// Mocap frame = round((time_s + offset_s) * fps), with the trajectory's `time_s`.
-    Fps { fps: f64, offset_s: f64 },
+    /// By time: frames per second of the mocap, and its offset, seconds.
+    Fps {
+        /// Mocap frames per second.
+        fps: f64,
+        /// Added to the trajectory's time, seconds.
+        offset_s: f64,
+    },
     /// Per trajectory frame index, its mocap frame (a sync file).
     Sync(std::collections::BTreeMap<usize, usize>),
 }
@@ -61,7 +74,7 @@ impl Alignment {
     /// Read a sync file: CSV `trajectory_frame,mocap_frame` (header line optional).
     pub fn read_sync(path: &Path) -> Result<Self> {
         let p = path.display();
-        let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
+        let text = crate::error::read_text(path)?;
         let mut map = std::collections::BTreeMap::new();
         for (i, l) in text.lines().enumerate() {
             let l = l.trim();
@@ -94,8 +107,11 @@ impl Alignment {
 /// Ground truth of one frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameGt {
+    /// The frame's index in the trajectory.
     pub frame: usize,
+    /// The frame's name (its image or time).
     pub name: String,
+    /// The frame's time, seconds.
     pub time_s: f64,
     /// `ok`, or why there is no ground truth (`no_pose`: no `M_WE` for the frame; `no_mocap`: the
     /// alignment gives no mocap frame).
@@ -104,6 +120,7 @@ pub struct FrameGt {
     pub j3d: Vec<Option<[f64; 3]>>,
     /// Their pixels (u = column, v = row, 0-based) at sensor resolution; null if not imaged.
     pub j2d: Vec<Option<[f64; 2]>>,
+    /// How each joint is imaged.
     pub imaged: Vec<Imaged>,
     /// Ray-cast visibility (null without a mesh or a joint).
     pub visible: Vec<Option<bool>>,
@@ -376,7 +393,9 @@ pub fn run_frames(
 /// The sequence file of a finished output: every frame in order, with the joint names.
 #[derive(Serialize, Deserialize)]
 pub struct Sequence {
+    /// Names of the 16 joints.
     pub joints: Vec<String>,
+    /// Every frame, in order.
     pub frames: Vec<FrameGt>,
 }
 
@@ -389,7 +408,7 @@ impl Sequence {
     /// Read a `sequence.json`.
     pub fn read(path: &Path) -> Result<Self> {
         let what = path.display().to_string();
-        let text = std::fs::read_to_string(path).with_context(|| format!("{what}: cannot read"))?;
+        let text = crate::error::read_text(path)?;
         Self::parse(&text, &what)
     }
 
@@ -444,8 +463,7 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<usize> {
     let mut frames = Vec::with_capacity(n);
     for (k, s) in &found {
         let src = frame_json(s, *k);
-        let text = std::fs::read_to_string(&src)
-            .with_context(|| format!("{}: cannot read", src.display()))?;
+        let text = crate::error::read_text(&src)?;
         let f: FrameGt = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a frame file", src.display()))?;
         if s.as_path() != out {

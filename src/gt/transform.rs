@@ -29,6 +29,7 @@ pub struct EgoJoint {
     pub p_camera: Option<Point3<f64>>,
     /// Pixel `(u, v)` when the model images it (also outside the sensor).
     pub pixel: Option<Point2<f64>>,
+    /// Whether the joint is imaged and seen.
     pub imaged: Imaged,
 }
 

@@ -47,6 +47,7 @@ pub const SMPL_PART_NAMES: [&str; NUM_JOINTS] = [
 /// belong to several).
 #[derive(Debug, Clone, PartialEq)]
 pub struct BodyParts {
+    /// The part of each vertex.
     pub vertex_parts: Vec<u32>,
 }
 
@@ -62,10 +63,9 @@ impl BodyParts {
     /// [`SMPL_PART_NAMES`], `eyeballs` counting as `head`, or a joint index) to vertex indices.
     pub fn from_segmentation(path: &Path, vertex_count: usize) -> Result<Self> {
         let p = path.display();
-        let v: serde_json::Map<String, serde_json::Value> = serde_json::from_str(
-            &std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?,
-        )
-        .with_context(|| format!("{p}: not a JSON object of part -> vertex list"))?;
+        let v: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_str(&crate::error::read_text(path)?)
+                .with_context(|| format!("{p}: not a JSON object of part -> vertex list"))?;
         let mut vertex_parts = vec![0u32; vertex_count];
         for (name, list) in &v {
             let part = match name.as_str() {
@@ -127,6 +127,7 @@ fn pvec(p: &Point3<f64>) -> PVec {
 }
 
 impl BodyMesh {
+    /// A mesh of these vertices and faces, ready for ray casts; an error names a bad face.
     pub fn new(vertices: &[Point3<f64>], faces: &[[u32; 3]]) -> Result<Self> {
         ensure!(!faces.is_empty(), "the body mesh has no faces");
         let mesh = TriMesh::with_flags(

@@ -19,7 +19,9 @@ pub const SEG_SHAPE: [usize; 4] = [1, 1, 48, 64];
 /// A tensor of a model's signature: name and shape (`None` for a symbolic dimension).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TensorSig {
+    /// The tensor's name.
     pub name: String,
+    /// Dimensions; `None` where symbolic.
     pub shape: Vec<Option<usize>>,
 }
 
@@ -38,8 +40,11 @@ impl std::fmt::Display for TensorSig {
 /// [`J3D_FRAME_KEY`] metadata entry, if it has one.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Signature {
+    /// The model's inputs, in order.
     pub inputs: Vec<TensorSig>,
+    /// The model's outputs, in order.
     pub outputs: Vec<TensorSig>,
+    /// The model's declared frame of `j3d`, if any.
     pub j3d_frame: Option<String>,
 }
 
@@ -109,20 +114,25 @@ impl J3dFrame {
 pub struct Contract {
     /// Input positions of `lnes`, and of `buffer` and `key` for a recurrent model.
     pub lnes: usize,
+    /// Input positions of `buffer` and `key`, for a recurrent model.
     pub state_inputs: Option<(usize, usize)>,
     /// Output positions of `j3d`, `heatmaps` and `seg`.
     pub j3d: usize,
+    /// Output position of `heatmaps`, if the model has them.
     pub heatmaps: Option<usize>,
+    /// Output position of `seg`, if the model has it.
     pub seg: Option<usize>,
     /// Output positions of `buffer_out` and `key_out` for a recurrent model.
     pub state_outputs: Option<(usize, usize)>,
     /// The frame of `j3d`, and whether the model declared it ([`J3D_FRAME_KEY`]) or it was
     /// taken as the training frame for want of a declaration.
     pub j3d_frame: J3dFrame,
+    /// Whether the model declared `j3d_frame` itself.
     pub j3d_frame_declared: bool,
 }
 
 impl Contract {
+    /// Whether the model takes a recurrent state (`buffer`, `key`).
     pub fn is_recurrent(&self) -> bool {
         self.state_inputs.is_some()
     }

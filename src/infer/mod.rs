@@ -47,7 +47,9 @@ pub use contract::{Contract, J3dFrame};
 
 /// One step's inputs: the LNES frame and, for a recurrent model, `(buffer, key)`.
 pub struct StepInput<'a> {
+    /// The LNES frame, 2 x 192 x 256, row-major.
     pub lnes: &'a [f32],
+    /// The recurrent state `(buffer, key)`, for a recurrent model.
     pub state: Option<(&'a [f32], &'a [f32])>,
 }
 
@@ -57,7 +59,9 @@ pub struct StepOutput {
     /// 16 x 3, metres: as the model returns them from a [`Backend`] (the frame the contract
     /// names), in hmdkit's camera frame from [`Recurrence`].
     pub j3d: Vec<f32>,
+    /// The heatmaps, if the model has them.
     pub heatmaps: Option<Vec<f32>>,
+    /// The segmentation, if the model has it.
     pub seg: Option<Vec<f32>>,
     /// `(buffer_out, key_out)` of a recurrent model.
     pub state: Option<(Vec<f32>, Vec<f32>)>,
@@ -88,12 +92,18 @@ pub enum Submitted {
     Done(StepOutput),
     /// The part of the step that the next step needs ran: here is its recurrent state. The
     /// whole output follows from [`Backend::receive`], in the order of submission.
-    Pending { state: Option<(Vec<f32>, Vec<f32>)> },
+    /// The recurrent state the next step takes.
+    Pending {
+        /// `(buffer, key)`, for a recurrent model.
+        state: Option<(Vec<f32>, Vec<f32>)>,
+    },
 }
 
 /// An inference engine holding one loaded model.
 pub trait Backend: Send {
+    /// The contract the model was checked against.
     fn contract(&self) -> &Contract;
+    /// The backend's name (`tract`, `ort`).
     fn name(&self) -> &'static str;
     /// Run one whole step.
     fn step(&mut self, input: StepInput) -> Result<StepOutput>;
@@ -149,6 +159,7 @@ pub struct Recurrence {
     buffer: Vec<f32>,
     key: Vec<f32>,
     last_event_us: Option<i64>,
+    /// A gap without events this long resets the state, microseconds.
     pub reset_gap_us: i64,
     /// The frame of the model's `j3d`, overriding what its contract says (`None`: the
     /// contract's).
@@ -160,6 +171,7 @@ pub struct Recurrence {
 }
 
 impl Recurrence {
+    /// A recurrence resetting after `reset_gap_us` without events.
     pub fn new(reset_gap_us: i64) -> Self {
         let mut r = Self {
             buffer: Vec::new(),

@@ -78,6 +78,7 @@ impl PoseWriter {
         Ok(self)
     }
 
+    /// Write one window's pose.
     pub fn write(&mut self, w: &Window, o: &StepOutput) -> Result<()> {
         let j3d: Vec<[f64; 3]> = o
             .j3d

@@ -43,7 +43,9 @@ const PARK: Duration = Duration::from_millis(2);
 /// How `hmdkit run` cuts and paces windows.
 #[derive(Debug, Clone, Copy)]
 pub struct RunOptions {
+    /// The LNES frames to make.
     pub spec: LnesSpec,
+    /// How often a window is cut.
     pub stride: Stride,
     /// Reset the recurrence after a pause in the events longer than this, microseconds.
     pub reset_gap_us: i64,
@@ -108,8 +110,11 @@ impl Default for RunOptions {
 pub struct Window {
     /// End of the window, microseconds (source clock).
     pub t_end_us: i64,
+    /// Events in the window.
     pub events: usize,
+    /// The first event's time, microseconds.
     pub first_event_us: i64,
+    /// The last event's time, microseconds.
     pub last_event_us: i64,
     /// `2 x 192 x 256` LNES frame.
     pub lnes: Vec<f32>,
@@ -134,12 +139,15 @@ pub struct RunStats {
     pub out_of_sensor: u64,
     /// Events with a corrupt timestamp (dropped).
     pub implausible_time: u64,
+    /// Events read.
     pub events: u64,
     /// Why the source ended early, if it did.
     pub stopped: Option<String>,
     /// Model time per step and window-ready-to-pose latency, milliseconds.
     pub step_ms: Vec<f64>,
+    /// Per pose, milliseconds from its window being ready to the pose being written.
     pub latency_ms: Vec<f64>,
+    /// The whole run, seconds.
     pub wall_s: f64,
 }
 

@@ -11,6 +11,7 @@ use tract_onnx::prelude::*;
 
 use super::contract::{self, Contract, Signature, TensorSig};
 use super::{Backend, StepInput, StepOutput, Submitted};
+use crate::error::FileError;
 use hmdkit_kernels::Rewrites;
 
 /// A loaded, optimised model with its reusable run state.
@@ -447,15 +448,12 @@ pub fn onnx_signature(proto: &pb::ModelProto) -> Result<Signature> {
 
 /// Parse an ONNX file. A file that is not ONNX gets an error saying what it looks like: a
 /// PyTorch checkpoint (a zip archive or a pickle) points to `tools/export_onnx.py`.
-pub fn read_onnx(path: &Path) -> Result<pb::ModelProto> {
-    let p = path.display();
+pub fn read_onnx(path: &Path) -> Result<pb::ModelProto, FileError> {
     let head = {
         use std::io::Read as _;
         let mut b = [0u8; 4];
-        let mut f = std::fs::File::open(path).with_context(|| format!("{p}: cannot read"))?;
-        let n = f
-            .read(&mut b)
-            .with_context(|| format!("{p}: cannot read"))?;
+        let mut f = std::fs::File::open(path).map_err(|e| FileError::unreadable(path, e))?;
+        let n = f.read(&mut b).map_err(|e| FileError::unreadable(path, e))?;
         b[..n].to_vec()
     };
     tract_onnx::onnx().proto_model_for_path(path).map_err(|e| {
@@ -465,30 +463,31 @@ pub fn read_onnx(path: &Path) -> Result<pb::ModelProto> {
         } else {
             ""
         };
-        anyhow!("{p}: not an ONNX model{looks}: {e:#}")
+        FileError::invalid(path, format!("not an ONNX model{looks}"), format!("{e:#}"))
     })
 }
 
 impl TractModel {
     /// Load `path`, check it against the contract and optimise it for the contract's shapes,
     /// with hmdkit's kernels in place of tract's where they apply.
-    pub fn load(path: &Path) -> Result<Self> {
+    pub fn load(path: &Path) -> Result<Self, FileError> {
         Self::load_with(path, LoadOptions::default())
     }
 
     /// [`Self::load`] with the choices of [`LoadOptions`].
-    pub fn load_with(path: &Path, opts: LoadOptions) -> Result<Self> {
+    /// Errors are typed ([`FileError`]): a file that cannot be read or is not ONNX, a model
+    /// outside the contract, one tract cannot load or optimise.
+    pub fn load_with(path: &Path, opts: LoadOptions) -> Result<Self, FileError> {
         hmdkit_kernels::mmm_tier::linked();
-        let what = || format!("{}", path.display());
         let onnx = tract_onnx::onnx();
         let proto = read_onnx(path)?;
-        let sig = onnx_signature(&proto).with_context(what)?;
-        let contract = contract::check(&sig).with_context(what)?;
+        let sig = onnx_signature(&proto).map_err(|e| FileError::malformed(path, e))?;
+        let contract = contract::check(&sig).map_err(|e| FileError::malformed(path, e))?;
+        let cannot_load = |e: TractError| {
+            FileError::invalid(path, "tract cannot load the model", format!("{e:#}"))
+        };
         let dir = path.parent().and_then(|p| p.to_str());
-        let parsed = onnx
-            .parse(&proto, dir)
-            .map_err(|e| anyhow!("{e:#}"))
-            .with_context(|| format!("{}: tract cannot load the model", what()))?;
+        let parsed = onnx.parse(&proto, dir).map_err(cannot_load)?;
         let mut model = parsed.model;
         let mut input_shapes = vec![Vec::new(); sig.inputs.len()];
         input_shapes[contract.lnes] = contract::LNES_SHAPE.to_vec();
@@ -499,16 +498,17 @@ impl TractModel {
         for (i, shape) in input_shapes.iter().enumerate() {
             model = model
                 .with_input_fact(i, f32::fact(shape).into())
-                .map_err(|e| anyhow!("{e:#}"))?;
+                .map_err(cannot_load)?;
         }
         let mut typed = model
             .into_typed()
             .and_then(|m| m.into_decluttered())
-            .map_err(|e| anyhow!("{e:#}"))
-            .with_context(|| format!("{}: tract cannot load the model", what()))?;
+            .map_err(cannot_load)?;
         let multiply_adds = super::roofline::MultiplyAdds::count(&typed).ok();
+        let cannot_optimise =
+            |e: anyhow::Error| FileError::invalid(path, "tract cannot optimise the model", e);
         let split = if opts.pipeline {
-            split_model(&typed, &contract).map_err(|e| anyhow!("{e:#}"))?
+            split_model(&typed, &contract).map_err(|e| cannot_optimise(anyhow!("{e:#}")))?
         } else {
             None
         };
@@ -522,7 +522,7 @@ impl TractModel {
             }
             Ok(())
         };
-        let engine = match split {
+        let engine = (|| match split {
             Some(mut halves) => {
                 rewrite(&mut halves.head, true)?;
                 rewrite(&mut halves.tail, true)?;
@@ -535,8 +535,8 @@ impl TractModel {
                 rewrite(&mut typed, opts.threads > 1)?;
                 spawn_whole(typed, opts.threads)
             }
-        }
-        .with_context(|| format!("{}: tract cannot optimise the model", what()))?;
+        })()
+        .map_err(cannot_optimise)?;
         Ok(Self {
             engine,
             contract,
@@ -587,8 +587,8 @@ fn to_vec(v: &TValue) -> Result<Vec<f32>> {
     let view = v
         .to_plain_array_view::<f32>()
         .map_err(|e| anyhow!("{e:#}"))?;
-    // A copy of the contiguous memory: ndarray's element iterator over a 4-d view took
-    // 0.58 ms for the head's outputs of a step, the copy a tenth of that.
+    // A copy of the contiguous memory: ndarray's element iterator over a 4-d view walks
+    // every index, several times slower (docs/benchmarks.md, "Why the kernels are as they are").
     Ok(match view.as_slice() {
         Some(values) => values.to_vec(),
         None => view.iter().copied().collect(),

@@ -25,6 +25,7 @@ pub struct Problem {
 pub struct SolveReport {
     /// Half the sum of squared (robustified) residuals before and after.
     pub initial_cost: f64,
+    /// The same after the solve.
     pub final_cost: f64,
 }
 

@@ -23,7 +23,9 @@ pub struct RenderOptions {
     pub noise_sigma: f64,
     /// Reflectance of black squares, white squares and the background (0..1).
     pub black: f64,
+    /// Reflectance of white squares.
     pub white: f64,
+    /// Reflectance of the background.
     pub background: f64,
 }
 
@@ -81,8 +83,11 @@ pub fn board_truth(
 
 /// Per-pixel sub-sample rays of a camera, computed once and reused for every frame.
 pub struct RayCache {
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
+    /// Sub-samples per pixel side.
     pub supersample: u32,
     /// `width * height * supersample²` rays (zero where the camera has none).
     pub rays: Vec<[f32; 3]>,

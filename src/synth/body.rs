@@ -206,11 +206,13 @@ const SEGMENTS: [Segment; 25] = [
 pub struct BodyOptions {
     /// Rings and meridians of each ellipsoid.
     pub rings: usize,
+    /// Meridians of each ellipsoid.
     pub meridians: usize,
     /// Shape directions (10); the first three scale height, width and depth.
     pub num_betas: usize,
     /// Random pose-corrective directions of this standard deviation (metres; 0 for none).
     pub posedir_sigma: f64,
+    /// Seed of the random shape and pose directions.
     pub seed: u64,
 }
 

@@ -30,10 +30,13 @@ use events::{SlideOptions, render_from_slide, slide_direction};
 /// A rendered set of board views.
 #[derive(Debug, Clone)]
 pub struct BoardSetOptions {
+    /// Views to render.
     pub count: usize,
+    /// Seed of the random poses and noise.
     pub seed: u64,
     /// Largest off-axis angle of a board centre, degrees.
     pub max_off_axis_deg: f64,
+    /// How each view is rendered.
     pub render: RenderOptions,
     /// Simulate event slides instead of plain frames.
     pub from_events: Option<SlideOptions>,
@@ -80,12 +83,16 @@ impl BoardSetOptions {
 pub struct BoardSetTruth {
     /// Camera file (hmdkit YAML) beside this one.
     pub camera: String,
+    /// The target rendered.
     pub target: Target,
     /// `plain` or `events`.
     pub mode: String,
+    /// How the views were rendered.
     pub render: RenderOptions,
+    /// The slides, for event frames.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub slide: Option<SlideOptions>,
+    /// Every view's truth.
     pub views: Vec<BoardView>,
     /// Slide direction per view in the board frame (events mode).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

@@ -75,7 +75,9 @@ impl Default for RawOptions {
 /// view's pose.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SlideTruth {
+    /// Where the slide starts, microseconds.
     pub t_start_us: i64,
+    /// Where the slide ends, microseconds.
     pub t_end_us: i64,
     /// Slide direction in the board frame (unit squares per axis).
     pub direction: [f64; 2],

@@ -20,12 +20,17 @@ use rayon::prelude::*;
 /// The studio's geometry. World = the floor board's frame (z into the floor), metres.
 #[derive(Debug, Clone)]
 pub struct Studio {
+    /// The floor board's target.
     pub floor: Target,
+    /// The head board's target.
     pub head: Target,
+    /// The event camera's pose in the world.
     pub t_world_from_event: Isometry3<f64>,
     /// The truth the hand-eye calibration must recover (`M_CE`).
     pub t_event_from_head: Isometry3<f64>,
+    /// The RGB camera's model.
     pub rgb: Pinhole,
+    /// The RGB camera's pose in the world at each of its images.
     pub t_world_from_rgb: Vec<Isometry3<f64>>,
 }
 
@@ -268,6 +273,7 @@ pub struct StudioOptions {
     /// Also write `handeye/slide.aedat4`, the raw events of the floor board slid into place
     /// (see [`Studio::write_event_recording`]).
     pub event_recording: bool,
+    /// Seed of the random poses and noise.
     pub seed: u64,
 }
 

@@ -20,9 +20,13 @@ use crate::imageio::GrayImage;
     "the board has more inner corners than the target '{target}' ({rows}x{cols}): there are checker corners past the grid ({side}); check the target file"
 )]
 pub struct GridContinues {
+    /// The target's name.
     pub target: String,
+    /// The target's inner-corner rows.
     pub rows: usize,
+    /// The target's inner-corner columns.
     pub cols: usize,
+    /// Where corners continue past the grid.
     pub side: &'static str,
 }
 
@@ -139,7 +143,9 @@ pub enum Detector {
 /// Corners found in one image, in the target's canonical order.
 #[derive(Debug, Clone)]
 pub struct Detection {
+    /// The corners, pixels, in the target's canonical order.
     pub corners: Vec<Point2<f64>>,
+    /// The detector that found them.
     pub detector: Detector,
     /// Rows and columns of `corners`: the target's inner corners for a whole board, fewer for
     /// a part of it ([`Detector::SbPart`]).
@@ -575,7 +581,7 @@ pub(super) fn to_full(found: &Vector<Point2f>, scale: f64) -> Vec<Point2<f64>> {
 
 /// SB: the quick search, then the exhaustive one. Both are refined by `cornerSubPix` with a
 /// window scaled to the local square size, which measured more accurate on blurred frames
-/// than SB's own accuracy mode and about 3x faster (docs/benchmarks.md).
+/// than SB's own accuracy mode and faster (figures in docs/benchmarks.md).
 fn detect_sb_refined(
     mat: &Mat,
     small: &Mat,

@@ -6,7 +6,7 @@ pub mod part;
 
 use std::path::Path;
 
-use anyhow::{Context, Result, ensure};
+use anyhow::{Result, ensure};
 
 /// The most inner corners a side of a target may have: far beyond any printed board (tens a
 /// side), so that a mistyped count is refused before the corners are allocated and rendered.
@@ -45,7 +45,9 @@ fn default_margin() -> f64 {
 /// Inner-corner counts.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct InnerCorners {
+    /// Inner-corner rows.
     pub rows: usize,
+    /// Inner-corner columns.
     pub cols: usize,
 }
 
@@ -63,13 +65,13 @@ impl Target {
     }
 
     /// Read and check a target file.
-    pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
+    pub fn load(path: &Path) -> Result<Self, crate::error::FileError> {
+        use crate::error::FileError;
+        let text = crate::error::read_text(path)?;
         let t: Target = serde_yaml_ng::from_str(&text)
-            .with_context(|| format!("{}: not a valid target file", path.display()))?;
+            .map_err(|e| FileError::invalid(path, "not a valid target file", e))?;
         t.validate()
-            .with_context(|| format!("{}: invalid target", path.display()))?;
+            .map_err(|e| FileError::invalid(path, "invalid target", e))?;
         if let Some(w) = t.size_warning() {
             log::warn!("{}: {w}", path.display());
         }

@@ -49,6 +49,7 @@ pub struct AtomicFile {
 }
 
 impl AtomicFile {
+    /// A temporary file beside `path`, renamed to it by `finish`.
     pub fn create(path: &Path) -> Result<Self> {
         Ok(Self {
             out: std::io::BufWriter::new(temp_beside(path)?),

@@ -7,9 +7,13 @@ use anyhow::{Context, Result, anyhow, bail, ensure};
 
 /// A Python value for the pickle encoder.
 pub enum Py {
+    /// A Python `int`.
     Int(i64),
+    /// A Python `str`.
     Str(String),
+    /// A Python `list`.
     List(Vec<Py>),
+    /// A Python `dict` with string keys.
     Dict(Vec<(String, Py)>),
     /// A float64 numpy array in C order.
     Array(Vec<usize>, Vec<f64>),
@@ -93,15 +97,25 @@ fn encode(v: &Py, out: &mut Vec<u8>) {
 /// `f64` in C order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Value {
+    /// `None`.
     None,
+    /// A `bool`.
     Bool(bool),
+    /// An `int`.
     Int(i64),
+    /// A `float`.
     Float(f64),
+    /// A `str`.
     Str(String),
+    /// A `bytes`.
     Bytes(Vec<u8>),
+    /// A `list`.
     List(Vec<Value>),
+    /// A `tuple`.
     Tuple(Vec<Value>),
+    /// A `dict`.
     Dict(Vec<(Value, Value)>),
+    /// A numpy array: shape and values.
     Array(Vec<usize>, Vec<f64>),
     /// A numpy dtype: kind and size (`f8`, `i4`, ...) and byte order (`<`, `>`, `|`, `=`).
     Dtype(String, char),

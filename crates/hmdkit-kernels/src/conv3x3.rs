@@ -15,7 +15,8 @@ use tract_onnx::tract_core::ops::cnn::Conv;
 
 thread_local! {
     /// The transformed planes and products of the last Winograd convolution run on this
-    /// thread, kept for the next (allocating and zeroing 4.7 MB per step cost 0.3 ms).
+    /// thread, kept for the next: allocating and zeroing them (megabytes) every step costs a
+    /// visible share of it.
     static SCRATCH: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
 }
 
@@ -24,9 +25,8 @@ thread_local! {
 /// (0.45 MB by F(4x4): two block rows of 16 blocks) in the L2 cache.
 const WINOGRAD_BAND_VALUES: usize = 1152;
 
-/// Input channels from which a convolution runs by Winograd's F(m x m, 3x3): the ConfNet's
-/// 16 -> 32 by F(4x4) took 0.64-0.66 ms against 0.68 direct, too little to trade the direct
-/// sum's accuracy for.
+/// Input channels from which a convolution runs by Winograd's F(m x m, 3x3): below 32 it
+/// saved too little to trade the direct sum's accuracy for.
 const WINOGRAD_MIN_INPUTS: usize = 32;
 
 /// The Winograd form for a convolution of `i` input channels to `h x w` outputs, if one

@@ -22,7 +22,7 @@
 //!
 //! Each rewrite checks the node's exact configuration and leaves every other node alone; the
 //! results differ from tract's own kernels by float rounding only (summation order), which
-//! `tests/infer.rs` bounds against onnxruntime.
+//! `tests/it/infer.rs` bounds against onnxruntime.
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;

@@ -19,8 +19,7 @@ pub(crate) const PARALLEL_MIN_OUTPUTS: usize = 32 * 1024;
 /// Parts per thread of a node split over the pool. In the two halves, the tail's thread
 /// takes the head's parts only between its own nodes: with one part per thread, the head's
 /// thread had mostly done both before the other was free; with eight, it finds some left
-/// (the pipeline's period 4.36-4.85 -> 3.93-4.31 ms, five alternated runs; 4 and 16 parts
-/// did no better).
+/// (a shorter pipeline period; 4 and 16 parts did no better: hmdkit's docs/benchmarks.md).
 pub(crate) const PARTS_PER_THREAD: usize = 8;
 
 /// Run `f(scratch, channel, input plane, output plane)` over every channel plane of `input`;

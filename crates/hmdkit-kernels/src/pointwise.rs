@@ -79,8 +79,7 @@ impl EvalOp for PointwiseConv {
                 let out = &mut out[img * o * hw..(img + 1) * o * hw];
                 // Split by pixels, each thread all output channels of its own columns: it
                 // reads only its columns of the input (split by output channels, both threads
-                // read all of it; 0.8 ms per step slower on the two cores, and unequal
-                // halves of 6-channel blocks).
+                // read all of it, and 6-channel blocks halve unequally).
                 let shared = SharedOut::new(out);
                 split_range(hw, self.weights.tile_pixels(), split, |px| {
                     self.rows(x, hw, r, shared, px)
@@ -127,9 +126,8 @@ impl PointwiseConv {
 
 /// Whether a tile's input columns are copied together before it is summed: planes a whole
 /// number of 4 KB pages apart put every input channel's values of a tile in the same L1
-/// cache set, so where there are 64 or more input channels the copy pays (with 16 or 32 it
-/// cost more than it saved on the AVX2 tiles: 0.18-0.19 -> 0.20-0.22 ms for the 48x64
-/// nodes, against 0.84-0.94 -> 0.70-0.73 for the 128 -> 32 ones).
+/// cache set, so where there are 64 or more input channels the copy pays; with 16 or 32 it
+/// cost more than it saved on the AVX2 tiles.
 fn gathers(hw: usize, inputs: usize) -> bool {
     (hw * 4).is_multiple_of(4096) && inputs >= 64
 }

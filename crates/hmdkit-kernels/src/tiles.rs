@@ -508,7 +508,7 @@ pub mod avx512 {
         }
 
         /// `A + B` rows, their sums in two arrays of at most six rows: LLVM kept one array
-        /// of more than six rows' registers in memory (a profile step 7.9 -> 11.1 ms).
+        /// of more than six rows' registers in memory, spilling the sums on every FMA.
         #[target_feature(enable = "avx512f")]
         unsafe fn rows_avx512<const A: usize, const B: usize, const T: usize>(
             &self,

@@ -362,8 +362,8 @@ mod avx2 {
                     };
                     // s[i][c]: row i of A^T y, column c.
                     let mut s = [[zero; 6]; 4];
-                    // Indexed: as `s.iter_mut().zip(t)` the node took 1.92 ms per step
-                    // instead of 1.25 (the sums left the registers).
+                    // Indexed: as `s.iter_mut().zip(t)` the sums left the registers and the
+                    // node ran markedly slower.
                     #[allow(clippy::needless_range_loop)]
                     for c in 0..6 {
                         let t = at4(std::array::from_fn(|a| at(a * 6 + c)));

@@ -9,14 +9,17 @@ use super::*;
 pub struct Moment {
     /// Where the activity starts and ends, microseconds.
     pub t_start_us: i64,
+    /// Where the activity ends, microseconds.
     pub t_end_us: i64,
     /// The time the image (or the view, at rest) shows.
     pub t_ref_us: i64,
     /// The reconstruction window, milliseconds, and the events in it.
     pub window_ms: f64,
+    /// Events in the reconstruction window.
     pub events: usize,
     /// Flow at the events' centroid, pixels per millisecond, and its affine part.
     pub flow_px_per_ms: [f64; 2],
+    /// The affine part of the flow, per millisecond (`[dudx, dudy, dvdx, dvdy]`).
     pub flow_affine: [f64; 4],
     /// Largest motion over the window among the events, pixels.
     pub shift_px: f64,

@@ -260,7 +260,10 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
     }
     // Detection alone, ours against the baseline, on the same decoded frames.
     let files = list_images(dir.path())?;
-    let images: Vec<_> = files.iter().map(|p| read_gray(p)).collect::<Result<_>>()?;
+    let images: Vec<_> = files
+        .iter()
+        .map(|p| read_gray(p))
+        .collect::<Result<_, _>>()?;
     type Detect = fn(&crate::imageio::GrayImage, &Target) -> Result<Option<Detection>>;
     let mut rows = Vec::new();
     for (name, f) in [

@@ -2,7 +2,7 @@
 //! built byte by byte from the format's specification (uncompressed, LZ4, Zstandard), truncated
 //! files, and fuzzed bytes.
 
-mod common;
+use crate::common;
 
 use hmdkit::events::aedat4::{Aedat4Reader, MAGIC};
 use hmdkit::events::{Event, EventStats, stats_of_file};

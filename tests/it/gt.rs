@@ -1,6 +1,6 @@
 //! `hmdkit gt` on a synthetic sequence: exact joints and pixels, shards, resume, bad input.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,7 +1,7 @@
 //! Body masks by rasterisation against a per-pixel ray cast, through the authors' headset
 //! model, on the procedural body in several poses.
 
-mod common;
+use crate::common;
 
 use hmdkit::camera::Camera;
 use hmdkit::gt::mask::{agreement, mask_by_ray_casting, rasterize_mask};

@@ -2,7 +2,7 @@
 //! Reference (independent py-OCamCalib run): 14 of 15 found, mean 0.192 px, RMS 0.289 px,
 //! centre (384.10, 239.60).
 
-mod common;
+use crate::common;
 
 use hmdkit::calib::IntrinsicsOptions;
 use hmdkit::calib::pipeline::calibrate_folder;

@@ -1,6 +1,6 @@
 //! Camera files: the authors' JSON read unchanged, every format's round trip, bad files.
 
-mod common;
+use crate::common;
 
 use hmdkit::camera::formats::{CameraFormat, CameraMeta, format_camera, parse_camera, read_camera};
 use hmdkit::camera::{Camera, CameraModel, Pinhole, Scaramuzza};

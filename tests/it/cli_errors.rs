@@ -1,6 +1,6 @@
 //! Bad input gets a clear message naming the file, a non-zero exit, no panic, and no output.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;
@@ -704,11 +704,6 @@ fn outputs_written_into_the_image_folder_are_not_read_as_views() {
     assert_eq!(views("again.yaml"), views("cam.yaml"));
 }
 
-/// A table of bad inputs across the commands: each fails with exit status 1 (2 where clap
-/// rejects an argument's value), a message that
-/// names the problem (and the file, where there is one), no panic or backtrace, and leaves
-/// no output under the name it was asked for. `cargo test bad_input_table -- --nocapture`
-/// prints the table (docs/reliability.md).
 /// The fixture model with no recurrence, and a folder's working inputs: `ok.aedat4` (3,000
 /// events over a 640x480 sensor) and `good.jsonl` (one pose of 16 joints).
 fn tiny_model_and_good_inputs(d: &Path) -> String {
@@ -733,6 +728,11 @@ fn tiny_model_and_good_inputs(d: &Path) -> String {
         .to_string()
 }
 
+/// A table of bad inputs across the commands: each fails with exit status 1 (2 where clap
+/// rejects an argument's value), a message that
+/// names the problem (and the file, where there is one), no panic or backtrace, and leaves
+/// no output under the name it was asked for. `cargo test --test it bad_input_table -- --nocapture`
+/// prints the table (docs/reliability.md).
 #[test]
 fn bad_input_table() {
     let t = common::tmp();

@@ -6,11 +6,11 @@
 //! under the seed's name and runs the reader and what the command does with its result. A
 //! panic is a crash (the case is kept in `target/fuzz-crashes/<target>/`); errors are fine.
 //!
-//! `cargo test --test fuzz` runs each target for `HMDKIT_FUZZ_SECONDS` (default 2) seconds;
+//! `cargo test --test it fuzz::` runs each target for `HMDKIT_FUZZ_SECONDS` (default 2) seconds;
 //! `tools/fuzz.sh MINUTES` runs them longer in both build profiles and collects the figures
 //! (`HMDKIT_FUZZ_REPORT`: a JSON-lines file to append each target's cases and crashes to).
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};

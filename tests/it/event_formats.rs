@@ -3,9 +3,9 @@
 //! independent writer (mcap-ros2-support, tools/ros2_events_write.py; SKIPPED without it) and
 //! from CDR built here byte by byte from the ROS 2 message definitions.
 
-mod common;
+use crate::common;
 
-use common::*;
+use crate::common::*;
 use hmdkit::events::{Event, EventSource};
 use proptest::prelude::*;
 

@@ -2,7 +2,7 @@
 //! (per-pixel thresholds, refractory period, noise, carries between slides), the moments and
 //! images of `hmdkit intrinsics --events`, against the true corners at each image's time.
 
-mod common;
+use crate::common;
 
 use hmdkit::calib::event_corners::detect_on_frame;
 use hmdkit::calib::event_frames::{

@@ -2,7 +2,7 @@
 //! own geometry and an independent numpy implementation (tools/smpl_reference.py), and
 //! against the `smplx` package when it is installed.
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

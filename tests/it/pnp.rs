@@ -1,7 +1,7 @@
 //! Board poses: beyond 90 deg off-axis on the fisheye (where pinhole-style solves fail), and
 //! on a pinhole RGB camera (cross-checked with OpenCV's solvePnP).
 
-mod common;
+use crate::common;
 
 use hmdkit::calib::pose_difference;
 

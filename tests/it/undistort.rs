@@ -1,6 +1,6 @@
 //! Perspective and equirectangular views of a fisheye frame.
 
-mod common;
+use crate::common;
 
 use hmdkit::camera::CameraModel;
 use hmdkit::camera::views::{equirectangular, perspective};

@@ -1,6 +1,6 @@
 //! EasyMocap intri.yml / extri.yml: written, read back, and read by OpenCV's own FileStorage.
 
-mod common;
+use crate::common;
 
 use hmdkit::camera::Pinhole;
 use hmdkit::camera::easymocap::{RigCamera, format_extri, format_intri, read_rig, write_rig};

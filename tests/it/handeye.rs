@@ -1,7 +1,7 @@
 //! The hand-eye chain on a synthetic studio: a floor board, a head board on the helmet, the
 //! headset's fisheye event camera and an external RGB camera at several places.
 
-mod common;
+use crate::common;
 
 use hmdkit::calib::pose_difference;
 

@@ -1,7 +1,7 @@
 //! Intrinsic calibration against synthetic truth: the authors' headset camera, boards
 //! reaching beyond 85 deg off-axis.
 
-mod common;
+use crate::common;
 
 use hmdkit::calib::intrinsics::View;
 use hmdkit::calib::pipeline::calibrate_folder;
@@ -163,7 +163,7 @@ fn the_trail_fit_removes_the_bias_of_one_direction_slides() {
 /// The trail fit on frames from differently configured simulations (lag, threshold, slide
 /// length, direction pattern), each against `cornerSubPix`: the figures of docs/benchmarks.md.
 /// Slow (about a minute per setting on two cores), so run by hand:
-/// `cargo test --test intrinsics_synthetic -- --ignored trail_fit_across --nocapture`.
+/// `cargo test --test it -- --ignored trail_fit_across --nocapture`.
 #[test]
 #[ignore]
 fn trail_fit_across_simulator_settings() {

@@ -1,6 +1,6 @@
 //! Multi-view head-board tracking in a synthetic rig (0.3 px corner noise).
 
-mod common;
+use crate::common;
 
 use hmdkit::calib::pose_difference;
 

@@ -1,7 +1,7 @@
 //! hmdkit's reading of calib_results.txt against an independent Python implementation of
 //! OCamCalib's own cam2world / world2cam (tools/ocam_reference.py). Needs python3.
 
-mod common;
+use crate::common;
 
 use std::io::Write;
 use std::process::{Command, Stdio};

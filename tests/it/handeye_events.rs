@@ -4,7 +4,7 @@
 //! one: higher and more uneven thresholds, a 1 ms refractory period, 5x the noise, a shorter
 //! and faster slide).
 
-mod common;
+use crate::common;
 
 use hmdkit::calib::event_corners::detect_on_frame;
 use hmdkit::calib::event_frames::{EventFrameOptions, find_moments, polarity_balance};

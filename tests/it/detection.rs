@@ -1,6 +1,6 @@
 //! Detection on rendered fisheye frames: accuracy against the truth and one corner order.
 
-mod common;
+use crate::common;
 
 use hmdkit::imageio::GrayImage;
 use hmdkit::synth::board::{RayCache, render_board};

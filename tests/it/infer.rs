@@ -1,9 +1,7 @@
 //! The model contract and the tract backend, checked against onnxruntime's outputs on the
 //! committed fixture model (fixtures/model/, made by tools/export_onnx.py), and `hmdkit run`.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use hmdkit::body::npz::Npz;
 use hmdkit::infer::roofline::MultiplyAdds;
 use hmdkit::infer::tract::LoadOptions;

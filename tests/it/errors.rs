@@ -1,0 +1,177 @@
+//! The typed errors of the file boundaries (`hmdkit::error::FileError`): a caller matches on
+//! the variant and reads the file it names, and the text the CLI prints through `anyhow` is
+//! the one-line message of the bad-input table (tests/it/cli_errors.rs), word for word.
+
+use std::path::Path;
+
+use hmdkit::camera::formats::read_camera;
+use hmdkit::error::FileError;
+use hmdkit::infer::tract::TractModel;
+use hmdkit::target::Target;
+
+use crate::common;
+
+/// The message as `main` prints it: the error and its causes on one line.
+fn printed(e: FileError) -> String {
+    format!("{:#}", anyhow::Error::from(e))
+}
+
+fn file(dir: &Path, name: &str, bytes: &[u8]) -> std::path::PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn event_recordings_fail_with_typed_errors_naming_the_file() {
+    let dir = common::tmp();
+    let d = dir.path();
+
+    let missing = d.join("missing.aedat4");
+    match hmdkit::events::open(&missing) {
+        Err(FileError::Unreadable { path, source }) => {
+            assert_eq!(path, missing);
+            assert_eq!(source.kind(), std::io::ErrorKind::NotFound);
+        }
+        other => panic!("{:?}", other.err()),
+    }
+
+    let notes = file(d, "notes.txt", b"hello");
+    let e = hmdkit::events::open(&notes).err().unwrap();
+    assert!(
+        matches!(e, FileError::UnknownType { what: "event", .. }),
+        "{e:?}"
+    );
+    assert_eq!(
+        printed(e),
+        format!(
+            "{}: unknown event file type (expected .aedat4, .raw, .mcap or .h5)",
+            notes.display()
+        )
+    );
+
+    let garbage = file(d, "garbage.aedat4", b"#!AER-DAT4.0\r\n\x05\x00\x00\x00xx");
+    let e = hmdkit::events::open(&garbage).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Malformed { path, .. } if *path == garbage),
+        "{e:?}"
+    );
+    // Formatted by itself, `{:#}` gives the same line as through anyhow; `{}` the first part.
+    let alone = format!("{e:#}");
+    assert_eq!(format!("{e}"), garbage.display().to_string());
+    let text = printed(e);
+    assert_eq!(alone, text);
+    assert!(
+        text.starts_with(&format!("{}: ", garbage.display())),
+        "{text}"
+    );
+    assert_eq!(
+        text.matches("garbage.aedat4").count(),
+        1,
+        "named once: {text}"
+    );
+
+    let huge = file(
+        d,
+        "huge.raw",
+        b"% format EVT3;height=400000;width=400000\n% end\n\x00\x00\x00\x00",
+    );
+    let e = hmdkit::events::open(&huge).err().unwrap();
+    assert!(
+        matches!(
+            e,
+            FileError::SensorSize {
+                width: 400000,
+                height: 400000,
+                max: hmdkit::camera::MAX_IMAGE_SIDE,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    assert!(printed(e).contains("declares a 400000x400000 sensor"));
+
+    let text_h5 = file(d, "text.h5", b"this is not an HDF5 file");
+    let e = hmdkit::events::open(&text_h5).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "not a readable HDF5 file"),
+        "{e:?}"
+    );
+    assert_eq!(e.path(), text_h5);
+}
+
+#[test]
+fn camera_target_and_model_files_fail_with_typed_errors_naming_the_file() {
+    let dir = common::tmp();
+    let d = dir.path();
+
+    let xyz = file(d, "o.xyz", b"");
+    let e = read_camera(&xyz, None).err().unwrap();
+    assert!(
+        matches!(e, FileError::UnknownType { what: "camera", .. }),
+        "{e:?}"
+    );
+
+    let bad = file(
+        d,
+        "bad.json",
+        br#"{"pol": [1.0], "invpol": [], "xc": 1, "yc": 1}"#,
+    );
+    let e = read_camera(&bad, None).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "not a valid OcamJson camera file"),
+        "{e:?}"
+    );
+
+    let e = read_camera(&d.join("none.yaml"), None).err().unwrap();
+    assert!(matches!(e, FileError::Unreadable { .. }), "{e:?}");
+
+    let circles = file(
+        d,
+        "circles.yaml",
+        b"name: c\nkind: circles\ninner_corners: {rows: 4, cols: 5}\nsquare_size_m: 0.03\n",
+    );
+    let e = Target::load(&circles).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "invalid target"),
+        "{e:?}"
+    );
+    assert_eq!(
+        printed(e),
+        format!(
+            "{}: invalid target: kind 'circles' is not supported (only checkerboard)",
+            circles.display()
+        )
+    );
+    let not_yaml = file(d, "t.yaml", b"rows: [");
+    let e = Target::load(&not_yaml).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "not a valid target file"),
+        "{e:?}"
+    );
+
+    let junk = file(d, "model.onnx", b"\x3f\x3f\x3f\x3f not a protobuf");
+    let e = TractModel::load(&junk).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "not an ONNX model"),
+        "{e:?}"
+    );
+    // A PyTorch checkpoint (a zip archive) is told apart, with the way to export it.
+    let ckpt = file(d, "ckpt.onnx", b"PK\x03\x04 a zip archive");
+    let e = TractModel::load(&ckpt).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what.contains("tools/export_onnx.py")),
+        "{e:?}"
+    );
+    // A real ONNX model outside the contract: the contract check says why, naming the file once.
+    let wrong = common::root().join("fixtures/model/wrong_signature.onnx");
+    let e = TractModel::load(&wrong).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Malformed { path, .. } if *path == wrong),
+        "{e:?}"
+    );
+    let text = printed(e);
+    assert_eq!(text.matches("wrong_signature.onnx").count(), 1, "{text}");
+    // And the fixture model loads.
+    TractModel::load(&common::root().join("fixtures/model/stateless_tiny.onnx")).unwrap();
+}
