@@ -13,7 +13,11 @@ fn main() {
         .map(|s| s.trim().to_string())
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| "unknown (not built from a git checkout)".into());
-    println!("cargo:rustc-env=HMDKIT_GIT_COMMIT={commit}");
+    // A file rather than `rustc-env`: incremental compilation did not always notice a changed
+    // variable behind `env!` (a commit made after a build left the old one in `--version`),
+    // while an `include_str!`ed file is tracked by its contents.
+    let out = std::env::var("OUT_DIR").expect("cargo sets OUT_DIR");
+    std::fs::write(Path::new(&out).join("git_commit.txt"), &commit).expect("write OUT_DIR");
     // Rebuild when HEAD moves: HEAD itself (a branch switch) and the branch it names.
     println!("cargo:rerun-if-changed=build.rs");
     if Path::new(".git/HEAD").exists() {

@@ -36,6 +36,8 @@ with every frame in order. Frames missing or present in two shards are errors."
         /// The shards' output folders (`gt run --shard I/N --out ...`).
         #[arg(required = true)]
         shards: Vec<PathBuf>,
+        #[command(flatten)]
+        json: super::JsonSummary,
     },
     /// Write a finished sequence as MCAP for Foxglove: skeleton, 2D joints, masks.
     #[command(
@@ -51,6 +53,8 @@ otherwise, bones as lines), /ego/joints2d (foxglove.ImageAnnotations), /ego/mask
         /// The MCAP file to write.
         #[arg(short, long)]
         out: PathBuf,
+        #[command(flatten)]
+        json: super::JsonSummary,
     },
     /// Write a finished sequence in the authors' EE3D layout (their loaders read it unchanged).
     #[command(
@@ -68,6 +72,7 @@ rule)."
         /// hmdkit's ground truth folder (with sequence.json).
         #[arg(long)]
         gt: PathBuf,
+        /// The headset trajectory the ground truth was made with (`hmdkit track`).
         #[arg(long)]
         trajectory: PathBuf,
         /// hmd.yaml from `hmdkit handeye` (M_CE).
@@ -97,6 +102,8 @@ rule)."
         /// a perfect prediction; needs --camera) or hmdkit's pixels (`physical`).
         #[arg(long, default_value = "authors")]
         j2d_convention: crate::gt::ee3d::J2dConvention,
+        #[command(flatten)]
+        json: super::JsonSummary,
     },
 }
 
@@ -178,21 +185,29 @@ pub struct RunArgs {
     /// Output folder: sequence.json, frames/, masks/.
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    json: super::JsonSummary,
 }
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
     match c {
-        Command::Merge { out, shards } => {
+        Command::Merge { out, shards, json } => {
             let n = merge(&shards, &out)?;
-            println!("{n} frames -> {}", out.join("sequence.json").display());
-            Ok(())
+            let seq = out.join("sequence.json");
+            json.print(
+                serde_json::json!({"frames": n, "sequence": seq.display().to_string()}),
+                || format!("{n} frames -> {}", seq.display()),
+            )
         }
         Command::Run(a) => run_sequence(*a, quiet),
-        Command::Mcap { gt, out } => {
+        Command::Mcap { gt, out, json } => {
             let seq = read_sequence(&gt)?;
             crate::export::mcap::write_ground_truth(&out, &seq, &gt)?;
-            println!("{} frames -> {}", seq.frames.len(), out.display());
-            Ok(())
+            let n = seq.frames.len();
+            json.print(
+                serde_json::json!({"frames": n, "mcap": out.display().to_string()}),
+                || format!("{n} frames -> {}", out.display()),
+            )
         }
         Command::Ee3d {
             gt,
@@ -205,6 +220,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             events,
             camera,
             j2d_convention,
+            json,
         } => {
             let seq = read_sequence(&gt)?;
             let camera = camera.map(|p| read_camera(&p, None)).transpose()?;
@@ -241,26 +257,44 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                 },
                 &out.join(&name),
             )?;
-            if let Some(ev) = &events {
-                let times = seq.frame_times_us();
-                let r = crate::events::convert::convert(
-                    ev,
-                    &out.join(&name).join("events.h5"),
-                    (width, height),
-                    Some(&times),
-                )?;
-                println!(
-                    "{} events -> events.h5 ({} after the last frame, {} outside the sensor)",
-                    r.written, r.after_last_frame, r.out_of_sensor
-                );
-            }
+            let converted = match &events {
+                Some(ev) => {
+                    let times = seq.frame_times_us();
+                    Some(crate::events::convert::convert(
+                        ev,
+                        &out.join(&name).join("events.h5"),
+                        (width, height),
+                        Some(&times),
+                    )?)
+                }
+                None => None,
+            };
             crate::gt::ee3d::add_to_split(&out, &split, &name)?;
-            println!(
-                "{} frames -> {} ({split})",
-                seq.frames.len(),
-                out.join(&name).display()
-            );
-            Ok(())
+            let dir = out.join(&name);
+            let n = seq.frames.len();
+            let value = serde_json::json!({
+                "frames": n,
+                "sequence": dir.display().to_string(),
+                "split": split,
+                "events": converted.as_ref().map(|r| serde_json::json!({
+                    "written": r.written,
+                    "after_last_frame": r.after_last_frame,
+                    "out_of_sensor": r.out_of_sensor,
+                })),
+            });
+            json.print(value, || {
+                let events = converted.as_ref().map(|r| {
+                    format!(
+                        "{} events -> events.h5 ({} after the last frame, {} outside the sensor)\n",
+                        r.written, r.after_last_frame, r.out_of_sensor
+                    )
+                });
+                format!(
+                    "{}{n} frames -> {} ({split})",
+                    events.unwrap_or_default(),
+                    dir.display()
+                )
+            })
         }
     }
 }
@@ -354,19 +388,31 @@ fn run_sequence(a: RunArgs, quiet: bool) -> Result<()> {
     let t = std::time::Instant::now();
     let (written, skipped) = run_frames(&job, range.clone(), &a.out, a.resume, &pb)?;
     pb.finish_and_clear();
-    let dt = t.elapsed().as_secs_f64();
-    println!(
-        "frames {}..{} of {n}: {written} written, {skipped} already there, {:.1} frames/s -> {}",
-        range.start,
-        range.end,
-        written as f64 / dt.max(1e-9),
-        a.out.display()
-    );
+    let rate = written as f64 / t.elapsed().as_secs_f64().max(1e-9);
+    let sequence = (!sharded).then(|| a.out.join("sequence.json"));
     if !sharded {
         merge(std::slice::from_ref(&a.out), &a.out)?;
-        println!("wrote {}", a.out.join("sequence.json").display());
     }
-    Ok(())
+    let value = serde_json::json!({
+        "frames": {"start": range.start, "end": range.end, "of": n},
+        "written": written,
+        "already_there": skipped,
+        "frames_per_s": rate,
+        "out": a.out.display().to_string(),
+        "sequence": sequence.as_ref().map(|p| p.display().to_string()),
+    });
+    a.json.print(value, || {
+        let done = format!(
+            "frames {}..{} of {n}: {written} written, {skipped} already there, {rate:.1} frames/s -> {}",
+            range.start,
+            range.end,
+            a.out.display()
+        );
+        match &sequence {
+            Some(p) => format!("{done}\nwrote {}", p.display()),
+            None => done,
+        }
+    })
 }
 
 /// Size of the first mask of a ground truth folder.

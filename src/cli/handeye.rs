@@ -20,7 +20,8 @@ instead of --event-images; the board's pose is taken where the last slide ends. 
 frames, add --trails so that their trail does not pull the pose back along the slide.\n\n\
 M_E: floor board in the event camera (frames after a diagonal slide); M_F, M_H: floor and head \
 boards in one external RGB camera (images showing both; the two targets must differ in size). \
-Several images are averaged robustly on SE(3); inconsistent ones are rejected and named."
+Several images are averaged robustly on SE(3); inconsistent ones are rejected and named. \
+--json prints the summary as one JSON object."
 )]
 pub struct Args {
     /// Event-camera calibration (Scaramuzza).
@@ -64,25 +65,33 @@ pub struct Args {
     /// hmd.yaml to write (M_CE = T_event_from_head, with M_E, M_F, M_H).
     #[arg(short, long)]
     out: PathBuf,
+    /// Print the summary as one JSON object on stdout (the chain's transforms, each image's
+    /// deviation from the combined estimate, the moments of a recording) instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<()> {
+    let quiet = quiet || a.json;
     let (event_cam, _) = read_camera(&a.event_camera, None)?;
     let (rgb_cam, _) = read_camera(&a.rgb_camera, None)?;
     let floor = Target::load(&a.floor_target)?;
     let head = Target::load(&a.head_target)?;
     for t in [&floor, &head] {
         if t.is_half_turn_symmetric() {
-            eprintln!(
-                "warning: target '{}' ({}x{} inner corners) looks the same after a half turn: views from \
+            log::warn!(
+                "target '{}' ({}x{} inner corners) looks the same after a half turn: views from \
                  different sides may label it differently (they are then rejected as inconsistent); \
                  a board with one odd and one even number of squares avoids this",
-                t.name, t.inner_corners.rows, t.inner_corners.cols
+                t.name,
+                t.inner_corners.rows,
+                t.inner_corners.cols
             );
         }
     }
     // The RGB images first: they also check that the two targets differ.
     let rgb = rgb_board_poses_from_images(&rgb_cam, &images_of(&a.rgb_images)?, &floor, &head)?;
+    let mut recording = None;
     let (events, event_source) = match (&a.event_images, &a.event_recording) {
         (Some(dir), _) => (
             event_floor_poses_from_images(&event_cam, &images_of(dir)?, &floor, a.trails)?,
@@ -108,15 +117,21 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
                 a.debug_dir.as_deref(),
                 quiet,
             )?;
-            crate::cli::intrinsics::print_moments(&rest.detections, &rest.recording);
             let (last, pose) = rest.last().clone();
-            for (name, p) in &rest.poses[..rest.poses.len() - 1] {
-                let (mm, deg) = crate::calib::pose_difference(p, &pose);
-                println!(
-                    "  {name}: the board rests {mm:.1} mm / {deg:.2} deg from where {last} leaves it (not used: the last slide ends where the RGB images see it)"
-                );
+            if !a.json {
+                crate::cli::intrinsics::print_moments(&rest.detections, &rest.recording);
+                for (name, p) in &rest.poses[..rest.poses.len() - 1] {
+                    let (mm, deg) = crate::calib::pose_difference(p, &pose);
+                    println!(
+                        "  {name}: the board rests {mm:.1} mm / {deg:.2} deg from where {last} leaves it (not used: the last slide ends where the RGB images see it)"
+                    );
+                }
+                println!("floor board pose taken at the end of {last}");
             }
-            println!("floor board pose taken at the end of {last}");
+            recording = Some(serde_json::json!({
+                "floor_pose_from": last,
+                "recording": rest.recording,
+            }));
             (
                 vec![(last, pose)],
                 format!("--event-recording {}", path.display()),
@@ -125,6 +140,25 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         (None, None) => bail!("give --event-images DIR or --event-recording REC"),
     };
     let he = handeye(&events, &rgb, &AverageOptions::default())?;
+    let source = format!(
+        "hmdkit handeye {event_source} --rgb-images {}",
+        a.rgb_images.display()
+    );
+    crate::util::write_atomic(&a.out, hmd_yaml(&he, &source)?.as_bytes())?;
+    if a.json {
+        use crate::util::geometry::iso_to_rows;
+        let v = serde_json::json!({
+            "hmd": a.out.display().to_string(),
+            "T_event_from_head": iso_to_rows(&he.t_event_from_head),
+            "T_event_from_floor": iso_to_rows(&he.t_event_from_floor),
+            "T_floor_from_head": iso_to_rows(&he.t_floor_from_head),
+            "event_images": he.event_table,
+            "rgb_images": he.rgb_table,
+            "event_recording": recording,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
     for (label, table) in [
         ("event frames", &he.event_table),
         ("RGB images", &he.rgb_table),
@@ -140,11 +174,6 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             );
         }
     }
-    let source = format!(
-        "hmdkit handeye {event_source} --rgb-images {}",
-        a.rgb_images.display()
-    );
-    crate::util::write_atomic(&a.out, hmd_yaml(&he, &source)?.as_bytes())?;
     let t = he.t_event_from_head.translation.vector;
     println!(
         "T_event_from_head: translation ({:.4}, {:.4}, {:.4}) m, rotation {:.3} deg; wrote {}",

@@ -21,7 +21,8 @@ use crate::target::Target;
 Or from an event recording (no E2VID): hmdkit intrinsics --target T --events session.aedat4 -o cam.yaml\n\n\
 Or from E2VID frames of slides: hmdkit intrinsics --target T --images e2vid/ --trails -o cam.yaml\n\n\
 Writes cam.yaml (hmdkit YAML; other formats by extension: .txt OCamCalib, .json MATLAB/ocam_python) \
-and cam_report.png. Errors are mean and RMS Euclidean reprojection errors in pixels."
+and cam_report.png. Errors are mean and RMS Euclidean reprojection errors in pixels; \
+--json prints the summary as one JSON object."
 )]
 pub struct Args {
     /// Target file (calib_targets/*.yaml).
@@ -82,9 +83,15 @@ pub struct Args {
     /// A true camera to compare the result with (synthetic data).
     #[arg(long)]
     truth: Option<PathBuf>,
+    /// Print the summary as one JSON object on stdout (the fit statistics the camera file
+    /// stores, the model, the timings, the moments of a recording, the comparison with
+    /// `--truth`) instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run(a: Args, quiet: bool) -> Result<()> {
+    let quiet = quiet || a.json;
     let target = Target::load(&a.target)?;
     let truth = match &a.truth {
         Some(p) => match read_camera(p, None)?.0 {
@@ -127,7 +134,9 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             }
             let (mut det, rec) =
                 detect_in_recording(path, a.sensor, &target, &fo, a.debug_dir.as_deref(), quiet)?;
-            print_moments(&det, &rec);
+            if !a.json {
+                print_moments(&det, &rec);
+            }
             let cal = calibrate_moments(path, &mut det, &rec, &target, &opts)?;
             (
                 det,
@@ -149,6 +158,35 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     });
     write_report(&report, &cal, &det.views)?;
     write_camera(&a.out, &Camera::Scaramuzza(cal.camera.clone()), &meta, None)?;
+    let vs_truth = truth
+        .map(|t| compare_models(&t, &cal.camera, 90.0))
+        .transpose()?;
+    if a.json {
+        let c = &cal.camera;
+        let v = serde_json::json!({
+            "camera": a.out.display().to_string(),
+            "report": report.display().to_string(),
+            "command": source,
+            "model": {
+                "centre": c.centre,
+                "stretch": c.stretch,
+                "poly": c.poly,
+                "inverse_poly_terms": c.inv_poly.len(),
+                "max_off_axis_deg": c.max_off_axis().to_degrees(),
+            },
+            "fit": meta.fit,
+            "timings": {
+                "read_s": det.timings.read_s,
+                "reconstruct_s": rec.as_ref().map(|r| r.reconstruct_s),
+                "detect_s": det.timings.detect_s,
+                "calibrate_s": det.timings.calibrate_s,
+            },
+            "recording": rec,
+            "vs_truth": vs_truth,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
     let found = det.status.iter().filter(|s| s.status == "found").count();
     if rec.is_none() {
         let parts: Vec<String> = det
@@ -234,8 +272,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             det.timings.read_s, det.timings.detect_s, det.timings.calibrate_s
         ),
     }
-    if let Some(t) = truth {
-        let cmp = compare_models(&t, c, 90.0)?;
+    if let Some(cmp) = vs_truth {
         println!(
             "vs truth, rays up to {:.0} deg: mean {:.4} px, max {:.4} px after the best rotation ({:.3} deg); raw mean {:.4} px, max {:.4} px",
             cmp.max_off_axis_deg,

@@ -30,7 +30,7 @@ fn long_version() -> &'static str {
         format!(
             "{}\ncommit:   {}\nfeatures: {}\nkernels:  {}\nOpenCV:   {}",
             env!("CARGO_PKG_VERSION"),
-            env!("HMDKIT_GIT_COMMIT"),
+            include_str!(concat!(env!("OUT_DIR"), "/git_commit.txt")),
             if features.is_empty() {
                 "none (ort off)".to_string()
             } else {
@@ -87,8 +87,7 @@ enum Command {
     /// Run the pipeline end to end on the bundled fixtures and compare with the truth.
     Demo(demo::Args),
     /// Benchmarks (speed as medians, against a baseline in the same process).
-    #[command(subcommand)]
-    Bench(bench::Command),
+    Bench(bench::Args),
     /// Shell completions for hmdkit, on stdout.
     #[command(
         after_help = "Example:\n  hmdkit completions bash > ~/.local/share/bash-completion/completions/hmdkit\n  \
@@ -149,6 +148,26 @@ fn count_in(lo: usize, hi: usize) -> impl Fn(&str) -> Result<usize, String> + Cl
 }
 
 /// `hmdkit completions`: the script clap_complete writes for `shell`.
+/// `--json`, shared by the subcommands that print a summary without a flag of their own.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct JsonSummary {
+    /// Print the summary as one JSON object on stdout instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+impl JsonSummary {
+    /// Print `value` as JSON when `--json` was given, else the text `text` makes.
+    fn print(self, value: serde_json::Value, text: impl FnOnce() -> String) -> anyhow::Result<()> {
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&value)?);
+        } else {
+            println!("{}", text());
+        }
+        Ok(())
+    }
+}
+
 fn completions(shell: clap_complete::Shell) -> anyhow::Result<()> {
     clap_complete::generate(shell, &mut Cli::command(), "hmdkit", &mut std::io::stdout());
     Ok(())

@@ -452,6 +452,70 @@ fn synth_and_intrinsics_are_deterministic() {
     assert_eq!(strip(&outputs[0].1), strip(&outputs[1].1));
 }
 
+/// `intrinsics --json`: one JSON object on stdout and nothing else, its fit statistics those
+/// the camera file stores, and the comparison with `--truth` (the camera the boards were
+/// rendered through).
+#[test]
+fn intrinsics_json_summary_matches_the_camera_file() {
+    let t = common::tmp();
+    let cam = fixture_camera();
+    let imgs = t.path().join("imgs");
+    let (code, _, err) = hmdkit(&[
+        "synth",
+        "board",
+        "--quiet",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--target",
+        &target_path(),
+        "--count",
+        "6",
+        "--seed",
+        "3",
+        "--out",
+        imgs.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let out = t.path().join("cam.yaml");
+    let (code, stdout, err) = hmdkit(&[
+        "intrinsics",
+        "--target",
+        &target_path(),
+        "--images",
+        imgs.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--truth",
+        cam.to_str().unwrap(),
+        "--bootstrap",
+        "0",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("stdout is one JSON object");
+    let y: serde_yaml_ng::Value =
+        serde_yaml_ng::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let fit = &y["fit"];
+    assert_eq!(
+        v["fit"]["views_used"].as_u64(),
+        fit["views_used"].as_u64(),
+        "{stdout}"
+    );
+    for k in ["rms_reprojection_error_px", "max_reprojection_error_px"] {
+        let (a, b) = (v["fit"][k].as_f64().unwrap(), fit[k].as_f64().unwrap());
+        assert!((a - b).abs() <= 1e-9 * b.max(1.0), "{k}: {a} vs {b}");
+    }
+    assert_eq!(v["fit"]["images"].as_array().unwrap().len(), 6);
+    assert_eq!(v["camera"].as_str(), out.to_str());
+    assert!(std::path::Path::new(v["report"].as_str().unwrap()).is_file());
+    let max_px = v["vs_truth"]["max_px"].as_f64().unwrap();
+    assert!(max_px > 0.0 && max_px < 0.5, "{max_px}");
+    let centre = v["model"]["centre"].as_array().unwrap();
+    assert_eq!(centre.len(), 2);
+    assert!(v["timings"]["detect_s"].as_f64().unwrap() > 0.0);
+    assert!(v["recording"].is_null(), "images, not a recording");
+}
+
 #[test]
 fn pose_reports_a_board_that_is_not_found() {
     let t = common::tmp();
@@ -1597,4 +1661,67 @@ fn extreme_option_values_never_panic_or_hang() {
         failures.len(),
         failures.join("\n")
     );
+}
+
+/// `bench --json`: the CPU, and each table of the text output as rows of named columns with
+/// numbers as numbers; the text output names the CPU on its first line.
+#[test]
+fn bench_results_as_json_name_the_cpu() {
+    let dir = common::tmp();
+    let text = common::hmdkit_ok_in(
+        dir.path(),
+        &[
+            "bench",
+            "events",
+            "--events",
+            "200000",
+            "--repeats",
+            "1",
+            "--quiet",
+        ],
+    );
+    assert!(text.starts_with("CPU: "), "{text}");
+    let stages: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| stage"))
+        .map(|l| l.split('|').nth(1).unwrap().trim())
+        .collect();
+    for (bench, args) in [
+        ("events", &["--events", "200000", "--repeats", "1"][..]),
+        ("track", &["--frames", "10", "--repeats", "1"][..]),
+    ] {
+        let mut a = vec!["bench", bench, "--json"];
+        a.extend_from_slice(args);
+        let out = common::hmdkit_ok_in(dir.path(), &a);
+        let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON object");
+        assert_eq!(v["benchmark"], bench);
+        assert!(v["cpu"].as_str().unwrap().contains("logical CPUs"), "{v}");
+        let table = &v["tables"][0];
+        let rows = table["rows"].as_array().unwrap();
+        let ratio = "ratio to baseline";
+        assert!(
+            table["columns"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|c| c == ratio)
+        );
+        assert!(
+            rows.iter()
+                .all(|r| r[ratio].as_f64().is_some_and(|x| x > 0.0)),
+            "{table}"
+        );
+        assert!(
+            rows.iter().any(|r| r[ratio] == 1.0),
+            "a baseline row: {table}"
+        );
+        assert!(
+            table["title"].as_str().unwrap().starts_with(bench),
+            "{table}"
+        );
+        if bench == "events" {
+            let names: Vec<&str> = rows.iter().map(|r| r["stage"].as_str().unwrap()).collect();
+            assert_eq!(names, stages, "the same rows as the text");
+        }
+    }
 }

@@ -957,3 +957,54 @@ fn killed_gt_run_resumes_to_the_uninterrupted_result() {
         std::fs::read(root.join("full/sequence.json")).unwrap()
     );
 }
+
+/// `--json` on every `gt` subcommand: one JSON object on stdout, saying what was written.
+#[test]
+fn gt_summaries_as_json() {
+    let t = common::tmp();
+    let root = t.path();
+    write_sequence(root, 4, &[]).unwrap();
+    let cam = camera_arg();
+    let json = |args: &[&str]| -> serde_json::Value {
+        let out = common::hmdkit_ok_in(root, args);
+        serde_json::from_str(&out).unwrap_or_else(|e| panic!("{args:?}: {e}\n{out}"))
+    };
+    let mut a = gt_args(&cam, "gt");
+    a.push("--json");
+    let v = json(&a);
+    assert_eq!(v["written"], 4);
+    assert_eq!(v["already_there"], 0);
+    assert_eq!(v["frames"]["of"], 4);
+    assert!(root.join(v["sequence"].as_str().unwrap()).is_file(), "{v}");
+
+    let v = json(&["gt", "merge", "--out", "merged", "gt", "--json"]);
+    assert_eq!(v["frames"], 4);
+    assert_eq!(sequence(&root.join("merged")).frames.len(), 4);
+
+    let v = json(&["gt", "mcap", "--gt", "gt", "-o", "seq.mcap", "--json"]);
+    assert_eq!(v["frames"], 4);
+    assert!(root.join("seq.mcap").is_file());
+
+    let v = json(&[
+        "gt",
+        "ee3d",
+        "--gt",
+        "gt",
+        "--trajectory",
+        "trajectory.csv",
+        "--camera",
+        &cam,
+        "--out",
+        "EE3D",
+        "--name",
+        "seq01",
+        "--json",
+    ]);
+    assert_eq!(v["frames"], 4);
+    assert_eq!(v["split"], "train");
+    assert!(v["events"].is_null());
+    assert!(
+        root.join("EE3D/seq01/synced_local_pose_gt.pickle")
+            .is_file()
+    );
+}

@@ -165,6 +165,51 @@ fn handeye_command_on_rendered_images() {
     eprintln!("{so}\nhandeye from rendered images: {mm:.3} mm, {deg:.4} deg");
     assert!(!so.contains("REJECTED"), "{so}");
     assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm {deg} deg");
+
+    // `--json`: the same result as one JSON object, and the same hmd.yaml.
+    let args = [
+        "handeye",
+        "--event-camera",
+        "event.yaml",
+        "--event-images",
+        "ev",
+        "--rgb-camera",
+        "rgb.yaml",
+        "--rgb-images",
+        "rgb",
+        "--floor-target",
+        "floor.yaml",
+        "--head-target",
+        "head.yaml",
+        "-o",
+        "hmd2.yaml",
+        "--json",
+    ];
+    let js = common::hmdkit_ok_in(root, &args);
+    let v: serde_json::Value = serde_json::from_str(&js).expect("stdout is one JSON object");
+    let m = &v["T_event_from_head"];
+    let written = hmdkit::calib::handeye::read_hmd(&root.join("hmd2.yaml")).unwrap();
+    let rows = hmdkit::util::geometry::iso_to_rows(&written);
+    for (r, row) in rows.iter().enumerate() {
+        for (c, x) in row.iter().enumerate() {
+            let j = m[r][c].as_f64().unwrap();
+            assert!((j - x).abs() < 1e-9, "row {r} col {c}: {j} vs {x}");
+        }
+    }
+    assert_eq!(v["event_images"].as_array().unwrap().len(), 2, "{js}");
+    assert_eq!(
+        v["rgb_images"].as_array().unwrap().len(),
+        s.t_world_from_rgb.len(),
+        "{js}"
+    );
+    assert!(
+        v["rgb_images"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["used"] == true)
+    );
+    assert!(v["event_recording"].is_null());
 }
 
 #[test]

@@ -80,20 +80,20 @@ pub(super) fn bench_track(frames: usize, repeats: usize) -> Result<()> {
         single.push(frames as f64 / t.elapsed().as_secs_f64());
     }
     let (m, l, s) = (median(&multi), median(&multi_lm), median(&single));
-    println!(
+    say!(
         "track, {frames} frames x 6 cameras ({} corners per view), {repeats} repeats, medians, {} threads",
         board.len(),
         rayon::current_num_threads()
     );
-    println!("| solve | frames/s | ratio to baseline |\n|---|---|---|");
-    println!(
+    say!("| solve | frames/s | ratio to baseline |\n|---|---|---|");
+    say!(
         "| multi-view PnP, 6 views, analytic Gauss-Newton (hmdkit track) | {m:.0} | {:.2} |",
         m / l
     );
-    println!(
+    say!(
         "| baseline: multi-view PnP, 6 views, shared LM core (previous version) | {l:.0} | 1.00 |"
     );
-    println!(
+    say!(
         "| single-view PnP, 1 view, shared LM core | {s:.0} | {:.2} |",
         s / l
     );
@@ -136,20 +136,20 @@ pub(super) fn bench_capture(frames: usize, repeats: usize, quiet: bool) -> Resul
         }
     }
     let (a, b) = (median(&rates[0]), median(&rates[1]));
-    println!(
+    say!(
         "capture, {frames} frames x 6 cameras (1920x1080 PNG), {repeats} repeats, medians, {} threads",
         rayon::current_num_threads()
     );
-    println!(
+    say!(
         "| pipeline | frames/s | images/s | frames posed | ratio to baseline |\n|---|---|---|---|---|"
     );
-    println!(
+    say!(
         "| hmdkit track (search near the previous board) | {a:.2} | {:.1} | {} | {:.2} |",
         6.0 * a,
         posed[0],
         a / b
     );
-    println!(
+    say!(
         "| baseline: every frame searched whole | {b:.2} | {:.1} | {} | 1.00 |",
         6.0 * b,
         posed[1]
@@ -226,11 +226,11 @@ pub(super) fn bench_raw_session(
         bail!("bench camera must be Scaramuzza")
     };
     let cmp = crate::calib::compare_models(truth, &c.camera, 90.0)?;
-    println!(
+    say!(
         "intrinsics --events on a simulated session: {slides} slides, {n} events, {moments} moments, board found in {found}; {repeats} repeats, medians, {} threads",
         rayon::current_num_threads()
     );
-    println!(
+    say!(
         "  read {:.2} s, moments and images {:.2} s, detect {:.2} s, calibrate (with the bootstrap) {:.2} s; end to end {:.2} s",
         median(&read),
         median(&images),
@@ -238,14 +238,15 @@ pub(super) fn bench_raw_session(
         median(&cal),
         median(&wall)
     );
-    println!(
+    say!(
         "  baseline: decoding the recording alone (events info) {:.2} s; calibration takes {:.1}x that",
         median(&dec),
         median(&wall) / median(&dec)
     );
-    println!(
+    say!(
         "  vs truth, rays up to 90 deg: mean {:.4} px, max {:.4} px after the best rotation",
-        cmp.mean_px, cmp.max_px
+        cmp.mean_px,
+        cmp.max_px
     );
     Ok(())
 }

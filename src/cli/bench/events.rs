@@ -146,34 +146,34 @@ pub(super) fn bench_events(
         }
         None => None,
     };
-    println!(
+    say!(
         "events, {n} events ({:.1} s at 640x480, {} windows of 33 ms), LZ4 AEDAT 4 in memory, {repeats} repeats, medians, 1 thread",
         t as f64 * 1e-6,
         ws.len()
     );
-    println!("| stage | M events/s | ratio to baseline |\n|---|---|---|");
+    say!("| stage | M events/s | ratio to baseline |\n|---|---|---|");
     let b = median(&base);
     for (name, v) in [
         ("decode (AEDAT 4 -> events)", &dec),
         ("LNES frames of every window", &lnes),
         ("decode + LNES", &both),
     ] {
-        println!("| {name} | {:.1} | {:.2} |", median(v), median(v) / b);
+        say!("| {name} | {:.1} | {:.2} |", median(v), median(v) / b);
     }
     if let Some((p, v)) = &real {
-        println!(
+        say!(
             "| decode + LNES of {} (repeated to {n} events) | {:.1} | {:.2} |",
             p.display(),
             median(v),
             median(v) / b
         );
     }
-    println!(
+    say!(
         "| LZ4 decompression alone, hmdkit's frame reader (events::lz4) | {:.1} | {:.2} |",
         median(&lz4_own),
         median(&lz4_own) / b
     );
-    println!(
+    say!(
         "| baseline: LZ4 decompression of the packets alone, lz4_flex's FrameDecoder | {b:.1} | 1.00 |"
     );
     Ok(())

@@ -97,28 +97,28 @@ pub(super) fn bench_gt(
         r[3].push(rate(true, 2, ref_frames));
     }
     let m: Vec<f64> = r.iter().map(|v| median(v)).collect();
-    println!(
+    say!(
         "gt, {frames} frames, body of {} vertices / {} faces, 640x480 headset model, {repeats} repeats, medians, {} threads",
         model.vertex_count(),
         model.faces.len(),
         rayon::current_num_threads()
     );
-    println!("| stage | frames/s | ratio to baseline |\n|---|---|---|");
-    println!(
+    say!("| stage | frames/s | ratio to baseline |\n|---|---|---|");
+    say!(
         "| transform + 2D + 16-ray visibility, BVH refitted (hmdkit gt) | {:.0} | {:.2} |",
         m[0],
         m[0] / m[1]
     );
-    println!(
+    say!(
         "| baseline: the same, mesh rebuilt every frame | {:.0} | 1.00 |",
         m[1]
     );
-    println!(
+    say!(
         "| + 640x480 mask by rasterisation (hmdkit gt) | {:.0} | {:.1} |",
         m[2],
         m[2] / m[3]
     );
-    println!(
+    say!(
         "| baseline: + mask by per-pixel ray casting ({ref_frames} frames) | {:.1} | 1.00 |",
         m[3]
     );

@@ -2,6 +2,16 @@
 //! dispatch and `bench intrinsics` on rendered images here; each other benchmark in a file of
 //! its own.
 
+/// `println!` for the benchmarks' results: printed, or kept for `--json` ([`Capture`]).
+macro_rules! say {
+    () => {
+        $crate::cli::bench::emit(String::new())
+    };
+    ($($t:tt)*) => {
+        $crate::cli::bench::emit(format!($($t)*))
+    };
+}
+
 use anyhow::{Result, bail};
 use nalgebra::Point2;
 use rayon::prelude::*;
@@ -16,6 +26,18 @@ use crate::synth::{BoardSetOptions, RenderOptions, write_board_set};
 use crate::target::Target;
 use crate::target::detect::{Detection, canonical_order, detect_board, detect_board_sb_accuracy};
 
+/// `hmdkit bench`: one benchmark, its results as text (markdown tables) or JSON.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Command,
+    /// Print the results as one JSON object instead of text: the CPU, every table as rows of
+    /// named columns (numbers as numbers), and every other line as a note.
+    #[arg(long, global = true)]
+    json: bool,
+}
+
+/// The benchmarks.
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// Time `intrinsics` end to end on synthetic frames, against a baseline detector.
@@ -165,7 +187,136 @@ casting (the reference), in the same process."
 
 use crate::util::median;
 
-pub fn run(c: Command, quiet: bool) -> Result<()> {
+/// Where [`say!`] writes: `None` prints, `Some` keeps the lines for `--json`.
+static CAPTURE: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
+/// One line of a benchmark's results (see [`say!`]).
+pub(crate) fn emit(line: String) {
+    let mut capture = CAPTURE.lock().unwrap_or_else(|e| e.into_inner());
+    match capture.as_mut() {
+        Some(kept) => {
+            kept.push_str(&line);
+            kept.push('\n');
+        }
+        None => println!("{line}"),
+    }
+}
+
+/// The CPU the figures come from, as every benchmark names it: model, family and model
+/// numbers (which tell Zen generations apart), logical CPUs and the kernel path.
+pub fn cpu_description() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |key: &str| {
+        info.lines()
+            .find(|l| l.split(':').next().map(str::trim) == Some(key))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    };
+    let name = field("model name").unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let family = match (field("cpu family"), field("model")) {
+        (Some(f), Some(m)) => format!(" (family {f}, model {m})"),
+        _ => String::new(),
+    };
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    format!(
+        "{name}{family}, {threads} logical CPUs, kernels: {}",
+        hmdkit_kernels::kernel_path()
+    )
+}
+
+/// The markdown `text` a benchmark printed as JSON: tables (a `|` header row, a `|---`
+/// separator, `|` rows) become `{title, columns, rows}` with the line before each as its
+/// title; numbers are numbers, other cells strings; every other line is a note.
+pub fn results_json(benchmark: &str, text: &str) -> serde_json::Value {
+    let cells = |l: &str| -> Vec<String> {
+        l.trim()
+            .trim_matches('|')
+            .split('|')
+            .map(|c| c.trim().to_string())
+            .collect()
+    };
+    let value = |c: &str| match c.parse::<f64>() {
+        Ok(x) if x.is_finite() => serde_json::json!(x),
+        _ => serde_json::json!(c),
+    };
+    let lines: Vec<&str> = text.lines().collect();
+    let (mut notes, mut tables) = (Vec::new(), Vec::new());
+    let mut i = 0;
+    while i < lines.len() {
+        let l = lines[i].trim();
+        let is_table = l.starts_with('|')
+            && lines
+                .get(i + 1)
+                .is_some_and(|n| n.trim().starts_with("|---"));
+        if !is_table {
+            if !l.is_empty() {
+                notes.push(l.to_string());
+            }
+            i += 1;
+            continue;
+        }
+        // The line before the table titles it (it was a note until now).
+        let title = match lines[..i].iter().rev().find(|p| !p.trim().is_empty()) {
+            Some(p)
+                if !p.trim().starts_with('|')
+                    && notes.last().map(String::as_str) == Some(p.trim()) =>
+            {
+                notes.pop()
+            }
+            _ => None,
+        };
+        let columns = cells(l);
+        let mut rows = Vec::new();
+        i += 2;
+        while i < lines.len() && lines[i].trim().starts_with('|') {
+            let row: serde_json::Map<String, serde_json::Value> = columns
+                .iter()
+                .cloned()
+                .zip(cells(lines[i]).iter().map(|c| value(c)))
+                .collect();
+            rows.push(serde_json::Value::Object(row));
+            i += 1;
+        }
+        tables.push(serde_json::json!({"title": title, "columns": columns, "rows": rows}));
+    }
+    serde_json::json!({
+        "benchmark": benchmark,
+        "cpu": cpu_description(),
+        "tables": tables,
+        "notes": notes,
+    })
+}
+
+/// Run a benchmark; with `--json`, its results as one JSON object.
+pub fn run(a: Args, quiet: bool) -> Result<()> {
+    let name = match &a.command {
+        Command::Intrinsics { .. } => "intrinsics",
+        Command::Track { .. } => "track",
+        Command::Capture { .. } => "capture",
+        Command::Gt { .. } => "gt",
+        Command::Events { .. } => "events",
+        Command::Run { .. } => "run",
+    };
+    if !a.json {
+        say!("CPU: {}", cpu_description());
+        return run_command(a.command, quiet);
+    }
+    *CAPTURE.lock().unwrap_or_else(|e| e.into_inner()) = Some(String::new());
+    let result = run_command(a.command, true);
+    let text = CAPTURE
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .take()
+        .unwrap_or_default();
+    result?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&results_json(name, &text))?
+    );
+    Ok(())
+}
+
+fn run_command(c: Command, quiet: bool) -> Result<()> {
     let (frames, repeats, events, root) = match c {
         Command::Intrinsics {
             frames,
@@ -312,26 +463,26 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
         };
         rows.push((name, median(&times), found, err));
     }
-    println!(
+    say!(
         "intrinsics, {frames} {} 640x480 frames, {repeats} repeats, medians, {} threads",
         if events { "event-slide" } else { "plain" },
         rayon::current_num_threads()
     );
-    println!("| stage | seconds |\n|---|---|");
-    println!(
+    say!("| stage | seconds |\n|---|---|");
+    say!(
         "| read | {:.3} |\n| detect | {:.3} |\n| calibrate | {:.3} |\n| total wall | {:.3} |",
         median(&read),
         median(&det),
         median(&cal),
         median(&wall)
     );
-    println!();
-    println!(
+    say!();
+    say!(
         "| detector | detect s | ratio to baseline | boards found | mean corner error vs truth, px |\n|---|---|---|---|---|"
     );
     let base = rows[1].1;
     for (name, t, found, err) in &rows {
-        println!(
+        say!(
             "| {name} | {t:.3} | {:.2} | {found}/{frames} | {} |",
             t / base,
             if err.is_nan() {

@@ -14,7 +14,7 @@ pub(super) fn bench_latency(model: &std::path::Path, threads: usize, seconds: f6
     let rec = dir.path().join("realtime.aedat4");
     let (windows, seed) = ((seconds * 1e6 / 33_000.0).ceil() as i64, 0x9e37_79b9u64);
     synthetic_recording(&rec, windows, &mut seed.clone())?;
-    println!(
+    say!(
         "\nreal-time replay, then live loopback TCP, of {seconds} s (20 000 events per 33 ms), tract with {threads} threads:\n\
          | mode | model | stride | poses/s | dropped | step ms p50 | latency ms p50 | p90 | p99 | max | p50 / step |\n\
          |---|---|---|---|---|---|---|---|---|---|---|"
@@ -58,7 +58,7 @@ pub(super) fn bench_latency(model: &std::path::Path, threads: usize, seconds: f6
             }
             let step = median(&st.step_ms);
             let l = |q: f64| crate::util::quantile(&st.latency_ms, q);
-            println!(
+            say!(
                 "| {}{mode:?} | {} | {what} | {:.1} | {} | {step:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
                 if live { "live TCP, " } else { "" },
                 if pipelined { "two halves" } else { "whole" },
@@ -174,12 +174,12 @@ pub(super) fn bench_run(
     })?;
     drop(pair);
     let r = tract.rewrites;
-    println!("| engine | ms per pose (median of {steps}) | poses/s |\n|---|---|---|");
-    println!(
+    say!("| engine | ms per pose (median of {steps}) | poses/s |\n|---|---|---|");
+    say!(
         "| tract without hmdkit's kernels, 1 thread | {plain:.2} | {:.1} |",
         1e3 / plain
     );
-    println!(
+    say!(
         "| tract, 1 thread ({} depthwise, {} stem, {} resize ({} fused), {} max-pool, {} PReLU ({} fused), {} 1x1-to-one-channel, {} other 1x1, {} dense 3x3, {} dense stride-2 ({} with their ReLU) nodes on hmdkit's kernels) | {one:.2} | {:.1} |",
         r.depthwise,
         r.stem,
@@ -195,19 +195,19 @@ pub(super) fn bench_run(
         r.relu_in_stride2,
         1e3 / one
     );
-    println!(
+    say!(
         "| tract, {threads} thread{} for matrix products | {many:.2} | {:.1} |",
         if threads == 1 { "" } else { "s" },
         1e3 / many
     );
     match piped {
-        Some(p) => println!(
+        Some(p) => say!(
             "| tract, 2 threads: the recurrent half of step t + 1 beside the pose half of step t | {p:.2} | {:.1} |",
             1e3 / p
         ),
-        None => println!("(the model does not split into a recurrent and a pose half)"),
+        None => say!("(the model does not split into a recurrent and a pose half)"),
     }
-    println!(
+    say!(
         "| tract, 2 one-thread models stepping at once, one per core (ceiling of any split of the step over 2 threads with these kernels): time per step / 2 | {side_by_side:.2} | {:.1} |",
         1e3 / side_by_side
     );
@@ -228,11 +228,11 @@ pub(super) fn bench_run(
                     v["threads"].as_u64().unwrap_or(0),
                     v["median_ms"].as_f64().unwrap_or(f64::NAN),
                 );
-                println!("| onnxruntime, {n} thread(s) | {m:.2} | {:.1} |", 1e3 / m);
+                say!("| onnxruntime, {n} thread(s) | {m:.2} | {:.1} |", 1e3 / m);
                 best_ort = Some(best_ort.map_or(m, |b: f64| b.min(m)));
             }
         }
-        _ => println!(
+        _ => say!(
             "(onnxruntime baseline skipped: python3 cannot run {} with onnxruntime; pip install onnxruntime)",
             script.display()
         ),
@@ -241,7 +241,7 @@ pub(super) fn bench_run(
     if std::env::var_os("ORT_DYLIB_PATH").is_some() {
         for n in [1, threads] {
             let m = time_steps(&mut crate::infer::ort::OrtModel::load(model, n)?)?;
-            println!(
+            say!(
                 "| ort (Rust, hmdkit's backend), {n} thread(s) | {m:.2} | {:.1} |",
                 1e3 / m
             );
@@ -249,14 +249,14 @@ pub(super) fn bench_run(
     }
     let best = one.min(many).min(piped.unwrap_or(f64::INFINITY));
     if let Some(b) = best_ort {
-        println!(
+        say!(
             "tract's best is {:.2}x onnxruntime's best time per step (below 1 is faster)",
             best / b
         );
     }
     match &tract.multiply_adds {
         Some(counted) => print_roofline(counted, &[(1, one), (threads.max(2), best)]),
-        None => println!("(roofline skipped: the model's multiply-adds could not be counted)"),
+        None => say!("(roofline skipped: the model's multiply-adds could not be counted)"),
     }
     // End to end: a synthetic recording of 300 windows of 33 ms, 20 000 events each.
     let dir = tempfile::tempdir()?;
@@ -273,7 +273,7 @@ pub(super) fn bench_run(
             &mut |w, o| out.write(w, o),
         )?;
         out.finish()?;
-        println!(
+        say!(
             "end to end, {what} (decode, LNES, model, JSON lines; {} events in {} windows): {:.1} poses/s, model {:.2} ms median per step",
             stats.events,
             stats.steps,
@@ -318,22 +318,22 @@ pub(super) fn print_roofline(
             Some(format!("{:.1} M in {k}", n as f64 / 1e6))
         })
         .collect();
-    println!(
+    say!(
         "roofline: {:.1} M multiply-adds per step ({})",
         total / 1e6,
         kinds.join(", ")
     );
-    println!(
+    say!(
         "| threads | FMA peak measured ({}-lane), G multiply-adds/s per thread | bound: ms per pose | bound: poses/s | tract, ms per pose | tract's share of the bound |\n|---|---|---|---|---|---|",
         fma_lanes()
     );
     for &(n, ms) in measured {
         let Some(peak) = fma_peak_per_thread(n) else {
-            println!("(no AVX2 and FMA on this CPU: the FMA peak is not measured)");
+            say!("(no AVX2 and FMA on this CPU: the FMA peak is not measured)");
             return;
         };
         let bound_ms = total / (peak * n as f64) * 1e3;
-        println!(
+        say!(
             "| {n} | {:.2} | {bound_ms:.2} | {:.1} | {ms:.2} | {:.0} % |",
             peak / 1e9,
             1e3 / bound_ms,
@@ -367,13 +367,13 @@ pub(super) fn print_profile(
     }
     let mut ops: Vec<_> = by_op.into_iter().collect();
     ops.sort_by(|a, b| b.1.0.total_cmp(&a.1.0));
-    println!(
+    say!(
         "tract profile, 1 thread, mean of {steps} steps: {:.2} ms per step",
         per(total)
     );
-    println!("| operator | nodes | ms per step | share |\n|---|---|---|---|");
+    say!("| operator | nodes | ms per step | share |\n|---|---|---|---|");
     for (op, (s, n)) in ops {
-        println!(
+        say!(
             "| {op} | {n} | {:.2} | {:.1} % |",
             per(s),
             100.0 * s / total
@@ -386,9 +386,9 @@ pub(super) fn print_profile(
     }
     let mut slow = nodes.clone();
     slow.sort_by(|a, b| b.2.total_cmp(&a.2));
-    println!("| slowest nodes | operator | ms per step |\n|---|---|---|");
+    say!("| slowest nodes | operator | ms per step |\n|---|---|---|");
     for (op, name, s) in slow.iter().take(12) {
-        println!("| {name} | {op} | {:.2} |", per(*s));
+        say!("| {name} | {op} | {:.2} |", per(*s));
     }
     Ok(())
 }
