@@ -3,7 +3,7 @@
 # opencv crate's binding generator, HDF5 for events.h5) and the Python modules of the
 # cross-check tests. Safe to run again: it installs only what is missing.
 set -euo pipefail
-PKGS="libopencv-dev clang libclang-dev pkg-config libhdf5-dev python3 python3-numpy python3-pil python3-h5py"
+PKGS="libopencv-dev clang libclang-dev pkg-config libhdf5-dev python3 python3-numpy python3-pil python3-h5py python3-venv python3-pip"
 missing=""
 for p in $PKGS; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
