@@ -67,14 +67,26 @@ def test_chunks_concatenate_to_the_whole_recording():
     assert np.array_equal(np.concatenate(chunks), whole)
 
 
-def test_runner_reproduces_the_poses_of_hmdkit_run(tmp_path):
-    rec = SHARED_REC if SHARED_REC.is_file() else SEED_REC
-    if rec == SEED_REC:
-        warnings.warn(f"{SHARED_REC} missing: comparing on the small seed recording only")
+def synthetic_recording(tmp_path) -> pathlib.Path:
+    """A simulated calibration session of the headset camera (640x480, two slides), written
+    by `hmdkit synth board --from-events --raw`."""
+    rec = tmp_path / "session.aedat4"
+    cli(
+        "synth", "board", "--camera", str(CAMERA), "--target",
+        str(REPO / "calib_targets" / "fisheye2-6x8-117mm.yaml"), "--from-events",
+        "--raw", str(rec), "--count", "2", "--seed", "5", "--out", str(tmp_path / "synth"),
+        "--quiet",
+    )
+    return rec
+
+
+@pytest.mark.parametrize("which", ["synthetic", "real"])
+def test_runner_reproduces_the_poses_of_hmdkit_run(tmp_path, which):
+    rec = synthetic_recording(tmp_path) if which == "synthetic" else shared_recording()
     poses = tmp_path / "poses.jsonl"
     cli("run", "--model", str(MODEL), "--events", str(rec), "--out", str(poses), "--quiet")
     lines = [json.loads(l) for l in poses.read_text().splitlines()]
-    assert len(lines) >= 2
+    assert len(lines) >= 10
     runner = hmdkit.Runner(MODEL, threads=2)
     windows = list(hmdkit.LnesWindows(rec))
     assert len(windows) == len(lines)
@@ -85,7 +97,7 @@ def test_runner_reproduces_the_poses_of_hmdkit_run(tmp_path):
         j3d = runner.step(lnes, first, last)
         assert j3d.shape == (16, 3)
         worst = max(worst, float(np.abs(j3d - np.array(line["j3d"])).max()))
-    print(f"Runner vs hmdkit run over {len(lines)} windows: {worst:.2e} m at most")
+    print(f"Runner vs hmdkit run over {len(lines)} windows of the {which} recording: {worst:.2e} m at most")
     assert worst <= 1e-6
     t, frames = hmdkit.lnes_frames(rec)
     assert frames.shape == (len(lines), 2, 192, 256)

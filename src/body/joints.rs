@@ -71,24 +71,24 @@ pub fn read_joints(path: &Path, units: Units) -> Result<JointTable> {
 /// NaN cells mark a missing joint.
 pub fn read_csv(path: &Path) -> Result<JointTable> {
     let p = path.display();
-    let text = crate::error::read_text(path)?;
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let rows = crate::util::csv::read_rows(path)?;
+    let mut rows = rows.iter();
+    let header = rows.next().map(|r| r.cells.as_slice()).unwrap_or_default();
     ensure!(
         header.len() >= 4 && (header.len() - 1).is_multiple_of(3),
         "{p}: the header must be frame, then x, y, z columns per joint"
     );
     let names: Vec<String> = header[1..]
         .chunks(3)
-        .map(|c| c[0].trim().trim_end_matches("_x").to_string())
+        .map(|c| c[0].trim_end_matches("_x").to_string())
         .collect();
     let mut frames = Vec::new();
-    for (i, l) in lines.enumerate() {
-        let cells: Vec<&str> = l.split(',').collect();
+    for row in rows {
+        let cells = &row.cells;
         ensure!(
             cells.len() == header.len(),
             "{p}: line {} has {} cells, the header {}",
-            i + 2,
+            row.line,
             cells.len(),
             header.len()
         );
@@ -96,7 +96,7 @@ pub fn read_csv(path: &Path) -> Result<JointTable> {
         for c in cells[1..].chunks(3) {
             let v: Vec<Option<f64>> = c
                 .iter()
-                .map(|s| s.trim().parse::<f64>().ok().filter(|x| x.is_finite()))
+                .map(|s| s.parse::<f64>().ok().filter(|x| x.is_finite()))
                 .collect();
             joints.push(match (v[0], v[1], v[2]) {
                 (Some(x), Some(y), Some(z)) => Some(Point3::new(x, y, z)),
@@ -434,6 +434,20 @@ Frame Time: 0.01
         assert_eq!(t.names, ["a", "b"]);
         assert_eq!(t.frames[0][1], Some(Point3::new(4.0, 5.0, 6.0)));
         assert_eq!(t.frames[1][1], None);
+        // As a spreadsheet or a mocap export writes it: byte-order mark, CRLF, quoted names
+        // (one with a comma), a blank line; and a short row named by its line.
+        let q = d.path().join("q.csv");
+        std::fs::write(
+            &q,
+            "\u{feff}frame,\"a_x\",\"a_y\",\"a_z\",\"b, left_x\",b_y,b_z\r\n0,1,2,3,4,5,6\r\n\r\n1,1,2,3,,,\r\n",
+        )
+        .unwrap();
+        let u = read_csv(&q).unwrap();
+        assert_eq!(u.names, ["a", "b, left"]);
+        assert_eq!(u.frames, t.frames);
+        std::fs::write(&q, "frame,a_x,a_y,a_z\n0,1,2,3\n\n1,1,2\n").unwrap();
+        let e = format!("{:#}", read_csv(&q).unwrap_err());
+        assert!(e.contains("line 4 has 3 cells"), "{e}");
         let m = d.path().join("m.json");
         let mut obj = serde_json::Map::new();
         for (i, j) in JOINTS.iter().enumerate() {

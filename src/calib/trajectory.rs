@@ -62,39 +62,37 @@ const MATRICES: [&str; 2] = ["M_WC", "M_WE"];
 /// The CSV text: `frame,name,time_s,status,views,residual_px,M_WC_00..M_WC_33,M_WE_00..M_WE_33`;
 /// views separated by spaces, empty cells where there is no pose.
 pub fn format_csv(rows: &[TrajectoryRow]) -> String {
-    let mut csv = String::from("frame,name,time_s,status,views,residual_px");
+    let mut header: Vec<String> = ["frame", "name", "time_s", "status", "views", "residual_px"]
+        .map(String::from)
+        .to_vec();
     for p in MATRICES {
         for r in 0..4 {
             for c in 0..4 {
-                csv += &format!(",{p}_{r}{c}");
+                header.push(format!("{p}_{r}{c}"));
             }
         }
     }
-    csv.push('\n');
-    for f in rows {
-        csv += &format!(
-            "{},{},{:.6},{},{},{}",
-            f.frame,
-            f.name.replace(',', ";"),
-            f.time_s,
-            f.status.replace(',', ";"),
+    let records = rows.iter().map(|f| {
+        let mut cells = vec![
+            f.frame.to_string(),
+            f.name.clone(),
+            format!("{:.6}", f.time_s),
+            f.status.clone(),
             f.views.join(" "),
-            f.residual_px.map(|r| r.to_string()).unwrap_or_default()
-        );
+            f.residual_px.map(|r| r.to_string()).unwrap_or_default(),
+        ];
         for m in [f.t_head_from_world, f.t_event_from_world] {
             let m = m.map(|m| iso_to_rows(&m));
             for r in 0..4 {
                 for c in 0..4 {
-                    csv += &match m {
-                        Some(m) => format!(",{}", m[r][c]),
-                        None => ",".into(),
-                    };
+                    cells.push(m.map(|m| m[r][c].to_string()).unwrap_or_default());
                 }
             }
         }
-        csv.push('\n');
-    }
-    csv
+        cells
+    });
+    // Names with a comma or a quote (a camera or file name) are quoted, not altered.
+    crate::util::csv::format(std::iter::once(header).chain(records))
 }
 
 #[derive(Serialize, Deserialize)]
@@ -189,30 +187,30 @@ pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryRow>> {
             })
             .collect();
     }
-    let mut lines = text.lines();
-    let header = lines.next().unwrap_or_default();
+    let records = crate::util::csv::rows(path, &text)?;
+    let mut records = records.iter();
+    let header = records
+        .next()
+        .map(|r| r.cells.join(","))
+        .unwrap_or_default();
     ensure!(
         header.starts_with("frame,name,time_s,status,views,residual_px,M_WC_00"),
         "{p}: not a trajectory CSV (hmdkit track): the header is {header:?}"
     );
     let mut rows = Vec::new();
-    for (i, line) in lines.enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let at = || format!("{p}: line {}", i + 2);
-        let cells: Vec<&str> = line.split(',').collect();
+    for record in records {
+        let at = || format!("{p}: line {}", record.line);
+        let cells: Vec<&str> = record.cells.iter().map(String::as_str).collect();
         if cells.len() != 6 + 32 {
             bail!("{}: {} cells, expected 38", at(), cells.len());
         }
         let num = |s: &str, what: &str| -> Result<f64> {
-            s.trim()
-                .parse::<f64>()
+            s.parse::<f64>()
                 .with_context(|| format!("{}: {what} {s:?} is not a number", at()))
         };
         let mat = |k: usize| -> Result<Option<Isometry3<f64>>> {
             let c = &cells[6 + 16 * k..6 + 16 * (k + 1)];
-            if c.iter().all(|s| s.trim().is_empty()) {
+            if c.iter().all(|s| s.is_empty()) {
                 return Ok(None);
             }
             let mut m = [[0.0; 4]; 4];
@@ -223,14 +221,13 @@ pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryRow>> {
         };
         rows.push(TrajectoryRow {
             frame: cells[0]
-                .trim()
                 .parse()
                 .with_context(|| format!("{}: frame {:?} is not an index", at(), cells[0]))?,
             name: cells[1].to_string(),
             time_s: num(cells[2], "time_s")?,
             status: cells[3].to_string(),
             views: cells[4].split_whitespace().map(str::to_string).collect(),
-            residual_px: if cells[5].trim().is_empty() {
+            residual_px: if cells[5].is_empty() {
                 None
             } else {
                 Some(num(cells[5], "residual_px")?)
@@ -312,6 +309,23 @@ mod tests {
             write_trajectory(&p, &rows()).unwrap();
             close(&read_trajectory(&p).unwrap(), &rows());
         }
+    }
+
+    /// A frame name with a comma or quotes is quoted and reads back unchanged; a file saved
+    /// by a spreadsheet (byte-order mark, CRLF) reads as the original.
+    #[test]
+    fn names_with_commas_and_spreadsheet_files_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.csv");
+        let mut r = rows();
+        r[0].name = "cam, \"left\" 0001".into();
+        write_trajectory(&p, &r).unwrap();
+        let back = read_trajectory(&p).unwrap();
+        assert_eq!(back[0].name, r[0].name);
+        close(&back, &r);
+        let text = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&p, format!("\u{feff}{}", text.replace('\n', "\r\n"))).unwrap();
+        close(&read_trajectory(&p).unwrap(), &r);
     }
 
     #[test]

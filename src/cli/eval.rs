@@ -53,7 +53,7 @@ pub fn read_poses(path: &Path) -> Result<(Frames, Option<Vec<i64>>)> {
         let frames = crate::gt::ee3d::read_poses(path)?;
         return Ok((frames, None));
     }
-    let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
+    let text = crate::error::read_text(path)?;
     let (frames, times): (Frames, Vec<Option<i64>>) =
         if path.extension().is_some_and(|e| e == "jsonl") {
             text.lines()
@@ -136,22 +136,20 @@ pub fn pair(
 
 fn read_actions(path: &Path) -> Result<Vec<(String, std::ops::Range<usize>)>> {
     let p = path.display();
-    let text = std::fs::read_to_string(path).with_context(|| format!("{p}: cannot read"))?;
     let mut out = Vec::new();
-    for (i, l) in text.lines().enumerate() {
-        let c: Vec<&str> = l.split(',').map(str::trim).collect();
-        if l.trim().is_empty() || (i == 0 && c.get(1).is_some_and(|x| x.parse::<usize>().is_err()))
-        {
+    for (i, row) in crate::util::csv::read_rows(path)?.iter().enumerate() {
+        let (c, line) = (&row.cells, row.line);
+        if i == 0 && c.get(1).is_some_and(|x| x.parse::<usize>().is_err()) {
             continue;
         }
         if c.len() != 3 {
-            bail!("{p}: line {}: expected name,start,end", i + 1);
+            bail!("{p}: line {line}: expected name,start,end");
         }
         let n = |s: &str| {
             s.parse::<usize>()
-                .with_context(|| format!("{p}: line {}: {s:?} is not a frame", i + 1))
+                .with_context(|| format!("{p}: line {line}: {s:?} is not a frame"))
         };
-        out.push((c[0].to_string(), n(c[1])?..n(c[2])?));
+        out.push((c[0].to_string(), n(&c[1])?..n(&c[2])?));
     }
     Ok(out)
 }

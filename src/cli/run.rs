@@ -23,7 +23,8 @@ windows (counted) when the model falls behind; live sources (tcp://host:port for
 stream, - for stdin) are read on their own thread and drop windows the same way, never \
 waiting for the model. A live stream that disconnects ends the run cleanly (with a message), \
 or with --reconnect-s is reconnected. --out - writes JSON lines to stdout. --overlay DIR (with \
---calib) renders each pose over its LNES frame as DIR/<window>.png. Rate, \
+--calib) renders each pose over its LNES frame as DIR/<window>.png. --live serves every pose to \
+the Foxglove app as it is written (ws://127.0.0.1:8765 by default). Rate, \
 latency percentiles and dropped windows are printed at the end (stderr).\n\n\
 A network trained with the authors' code outputs joints rotated 180 deg about x (their loader \
 rotates the ground truth before training); tools/export_onnx.py records this in the model's \
@@ -64,6 +65,11 @@ pub struct Args {
     /// Render each pose over its LNES frame as PNGs into this folder (needs --calib).
     #[arg(long)]
     overlay: Option<PathBuf>,
+    /// Serve the poses live over the Foxglove WebSocket protocol on HOST:PORT (default
+    /// 127.0.0.1:8765, this machine only; 0.0.0.0:8765 opens it to the network, port 0 picks a
+    /// free one): skeleton, LNES image with the 2D joints, rate and latency (docs/model.md).
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    live: Option<String>,
     /// LNES window length, milliseconds.
     #[arg(long, default_value_t = 33.0, value_parser = super::parse_ms)]
     window_ms: f64,
@@ -279,6 +285,12 @@ pub fn run(a: Args) -> Result<()> {
     let mut out = PoseWriter::create(&a.out, a.mcap.as_deref(), camera)?;
     if let Some(dir) = &a.overlay {
         out = out.with_overlay(dir, sensor)?;
+    }
+    if let Some(addr) = &a.live {
+        let (with_live, port) = out.with_live(addr, sensor)?;
+        out = with_live;
+        let host = addr.rsplit_once(':').map_or(addr.as_str(), |(h, _)| h);
+        eprintln!("live view: ws://{host}:{port} (Foxglove: Open connection, Foxglove WebSocket)");
     }
     let stats = crate::infer::runner::run_stream(source, backend.as_mut(), opts, &mut |w, o| {
         out.write(w, o)

@@ -1,3 +1,4 @@
 //! Files for viewers: MCAP with Foxglove schemas.
 
+pub mod live;
 pub mod mcap;

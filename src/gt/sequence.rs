@@ -74,20 +74,18 @@ impl Alignment {
     /// Read a sync file: CSV `trajectory_frame,mocap_frame` (header line optional).
     pub fn read_sync(path: &Path) -> Result<Self> {
         let p = path.display();
-        let text = crate::error::read_text(path)?;
         let mut map = std::collections::BTreeMap::new();
-        for (i, l) in text.lines().enumerate() {
-            let l = l.trim();
-            if l.is_empty() || (i == 0 && l.starts_with(|c: char| c.is_alphabetic())) {
+        for (i, row) in crate::util::csv::read_rows(path)?.iter().enumerate() {
+            let line = row.line;
+            if i == 0 && row.cells[0].starts_with(|c: char| c.is_alphabetic()) {
                 continue;
             }
-            let (a, b) = l.split_once(',').with_context(|| {
-                format!("{p}: line {}: expected trajectory_frame,mocap_frame", i + 1)
-            })?;
+            let [a, b] = row.cells.as_slice() else {
+                anyhow::bail!("{p}: line {line}: expected trajectory_frame,mocap_frame");
+            };
             let parse = |s: &str| {
-                s.trim()
-                    .parse::<usize>()
-                    .with_context(|| format!("{p}: line {}: {s:?} is not a frame index", i + 1))
+                s.parse::<usize>()
+                    .with_context(|| format!("{p}: line {line}: {s:?} is not a frame index"))
             };
             map.insert(parse(a)?, parse(b)?);
         }

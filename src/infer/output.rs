@@ -27,6 +27,8 @@ pub struct PoseWriter {
     camera: Option<Camera>,
     /// Folder of overlay PNGs (`<window>.png`), with the sensor size.
     overlay: Option<(std::path::PathBuf, (u32, u32))>,
+    /// The live view (`run --live`), with the sensor size.
+    live: Option<(crate::export::live::LiveView, (u32, u32))>,
     windows: u64,
 }
 
@@ -61,6 +63,7 @@ impl PoseWriter {
             mcap: mcap.map(PoseMcap::create).transpose()?,
             camera,
             overlay: None,
+            live: None,
             windows: 0,
         })
     }
@@ -76,6 +79,15 @@ impl PoseWriter {
             .with_context(|| format!("{}: cannot create folder", dir.display()))?;
         self.overlay = Some((dir.to_path_buf(), sensor));
         Ok(self)
+    }
+
+    /// Also send every pose to a live view served on `addr` (`host:port`,
+    /// [`crate::export::live`]); `sensor` is the image size of the 2D joints. Returns the port.
+    pub fn with_live(mut self, addr: &str, sensor: (u32, u32)) -> Result<(Self, u16)> {
+        let view = crate::export::live::LiveView::start(addr)?;
+        let port = view.port();
+        self.live = Some((view, sensor));
+        Ok((self, port))
     }
 
     /// Write one window's pose.
@@ -132,6 +144,16 @@ impl PoseWriter {
             )?;
         }
         self.windows += 1;
+        if let Some((live, sensor)) = &mut self.live {
+            live.pose(crate::export::live::LivePose {
+                t_us: w.t_end_us,
+                events: w.events,
+                j3d: &j3d,
+                j2d: j2d.as_deref().map(|j| (j, *sensor)),
+                lnes: (&w.lnes, (fw, fh)),
+                latency_ms: w.ready.elapsed().as_secs_f64() * 1e3,
+            });
+        }
         if let Some(m) = &mut self.mcap {
             m.write((w.t_end_us.max(0) as u64) * 1000, &j3d, &w.lnes, fw, fh)?;
         }

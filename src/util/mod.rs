@@ -1,6 +1,7 @@
 //! Small helpers shared by the modules: atomic file output, progress bars, pickles, rigid
 //! motions.
 
+pub mod csv;
 pub mod geometry;
 pub mod pickle;
 

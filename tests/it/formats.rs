@@ -244,3 +244,33 @@ fn non_finite_numbers_are_rejected() {
         "{err}"
     );
 }
+
+/// A sync file as a spreadsheet saves it (byte-order mark, header, CRLF, blank line) reads as
+/// the plain one; a row of one cell is named by its line.
+#[test]
+fn sync_files_from_spreadsheets_read_as_plain_ones() {
+    use hmdkit::gt::sequence::Alignment;
+    let d = common::tmp();
+    let plain = d.path().join("plain.csv");
+    std::fs::write(&plain, "0,10\n1,12\n2,13\n").unwrap();
+    let sheet = d.path().join("sheet.csv");
+    std::fs::write(
+        &sheet,
+        "\u{feff}\"trajectory_frame\",\"mocap_frame\"\r\n0,10\r\n\r\n1,12\r\n2,13\r\n",
+    )
+    .unwrap();
+    let (Alignment::Sync(a), Alignment::Sync(b)) = (
+        Alignment::read_sync(&plain).unwrap(),
+        Alignment::read_sync(&sheet).unwrap(),
+    ) else {
+        panic!("sync files give a sync alignment");
+    };
+    assert_eq!(a, b);
+    assert_eq!(a.len(), 3);
+    std::fs::write(&sheet, "0,10\n1\n").unwrap();
+    let e = format!("{:#}", Alignment::read_sync(&sheet).unwrap_err());
+    assert!(
+        e.contains("line 2: expected trajectory_frame,mocap_frame"),
+        "{e}"
+    );
+}

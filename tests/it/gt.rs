@@ -632,9 +632,10 @@ fn eval_of_shifted_predictions_on_the_command_line() {
         lines.push('\n');
     }
     std::fs::write(root.join("pred.jsonl"), lines).unwrap();
+    // As a spreadsheet saves it: a byte-order mark, CRLF, a quoted name with a comma.
     std::fs::write(
         root.join("actions.csv"),
-        "name,start,end\nstand,0,2\nwave,2,4\n",
+        "\u{feff}name,start,end\r\nstand,0,2\r\n\"wave, both hands\",2,4\r\n",
     )
     .unwrap();
     let out = common::hmdkit_ok_in(
@@ -657,7 +658,7 @@ fn eval_of_shifted_predictions_on_the_command_line() {
         r["all"]
     );
     assert!(r["all"]["pa_mpjpe_mm"].as_f64().unwrap() < 1e-6);
-    assert_eq!(r["per_action"][1][0], "wave");
+    assert_eq!(r["per_action"][1][0], "wave, both hands");
     // Joint 3 is missing from frame 2's prediction: three frames score it.
     assert_eq!(r["per_joint"][3][1]["frames"], 3);
     assert_eq!(r["per_joint"][4][1]["frames"], 4);

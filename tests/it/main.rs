@@ -18,6 +18,7 @@ mod handeye_events;
 mod infer;
 mod intrinsics_events;
 mod intrinsics_synthetic;
+mod live_view;
 mod mask;
 mod ocamcalib_reference;
 mod pnp;
