@@ -162,3 +162,35 @@ def test_errors_name_the_file(tmp_path):
     runner = hmdkit.Runner(MODEL, threads=1)
     with pytest.raises(ValueError, match="expected"):
         runner.step(np.zeros((2, 10, 10), dtype=np.float32))
+
+
+def test_mcap_files_decode_with_the_mcap_projects_own_protobuf_reader(tmp_path):
+    """`hmdkit run --mcap` writes typed Foxglove messages: the Python `mcap` reader with
+    `mcap-protobuf-support` (independent of the foxglove SDK that wrote them) decodes each
+    message from the schema in the file."""
+    try:
+        from mcap.reader import make_reader
+        from mcap_protobuf.decoder import DecoderFactory
+    except ImportError:
+        msg = "SKIPPED: mcap / mcap-protobuf-support not installed (tools/python-tests.sh installs them)"
+        warnings.warn(msg)
+        pytest.skip(msg)
+    rec = synthetic_recording(tmp_path)
+    poses, mcap_path = tmp_path / "poses.jsonl", tmp_path / "poses.mcap"
+    cli("run", "--model", str(MODEL), "--events", str(rec), "--out", str(poses),
+        "--mcap", str(mcap_path), "--quiet")
+    lines = [json.loads(l) for l in poses.read_text().splitlines()]
+    seen = {}
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
+            seen.setdefault(channel.topic, []).append(decoded)
+    assert {t: len(m) for t, m in seen.items()} == {
+        "/pose/skeleton": len(lines), "/pose/lnes": len(lines), "/tf": len(lines)}
+    first = seen["/pose/skeleton"][0].entities[0]
+    assert first.frame_id == "event_camera" and len(first.spheres) == 16
+    head = first.spheres[0].pose.position
+    assert np.allclose([head.x, head.y, head.z], lines[0]["j3d"][0], atol=1e-6)
+    image = seen["/pose/lnes"][0]
+    assert (image.width, image.height, image.encoding, len(image.data)) == (256, 192, "rgb8", 256 * 192 * 3)

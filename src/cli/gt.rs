@@ -44,7 +44,7 @@ with every frame in order. Frames missing or present in two shards are errors."
         after_help = "Example:\n  hmdkit gt mcap --gt gt/seq01 -o seq01.mcap\n\n\
 Topics: /ego/skeleton (foxglove.SceneUpdate in frame event_camera: joints green when valid, red \
 otherwise, bones as lines), /ego/joints2d (foxglove.ImageAnnotations), /ego/mask \
-(foxglove.RawImage, mono8). JSON encoding; stamped time_s."
+(foxglove.RawImage, mono8, raw bytes). Protobuf with the foxglove SDK's schemas; stamped time_s."
     )]
     Mcap {
         /// hmdkit's ground truth folder (with sequence.json).

@@ -15,11 +15,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context as _, Result};
-use foxglove::messages::{
-    Color, ImageAnnotations, LinePrimitive, Point2, Point3, PointsAnnotation, Pose, Quaternion,
-    RawImage, SceneEntity, SceneUpdate, SpherePrimitive, Vector3,
-};
+use foxglove::messages::{ImageAnnotations, RawImage, SceneUpdate};
 use foxglove::{Channel, Context, RawChannel, Schema, WebSocketServerHandle};
+
+use super::messages;
 
 /// The JSON Schema of `/hmdkit/pose`.
 const POSE_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"events":{"type":"integer"},"j3d":{"type":"array","items":{"type":"array","items":{"type":"number"}}}}}"#;
@@ -112,39 +111,20 @@ impl LiveView {
             latency_ms,
         } = p;
         let t_ns = u64::try_from(t_us).unwrap_or(0).saturating_mul(1000);
-        let stamp = Some(foxglove::messages::Timestamp::new(
-            (t_ns / 1_000_000_000) as u32,
-            (t_ns % 1_000_000_000) as u32,
-        ));
-        self.skeleton.log_with_time(&skeleton(stamp, j3d), t_ns);
+        let joints: Vec<Option<[f64; 3]>> = j3d.iter().map(|j| Some(*j)).collect();
+        self.skeleton
+            .log_with_time(&messages::skeleton(t_ns, "pose", &joints, &[]), t_ns);
         self.lnes
-            .log_with_time(&lnes_image(stamp, lnes, fw, fh), t_ns);
+            .log_with_time(&messages::lnes_image(t_ns, lnes, fw, fh), t_ns);
         if let Some((j2d, (sw, sh))) = j2d {
             // Sensor pixels onto the LNES frame (the frame is the sensor resized).
             let (sx, sy) = (fw as f64 / sw.max(1) as f64, fh as f64 / sh.max(1) as f64);
-            let points: Vec<Point2> = j2d
+            let points = j2d
                 .iter()
                 .flatten()
-                .map(|p| Point2 {
-                    x: (p[0] + 0.5) * sx - 0.5,
-                    y: (p[1] + 0.5) * sy - 0.5,
-                })
-                .collect();
-            let annotation = PointsAnnotation {
-                timestamp: stamp,
-                r#type: foxglove::messages::points_annotation::Type::Points as i32,
-                points,
-                outline_color: Some(green()),
-                thickness: 4.0,
-                ..Default::default()
-            };
-            self.joints2d.log_with_time(
-                &ImageAnnotations {
-                    points: vec![annotation],
-                    ..Default::default()
-                },
-                t_ns,
-            );
+                .map(|p| [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5]);
+            self.joints2d
+                .log_with_time(&messages::points_2d(t_ns, points), t_ns);
         }
         let line = serde_json::json!({"t_us": t_us, "events": events, "j3d": j3d});
         self.pose.log_with_meta(
@@ -168,106 +148,5 @@ impl LiveView {
             );
             self.period = (Instant::now(), 0, Vec::new());
         }
-    }
-}
-
-fn green() -> Color {
-    Color {
-        r: 0.1,
-        g: 0.9,
-        b: 0.2,
-        a: 1.0,
-    }
-}
-
-/// A sphere per joint and the bones as a line list, in the `event_camera` frame.
-fn skeleton(stamp: Option<foxglove::messages::Timestamp>, j3d: &[[f64; 3]]) -> SceneUpdate {
-    let at = |p: &[f64; 3]| Point3 {
-        x: p[0],
-        y: p[1],
-        z: p[2],
-    };
-    let identity = || Pose {
-        position: Some(Vector3::default()),
-        orientation: Some(Quaternion {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }),
-    };
-    let spheres = j3d
-        .iter()
-        .map(|p| SpherePrimitive {
-            pose: Some(Pose {
-                position: Some(Vector3 {
-                    x: p[0],
-                    y: p[1],
-                    z: p[2],
-                }),
-                ..identity()
-            }),
-            size: Some(Vector3 {
-                x: 0.04,
-                y: 0.04,
-                z: 0.04,
-            }),
-            color: Some(green()),
-        })
-        .collect();
-    let mut points = Vec::new();
-    for (j, parent) in crate::body::skeleton::BONE_PARENTS.iter().enumerate() {
-        if let (Some(p), Some(a)) = (parent, j3d.get(j))
-            && let Some(b) = j3d.get(*p)
-        {
-            points.extend([at(a), at(b)]);
-        }
-    }
-    SceneUpdate {
-        entities: vec![SceneEntity {
-            timestamp: stamp,
-            frame_id: "event_camera".into(),
-            id: "pose".into(),
-            spheres,
-            lines: vec![LinePrimitive {
-                r#type: foxglove::messages::line_primitive::Type::LineList as i32,
-                pose: Some(identity()),
-                thickness: 0.01,
-                points,
-                color: Some(Color {
-                    r: 0.8,
-                    g: 0.8,
-                    b: 0.8,
-                    a: 1.0,
-                }),
-                ..Default::default()
-            }],
-            ..Default::default()
-        }],
-        ..Default::default()
-    }
-}
-
-/// The LNES frame (`2 x h x w`, OFF then ON) as an `rgb8` image: ON red, OFF blue.
-fn lnes_image(
-    stamp: Option<foxglove::messages::Timestamp>,
-    lnes: &[f32],
-    w: u32,
-    h: u32,
-) -> RawImage {
-    let n = (w * h) as usize;
-    let mut rgb = vec![0u8; 3 * n];
-    for i in 0..n.min(lnes.len() / 2) {
-        rgb[3 * i] = (lnes[n + i].clamp(0.0, 1.0) * 255.0).round() as u8;
-        rgb[3 * i + 2] = (lnes[i].clamp(0.0, 1.0) * 255.0).round() as u8;
-    }
-    RawImage {
-        timestamp: stamp,
-        frame_id: "event_camera".into(),
-        width: w,
-        height: h,
-        encoding: "rgb8".into(),
-        step: 3 * w,
-        data: rgb.into(),
     }
 }

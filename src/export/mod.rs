@@ -1,4 +1,6 @@
-//! Files for viewers: MCAP with Foxglove schemas.
+//! Output for viewers: the Foxglove messages hmdkit sends, MCAP files of them, and the live
+//! WebSocket view of `run --live`.
 
 pub mod live;
 pub mod mcap;
+pub mod messages;

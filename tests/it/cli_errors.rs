@@ -407,29 +407,34 @@ fn project_and_unproject_on_the_command_line() {
     assert!(err.contains("X,Y,Z"), "{err}");
 }
 
+/// Six boards (seed 3) rendered through the authors' headset camera into `imgs`.
+fn synth_six_boards(imgs: &Path) {
+    let cam = fixture_camera();
+    let (code, _, err) = hmdkit(&[
+        "synth",
+        "board",
+        "--quiet",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--target",
+        &target_path(),
+        "--count",
+        "6",
+        "--seed",
+        "3",
+        "--out",
+        imgs.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+}
+
 #[test]
 fn synth_and_intrinsics_are_deterministic() {
     let t = common::tmp();
-    let cam = fixture_camera();
     let mut outputs = Vec::new();
     for run in 0..2 {
         let imgs = t.path().join(format!("imgs{run}"));
-        let (code, _, err) = hmdkit(&[
-            "synth",
-            "board",
-            "--quiet",
-            "--camera",
-            cam.to_str().unwrap(),
-            "--target",
-            &target_path(),
-            "--count",
-            "6",
-            "--seed",
-            "3",
-            "--out",
-            imgs.to_str().unwrap(),
-        ]);
-        assert_eq!(code, 0, "{err}");
+        synth_six_boards(&imgs);
         let out = t.path().join(format!("cam{run}.yaml"));
         let (code, _, err) = intrinsics(&imgs, &out);
         assert_eq!(code, 0, "{err}");
@@ -460,22 +465,7 @@ fn intrinsics_json_summary_matches_the_camera_file() {
     let t = common::tmp();
     let cam = fixture_camera();
     let imgs = t.path().join("imgs");
-    let (code, _, err) = hmdkit(&[
-        "synth",
-        "board",
-        "--quiet",
-        "--camera",
-        cam.to_str().unwrap(),
-        "--target",
-        &target_path(),
-        "--count",
-        "6",
-        "--seed",
-        "3",
-        "--out",
-        imgs.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    synth_six_boards(&imgs);
     let out = t.path().join("cam.yaml");
     let (code, stdout, err) = hmdkit(&[
         "intrinsics",

@@ -457,7 +457,8 @@ fn vertex_sequences_give_the_same_ground_truth_and_a_wrong_count_is_named() {
 
 #[test]
 fn mcap_holds_skeletons_joints_and_masks_for_foxglove() {
-    use base64::Engine as _;
+    use foxglove::Decode as _;
+    use foxglove::messages::{ImageAnnotations, RawImage, SceneUpdate};
     let (t, _) = ground_truth_of_sequence(3, &[], "gt");
     let root = t.path();
     common::hmdkit_ok_in(root, &["gt", "mcap", "--gt", "gt", "-o", "seq.mcap"]);
@@ -477,33 +478,37 @@ fn mcap_holds_skeletons_joints_and_masks_for_foxglove() {
         topic("/ego/mask"),
     );
     assert_eq!((sk.len(), j2.len(), mk.len()), (3, 3, 3));
+    // Typed Foxglove messages: protobuf with the SDK's schemas.
+    let schema = sk[0].channel.schema.as_ref().unwrap();
     assert_eq!(
-        sk[0].channel.schema.as_ref().unwrap().name,
-        "foxglove.SceneUpdate"
+        (schema.name.as_str(), schema.encoding.as_str()),
+        ("foxglove.SceneUpdate", "protobuf")
     );
+    assert_eq!(sk[0].channel.message_encoding, "protobuf");
     let seq = sequence(&root.join("gt"));
-    let v: serde_json::Value = serde_json::from_slice(&sk[1].data).unwrap();
-    let e = &v["entities"][0];
-    assert_eq!(e["frame_id"], "event_camera");
-    let spheres = e["spheres"].as_array().unwrap();
-    assert_eq!(spheres.len(), seq.frames[1].j3d.iter().flatten().count());
-    let x = spheres[0]["pose"]["position"]["x"].as_f64().unwrap();
+    let v = SceneUpdate::decode(&sk[1].data[..]).unwrap();
+    let e = &v.entities[0];
+    assert_eq!(e.frame_id, "event_camera");
+    assert_eq!(e.spheres.len(), seq.frames[1].j3d.iter().flatten().count());
+    let x = e.spheres[0]
+        .pose
+        .as_ref()
+        .unwrap()
+        .position
+        .as_ref()
+        .unwrap()
+        .x;
     assert!((x - seq.frames[1].j3d[0].unwrap()[0]).abs() < 1e-12);
+    assert_eq!(e.lines[0].points.len(), 2 * 15, "15 bones");
+    let j = ImageAnnotations::decode(&j2[1].data[..]).unwrap();
     assert_eq!(
-        e["lines"][0]["points"].as_array().unwrap().len(),
-        2 * 15,
-        "15 bones"
+        j.points[0].points.len(),
+        seq.frames[1].j2d.iter().flatten().count()
     );
-    let m: serde_json::Value = serde_json::from_slice(&mk[2].data).unwrap();
-    let data = base64::engine::general_purpose::STANDARD
-        .decode(m["data"].as_str().unwrap())
-        .unwrap();
+    let m = RawImage::decode(&mk[2].data[..]).unwrap();
     let png = hmdkit::imageio::read_gray(&root.join("gt/masks/000002.png")).unwrap();
-    assert_eq!(data, png.data);
-    assert_eq!(
-        (m["width"].as_u64(), m["encoding"].as_str()),
-        (Some(640), Some("mono8"))
-    );
+    assert_eq!(&m.data[..], &png.data[..], "raw bytes, not base64");
+    assert_eq!((m.width, m.encoding.as_str()), (640, "mono8"));
 }
 
 #[test]

@@ -140,34 +140,7 @@ fn handeye_command_on_rendered_images() {
     let root = t.path();
     s.write(&Camera::Scaramuzza(common::headset()), 2, root, 3)
         .unwrap();
-    let so = common::hmdkit_ok_in(
-        root,
-        &[
-            "handeye",
-            "--event-camera",
-            "event.yaml",
-            "--event-images",
-            "ev",
-            "--rgb-camera",
-            "rgb.yaml",
-            "--rgb-images",
-            "rgb",
-            "--floor-target",
-            "floor.yaml",
-            "--head-target",
-            "head.yaml",
-            "-o",
-            "hmd.yaml",
-        ],
-    );
-    let est = hmdkit::calib::handeye::read_hmd(&root.join("hmd.yaml")).unwrap();
-    let (mm, deg) = pose_difference(&est, &s.t_event_from_head);
-    eprintln!("{so}\nhandeye from rendered images: {mm:.3} mm, {deg:.4} deg");
-    assert!(!so.contains("REJECTED"), "{so}");
-    assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm {deg} deg");
-
-    // `--json`: the same result as one JSON object, and the same hmd.yaml.
-    let args = [
+    let inputs = [
         "handeye",
         "--event-camera",
         "event.yaml",
@@ -181,11 +154,19 @@ fn handeye_command_on_rendered_images() {
         "floor.yaml",
         "--head-target",
         "head.yaml",
-        "-o",
-        "hmd2.yaml",
-        "--json",
     ];
-    let js = common::hmdkit_ok_in(root, &args);
+    let so = common::hmdkit_ok_in(root, &[&inputs[..], &["-o", "hmd.yaml"]].concat());
+    let est = hmdkit::calib::handeye::read_hmd(&root.join("hmd.yaml")).unwrap();
+    let (mm, deg) = pose_difference(&est, &s.t_event_from_head);
+    eprintln!("{so}\nhandeye from rendered images: {mm:.3} mm, {deg:.4} deg");
+    assert!(!so.contains("REJECTED"), "{so}");
+    assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm {deg} deg");
+
+    // `--json`: the same result as one JSON object, and the same hmd.yaml.
+    let js = common::hmdkit_ok_in(
+        root,
+        &[&inputs[..], &["-o", "hmd2.yaml", "--json"]].concat(),
+    );
     let v: serde_json::Value = serde_json::from_str(&js).expect("stdout is one JSON object");
     let m = &v["T_event_from_head"];
     let written = hmdkit::calib::handeye::read_hmd(&root.join("hmd2.yaml")).unwrap();

@@ -37,7 +37,7 @@ fn tract_agrees_with_onnxruntime_over_three_recurrent_steps() {
     // convolutions (stride 2) run on the tiles, each with the ReLU after it fused in, and the
     // stem kernel is left unused.
     let r = model.rewrites;
-    let simd = |n: usize| match hmdkit_kernels::avx2_fma_kernels() {
+    let simd = |n: usize| match hmdkit_kernels::cpu::avx2_fma() {
         true => n,
         false => 0,
     };
@@ -466,7 +466,22 @@ fn run_writes_a_pose_per_window_in_every_format() {
     let mcap = std::fs::read(dir.path().join("poses.mcap")).unwrap();
     let mut topics = std::collections::BTreeMap::new();
     for m in mcap::MessageStream::new(&mcap).unwrap() {
-        *topics.entry(m.unwrap().channel.topic.clone()).or_insert(0) += 1;
+        let m = m.unwrap();
+        if m.channel.topic == "/pose/skeleton" {
+            // The pose as protobuf: the JSON line's first joint.
+            use foxglove::Decode as _;
+            let scene = foxglove::messages::SceneUpdate::decode(&m.data[..]).unwrap();
+            assert_eq!(scene.entities[0].spheres.len(), 16);
+        }
+        if m.channel.topic == "/pose/lnes" {
+            use foxglove::Decode as _;
+            let img = foxglove::messages::RawImage::decode(&m.data[..]).unwrap();
+            assert_eq!(
+                (img.width, img.height, img.data.len()),
+                (256, 192, 256 * 192 * 3)
+            );
+        }
+        *topics.entry(m.channel.topic.clone()).or_insert(0) += 1;
     }
     assert_eq!(topics.get("/pose/skeleton"), Some(&6));
     assert_eq!(topics.get("/pose/lnes"), Some(&6));

@@ -238,16 +238,16 @@ fn track_command_on_a_rendered_capture() {
         msgs[0].channel.schema.as_ref().unwrap().name,
         "foxglove.FrameTransform"
     );
-    let m0: serde_json::Value = serde_json::from_slice(&msgs[1].data).unwrap();
-    assert_eq!(m0["child_frame_id"], "event_camera");
+    assert_eq!(msgs[0].channel.message_encoding, "protobuf");
+    use foxglove::Decode as _;
+    let m0 = foxglove::messages::FrameTransform::decode(&msgs[1].data[..]).unwrap();
+    assert_eq!(m0.child_frame_id, "event_camera");
     let te = (s.t_event_from_head * truth[0].inverse())
         .inverse()
         .translation
         .vector;
-    assert!(
-        (m0["translation"]["x"].as_f64().unwrap() - te.x).abs() < 1e-3,
-        "{m0}"
-    );
+    let x = m0.translation.as_ref().unwrap().x;
+    assert!((x - te.x).abs() < 1e-3, "{m0:?}");
     // Camera 03 lost frame 1 and camera 01 does not find the board in it: one view left, so
     // the frame is flagged and interpolated between its neighbours.
     assert_eq!(v[1]["status"], "interpolated", "{}", v[1]);

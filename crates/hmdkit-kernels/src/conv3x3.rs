@@ -4,9 +4,7 @@
 //! from the padded planes. tract runs these as an im2col matrix product. Convolutions of
 //! many input channels run by Winograd's F(4x4, 3x3) or F(2x2, 3x3) instead (`winograd`).
 
-use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, RowTiles, SharedOut, TILE_P, TiledWeights, available, split_range,
-};
+use super::tiles::{PARALLEL_MIN_PRODUCTS, RowTiles, SharedOut, TILE_P, TiledWeights, split_range};
 use super::winograd::{self, WinogradTile, WinogradWeights};
 use super::{ConvNode, plain_f32};
 use tract_onnx::prelude::*;
@@ -244,7 +242,7 @@ pub(super) fn conv3x3_for(
     n: &ConvNode,
     parallel: bool,
 ) -> Option<Conv3x3> {
-    let ok = available()
+    let ok = crate::cpu::avx2_fma()
         && conv.group == 1
         && n.kernel == [3, 3]
         && n.stride == [1, 1]
@@ -355,7 +353,7 @@ mod tests {
 
     #[test]
     fn conv3x3_matches_the_formula() {
-        if !available() {
+        if !crate::cpu::avx2_fma() {
             eprintln!("SKIPPED: this CPU has no AVX2 and FMA; the kernel is not used here");
             return;
         }

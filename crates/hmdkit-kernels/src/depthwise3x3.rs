@@ -5,18 +5,18 @@
 //! rows it reaches, so a strip costs three loads and nine multiply-adds per eight outputs
 //! (the row-by-row kernel loads all nine windows of each output row). With stride 2
 //! ([`plane_stride2`]), the strips walk a plane split into even and odd columns, down the
-//! output rows. Where the CPU has AVX-512F ([`super::tiles::avx512_available`]) and the
+//! output rows. Where the CPU has AVX-512F ([`crate::cpu::avx512`]) and the
 //! width is a multiple of 16, the strips are 16 columns wide, the windows at the plane's
 //! edges loaded masked (the lane outside reads as zero and touches no memory).
 
 /// Whether [`plane`] takes planes `w` wide on this CPU.
 pub fn applies(w: usize) -> bool {
-    w >= 8 && w.is_multiple_of(8) && super::tiles::available()
+    w >= 8 && w.is_multiple_of(8) && crate::cpu::avx2_fma()
 }
 
 /// Whether the 16-column AVX-512 strips take planes (or outputs) `w` wide on this CPU.
 fn wide(w: usize) -> bool {
-    w.is_multiple_of(16) && super::tiles::avx512_available()
+    w.is_multiple_of(16) && crate::cpu::avx512()
 }
 
 /// `out = bias + k * x` for the 3x3 kernel `k` (row-major), zero padding of one on every

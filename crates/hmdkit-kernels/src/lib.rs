@@ -1,8 +1,8 @@
 //! hmdkit's inference kernels, apart from the library so that all of hmdkit's `unsafe` code
 //! lives in one crate: the load-time rewrites of the tract graph and their SIMD kernels,
-//! the CPU probes that choose them, tract's matrix-product tier ([`mmm_tier`]), the FMA peak
-//! probe of the roofline ([`roofline`]), and one libc call ([`platform`]). The `hmdkit`
-//! library itself forbids `unsafe`.
+//! the one CPU probe that chooses them ([`cpu`]), tract's matrix-product tier
+//! ([`mmm_tier`]), the FMA peak probe of the roofline ([`roofline`]), and one libc call
+//! ([`platform`]). The `hmdkit` library itself forbids `unsafe`.
 //!
 //! Load-time rewrites of the tract graph: operators that dominate the EventEgo3D++ network's
 //! time in tract 0.23 are replaced by direct f32 kernels that compute the same function
@@ -169,19 +169,10 @@ kernel_op!(StemConv3x3S2, "HmdkitStemConv3x3S2", Validation::Rounding);
 kernel_op!(Prelu, "HmdkitPrelu", Validation::Accurate);
 kernel_op!(ToOneChannel, "HmdkitToOneChannel", Validation::Rounding);
 
-/// The kernels this CPU runs, as `hmdkit --version` names them: AVX-512 tiles, AVX2 with
-/// FMA, or tract's own portable ones.
-pub fn kernel_path() -> &'static str {
-    if tiles::avx512_available() {
-        "AVX-512 (with AVX2+FMA)"
-    } else if tiles::available() {
-        "AVX2+FMA"
-    } else {
-        "portable (no AVX2+FMA: tract's own kernels)"
-    }
-}
+pub use cpu::kernel_path;
 
 mod conv3x3;
+pub mod cpu;
 mod depthwise3x3;
 pub mod mmm_tier;
 mod ops;
@@ -199,11 +190,6 @@ pub use pointwise::PointwiseConv;
 use resize::{ColumnTaps, linear_taps, resize_plane};
 pub use rewrite::rewrite;
 use rewrite::*;
-/// Whether this CPU runs the AVX2/FMA kernels of the 1x1 and dense 3x3 convolutions (where
-/// it does not, those stay tract's).
-pub use tiles::available as avx2_fma_kernels;
-/// Whether this CPU runs hmdkit's AVX-512 tiles and strips (unless `HMDKIT_AVX512=0`).
-pub use tiles::avx512_available as avx512_kernels;
 
 impl TypedOp for ToOneChannel {
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
@@ -374,7 +360,7 @@ mod tests {
     /// The tiles' weight blocks to test: 6 (AVX2), and 12 where the CPU runs the AVX-512
     /// tiles (saying so loudly where it does not).
     pub(super) fn tile_blocks() -> Vec<usize> {
-        if tiles::avx512_available() {
+        if crate::cpu::avx512() {
             vec![6, tiles::WIDE_ROWS]
         } else {
             eprintln!("SKIPPED: no AVX-512 here (or HMDKIT_AVX512=0): only the AVX2 tiles tested");

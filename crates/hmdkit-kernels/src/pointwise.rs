@@ -9,7 +9,7 @@
 //! ones), and the residual and ReLU are applied as the tile is stored. It runs on x86-64
 //! CPUs with AVX2 and FMA only; elsewhere tract's path stays.
 
-use super::tiles::{PARALLEL_MIN_PRODUCTS, SharedOut, TiledWeights, available, split_range};
+use super::tiles::{PARALLEL_MIN_PRODUCTS, SharedOut, TiledWeights, split_range};
 use super::{only_reader, plain_f32, relu_after};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
@@ -106,7 +106,7 @@ impl PointwiseConv {
         {
             let w = &self.weights;
             // SAFETY: the rewrite builds this op only where the CPU has AVX2 and FMA
-            // (`available`), with weights in blocks of 12 only where it has AVX-512F
+            // (`cpu::avx2_fma`), with weights in blocks of 12 only where it has AVX-512F
             // (`for_this_cpu`); the slices' sizes are checked by `eval`, and each thread
             // writes only the pixels of its own range.
             unsafe {
@@ -312,7 +312,7 @@ pub(super) fn pointwise_for(
     node: &TypedNode,
     parallel: bool,
 ) -> Option<(PointwiseConv, usize, TVec<OutletId>)> {
-    if !available() {
+    if !crate::cpu::avx2_fma() {
         return None;
     }
     let op = node.op().downcast_ref::<EinSum>()?;
@@ -411,7 +411,7 @@ mod tests {
     /// run before and after [`rewrite`] fuses it into one [`PointwiseConv`].
     #[test]
     fn pointwise_convolutions_match_tracts_nodes() {
-        if !available() {
+        if !crate::cpu::avx2_fma() {
             eprintln!("SKIPPED: this CPU has no AVX2 and FMA; the kernel is not used here");
             return;
         }
@@ -493,11 +493,7 @@ mod tests {
                 .find_map(|n| Some((n.id, n.op().downcast_ref::<PointwiseConv>()?.clone())))
                 .expect("a fused node");
             assert_eq!((node.residual, node.relu), (residual, relu), "{what}");
-            assert_eq!(
-                node.weights.wide(),
-                super::super::tiles::avx512_available(),
-                "{what}"
-            );
+            assert_eq!(node.weights.wide(), crate::cpu::avx512(), "{what}");
             // Both tile kernels where the CPU has both.
             for block in tile_blocks() {
                 let mut m = model.clone();

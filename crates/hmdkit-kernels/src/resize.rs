@@ -86,11 +86,11 @@ pub struct ColumnTaps {
 
 impl ColumnTaps {
     pub fn new(taps: Vec<(usize, usize, f32)>, w: usize) -> Self {
-        let wide = match super::tiles::avx512_available() {
+        let wide = match crate::cpu::avx512() {
             true => blocks::<16>(&taps, w),
             false => None,
         };
-        let blocks = match wide.is_none() && super::tiles::available() {
+        let blocks = match wide.is_none() && crate::cpu::avx2_fma() {
             true => blocks::<8>(&taps, w),
             false => None,
         };
@@ -121,7 +121,7 @@ impl ColumnTaps {
         #[cfg(target_arch = "x86_64")]
         if !self.wide.is_empty() {
             // SAFETY: sixteen-output blocks exist only where the CPU has AVX-512F
-            // (`tiles::avx512_available`); each reads inputs `base .. base + 16 <= w` and
+            // (`cpu::avx512`); each reads inputs `base .. base + 16 <= w` and
             // writes outputs `first .. first + 16 <= wo` of one row (both checked when the
             // blocks were made, the row sizes above).
             unsafe { avx512::rows(&self.wide, self.w, wo, x, rows) };
@@ -129,7 +129,7 @@ impl ColumnTaps {
         }
         #[cfg(target_arch = "x86_64")]
         if !self.blocks.is_empty() {
-            // SAFETY: blocks exist only where the CPU has AVX2 (`tiles::available`); each
+            // SAFETY: blocks exist only where the CPU has AVX2 (`cpu::avx2_fma`); each
             // reads inputs `base .. base + 8 <= w` and writes outputs `first .. first + 8 <=
             // wo` of one row (both checked when the blocks were made, the row sizes above).
             unsafe { avx2::rows(&self.blocks, self.w, wo, x, rows) };
@@ -252,7 +252,7 @@ mod tests {
                 (5, 20, false),
             ] {
                 let xt = ColumnTaps::new(linear_taps(&coord, w, wo), w);
-                if !super::super::tiles::available() {
+                if !crate::cpu::avx2_fma() {
                     eprintln!("no AVX2 here: the blocks are not tested");
                     return;
                 }
@@ -279,7 +279,7 @@ mod tests {
                     taps.rows(&x, &mut got);
                     assert_eq!(bits(&got), bits(&want), "{coord:?} {w} -> {wo}, {what}");
                 }
-                if super::super::tiles::avx512_available() {
+                if crate::cpu::avx512() {
                     let sixteen = w >= 16 && wo >= 16;
                     assert_eq!(
                         !xt.wide.is_empty(),

@@ -85,9 +85,9 @@ impl MultiplyAdds {
 const PEAK_ITERATIONS: u64 = 20_000_000;
 
 /// The vector width hmdkit's kernels run at here, in f32 lanes: 16 where they use AVX-512
-/// ([`crate::avx512_kernels`]), else 8 (AVX2).
+/// ([`crate::cpu::avx512`]), else 8 (AVX2).
 pub fn fma_lanes() -> usize {
-    match crate::avx512_kernels() {
+    match crate::cpu::avx512() {
         true => 16,
         false => 8,
     }
@@ -99,7 +99,7 @@ pub fn fma_lanes() -> usize {
 pub fn fma_peak_per_thread(threads: usize) -> Option<f64> {
     #[cfg(target_arch = "x86_64")]
     {
-        if !(is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")) {
+        if !crate::cpu::avx2_fma() {
             return None;
         }
         let mut runs: Vec<f64> = (0..3)

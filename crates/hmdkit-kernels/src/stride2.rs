@@ -6,9 +6,7 @@
 //! tap of 16 consecutive outputs is 16 consecutive values of a split row. tract runs these as
 //! an explicit pad, im2col and a matrix product (the stem on its direct kernel).
 
-use super::tiles::{
-    PARALLEL_MIN_PRODUCTS, RowTiles, SharedOut, TILE_P, TiledWeights, available, split_range,
-};
+use super::tiles::{PARALLEL_MIN_PRODUCTS, RowTiles, SharedOut, TILE_P, TiledWeights, split_range};
 use super::{ConvNode, Plane, plain_f32, split_even_odd};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
@@ -111,7 +109,7 @@ impl ConvStride2 {
         let wt = &self.weights;
         let inputs = self.input[0];
         assert!(
-            available()
+            crate::cpu::avx2_fma()
                 && k * k == T
                 && wo >= TILE_P
                 && wt.inputs == inputs * T
@@ -156,7 +154,7 @@ pub(super) fn conv_stride2_for(
     parallel: bool,
 ) -> Option<ConvStride2> {
     let k = n.kernel[0];
-    let ok = available()
+    let ok = crate::cpu::avx2_fma()
         && conv.group == 1
         && (k == 3 || k == 4)
         && n.kernel == [k, k]
@@ -202,7 +200,7 @@ mod tests {
     /// without the ReLU.
     #[test]
     fn stride2_conv_matches_the_formula() {
-        if !available() {
+        if !crate::cpu::avx2_fma() {
             eprintln!("no AVX2 and FMA here: the stride-2 tiles are not tested");
             return;
         }

@@ -2,7 +2,7 @@
 //! products): up to 6 output channels by 16 pixels summed over input channels and kernel
 //! taps in twelve 8-wide AVX2 registers, or up to 12 by 32 pixels in 24 16-wide AVX-512
 //! registers ([`avx512`]), read straight from NCHW planes, with the bias, residual and ReLU
-//! or PReLU applied as the tile is stored. x86-64 with AVX2 and FMA only ([`available`]).
+//! or PReLU applied as the tile is stored. x86-64 with AVX2 and FMA only ([`crate::cpu::avx2_fma`]).
 
 use std::sync::Arc;
 
@@ -58,9 +58,9 @@ impl TiledWeights {
         }
     }
 
-    /// In blocks of 12 where the AVX-512 tiles run ([`avx512_available`]), else of 6.
+    /// In blocks of 12 where the AVX-512 tiles run ([`crate::cpu::avx512`]), else of 6.
     pub fn for_this_cpu(w: &[f32], outputs: usize, inputs: usize) -> Self {
-        let block = match avx512_available() {
+        let block = match crate::cpu::avx512() {
             true => WIDE_ROWS,
             false => TILE_O,
         };
@@ -254,7 +254,7 @@ impl RowTiles<'_> {
         let last_tap = taps.iter().copied().max().unwrap_or(0);
         let px = wt.tile_pixels();
         assert!(
-            available()
+            crate::cpu::avx2_fma()
                 && (wt.wide() || w >= TILE_P)
                 && ys.end <= h
                 && self.inputs > 0
@@ -311,18 +311,6 @@ impl RowTiles<'_> {
                 }
             }
         }
-    }
-}
-
-/// Whether this CPU runs the kernel.
-pub fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 
@@ -439,24 +427,6 @@ pub mod avx2 {
                 }
             }
         }
-    }
-}
-
-/// Whether this CPU runs the AVX-512 tiles (`avx512`), unless `HMDKIT_AVX512=0` (which
-/// keeps the AVX2 tiles, for comparison).
-pub fn avx512_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *ON.get_or_init(|| {
-            available()
-                && std::arch::is_x86_feature_detected!("avx512f")
-                && std::env::var_os("HMDKIT_AVX512").is_none_or(|v| v != "0")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 

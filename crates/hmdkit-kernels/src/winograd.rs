@@ -157,14 +157,14 @@ pub fn input_transform(
     match tile.m {
         2 => input_f2(padded, [th, tw], v, rows),
         #[cfg(target_arch = "x86_64")]
-        _ if tw.is_multiple_of(16) && super::tiles::avx512_available() => {
+        _ if tw.is_multiple_of(16) && crate::cpu::avx512() => {
             let wp = 4 * tw + 2;
             assert!(padded.len() == (4 * th + 2) * wp && v.len() == 36 * th * tw);
             // SAFETY: AVX-512F (checked), `tw` a multiple of 16, the sizes checked.
             unsafe { avx512::input_f4(padded, [th, tw], v, rows) }
         }
         #[cfg(target_arch = "x86_64")]
-        _ if tw.is_multiple_of(8) && super::tiles::available() => {
+        _ if tw.is_multiple_of(8) && crate::cpu::avx2_fma() => {
             let wp = 4 * tw + 2;
             assert!(padded.len() == (4 * th + 2) * wp && v.len() == 36 * th * tw);
             // SAFETY: AVX2 and FMA (checked), `tw` a multiple of 8, the sizes checked.
@@ -199,13 +199,13 @@ pub fn output_transform(
     match tile.m {
         2 => output_f2(y, [th, tw], bias, slope, out, rows),
         #[cfg(target_arch = "x86_64")]
-        _ if tw.is_multiple_of(16) && super::tiles::avx512_available() => {
+        _ if tw.is_multiple_of(16) && crate::cpu::avx512() => {
             assert!(y.len() == 36 * th * tw && out.len() == 16 * th * tw);
             // SAFETY: AVX-512F (checked), `tw` a multiple of 16, the sizes checked.
             unsafe { avx512::output_f4(y, [th, tw], bias, slope, out) }
         }
         #[cfg(target_arch = "x86_64")]
-        _ if tw.is_multiple_of(8) && super::tiles::available() => {
+        _ if tw.is_multiple_of(8) && crate::cpu::avx2_fma() => {
             assert!(y.len() == 36 * th * tw && out.len() == 16 * th * tw);
             // SAFETY: AVX2 and FMA (checked), `tw` a multiple of 8, the sizes checked.
             unsafe { avx2::output_f4(y, [th, tw], bias, slope, out) }

@@ -4,7 +4,7 @@ use super::*;
 /// block rows and widths of one, two and three eight-block groups.
 #[test]
 fn input_f4_by_eight_blocks_matches_the_scalar_one() {
-    if !super::super::tiles::available() {
+    if !crate::cpu::avx2_fma() {
         eprintln!("no AVX2 and FMA here: the eight-block transform is not tested");
         return;
     }
@@ -25,11 +25,11 @@ fn input_f4_by_eight_blocks_matches_the_scalar_one() {
 /// one and two sixteen-block groups (the AVX2 one only where there is no AVX-512).
 #[test]
 fn both_vector_transforms_match_the_scalar_ones() {
-    if !super::super::tiles::available() {
+    if !crate::cpu::avx2_fma() {
         eprintln!("no AVX2 and FMA here: the vector transforms are not tested");
         return;
     }
-    let wide = super::super::tiles::avx512_available();
+    let wide = crate::cpu::avx512();
     if !wide {
         eprintln!("SKIPPED: no AVX-512 here: the sixteen-block transforms are not tested");
     }
@@ -85,7 +85,7 @@ fn both_vector_transforms_match_the_scalar_ones() {
 /// and without the PReLU, over one and two block rows.
 #[test]
 fn output_f4_by_eight_blocks_matches_the_scalar_one() {
-    if !super::super::tiles::available() {
+    if !crate::cpu::avx2_fma() {
         eprintln!("no AVX2 and FMA here: the eight-block transform is not tested");
         return;
     }
