@@ -10,14 +10,14 @@ use hmdkit::gt::sequence::{FrameGt, Sequence};
 use hmdkit::synth::body::{BodyOptions, headset_view, procedural_body};
 use hmdkit::synth::sequence::{SHAPE, body_at, write_sequence};
 
-fn camera_arg() -> String {
+pub(crate) fn camera_arg() -> String {
     common::root()
         .join("fixtures/cameras/eventego3d-intrinsics.json")
         .display()
         .to_string()
 }
 
-fn gt_args<'a>(cam: &'a str, out: &'a str) -> Vec<&'a str> {
+pub(crate) fn gt_args<'a>(cam: &'a str, out: &'a str) -> Vec<&'a str> {
     vec![
         "gt",
         "run",
@@ -36,7 +36,7 @@ fn gt_args<'a>(cam: &'a str, out: &'a str) -> Vec<&'a str> {
 }
 
 /// The body of frame `k` of the sequence in `root`, posed in the world from its `smpl/` file.
-fn world_body(
+pub(crate) fn world_body(
     model: &hmdkit::body::smpl::SmplModel,
     root: &Path,
     k: usize,
@@ -50,7 +50,7 @@ fn world_body(
 
 /// A synthetic sequence of `frames` frames (those in `no_pose` without `M_WE`) in a fresh
 /// folder, run through `hmdkit gt run` into `out`; the folder and the camera argument.
-fn ground_truth_of_sequence(
+pub(crate) fn ground_truth_of_sequence(
     frames: usize,
     no_pose: &[usize],
     out: &str,
@@ -64,7 +64,7 @@ fn ground_truth_of_sequence(
 
 /// `hmdkit gt ee3d` of `root/gt` with `root/trajectory.csv` into `root/EE3D/<name>`, plus
 /// `extra`.
-fn gt_ee3d(root: &Path, name: &str, extra: &[&str]) {
+pub(crate) fn gt_ee3d(root: &Path, name: &str, extra: &[&str]) {
     let mut a = vec![
         "gt",
         "ee3d",
@@ -81,7 +81,7 @@ fn gt_ee3d(root: &Path, name: &str, extra: &[&str]) {
     common::hmdkit_ok_in(root, &a);
 }
 
-fn sequence(dir: &Path) -> Sequence {
+pub(crate) fn sequence(dir: &Path) -> Sequence {
     serde_json::from_str(&std::fs::read_to_string(dir.join("sequence.json")).unwrap()).unwrap()
 }
 
@@ -767,7 +767,7 @@ flat.tofile(f'{sys.argv[1]}/want.bin')
 /// projection of the stored joints give the stored `ego_j2d` (so their 2D loss is zero on a
 /// perfect prediction), to 0.02 px beyond 25 deg off-axis, where their inverse polynomial is
 /// accurate; and their frame lookup finds no pose for events after the last frame.
-fn authors_code_agrees_with_the_stored_layout(
+pub(crate) fn authors_code_agrees_with_the_stored_layout(
     py: &str,
     seq: &Path,
     events_in_frames: usize,
@@ -961,56 +961,5 @@ fn killed_gt_run_resumes_to_the_uninterrupted_result() {
     assert_eq!(
         std::fs::read(root.join("killed/sequence.json")).unwrap(),
         std::fs::read(root.join("full/sequence.json")).unwrap()
-    );
-}
-
-/// `--json` on every `gt` subcommand: one JSON object on stdout, saying what was written.
-#[test]
-fn gt_summaries_as_json() {
-    let t = common::tmp();
-    let root = t.path();
-    write_sequence(root, 4, &[]).unwrap();
-    let cam = camera_arg();
-    let json = |args: &[&str]| -> serde_json::Value {
-        let out = common::hmdkit_ok_in(root, args);
-        serde_json::from_str(&out).unwrap_or_else(|e| panic!("{args:?}: {e}\n{out}"))
-    };
-    let mut a = gt_args(&cam, "gt");
-    a.push("--json");
-    let v = json(&a);
-    assert_eq!(v["written"], 4);
-    assert_eq!(v["already_there"], 0);
-    assert_eq!(v["frames"]["of"], 4);
-    assert!(root.join(v["sequence"].as_str().unwrap()).is_file(), "{v}");
-
-    let v = json(&["gt", "merge", "--out", "merged", "gt", "--json"]);
-    assert_eq!(v["frames"], 4);
-    assert_eq!(sequence(&root.join("merged")).frames.len(), 4);
-
-    let v = json(&["gt", "mcap", "--gt", "gt", "-o", "seq.mcap", "--json"]);
-    assert_eq!(v["frames"], 4);
-    assert!(root.join("seq.mcap").is_file());
-
-    let v = json(&[
-        "gt",
-        "ee3d",
-        "--gt",
-        "gt",
-        "--trajectory",
-        "trajectory.csv",
-        "--camera",
-        &cam,
-        "--out",
-        "EE3D",
-        "--name",
-        "seq01",
-        "--json",
-    ]);
-    assert_eq!(v["frames"], 4);
-    assert_eq!(v["split"], "train");
-    assert!(v["events"].is_null());
-    assert!(
-        root.join("EE3D/seq01/synced_local_pose_gt.pickle")
-            .is_file()
     );
 }

@@ -4,6 +4,7 @@
 
 mod common;
 
+mod bad_input;
 mod cli_errors;
 mod detection;
 mod easymocap;
@@ -18,6 +19,8 @@ mod handeye_events;
 mod infer;
 mod intrinsics_events;
 mod intrinsics_synthetic;
+mod json_summaries;
+mod live_input;
 mod live_view;
 mod mask;
 mod ocamcalib_reference;
