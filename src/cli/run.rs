@@ -287,10 +287,9 @@ pub fn run(a: Args) -> Result<()> {
         out = out.with_overlay(dir, sensor)?;
     }
     if let Some(addr) = &a.live {
-        let (with_live, port) = out.with_live(addr, sensor)?;
+        let (with_live, url) = out.with_live(addr, sensor)?;
         out = with_live;
-        let host = addr.rsplit_once(':').map_or(addr.as_str(), |(h, _)| h);
-        eprintln!("live view: ws://{host}:{port} (Foxglove: Open connection, Foxglove WebSocket)");
+        eprintln!("live view: {url} (Foxglove: Open connection, Foxglove WebSocket)");
     }
     let stats = crate::infer::runner::run_stream(source, backend.as_mut(), opts, &mut |w, o| {
         out.write(w, o)

@@ -47,6 +47,8 @@ pub struct LivePose<'a> {
 /// The live view's server and channels.
 pub struct LiveView {
     server: WebSocketServerHandle,
+    /// The host the server listens on, as given.
+    host: String,
     skeleton: Channel<SceneUpdate>,
     lnes: Channel<RawImage>,
     joints2d: Channel<ImageAnnotations>,
@@ -89,15 +91,16 @@ impl LiveView {
             pose: json("/hmdkit/pose", "hmdkit.Pose", POSE_SCHEMA)?,
             stats: json("/hmdkit/stats", "hmdkit.Stats", STATS_SCHEMA)?,
             server,
+            host: host.to_string(),
             poses: 0,
             period: (Instant::now(), 0, Vec::new()),
             _context: context,
         })
     }
 
-    /// The port the server listens on.
-    pub fn port(&self) -> u16 {
-        self.server.port()
+    /// The address clients connect to: `ws://HOST:PORT`, the port the server took.
+    pub fn url(&self) -> String {
+        format!("ws://{}:{}", self.host, self.server.port())
     }
 
     /// Send one pose to every subscribed client.

@@ -82,12 +82,13 @@ impl PoseWriter {
     }
 
     /// Also send every pose to a live view served on `addr` (`host:port`,
-    /// [`crate::export::live`]); `sensor` is the image size of the 2D joints. Returns the port.
-    pub fn with_live(mut self, addr: &str, sensor: (u32, u32)) -> Result<(Self, u16)> {
+    /// [`crate::export::live`]); `sensor` is the image size of the 2D joints. Returns the URL
+    /// clients connect to.
+    pub fn with_live(mut self, addr: &str, sensor: (u32, u32)) -> Result<(Self, String)> {
         let view = crate::export::live::LiveView::start(addr)?;
-        let port = view.port();
+        let url = view.url();
         self.live = Some((view, sensor));
-        Ok((self, port))
+        Ok((self, url))
     }
 
     /// Write one window's pose.

@@ -24,17 +24,25 @@ pub fn rows(path: &Path, text: &str) -> Result<Vec<Row>> {
         .trim(csv::Trim::All)
         .from_reader(text.as_bytes());
     let mut out = Vec::new();
+    let bytes = text.as_bytes();
+    // Line ends counted so far: up to this byte, the line it starts (records come in order,
+    // so each count continues the last instead of rescanning the file).
+    let (mut counted_to, mut line_there) = (0usize, 1u64);
     for record in reader.records() {
         let record = record.with_context(|| format!("{}: not valid CSV", path.display()))?;
         // The line from the record's byte offset. The reader places a record where the one
         // before it ended, before the line end and any blank lines, which are skipped here.
         let line = record.position().map_or(0, |p| {
-            let bytes = text.as_bytes();
-            let mut at = (p.byte() as usize).min(bytes.len());
+            let mut at = (p.byte() as usize).clamp(counted_to, bytes.len());
             while at < bytes.len() && matches!(bytes[at], b'\r' | b'\n') {
                 at += 1;
             }
-            1 + bytes[..at].iter().filter(|&&b| b == b'\n').count() as u64
+            line_there += bytes[counted_to..at]
+                .iter()
+                .filter(|&&b| b == b'\n')
+                .count() as u64;
+            counted_to = at;
+            line_there
         });
         let mut cells: Vec<String> = record.iter().map(str::to_string).collect();
         // A UTF-8 byte-order mark before the first cell, should the reader have kept it.

@@ -63,8 +63,8 @@ pub(crate) fn ground_truth_of_sequence(
 }
 
 /// `hmdkit gt ee3d` of `root/gt` with `root/trajectory.csv` into `root/EE3D/<name>`, plus
-/// `extra`.
-pub(crate) fn gt_ee3d(root: &Path, name: &str, extra: &[&str]) {
+/// `extra`; its stdout.
+pub(crate) fn gt_ee3d(root: &Path, name: &str, extra: &[&str]) -> String {
     let mut a = vec![
         "gt",
         "ee3d",
@@ -78,7 +78,7 @@ pub(crate) fn gt_ee3d(root: &Path, name: &str, extra: &[&str]) {
         name,
     ];
     a.extend_from_slice(extra);
-    common::hmdkit_ok_in(root, &a);
+    common::hmdkit_ok_in(root, &a)
 }
 
 pub(crate) fn sequence(dir: &Path) -> Sequence {

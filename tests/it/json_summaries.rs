@@ -3,7 +3,7 @@
 
 use crate::cli_errors::{fixture_camera, hmdkit, synth_six_boards, target_path};
 use crate::common;
-use crate::gt::{camera_arg, gt_args, sequence};
+use crate::gt::{camera_arg, gt_args, gt_ee3d, sequence};
 use hmdkit::synth::sequence::write_sequence;
 
 /// `intrinsics --json`: one JSON object on stdout and nothing else, its fit statistics those
@@ -145,21 +145,8 @@ fn gt_summaries_as_json() {
     assert_eq!(v["frames"], 4);
     assert!(root.join("seq.mcap").is_file());
 
-    let v = json(&[
-        "gt",
-        "ee3d",
-        "--gt",
-        "gt",
-        "--trajectory",
-        "trajectory.csv",
-        "--camera",
-        &cam,
-        "--out",
-        "EE3D",
-        "--name",
-        "seq01",
-        "--json",
-    ]);
+    let out = gt_ee3d(root, "seq01", &["--camera", &cam, "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}\n{out}"));
     assert_eq!(v["frames"], 4);
     assert_eq!(v["split"], "train");
     assert!(v["events"].is_null());
