@@ -233,6 +233,12 @@ pub fn blur_f32(width: u32, height: u32, v: &mut [f32], sigma: f64) -> Result<()
 
 /// Sample an image through a view map (bilinear; black where the map has no source).
 pub fn remap(img: &GrayImage, map: &ViewMap) -> Result<GrayImage> {
+    remap_with_fill(img, map, 0)
+}
+
+/// [`remap`] with grey level `fill` where the map has no source: a detector searching the
+/// view then sees no edge where the fisheye's field ends.
+pub fn remap_with_fill(img: &GrayImage, map: &ViewMap, fill: u8) -> Result<GrayImage> {
     let (w, h) = (map.width as i32, map.height as i32);
     let xs: Vec<f32> = map
         .src
@@ -254,7 +260,7 @@ pub fn remap(img: &GrayImage, map: &ViewMap) -> Result<GrayImage> {
         &my,
         imgproc::INTER_LINEAR,
         opencv::core::BORDER_CONSTANT,
-        Scalar::all(0.0),
+        Scalar::all(fill as f64),
     )?;
     GrayImage::from_mat(&dst)
 }

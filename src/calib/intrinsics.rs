@@ -85,6 +85,12 @@ pub struct IntrinsicsOptions {
     /// the trail on a patch resampled in the board's frame
     /// ([`crate::target::board_frame::refine_with_trail`]).
     pub trail_fit: bool,
+    /// Where no board was found on an image or a moment's image, look again on pinhole views of
+    /// its textured regions through a first calibration from the views that were found
+    /// ([`super::second_look`]), then calibrate on all. `hmdkit intrinsics` sets it for
+    /// images and leaves it off with the trail fit and for recordings (docs/intrinsics.md
+    /// says why).
+    pub second_look: bool,
 }
 
 impl Default for IntrinsicsOptions {
@@ -100,6 +106,7 @@ impl Default for IntrinsicsOptions {
             bootstrap_resamples: 30,
             board_parts: true,
             trail_fit: false,
+            second_look: true,
         }
     }
 }

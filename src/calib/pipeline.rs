@@ -9,6 +9,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::intrinsics::{Intrinsics, IntrinsicsOptions, View, calibrate};
+use super::second_look::{Missed, second_look};
 use crate::camera::formats::{CameraMeta, Provenance};
 use crate::imageio::{GrayImage, read_gray};
 use crate::target::Target;
@@ -30,6 +31,9 @@ pub struct ImageStatus {
     /// Rows and columns of inner corners found: the target's, or fewer for a part of the board.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub grid: Option<[usize; 2]>,
+    /// Found on the second look, through a first calibration ([`super::second_look`]).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub second_look: bool,
 }
 
 /// Detected views plus per-image status.
@@ -55,6 +59,8 @@ pub struct Timings {
     pub detect_s: f64,
     /// Calibrating.
     pub calibrate_s: f64,
+    /// The first calibration and the second look ([`super::second_look`]), where one ran.
+    pub second_look_s: f64,
 }
 
 /// Image files of a folder (png, jpg, jpeg, bmp, tif, tiff), sorted by name.
@@ -344,6 +350,7 @@ pub fn detect_folder(
             status: st,
             detector: det.map(|d| d.0),
             grid: det.map(|d| d.1),
+            second_look: false,
         });
     }
     Ok(Detections {
@@ -355,6 +362,7 @@ pub fn detect_folder(
             read_s,
             detect_s,
             calibrate_s: 0.0,
+            second_look_s: 0.0,
         },
     })
 }
@@ -428,22 +436,72 @@ pub fn calibrate_folder(
                 .join(", ")
         );
     }
-    let cal = calibrate_detections(&mut det, target, opts, dir)?;
+    let missed: Vec<Missed> = det
+        .status
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.status == "not_found")
+        .map(|(index, _)| Missed::Image {
+            index,
+            path: files[index].clone(),
+            trails: opts.trail_fit,
+        })
+        .collect();
+    let first = look_again(&mut det, &missed, target, opts, dir)?;
+    let cal = calibrate_detections(&mut det, target, opts, dir, first)?;
     Ok((det, cal))
 }
 
-/// Calibrate the detected views and resample them for the uncertainty
-/// ([`super::bootstrap`]); the time goes to `det.timings`. `source` names the input in errors.
+/// With [`IntrinsicsOptions::second_look`] and anything `missed`, calibrate on the views found
+/// and look again ([`second_look`]); the first calibration where that added no view (it is then
+/// the final one), else `None`.
+fn look_again(
+    det: &mut Detections,
+    missed: &[Missed],
+    target: &Target,
+    opts: &IntrinsicsOptions,
+    source: &Path,
+) -> Result<Option<Intrinsics>> {
+    if !opts.second_look || missed.is_empty() {
+        return Ok(None);
+    }
+    let t = std::time::Instant::now();
+    let first = calibrate(
+        &det.views,
+        &target.corners_board(),
+        det.width,
+        det.height,
+        opts,
+    )
+    .with_context(|| format!("{}: calibration failed", source.display()))?;
+    let added = second_look(det, missed, target, &first, opts.board_parts)?;
+    log::info!(
+        "{}: the second look found {added} more board(s) in {} input(s) without one ({:.2} s)",
+        source.display(),
+        missed.len(),
+        t.elapsed().as_secs_f64()
+    );
+    det.timings.second_look_s = t.elapsed().as_secs_f64();
+    Ok((added == 0).then_some(first))
+}
+
+/// Calibrate the detected views (or take `done`, their calibration) and resample them for the
+/// uncertainty ([`super::bootstrap`]); the time goes to `det.timings`. `source` names the
+/// input in errors.
 fn calibrate_detections(
     det: &mut Detections,
     target: &Target,
     opts: &IntrinsicsOptions,
     source: &Path,
+    done: Option<Intrinsics>,
 ) -> Result<Intrinsics> {
     let t = std::time::Instant::now();
     let board = target.corners_board();
-    let mut cal = calibrate(&det.views, &board, det.width, det.height, opts)
-        .with_context(|| format!("{}: calibration failed", source.display()))?;
+    let mut cal = match done {
+        Some(c) => c,
+        None => calibrate(&det.views, &board, det.width, det.height, opts)
+            .with_context(|| format!("{}: calibration failed", source.display()))?,
+    };
     cal.bootstrap =
         super::bootstrap::bootstrap(&cal, &det.views, &board, opts, opts.bootstrap_resamples, 1)?;
     det.timings.calibrate_s = t.elapsed().as_secs_f64();
@@ -568,14 +626,20 @@ pub fn read_recording(path: &Path, sensor: Option<(u32, u32)>, quiet: bool) -> R
 
 /// Find the calibration moments of a recording, make a board image of each
 /// ([`super::event_frames`]) and detect the board on it, in parallel. Views are named
-/// `moment_NNN` (the image at the moment's reference time).
+/// `moment_NNN` (the image at the moment's reference time). Also returns the time spent on
+/// moments and images, and the moments whose image showed no board, for the second look.
 pub fn detect_recording(
     rec: &Recording,
     target: &Target,
     opts: &super::event_frames::EventFrameOptions,
     debug_dir: Option<&Path>,
     quiet: bool,
-) -> Result<(Detections, Vec<super::event_frames::Moment>, f64)> {
+) -> Result<(
+    Detections,
+    Vec<super::event_frames::Moment>,
+    f64,
+    Vec<Missed>,
+)> {
     use super::event_frames::{carries, find_moments, first_flow, reconstruct, reconstruct_from};
     let t0 = std::time::Instant::now();
     let moments = match &opts.slides {
@@ -693,8 +757,16 @@ pub fn detect_recording(
     let mut views = Vec::new();
     let mut status = Vec::new();
     let mut kept = Vec::new();
+    let mut missed = Vec::new();
     for (k, ((m, d), carry)) in made.into_iter().zip(found).zip(carry).enumerate() {
         let name = format!("moment_{k:03}");
+        if let (Some((frames, _)), None, false) = (&m, &d, opts.at_rest) {
+            missed.push(Missed::Moment {
+                index: k,
+                frame: Box::new(frames[0].1.clone()),
+                refine_on_events: opts.refine_on_events,
+            });
+        }
         if let (Some(dir), Some((frames, _))) = (debug_dir, &m) {
             for (at, f) in frames.iter().filter(|_| frames.len() > 1) {
                 let p = dir.join(format!("{name}_at_{:02.0}.png", 100.0 * at));
@@ -717,6 +789,7 @@ pub fn detect_recording(
             status: st.to_string(),
             detector: d.as_ref().map(|d| d.detector),
             grid: d.as_ref().map(|d| [d.grid.0, d.grid.1]),
+            second_look: false,
         });
         if let Some(d) = d {
             let part = d
@@ -764,10 +837,12 @@ pub fn detect_recording(
                 read_s: rec.read_s,
                 detect_s,
                 calibrate_s: 0.0,
+                second_look_s: 0.0,
             },
         },
         kept,
         segment_s + reconstruct_s,
+        missed,
     ))
 }
 
@@ -792,7 +867,7 @@ pub fn detect_in_recording(
     if rec.events.is_empty() {
         bail!("{}: no events in the recording", path.display());
     }
-    let (det, moments, reconstruct_s) =
+    let (det, moments, reconstruct_s, missed) =
         detect_recording(&rec, target, frame_opts, debug_dir, quiet)?;
     let report = RecordingReport {
         first_t_us: rec.events[0].t_us,
@@ -801,6 +876,7 @@ pub fn detect_in_recording(
         stopped: rec.stopped.clone(),
         reconstruct_s,
         moments,
+        missed,
     };
     Ok((det, report))
 }
@@ -843,7 +919,8 @@ pub fn calibrate_moments(
             rec.moments.len()
         );
     }
-    calibrate_detections(det, target, opts, path)
+    let first = look_again(det, &rec.missed, target, opts, path)?;
+    calibrate_detections(det, target, opts, path, first)
 }
 
 /// What calibrating from a recording saw.
@@ -862,4 +939,8 @@ pub struct RecordingReport {
     pub reconstruct_s: f64,
     /// The moments found, in time order.
     pub moments: Vec<super::event_frames::Moment>,
+    /// The moments whose image showed no board, for the second look of
+    /// [`calibrate_moments`].
+    #[serde(skip)]
+    pub missed: Vec<Missed>,
 }

@@ -56,6 +56,56 @@ pub fn perspective(
     })
 }
 
+/// A square pinhole view looking along a ray of the camera: the perspective view
+/// [`perspective`] makes, placed by its direction instead of by angles, with the way back from
+/// its pixels to the fisheye's.
+#[derive(Debug, Clone, Copy)]
+pub struct PinholeLook {
+    /// Camera-from-view rotation: the view's z axis is the look ray.
+    pub rot_camera_from_view: Rotation3<f64>,
+    /// Focal length of the view, pixels.
+    pub f_px: f64,
+    /// Width and height of the view, pixels.
+    pub size: u32,
+}
+
+impl PinholeLook {
+    /// A `size x size` view along `ray` with the full field `fov_deg` across; no roll (the
+    /// view's x axis stays in the camera's x-z plane), so the view is not mirrored and a grid's
+    /// turning sense is the fisheye image's.
+    pub fn along(ray: &Vector3<f64>, fov_deg: f64, size: u32) -> Self {
+        let d = ray.normalize();
+        let yaw = d.x.atan2(d.z);
+        let pitch = d.y.clamp(-1.0, 1.0).asin();
+        let rot_camera_from_view = Rotation3::from_axis_angle(&Vector3::y_axis(), yaw)
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), -pitch);
+        Self {
+            rot_camera_from_view,
+            f_px: 0.5 * size as f64 / (0.5 * fov_deg.to_radians()).tan(),
+            size,
+        }
+    }
+
+    /// The camera-frame ray through view pixel `p`.
+    pub fn ray(&self, p: &Point2<f64>) -> Vector3<f64> {
+        let c = 0.5 * (self.size as f64 - 1.0);
+        self.rot_camera_from_view * Vector3::new((p.x - c) / self.f_px, (p.y - c) / self.f_px, 1.0)
+    }
+
+    /// The fisheye pixel that view pixel `p` shows, through `cam`.
+    pub fn to_camera_px(&self, cam: &dyn CameraModel, p: &Point2<f64>) -> Option<Point2<f64>> {
+        cam.project(&self.ray(p))
+    }
+
+    /// The look-up map of the view through `cam` ([`crate::imageio::remap`] applies it).
+    pub fn map(&self, cam: &dyn CameraModel) -> ViewMap {
+        let me = *self;
+        build(self.size, self.size, cam, move |x, y| {
+            me.ray(&Point2::new(x, y))
+        })
+    }
+}
+
 /// An equirectangular view: longitude (to the right) over `±hfov/2`, latitude (down) over
 /// `±vfov/2`, centred on the optical axis.
 pub fn equirectangular(

@@ -71,6 +71,17 @@ pub struct Args {
     /// per image.
     #[arg(long, requires = "images")]
     trails: bool,
+    /// Look again for the board where it was not found: a first calibration from the views
+    /// found resamples each textured region of such an image (or moment's image) as a pinhole
+    /// view looking at it, where the board's lines are straight, and the boards found there
+    /// (refined on the image itself, kept where the first model explains their corners as well
+    /// as the views found directly) join the final calibration. Default: true for --images,
+    /// false with --trails (on frames with long trails the views it adds, oblique ones near the
+    /// rim, made the model worse in simulation) and for --events (there the boards the first
+    /// look misses are mostly poorly imaged: it found 1 in 29 such moments of 10 simulated
+    /// sessions, for about a second).
+    #[arg(long, value_name = "true|false")]
+    second_look: Option<bool>,
     /// Resamples of the bootstrap over views that gives the reported uncertainty (0: none).
     #[arg(long, default_value_t = IntrinsicsOptions::default().bootstrap_resamples)]
     bootstrap: usize,
@@ -106,6 +117,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         bootstrap_resamples: a.bootstrap,
         board_parts: !a.whole_boards,
         trail_fit: a.trails,
+        second_look: a.second_look.unwrap_or(a.images.is_some() && !a.trails),
         ..Default::default()
     };
     if let Some(d) = &a.debug_dir {
@@ -180,6 +192,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
                 "reconstruct_s": rec.as_ref().map(|r| r.reconstruct_s),
                 "detect_s": det.timings.detect_s,
                 "calibrate_s": det.timings.calibrate_s,
+                "second_look_s": det.timings.second_look_s,
             },
             "recording": rec,
             "vs_truth": vs_truth,
@@ -209,6 +222,18 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         for s in det.status.iter().filter(|s| s.status != "found") {
             println!("  {}: {}", s.image, s.status);
         }
+    }
+    let again: Vec<&str> = det
+        .status
+        .iter()
+        .filter(|s| s.second_look)
+        .map(|s| s.image.as_str())
+        .collect();
+    if !again.is_empty() {
+        println!(
+            "  found on the second look, through a first calibration: {}",
+            again.join(", ")
+        );
     }
     for v in cal.views.iter().filter(|v| !v.used) {
         println!(
@@ -264,12 +289,19 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     );
     match &rec {
         Some(r) => println!(
-            "time: decode {:.2} s, moments and images {:.2} s, detect {:.2} s, calibrate {:.2} s",
-            det.timings.read_s, r.reconstruct_s, det.timings.detect_s, det.timings.calibrate_s
+            "time: decode {:.2} s, moments and images {:.2} s, detect {:.2} s, second look {:.2} s, calibrate {:.2} s",
+            det.timings.read_s,
+            r.reconstruct_s,
+            det.timings.detect_s,
+            det.timings.second_look_s,
+            det.timings.calibrate_s
         ),
         None => println!(
-            "time: read {:.2} s, detect {:.2} s, calibrate {:.2} s",
-            det.timings.read_s, det.timings.detect_s, det.timings.calibrate_s
+            "time: read {:.2} s, detect {:.2} s, second look {:.2} s, calibrate {:.2} s",
+            det.timings.read_s,
+            det.timings.detect_s,
+            det.timings.second_look_s,
+            det.timings.calibrate_s
         ),
     }
     if let Some(cmp) = vs_truth {

@@ -3,6 +3,7 @@
 pub mod board_frame;
 pub mod detect;
 pub mod part;
+pub mod through_model;
 
 use std::path::Path;
 

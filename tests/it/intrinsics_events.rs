@@ -396,7 +396,7 @@ fn odd_streams_never_panic() {
         let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             detect_recording(&rec, &target, &opts, None, true)
         }));
-        let (det, _, _) = r
+        let (det, _, _, _) = r
             .unwrap_or_else(|_| panic!("{name}: panicked"))
             .unwrap_or_else(|e| panic!("{name}: {e:#}"));
         assert!(det.views.is_empty(), "{name}: a board in no board");

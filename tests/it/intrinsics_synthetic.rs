@@ -99,6 +99,8 @@ fn calibrate_set(dir: &std::path::Path, trails: bool) -> (hmdkit::calib::ModelCo
         &IntrinsicsOptions {
             bootstrap_resamples: 0,
             trail_fit: trails,
+            // As `hmdkit intrinsics` runs: the second look on plain images only.
+            second_look: !trails,
             ..IntrinsicsOptions::default()
         },
         None,
@@ -477,11 +479,13 @@ fn close_ups_with_part_of_the_board_are_found_and_used() {
             cmp.mean_px,
             cmp.max_px
         );
-        (det.views.len(), cal, cmp)
+        // Views the first look found: the second look may add more of either kind.
+        let again = det.status.iter().filter(|s| s.second_look).count();
+        (det.views.len(), det.views.len() - again, cal, cmp)
     };
-    let (n_with, cal, with) = calibrate_with(true);
-    let (n_without, _, without) = calibrate_with(false);
-    assert_eq!(n_with, n_without + parts);
+    let (n_with, first_with, cal, with) = calibrate_with(true);
+    let (_, first_without, _, without) = calibrate_with(false);
+    assert_eq!(first_with, first_without + parts);
     assert!(cal.views.iter().filter(|v| v.used).count() >= n_with - 2);
     assert!(with.max_px <= 0.3 && with.mean_px <= 0.12, "{with:?}");
     assert!(without.max_px <= 0.3, "{without:?}");

@@ -26,6 +26,7 @@ mod mask;
 mod ocamcalib_reference;
 mod pnp;
 mod real_fisheye2;
+mod second_look;
 mod smpl;
 mod track;
 mod undistort;

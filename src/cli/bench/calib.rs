@@ -202,7 +202,11 @@ pub(super) fn bench_raw_session(
         dir.path(),
         quiet,
     )?;
-    let iopts = IntrinsicsOptions::default();
+    // As `intrinsics --events` runs by default: without the second look.
+    let iopts = IntrinsicsOptions {
+        second_look: false,
+        ..IntrinsicsOptions::default()
+    };
     let fo = EventFrameOptions::default();
     let (mut dec, mut wall, mut read, mut images, mut det, mut cal) =
         (vec![], vec![], vec![], vec![], vec![], vec![]);
