@@ -1,6 +1,6 @@
 //! Vertex positions of mesh files, for vertex sequences given one mesh per frame: OBJ (`v`
-//! lines) and PLY (ASCII or binary little/big endian; the `x y z` properties of the `vertex`
-//! element). Faces are not read: the model file gives them.
+//! lines) and PLY (ASCII or binary little/big endian, read by `ply-rs-bw`; the `x y z`
+//! properties of the `vertex` element). Faces are not used: the model file gives them.
 
 use std::path::Path;
 
@@ -49,125 +49,58 @@ fn obj(bytes: &[u8]) -> Result<Vec<Point3<f64>>> {
     Ok(out)
 }
 
+/// The `vertex` element's `x y z` through `ply-rs-bw` (every PLY encoding and property type);
+/// a vertex count the file's bytes cannot hold is refused before anything is read.
 fn ply(bytes: &[u8]) -> Result<Vec<Point3<f64>>> {
-    let end = bytes
-        .windows(11)
-        .position(|w| w == b"end_header\n")
-        .context("no end_header")?;
-    let header = std::str::from_utf8(&bytes[..end]).context("the header is not text")?;
-    let body = &bytes[end + 11..];
-    let mut lines = header.lines();
-    ensure!(lines.next() == Some("ply"), "not a PLY file");
-    let (mut format, mut count, mut props, mut in_vertex, mut seen_vertex) =
-        (String::new(), 0usize, Vec::<String>::new(), false, false);
-    for l in lines {
-        let t: Vec<&str> = l.split_whitespace().collect();
-        match t.as_slice() {
-            ["format", f, ..] => format = f.to_string(),
-            ["element", name, n] => {
-                ensure!(
-                    !seen_vertex || in_vertex || *name != "vertex",
-                    "two vertex elements"
-                );
-                in_vertex = *name == "vertex";
-                if in_vertex {
-                    ensure!(!seen_vertex, "the vertex element must come first");
-                    count = n.parse().context("a bad vertex count")?;
-                    seen_vertex = true;
-                } else if !seen_vertex {
-                    bail!("the vertex element must come first");
-                }
-            }
-            ["property", "list", ..] if in_vertex => bail!("list properties in the vertex element"),
-            ["property", ty, name] if in_vertex => props.push(format!("{ty} {name}")),
-            _ => {}
-        }
-    }
-    let names: Vec<&str> = props
+    use ply_rs_bw::parser::Parser;
+    use ply_rs_bw::ply::{DefaultElement, Property};
+    let parser = Parser::<DefaultElement>::new();
+    let mut reader = std::io::Cursor::new(bytes);
+    let header = parser
+        .read_header(&mut reader)
+        .map_err(|e| anyhow::anyhow!("not a readable PLY header: {e}"))?;
+    let declared = header
+        .elements
+        .get("vertex")
+        .context("no vertex element")?
+        .count;
+    let body = bytes.len() - (reader.position() as usize).min(bytes.len());
+    ensure!(
+        declared <= body,
+        "{declared} vertices declared, the file is truncated ({body} bytes after the header)"
+    );
+    let mut payload = parser
+        .read_payload(&mut reader, &header)
+        .map_err(|e| anyhow::anyhow!("the PLY body: {e}"))?;
+    let vertices = payload.shift_remove("vertex").unwrap_or_default();
+    ensure!(
+        vertices.len() == declared,
+        "{declared} vertices declared, {} read",
+        vertices.len()
+    );
+    let coord = |v: &DefaultElement, k: &str| -> Result<f64> {
+        Ok(
+            match v
+                .get(k)
+                .with_context(|| format!("no vertex property {k}"))?
+            {
+                Property::Char(x) => *x as f64,
+                Property::UChar(x) => *x as f64,
+                Property::Short(x) => *x as f64,
+                Property::UShort(x) => *x as f64,
+                Property::Int(x) => *x as f64,
+                Property::UInt(x) => *x as f64,
+                Property::Float(x) => *x as f64,
+                Property::Double(x) => *x,
+                _ => bail!("vertex property {k} is a list"),
+            },
+        )
+    };
+    let out: Vec<Point3<f64>> = vertices
         .iter()
-        .map(|p| p.split(' ').nth(1).unwrap_or(""))
-        .collect();
-    let idx = |n: &str| {
-        names
-            .iter()
-            .position(|x| *x == n)
-            .with_context(|| format!("no vertex property {n}"))
-    };
-    let (ix, iy, iz) = (idx("x")?, idx("y")?, idx("z")?);
-    let size = |ty: &str| -> Result<usize> {
-        Ok(match ty {
-            "char" | "uchar" | "int8" | "uint8" => 1,
-            "short" | "ushort" | "int16" | "uint16" => 2,
-            "int" | "uint" | "float" | "int32" | "uint32" | "float32" => 4,
-            "double" | "float64" => 8,
-            t => bail!("unknown property type {t}"),
-        })
-    };
-    // The declared count is the file's word: reserve no more than its bytes can hold.
-    let mut out = Vec::with_capacity(count.min(body.len()));
-    match format.as_str() {
-        "ascii" => {
-            let text = std::str::from_utf8(body).context("the body is not text")?;
-            let mut rows = text.lines().filter(|l| !l.trim().is_empty());
-            for i in 0..count {
-                let r: Vec<f64> = rows
-                    .next()
-                    .with_context(|| format!("{count} vertices declared, {i} found"))?
-                    .split_whitespace()
-                    .map(|s| s.parse::<f64>())
-                    .collect::<std::result::Result<_, _>>()
-                    .with_context(|| format!("vertex {i}: not numbers"))?;
-                ensure!(
-                    r.len() >= props.len(),
-                    "vertex {i}: {} values, {} properties",
-                    r.len(),
-                    props.len()
-                );
-                out.push(Point3::new(r[ix], r[iy], r[iz]));
-            }
-        }
-        f @ ("binary_little_endian" | "binary_big_endian") => {
-            let le = f == "binary_little_endian";
-            let types: Vec<&str> = props
-                .iter()
-                .map(|p| p.split(' ').next().unwrap_or(""))
-                .collect();
-            let sizes: Vec<usize> = types.iter().map(|t| size(t)).collect::<Result<_>>()?;
-            let stride: usize = sizes.iter().sum();
-            ensure!(
-                count.checked_mul(stride).is_some_and(|n| body.len() >= n),
-                "{count} vertices declared, the file is truncated"
-            );
-            let read = |at: usize, k: usize| -> f64 {
-                let off: usize = sizes[..k].iter().sum();
-                let b = &body[at * stride + off..][..sizes[k]];
-                macro_rules! num {
-                    ($t:ty) => {{
-                        let a: [u8; std::mem::size_of::<$t>()] = b.try_into().expect("size");
-                        (if le {
-                            <$t>::from_le_bytes(a)
-                        } else {
-                            <$t>::from_be_bytes(a)
-                        }) as f64
-                    }};
-                }
-                match types[k] {
-                    "float" | "float32" => num!(f32),
-                    "double" | "float64" => num!(f64),
-                    "int" | "int32" => num!(i32),
-                    "uint" | "uint32" => num!(u32),
-                    "short" | "int16" => num!(i16),
-                    "ushort" | "uint16" => num!(u16),
-                    "char" | "int8" => num!(i8),
-                    _ => num!(u8),
-                }
-            };
-            for i in 0..count {
-                out.push(Point3::new(read(i, ix), read(i, iy), read(i, iz)));
-            }
-        }
-        f => bail!("unknown PLY format {f:?}"),
-    }
+        .map(|v| Ok(Point3::new(coord(v, "x")?, coord(v, "y")?, coord(v, "z")?)))
+        .collect::<Result<_>>()?;
+    ensure!(!out.is_empty(), "no vertices");
     Ok(out)
 }
 

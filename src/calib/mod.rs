@@ -12,6 +12,7 @@ pub mod model;
 pub mod pipeline;
 pub mod pnp;
 pub mod report;
+pub mod report_html;
 pub mod second_look;
 pub mod track;
 pub mod trajectory;

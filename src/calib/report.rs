@@ -1,5 +1,6 @@
 //! The PNG report of an intrinsic calibration: per-image error bars, residual scatter, and
-//! corner coverage over the image. Drawn with OpenCV (no font files needed).
+//! corner coverage over the image. Drawn with OpenCV (no font files needed). The HTML report
+//! beside it ([`super::report_html`]) names each image under its bar and holds the figures.
 
 use std::path::Path;
 
@@ -40,8 +41,15 @@ fn line(m: &mut Mat, a: (i32, i32), b: (i32, i32), c: Scalar, t: i32) -> Result<
     Ok(())
 }
 
-/// Write the report PNG (atomically).
+/// Write the report PNG (atomically), and the HTML report beside it (`path` with the extension
+/// `html`, [`super::report_html`]).
 pub fn write_report(path: &Path, cal: &Intrinsics, views: &[View]) -> Result<()> {
+    write_png_report(path, cal, views)?;
+    super::report_html::write_html_report(&path.with_extension("html"), cal, views)
+}
+
+/// The report PNG alone.
+fn write_png_report(path: &Path, cal: &Intrinsics, views: &[View]) -> Result<()> {
     let mut m = Mat::new_rows_cols_with_default(H, W, CV_8UC3, Scalar::all(255.0))?;
     let blue = Scalar::new(200.0, 90.0, 30.0, 0.0);
     let red = Scalar::new(40.0, 40.0, 220.0, 0.0);
@@ -80,6 +88,17 @@ pub fn write_report(path: &Path, cal: &Intrinsics, views: &[View]) -> Result<()>
     line(&mut m, (x0, y0), (x0, y0 + ph), grey, 1)?;
     text(&mut m, &format!("{ymax:.2}"), x0 - 50, y0 + 5, 0.4)?;
     text(&mut m, "0", x0 - 15, y0 + ph, 0.4)?;
+    text(&mut m, "px", x0 - 35, y0 + ph / 2, 0.4)?;
+    text(
+        &mut m,
+        &format!(
+            "image 1..{} in input order (named in the HTML report)",
+            cal.views.len()
+        ),
+        x0,
+        y0 + ph + 22,
+        0.4,
+    )?;
     let n = cal.views.len().max(1) as i32;
     let bw = (pw / n).max(2);
     for (i, v) in cal.views.iter().enumerate() {

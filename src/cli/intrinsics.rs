@@ -85,7 +85,8 @@ pub struct Args {
     /// Resamples of the bootstrap over views that gives the reported uncertainty (0: none).
     #[arg(long, default_value_t = IntrinsicsOptions::default().bootstrap_resamples)]
     bootstrap: usize,
-    /// Report PNG (default: <out stem>_report.png beside the output).
+    /// Report PNG (default: <out stem>_report.png beside the output); the HTML report, with
+    /// every image named and the figures in a table, is written beside it (`.html`).
     #[arg(long)]
     report: Option<PathBuf>,
     /// Write detection overlays here.

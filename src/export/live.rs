@@ -6,7 +6,9 @@
 //! - `/pose/lnes`: `foxglove.RawImage` (protobuf, `rgb8`, ON red and OFF blue), the window's
 //!   LNES frame; `/pose/joints2d`: `foxglove.ImageAnnotations` on it (with `--calib`);
 //! - `/hmdkit/pose`: `{t_us, events, j3d}` as JSON, what the pose file holds, for scripts;
-//! - `/hmdkit/stats`: `{poses_per_s, latency_ms, poses}` as JSON once a second, for a plot.
+//! - `/hmdkit/stats`: `{poses_per_s, latency_ms, poses, dropped_windows}` as JSON once a
+//!   second, for a plot (`dropped_windows`: windows left out so far because inference was
+//!   behind).
 //!
 //! Logging costs nothing while no client subscribes; a slow client cannot hold `run` back
 //! (the SDK queues per client and drops).
@@ -23,7 +25,7 @@ use super::messages;
 /// The JSON Schema of `/hmdkit/pose`.
 const POSE_SCHEMA: &str = r#"{"type":"object","properties":{"t_us":{"type":"integer"},"events":{"type":"integer"},"j3d":{"type":"array","items":{"type":"array","items":{"type":"number"}}}}}"#;
 /// The JSON Schema of `/hmdkit/stats`.
-const STATS_SCHEMA: &str = r#"{"type":"object","properties":{"poses_per_s":{"type":"number"},"latency_ms":{"type":"number"},"poses":{"type":"integer"}}}"#;
+const STATS_SCHEMA: &str = r#"{"type":"object","properties":{"poses_per_s":{"type":"number"},"latency_ms":{"type":"number"},"poses":{"type":"integer"},"dropped_windows":{"type":"integer"}}}"#;
 
 /// A joint's pixel `(u, v)`, `None` where it does not project.
 pub type Joint2d = Option<[f64; 2]>;
@@ -42,6 +44,8 @@ pub struct LivePose<'a> {
     pub lnes: (&'a [f32], (u32, u32)),
     /// From the window being ready to now, milliseconds.
     pub latency_ms: f64,
+    /// Windows dropped so far because inference was behind.
+    pub dropped_windows: u64,
 }
 
 /// The live view's server and channels.
@@ -112,6 +116,7 @@ impl LiveView {
             j2d,
             lnes: (lnes, (fw, fh)),
             latency_ms,
+            dropped_windows,
         } = p;
         let t_ns = u64::try_from(t_us).unwrap_or(0).saturating_mul(1000);
         let joints: Vec<Option<[f64; 3]>> = j3d.iter().map(|j| Some(*j)).collect();
@@ -144,6 +149,7 @@ impl LiveView {
                 "poses_per_s": *n as f64 / dt,
                 "latency_ms": crate::util::median(latencies),
                 "poses": self.poses,
+                "dropped_windows": dropped_windows,
             });
             self.stats.log_with_meta(
                 stats.to_string().as_bytes(),

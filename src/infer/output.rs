@@ -153,6 +153,7 @@ impl PoseWriter {
                 j2d: j2d.as_deref().map(|j| (j, *sensor)),
                 lnes: (&w.lnes, (fw, fh)),
                 latency_ms: w.ready.elapsed().as_secs_f64() * 1e3,
+                dropped_windows: w.dropped_before,
             });
         }
         if let Some(m) = &mut self.mcap {

@@ -120,6 +120,8 @@ pub struct Window {
     pub lnes: Vec<f32>,
     /// When the reader finished the window.
     pub ready: Instant,
+    /// Windows dropped before this one because inference was behind (real time only).
+    pub dropped_before: u64,
 }
 
 /// What a run did.
@@ -211,6 +213,7 @@ fn read_windows(
             last_event_us: events[events.len() - 1].t_us,
             lnes,
             ready: Instant::now(),
+            dropped_before: end.dropped,
         };
         if opts.realtime || opts.live {
             match tx.try_send(w) {

@@ -76,13 +76,14 @@ fn live_view_serves_poses_to_a_foxglove_websocket_client() {
     let subscribe = serde_json::json!({"op": "subscribe", "subscriptions": [
         {"id": 1, "channelId": channels["/hmdkit/pose"]["id"]},
         {"id": 2, "channelId": channels["/pose/skeleton"]["id"]},
+        {"id": 3, "channelId": channels["/hmdkit/stats"]["id"]},
     ]});
     ws.send(Message::Text(subscribe.to_string().into()))
         .unwrap();
 
     // Message data: opcode 1, subscription id (u32), log time (u64, ns), payload.
-    let (mut got_poses, mut got_scenes) = (Vec::new(), 0);
-    while got_poses.len() < 10 || got_scenes < 10 {
+    let (mut got_poses, mut got_scenes, mut got_stats) = (Vec::new(), 0, Vec::new());
+    while got_poses.len() < 10 || got_scenes < 10 || got_stats.is_empty() {
         let Ok(msg) = ws.read() else { break };
         let Message::Binary(b) = msg else { continue };
         assert_eq!(b[0], 1, "message data");
@@ -98,6 +99,7 @@ fn live_view_serves_poses_to_a_foxglove_websocket_client() {
                 assert_eq!(entity.lines[0].points.len(), 2 * 15, "15 bones");
                 got_scenes += 1;
             }
+            3 => got_stats.push(serde_json::from_slice::<serde_json::Value>(payload).unwrap()),
             other => panic!("subscription {other}"),
         }
     }
@@ -110,6 +112,12 @@ fn live_view_serves_poses_to_a_foxglove_websocket_client() {
         "{} poses, {got_scenes} scenes",
         got_poses.len()
     );
+    // Once a second: rate, latency, poses so far and windows dropped so far.
+    let st = got_stats.first().expect("a stats message after a second");
+    assert!(st["poses_per_s"].as_f64().unwrap() > 0.0, "{st}");
+    assert!(st["latency_ms"].as_f64().unwrap() >= 0.0, "{st}");
+    assert!(st["poses"].as_u64().unwrap() >= 1, "{st}");
+    assert!(st["dropped_windows"].as_u64().is_some(), "{st}");
     // Each pose received live is the pose file's line of the same window.
     let file: Vec<serde_json::Value> = std::fs::read_to_string(&poses)
         .unwrap()

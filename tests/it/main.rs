@@ -26,6 +26,7 @@ mod mask;
 mod ocamcalib_reference;
 mod pnp;
 mod real_fisheye2;
+mod report_html;
 mod second_look;
 mod smpl;
 mod track;
