@@ -13,6 +13,8 @@ pub mod error;
 pub mod eval;
 pub mod events;
 pub mod export;
+pub mod extrinsics;
+pub mod geometry;
 pub mod gt;
 pub mod imageio;
 pub mod infer;

@@ -446,7 +446,7 @@ fn world_to_camera<'py>(
             *v = m[[r, c]];
         }
     }
-    let iso = hmdkit::util::geometry::rows_to_iso(&rows);
+    let iso = hmdkit::geometry::rows_to_iso(&rows);
     let w = joints_world.as_array();
     if w.ncols() != 3 {
         return Err(PyValueError::new_err(

@@ -128,9 +128,8 @@ trait Person: serde::de::DeserializeOwned {
 /// Person `id` (or the first when `None`) of the frame file `path`; `layout` describes the
 /// file (e.g. `smpl file ([{id, ...}])`) in the error when it does not parse.
 fn read_person<T: Person>(path: &Path, id: Option<i64>, layout: &str) -> Result<T> {
-    let p = path.display();
     let people: Vec<T> = serde_json::from_str(&crate::error::read_text(path)?)
-        .with_context(|| format!("{p}: not an EasyMocap {layout}"))?;
+        .with_context(|| format!("not an EasyMocap {layout}"))?;
     let person = match id {
         Some(id) => people.into_iter().find(|k| k.id() == id),
         None => people.into_iter().next(),
@@ -138,20 +137,26 @@ fn read_person<T: Person>(path: &Path, id: Option<i64>, layout: &str) -> Result<
     match person {
         Some(k) => Ok(k),
         None => bail!(
-            "{p}: no person{}",
+            "no person{}",
             id.map(|i| format!(" with id {i}")).unwrap_or_default()
         ),
     }
 }
 
 /// The person `id` (or the first person when `None`) of an `smpl/%06d.json` file.
-pub fn read_smpl(path: &Path, id: Option<i64>) -> Result<SmplParams> {
-    let p = path.display();
+pub fn read_smpl(
+    path: &Path,
+    id: Option<i64>,
+) -> std::result::Result<SmplParams, crate::error::FileError> {
+    read_smpl_inner(path, id).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_smpl_inner(path: &Path, id: Option<i64>) -> Result<SmplParams> {
     let s: SmplParams = read_person(path, id, "smpl file ([{id, Rh, Th, poses, shapes}])")?;
-    s.check_finite().with_context(|| p.to_string())?;
-    s.pose24().with_context(|| p.to_string())?;
-    s.rh().with_context(|| p.to_string())?;
-    s.th().with_context(|| p.to_string())?;
+    s.check_finite()?;
+    s.pose24()?;
+    s.rh()?;
+    s.th()?;
     Ok(s)
 }
 
@@ -168,8 +173,14 @@ struct Keypoints {
 
 /// The 3D keypoints of person `id` (or the first) in a `keypoints3d/%06d.json` file: joints
 /// with confidence 0 (or non-finite coordinates) are `None`.
-pub fn read_keypoints3d(path: &Path, id: Option<i64>) -> Result<Vec<Option<Point3<f64>>>> {
-    let p = path.display();
+pub fn read_keypoints3d(
+    path: &Path,
+    id: Option<i64>,
+) -> std::result::Result<Vec<Option<Point3<f64>>>, crate::error::FileError> {
+    read_keypoints3d_inner(path, id).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_keypoints3d_inner(path: &Path, id: Option<i64>) -> Result<Vec<Option<Point3<f64>>>> {
     let k: Keypoints = read_person(path, id, "keypoints3d file ([{id, keypoints3d}])")?;
     k.keypoints3d
         .iter()
@@ -177,7 +188,7 @@ pub fn read_keypoints3d(path: &Path, id: Option<i64>) -> Result<Vec<Option<Point
         .map(|(j, r)| {
             ensure!(
                 r.len() >= 3,
-                "{p}: keypoint {j} has {} numbers, expected 4",
+                "keypoint {j} has {} numbers, expected 4",
                 r.len()
             );
             let conf = r.get(3).copied().unwrap_or(1.0);
@@ -210,8 +221,14 @@ struct Vertices {
 
 /// The world-frame vertices of person `id` (or the first) in an EasyMocap `vertices/%06d.json`
 /// file (`[{"id", "vertices": V x 3}]`).
-pub fn read_vertices(path: &Path, id: Option<i64>) -> Result<Vec<Point3<f64>>> {
-    let p = path.display();
+pub fn read_vertices(
+    path: &Path,
+    id: Option<i64>,
+) -> std::result::Result<Vec<Point3<f64>>, crate::error::FileError> {
+    read_vertices_inner(path, id).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_vertices_inner(path: &Path, id: Option<i64>) -> Result<Vec<Point3<f64>>> {
     let k: Vertices = read_person(path, id, "vertices file ([{id, vertices}])")?;
     k.vertices
         .iter()
@@ -219,7 +236,7 @@ pub fn read_vertices(path: &Path, id: Option<i64>) -> Result<Vec<Point3<f64>>> {
         .map(|(j, r)| {
             ensure!(
                 r.len() == 3 && r.iter().all(|x| x.is_finite()),
-                "{p}: vertex {j} is not 3 finite numbers"
+                "vertex {j} is not 3 finite numbers"
             );
             Ok(Point3::new(r[0], r[1], r[2]))
         })

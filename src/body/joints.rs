@@ -52,7 +52,10 @@ impl JointTable {
 }
 
 /// Read joints by extension: `.bvh`, `.csv` or `.npy`.
-pub fn read_joints(path: &Path, units: Units) -> Result<JointTable> {
+pub fn read_joints(
+    path: &Path,
+    units: Units,
+) -> std::result::Result<JointTable, crate::error::FileError> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -62,21 +65,30 @@ pub fn read_joints(path: &Path, units: Units) -> Result<JointTable> {
         "bvh" => read_bvh(path)?,
         "csv" => read_csv(path)?,
         "npy" => read_npy(path)?,
-        e => bail!("{}: joints as .bvh, .csv or .npy, not .{e}", path.display()),
+        _ => {
+            return Err(crate::error::FileError::UnknownType {
+                path: path.to_path_buf(),
+                what: "joints",
+                hint: "joints are read from .bvh, .csv or .npy files",
+            });
+        }
     };
     Ok(t.with_units(units))
 }
 
 /// CSV: a header `frame,<name>_x,<name>_y,<name>_z,...`, then one row per frame; empty or
 /// NaN cells mark a missing joint.
-pub fn read_csv(path: &Path) -> Result<JointTable> {
-    let p = path.display();
+pub fn read_csv(path: &Path) -> std::result::Result<JointTable, crate::error::FileError> {
+    read_csv_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_csv_inner(path: &Path) -> Result<JointTable> {
     let rows = crate::util::csv::read_rows(path)?;
     let mut rows = rows.iter();
     let header = rows.next().map(|r| r.cells.as_slice()).unwrap_or_default();
     ensure!(
         header.len() >= 4 && (header.len() - 1).is_multiple_of(3),
-        "{p}: the header must be frame, then x, y, z columns per joint"
+        "the header must be frame, then x, y, z columns per joint"
     );
     let names: Vec<String> = header[1..]
         .chunks(3)
@@ -87,7 +99,7 @@ pub fn read_csv(path: &Path) -> Result<JointTable> {
         let cells = &row.cells;
         ensure!(
             cells.len() == header.len(),
-            "{p}: line {} has {} cells, the header {}",
+            "line {} has {} cells, the header {}",
             row.line,
             cells.len(),
             header.len()
@@ -110,24 +122,27 @@ pub fn read_csv(path: &Path) -> Result<JointTable> {
 
 /// NPY: `frames x joints x 3` (any float dtype); NaN marks a missing joint. Joints are named
 /// by index.
-pub fn read_npy(path: &Path) -> Result<JointTable> {
-    let p = path.display();
+pub fn read_npy(path: &Path) -> std::result::Result<JointTable, crate::error::FileError> {
+    read_npy_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_npy_inner(path: &Path) -> Result<JointTable> {
     let bytes = crate::error::read_bytes(path)?;
-    let f = npyz::NpyFile::new(&bytes[..]).with_context(|| format!("{p}: not a .npy file"))?;
+    let f = npyz::NpyFile::new(&bytes[..]).context("not a .npy file")?;
     let shape: Vec<usize> = f.shape().iter().map(|s| *s as usize).collect();
     ensure!(
         shape.len() == 3 && shape[2] == 3,
-        "{p}: shape {shape:?}, expected (frames, joints, 3)"
+        "shape {shape:?}, expected (frames, joints, 3)"
     );
     ensure!(
         f.order() == npyz::Order::C,
-        "{p}: Fortran-ordered arrays are not supported here"
+        "Fortran-ordered arrays are not supported here"
     );
     let data: Vec<f64> = match f.into_vec::<f64>() {
         Ok(v) => v,
         Err(_) => npyz::NpyFile::new(&bytes[..])?
             .into_vec::<f32>()
-            .with_context(|| format!("{p}: not a float array"))?
+            .context("not a float array")?
             .into_iter()
             .map(f64::from)
             .collect(),
@@ -159,8 +174,11 @@ struct BvhJoint {
 
 /// BVH: the hierarchy, then forward kinematics of every frame (rotation channels in degrees,
 /// applied in the listed order). End sites are joints named `<parent>_end`.
-pub fn read_bvh(path: &Path) -> Result<JointTable> {
-    let p = path.display();
+pub fn read_bvh(path: &Path) -> std::result::Result<JointTable, crate::error::FileError> {
+    read_bvh_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_bvh_inner(path: &Path) -> Result<JointTable> {
     let text = crate::error::read_text(path)?;
     let mut tok = text.split_whitespace().peekable();
     let mut joints: Vec<BvhJoint> = Vec::new();
@@ -168,21 +186,19 @@ pub fn read_bvh(path: &Path) -> Result<JointTable> {
     let mut pending: Option<(String, Option<usize>)> = None;
     let num = |s: Option<&str>| -> Result<f64> {
         s.and_then(|s| s.parse::<f64>().ok())
-            .with_context(|| format!("{p}: a number was expected in the hierarchy"))
+            .context("a number was expected in the hierarchy")
     };
     ensure!(
         tok.next() == Some("HIERARCHY"),
-        "{p}: not a BVH file (no HIERARCHY)"
+        "not a BVH file (no HIERARCHY)"
     );
     loop {
         let Some(t) = tok.next() else {
-            bail!("{p}: the file ends inside the hierarchy");
+            bail!("the file ends inside the hierarchy");
         };
         match t {
             "ROOT" | "JOINT" => {
-                let name = tok
-                    .next()
-                    .with_context(|| format!("{p}: a joint without a name"))?;
+                let name = tok.next().context("a joint without a name")?;
                 pending = Some((name.to_string(), stack.last().copied()));
             }
             "End" => {
@@ -195,9 +211,7 @@ pub fn read_bvh(path: &Path) -> Result<JointTable> {
                 pending = Some((name, parent));
             }
             "{" => {
-                let (name, parent) = pending
-                    .take()
-                    .with_context(|| format!("{p}: '{{' without a joint"))?;
+                let (name, parent) = pending.take().context("'{' without a joint")?;
                 joints.push(BvhJoint {
                     name,
                     parent,
@@ -207,58 +221,50 @@ pub fn read_bvh(path: &Path) -> Result<JointTable> {
                 stack.push(joints.len() - 1);
             }
             "}" => {
-                stack
-                    .pop()
-                    .with_context(|| format!("{p}: unbalanced '}}'"))?;
+                stack.pop().context("unbalanced '}'")?;
             }
             "OFFSET" => {
-                let j = *stack
-                    .last()
-                    .with_context(|| format!("{p}: OFFSET outside a joint"))?;
+                let j = *stack.last().context("OFFSET outside a joint")?;
                 joints[j].offset =
                     Vector3::new(num(tok.next())?, num(tok.next())?, num(tok.next())?);
             }
             "CHANNELS" => {
-                let j = *stack
-                    .last()
-                    .with_context(|| format!("{p}: CHANNELS outside a joint"))?;
+                let j = *stack.last().context("CHANNELS outside a joint")?;
                 let n = num(tok.next())? as usize;
                 for _ in 0..n {
-                    let c = tok
-                        .next()
-                        .with_context(|| format!("{p}: too few channel names"))?;
+                    let c = tok.next().context("too few channel names")?;
                     joints[j].channels.push(c.to_ascii_lowercase());
                 }
             }
             "MOTION" => break,
-            other => bail!("{p}: unexpected '{other}' in the hierarchy"),
+            other => bail!("unexpected '{other}' in the hierarchy"),
         }
     }
     ensure!(
         stack.is_empty() && !joints.is_empty(),
-        "{p}: unbalanced hierarchy"
+        "unbalanced hierarchy"
     );
     ensure!(
         tok.next() == Some("Frames:"),
-        "{p}: 'Frames:' expected after MOTION"
+        "'Frames:' expected after MOTION"
     );
     let n = num(tok.next())? as usize;
     ensure!(
         tok.next() == Some("Frame") && tok.next() == Some("Time:"),
-        "{p}: 'Frame Time:' expected"
+        "'Frame Time:' expected"
     );
     num(tok.next())?;
     let per_frame: usize = joints.iter().map(|j| j.channels.len()).sum();
     let values: Vec<f64> = tok
         .map(|s| {
             s.parse::<f64>()
-                .with_context(|| format!("{p}: motion value {s:?} is not a number"))
+                .with_context(|| format!("motion value {s:?} is not a number"))
         })
         .collect::<Result<_>>()?;
     ensure!(
         n.checked_mul(per_frame)
             .is_some_and(|need| values.len() >= need),
-        "{p}: {n} frames of {per_frame} channels need {n} x {per_frame} values, the file has {}",
+        "{n} frames of {per_frame} channels need {n} x {per_frame} values, the file has {}",
         values.len()
     );
     let mut frames = Vec::with_capacity(n);
@@ -284,7 +290,7 @@ pub fn read_bvh(path: &Path) -> Result<JointTable> {
                     "zrotation" => {
                         r *= Rotation3::from_axis_angle(&Vector3::z_axis(), v.to_radians())
                     }
-                    other => bail!("{p}: unknown channel '{other}' of joint {}", j.name),
+                    other => bail!("unknown channel '{other}' of joint {}", j.name),
                 }
             }
             world.push(match j.parent {
@@ -305,31 +311,34 @@ pub fn read_bvh(path: &Path) -> Result<JointTable> {
 
 /// A mapping file (JSON): `{"head": "Head", "neck": "Neck", ..., "left_foot": ["LeftToe", 3]}`,
 /// each of the 16 joints given as a source joint name or index, or a list (their mean).
-pub fn load_mapping(path: &Path, names: &[String]) -> Result<Mapping> {
-    let p = path.display();
+pub fn load_mapping(
+    path: &Path,
+    names: &[String],
+) -> std::result::Result<Mapping, crate::error::FileError> {
+    load_mapping_inner(path, names).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn load_mapping_inner(path: &Path, names: &[String]) -> Result<Mapping> {
     let v: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&crate::error::read_text(path)?)
-            .with_context(|| format!("{p}: not a JSON object of joint -> source joint(s)"))?;
+            .context("not a JSON object of joint -> source joint(s)")?;
     let index = |x: &serde_json::Value| -> Result<usize> {
         match x {
             serde_json::Value::String(s) => names.iter().position(|n| n == s).with_context(|| {
-                format!(
-                    "{p}: no source joint named '{s}' (have: {})",
-                    names.join(", ")
-                )
+                format!("no source joint named '{s}' (have: {})", names.join(", "))
             }),
             serde_json::Value::Number(n) => n
                 .as_u64()
                 .map(|i| i as usize)
                 .filter(|i| *i < names.len())
-                .with_context(|| format!("{p}: joint index {n} outside 0..{}", names.len())),
-            other => bail!("{p}: {other} is neither a joint name nor an index"),
+                .with_context(|| format!("joint index {n} outside 0..{}", names.len())),
+            other => bail!("{other} is neither a joint name nor an index"),
         }
     };
     for k in v.keys() {
         ensure!(
             JOINTS.contains(&k.as_str()),
-            "{p}: '{k}' is not one of the 16 joints ({})",
+            "'{k}' is not one of the 16 joints ({})",
             JOINTS.join(", ")
         );
     }
@@ -337,7 +346,7 @@ pub fn load_mapping(path: &Path, names: &[String]) -> Result<Mapping> {
     for name in JOINTS {
         let x = v
             .get(name)
-            .with_context(|| format!("{p}: joint '{name}' is not mapped"))?;
+            .with_context(|| format!("joint '{name}' is not mapped"))?;
         sources.push(match x {
             serde_json::Value::Array(list) => {
                 Source::Mean(list.iter().map(index).collect::<Result<_>>()?)
@@ -386,7 +395,7 @@ Frame Time: 0.01
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("big.bvh");
         std::fs::write(&p, BVH.replace("Frames: 2", "Frames: 1e30")).unwrap();
-        let e = read_bvh(&p).unwrap_err().to_string();
+        let e = format!("{:#}", read_bvh(&p).unwrap_err());
         assert!(e.contains("frames of 9 channels"), "{e}");
     }
 
@@ -467,7 +476,7 @@ Frame Time: 0.01
         assert_eq!(map.apply(&t.frames[1]).unwrap()[0], None);
         obj.insert("head".into(), serde_json::json!("nose"));
         std::fs::write(&m, serde_json::Value::Object(obj).to_string()).unwrap();
-        let e = load_mapping(&m, &t.names).unwrap_err().to_string();
+        let e = format!("{:#}", load_mapping(&m, &t.names).unwrap_err());
         assert!(e.contains("no source joint named 'nose'"), "{e}");
     }
 }

@@ -5,27 +5,36 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
+
+use crate::error::FileError;
 use nalgebra::Point3;
 
 /// Vertices of an `.obj` or `.ply` file, in file order.
-pub fn read_mesh_vertices(path: &Path) -> Result<Vec<Point3<f64>>> {
+pub fn read_mesh_vertices(path: &Path) -> Result<Vec<Point3<f64>>, FileError> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase)
         .unwrap_or_default();
+    let parse: fn(&[u8]) -> Result<Vec<Point3<f64>>> = match ext.as_str() {
+        "obj" => obj,
+        "ply" => ply,
+        _ => {
+            return Err(FileError::UnknownType {
+                path: path.to_path_buf(),
+                what: "mesh",
+                hint: "not a mesh file (.obj or .ply)",
+            });
+        }
+    };
     let bytes = crate::error::read_bytes(path)?;
-    let v = match ext.as_str() {
-        "obj" => obj(&bytes),
-        "ply" => ply(&bytes),
-        e => bail!("not a mesh file (.obj or .ply), .{e}"),
+    let v = parse(&bytes).map_err(|e| FileError::malformed(path, e))?;
+    if !v.iter().all(|p| p.coords.iter().all(|x| x.is_finite())) {
+        return Err(FileError::malformed(
+            path,
+            anyhow::anyhow!("a vertex holds NaN or infinity"),
+        ));
     }
-    .with_context(|| path.display().to_string())?;
-    ensure!(
-        v.iter().all(|p| p.coords.iter().all(|x| x.is_finite())),
-        "{}: a vertex holds NaN or infinity",
-        path.display()
-    );
     Ok(v)
 }
 

@@ -12,8 +12,8 @@ use serde::Serialize;
 
 use super::model::{self, POLY_SCALE, POLY_START};
 use crate::camera::Scaramuzza;
+use crate::geometry::nearest_rotation;
 use crate::solve::{Factor, Problem};
-use crate::util::geometry::nearest_rotation;
 use crate::util::median;
 
 /// Below this largest board tilt (degrees) a view set is taken as all fronto-parallel.

@@ -76,7 +76,7 @@ fn pose_rms_px(
     board: &[nalgebra::Point3<f64>],
     corners: &[Point2<f64>],
 ) -> Option<f64> {
-    let pose = super::pnp::board_pose_estimate(cam, board, corners).ok()?;
+    let pose = crate::extrinsics::pnp::board_pose_estimate(cam, board, corners).ok()?;
     let mut sum = 0.0;
     for (q, p) in board.iter().zip(corners) {
         let px = cam.project(&(pose * q).coords)?;

@@ -127,20 +127,21 @@ fn run_in(a: Args, root: &std::path::Path, quiet: bool) -> Result<()> {
         dir.display()
     );
     let he_dir = dir.join("handeye");
-    let he = crate::calib::handeye::handeye_from_images(
+    let he = crate::extrinsics::handeye::handeye_from_images(
         &camera,
-        &crate::calib::handeye::images_of(&he_dir.join("ev"))?,
+        &crate::extrinsics::handeye::images_of(&he_dir.join("ev"))?,
         &Camera::Pinhole(studio.rgb.clone()),
-        &crate::calib::handeye::images_of(&he_dir.join("rgb"))?,
+        &crate::extrinsics::handeye::images_of(&he_dir.join("rgb"))?,
         &studio.floor,
         &studio.head,
     )?;
     let hmd = dir.join("hmd.yaml");
     crate::util::write_atomic(
         &hmd,
-        crate::calib::handeye::hmd_yaml(&he, &he_dir.display().to_string())?.as_bytes(),
+        crate::extrinsics::handeye::hmd_yaml(&he, &he_dir.display().to_string())?.as_bytes(),
     )?;
-    let (mm, deg) = crate::calib::pose_difference(&studio.t_event_from_head, &he.t_event_from_head);
+    let (mm, deg) =
+        crate::geometry::pose_difference(&studio.t_event_from_head, &he.t_event_from_head);
     println!(
         "[handeye] {} event frames, {} RGB images used; T_event_from_head vs truth: {mm:.2} mm, {deg:.3} deg -> {}",
         he.event_table.iter().filter(|c| c.used).count(),
@@ -150,27 +151,31 @@ fn run_in(a: Args, root: &std::path::Path, quiet: bool) -> Result<()> {
     // Tracking: the head board in the rig, then M_WE = M_CE M_WC with the calibrated M_CE.
     let cap = dir.join("capture");
     let rig = crate::camera::easymocap::read_rig(&cap.join("intri.yml"), &cap.join("extri.yml"))?;
-    let corners = crate::calib::capture::detect_capture(
+    let corners = crate::extrinsics::capture::detect_capture(
         &cap,
         &rig,
         &studio.head,
-        &crate::calib::capture::CaptureOptions { roi: true, quiet },
+        &crate::extrinsics::capture::CaptureOptions { roi: true, quiet },
     )?;
-    let frames = crate::calib::track::track_frames(
+    let frames = crate::extrinsics::track::track_frames(
         &rig,
         &studio.head.corners_board(),
         &corners.observations,
-        &crate::calib::track::TrackOptions::default(),
+        &crate::extrinsics::track::TrackOptions::default(),
     );
-    let rows =
-        crate::calib::trajectory::rows_of(&frames, &corners.frames, 30.0, &he.t_event_from_head);
+    let rows = crate::extrinsics::trajectory::rows_of(
+        &frames,
+        &corners.frames,
+        30.0,
+        &he.t_event_from_head,
+    );
     let traj = dir.join("trajectory.csv");
-    crate::calib::trajectory::write_trajectory(&traj, &rows)?;
+    crate::extrinsics::trajectory::write_trajectory(&traj, &rows)?;
     crate::export::mcap::write_trajectory(&dir.join("trajectory.mcap"), &rows)?;
     let mut errs = Vec::new();
     for (r, t) in rows.iter().zip(&truth) {
         if let (Some(e), Some(te)) = (r.t_event_from_world, t.t_event_from_world) {
-            errs.push(crate::calib::pose_difference(&te, &e));
+            errs.push(crate::geometry::pose_difference(&te, &e));
         }
     }
     let worst = errs
@@ -197,8 +202,8 @@ fn run_in(a: Args, root: &std::path::Path, quiet: bool) -> Result<()> {
 fn ground_truth_step(
     camera: &Camera,
     dir: &std::path::Path,
-    truth: &[crate::calib::trajectory::TrajectoryRow],
-    tracked: &[crate::calib::trajectory::TrajectoryRow],
+    truth: &[crate::extrinsics::trajectory::TrajectoryRow],
+    tracked: &[crate::extrinsics::trajectory::TrajectoryRow],
 ) -> Result<crate::gt::sequence::Sequence> {
     use crate::gt::sequence::{GtJob, merge, run_frames};
     let true_we: Vec<_> = truth.iter().filter_map(|r| r.t_event_from_world).collect();

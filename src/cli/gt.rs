@@ -6,8 +6,8 @@ use anyhow::{Context, Result, bail};
 use crate::body::easymocap::frame_files;
 use crate::body::skeleton::{body25, smpl24};
 use crate::body::smpl::SmplModel;
-use crate::calib::trajectory::read_trajectory;
 use crate::camera::formats::read_camera;
+use crate::extrinsics::trajectory::read_trajectory;
 use crate::gt::sequence::{GtJob, merge, parse_shard, run_frames, shard_range};
 use crate::gt::visibility::BodyParts;
 
@@ -226,7 +226,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             let camera = camera.map(|p| read_camera(&p, None)).transpose()?;
             let rows = read_trajectory(&trajectory)?;
             let ce = match &hmd {
-                Some(h) => crate::calib::handeye::read_hmd(h)?,
+                Some(h) => crate::extrinsics::handeye::read_hmd(h)?,
                 None => match rows
                     .iter()
                     .find_map(|r| Some(r.t_event_from_world? * r.t_head_from_world?.inverse()))

@@ -3,11 +3,11 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 
 use crate::calib::event_frames::EventFrameOptions;
-use crate::calib::handeye::{
+use crate::camera::formats::read_camera;
+use crate::extrinsics::handeye::{
     AverageOptions, event_floor_poses_from_images, event_floor_poses_from_recording, handeye,
     hmd_yaml, images_of, rgb_board_poses_from_images,
 };
-use crate::camera::formats::read_camera;
 use crate::target::Target;
 
 /// Hand-eye calibration of the headset: M_CE = M_E * M_F^-1 * M_H.
@@ -121,7 +121,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             if !a.json {
                 crate::cli::intrinsics::print_moments(&rest.detections, &rest.recording);
                 for (name, p) in &rest.poses[..rest.poses.len() - 1] {
-                    let (mm, deg) = crate::calib::pose_difference(p, &pose);
+                    let (mm, deg) = crate::geometry::pose_difference(p, &pose);
                     println!(
                         "  {name}: the board rests {mm:.1} mm / {deg:.2} deg from where {last} leaves it (not used: the last slide ends where the RGB images see it)"
                     );
@@ -146,7 +146,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     );
     crate::util::write_atomic(&a.out, hmd_yaml(&he, &source)?.as_bytes())?;
     if a.json {
-        use crate::util::geometry::iso_to_rows;
+        use crate::geometry::iso_to_rows;
         let v = serde_json::json!({
             "hmd": a.out.display().to_string(),
             "T_event_from_head": iso_to_rows(&he.t_event_from_head),

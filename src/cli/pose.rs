@@ -2,8 +2,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 
-use crate::calib::pnp::board_pose;
 use crate::camera::formats::read_camera;
+use crate::extrinsics::pnp::board_pose;
 use crate::imageio::read_gray;
 use crate::target::Target;
 use crate::target::detect::detect_board;
@@ -55,7 +55,7 @@ pub fn run(a: Args) -> Result<()> {
         );
     };
     let pose = board_pose(&camera, &target.corners_board(), &det.corners)?;
-    let m = crate::util::geometry::iso_to_rows(&pose.t_camera_from_board);
+    let m = crate::geometry::iso_to_rows(&pose.t_camera_from_board);
     if a.json {
         let v = serde_json::json!({"image": a.image.display().to_string(), "T_camera_from_board": m, "fit": pose});
         println!("{}", serde_json::to_string_pretty(&v)?);

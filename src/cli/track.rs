@@ -2,11 +2,11 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 
-use crate::calib::capture::{CaptureOptions, detect_capture};
-use crate::calib::handeye::read_hmd;
-use crate::calib::track::{TrackOptions, track_frames};
-use crate::calib::trajectory::{rows_of, write_trajectory};
 use crate::camera::easymocap::read_rig;
+use crate::extrinsics::capture::{CaptureOptions, detect_capture};
+use crate::extrinsics::handeye::read_hmd;
+use crate::extrinsics::track::{TrackOptions, track_frames};
+use crate::extrinsics::trajectory::{rows_of, write_trajectory};
 use crate::target::Target;
 
 /// Track the head board in a calibrated rig and write the headset trajectory.
@@ -58,7 +58,7 @@ pub struct Args {
 pub fn run(a: Args, quiet: bool) -> Result<()> {
     anyhow::ensure!(a.fps.is_finite() && a.fps > 0.0, "--fps must be positive");
     let mut rig = read_rig(&a.rig.join("intri.yml"), &a.rig.join("extri.yml"))?;
-    let sized = crate::calib::capture::fill_missing_sizes(&a.rig, &mut rig)?;
+    let sized = crate::extrinsics::capture::fill_missing_sizes(&a.rig, &mut rig)?;
     if !sized.is_empty() && !quiet {
         eprintln!(
             "note: {} gives no H_/W_ for camera(s) {}: their size is taken from their first image",

@@ -26,7 +26,7 @@ pub fn procrustes(pred: &[Vector3<f64>], truth: &[Vector3<f64>]) -> Option<Vec<V
         .map(|(p, t)| (p - mp) * (t - mt).transpose())
         .sum();
     // The rotation taking the prediction onto the truth: the nearest to K' (Umeyama).
-    let r = *crate::util::geometry::nearest_rotation(&k.transpose())?.matrix();
+    let r = *crate::geometry::nearest_rotation(&k.transpose())?.matrix();
     let scale = (r * k).trace() / var;
     let t = mt - scale * (r * mp);
     Some(pred.iter().map(|p| scale * (r * p) + t).collect())

@@ -118,7 +118,7 @@ pub fn write_transforms(path: &Path, transforms: &[Transform]) -> Result<()> {
 /// at each posed frame's time.
 pub fn write_trajectory(
     path: &Path,
-    rows: &[crate::calib::trajectory::TrajectoryRow],
+    rows: &[crate::extrinsics::trajectory::TrajectoryRow],
 ) -> Result<()> {
     let mut tfs = Vec::new();
     for f in rows {

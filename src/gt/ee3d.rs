@@ -12,9 +12,9 @@ use nalgebra::{Isometry3, Vector3};
 
 use super::sequence::Sequence;
 use crate::body::skeleton::JOINTS;
-use crate::calib::trajectory::TrajectoryRow;
 use crate::camera::CameraModel;
-use crate::util::geometry::iso_to_rows;
+use crate::extrinsics::trajectory::TrajectoryRow;
+use crate::geometry::iso_to_rows;
 use crate::util::pickle::{Py, pickle};
 
 fn mat4(m: &Isometry3<f64>) -> Py {

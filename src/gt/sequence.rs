@@ -20,8 +20,8 @@ use super::visibility::{BodyMesh, BodyParts, serving_parts_of_joints};
 use crate::body::easymocap::{read_keypoints3d, read_smpl, read_vertices};
 use crate::body::skeleton::{JOINTS, Mapping, smpl24};
 use crate::body::smpl::{SmplModel, apply_rh_th};
-use crate::calib::trajectory::TrajectoryRow;
 use crate::camera::Camera;
+use crate::extrinsics::trajectory::TrajectoryRow;
 
 /// Everything one sequence needs.
 pub struct GtJob {

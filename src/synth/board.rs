@@ -8,9 +8,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{CameraModel, off_axis_angle};
+use crate::geometry::iso_to_rows;
 use crate::imageio::{GrayImage, blur_f32};
 use crate::target::Target;
-use crate::util::geometry::iso_to_rows;
 
 /// How a board image is rendered.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -22,8 +22,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
 use crate::camera::formats::{CameraMeta, Provenance, format_camera};
+use crate::geometry::rows_to_iso;
 use crate::target::Target;
-use crate::util::geometry::rows_to_iso;
 use board::{RayCache, board_truth};
 use events::{SlideOptions, render_from_slide, slide_direction};
 

@@ -207,7 +207,7 @@ pub fn simulate_session<R: Rng>(
             t_start_us: opts.t0_us + (t * 1e6).round() as i64,
             t_end_us: opts.t0_us + ((t + opts.slide_s) * 1e6).round() as i64,
             direction: dir,
-            t_camera_from_board_start: crate::util::geometry::iso_to_rows(&start),
+            t_camera_from_board_start: crate::geometry::iso_to_rows(&start),
         });
         pieces.push((
             Piece::Slide {

@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use super::body::{BodyOptions, headset_view, procedural_body};
 use crate::body::easymocap::{SmplParams, write_smpl};
-use crate::calib::trajectory::{TrajectoryRow, write_trajectory};
+use crate::extrinsics::trajectory::{TrajectoryRow, write_trajectory};
 
 /// Body pose and placement at frame `k` (30 fps): 24 axis-angle vectors, `Rh`, `Th`.
 pub fn body_at(k: usize) -> (Vec<Vector3<f64>>, Vector3<f64>, Vector3<f64>) {

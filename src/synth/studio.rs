@@ -12,9 +12,9 @@ use super::RenderOptions;
 use super::board::{RayCache, finish_image, render_scene};
 use crate::camera::formats::{CameraFormat, CameraMeta, format_camera};
 use crate::camera::{Camera, Pinhole};
+use crate::geometry::iso_to_rows;
 use crate::imageio::{GrayImage, write_png};
 use crate::target::Target;
-use crate::util::geometry::iso_to_rows;
 use rayon::prelude::*;
 
 /// The studio's geometry. World = the floor board's frame (z into the floor), metres.
@@ -286,7 +286,7 @@ impl Studio {
         event_camera: &Camera,
         dir: &Path,
         opts: &StudioOptions,
-    ) -> Result<Vec<crate::calib::trajectory::TrajectoryRow>> {
+    ) -> Result<Vec<crate::extrinsics::trajectory::TrajectoryRow>> {
         anyhow::ensure!(
             (1..=self.t_world_from_rgb.len()).contains(&opts.cameras),
             "the studio has 1 to {} RGB cameras, {} asked",
@@ -321,12 +321,12 @@ impl Studio {
             opts.video,
         )?;
         let names: Vec<String> = rig.iter().map(|r| r.name.clone()).collect();
-        let rows: Vec<crate::calib::trajectory::TrajectoryRow> = truth
+        let rows: Vec<crate::extrinsics::trajectory::TrajectoryRow> = truth
             .iter()
             .enumerate()
             .map(|(k, t_world_from_head)| {
                 let wc = t_world_from_head.inverse();
-                crate::calib::trajectory::TrajectoryRow {
+                crate::extrinsics::trajectory::TrajectoryRow {
                     frame: k,
                     name: format!("{k:06}"),
                     time_s: k as f64 / 30.0,
@@ -338,7 +338,7 @@ impl Studio {
                 }
             })
             .collect();
-        crate::calib::trajectory::write_trajectory(&dir.join("capture/truth.csv"), &rows)?;
+        crate::extrinsics::trajectory::write_trajectory(&dir.join("capture/truth.csv"), &rows)?;
         Ok(rows)
     }
 }

@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 /// One row: its 1-based line in the file, and its trimmed cells.
 pub struct Row {
@@ -29,7 +29,11 @@ pub fn rows(path: &Path, text: &str) -> Result<Vec<Row>> {
     // so each count continues the last instead of rescanning the file).
     let (mut counted_to, mut line_there) = (0usize, 1u64);
     for record in reader.records() {
-        let record = record.with_context(|| format!("{}: not valid CSV", path.display()))?;
+        // A typed error naming the file, so that a reader wrapping this one does not name it
+        // twice.
+        let record = record.map_err(|e| {
+            crate::error::FileError::malformed(path, anyhow::Error::new(e).context("not valid CSV"))
+        })?;
         // The line from the record's byte offset. The reader places a record where the one
         // before it ended, before the line end and any blank lines, which are skipped here.
         let line = record.position().map_or(0, |p| {

@@ -2,7 +2,6 @@
 //! motions.
 
 pub mod csv;
-pub mod geometry;
 pub mod pickle;
 
 use std::io::Write;

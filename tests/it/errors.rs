@@ -175,3 +175,85 @@ fn camera_target_and_model_files_fail_with_typed_errors_naming_the_file() {
     // And the fixture model loads.
     TractModel::load(&common::root().join("fixtures/model/stateless_tiny.onnx")).unwrap();
 }
+
+/// The body and trajectory readers of `gt run`: meshes, joint files and their mappings,
+/// EasyMocap frames, trajectories. Each names its file once.
+#[test]
+fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
+    use hmdkit::body::joints::{Units, load_mapping, read_joints};
+    let dir = common::tmp();
+    let d = dir.path();
+    let once = |e: &FileError, p: &Path| {
+        let text = printed_ref(e);
+        assert_eq!(
+            text.matches(&p.display().to_string()).count(),
+            1,
+            "the file named once: {text}"
+        );
+        assert_eq!(e.path(), p);
+        text
+    };
+
+    let mesh = file(d, "frame.xyz", b"1 2 3");
+    let e = hmdkit::body::mesh_io::read_mesh_vertices(&mesh).unwrap_err();
+    assert!(
+        matches!(e, FileError::UnknownType { what: "mesh", .. }),
+        "{e:?}"
+    );
+    once(&e, &mesh);
+    let missing = d.join("missing.ply");
+    let e = hmdkit::body::mesh_io::read_mesh_vertices(&missing).unwrap_err();
+    assert!(matches!(e, FileError::Unreadable { .. }), "{e:?}");
+    let ply = file(
+        d,
+        "bad.ply",
+        b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n2\n",
+    );
+    let e = hmdkit::body::mesh_io::read_mesh_vertices(&ply).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &ply).contains("no vertex property y"));
+
+    let units = Units {
+        scale: 1.0,
+        y_up: false,
+    };
+    let txt = file(d, "joints.txt", b"");
+    let e = read_joints(&txt, units).unwrap_err();
+    assert!(
+        matches!(e, FileError::UnknownType { what: "joints", .. }),
+        "{e:?}"
+    );
+    let bvh = file(d, "walk.bvh", b"MOTION\n");
+    let e = read_joints(&bvh, units).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &bvh).contains("not a BVH file"));
+    let csv = file(d, "joints.csv", b"frame,a_x,a_y,a_z\n0,1,2\n");
+    let e = read_joints(&csv, units).unwrap_err();
+    assert!(once(&e, &csv).contains("line 2 has 3 cells"));
+    let quoted = file(d, "quoted.csv", b"frame,\"a_x\n");
+    let e = read_joints(&quoted, units).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    once(&e, &quoted);
+    let names = vec!["Hips".to_string()];
+    let mapping = file(d, "map.json", b"[1, 2]");
+    let e = load_mapping(&mapping, &names).unwrap_err();
+    assert!(once(&e, &mapping).contains("not a JSON object"));
+
+    let smpl = file(d, "000000.json", b"{\"not\": \"a list\"}");
+    let e = hmdkit::body::easymocap::read_smpl(&smpl, None).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &smpl).contains("not an EasyMocap"));
+    let empty = file(d, "000001.json", b"[]");
+    let e = hmdkit::body::easymocap::read_keypoints3d(&empty, Some(3)).unwrap_err();
+    assert!(once(&e, &empty).contains("no person with id 3"));
+
+    let traj = file(d, "trajectory.csv", b"frame,x\n1,2\n");
+    let e = hmdkit::extrinsics::trajectory::read_trajectory(&traj).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &traj).contains("not a trajectory CSV"));
+}
+
+/// [`printed`] of a borrowed error.
+fn printed_ref(e: &FileError) -> String {
+    format!("{e:#}")
+}

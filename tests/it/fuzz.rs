@@ -450,13 +450,13 @@ fn fuzz_pickle() {
 #[test]
 fn fuzz_trajectory_csv_json() {
     fuzz("trajectory", &[], &|p: &Path| {
-        let _ = hmdkit::calib::trajectory::read_trajectory(p);
+        let _ = hmdkit::extrinsics::trajectory::read_trajectory(p);
     });
 }
 
 #[test]
 fn fuzz_hmd_yaml() {
     fuzz("hmd_yaml", &[], &|p: &Path| {
-        let _ = hmdkit::calib::handeye::read_hmd(p);
+        let _ = hmdkit::extrinsics::handeye::read_hmd(p);
     });
 }

@@ -324,10 +324,11 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
     );
     let ce = hmdkit::synth::studio::Studio::reference().t_event_from_head;
     let m: [[f64; 4]; 4] = serde_json::from_value(s["marker_to_fisheye_matrix"].clone()).unwrap();
-    let d = hmdkit::util::geometry::rows_to_iso(&m).inverse() * ce;
+    let d = hmdkit::geometry::rows_to_iso(&m).inverse() * ce;
     assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
     let seq = sequence(&root.join("gt"));
-    let rows = hmdkit::calib::trajectory::read_trajectory(&root.join("trajectory.csv")).unwrap();
+    let rows =
+        hmdkit::extrinsics::trajectory::read_trajectory(&root.join("trajectory.csv")).unwrap();
     for (k, f) in seq.frames.iter().enumerate() {
         let e = &s["frames"][k];
         assert_eq!(
@@ -353,7 +354,7 @@ fn ee3d_layout_reads_back_through_an_independent_reader() {
             Some(wc) => {
                 let m: [[f64; 4]; 4] =
                     serde_json::from_value(e["global_to_board_space"].clone()).unwrap();
-                let d = hmdkit::util::geometry::rows_to_iso(&m).inverse() * wc;
+                let d = hmdkit::geometry::rows_to_iso(&m).inverse() * wc;
                 assert!(d.translation.vector.norm() < 1e-9, "frame {k}");
             }
             None => assert!(e["global_to_board_space"][0][0].is_null()),
@@ -565,7 +566,7 @@ fn joints_from_a_y_up_millimetre_csv_match_the_smpl_joints() {
 
 #[test]
 fn alignment_by_frame_rate_and_by_sync_file() {
-    use hmdkit::calib::trajectory::{read_trajectory, write_trajectory};
+    use hmdkit::extrinsics::trajectory::{read_trajectory, write_trajectory};
     let (t, cam) = ground_truth_of_sequence(10, &[], "full");
     let root = t.path();
     // Event frames at 15 Hz against 30 Hz mocap, one frame past its end.

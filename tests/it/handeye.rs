@@ -3,11 +3,11 @@
 
 use crate::common;
 
-use hmdkit::calib::pose_difference;
+use hmdkit::geometry::pose_difference;
 
-use hmdkit::calib::handeye::{AverageOptions, handeye};
-use hmdkit::calib::pnp::board_pose;
 use hmdkit::camera::{Camera, CameraModel};
+use hmdkit::extrinsics::handeye::{AverageOptions, handeye};
+use hmdkit::extrinsics::pnp::board_pose;
 use hmdkit::synth::studio::Studio;
 use nalgebra::{Isometry3, Point2, Point3};
 use rand::SeedableRng;
@@ -156,7 +156,7 @@ fn handeye_command_on_rendered_images() {
         "head.yaml",
     ];
     let so = common::hmdkit_ok_in(root, &[&inputs[..], &["-o", "hmd.yaml"]].concat());
-    let est = hmdkit::calib::handeye::read_hmd(&root.join("hmd.yaml")).unwrap();
+    let est = hmdkit::extrinsics::handeye::read_hmd(&root.join("hmd.yaml")).unwrap();
     let (mm, deg) = pose_difference(&est, &s.t_event_from_head);
     eprintln!("{so}\nhandeye from rendered images: {mm:.3} mm, {deg:.4} deg");
     assert!(!so.contains("REJECTED"), "{so}");
@@ -169,8 +169,8 @@ fn handeye_command_on_rendered_images() {
     );
     let v: serde_json::Value = serde_json::from_str(&js).expect("stdout is one JSON object");
     let m = &v["T_event_from_head"];
-    let written = hmdkit::calib::handeye::read_hmd(&root.join("hmd2.yaml")).unwrap();
-    let rows = hmdkit::util::geometry::iso_to_rows(&written);
+    let written = hmdkit::extrinsics::handeye::read_hmd(&root.join("hmd2.yaml")).unwrap();
+    let rows = hmdkit::geometry::iso_to_rows(&written);
     for (r, row) in rows.iter().enumerate() {
         for (c, x) in row.iter().enumerate() {
             let j = m[r][c].as_f64().unwrap();
@@ -197,7 +197,7 @@ fn handeye_command_on_rendered_images() {
 fn same_size_targets_are_refused() {
     let s = studio();
     let ev = Camera::Scaramuzza(common::headset());
-    let err = hmdkit::calib::handeye::handeye_from_images(
+    let err = hmdkit::extrinsics::handeye::handeye_from_images(
         &ev,
         &[],
         &Camera::Pinhole(s.rgb.clone()),
@@ -215,7 +215,7 @@ fn same_size_targets_are_refused() {
 /// part-way back along the slide.
 #[test]
 fn floor_board_pose_from_trailed_frames_with_the_trail_fit() {
-    use hmdkit::calib::handeye::event_floor_poses_from_images;
+    use hmdkit::extrinsics::handeye::event_floor_poses_from_images;
     use hmdkit::synth::board::{RayCache, RenderOptions, random_board_poses};
     use hmdkit::synth::events::{SlideOptions, render_from_slide, slide_direction};
     let cam = common::headset();

@@ -9,9 +9,9 @@ use crate::common;
 use hmdkit::calib::event_corners::detect_on_frame;
 use hmdkit::calib::event_frames::{EventFrameOptions, find_moments, polarity_balance};
 use hmdkit::calib::event_rest::{rest_corners, slide_frames};
-use hmdkit::calib::pnp::board_pose_estimate;
-use hmdkit::calib::pose_difference;
 use hmdkit::camera::{Camera, CameraModel};
+use hmdkit::extrinsics::pnp::board_pose_estimate;
+use hmdkit::geometry::pose_difference;
 use hmdkit::synth::RenderOptions;
 use hmdkit::synth::raw::{RawOptions, simulate_session_seeded, slide_pose_at};
 use hmdkit::synth::studio::Studio;
@@ -173,7 +173,7 @@ fn handeye_command_on_a_raw_recording() {
     let so = common::hmdkit_ok_in(root, &args);
     let v: serde_yaml_ng::Value =
         serde_yaml_ng::from_str(&std::fs::read_to_string(root.join("hmd.yaml")).unwrap()).unwrap();
-    let est = hmdkit::calib::handeye::read_hmd(&root.join("hmd.yaml")).unwrap();
+    let est = hmdkit::extrinsics::handeye::read_hmd(&root.join("hmd.yaml")).unwrap();
     let (mm, deg) = pose_difference(&est, &s.t_event_from_head);
     eprintln!("{so}\nhandeye from a raw recording: {mm:.3} mm, {deg:.4} deg");
     assert!(mm <= 2.0 && deg <= 0.2, "{mm} mm {deg} deg");

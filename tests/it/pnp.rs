@@ -3,10 +3,10 @@
 
 use crate::common;
 
-use hmdkit::calib::pose_difference;
+use hmdkit::geometry::pose_difference;
 
-use hmdkit::calib::pnp::board_pose;
 use hmdkit::camera::{Camera, CameraModel, Pinhole, off_axis_angle};
+use hmdkit::extrinsics::pnp::board_pose;
 use hmdkit::target::Target;
 use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
 use opencv::core::{Mat, Point2f, Point3f, Vector};

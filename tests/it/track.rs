@@ -2,17 +2,17 @@
 
 use crate::common;
 
-use hmdkit::calib::pose_difference;
+use hmdkit::geometry::pose_difference;
 
 use std::sync::Arc;
 
 use hmdkit::calib::model::DiffCamera;
-use hmdkit::calib::track::{
-    TrackOptions, TrackedFrame, interpolate_gaps, solve_frame, solve_frame_lm,
-};
-use hmdkit::calib::trajectory::read_trajectory;
 use hmdkit::camera::easymocap::RigCamera;
 use hmdkit::camera::{Camera, CameraModel};
+use hmdkit::extrinsics::track::{
+    TrackOptions, TrackedFrame, interpolate_gaps, solve_frame, solve_frame_lm,
+};
+use hmdkit::extrinsics::trajectory::read_trajectory;
 use hmdkit::synth::studio::Studio;
 use nalgebra::{Isometry3, Point2};
 use rand::SeedableRng;
@@ -255,7 +255,7 @@ fn track_command_on_a_rendered_capture() {
     for (k, th) in truth.iter().enumerate() {
         let f = &v[k];
         let m: [[f64; 4]; 4] = serde_json::from_value(f["M_WE"].clone()).unwrap();
-        let we = hmdkit::util::geometry::rows_to_iso(&m);
+        let we = hmdkit::geometry::rows_to_iso(&m);
         let truth_we = s.t_event_from_head * th.inverse();
         let (mm, deg) = pose_difference(&we, &truth_we);
         eprintln!(
@@ -324,7 +324,7 @@ fn track_here<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
 fn write_truth_inputs(s: &Studio, root: &std::path::Path) {
     let hmd = format!(
         "T_event_from_head: {:?}\n",
-        hmdkit::util::geometry::iso_to_rows(&s.t_event_from_head)
+        hmdkit::geometry::iso_to_rows(&s.t_event_from_head)
     );
     std::fs::write(root.join("hmd.yaml"), hmd).unwrap();
     std::fs::write(

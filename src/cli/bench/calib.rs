@@ -5,8 +5,8 @@ use super::*;
 
 pub(super) fn bench_track(frames: usize, repeats: usize) -> Result<()> {
     use crate::calib::model::DiffCamera;
-    use crate::calib::track::{TrackOptions, solve_frame, solve_frame_lm};
     use crate::camera::CameraModel;
+    use crate::extrinsics::track::{TrackOptions, solve_frame, solve_frame_lm};
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
@@ -74,8 +74,11 @@ pub(super) fn bench_track(frames: usize, repeats: usize) -> Result<()> {
         let t = std::time::Instant::now();
         obs.par_iter().for_each(|o| {
             let (ci, c) = &o[0];
-            let _ =
-                crate::calib::pnp::board_pose(&Camera::Pinhole(rig[*ci].camera.clone()), &board, c);
+            let _ = crate::extrinsics::pnp::board_pose(
+                &Camera::Pinhole(rig[*ci].camera.clone()),
+                &board,
+                c,
+            );
         });
         single.push(frames as f64 / t.elapsed().as_secs_f64());
     }
@@ -101,8 +104,8 @@ pub(super) fn bench_track(frames: usize, repeats: usize) -> Result<()> {
 }
 
 pub(super) fn bench_capture(frames: usize, repeats: usize, quiet: bool) -> Result<()> {
-    use crate::calib::capture::{CaptureOptions, detect_capture};
-    use crate::calib::track::{TrackOptions, track_frames};
+    use crate::extrinsics::capture::{CaptureOptions, detect_capture};
+    use crate::extrinsics::track::{TrackOptions, track_frames};
     if repeats == 0 || frames == 0 {
         bail!("--frames and --repeats must be at least 1");
     }

@@ -9,11 +9,11 @@ use nalgebra::{
 };
 use serde::Serialize;
 
-use super::intrinsics::{pose_vec, vec_pose};
-use super::model::{self, DiffCamera};
+use crate::calib::intrinsics::{pose_vec, vec_pose};
+use crate::calib::model::{self, DiffCamera};
 use crate::camera::{Camera, CameraModel};
+use crate::geometry::nearest_rotation;
 use crate::solve::{Factor, Problem};
-use crate::util::geometry::nearest_rotation;
 
 /// A board pose with its uncertainty.
 #[derive(Debug, Clone, Serialize)]

@@ -1,4 +1,5 @@
-//! Rigid-motion helpers shared by calibration, synthesis, ground truth and evaluation.
+//! Rigid motions shared by calibration, synthesis, ground truth and evaluation: the nearest
+//! rotation, pose differences, and poses as row-major 4x4 matrices.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
@@ -30,6 +31,16 @@ pub fn rows_to_iso(m: &[[f64; 4]; 4]) -> Isometry3<f64> {
     Isometry3::from_parts(
         Translation3::new(m[0][3], m[1][3], m[2][3]),
         UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
+/// How far pose `b` is from pose `a`: the translation (mm) and rotation angle (deg) of
+/// `a^-1 b`.
+pub fn pose_difference(a: &nalgebra::Isometry3<f64>, b: &nalgebra::Isometry3<f64>) -> (f64, f64) {
+    let d = a.inverse() * b;
+    (
+        d.translation.vector.norm() * 1e3,
+        d.rotation.angle().to_degrees(),
     )
 }
 

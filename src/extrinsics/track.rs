@@ -11,9 +11,9 @@ use nalgebra::{
 };
 use serde::Serialize;
 
-use super::intrinsics::{pose_vec, vec_pose};
-use super::model::{self, DiffCamera};
 use super::pnp::{board_pose_estimate, linear_from_bearings, mirrored};
+use crate::calib::intrinsics::{pose_vec, vec_pose};
+use crate::calib::model::{self, DiffCamera};
 use crate::camera::easymocap::RigCamera;
 use crate::camera::pinhole::Pinhole;
 use crate::camera::{Camera, CameraModel};
@@ -432,7 +432,7 @@ fn lm_pose(
 pub fn track_frames(
     rig: &[RigCamera],
     board: &[Point3<f64>],
-    observations: &[Vec<crate::calib::capture::Observation>],
+    observations: &[Vec<crate::extrinsics::capture::Observation>],
     opts: &TrackOptions,
 ) -> Vec<TrackedFrame> {
     use rayon::prelude::*;

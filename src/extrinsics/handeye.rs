@@ -73,7 +73,7 @@ pub fn robust_average(
         named
             .iter()
             .map(|n| {
-                let (t, r) = super::pose_difference(p, &n.1);
+                let (t, r) = crate::geometry::pose_difference(p, &n.1);
                 t + 10.0 * r
             })
             .sum()
@@ -86,7 +86,7 @@ pub fn robust_average(
     for _ in 0..4 {
         let devs: Vec<(f64, f64)> = named
             .iter()
-            .map(|n| super::pose_difference(&mean, &n.1))
+            .map(|n| crate::geometry::pose_difference(&mean, &n.1))
             .collect();
         let tm: Vec<f64> = devs.iter().map(|d| d.0).collect();
         let rm: Vec<f64> = devs.iter().map(|d| d.1).collect();
@@ -116,7 +116,7 @@ pub fn robust_average(
         .iter()
         .zip(&used)
         .map(|(n, u)| {
-            let (t, r) = super::pose_difference(&mean, &n.1);
+            let (t, r) = crate::geometry::pose_difference(&mean, &n.1);
             Consistency {
                 image: n.0.clone(),
                 translation_mm: t,
@@ -192,13 +192,13 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use crate::calib::pipeline::list_images;
-use crate::calib::pnp::board_pose_estimate;
 use crate::camera::Camera;
 use crate::camera::formats::Provenance;
+use crate::extrinsics::pnp::board_pose_estimate;
+use crate::geometry::iso_to_rows;
 use crate::imageio::read_gray;
 use crate::target::Target;
 use crate::target::detect::{GridMismatches, detect_board, detect_boards};
-use crate::util::geometry::iso_to_rows;
 
 /// Image files of a folder, or the one file given.
 pub fn images_of(p: &Path) -> Result<Vec<PathBuf>> {
@@ -291,19 +291,19 @@ impl RestPoses {
 }
 
 /// The floor board's pose at the end of each slide of an event recording
-/// ([`super::event_frames::FrameTime::End`]). A recording that does not declare its sensor
+/// ([`crate::calib::event_frames::FrameTime::End`]). A recording that does not declare its sensor
 /// size is taken to be the camera's.
 pub fn event_floor_poses_from_recording(
     event_camera: &Camera,
     path: &Path,
     floor: &Target,
-    opts: &super::event_frames::EventFrameOptions,
+    opts: &crate::calib::event_frames::EventFrameOptions,
     debug_dir: Option<&Path>,
     quiet: bool,
 ) -> Result<RestPoses> {
     let (w, h) = crate::camera::CameraModel::image_size(event_camera);
     let camera_size = ((w, h) != (0, 0)).then_some((w, h));
-    let opts = super::event_frames::EventFrameOptions {
+    let opts = crate::calib::event_frames::EventFrameOptions {
         at_rest: true,
         ..opts.clone()
     };
@@ -470,5 +470,5 @@ pub fn read_hmd(path: &Path) -> Result<Isometry3<f64>> {
         .with_context(|| format!("{p}: not a YAML file"))?;
     let m: [[f64; 4]; 4] = serde_yaml_ng::from_value(hmd["T_event_from_head"].clone())
         .with_context(|| format!("{p}: no 4x4 T_event_from_head (write it with hmdkit handeye)"))?;
-    crate::calib::trajectory::rigid(&m, &|| format!("{p}: T_event_from_head"))
+    crate::extrinsics::trajectory::rigid(&m, &|| format!("{p}: T_event_from_head"))
 }

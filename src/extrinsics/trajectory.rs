@@ -9,7 +9,7 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::track::TrackedFrame;
-use crate::util::geometry::{iso_to_rows, rows_to_iso};
+use crate::geometry::{iso_to_rows, rows_to_iso};
 
 /// One frame of the trajectory.
 #[derive(Debug, Clone, PartialEq)]
@@ -164,16 +164,21 @@ pub(crate) fn rigid(m: &[[f64; 4]; 4], what: &dyn Fn() -> String) -> Result<Isom
 }
 
 /// Read a trajectory written by [`write_trajectory`] (CSV, or JSON by extension).
-pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryRow>> {
+pub fn read_trajectory(
+    path: &Path,
+) -> std::result::Result<Vec<TrajectoryRow>, crate::error::FileError> {
+    read_trajectory_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_trajectory_inner(path: &Path) -> Result<Vec<TrajectoryRow>> {
     let text = crate::error::read_text(path)?;
-    let p = path.display();
     if is_json(path) {
-        let v: Vec<JsonRow> = serde_json::from_str(&text)
-            .with_context(|| format!("{p}: not a trajectory JSON (hmdkit track)"))?;
+        let v: Vec<JsonRow> =
+            serde_json::from_str(&text).context("not a trajectory JSON (hmdkit track)")?;
         return v
             .into_iter()
             .map(|r| {
-                let what = |m: &str| format!("{p}: frame {} {m}", r.frame);
+                let what = |m: &str| format!("frame {} {m}", r.frame);
                 Ok(TrajectoryRow {
                     frame: r.frame,
                     time_s: r.time_s,
@@ -195,11 +200,11 @@ pub fn read_trajectory(path: &Path) -> Result<Vec<TrajectoryRow>> {
         .unwrap_or_default();
     ensure!(
         header.starts_with("frame,name,time_s,status,views,residual_px,M_WC_00"),
-        "{p}: not a trajectory CSV (hmdkit track): the header is {header:?}"
+        "not a trajectory CSV (hmdkit track): the header is {header:?}"
     );
     let mut rows = Vec::new();
     for record in records {
-        let at = || format!("{p}: line {}", record.line);
+        let at = || format!("line {}", record.line);
         let cells: Vec<&str> = record.cells.iter().map(String::as_str).collect();
         if cells.len() != 6 + 32 {
             bail!("{}: {} cells, expected 38", at(), cells.len());
