@@ -6,6 +6,8 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use npyz::WriterBuilder;
 
+use crate::error::FileError;
+
 /// An array in C order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Array<T> {
@@ -18,7 +20,6 @@ pub struct Array<T> {
 /// An open `.npz` archive.
 pub struct Npz {
     archive: npyz::npz::NpzArchive<std::io::BufReader<std::fs::File>>,
-    path: String,
 }
 
 /// Reorder a Fortran-ordered buffer of `shape` to C order.
@@ -53,7 +54,7 @@ macro_rules! read_as {
             if let Some(f) = $self
                 .archive
                 .by_name($name)
-                .with_context(|| format!("{}: cannot read array '{}'", $self.path, $name))?
+                .with_context(|| format!("cannot read array '{}'", $name))?
             {
                 let shape: Vec<usize> = f.shape().iter().map(|s| *s as usize).collect();
                 let fortran = f.order() == npyz::Order::Fortran;
@@ -67,19 +68,24 @@ macro_rules! read_as {
                 }
             }
         )*
-        bail!("{}: array '{}' is not numeric ({last})", $self.path, $name)
+        bail!("array '{}' is not numeric ({last})", $name)
     }};
 }
 
 impl Npz {
-    /// Open an `.npz` archive; arrays are read by name on demand.
-    pub fn open(path: &Path) -> Result<Self> {
-        let archive = npyz::npz::NpzArchive::open(path)
-            .with_context(|| format!("{}: not a readable .npz archive", path.display()))?;
-        Ok(Self {
-            archive,
-            path: path.display().to_string(),
-        })
+    /// Open an `.npz` archive; arrays are read by name on demand. The arrays' errors do not
+    /// name the file: the reader that opened it does ([`crate::error::FileError`]).
+    pub fn open(path: &Path) -> Result<Self, FileError> {
+        let archive = npyz::npz::NpzArchive::open(path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::InvalidData | std::io::ErrorKind::UnexpectedEof => {
+                FileError::malformed(
+                    path,
+                    anyhow::Error::new(e).context("not a readable .npz archive"),
+                )
+            }
+            _ => FileError::unreadable(path, e),
+        })?;
+        Ok(Self { archive })
     }
 
     /// Names of the arrays held.
@@ -95,7 +101,7 @@ impl Npz {
     /// A numeric array as `f64`; missing arrays are an error naming the file.
     pub fn f64(&mut self, name: &str) -> Result<Array<f64>> {
         if !self.has(name) {
-            bail!("{}: no array '{name}'", self.path);
+            bail!("no array '{name}'");
         }
         read_as!(
             self,
@@ -108,7 +114,7 @@ impl Npz {
     /// An integer array as `i64`.
     pub fn i64(&mut self, name: &str) -> Result<Array<i64>> {
         if !self.has(name) {
-            bail!("{}: no array '{name}'", self.path);
+            bail!("no array '{name}'");
         }
         read_as!(self, name, i64, [i64, i32, u32, u64, i16, u16, u8, i8])
     }
@@ -200,7 +206,7 @@ mod tests {
         assert_eq!(z.i64("f").unwrap().data, vec![7, 8, 9]);
         assert_eq!(z.f64("f").unwrap().data, vec![7.0, 8.0, 9.0]);
         let e = z.f64("nope").unwrap_err().to_string();
-        assert!(e.contains("a.npz") && e.contains("no array 'nope'"), "{e}");
+        assert!(e.contains("no array 'nope'"), "{e}");
         // Column-major [[1, 2, 3], [4, 5, 6]] is stored 1 4 2 5 3 6.
         assert_eq!(
             fortran_to_c(&[2, 3], vec![1, 4, 2, 5, 3, 6]),

@@ -58,13 +58,16 @@ impl SmplModel {
 
     /// Load an SMPL model `.npz`: `v_template (V,3)`, `shapedirs (V,3,B)`, `posedirs (V,3,207)`,
     /// `J_regressor (24,V)`, `weights (V,24)`, `kintree_table (2,24)`, `f (F,3)`.
-    pub fn load(path: &Path) -> Result<Self> {
-        let p = path.display();
+    pub fn load(path: &Path) -> std::result::Result<Self, crate::error::FileError> {
+        Self::load_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+    }
+
+    fn load_inner(path: &Path) -> Result<Self> {
         let mut z = Npz::open(path)?;
         let vt = z.f64("v_template")?;
         ensure!(
             vt.shape.len() == 2 && vt.shape[1] == 3,
-            "{p}: v_template has shape {:?}, expected (V, 3)",
+            "v_template has shape {:?}, expected (V, 3)",
             vt.shape
         );
         let nv = vt.shape[0];
@@ -79,10 +82,7 @@ impl SmplModel {
                     .iter()
                     .map(|w| w.map_or("B".to_string(), |w| w.to_string()))
                     .collect();
-                bail!(
-                    "{p}: {name} has shape {shape:?}, expected ({})",
-                    w.join(", ")
-                );
+                bail!("{name} has shape {shape:?}, expected ({})", w.join(", "));
             }
             Ok(())
         };
@@ -111,7 +111,7 @@ impl SmplModel {
         ] {
             ensure!(
                 d.iter().all(|x| x.is_finite()),
-                "{p}: {name} holds NaN or infinity"
+                "{name} holds NaN or infinity"
             );
         }
         let parents: Vec<Option<usize>> = kt.data[..NUM_JOINTS]
@@ -123,7 +123,7 @@ impl SmplModel {
             match q {
                 Some(q) if *q < j => {}
                 _ => bail!(
-                    "{p}: kintree_table gives joint {j} the parent {:?}; parents must come first",
+                    "kintree_table gives joint {j} the parent {:?}; parents must come first",
                     kt.data[j]
                 ),
             }
@@ -132,7 +132,7 @@ impl SmplModel {
         for t in f.data.chunks(3) {
             ensure!(
                 t.iter().all(|&i| i >= 0 && (i as usize) < nv),
-                "{p}: face {t:?} refers to a vertex outside 0..{nv}"
+                "face {t:?} refers to a vertex outside 0..{nv}"
             );
             faces.push([t[0] as u32, t[1] as u32, t[2] as u32]);
         }

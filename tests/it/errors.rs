@@ -177,7 +177,7 @@ fn camera_target_and_model_files_fail_with_typed_errors_naming_the_file() {
 }
 
 /// The body and trajectory readers of `gt run`: meshes, joint files and their mappings,
-/// EasyMocap frames, trajectories. Each names its file once.
+/// EasyMocap frames, SMPL models, trajectories. Each names its file once.
 #[test]
 fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
     use hmdkit::body::joints::{Units, load_mapping, read_joints};
@@ -246,6 +246,21 @@ fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
     let empty = file(d, "000001.json", b"[]");
     let e = hmdkit::body::easymocap::read_keypoints3d(&empty, Some(3)).unwrap_err();
     assert!(once(&e, &empty).contains("no person with id 3"));
+
+    let model = d.join("model.npz");
+    hmdkit::body::npz::NpzOut::default()
+        .f64("x", &[1], vec![1.0])
+        .write(&model)
+        .unwrap();
+    let e = hmdkit::body::smpl::SmplModel::load(&model).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &model).contains("no array 'v_template'"));
+    let not_npz = file(d, "model2.npz", b"not a zip archive");
+    let e = hmdkit::body::smpl::SmplModel::load(&not_npz).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &not_npz).contains("not a readable .npz archive"));
+    let e = hmdkit::body::smpl::SmplModel::load(&d.join("none.npz")).unwrap_err();
+    assert!(matches!(e, FileError::Unreadable { .. }), "{e:?}");
 
     let traj = file(d, "trajectory.csv", b"frame,x\n1,2\n");
     let e = hmdkit::extrinsics::trajectory::read_trajectory(&traj).unwrap_err();
