@@ -215,8 +215,10 @@ pub fn add_to_split(root: &Path, split: &str, name: &str) -> Result<()> {
 /// The camera-frame joints of an EE3D sequence, per frame (metres; `None` where the joint is
 /// NaN or `valid_joints/<frame>.json` marks it 0). `path`: the sequence folder or a pickle
 /// holding a list of dicts with `ego_j3d` (or `pred_j3d`), or one `N x 16 x 3` array.
-pub fn read_poses(path: &Path) -> Result<Vec<Vec<Option<[f64; 3]>>>> {
-    use crate::util::pickle::{Value, unpickle};
+pub fn read_poses(
+    path: &Path,
+) -> std::result::Result<Vec<Vec<Option<[f64; 3]>>>, crate::error::FileError> {
+    use crate::error::FileError;
     let (pickle_path, dir) = if path.is_dir() {
         (
             path.join("synced_local_pose_gt.pickle"),
@@ -225,19 +227,40 @@ pub fn read_poses(path: &Path) -> Result<Vec<Vec<Option<[f64; 3]>>>> {
     } else {
         (path.to_path_buf(), path.parent().map(Path::to_path_buf))
     };
-    let p = pickle_path.display();
     let bytes = crate::error::read_bytes(&pickle_path)?;
-    let v = unpickle(&bytes).with_context(|| format!("{p}: not a readable pickle"))?;
+    let mut frames = pickle_poses(&bytes).map_err(|e| FileError::malformed(&pickle_path, e))?;
+    if let Some(dir) = dir.filter(|d| d.join("valid_joints").is_dir()) {
+        for (i, f) in frames.iter_mut().enumerate() {
+            let vp = dir.join(format!("valid_joints/{i}.json"));
+            let Ok(text) = std::fs::read_to_string(&vp) else {
+                continue;
+            };
+            let valid: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text)
+                .map_err(|e| FileError::invalid(&vp, "not a JSON object", e))?;
+            for (j, name) in JOINTS.iter().enumerate() {
+                if valid.get(*name).and_then(|v| v.as_i64()) == Some(0) {
+                    f[j] = None;
+                }
+            }
+        }
+    }
+    Ok(frames)
+}
+
+/// The frames of a pose pickle's bytes ([`read_poses`]).
+fn pickle_poses(bytes: &[u8]) -> Result<Vec<Vec<Option<[f64; 3]>>>> {
+    use crate::util::pickle::{Value, unpickle};
+    let v = unpickle(bytes).context("not a readable pickle")?;
     let joints = |a: &Value, i: usize| -> Result<Vec<Option<[f64; 3]>>> {
         match a {
             Value::Array(shape, d) if shape[..] == [16, 3] => Ok(d
                 .chunks(3)
                 .map(|c| c.iter().all(|x| x.is_finite()).then(|| [c[0], c[1], c[2]]))
                 .collect()),
-            other => anyhow::bail!("{p}: frame {i}: expected a 16 x 3 array, found {other:?}"),
+            other => anyhow::bail!("frame {i}: expected a 16 x 3 array, found {other:?}"),
         }
     };
-    let mut frames = match &v {
+    let frames = match &v {
         Value::List(items) => items
             .iter()
             .enumerate()
@@ -253,22 +276,7 @@ pub fn read_poses(path: &Path) -> Result<Vec<Vec<Option<[f64; 3]>>>> {
             .enumerate()
             .map(|(i, c)| joints(&Value::Array(vec![16, 3], c.to_vec()), i))
             .collect::<Result<Vec<_>>>()?,
-        _ => anyhow::bail!("{p}: expected a list of frames with ego_j3d (16 x 3)"),
+        _ => anyhow::bail!("expected a list of frames with ego_j3d (16 x 3)"),
     };
-    if let Some(dir) = dir.filter(|d| d.join("valid_joints").is_dir()) {
-        for (i, f) in frames.iter_mut().enumerate() {
-            let vp = dir.join(format!("valid_joints/{i}.json"));
-            let Ok(text) = std::fs::read_to_string(&vp) else {
-                continue;
-            };
-            let valid: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not a JSON object", vp.display()))?;
-            for (j, name) in JOINTS.iter().enumerate() {
-                if valid.get(*name).and_then(|v| v.as_i64()) == Some(0) {
-                    f[j] = None;
-                }
-            }
-        }
-    }
     Ok(frames)
 }

@@ -72,8 +72,11 @@ pub enum Alignment {
 
 impl Alignment {
     /// Read a sync file: CSV `trajectory_frame,mocap_frame` (header line optional).
-    pub fn read_sync(path: &Path) -> Result<Self> {
-        let p = path.display();
+    pub fn read_sync(path: &Path) -> std::result::Result<Self, crate::error::FileError> {
+        Self::read_sync_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+    }
+
+    fn read_sync_inner(path: &Path) -> Result<Self> {
         let mut map = std::collections::BTreeMap::new();
         for (i, row) in crate::util::csv::read_rows(path)?.iter().enumerate() {
             let line = row.line;
@@ -81,15 +84,15 @@ impl Alignment {
                 continue;
             }
             let [a, b] = row.cells.as_slice() else {
-                anyhow::bail!("{p}: line {line}: expected trajectory_frame,mocap_frame");
+                anyhow::bail!("line {line}: expected trajectory_frame,mocap_frame");
             };
             let parse = |s: &str| {
                 s.parse::<usize>()
-                    .with_context(|| format!("{p}: line {line}: {s:?} is not a frame index"))
+                    .with_context(|| format!("line {line}: {s:?} is not a frame index"))
             };
             map.insert(parse(a)?, parse(b)?);
         }
-        ensure!(!map.is_empty(), "{p}: no frame pairs");
+        ensure!(!map.is_empty(), "no frame pairs");
         Ok(Alignment::Sync(map))
     }
 
@@ -404,10 +407,10 @@ impl Sequence {
     }
 
     /// Read a `sequence.json`.
-    pub fn read(path: &Path) -> Result<Self> {
-        let what = path.display().to_string();
+    pub fn read(path: &Path) -> std::result::Result<Self, crate::error::FileError> {
         let text = crate::error::read_text(path)?;
-        Self::parse(&text, &what)
+        serde_json::from_str(&text)
+            .map_err(|e| crate::error::FileError::invalid(path, "not an hmdkit sequence.json", e))
     }
 
     /// The frames' times, microseconds.

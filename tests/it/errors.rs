@@ -177,7 +177,8 @@ fn camera_target_and_model_files_fail_with_typed_errors_naming_the_file() {
 }
 
 /// The body and trajectory readers of `gt run`: meshes, joint files and their mappings,
-/// EasyMocap frames, SMPL models, trajectories. Each names its file once.
+/// EasyMocap frames, SMPL models, trajectories, and the EE3D poses, sync files and
+/// `sequence.json` of `gt` and `eval`. Each names its file once.
 #[test]
 fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
     use hmdkit::body::joints::{Units, load_mapping, read_joints};
@@ -261,6 +262,21 @@ fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
     assert!(once(&e, &not_npz).contains("not a readable .npz archive"));
     let e = hmdkit::body::smpl::SmplModel::load(&d.join("none.npz")).unwrap_err();
     assert!(matches!(e, FileError::Unreadable { .. }), "{e:?}");
+
+    let pickle = file(d, "poses.pickle", b"not a pickle");
+    let e = hmdkit::gt::ee3d::read_poses(&pickle).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &pickle).contains("not a readable pickle"));
+    let sync = file(d, "sync.csv", b"trajectory_frame,mocap_frame\n1,2,3\n");
+    let e = hmdkit::gt::sequence::Alignment::read_sync(&sync).unwrap_err();
+    assert!(once(&e, &sync).contains("line 2: expected trajectory_frame,mocap_frame"));
+    let seq = file(d, "sequence.json", b"{}");
+    let e = hmdkit::gt::sequence::Sequence::read(&seq).err().unwrap();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "not an hmdkit sequence.json"),
+        "{e:?}"
+    );
+    once(&e, &seq);
 
     let traj = file(d, "trajectory.csv", b"frame,x\n1,2\n");
     let e = hmdkit::extrinsics::trajectory::read_trajectory(&traj).unwrap_err();
