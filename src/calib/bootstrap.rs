@@ -15,11 +15,10 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::intrinsics::{
-    Intrinsics, IntrinsicsOptions, View, add_view_corners, fix_gauge, pose_vec,
-};
-use super::model;
+use super::intrinsics::{Intrinsics, IntrinsicsOptions, View, add_view_corners, fix_gauge};
+use crate::camera::diff as model;
 use crate::camera::{CameraModel, Scaramuzza};
+use crate::geometry::pose_vec;
 use crate::solve::Problem;
 
 /// Off-axis angles (degrees) at which the projection's spread is reported.

@@ -8,7 +8,7 @@ use anyhow::{Result, ensure};
 use nalgebra::{DVector, Rotation3, Vector3};
 use serde::Serialize;
 
-use super::model;
+use crate::camera::diff as model;
 use crate::camera::{CameraModel, Scaramuzza};
 use crate::solve::{Factor, Problem};
 

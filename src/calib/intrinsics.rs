@@ -10,9 +10,10 @@ use nalgebra::{
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::model::{self, POLY_SCALE, POLY_START};
 use crate::camera::Scaramuzza;
+use crate::camera::diff::{self as model, POLY_SCALE, POLY_START};
 use crate::geometry::nearest_rotation;
+use crate::geometry::{pose_vec, vec_pose};
 use crate::solve::{Factor, Problem};
 use crate::util::median;
 
@@ -225,21 +226,6 @@ pub(crate) fn fix_gauge(problem: &mut Problem, opts: &IntrinsicsOptions) {
         problem.fix("intr", 2);
         problem.fix("intr", 3);
     }
-}
-
-/// Pose vector `[rotation vector, translation]` of an isometry.
-pub fn pose_vec(t: &Isometry3<f64>) -> DVector<f64> {
-    let w = t.rotation.scaled_axis();
-    let p = t.translation.vector;
-    DVector::from_vec(vec![w.x, w.y, w.z, p.x, p.y, p.z])
-}
-
-/// Isometry of a pose vector.
-pub fn vec_pose(v: &DVector<f64>) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(v[3], v[4], v[5]),
-        UnitQuaternion::from_scaled_axis(Vector3::new(v[0], v[1], v[2])),
-    )
 }
 
 /// Linear estimate for a fixed centre: polynomial `[a0, a2, …]` and a pose per view.

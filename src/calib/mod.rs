@@ -1,6 +1,7 @@
-//! Intrinsic calibration: the differentiable projection, detection of images and recordings,
-//! the fit, its uncertainty and reports, and comparison with the truth. Board poses, the
-//! hand-eye chain and tracking are in [`crate::extrinsics`].
+//! Intrinsic calibration: detection of images and recordings, the fit (through the
+//! differentiable projection of [`crate::camera::diff`]), its uncertainty and reports, and
+//! comparison with the truth. Board poses are in [`crate::geometry::pnp`], the hand-eye chain
+//! and tracking in [`crate::extrinsics`].
 
 pub mod bootstrap;
 pub mod compare;
@@ -8,7 +9,6 @@ pub mod event_corners;
 pub mod event_frames;
 pub mod event_rest;
 pub mod intrinsics;
-pub mod model;
 pub mod pipeline;
 pub mod report;
 pub mod report_html;

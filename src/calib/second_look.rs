@@ -24,8 +24,8 @@ use crate::target::through_model::detect_through_model;
 /// An input where no board was found on the first look.
 #[derive(Debug, Clone)]
 pub enum Missed {
-    /// An image of a folder; `trails`: fit its corners with the trail
-    /// ([`super::pipeline::with_trail`]).
+    /// An image of a folder; `trails`: fit its corners with the trail, as the first look's
+    /// boards are.
     Image {
         /// Its index in [`Detections::status`].
         index: usize,
@@ -76,7 +76,7 @@ fn pose_rms_px(
     board: &[nalgebra::Point3<f64>],
     corners: &[Point2<f64>],
 ) -> Option<f64> {
-    let pose = crate::extrinsics::pnp::board_pose_estimate(cam, board, corners).ok()?;
+    let pose = crate::geometry::pnp::board_pose_estimate(cam, board, corners).ok()?;
     let mut sum = 0.0;
     for (q, p) in board.iter().zip(corners) {
         let px = cam.project(&(pose * q).coords)?;

@@ -4,6 +4,7 @@
 //! z forward, in metres; a pixel is `(u, v) = (column, row)`, 0-based, with the
 //! centre of the top-left pixel at `(0, 0)`.
 
+pub mod diff;
 pub mod easymocap;
 pub mod formats;
 pub mod pinhole;

@@ -3,7 +3,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 
 use crate::camera::formats::read_camera;
-use crate::extrinsics::pnp::board_pose;
+use crate::geometry::pnp::board_pose;
 use crate::imageio::read_gray;
 use crate::target::Target;
 use crate::target::detect::detect_board;

@@ -194,8 +194,8 @@ use anyhow::Context;
 use crate::calib::pipeline::list_images;
 use crate::camera::Camera;
 use crate::camera::formats::Provenance;
-use crate::extrinsics::pnp::board_pose_estimate;
 use crate::geometry::iso_to_rows;
+use crate::geometry::pnp::board_pose_estimate;
 use crate::imageio::read_gray;
 use crate::target::Target;
 use crate::target::detect::{GridMismatches, detect_board, detect_boards};
@@ -290,8 +290,8 @@ impl RestPoses {
     }
 }
 
-/// The floor board's pose at the end of each slide of an event recording
-/// ([`crate::calib::event_frames::FrameTime::End`]). A recording that does not declare its sensor
+/// The floor board's pose at the end of each slide of an event recording (where the board
+/// came to rest, [`crate::calib::event_rest`]). A recording that does not declare its sensor
 /// size is taken to be the camera's.
 pub fn event_floor_poses_from_recording(
     event_camera: &Camera,

@@ -11,12 +11,12 @@ use nalgebra::{
 };
 use serde::Serialize;
 
-use super::pnp::{board_pose_estimate, linear_from_bearings, mirrored};
-use crate::calib::intrinsics::{pose_vec, vec_pose};
-use crate::calib::model::{self, DiffCamera};
+use crate::camera::diff::{self as model, DiffCamera};
 use crate::camera::easymocap::RigCamera;
 use crate::camera::pinhole::Pinhole;
 use crate::camera::{Camera, CameraModel};
+use crate::geometry::pnp::{board_pose_estimate, linear_from_bearings, mirrored};
+use crate::geometry::{pose_vec, vec_pose};
 use crate::solve::{Factor, Problem};
 
 /// Settings of the tracker.

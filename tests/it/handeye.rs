@@ -7,7 +7,7 @@ use hmdkit::geometry::pose_difference;
 
 use hmdkit::camera::{Camera, CameraModel};
 use hmdkit::extrinsics::handeye::{AverageOptions, handeye};
-use hmdkit::extrinsics::pnp::board_pose;
+use hmdkit::geometry::pnp::board_pose;
 use hmdkit::synth::studio::Studio;
 use nalgebra::{Isometry3, Point2, Point3};
 use rand::SeedableRng;

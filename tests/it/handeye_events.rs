@@ -10,7 +10,7 @@ use hmdkit::calib::event_corners::detect_on_frame;
 use hmdkit::calib::event_frames::{EventFrameOptions, find_moments, polarity_balance};
 use hmdkit::calib::event_rest::{rest_corners, slide_frames};
 use hmdkit::camera::{Camera, CameraModel};
-use hmdkit::extrinsics::pnp::board_pose_estimate;
+use hmdkit::geometry::pnp::board_pose_estimate;
 use hmdkit::geometry::pose_difference;
 use hmdkit::synth::RenderOptions;
 use hmdkit::synth::raw::{RawOptions, simulate_session_seeded, slide_pose_at};

@@ -6,7 +6,7 @@ use crate::common;
 use hmdkit::geometry::pose_difference;
 
 use hmdkit::camera::{Camera, CameraModel, Pinhole, off_axis_angle};
-use hmdkit::extrinsics::pnp::board_pose;
+use hmdkit::geometry::pnp::board_pose;
 use hmdkit::target::Target;
 use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
 use opencv::core::{Mat, Point2f, Point3f, Vector};

@@ -6,7 +6,7 @@ use hmdkit::geometry::pose_difference;
 
 use std::sync::Arc;
 
-use hmdkit::calib::model::DiffCamera;
+use hmdkit::camera::diff::DiffCamera;
 use hmdkit::camera::easymocap::RigCamera;
 use hmdkit::camera::{Camera, CameraModel};
 use hmdkit::extrinsics::track::{

@@ -4,8 +4,8 @@
 use super::*;
 
 pub(super) fn bench_track(frames: usize, repeats: usize) -> Result<()> {
-    use crate::calib::model::DiffCamera;
     use crate::camera::CameraModel;
+    use crate::camera::diff::DiffCamera;
     use crate::extrinsics::track::{TrackOptions, solve_frame, solve_frame_lm};
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     use rand::SeedableRng;
@@ -74,7 +74,7 @@ pub(super) fn bench_track(frames: usize, repeats: usize) -> Result<()> {
         let t = std::time::Instant::now();
         obs.par_iter().for_each(|o| {
             let (ci, c) = &o[0];
-            let _ = crate::extrinsics::pnp::board_pose(
+            let _ = crate::geometry::pnp::board_pose(
                 &Camera::Pinhole(rig[*ci].camera.clone()),
                 &board,
                 c,

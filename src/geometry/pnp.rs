@@ -9,10 +9,10 @@ use nalgebra::{
 };
 use serde::Serialize;
 
-use crate::calib::intrinsics::{pose_vec, vec_pose};
-use crate::calib::model::{self, DiffCamera};
+use crate::camera::diff::{self as model, DiffCamera};
 use crate::camera::{Camera, CameraModel};
 use crate::geometry::nearest_rotation;
+use crate::geometry::{pose_vec, vec_pose};
 use crate::solve::{Factor, Problem};
 
 /// A board pose with its uncertainty.

@@ -1,5 +1,9 @@
 //! Rigid motions shared by calibration, synthesis, ground truth and evaluation: the nearest
-//! rotation, pose differences, and poses as row-major 4x4 matrices.
+//! rotation, pose differences, poses as row-major 4x4 matrices and as optimisation vectors,
+//! and a board's pose through any camera ([`pnp`]), which intrinsics (the second look) and
+//! extrinsics both use.
+
+pub mod pnp;
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
@@ -41,6 +45,21 @@ pub fn pose_difference(a: &nalgebra::Isometry3<f64>, b: &nalgebra::Isometry3<f64
     (
         d.translation.vector.norm() * 1e3,
         d.rotation.angle().to_degrees(),
+    )
+}
+
+/// Pose vector `[rotation vector, translation]` of an isometry.
+pub fn pose_vec(t: &Isometry3<f64>) -> nalgebra::DVector<f64> {
+    let w = t.rotation.scaled_axis();
+    let p = t.translation.vector;
+    nalgebra::DVector::from_vec(vec![w.x, w.y, w.z, p.x, p.y, p.z])
+}
+
+/// Isometry of a pose vector.
+pub fn vec_pose(v: &nalgebra::DVector<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(v[3], v[4], v[5]),
+        nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(v[0], v[1], v[2])),
     )
 }
 
