@@ -464,11 +464,14 @@ rgb: the external RGB camera. T_event_from_head = M_CE = M_E * M_F^-1 * M_H.",
 }
 
 /// `T_event_from_head` (`M_CE`) from an `hmd.yaml` written by `hmdkit handeye`.
-pub fn read_hmd(path: &Path) -> Result<Isometry3<f64>> {
-    let p = path.display();
-    let hmd: serde_yaml_ng::Value = serde_yaml_ng::from_str(&crate::error::read_text(path)?)
-        .with_context(|| format!("{p}: not a YAML file"))?;
+pub fn read_hmd(path: &Path) -> std::result::Result<Isometry3<f64>, crate::error::FileError> {
+    read_hmd_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+}
+
+fn read_hmd_inner(path: &Path) -> Result<Isometry3<f64>> {
+    let hmd: serde_yaml_ng::Value =
+        serde_yaml_ng::from_str(&crate::error::read_text(path)?).context("not a YAML file")?;
     let m: [[f64; 4]; 4] = serde_yaml_ng::from_value(hmd["T_event_from_head"].clone())
-        .with_context(|| format!("{p}: no 4x4 T_event_from_head (write it with hmdkit handeye)"))?;
-    crate::extrinsics::trajectory::rigid(&m, &|| format!("{p}: T_event_from_head"))
+        .context("no 4x4 T_event_from_head (write it with hmdkit handeye)")?;
+    crate::extrinsics::trajectory::rigid(&m, &|| "T_event_from_head".to_string())
 }

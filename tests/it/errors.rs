@@ -177,7 +177,7 @@ fn camera_target_and_model_files_fail_with_typed_errors_naming_the_file() {
 }
 
 /// The body and trajectory readers of `gt run`: meshes, joint files and their mappings,
-/// EasyMocap frames, SMPL models, trajectories, and the EE3D poses, sync files and
+/// EasyMocap frames, SMPL models, trajectories, the headset file, and the EE3D poses, sync files and
 /// `sequence.json` of `gt` and `eval`. Each names its file once.
 #[test]
 fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
@@ -277,6 +277,11 @@ fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
         "{e:?}"
     );
     once(&e, &seq);
+
+    let hmd = file(d, "hmd.yaml", b"T_event_from_head: [1, 2]\n");
+    let e = hmdkit::extrinsics::handeye::read_hmd(&hmd).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &hmd).contains("no 4x4 T_event_from_head"));
 
     let traj = file(d, "trajectory.csv", b"frame,x\n1,2\n");
     let e = hmdkit::extrinsics::trajectory::read_trajectory(&traj).unwrap_err();
