@@ -760,13 +760,7 @@ pub fn detect_recording(
     let mut missed = Vec::new();
     for (k, ((m, d), carry)) in made.into_iter().zip(found).zip(carry).enumerate() {
         let name = format!("moment_{k:03}");
-        if let (Some((frames, _)), None, false) = (&m, &d, opts.at_rest) {
-            missed.push(Missed::Moment {
-                index: k,
-                frame: Box::new(frames[0].1.clone()),
-                refine_on_events: opts.refine_on_events,
-            });
-        }
+        let look_again = d.is_none() && !opts.at_rest;
         if let (Some(dir), Some((frames, _))) = (debug_dir, &m) {
             for (at, f) in frames.iter().filter(|_| frames.len() > 1) {
                 let p = dir.join(format!("{name}_at_{:02.0}.png", 100.0 * at));
@@ -805,10 +799,18 @@ pub fn detect_recording(
         // time the view shows.
         let (a, b) = moments[k];
         kept.push(match m {
-            Some((frames, t_view)) => {
-                let mid = frames.len() / 2;
-                let mut moment = frames.into_iter().nth(mid).expect("not empty").1.moment;
+            Some((mut frames, t_view)) => {
+                let mut moment = frames[frames.len() / 2].1.moment.clone();
                 moment.t_ref_us = t_view;
+                // The image of a moment without a board goes on to the second look (moved,
+                // not copied: most runs never look again).
+                if look_again {
+                    missed.push(Missed::Moment {
+                        index: k,
+                        frame: Box::new(frames.swap_remove(0).1),
+                        refine_on_events: opts.refine_on_events,
+                    });
+                }
                 moment
             }
             None => match firsts.get(k).and_then(Option::as_ref) {

@@ -41,6 +41,26 @@ fn line(m: &mut Mat, a: (i32, i32), b: (i32, i32), c: Scalar, t: i32) -> Result<
     Ok(())
 }
 
+/// The per-image chart's range: the largest mean or RMS error of a view, 15 % over, at least
+/// 0.0575 px. Both reports use it.
+pub(super) fn per_image_range_px(cal: &Intrinsics) -> f64 {
+    cal.views
+        .iter()
+        .map(|v| v.rms_error_px.max(v.mean_error_px))
+        .fold(0.05, f64::max)
+        * 1.15
+}
+
+/// The residual scatter's half range: the largest residual component, 0.1 to 3 px. Both
+/// reports use it.
+pub(super) fn residual_range_px(cal: &Intrinsics) -> f64 {
+    cal.residuals
+        .iter()
+        .map(|r| r.2.abs().max(r.3.abs()))
+        .fold(0.1, f64::max)
+        .min(3.0)
+}
+
 /// Write the report PNG (atomically), and the HTML report beside it (`path` with the extension
 /// `html`, [`super::report_html`]).
 pub fn write_report(path: &Path, cal: &Intrinsics, views: &[View]) -> Result<()> {
@@ -78,12 +98,7 @@ fn write_png_report(path: &Path, cal: &Intrinsics, views: &[View]) -> Result<()>
         y0 - 10,
         0.45,
     )?;
-    let ymax = cal
-        .views
-        .iter()
-        .map(|v| v.rms_error_px.max(v.mean_error_px))
-        .fold(0.05, f64::max)
-        * 1.15;
+    let ymax = per_image_range_px(cal);
     line(&mut m, (x0, y0 + ph), (x0 + pw, y0 + ph), grey, 1)?;
     line(&mut m, (x0, y0), (x0, y0 + ph), grey, 1)?;
     text(&mut m, &format!("{ymax:.2}"), x0 - 50, y0 + 5, 0.4)?;
@@ -119,12 +134,7 @@ fn write_png_report(path: &Path, cal: &Intrinsics, views: &[View]) -> Result<()>
 
     // Panel 2: residual scatter.
     let (cx, cy, half) = (760, 70 + 210, 200);
-    let lim = cal
-        .residuals
-        .iter()
-        .map(|r| r.2.abs().max(r.3.abs()))
-        .fold(0.1, f64::max)
-        .min(3.0);
+    let lim = residual_range_px(cal);
     text(
         &mut m,
         &format!("residuals (du, dv), +-{lim:.2} px; red: rejected"),

@@ -36,12 +36,7 @@ fn plot_err<E: std::fmt::Display>(e: E) -> anyhow::Error {
 /// Rows rather than columns, so that every name reads horizontally whatever its length.
 fn per_image_svg(cal: &Intrinsics) -> Result<String> {
     let n = cal.views.len().max(1);
-    let xmax = cal
-        .views
-        .iter()
-        .map(|v| v.rms_error_px.max(v.mean_error_px))
-        .fold(0.05, f64::max)
-        * 1.15;
+    let xmax = super::report::per_image_range_px(cal);
     let names: Vec<String> = cal.views.iter().map(|v| escape(&v.name)).collect();
     let longest = names.iter().map(|s| s.chars().count()).max().unwrap_or(4) as u32;
     let height = (110 + 18 * n as u32).min(20_000);
@@ -105,12 +100,7 @@ fn per_image_svg(cal: &Intrinsics) -> Result<String> {
 
 /// Every corner's residual `(du, dv)`, clipped to the range shown.
 fn residuals_svg(cal: &Intrinsics) -> Result<String> {
-    let lim = cal
-        .residuals
-        .iter()
-        .map(|r| r.2.abs().max(r.3.abs()))
-        .fold(0.1, f64::max)
-        .min(3.0);
+    let lim = super::report::residual_range_px(cal);
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (460, 460)).into_drawing_area();

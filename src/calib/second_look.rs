@@ -9,13 +9,12 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use nalgebra::Point2;
 use rayon::prelude::*;
 
 use super::event_frames::Frame;
 use super::intrinsics::{Intrinsics, View};
 use super::pipeline::{Detections, with_trail};
-use crate::camera::{Camera, CameraModel};
+use crate::camera::Camera;
 use crate::imageio::read_gray;
 use crate::target::Target;
 use crate::target::detect::Detection;
@@ -69,22 +68,6 @@ pub fn accept_rms_px(first: &Intrinsics) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// RMS reprojection error (pixels) of the best board pose through `cam` for `corners` of
-/// the board points `board`.
-fn pose_rms_px(
-    cam: &Camera,
-    board: &[nalgebra::Point3<f64>],
-    corners: &[Point2<f64>],
-) -> Option<f64> {
-    let pose = crate::geometry::pnp::board_pose_estimate(cam, board, corners).ok()?;
-    let mut sum = 0.0;
-    for (q, p) in board.iter().zip(corners) {
-        let px = cam.project(&(pose * q).coords)?;
-        sum += (px - p).norm_squared();
-    }
-    Some((sum / corners.len() as f64).sqrt())
-}
-
 /// Look again at every `missed` input through `first`'s model; each board found and accepted
 /// becomes a view (in input order among the others) and its status `found` with
 /// `second_look` set. Returns how many were added.
@@ -131,7 +114,9 @@ pub fn second_look(
                 }
             };
             let board = target.corners_of_grid(d.grid.0, d.grid.1);
-            let rms = pose_rms_px(&cam, &board, &d.corners);
+            let rms = crate::geometry::pnp::board_pose_rms_px(&cam, &board, &d.corners)
+                .ok()
+                .map(|(_, r)| r);
             let name = &det.status[m.index()].image;
             match rms {
                 Some(r) if r <= limit => {

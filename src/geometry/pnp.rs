@@ -190,6 +190,25 @@ pub fn board_pose_estimate(
     ))
 }
 
+/// Per-corner pixel errors of a solved pose problem, and their RMS.
+fn pixel_errors(problem: &Problem) -> (Vec<f64>, f64) {
+    let r = problem.residuals();
+    let e: Vec<f64> = r.chunks(2).map(|c| c[0].hypot(c[1])).collect();
+    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    (e, rms)
+}
+
+/// `T_camera_from_board` and the RMS of its pixel errors, without the standard deviations of
+/// [`board_pose`]: how well one pose through `camera` explains the corners.
+pub fn board_pose_rms_px(
+    camera: &Camera,
+    board: &[Point3<f64>],
+    corners: &[Point2<f64>],
+) -> Result<(Isometry3<f64>, f64)> {
+    let problem = solve_pose(camera, board, corners)?;
+    Ok((vec_pose(&problem.values["pose"]), pixel_errors(&problem).1))
+}
+
 /// Pose of a planar board (corners in target order) seen by `camera`, with per-corner
 /// residuals and standard deviations.
 pub fn board_pose(
@@ -199,10 +218,7 @@ pub fn board_pose(
 ) -> Result<BoardPose> {
     let problem = solve_pose(camera, board, corners)?;
     let pose = vec_pose(&problem.values["pose"]);
-    let r = problem.residuals();
-    let residuals_px: Vec<f64> = r.chunks(2).map(|c| c[0].hypot(c[1])).collect();
-    let rms_px =
-        (residuals_px.iter().map(|e| e * e).sum::<f64>() / residuals_px.len() as f64).sqrt();
+    let (residuals_px, rms_px) = pixel_errors(&problem);
     let sd = problem.standard_deviations()?;
     let s = &sd["pose"];
     let g = |i: usize| s[i].unwrap_or(f64::NAN);
