@@ -48,6 +48,16 @@ pub enum FileError {
         /// The decoder's error chain.
         source: BoxError,
     },
+    /// Two files that must agree do not (an `intri.yml` and its `extri.yml` naming other
+    /// cameras).
+    Inconsistent {
+        /// The first file.
+        path: PathBuf,
+        /// The file it disagrees with.
+        other: PathBuf,
+        /// What differs.
+        what: String,
+    },
     /// The sensor or image size the file declares is outside what hmdkit accepts
     /// ([`crate::camera::MAX_IMAGE_SIDE`] a side): allocations follow from it, so a corrupt
     /// header stops here.
@@ -71,6 +81,9 @@ impl std::fmt::Display for FileError {
             Self::UnknownType { hint, .. } => write!(f, "{p}: {hint}")?,
             Self::Invalid { what, .. } => write!(f, "{p}: {what}")?,
             Self::Malformed { .. } => write!(f, "{p}")?,
+            Self::Inconsistent { other, what, .. } => {
+                write!(f, "{p} and {}: {what}", other.display())?
+            }
             Self::SensorSize {
                 width, height, max, ..
             } => write!(
@@ -94,7 +107,7 @@ impl std::error::Error for FileError {
         match self {
             Self::Unreadable { source, .. } => Some(source),
             Self::Invalid { source, .. } | Self::Malformed { source, .. } => Some(source.as_ref()),
-            Self::UnknownType { .. } | Self::SensorSize { .. } => None,
+            Self::UnknownType { .. } | Self::SensorSize { .. } | Self::Inconsistent { .. } => None,
         }
     }
 }
@@ -136,6 +149,7 @@ impl FileError {
             | Self::UnknownType { path, .. }
             | Self::Invalid { path, .. }
             | Self::Malformed { path, .. }
+            | Self::Inconsistent { path, .. }
             | Self::SensorSize { path, .. } => path,
         }
     }

@@ -110,18 +110,21 @@ pub struct VideoReader {
 impl VideoReader {
     /// Open a video; a file that cannot be opened or whose first frame cannot be decoded is an
     /// error naming the file.
-    pub fn open(path: &Path) -> Result<Self> {
+    pub fn open(path: &Path) -> std::result::Result<Self, crate::error::FileError> {
+        use crate::error::FileError;
         use opencv::videoio::{CAP_FFMPEG, VideoCapture};
-        ensure!(path.is_file(), "{}: no such video file", path.display());
+        if !path.is_file() {
+            let e = std::io::Error::new(std::io::ErrorKind::NotFound, "no such video file");
+            return Err(FileError::unreadable(path, e));
+        }
         // FFmpeg only: with CAP_ANY, a file FFmpeg rejects falls through to GStreamer, which
         // crashed (SIGSEGV) when two such files were opened at once on rayon's threads.
+        let not_video = "cannot decode the video (not a video file, or a codec FFmpeg lacks)";
         let capture = VideoCapture::from_file(path, CAP_FFMPEG)
-            .with_context(|| format!("{}: cannot open the video", path.display()))?;
-        ensure!(
-            capture.is_opened().unwrap_or(false),
-            "{}: cannot decode the video (not a video file, or a codec FFmpeg lacks)",
-            path.display()
-        );
+            .map_err(|e| FileError::invalid(path, not_video, e))?;
+        if !capture.is_opened().unwrap_or(false) {
+            return Err(FileError::invalid(path, not_video, "FFmpeg cannot open it"));
+        }
         Ok(Self {
             capture,
             path: path.to_path_buf(),

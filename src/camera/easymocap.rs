@@ -11,6 +11,7 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vect
 use serde_yaml_ng::Value;
 
 use super::Pinhole;
+use crate::error::FileError;
 
 /// One camera of a calibrated rig.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,7 +65,7 @@ fn matrix(doc: &BTreeMap<String, Value>, key: &str) -> Result<(usize, usize, Vec
     Ok((rows, cols, data))
 }
 
-fn parse_doc(path: &Path) -> Result<BTreeMap<String, Value>> {
+fn parse_doc(path: &Path) -> std::result::Result<BTreeMap<String, Value>, FileError> {
     let text = crate::error::read_text(path)?;
     // `%YAML:1.0` is not a valid YAML directive; drop directive lines.
     let body: String = text
@@ -73,7 +74,7 @@ fn parse_doc(path: &Path) -> Result<BTreeMap<String, Value>> {
         .map(|l| format!("{l}\n"))
         .collect();
     serde_yaml_ng::from_str(&body)
-        .with_context(|| format!("{}: not an OpenCV FileStorage YAML file", path.display()))
+        .map_err(|e| FileError::invalid(path, "not an OpenCV FileStorage YAML file", e))
 }
 
 fn names(doc: &BTreeMap<String, Value>) -> Result<Vec<String>> {
@@ -90,75 +91,85 @@ fn names(doc: &BTreeMap<String, Value>) -> Result<Vec<String>> {
         .collect()
 }
 
-/// Read a rig from `intri.yml` and `extri.yml`.
-pub fn read_rig(intri: &Path, extri: &Path) -> Result<Vec<RigCamera>> {
+/// Camera `name`'s intrinsics in an `intri.yml` document.
+fn rig_intrinsics(di: &BTreeMap<String, Value>, name: &str) -> Result<Pinhole> {
+    let (r, c, k) = matrix(di, &format!("K_{name}"))?;
+    ensure!(r == 3 && c == 3, "K is {r}x{c}, not 3x3");
+    let (_, _, d) = matrix(di, &format!("dist_{name}"))?;
+    ensure!(
+        d.len() <= 5 && d.len() >= 4,
+        "dist has {} values; hmdkit reads k1 k2 p1 p2 [k3]",
+        d.len()
+    );
+    // An absent or unreadable size is 0 (taken from the images); one beyond u32 too.
+    let dim = |k: &str| {
+        di.get(&format!("{k}_{name}"))
+            .and_then(|v| v.as_u64())
+            .and_then(|v| u32::try_from(v).ok())
+            .unwrap_or(0)
+    };
+    let mut dist = [0.0; 5];
+    dist[..d.len()].copy_from_slice(&d);
+    Pinhole::new(dim("W"), dim("H"), [k[0], k[4]], [k[2], k[5]], dist)
+}
+
+/// Camera `name`'s pose in an `extri.yml` document (`Rot` if present, else `R`).
+fn rig_pose(de: &BTreeMap<String, Value>, name: &str) -> Result<Isometry3<f64>> {
+    let rot = if de.contains_key(&format!("Rot_{name}")) {
+        let (r, c, m) = matrix(de, &format!("Rot_{name}"))?;
+        ensure!(r == 3 && c == 3, "Rot is {r}x{c}, not 3x3");
+        let m = Matrix3::from_row_slice(&m);
+        ensure!(
+            (m.transpose() * m - Matrix3::identity()).norm() < 1e-4,
+            "Rot is not a rotation"
+        );
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m))
+    } else {
+        let (_, _, w) = matrix(de, &format!("R_{name}"))?;
+        ensure!(w.len() == 3, "R must be a 3x1 Rodrigues vector");
+        UnitQuaternion::from_scaled_axis(Vector3::new(w[0], w[1], w[2]))
+    };
+    let (_, _, t) = matrix(de, &format!("T_{name}"))?;
+    ensure!(t.len() == 3, "T must be 3x1");
+    Ok(Isometry3::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        rot,
+    ))
+}
+
+/// Read a rig from `intri.yml` and `extri.yml`. Each error names the file at fault (both
+/// when their camera lists differ) and, inside a file, the camera and the key.
+pub fn read_rig(intri: &Path, extri: &Path) -> std::result::Result<Vec<RigCamera>, FileError> {
     let di = parse_doc(intri)?;
     let de = parse_doc(extri)?;
-    let ni = names(&di).with_context(|| intri.display().to_string())?;
-    let ne = names(&de).with_context(|| extri.display().to_string())?;
+    let ni = names(&di).map_err(|e| FileError::malformed(intri, e))?;
+    let ne = names(&de).map_err(|e| FileError::malformed(extri, e))?;
     if ni != ne {
         let only_i: Vec<_> = ni.iter().filter(|n| !ne.contains(n)).collect();
         let only_e: Vec<_> = ne.iter().filter(|n| !ni.contains(n)).collect();
-        bail!(
-            "camera names differ between {} and {}: only in intri {only_i:?}, only in extri {only_e:?}{}",
-            intri.display(),
-            extri.display(),
-            if only_i.is_empty() && only_e.is_empty() {
-                " (same names, different order)"
-            } else {
-                ""
-            }
-        );
+        return Err(FileError::Inconsistent {
+            path: intri.to_path_buf(),
+            other: extri.to_path_buf(),
+            what: format!(
+                "camera names differ: only in intri {only_i:?}, only in extri {only_e:?}{}",
+                if only_i.is_empty() && only_e.is_empty() {
+                    " (same names, different order)"
+                } else {
+                    ""
+                }
+            ),
+        });
     }
     let mut out = Vec::new();
     for name in &ni {
-        let ctx_i = || format!("{}: camera '{name}'", intri.display());
-        let ctx_e = || format!("{}: camera '{name}'", extri.display());
-        let (r, c, k) = matrix(&di, &format!("K_{name}")).with_context(ctx_i)?;
-        ensure!(r == 3 && c == 3, "{}: K is {r}x{c}, not 3x3", ctx_i());
-        let (_, _, d) = matrix(&di, &format!("dist_{name}")).with_context(ctx_i)?;
-        ensure!(
-            d.len() <= 5 && d.len() >= 4,
-            "{}: dist has {} values; hmdkit reads k1 k2 p1 p2 [k3]",
-            ctx_i(),
-            d.len()
-        );
-        // An absent or unreadable size is 0 (taken from the images); one beyond u32 too.
-        let dim = |k: &str| {
-            di.get(&format!("{k}_{name}"))
-                .and_then(|v| v.as_u64())
-                .and_then(|v| u32::try_from(v).ok())
-                .unwrap_or(0)
-        };
-        let mut dist = [0.0; 5];
-        dist[..d.len()].copy_from_slice(&d);
-        let camera = Pinhole::new(dim("W"), dim("H"), [k[0], k[4]], [k[2], k[5]], dist)
-            .with_context(ctx_i)?;
-        let rot = if de.contains_key(&format!("Rot_{name}")) {
-            let (r, c, m) = matrix(&de, &format!("Rot_{name}")).with_context(ctx_e)?;
-            ensure!(r == 3 && c == 3, "{}: Rot is {r}x{c}, not 3x3", ctx_e());
-            let m = Matrix3::from_row_slice(&m);
-            ensure!(
-                (m.transpose() * m - Matrix3::identity()).norm() < 1e-4,
-                "{}: Rot is not a rotation",
-                ctx_e()
-            );
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m))
-        } else {
-            let (_, _, w) = matrix(&de, &format!("R_{name}")).with_context(ctx_e)?;
-            ensure!(
-                w.len() == 3,
-                "{}: R must be a 3x1 Rodrigues vector",
-                ctx_e()
-            );
-            UnitQuaternion::from_scaled_axis(Vector3::new(w[0], w[1], w[2]))
-        };
-        let (_, _, t) = matrix(&de, &format!("T_{name}")).with_context(ctx_e)?;
-        ensure!(t.len() == 3, "{}: T must be 3x1", ctx_e());
+        let camera = rig_intrinsics(&di, name)
+            .map_err(|e| FileError::invalid(intri, format!("camera '{name}'"), e))?;
+        let t_camera_from_world = rig_pose(&de, name)
+            .map_err(|e| FileError::invalid(extri, format!("camera '{name}'"), e))?;
         out.push(RigCamera {
             name: name.clone(),
             camera,
-            t_camera_from_world: Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), rot),
+            t_camera_from_world,
         });
     }
     Ok(out)

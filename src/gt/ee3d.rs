@@ -144,7 +144,7 @@ pub fn write_sequence(s: &Ee3dSequence, out: &Path) -> Result<()> {
         let mask = s.gt_dir.join(format!("masks/{:06}.png", f.frame));
         let img = if mask.is_file() {
             image::open(&mask)
-                .with_context(|| format!("{}: cannot read the mask", mask.display()))?
+                .map_err(|e| crate::error::FileError::invalid(&mask, "cannot read the mask", e))?
                 .to_luma8()
         } else {
             image::GrayImage::new(s.width, s.height)

@@ -466,12 +466,12 @@ pub fn merge(shards: &[PathBuf], out: &Path) -> Result<usize> {
         let src = frame_json(s, *k);
         let text = crate::error::read_text(&src)?;
         let f: FrameGt = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a frame file", src.display()))?;
+            .map_err(|e| crate::error::FileError::invalid(&src, "not an hmdkit frame file", e))?;
         if s.as_path() != out {
             crate::util::write_atomic(&frame_json(out, *k), text.as_bytes())?;
             let m = mask_png(s, *k);
             if m.is_file() {
-                let bytes = std::fs::read(&m)?;
+                let bytes = crate::error::read_bytes(&m)?;
                 crate::util::write_atomic(&mask_png(out, *k), &bytes)?;
             }
         }

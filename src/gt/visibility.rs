@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Result, bail, ensure};
 use nalgebra::Point3;
 use parry3d::math::Vector as PVec;
 use parry3d::query::{Ray, RayCast};
@@ -61,37 +61,45 @@ impl BodyParts {
 
     /// A segmentation file: a JSON object from part (an SMPL part name of
     /// [`SMPL_PART_NAMES`], `eyeballs` counting as `head`, or a joint index) to vertex indices.
-    pub fn from_segmentation(path: &Path, vertex_count: usize) -> Result<Self> {
-        let p = path.display();
-        let v: serde_json::Map<String, serde_json::Value> =
-            serde_json::from_str(&crate::error::read_text(path)?)
-                .with_context(|| format!("{p}: not a JSON object of part -> vertex list"))?;
+    pub fn from_segmentation(
+        path: &Path,
+        vertex_count: usize,
+    ) -> std::result::Result<Self, crate::error::FileError> {
+        use crate::error::FileError;
+        let text = crate::error::read_text(path)?;
+        let v: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text)
+            .map_err(|e| FileError::invalid(path, "not a JSON object of part -> vertex list", e))?;
+        Self::from_json(&v, vertex_count).map_err(|e| FileError::malformed(path, e))
+    }
+
+    fn from_json(
+        v: &serde_json::Map<String, serde_json::Value>,
+        vertex_count: usize,
+    ) -> Result<Self> {
         let mut vertex_parts = vec![0u32; vertex_count];
-        for (name, list) in &v {
+        for (name, list) in v {
             let part = match name.as_str() {
                 "eyeballs" => 15,
                 n => match SMPL_PART_NAMES.iter().position(|x| *x == n) {
                     Some(k) => k,
                     None => match n.parse::<usize>() {
                         Ok(k) if k < NUM_JOINTS => k,
-                        _ => bail!("{p}: unknown part '{n}' (SMPL part names or 0..23)"),
+                        _ => bail!("unknown part '{n}' (SMPL part names or 0..23)"),
                     },
                 },
             };
             let Some(ids) = list.as_array() else {
-                bail!("{p}: part '{name}' is not a list of vertex indices");
+                bail!("part '{name}' is not a list of vertex indices");
             };
             for id in ids {
                 match id.as_u64() {
                     Some(i) if (i as usize) < vertex_count => vertex_parts[i as usize] |= 1 << part,
-                    _ => bail!(
-                        "{p}: part '{name}' lists {id}, not a vertex index below {vertex_count}"
-                    ),
+                    _ => bail!("part '{name}' lists {id}, not a vertex index below {vertex_count}"),
                 }
             }
         }
         if let Some(v) = vertex_parts.iter().position(|m| *m == 0) {
-            bail!("{p}: vertex {v} is in no part");
+            bail!("vertex {v} is in no part");
         }
         Ok(Self { vertex_parts })
     }

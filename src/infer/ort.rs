@@ -5,12 +5,13 @@
 use std::borrow::Cow;
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Result, anyhow};
 use ort::session::{Session, SessionInputValue, builder::GraphOptimizationLevel};
 use ort::value::Tensor;
 
 use super::contract::{self, Contract, Signature, TensorSig};
 use super::{Backend, StepInput, StepOutput};
+use crate::error::FileError;
 
 /// A model loaded into an onnxruntime session.
 pub struct OrtModel {
@@ -54,30 +55,49 @@ fn sig_of(outlets: &[ort::value::Outlet]) -> Vec<TensorSig> {
         .collect()
 }
 
+fn runtime(e: impl std::fmt::Display) -> OrtLoadError {
+    OrtLoadError::Runtime(format!("onnxruntime: {e}"))
+}
+
+/// Why [`OrtModel::load`] failed: onnxruntime itself is missing (no file is at fault), or
+/// the model file is.
+#[derive(Debug, thiserror::Error)]
+pub enum OrtLoadError {
+    /// `ORT_DYLIB_PATH` is unset, or the library it names cannot be loaded.
+    #[error("{0}")]
+    Runtime(String),
+    /// The model file cannot be read, is not ONNX, is outside the contract, or onnxruntime
+    /// rejects it.
+    #[error(transparent)]
+    File(#[from] FileError),
+}
+
 impl OrtModel {
     /// Load `path` with `threads` intra-op threads and check it against the contract.
-    pub fn load(path: &Path, threads: usize) -> Result<Self> {
-        let what = || path.display().to_string();
+    pub fn load(path: &Path, threads: usize) -> std::result::Result<Self, OrtLoadError> {
         // The metadata is read from the file itself, as the tract backend reads it, so that
         // both engines take a model's output frame the same way.
         let proto = super::tract::read_onnx(path)?;
-        let env = environment()?;
+        let env = environment().map_err(|e| OrtLoadError::Runtime(format!("{e:#}")))?;
         let session = Session::builder(env)
-            .map_err(|e| anyhow!("onnxruntime: {e}"))?
+            .map_err(runtime)?
             .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(|e| anyhow!("onnxruntime: {e}"))?
+            .map_err(runtime)?
             .with_intra_threads(threads)
-            .map_err(|e| anyhow!("onnxruntime: {e}"))?
+            .map_err(runtime)?
             .commit_from_file(path)
-            .map_err(|e| anyhow!("{}: onnxruntime cannot load the model: {e}", what()))?;
+            .map_err(|e| {
+                FileError::invalid(path, "onnxruntime cannot load the model", e.to_string())
+            })?;
+        let malformed = |e| FileError::malformed(path, e);
         let sig = Signature {
             inputs: sig_of(session.inputs()),
             outputs: sig_of(session.outputs()),
             j3d_frame: super::tract::onnx_signature(&proto)
-                .with_context(what)?
+                .map_err(malformed)?
                 .j3d_frame,
         };
-        let contract = contract::check(&sig).with_context(what)?;
+        let contract = contract::check(&sig).map_err(malformed)?;
         Ok(Self {
             input_names: sig.inputs.iter().map(|s| s.name.clone()).collect(),
             output_names: sig.outputs.iter().map(|s| s.name.clone()).collect(),

@@ -184,16 +184,6 @@ fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
     use hmdkit::body::joints::{Units, load_mapping, read_joints};
     let dir = common::tmp();
     let d = dir.path();
-    let once = |e: &FileError, p: &Path| {
-        let text = printed_ref(e);
-        assert_eq!(
-            text.matches(&p.display().to_string()).count(),
-            1,
-            "the file named once: {text}"
-        );
-        assert_eq!(e.path(), p);
-        text
-    };
 
     let mesh = file(d, "frame.xyz", b"1 2 3");
     let e = hmdkit::body::mesh_io::read_mesh_vertices(&mesh).unwrap_err();
@@ -292,4 +282,90 @@ fn body_and_trajectory_readers_fail_with_typed_errors_naming_the_file() {
 /// [`printed`] of a borrowed error.
 fn printed_ref(e: &FileError) -> String {
     format!("{e:#}")
+}
+
+/// The printed message of `e`, which must name `p` exactly once and be about `p`.
+fn once(e: &FileError, p: &Path) -> String {
+    let text = printed_ref(e);
+    assert_eq!(
+        text.matches(&p.display().to_string()).count(),
+        1,
+        "the file named once: {text}"
+    );
+    assert_eq!(e.path(), p);
+    text
+}
+
+/// The rig files, a part segmentation and a video: each error names the file at fault, both
+/// files where an `intri.yml` and its `extri.yml` disagree.
+#[test]
+fn rig_segmentation_and_video_readers_fail_with_typed_errors_naming_the_file() {
+    use hmdkit::camera::easymocap::{RigCamera, format_extri, format_intri, read_rig};
+    let dir = common::tmp();
+    let d = dir.path();
+    let cam = RigCamera {
+        name: "01".into(),
+        camera: hmdkit::camera::Pinhole::new(640, 480, [500.0; 2], [320.0, 240.0], [0.0; 5])
+            .unwrap(),
+        t_camera_from_world: nalgebra::Isometry3::identity(),
+    };
+    let mut other = cam.clone();
+    other.name = "02".into();
+    let one = std::slice::from_ref(&cam);
+    let intri = file(d, "intri.yml", format_intri(one).as_bytes());
+    let extri = file(
+        d,
+        "extri.yml",
+        format_extri(&[cam.clone(), other]).as_bytes(),
+    );
+    let e = read_rig(&intri, &extri).unwrap_err();
+    match &e {
+        FileError::Inconsistent { path, other, what } => {
+            assert_eq!((path, other), (&intri, &extri));
+            assert!(what.contains("only in extri [\"02\"]"), "{what}");
+        }
+        e => panic!("{e:?}"),
+    }
+    let text = printed_ref(&e);
+    assert!(
+        text.contains("intri.yml and ") && text.contains("extri.yml: camera names differ"),
+        "{text}"
+    );
+
+    let extri = file(d, "extri.yml", format_extri(one).as_bytes());
+    let intri = file(
+        d,
+        "intri.yml",
+        format_intri(one).replace("K_01", "Q_01").as_bytes(),
+    );
+    let e = read_rig(&intri, &extri).unwrap_err();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "camera '01'"),
+        "{e:?}"
+    );
+    assert!(once(&e, &intri).contains("missing 'K_01'"));
+    let broken = file(d, "x.yml", b"[unclosed");
+    let e = read_rig(&extri, &broken).unwrap_err();
+    assert!(
+        matches!(&e, FileError::Invalid { what, .. } if what == "not an OpenCV FileStorage YAML file"),
+        "{e:?}"
+    );
+    once(&e, &broken);
+
+    let seg = file(d, "seg.json", br#"{"head": [0, 1], "leftHand": [7]}"#);
+    let e = hmdkit::gt::visibility::BodyParts::from_segmentation(&seg, 3).unwrap_err();
+    assert!(matches!(e, FileError::Malformed { .. }), "{e:?}");
+    assert!(once(&e, &seg).contains("part 'leftHand' lists 7, not a vertex index below 3"));
+    let seg = file(d, "seg.json", b"[1, 2]");
+    let e = hmdkit::gt::visibility::BodyParts::from_segmentation(&seg, 3).unwrap_err();
+    assert!(matches!(e, FileError::Invalid { .. }), "{e:?}");
+
+    let video = file(d, "clip.mp4", b"not a video at all");
+    let e = hmdkit::imageio::VideoReader::open(&video).err().unwrap();
+    assert!(matches!(e, FileError::Invalid { .. }), "{e:?}");
+    once(&e, &video);
+    let e = hmdkit::imageio::VideoReader::open(&d.join("none.mp4"))
+        .err()
+        .unwrap();
+    assert!(matches!(e, FileError::Unreadable { .. }), "{e:?}");
 }
