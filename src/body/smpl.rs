@@ -246,20 +246,14 @@ impl SmplModel {
                 }
             }
         }
-        // Forward kinematics: world rotation and origin of every joint.
-        let mut g_rot = vec![Matrix3::identity(); NUM_JOINTS];
+        let g_rot = self.global_rotations_of(&rots);
+        // Forward kinematics: the origin of every joint.
         let mut g_t = vec![Vector3::zeros(); NUM_JOINTS];
         for k in 0..NUM_JOINTS {
-            match self.parents[k] {
-                None => {
-                    g_rot[k] = rots[k];
-                    g_t[k] = rest_joints[k];
-                }
-                Some(q) => {
-                    g_rot[k] = g_rot[q] * rots[k];
-                    g_t[k] = g_rot[q] * (rest_joints[k] - rest_joints[q]) + g_t[q];
-                }
-            }
+            g_t[k] = match self.parents[k] {
+                None => rest_joints[k],
+                Some(q) => g_rot[q] * (rest_joints[k] - rest_joints[q]) + g_t[q],
+            };
         }
         // Skinning transforms: rest joint to posed joint.
         let a_t: Vec<Vector3<f64>> = (0..NUM_JOINTS)
@@ -290,6 +284,24 @@ impl SmplModel {
             vertices,
             joints: g_t.into_iter().map(Point3::from).collect(),
         })
+    }
+
+    /// Each joint's rotation in the model frame for `pose` (24 axis-angle vectors): the
+    /// product of its own and its ancestors' rotations. A headset rigid with the head turns
+    /// with joint 15's.
+    pub fn global_rotations(&self, pose: &[Vector3<f64>]) -> Vec<Matrix3<f64>> {
+        self.global_rotations_of(&pose.iter().map(rodrigues).collect::<Vec<_>>())
+    }
+
+    fn global_rotations_of(&self, rots: &[Matrix3<f64>]) -> Vec<Matrix3<f64>> {
+        let mut g = vec![Matrix3::identity(); NUM_JOINTS];
+        for k in 0..NUM_JOINTS.min(rots.len()) {
+            g[k] = match self.parents[k] {
+                None => rots[k],
+                Some(q) => g[q] * rots[k],
+            };
+        }
+        g
     }
 
     /// Part of each vertex by the argmax of its skinning weights.

@@ -29,6 +29,19 @@ images/<camera>/NNNNNN.png or videos/<camera>.avi, and truth.csv, the true traje
 hmdkit track's format)."
     )]
     Studio(StudioArgs),
+    /// Render a synthetic egocentric event sequence (EE3D-S) through a calibrated headset camera.
+    #[command(
+        after_help = "Examples:\n  hmdkit synth egocentric --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --motion procedural:squat --seconds 4 --out EE3D-S/ --name squat01\n  hmdkit synth egocentric --camera cam.yaml --body SMPL_NEUTRAL.npz --motion easymocap/smpl \\\n      --motion-fps 30 --seconds 10 --out EE3D-S/ --name seq02 --split test\n\n\
+Writes OUT/NAME in the authors' EE3D layout (events.h5 with each event's frame index, \
+event_meta.json, synced_local_pose_gt.pickle, valid_joints/, Blender_Segmentation/ masks) and \
+adds NAME to OUT/SPLIT.txt; OUT/NAME/hmdkit/ keeps what it was made from (model.npz, smpl/, \
+trajectory.csv, hmd.yaml, camera.yaml, gt/ as hmdkit gt run writes it). The body moves \
+through the motion, the camera rigid with its head (perturbed per sequence by --jitter-mm \
+and --jitter-deg); four point lights and a textured 26 m2 ground; sub-frames are rendered \
+wherever the image moves more than --step-px, and the events come from a sensor with \
+per-pixel threshold mismatch, a refractory period and background noise."
+    )]
+    Egocentric(Box<EgocentricArgs>),
     /// Write a synthetic mocap sequence for `hmdkit gt`: a procedural SMPL-layout body.
     #[command(
         after_help = "Example:\n  hmdkit synth sequence --out seq/ --frames 30\n  hmdkit gt run --trajectory seq/trajectory.csv --camera fixtures/cameras/eventego3d-intrinsics.json \\\n      --smpl-model seq/model.npz --smpl seq/smpl --out seq/gt\n\n\
@@ -44,6 +57,69 @@ in a z-up world, and trajectory.csv (M_WE of a headset camera rigid with the bod
         #[arg(long, default_value_t = 30, value_parser = super::count_in(1, 100_000))]
         frames: usize,
     },
+}
+
+#[derive(clap::Args)]
+pub struct EgocentricArgs {
+    /// The headset's event camera (any format `hmdkit camera convert` reads); the scene is
+    /// rendered through this model itself.
+    #[arg(long)]
+    camera: PathBuf,
+    /// The body: `procedural` (hmdkit's SMPL-layout body, no licence needed) or an SMPL
+    /// model `.npz`.
+    #[arg(long, default_value = "procedural")]
+    body: String,
+    /// The motion: `procedural:ACTION[,ACTION...]` (walk, wave, squat, kick, reach, turn, sit,
+    /// stand; each 2 s, in turn) or an EasyMocap `smpl/` folder (see --motion-fps).
+    #[arg(long, default_value = "procedural:walk,wave,squat,kick,reach,turn,sit")]
+    motion: String,
+    /// Frames per second of an EasyMocap motion folder.
+    #[arg(long, default_value_t = 30.0)]
+    motion_fps: f64,
+    /// Seconds of data.
+    #[arg(long, default_value_t = 4.0)]
+    seconds: f64,
+    /// Ground-truth poses per second.
+    #[arg(long, default_value_t = 25.0)]
+    fps: f64,
+    /// Standard deviation of the headset's offset on the head, per axis, mm.
+    #[arg(long, default_value_t = 10.0)]
+    jitter_mm: f64,
+    /// Standard deviation of the headset's rotation on the head, per axis, degrees.
+    #[arg(long, default_value_t = 3.0)]
+    jitter_deg: f64,
+    /// Largest image motion between two rendered sub-frames, pixels.
+    #[arg(long, default_value_t = 1.0)]
+    step_px: f64,
+    /// Samples per pixel side (anti-aliasing).
+    #[arg(long, default_value_t = 2, value_parser = super::count_in(1, 4))]
+    supersample: usize,
+    /// Mean contrast threshold of the sensor (log intensity).
+    #[arg(long, default_value_t = 0.2)]
+    threshold: f64,
+    /// Background events per pixel per second.
+    #[arg(long, default_value_t = 0.1)]
+    noise_hz: f64,
+    /// Half the lens's field of view, degrees (joints beyond it are not valid).
+    #[arg(long, default_value_t = 95.0)]
+    max_off_axis: f64,
+    /// The EE3D root folder; the sequence is written to OUT/NAME.
+    #[arg(long)]
+    out: PathBuf,
+    /// The sequence's folder name.
+    #[arg(long)]
+    name: String,
+    /// The split list the sequence joins: train, val or test.
+    #[arg(long, default_value = "train")]
+    split: String,
+    /// Random seed (the output is a function of the arguments).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Also write the rendered image of every ground-truth frame (hmdkit/preview/NNNNNN.png).
+    #[arg(long)]
+    preview: bool,
+    #[command(flatten)]
+    json: super::JsonSummary,
 }
 
 #[derive(clap::Args)]
@@ -158,6 +234,7 @@ pub struct BoardArgs {
 
 pub fn run(c: Command, quiet: bool) -> Result<()> {
     match c {
+        Command::Egocentric(a) => egocentric(*a, quiet),
         Command::Sequence { out, frames } => {
             crate::synth::sequence::write_sequence(&out, frames, &[])?;
             println!(
@@ -260,4 +337,68 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
+    use crate::synth::egocentric::{EgocentricOptions, MotionSource, actions};
+    let (camera, _) = read_camera(&a.camera, None)?;
+    let motion = match a.motion.strip_prefix("procedural:") {
+        Some(list) => MotionSource::Procedural(actions::Motion::new(
+            &actions::Action::parse_list(list)?,
+            a.seconds,
+        )?),
+        None => MotionSource::from_easymocap(std::path::Path::new(&a.motion), a.motion_fps, None)?,
+    };
+    let (model, betas) = match a.body.as_str() {
+        "procedural" => (
+            crate::synth::body::procedural_body(&crate::synth::body::BodyOptions::default()),
+            crate::synth::sequence::SHAPE.to_vec(),
+        ),
+        path => (
+            crate::body::smpl::SmplModel::load(std::path::Path::new(path))?,
+            Vec::new(),
+        ),
+    };
+    let betas = match &motion {
+        MotionSource::Frames { betas, .. } => betas.clone(),
+        _ => betas,
+    };
+    let mut opts = EgocentricOptions {
+        seconds: a.seconds,
+        fps: a.fps,
+        seed: a.seed,
+        jitter_mm: a.jitter_mm,
+        jitter_deg: a.jitter_deg,
+        supersample: a.supersample as u32,
+        step_px: a.step_px,
+        max_off_axis_deg: a.max_off_axis,
+        split: a.split.clone(),
+        preview: a.preview,
+        ..EgocentricOptions::default()
+    };
+    opts.sensor.threshold = a.threshold;
+    opts.sensor.noise_hz = a.noise_hz;
+    let t = std::time::Instant::now();
+    let s = crate::synth::egocentric::generate(
+        &camera,
+        std::sync::Arc::new(model),
+        &betas,
+        &motion,
+        &opts,
+        &a.out,
+        &a.name,
+        quiet,
+    )?;
+    let wall = t.elapsed().as_secs_f64();
+    a.json
+        .print(serde_json::json!({"summary": s, "wall_s": wall}), || {
+            format!(
+                "{} frames, {} events ({:.0} per pose), {} sub-frames in {wall:.1} s -> {}",
+                s.frames,
+                s.events,
+                s.events_per_pose,
+                s.sub_frames,
+                s.sequence.display()
+            )
+        })
 }

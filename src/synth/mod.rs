@@ -3,8 +3,10 @@
 
 pub mod board;
 pub mod body;
+pub mod egocentric;
 pub mod events;
 pub mod raw;
+pub mod sensor;
 pub mod sequence;
 pub mod stream;
 pub mod studio;

@@ -2,21 +2,18 @@
 //! centimetres in its own plane, held again and carried, fast and wobbling, to the next view.
 //!
 //! Sub-frames are rendered adaptively (the board moves at most `max_step_px` between two
-//! during slides, `carry_step_px` during carries). Between sub-frames each pixel's log
-//! intensity is interpolated linearly; an event fires at every crossing of the pixel's own
-//! threshold (drawn per pixel and polarity around `threshold`), at the interpolated time,
-//! unless the pixel fired less than `refractory_us` before (the level is still updated, so the
-//! event is lost, as on a sensor). Background events fire at `noise_hz` per pixel, uniformly.
+//! during slides, `carry_step_px` during carries); the events between them come from the
+//! sensor model of [`super::sensor`] (per-pixel thresholds around `threshold`, the refractory
+//! period `refractory_us`, background events at `noise_hz` per pixel).
 
 use anyhow::{Result, ensure};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::board::{RayCache, RenderOptions, render_reflectance};
 use super::events::{pose_along_slide, slide_direction};
+use super::sensor::{Sensor, SensorOptions};
 use crate::camera::CameraModel;
 use crate::events::Event;
 use crate::imageio::blur_f32;
@@ -50,6 +47,18 @@ pub struct RawOptions {
     pub one_direction: bool,
     /// Time of the first sub-frame, microseconds (Unix time, as DV writes).
     pub t0_us: i64,
+}
+
+impl RawOptions {
+    /// The sensor's pixel model of these options.
+    pub fn sensor(&self) -> SensorOptions {
+        SensorOptions {
+            threshold: self.threshold,
+            threshold_sigma: self.threshold_sigma,
+            refractory_us: self.refractory_us,
+            noise_hz: self.noise_hz,
+        }
+    }
 }
 
 impl Default for RawOptions {
@@ -141,14 +150,6 @@ impl Piece {
     }
 }
 
-/// Per-pixel state of the simulated sensor.
-struct Pixel {
-    level: f32,
-    c_on: f32,
-    c_off: f32,
-    last_us: f64,
-}
-
 /// Simulate the session through the board poses (`T_camera_from_board` at the end of each
 /// slide). Returns the time-ordered events and the slides' truth.
 pub fn simulate_session<R: Rng>(
@@ -224,7 +225,6 @@ pub fn simulate_session<R: Rng>(
     }
     progress.set_length(pieces.len() as u64);
 
-    let thr = Normal::new(opts.threshold, opts.threshold_sigma.max(1e-12))?;
     let eps = 0.02f32;
     let log_image = |pose: &Isometry3<f64>| -> Result<Vec<f32>> {
         let mut v = render_reflectance(&rays, target, pose, render);
@@ -232,16 +232,7 @@ pub fn simulate_session<R: Rng>(
         Ok(v.into_iter().map(|x| (x + eps).ln()).collect())
     };
     let first = log_image(&pieces[0].0.pose(0.0))?;
-    let mut pixels: Vec<Pixel> = first
-        .iter()
-        .map(|&l| Pixel {
-            level: l,
-            c_on: thr.sample(rng).max(0.01) as f32,
-            c_off: thr.sample(rng).max(0.01) as f32,
-            last_us: f64::NEG_INFINITY,
-        })
-        .collect();
-    let mut prev = first;
+    let mut sensor = Sensor::new(w as usize, first, &opts.sensor(), rng)?;
     let mut events = Vec::new();
     let corners = target.corners_board();
     let mut t_start = 0.0f64;
@@ -277,60 +268,13 @@ pub fn simulate_session<R: Rng>(
         }
         for pair in times.windows(2) {
             let cur = if *step_px > 0.0 {
-                log_image(&piece.pose(pair[1]))?
+                Some(log_image(&piece.pose(pair[1]))?)
             } else {
-                prev.clone()
+                None
             };
             let ta = (t_start + pair[0] * dur) * 1e6;
             let tb = (t_start + pair[1] * dur) * 1e6;
-            let refractory = opts.refractory_us;
-            let mut fired: Vec<(f64, u32, bool)> = pixels
-                .par_iter_mut()
-                .zip(prev.par_iter().zip(cur.par_iter()))
-                .enumerate()
-                .flat_map_iter(|(i, (px, (&la, &lb)))| {
-                    let mut out = Vec::new();
-                    let d = lb - la;
-                    if d != 0.0 {
-                        loop {
-                            let (next, on) = if lb - px.level >= px.c_on {
-                                (px.level + px.c_on, true)
-                            } else if px.level - lb >= px.c_off {
-                                (px.level - px.c_off, false)
-                            } else {
-                                break;
-                            };
-                            px.level = next;
-                            let f = ((next - la) / d).clamp(0.0, 1.0) as f64;
-                            let te = ta + f * (tb - ta);
-                            if te - px.last_us >= refractory {
-                                px.last_us = te;
-                                out.push((te, i as u32, on));
-                            }
-                        }
-                    }
-                    out
-                })
-                .collect();
-            let noise = opts.noise_hz * (w * h) as f64 * (tb - ta) * 1e-6;
-            let n = rand_distr::Poisson::new(noise.max(1e-9))
-                .map(|p| p.sample(rng) as usize)
-                .unwrap_or(0);
-            for _ in 0..n {
-                fired.push((
-                    rng.random_range(ta..tb.max(ta + 1e-3)),
-                    rng.random_range(0..w * h),
-                    rng.random_bool(0.5),
-                ));
-            }
-            fired.sort_by(|a, b| a.0.total_cmp(&b.0));
-            events.extend(fired.into_iter().map(|(te, i, on)| Event {
-                t_us: opts.t0_us + te.floor() as i64,
-                x: (i % w) as i16,
-                y: (i / w) as i16,
-                on,
-            }));
-            prev = cur;
+            sensor.step(cur, ta, tb, opts.t0_us, rng, &mut events);
         }
         t_start += dur;
         progress.inc(1);

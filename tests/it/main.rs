@@ -8,6 +8,7 @@ mod bad_input;
 mod cli_errors;
 mod detection;
 mod easymocap;
+mod egocentric;
 mod errors;
 mod event_formats;
 mod events;

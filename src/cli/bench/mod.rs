@@ -183,6 +183,26 @@ casting (the reference), in the same process."
         #[arg(long)]
         smpl_model: Option<std::path::PathBuf>,
     },
+    /// Time the egocentric simulator (`synth egocentric`) end to end and per image.
+    #[command(
+        after_help = "Example:\n  hmdkit bench synth --seconds 1 --repeats 3\n\n\
+Generates SECONDS of the procedural body (walk, wave, squat, kick) through the authors' headset \
+model REPEATS times, at supersample 2 (the default) and 1, and prints the median seconds of \
+data per wall second and events per pose; then the median time of one rendered image \
+(rasterised body and analytic ground, shaded) against a per-pixel ray cast of the same mesh \
+(the ground truth's reference mask), in the same process."
+    )]
+    Synth {
+        /// Seconds of data per repeat.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// Repeats; medians are printed.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Folder holding `fixtures/`.
+        #[arg(long)]
+        root: Option<std::path::PathBuf>,
+    },
 }
 
 use crate::util::median;
@@ -294,6 +314,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         Command::Track { .. } => "track",
         Command::Capture { .. } => "capture",
         Command::Gt { .. } => "gt",
+        Command::Synth { .. } => "synth",
         Command::Events { .. } => "events",
         Command::Run { .. } => "run",
     };
@@ -347,6 +368,11 @@ fn run_command(c: Command, quiet: bool) -> Result<()> {
                 smpl_model.as_deref(),
             );
         }
+        Command::Synth {
+            seconds,
+            repeats,
+            root,
+        } => return bench_synth(seconds, repeats, &super::fixtures_root(root)?),
         Command::Events {
             events,
             repeats,
@@ -499,8 +525,10 @@ mod calib;
 mod events;
 mod gt;
 mod model;
+mod synth;
 
 use calib::*;
 use events::*;
 use gt::*;
 use model::*;
+use synth::*;

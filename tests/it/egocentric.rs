@@ -1,0 +1,309 @@
+//! `hmdkit synth egocentric`: the ground truth against an independent recomputation from the
+//! files it writes (numpy), the renderer's body against the ground truth's own mask, the
+//! events of a static scene (noise only) and of a moving body, and bad input.
+
+use std::path::Path;
+
+use hmdkit::synth::egocentric::actions::{Action, Motion};
+use hmdkit::synth::egocentric::{MotionSource, Wearer, nominal_head_from_camera, render};
+
+use crate::common;
+
+fn camera_arg() -> String {
+    common::root()
+        .join("fixtures/cameras/eventego3d-intrinsics.json")
+        .display()
+        .to_string()
+}
+
+/// Make a sequence in `dir/ee3d/NAME` with the CLI; returns its `--json` summary.
+fn synth(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
+    let cam = camera_arg();
+    let mut args = vec![
+        "synth",
+        "egocentric",
+        "--camera",
+        &cam,
+        "--out",
+        "ee3d",
+        "--name",
+        name,
+        "--json",
+        "--supersample",
+        "1",
+    ];
+    args.extend_from_slice(extra);
+    let out = common::hmdkit_ok_in(dir, &args);
+    serde_json::from_str(&out).unwrap()
+}
+
+fn events_of(seq: &Path) -> Vec<[i64; 5]> {
+    use hmdkit::events::EventSource;
+    let mut r = hmdkit::events::h5::EventsH5Reader::open(&seq.join("events.h5")).unwrap();
+    let mut out = Vec::new();
+    let mut batch = Vec::new();
+    while r.next_batch(&mut batch).unwrap() {
+        out.extend(
+            batch
+                .drain(..)
+                .zip(&r.frame_index)
+                .map(|(e, k)| [e.x as i64, e.y as i64, e.t_us, e.on as i64, *k]),
+        );
+    }
+    assert!(r.stopped().is_none());
+    out
+}
+
+/// The truth of a generated sequence equals a recomputation from what it wrote (SMPL
+/// parameters, model, trajectory) and the authors' intrinsics, by tools/smpl_reference.py's
+/// numpy forward pass and an exact solve of the forward polynomial: joints to 1e-6 m, pixels
+/// to 0.01 px; the camera is rigid with the head. The sequence is in the EE3D layout the
+/// readers take, in the split list, with no temporary folder left.
+#[test]
+fn ground_truth_matches_an_independent_recomputation() {
+    let Some(py) = common::python_with(&["numpy"]) else {
+        return;
+    };
+    let t = common::tmp();
+    let s = synth(
+        t.path(),
+        "wave",
+        &["--motion", "procedural:wave,kick", "--seconds", "0.6"],
+    );
+    assert_eq!(s["summary"]["frames"], 16);
+    let seq = t.path().join("ee3d/wave");
+    let out = t.path().join("truth.json");
+    let st = std::process::Command::new(&py)
+        .arg(common::root().join("tools/egocentric_truth_check.py"))
+        .arg(&seq)
+        .arg(camera_arg())
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(r["frames"], 16);
+    assert!(r["max_j3d_diff_m"].as_f64().unwrap() <= 1e-6, "{r}");
+    assert!(r["max_j2d_diff_px"].as_f64().unwrap() <= 0.01, "{r}");
+    assert!(r["j2d_compared"].as_u64().unwrap() >= 16 * 8, "{r}");
+    assert!(
+        r["head_motion_in_camera_m"].as_f64().unwrap() <= 1e-9,
+        "{r}"
+    );
+    // The layout: hmdkit's own EE3D reader takes it; the split list names it once.
+    let poses = hmdkit::gt::ee3d::read_poses(&seq).unwrap();
+    assert_eq!(poses.len(), 16);
+    assert_eq!(
+        std::fs::read_to_string(t.path().join("ee3d/train.txt")).unwrap(),
+        "wave\n"
+    );
+    let left: Vec<_> = std::fs::read_dir(t.path().join("ee3d"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("partial"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    // Every event carries the frame it belongs to: the first frame at or after it.
+    let ev = events_of(&seq);
+    assert_eq!(ev.len() as u64, s["summary"]["events"].as_u64().unwrap());
+    for e in ev.iter().step_by(97) {
+        let k = e[4];
+        assert!((0..=16).contains(&k), "{e:?}");
+        assert!(
+            e[2] <= k * 40_000 && (k == 0 || e[2] > (k - 1) * 40_000),
+            "{e:?}"
+        );
+    }
+}
+
+/// Standing still in a static scene, the sensor fires its background noise only: as many
+/// events as 0.1 Hz per pixel gives (within 5 sigma of the Poisson count), spread over the
+/// sensor like the noise rather than gathered on the body. A moving body fires several times
+/// the noise per pose, denser on the body's image than elsewhere.
+#[test]
+fn a_static_scene_fires_noise_only_and_a_moving_body_fires_on_the_body() {
+    let t = common::tmp();
+    let s = synth(
+        t.path(),
+        "still",
+        &["--motion", "procedural:stand", "--seconds", "1"],
+    );
+    let ev = events_of(&t.path().join("ee3d/still"));
+    let expected = 0.1 * 640.0 * 480.0 * 1.0;
+    let n = ev.len() as f64;
+    assert!(
+        (n - expected).abs() < 5.0 * expected.sqrt(),
+        "{n} events, expected {expected}"
+    );
+    assert_eq!(s["summary"]["events"].as_f64().unwrap(), n);
+    let on = ev.iter().filter(|e| e[3] == 1).count() as f64;
+    assert!((on / n - 0.5).abs() < 0.03, "ON fraction {}", on / n);
+    let mask = image::open(
+        t.path()
+            .join("ee3d/still/Blender_Segmentation/10/Segmentation/Image0003.jpg"),
+    )
+    .unwrap()
+    .to_luma8();
+    let area = mask.pixels().filter(|p| p[0] > 127).count() as f64 / (640.0 * 480.0);
+    let on_body = ev
+        .iter()
+        .filter(|e| mask.get_pixel(e[0] as u32, e[1] as u32)[0] > 127)
+        .count() as f64
+        / n;
+    assert!(area > 0.05, "the body covers {area} of the image");
+    assert!(
+        (on_body - area).abs() < 0.02,
+        "{on_body} of the events on {area} of the image"
+    );
+
+    let s = synth(
+        t.path(),
+        "kick",
+        &["--motion", "procedural:kick", "--seconds", "1.2"],
+    );
+    let per_pose = s["summary"]["events_per_pose"].as_f64().unwrap();
+    // Several times the noise's 1,229 events per pose.
+    assert!(
+        per_pose > 4.0 * expected / 25.0,
+        "{per_pose} events per pose"
+    );
+    // The moving body fires more densely than the background (the ground moves too, since
+    // the head does): events per pixel on the frame's mask against elsewhere in the circle.
+    let seq = t.path().join("ee3d/kick");
+    let ev = events_of(&seq);
+    let mask = image::open(seq.join("Blender_Segmentation/15/Segmentation/Image0003.jpg"))
+        .unwrap()
+        .to_luma8();
+    let body_px = mask.pixels().filter(|p| p[0] > 127).count() as f64;
+    assert!(
+        body_px > 10_000.0,
+        "the mask of frame 15 covers {body_px} pixels"
+    );
+    let frame: Vec<_> = ev.iter().filter(|e| e[4] == 15).collect();
+    let on_body = frame
+        .iter()
+        .filter(|e| mask.get_pixel(e[0] as u32, e[1] as u32)[0] > 127)
+        .count() as f64;
+    let (body_density, rest_density) = (
+        on_body / body_px,
+        (frame.len() as f64 - on_body) / (640.0 * 480.0 - body_px),
+    );
+    assert!(
+        body_density > 1.5 * rest_density,
+        "{body_density} events per body pixel, {rest_density} elsewhere"
+    );
+}
+
+/// The renderer's body (its z-buffer) covers the pixels the ground truth's own mask
+/// rasteriser (`gt::mask::rasterize_mask`) marks, through the same camera: two independent
+/// fillings of the same projected mesh.
+#[test]
+fn the_rendered_body_matches_the_ground_truth_mask() {
+    let (camera, _) = hmdkit::camera::formats::read_camera(Path::new(&camera_arg()), None).unwrap();
+    let model = hmdkit::synth::body::procedural_body(&Default::default());
+    let betas = hmdkit::synth::sequence::SHAPE;
+    let motion = MotionSource::Procedural(Motion::new(&[Action::Reach], 2.0).unwrap());
+    let wearer = Wearer {
+        model: &model,
+        betas: &betas,
+        motion: &motion,
+        head_from_camera: nominal_head_from_camera(),
+    };
+    let rays = hmdkit::synth::board::RayCache::new(camera.model(), 1);
+    let scene = render::seeded_scene(3, &nalgebra::Vector3::zeros());
+    let parts = model.parts_by_weights();
+    let rest: Vec<nalgebra::Vector3<f32>> = model.shaped(&betas).iter().map(|v| v.cast()).collect();
+    for t_s in [0.3, 1.0] {
+        let i = wearer.at(t_s).unwrap();
+        let img = render::render(
+            camera.model(),
+            &rays,
+            &scene,
+            &i.t_world_from_camera,
+            &render::BodyFrame {
+                vertices: &i.vertices,
+                faces: &model.faces,
+                parts: &parts,
+                rest: &rest,
+            },
+        );
+        let inv = i.t_world_from_camera.inverse();
+        let cam_vertices: Vec<_> = i.vertices.iter().map(|p| inv * p).collect();
+        let mask = hmdkit::gt::mask::rasterize_mask(&camera, &cam_vertices, &model.faces);
+        let (mut both, mut either) = (0usize, 0usize);
+        for (c, m) in img.body.iter().zip(&mask.data) {
+            let (a, b) = (*c > 0.5, *m > 127);
+            both += (a && b) as usize;
+            either += (a || b) as usize;
+        }
+        let iou = both as f64 / either as f64;
+        assert!(either > 5000, "t {t_s}: the body covers {either} pixels");
+        assert!(iou > 0.97, "t {t_s}: IoU {iou}");
+    }
+}
+
+/// Bad input: a motion shorter than --seconds, a camera that does not see the body, an
+/// unknown action: clear one-line errors, and no sequence folder, partial or whole.
+#[test]
+fn bad_input_fails_cleanly_without_a_partial_sequence() {
+    let t = common::tmp();
+    let d = t.path();
+    hmdkit::synth::sequence::write_sequence(&d.join("mocap"), 10, &[]).unwrap();
+    let cam = camera_arg();
+    let base = [
+        "synth",
+        "egocentric",
+        "--camera",
+        &cam,
+        "--out",
+        "ee3d",
+        "--name",
+        "x",
+    ];
+    let run = |extra: &[&str]| -> String {
+        let mut a: Vec<&str> = base.to_vec();
+        a.extend_from_slice(extra);
+        common::hmdkit_fails_in(d, &a)
+    };
+    let e = run(&[
+        "--motion",
+        "mocap/smpl",
+        "--motion-fps",
+        "30",
+        "--seconds",
+        "2",
+    ]);
+    assert!(
+        e.contains("the motion lasts 0.300 s but --seconds asks for 2 s"),
+        "{e}"
+    );
+    let e = run(&["--motion", "procedural:jump"]);
+    assert!(e.contains("unknown action \"jump\""), "{e}");
+    let pinhole = d.join("narrow.yaml");
+    let narrow = hmdkit::camera::Camera::Pinhole(
+        hmdkit::camera::Pinhole::new(640, 480, [2000.0; 2], [320.0, 240.0], [0.0; 5]).unwrap(),
+    );
+    std::fs::write(
+        &pinhole,
+        hmdkit::camera::formats::format_camera(
+            &narrow,
+            &Default::default(),
+            hmdkit::camera::formats::CameraFormat::Hmdkit,
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let p = pinhole.display().to_string();
+    let mut a: Vec<&str> = base.to_vec();
+    a[3] = &p;
+    a.extend_from_slice(&["--seconds", "0.2"]);
+    let e = common::hmdkit_fails_in(d, &a);
+    assert!(e.contains("it does not look at the body"), "{e}");
+    let ee3d = d.join("ee3d");
+    assert!(!ee3d.join("x").exists());
+    if ee3d.exists() {
+        let left: Vec<_> = std::fs::read_dir(&ee3d).unwrap().collect();
+        assert!(left.is_empty(), "{left:?}");
+    }
+}
