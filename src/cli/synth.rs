@@ -39,7 +39,9 @@ trajectory.csv, hmd.yaml, camera.yaml, gt/ as hmdkit gt run writes it). The body
 through the motion, the camera rigid with its head (perturbed per sequence by --jitter-mm \
 and --jitter-deg); four point lights and a textured 26 m2 ground; sub-frames are rendered \
 wherever the image moves more than --step-px, and the events come from a sensor with \
-per-pixel threshold mismatch, a refractory period and background noise."
+per-pixel threshold mismatch, a refractory period and background noise. \
+--background-events REC mixes a real recording's events in wherever the body does not \
+cover the pixel (the paper's event augmentation)."
     )]
     Egocentric(Box<EgocentricArgs>),
     /// Write a synthetic mocap sequence for `hmdkit gt`: a procedural SMPL-layout body.
@@ -118,6 +120,11 @@ pub struct EgocentricArgs {
     /// Also write the rendered image of every ground-truth frame (hmdkit/preview/NNNNNN.png).
     #[arg(long)]
     preview: bool,
+    /// Event augmentation: a real recording (any format hmdkit reads, the camera's sensor
+    /// size) whose events are mixed in wherever the body does not cover the pixel, replayed
+    /// from its start when shorter than the sequence.
+    #[arg(long)]
+    background_events: Option<PathBuf>,
     #[command(flatten)]
     json: super::JsonSummary,
 }
@@ -374,6 +381,7 @@ fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
         max_off_axis_deg: a.max_off_axis,
         split: a.split.clone(),
         preview: a.preview,
+        background_events: a.background_events.clone(),
         ..EgocentricOptions::default()
     };
     opts.sensor.threshold = a.threshold;
@@ -393,10 +401,15 @@ fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
     a.json
         .print(serde_json::json!({"summary": s, "wall_s": wall}), || {
             format!(
-                "{} frames, {} events ({:.0} per pose), {} sub-frames in {wall:.1} s -> {}",
+                "{} frames, {} events ({:.0} per pose{}), {} sub-frames in {wall:.1} s -> {}",
                 s.frames,
                 s.events,
                 s.events_per_pose,
+                if s.background_events > 0 {
+                    format!("; {} from the background recording", s.background_events)
+                } else {
+                    String::new()
+                },
                 s.sub_frames,
                 s.sequence.display()
             )

@@ -690,6 +690,21 @@ fn extreme_option_values_never_panic_or_hang() {
             vec!["--out", "sq", "--frames", "2"],
         ),
         (
+            vec!["synth", "egocentric"],
+            vec![
+                "--camera",
+                &cam,
+                "--out",
+                "ego",
+                "--name",
+                "e",
+                "--seconds",
+                "0.08",
+                "--supersample",
+                "1",
+            ],
+        ),
+        (
             vec!["synth", "studio"],
             vec![
                 "--camera",

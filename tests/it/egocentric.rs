@@ -72,20 +72,8 @@ fn ground_truth_matches_an_independent_recomputation() {
     );
     assert_eq!(s["summary"]["frames"], 16);
     let seq = t.path().join("ee3d/wave");
-    let out = t.path().join("truth.json");
-    let st = std::process::Command::new(&py)
-        .arg(common::root().join("tools/egocentric_truth_check.py"))
-        .arg(&seq)
-        .arg(camera_arg())
-        .arg(&out)
-        .status()
-        .unwrap();
-    assert!(st.success());
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let r = truth_check(&py, &seq);
     assert_eq!(r["frames"], 16);
-    assert!(r["max_j3d_diff_m"].as_f64().unwrap() <= 1e-6, "{r}");
-    assert!(r["max_j2d_diff_px"].as_f64().unwrap() <= 0.01, "{r}");
     assert!(r["j2d_compared"].as_u64().unwrap() >= 16 * 8, "{r}");
     assert!(
         r["head_motion_in_camera_m"].as_f64().unwrap() <= 1e-9,
@@ -114,6 +102,74 @@ fn ground_truth_matches_an_independent_recomputation() {
             e[2] <= k * 40_000 && (k == 0 || e[2] > (k - 1) * 40_000),
             "{e:?}"
         );
+    }
+}
+
+/// `tools/egocentric_truth_check.py` on `seq`: its figures, checked against the bounds.
+fn truth_check(py: &str, seq: &Path) -> serde_json::Value {
+    let out = seq.with_extension("truth.json");
+    let st = std::process::Command::new(py)
+        .arg(common::root().join("tools/egocentric_truth_check.py"))
+        .arg(seq)
+        .arg(camera_arg())
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert!(r["max_j3d_diff_m"].as_f64().unwrap() <= 1e-6, "{r}");
+    assert!(r["max_j2d_diff_px"].as_f64().unwrap() <= 0.01, "{r}");
+    r
+}
+
+/// An EasyMocap motion (`synth sequence`'s walking body, 30 fps, in a z-up world) drives the
+/// body: the truth is recomputed from the written files as for procedural actions, and its
+/// joints follow the motion's own frames where both have one (every 30 fps frame at a
+/// 10 fps ground-truth rate).
+#[test]
+fn an_easymocap_motion_drives_the_body() {
+    let Some(py) = common::python_with(&["numpy"]) else {
+        return;
+    };
+    let t = common::tmp();
+    hmdkit::synth::sequence::write_sequence(&t.path().join("mocap"), 10, &[]).unwrap();
+    synth(
+        t.path(),
+        "mocap",
+        &[
+            "--motion",
+            "mocap/smpl",
+            "--motion-fps",
+            "30",
+            "--seconds",
+            "0.3",
+            "--fps",
+            "10",
+        ],
+    );
+    let seq = t.path().join("ee3d/mocap");
+    let r = truth_check(&py, &seq);
+    assert_eq!(r["frames"], 4);
+    // Frame k of the sequence is motion frame 3k: the same body (Rh, Th, poses).
+    for k in 0..4 {
+        let ours =
+            hmdkit::body::easymocap::read_smpl(&seq.join(format!("hmdkit/smpl/{k:06}.json")), None)
+                .unwrap();
+        let theirs = hmdkit::body::easymocap::read_smpl(
+            &t.path().join(format!("mocap/smpl/{:06}.json", 3 * k)),
+            None,
+        )
+        .unwrap();
+        let d = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 {
+            a[0].iter()
+                .zip(&b[0])
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        assert!(d(&ours.th, &theirs.th) < 1e-9, "frame {k}");
+        assert!(d(&ours.poses, &theirs.poses) < 1e-9, "frame {k}");
+        assert!(d(&ours.rh, &theirs.rh) < 1e-9, "frame {k}");
     }
 }
 
@@ -192,6 +248,116 @@ fn a_static_scene_fires_noise_only_and_a_moving_body_fires_on_the_body() {
     assert!(
         body_density > 1.5 * rest_density,
         "{body_density} events per body pixel, {rest_density} elsewhere"
+    );
+}
+
+/// Event augmentation: a background recording (uniform events over 0.5 s, replayed twice in
+/// a 1 s sequence) is mixed in outside the body. With the same seed the synthetic events are
+/// unchanged, so the extra events are the background's: about its count times two times the
+/// part of the image the body leaves free, and almost none on the body's masks.
+#[test]
+fn background_events_are_mixed_in_outside_the_body() {
+    let t = common::tmp();
+    let d = t.path();
+    let mut s = 7u64;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        s
+    };
+    let n_bg = 60_000usize;
+    let bg: Vec<hmdkit::events::Event> = (0..n_bg)
+        .map(|k| {
+            let r = next();
+            hmdkit::events::Event {
+                t_us: 5_000_000 + (k as i64 * 500_000) / n_bg as i64,
+                x: (r % 640) as i16,
+                y: ((r >> 20) % 480) as i16,
+                on: (r >> 40) & 1 == 1,
+            }
+        })
+        .collect();
+    common::write_events(&d.join("bg.aedat4"), &bg, (640, 480));
+    let motion = ["--motion", "procedural:wave", "--seconds", "1"];
+    synth(d, "plain", &motion);
+    let mut with = motion.to_vec();
+    with.extend_from_slice(&["--background-events", "bg.aedat4"]);
+    let s = synth(d, "mixed", &with);
+    let mixed = s["summary"]["background_events"].as_u64().unwrap() as usize;
+    let key = |e: &[i64; 5]| (e[2], e[0], e[1], e[3]);
+    let plain = events_of(&d.join("ee3d/plain"));
+    let all = events_of(&d.join("ee3d/mixed"));
+    assert_eq!(all.len(), plain.len() + mixed);
+    // The extra events: the multiset difference.
+    let mut count = std::collections::HashMap::new();
+    for e in &all {
+        *count.entry(key(e)).or_insert(0i64) += 1;
+    }
+    for e in &plain {
+        *count
+            .get_mut(&key(e))
+            .expect("every synthetic event is still there") -= 1;
+    }
+    let extra: Vec<_> = all
+        .iter()
+        .filter(|e| {
+            let c = count.get_mut(&key(e)).unwrap();
+            *c -= 1;
+            *c >= 0
+        })
+        .collect();
+    assert_eq!(extra.len(), mixed);
+    let mut on_mask = 0usize;
+    let mut free = 0.0;
+    for k in 0..=25i64 {
+        let m = image::open(d.join(format!(
+            "ee3d/mixed/Blender_Segmentation/{k}/Segmentation/Image0003.jpg"
+        )))
+        .unwrap()
+        .to_luma8();
+        free += m.pixels().filter(|p| p[0] <= 127).count() as f64 / (640.0 * 480.0) / 26.0;
+        on_mask += extra
+            .iter()
+            .filter(|e| e[4] == k && m.get_pixel(e[0] as u32, e[1] as u32)[0] > 127)
+            .count();
+    }
+    let expected = 2.0 * n_bg as f64 * free;
+    assert!(
+        (mixed as f64 - expected).abs() < 0.03 * expected,
+        "{mixed} mixed in, {expected:.0} expected"
+    );
+    assert!(
+        on_mask * 100 < mixed,
+        "{on_mask} of {mixed} on the body's masks"
+    );
+    // Their times: the recording's, shifted to the start, then again after its length.
+    assert!(extra.iter().all(|e| e[2] >= 0 && e[2] < 1_000_000));
+    assert!(extra.iter().any(|e| e[2] >= 500_000));
+
+    // A background of another sensor size is refused, naming the file.
+    common::write_events(&d.join("small.aedat4"), &bg[..10], (320, 240));
+    let cam = camera_arg();
+    let e = common::hmdkit_fails_in(
+        d,
+        &[
+            "synth",
+            "egocentric",
+            "--camera",
+            &cam,
+            "--out",
+            "ee3d",
+            "--name",
+            "x",
+            "--seconds",
+            "0.2",
+            "--background-events",
+            "small.aedat4",
+        ],
+    );
+    assert!(
+        e.contains("small.aedat4: cannot be the background of this camera: its sensor is 320x240"),
+        "{e}"
     );
 }
 
@@ -278,6 +444,10 @@ fn bad_input_fails_cleanly_without_a_partial_sequence() {
         e.contains("the motion lasts 0.300 s but --seconds asks for 2 s"),
         "{e}"
     );
+    for v in ["0", "-1", "nan", "1e300"] {
+        let e = run(&[&format!("--seconds={v}")]);
+        assert!(e.contains("--seconds must be positive"), "{v}: {e}");
+    }
     let e = run(&["--motion", "procedural:jump"]);
     assert!(e.contains("unknown action \"jump\""), "{e}");
     let pinhole = d.join("narrow.yaml");

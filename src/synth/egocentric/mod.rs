@@ -9,6 +9,7 @@
 //! a failed or interrupted run leaves no partial sequence.
 
 pub mod actions;
+pub mod background;
 pub mod render;
 
 use std::path::{Path, PathBuf};
@@ -51,8 +52,8 @@ impl MotionSource {
     /// EasyMocap `smpl/` frames of `dir` at `fps` (the first person of each file, or `person`).
     pub fn from_easymocap(dir: &Path, fps: f64, person: Option<i64>) -> Result<Self> {
         ensure!(
-            fps.is_finite() && fps > 0.0,
-            "--motion-fps must be positive"
+            fps.is_finite() && fps > 0.0 && fps <= 10_000.0,
+            "--motion-fps must be positive (at most 10000)"
         );
         let files = crate::body::easymocap::frame_files(dir)?;
         let mut poses = Vec::with_capacity(files.len());
@@ -135,6 +136,8 @@ pub struct EgocentricOptions {
     pub split: String,
     /// Also write the rendered image of every ground-truth frame (`hmdkit/preview/`).
     pub preview: bool,
+    /// A real recording whose events are mixed in outside the body (event augmentation).
+    pub background_events: Option<PathBuf>,
 }
 
 impl Default for EgocentricOptions {
@@ -157,6 +160,7 @@ impl Default for EgocentricOptions {
             max_off_axis_deg: 95.0,
             split: "train".into(),
             preview: false,
+            background_events: None,
         }
     }
 }
@@ -174,6 +178,8 @@ pub struct EgocentricSummary {
     pub sub_frames: usize,
     /// Events per ground-truth pose.
     pub events_per_pose: f64,
+    /// Events of the background recording mixed in.
+    pub background_events: usize,
 }
 
 /// The headset camera's nominal pose on the head: `T_head_from_camera`, the head frame
@@ -345,7 +351,38 @@ pub fn generate(
         opts.fps.is_finite() && opts.fps > 0.0 && opts.fps <= 1000.0,
         "--fps must be in (0, 1000]"
     );
-    ensure!(opts.step_px >= 0.1, "--step-px must be at least 0.1");
+    ensure!(
+        opts.step_px.is_finite() && opts.step_px >= 0.1,
+        "--step-px must be at least 0.1"
+    );
+    let in_range = |x: f64, lo: f64, hi: f64| x.is_finite() && x >= lo && x <= hi;
+    ensure!(
+        in_range(opts.jitter_mm, 0.0, 1000.0) && in_range(opts.jitter_deg, 0.0, 180.0),
+        "--jitter-mm must be 0 to 1000 and --jitter-deg 0 to 180"
+    );
+    let sensor = &opts.sensor;
+    ensure!(
+        in_range(sensor.threshold, 1e-3, 10.0)
+            && in_range(sensor.threshold_sigma, 0.0, 10.0)
+            && in_range(sensor.refractory_us, 0.0, 1e6),
+        "--threshold must be from 0.001 to 10 (log intensity)"
+    );
+    ensure!(
+        in_range(sensor.noise_hz, 0.0, 1000.0),
+        "--noise-hz must be from 0 to 1000 events per pixel per second"
+    );
+    ensure!(
+        opts.max_off_axis_deg > 0.0 && opts.max_off_axis_deg <= 180.0,
+        "--max-off-axis must be in (0, 180] degrees"
+    );
+    ensure!(
+        (1..=4).contains(&opts.supersample),
+        "the supersampling must be 1 to 4 samples a side"
+    );
+    ensure!(
+        opts.ground_m2.is_finite() && opts.ground_m2 > 0.0,
+        "the ground's area must be positive"
+    );
     ensure!(
         opts.seconds.is_finite() && opts.seconds > 0.0,
         "--seconds must be positive"
@@ -477,6 +514,10 @@ pub fn generate(
     let first = body_of(&rig.at(0.0)?);
     let mut sensor = Sensor::new(w as usize, log_image(&first), &opts.sensor, &mut rng)?;
     let frame_times_us: Vec<i64> = times.iter().map(|t| (t * 1e6).round() as i64).collect();
+    let mut background = match &opts.background_events {
+        Some(p) => Some(background::Background::open(p, cam.image_size())?),
+        None => None,
+    };
     let h5_path = dir.join("events.h5");
     let mut h5 = crate::events::h5::EventsH5Writer::create(&h5_path)?;
     let mut events: Vec<Event> = Vec::new();
@@ -516,7 +557,14 @@ pub fn generate(
                 &mut rng,
                 &mut events,
             );
+            if let Some(bg) = background.as_mut() {
+                bg.mix((t1 * 1e6).floor() as i64, &img.body, &mut events)?;
+            }
             sub_frames += 1;
+        }
+        if background.is_some() {
+            // Both sources are in time order; merge them (stable: ties keep their order).
+            events.sort_by_key(|e| e.t_us);
         }
         for e in events.drain(..) {
             h5.push(
@@ -598,5 +646,6 @@ pub fn generate(
         events: written,
         sub_frames,
         events_per_pose: written as f64 / frames as f64,
+        background_events: background.map_or(0, |b| b.mixed),
     })
 }
