@@ -125,6 +125,14 @@ pub struct EgocentricArgs {
     /// from its start when shorter than the sequence.
     #[arg(long)]
     background_events: Option<PathBuf>,
+    /// A folder of images (png, jpg, ...): one drawn per body part, tiled over it every
+    /// 0.3 m, instead of the procedural stripes (SURREAL-style textures, as grey levels).
+    #[arg(long)]
+    textures: Option<PathBuf>,
+    /// A folder of images: one drawn per sequence and stretched over the 26 m2 ground
+    /// instead of the procedural tiles (LSUN-style scenes, as the paper's).
+    #[arg(long)]
+    backgrounds: Option<PathBuf>,
     #[command(flatten)]
     json: super::JsonSummary,
 }
@@ -382,6 +390,8 @@ fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
         split: a.split.clone(),
         preview: a.preview,
         background_events: a.background_events.clone(),
+        textures: a.textures.clone(),
+        backgrounds: a.backgrounds.clone(),
         ..EgocentricOptions::default()
     };
     opts.sensor.threshold = a.threshold;

@@ -361,6 +361,86 @@ fn background_events_are_mixed_in_outside_the_body() {
     );
 }
 
+/// Texture and background folders: an image stretched over the ground and images tiled over
+/// the parts change what is rendered (the previews differ from the procedural scene's, the
+/// ground's quadrants show the background image's); a folder without images is an error
+/// before anything is written.
+#[test]
+fn texture_and_background_folders_replace_the_procedural_ones() {
+    let t = common::tmp();
+    let d = t.path();
+    std::fs::create_dir_all(d.join("tex")).unwrap();
+    std::fs::create_dir_all(d.join("bg")).unwrap();
+    std::fs::create_dir_all(d.join("empty")).unwrap();
+    std::fs::write(d.join("empty/notes.txt"), "no images here").unwrap();
+    // Stripes for the body; a background black on its left half, white on its right.
+    let stripes = image::GrayImage::from_fn(64, 64, |x, _| {
+        image::Luma([if (x / 8) % 2 == 0 { 30 } else { 220 }])
+    });
+    stripes.save(d.join("tex/stripes.png")).unwrap();
+    let halves = image::GrayImage::from_fn(200, 200, |x, _| {
+        image::Luma([if x < 100 { 0 } else { 255 }])
+    });
+    halves.save(d.join("bg/halves.png")).unwrap();
+    let base = [
+        "--motion",
+        "procedural:stand",
+        "--seconds",
+        "0.04",
+        "--preview",
+    ];
+    synth(d, "plain", &base);
+    let mut args = base.to_vec();
+    args.extend_from_slice(&["--textures", "tex", "--backgrounds", "bg"]);
+    synth(d, "textured", &args);
+    let preview = |name: &str| {
+        image::open(d.join(format!("ee3d/{name}/hmdkit/preview/000000.png")))
+            .unwrap()
+            .to_luma8()
+    };
+    let (a, b) = (preview("plain"), preview("textured"));
+    let differ = a
+        .pixels()
+        .zip(b.pixels())
+        .filter(|(p, q)| p[0].abs_diff(q[0]) > 4)
+        .count();
+    assert!(differ > 10_000, "{differ} pixels differ");
+    // The ground: the image's black half and white half, as the camera sees the square.
+    let scene = {
+        let mut s = render::seeded_scene(1, &nalgebra::Vector3::zeros());
+        let img = hmdkit::imageio::read_gray(&d.join("bg/halves.png")).unwrap();
+        s.ground_image = Some(std::sync::Arc::new(render::Texture::from_image(&img)));
+        s
+    };
+    assert!(scene.ground_albedo(-1.0, 0.3) < 0.1 && scene.ground_albedo(1.0, 0.3) > 0.85);
+
+    let cam = camera_arg();
+    for opt in ["--textures", "--backgrounds"] {
+        let e = common::hmdkit_fails_in(
+            d,
+            &[
+                "synth",
+                "egocentric",
+                "--camera",
+                &cam,
+                "--out",
+                "ee3d",
+                "--name",
+                "bad",
+                "--seconds",
+                "0.04",
+                opt,
+                "empty",
+            ],
+        );
+        assert!(
+            e.contains("empty: no images (png, jpg, bmp, tif) in this folder"),
+            "{e}"
+        );
+        assert!(!d.join("ee3d/bad").exists());
+    }
+}
+
 /// The renderer's body (its z-buffer) covers the pixels the ground truth's own mask
 /// rasteriser (`gt::mask::rasterize_mask`) marks, through the same camera: two independent
 /// fillings of the same projected mesh.

@@ -138,6 +138,10 @@ pub struct EgocentricOptions {
     pub preview: bool,
     /// A real recording whose events are mixed in outside the body (event augmentation).
     pub background_events: Option<PathBuf>,
+    /// A folder of images, one drawn per body part, instead of the procedural stripes.
+    pub textures: Option<PathBuf>,
+    /// A folder of images, one drawn per sequence for the ground, instead of the tiles.
+    pub backgrounds: Option<PathBuf>,
 }
 
 impl Default for EgocentricOptions {
@@ -161,6 +165,8 @@ impl Default for EgocentricOptions {
             split: "train".into(),
             preview: false,
             background_events: None,
+            textures: None,
+            backgrounds: None,
         }
     }
 }
@@ -394,6 +400,14 @@ pub fn generate(
             opts.seconds
         );
     }
+    // Texture folders are listed before anything is written: one without images is an error.
+    let list = |d: &Option<PathBuf>| -> Result<Vec<PathBuf>> {
+        match d {
+            Some(d) => crate::calib::pipeline::list_images(d),
+            None => Ok(Vec::new()),
+        }
+    };
+    let texture_files = [list(&opts.textures)?, list(&opts.backgrounds)?];
     let cam = camera.model();
     let frames = (opts.seconds * opts.fps).floor() as usize + 1;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
@@ -493,7 +507,27 @@ pub fn generate(
     // Render and simulate.
     let rays = RayCache::new(cam, opts.supersample);
     let start = instants[0].t_world_from_camera.translation.vector;
-    let scene = Scene::random(&mut rng, &start, opts.ground_m2);
+    let mut scene = Scene::random(&mut rng, &start, opts.ground_m2);
+    // Image textures: drawn by the seed, each file read once.
+    let mut cache: std::collections::BTreeMap<PathBuf, Arc<render::Texture>> = Default::default();
+    let mut texture = |p: &Path| -> Result<Arc<render::Texture>> {
+        if let Some(t) = cache.get(p) {
+            return Ok(t.clone());
+        }
+        let t = Arc::new(render::Texture::from_image(&crate::imageio::read_gray(p)?));
+        cache.insert(p.to_path_buf(), t.clone());
+        Ok(t)
+    };
+    if opts.textures.is_some() {
+        let files = &texture_files[0];
+        for part in scene.parts.iter_mut() {
+            part.image = Some(texture(&files[rng.random_range(0..files.len())])?);
+        }
+    }
+    if opts.backgrounds.is_some() {
+        let files = &texture_files[1];
+        scene.ground_image = Some(texture(&files[rng.random_range(0..files.len())])?);
+    }
     let parts = model.parts_by_weights();
     let rest: Vec<Vector3<f32>> = model.shaped(betas).iter().map(|v| v.cast()).collect();
     let body_of = |i: &Instant| {

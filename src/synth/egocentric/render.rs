@@ -43,10 +43,52 @@ pub struct Scene {
     pub parts: Vec<PartTexture>,
     /// Radiance beyond the ground.
     pub backdrop: f32,
+    /// An image stretched over the ground square instead of the procedural tiles.
+    pub ground_image: Option<std::sync::Arc<Texture>>,
 }
 
-/// The procedural texture of one body part: stripes of an albedo along a direction.
-#[derive(Debug, Clone, Copy)]
+/// A grey texture image, albedo 0..1 per texel.
+#[derive(Debug, Clone)]
+pub struct Texture {
+    width: usize,
+    height: usize,
+    albedo: Vec<f32>,
+}
+
+impl Texture {
+    /// An image's grey levels as albedo, mapped to 0.05..0.9 (no surface is black or white).
+    pub fn from_image(img: &crate::imageio::GrayImage) -> Self {
+        Self {
+            width: img.width as usize,
+            height: img.height as usize,
+            albedo: img
+                .data
+                .iter()
+                .map(|v| 0.05 + 0.85 * *v as f32 / 255.0)
+                .collect(),
+        }
+    }
+
+    /// Bilinear sample at `(u, v)` in texture widths, wrapping (the image tiles the plane).
+    pub fn sample(&self, u: f32, v: f32) -> f32 {
+        let x = (u - u.floor()) * self.width as f32 - 0.5;
+        let y = (v - v.floor()) * self.height as f32 - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let at = |i: f32, j: f32| {
+            let i = (i as isize).rem_euclid(self.width as isize) as usize;
+            let j = (j as isize).rem_euclid(self.height as isize) as usize;
+            self.albedo[j * self.width + i]
+        };
+        let a = at(x0, y0) + fx * (at(x0 + 1.0, y0) - at(x0, y0));
+        let b = at(x0, y0 + 1.0) + fx * (at(x0 + 1.0, y0 + 1.0) - at(x0, y0 + 1.0));
+        a + fy * (b - a)
+    }
+}
+
+/// The texture of one body part: stripes of an albedo along a direction, or an image tiled
+/// over the plane across that direction (every 0.3 m of the rest pose).
+#[derive(Debug, Clone)]
 pub struct PartTexture {
     /// Mean albedo.
     pub albedo: f32,
@@ -58,6 +100,8 @@ pub struct PartTexture {
     pub direction: Vector3<f32>,
     /// Stripe phase, radians.
     pub phase: f32,
+    /// An image instead of the stripes.
+    pub image: Option<std::sync::Arc<Texture>>,
 }
 
 impl Scene {
@@ -99,6 +143,7 @@ impl Scene {
                         Vector3::y()
                     },
                     phase: rng.random_range(0.0..std::f32::consts::TAU),
+                    image: None,
                 }
             })
             .collect();
@@ -110,6 +155,7 @@ impl Scene {
             ground_seed: rng.random(),
             parts,
             backdrop: 0.05,
+            ground_image: None,
         }
     }
 
@@ -130,6 +176,12 @@ impl Scene {
     /// Albedo of the ground at `(x, y)`: 0.5 m tiles of two shades and value noise at 0.15 m
     /// and 0.04 m, so that a moving camera sees texture everywhere.
     pub fn ground_albedo(&self, x: f32, y: f32) -> f32 {
+        if let Some(t) = &self.ground_image {
+            let side = 2.0 * self.ground_half_m;
+            let u = (x - self.ground_centre[0]) / side + 0.5;
+            let v = 0.5 - (y - self.ground_centre[1]) / side;
+            return t.sample(u.clamp(0.0, 0.9999), v.clamp(0.0, 0.9999));
+        }
         let tile = ((x / 0.5).floor() as i64 + (y / 0.5).floor() as i64).rem_euclid(2) as f32;
         let n1 = value_noise(x / 0.15, y / 0.15, self.ground_seed);
         let n2 = value_noise(x / 0.04, y / 0.04, self.ground_seed ^ 0x9e37_79b9);
@@ -138,6 +190,12 @@ impl Scene {
 
     fn part_albedo(&self, part: usize, rest: &Vector3<f32>) -> f32 {
         let t = &self.parts[part.min(self.parts.len() - 1)];
+        if let Some(img) = &t.image {
+            // Two directions across the part's own, a tile every 0.3 m.
+            let a = t.direction.cross(&Vector3::new(0.3, 0.5, 0.81)).normalize();
+            let b = t.direction.cross(&a);
+            return img.sample(rest.dot(&a) / 0.3, rest.dot(&b) / 0.3);
+        }
         let s = (std::f32::consts::TAU * t.frequency * rest.dot(&t.direction) + t.phase).sin();
         t.albedo * (1.0 + t.contrast * s)
     }
