@@ -48,6 +48,14 @@ pub enum FileError {
         /// The decoder's error chain.
         source: BoxError,
     },
+    /// The file or folder was read but is not what this input needs, with no deeper cause:
+    /// a folder without the files it should hold, a file where a folder is needed.
+    Unsuitable {
+        /// The file or folder.
+        path: PathBuf,
+        /// What is wrong, such as `no images (png, jpg, bmp, tif) in this folder`.
+        what: String,
+    },
     /// Two files that must agree do not (an `intri.yml` and its `extri.yml` naming other
     /// cameras).
     Inconsistent {
@@ -81,6 +89,7 @@ impl std::fmt::Display for FileError {
             Self::UnknownType { hint, .. } => write!(f, "{p}: {hint}")?,
             Self::Invalid { what, .. } => write!(f, "{p}: {what}")?,
             Self::Malformed { .. } => write!(f, "{p}")?,
+            Self::Unsuitable { what, .. } => write!(f, "{p}: {what}")?,
             Self::Inconsistent { other, what, .. } => {
                 write!(f, "{p} and {}: {what}", other.display())?
             }
@@ -107,7 +116,10 @@ impl std::error::Error for FileError {
         match self {
             Self::Unreadable { source, .. } => Some(source),
             Self::Invalid { source, .. } | Self::Malformed { source, .. } => Some(source.as_ref()),
-            Self::UnknownType { .. } | Self::SensorSize { .. } | Self::Inconsistent { .. } => None,
+            Self::UnknownType { .. }
+            | Self::SensorSize { .. }
+            | Self::Inconsistent { .. }
+            | Self::Unsuitable { .. } => None,
         }
     }
 }
@@ -150,8 +162,17 @@ impl FileError {
             | Self::Invalid { path, .. }
             | Self::Malformed { path, .. }
             | Self::Inconsistent { path, .. }
+            | Self::Unsuitable { path, .. }
             | Self::SensorSize { path, .. } => path,
         }
+    }
+}
+
+/// [`FileError::Unsuitable`] for `path`: it is not what is needed, `what` says why.
+pub fn unsuitable(path: &Path, what: impl Into<String>) -> FileError {
+    FileError::Unsuitable {
+        path: path.to_path_buf(),
+        what: what.into(),
     }
 }
 

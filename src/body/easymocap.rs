@@ -94,14 +94,16 @@ impl SmplParams {
 }
 
 /// The frame files of an EasyMocap output folder, sorted by name.
-pub fn frame_files(dir: &Path) -> Result<Vec<PathBuf>> {
+pub fn frame_files(dir: &Path) -> std::result::Result<Vec<PathBuf>, crate::error::FileError> {
     frame_files_with(dir, &["json"])
 }
 
 /// The files of `dir` with one of `extensions`, sorted by name.
-pub fn frame_files_with(dir: &Path, extensions: &[&str]) -> Result<Vec<PathBuf>> {
-    let rd =
-        std::fs::read_dir(dir).with_context(|| format!("{}: cannot read folder", dir.display()))?;
+pub fn frame_files_with(
+    dir: &Path,
+    extensions: &[&str],
+) -> std::result::Result<Vec<PathBuf>, crate::error::FileError> {
+    let rd = std::fs::read_dir(dir).map_err(|e| crate::error::FileError::unreadable(dir, e))?;
     let mut files: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
@@ -111,12 +113,12 @@ pub fn frame_files_with(dir: &Path, extensions: &[&str]) -> Result<Vec<PathBuf>>
         })
         .collect();
     files.sort();
-    ensure!(
-        !files.is_empty(),
-        "{}: no frame files ({})",
-        dir.display(),
-        extensions.join(", ")
-    );
+    if files.is_empty() {
+        return Err(crate::error::unsuitable(
+            dir,
+            format!("no frame files ({})", extensions.join(", ")),
+        ));
+    }
     Ok(files)
 }
 

@@ -64,15 +64,15 @@ pub struct Timings {
 }
 
 /// Image files of a folder (png, jpg, jpeg, bmp, tif, tiff), sorted by name.
-pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+pub fn list_images(dir: &Path) -> std::result::Result<Vec<PathBuf>, crate::error::FileError> {
+    use crate::error::{FileError, unsuitable};
     if dir.is_file() {
-        bail!(
-            "{}: a single image where a folder of several is needed; give the folder that holds the images",
-            dir.display()
-        );
+        return Err(unsuitable(
+            dir,
+            "a single image where a folder of several is needed; give the folder that holds the images",
+        ));
     }
-    let rd =
-        std::fs::read_dir(dir).with_context(|| format!("{}: cannot read folder", dir.display()))?;
+    let rd = std::fs::read_dir(dir).map_err(|e| FileError::unreadable(dir, e))?;
     let mut files: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
@@ -99,10 +99,10 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
         );
     }
     if files.is_empty() {
-        bail!(
-            "{}: no images (png, jpg, bmp, tif) in this folder",
-            dir.display()
-        );
+        return Err(unsuitable(
+            dir,
+            "no images (png, jpg, bmp, tif) in this folder",
+        ));
     }
     Ok(files)
 }

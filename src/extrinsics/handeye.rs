@@ -201,7 +201,7 @@ use crate::target::Target;
 use crate::target::detect::{GridMismatches, detect_board, detect_boards};
 
 /// Image files of a folder, or the one file given.
-pub fn images_of(p: &Path) -> Result<Vec<PathBuf>> {
+pub fn images_of(p: &Path) -> std::result::Result<Vec<PathBuf>, crate::error::FileError> {
     if p.is_file() {
         Ok(vec![p.to_path_buf()])
     } else {

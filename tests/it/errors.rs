@@ -296,8 +296,8 @@ fn once(e: &FileError, p: &Path) -> String {
     text
 }
 
-/// The rig files, a part segmentation and a video: each error names the file at fault, both
-/// files where an `intri.yml` and its `extri.yml` disagree.
+/// The rig files, a part segmentation, a video and input folders: each error names the file
+/// or folder at fault, both files where an `intri.yml` and its `extri.yml` disagree.
 #[test]
 fn rig_segmentation_and_video_readers_fail_with_typed_errors_naming_the_file() {
     use hmdkit::camera::easymocap::{RigCamera, format_extri, format_intri, read_rig};
@@ -368,4 +368,27 @@ fn rig_segmentation_and_video_readers_fail_with_typed_errors_naming_the_file() {
         .err()
         .unwrap();
     assert!(matches!(e, FileError::Unreadable { .. }), "{e:?}");
+
+    // Folders: missing, without what they should hold, or a file given for one.
+    let list = hmdkit::calib::pipeline::list_images;
+    assert!(matches!(
+        list(&d.join("nowhere")),
+        Err(FileError::Unreadable { .. })
+    ));
+    let e = list(d).unwrap_err();
+    assert!(matches!(e, FileError::Unsuitable { .. }), "{e:?}");
+    assert_eq!(
+        once(&e, d),
+        format!(
+            "{}: no images (png, jpg, bmp, tif) in this folder",
+            d.display()
+        )
+    );
+    let e = list(&video).unwrap_err();
+    assert!(once(&e, &video).contains("a single image where a folder of several is needed"));
+    let smpl = d.join("smpl");
+    std::fs::create_dir(&smpl).unwrap();
+    let e = hmdkit::body::easymocap::frame_files(&smpl).unwrap_err();
+    assert!(matches!(e, FileError::Unsuitable { .. }), "{e:?}");
+    assert!(once(&e, &smpl).ends_with("no frame files (json)"));
 }

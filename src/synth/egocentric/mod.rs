@@ -403,7 +403,7 @@ pub fn generate(
     // Texture folders are listed before anything is written: one without images is an error.
     let list = |d: &Option<PathBuf>| -> Result<Vec<PathBuf>> {
         match d {
-            Some(d) => crate::calib::pipeline::list_images(d),
+            Some(d) => Ok(crate::calib::pipeline::list_images(d)?),
             None => Ok(Vec::new()),
         }
     };
