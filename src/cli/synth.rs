@@ -72,7 +72,8 @@ pub struct EgocentricArgs {
     #[arg(long, default_value = "procedural")]
     body: String,
     /// The motion: `procedural:ACTION[,ACTION...]` (walk, wave, squat, kick, reach, turn, sit,
-    /// stand; each 2 s, in turn) or an EasyMocap `smpl/` folder (see --motion-fps).
+    /// stand; each 2 s, in turn), an EasyMocap `smpl/` folder (see --motion-fps) or an
+    /// AMASS-style .npz (poses, trans, mocap_framerate, betas).
     #[arg(long, default_value = "procedural:walk,wave,squat,kick,reach,turn,sit")]
     motion: String,
     /// Frames per second of an EasyMocap motion folder.
@@ -84,6 +85,11 @@ pub struct EgocentricArgs {
     /// Ground-truth poses per second.
     #[arg(long, default_value_t = 25.0)]
     fps: f64,
+    /// Where the headset sits on the head: an hmd.yaml whose T_event_from_head takes the head
+    /// as SMPL joint 15 with the model's axes (as OUT/NAME/hmdkit/hmd.yaml of an earlier
+    /// sequence is written); default: 27 cm in front of the skull base, 10 cm above it.
+    #[arg(long)]
+    hmd: Option<PathBuf>,
     /// Standard deviation of the headset's offset on the head, per axis, mm.
     #[arg(long, default_value_t = 10.0)]
     jitter_mm: f64,
@@ -362,7 +368,22 @@ fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
             &actions::Action::parse_list(list)?,
             a.seconds,
         )?),
-        None => MotionSource::from_easymocap(std::path::Path::new(&a.motion), a.motion_fps, None)?,
+        None => {
+            let p = std::path::Path::new(&a.motion);
+            match p
+                .extension()
+                .and_then(|e| e.to_str())
+                .map(str::to_ascii_lowercase)
+            {
+                Some(e) if e == "npz" => MotionSource::from_amass(p)?,
+                Some(e) if e == "bvh" => anyhow::bail!(
+                    "{}: BVH motions give joint positions, not SMPL parameters, and need \
+                     retargeting first; give an AMASS-style .npz or an EasyMocap smpl/ folder",
+                    p.display()
+                ),
+                _ => MotionSource::from_easymocap(p, a.motion_fps, None)?,
+            }
+        }
     };
     let (model, betas) = match a.body.as_str() {
         "procedural" => (
@@ -391,6 +412,11 @@ fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
         preview: a.preview,
         background_events: a.background_events.clone(),
         textures: a.textures.clone(),
+        head_from_camera: a
+            .hmd
+            .as_ref()
+            .map(|p| crate::extrinsics::handeye::read_hmd(p).map(|t| t.inverse()))
+            .transpose()?,
         backgrounds: a.backgrounds.clone(),
         ..EgocentricOptions::default()
     };

@@ -182,12 +182,24 @@ pub fn write_sequence(s: &Ee3dSequence, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Add `name` to the root's split list (`train`, `val` or `test`), once, keeping it sorted.
+/// Add `name` to the root's split list (`train`, `val` or `test`), once, keeping it sorted;
+/// safe to call from several processes at once.
 pub fn add_to_split(root: &Path, split: &str, name: &str) -> Result<()> {
     ensure!(
         ["train", "val", "test"].contains(&split),
         "--split must be train, val or test, not {split:?}"
     );
+    // Several jobs (a SLURM array writing one sequence each) may update the lists at once:
+    // each read-modify-write holds an exclusive lock on `.split.lock`, so none is lost.
+    let lock_path = root.join(".split.lock");
+    let lock = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .with_context(|| format!("{}: cannot create", lock_path.display()))?;
+    lock.lock()
+        .with_context(|| format!("{}: cannot lock", lock_path.display()))?;
     for s in ["train", "val", "test"] {
         let p = root.join(format!("{s}.txt"));
         let mut names: Vec<String> = std::fs::read_to_string(&p)

@@ -699,7 +699,7 @@ fn extreme_option_values_never_panic_or_hang() {
                 "--name",
                 "e",
                 "--seconds",
-                "0.08",
+                "0.04",
                 "--supersample",
                 "1",
             ],

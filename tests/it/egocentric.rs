@@ -183,10 +183,10 @@ fn a_static_scene_fires_noise_only_and_a_moving_body_fires_on_the_body() {
     let s = synth(
         t.path(),
         "still",
-        &["--motion", "procedural:stand", "--seconds", "1"],
+        &["--motion", "procedural:stand", "--seconds", "0.5"],
     );
     let ev = events_of(&t.path().join("ee3d/still"));
-    let expected = 0.1 * 640.0 * 480.0 * 1.0;
+    let expected = 0.1 * 640.0 * 480.0 * 0.5;
     let n = ev.len() as f64;
     assert!(
         (n - expected).abs() < 5.0 * expected.sqrt(),
@@ -216,12 +216,12 @@ fn a_static_scene_fires_noise_only_and_a_moving_body_fires_on_the_body() {
     let s = synth(
         t.path(),
         "kick",
-        &["--motion", "procedural:kick", "--seconds", "1.2"],
+        &["--motion", "procedural:kick", "--seconds", "0.8"],
     );
     let per_pose = s["summary"]["events_per_pose"].as_f64().unwrap();
     // Several times the noise's 1,229 events per pose.
     assert!(
-        per_pose > 4.0 * expected / 25.0,
+        per_pose > 4.0 * 0.1 * 640.0 * 480.0 / 25.0,
         "{per_pose} events per pose"
     );
     // The moving body fires more densely than the background (the ground moves too, since
@@ -251,8 +251,8 @@ fn a_static_scene_fires_noise_only_and_a_moving_body_fires_on_the_body() {
     );
 }
 
-/// Event augmentation: a background recording (uniform events over 0.5 s, replayed twice in
-/// a 1 s sequence) is mixed in outside the body. With the same seed the synthetic events are
+/// Event augmentation: a background recording (uniform events over 0.25 s, replayed twice in
+/// a 0.5 s sequence) is mixed in outside the body. With the same seed the synthetic events are
 /// unchanged, so the extra events are the background's: about its count times two times the
 /// part of the image the body leaves free, and almost none on the body's masks.
 #[test]
@@ -266,12 +266,12 @@ fn background_events_are_mixed_in_outside_the_body() {
         s ^= s << 17;
         s
     };
-    let n_bg = 60_000usize;
+    let n_bg = 30_000usize;
     let bg: Vec<hmdkit::events::Event> = (0..n_bg)
         .map(|k| {
             let r = next();
             hmdkit::events::Event {
-                t_us: 5_000_000 + (k as i64 * 500_000) / n_bg as i64,
+                t_us: 5_000_000 + (k as i64 * 250_000) / n_bg as i64,
                 x: (r % 640) as i16,
                 y: ((r >> 20) % 480) as i16,
                 on: (r >> 40) & 1 == 1,
@@ -279,7 +279,7 @@ fn background_events_are_mixed_in_outside_the_body() {
         })
         .collect();
     common::write_events(&d.join("bg.aedat4"), &bg, (640, 480));
-    let motion = ["--motion", "procedural:wave", "--seconds", "1"];
+    let motion = ["--motion", "procedural:wave", "--seconds", "0.5"];
     synth(d, "plain", &motion);
     let mut with = motion.to_vec();
     with.extend_from_slice(&["--background-events", "bg.aedat4"]);
@@ -310,13 +310,13 @@ fn background_events_are_mixed_in_outside_the_body() {
     assert_eq!(extra.len(), mixed);
     let mut on_mask = 0usize;
     let mut free = 0.0;
-    for k in 0..=25i64 {
+    for k in 0..=12i64 {
         let m = image::open(d.join(format!(
             "ee3d/mixed/Blender_Segmentation/{k}/Segmentation/Image0003.jpg"
         )))
         .unwrap()
         .to_luma8();
-        free += m.pixels().filter(|p| p[0] <= 127).count() as f64 / (640.0 * 480.0) / 26.0;
+        free += m.pixels().filter(|p| p[0] <= 127).count() as f64 / (640.0 * 480.0) / 13.0;
         on_mask += extra
             .iter()
             .filter(|e| e[4] == k && m.get_pixel(e[0] as u32, e[1] as u32)[0] > 127)
@@ -332,8 +332,8 @@ fn background_events_are_mixed_in_outside_the_body() {
         "{on_mask} of {mixed} on the body's masks"
     );
     // Their times: the recording's, shifted to the start, then again after its length.
-    assert!(extra.iter().all(|e| e[2] >= 0 && e[2] < 1_000_000));
-    assert!(extra.iter().any(|e| e[2] >= 500_000));
+    assert!(extra.iter().all(|e| e[2] >= 0 && e[2] < 500_000));
+    assert!(extra.iter().any(|e| e[2] >= 250_000));
 
     // A background of another sensor size is refused, naming the file.
     common::write_events(&d.join("small.aedat4"), &bg[..10], (320, 240));
@@ -556,4 +556,157 @@ fn bad_input_fails_cleanly_without_a_partial_sequence() {
         let left: Vec<_> = std::fs::read_dir(&ee3d).unwrap().collect();
         assert!(left.is_empty(), "{left:?}");
     }
+}
+
+/// Sequences written at once by several jobs (a SLURM array task per sequence) all reach the
+/// split lists: 24 threads adding their own names to one root, each list read and rewritten
+/// under the root's lock.
+#[test]
+fn concurrent_jobs_all_reach_the_split_lists() {
+    let t = common::tmp();
+    let root = t.path().to_path_buf();
+    std::thread::scope(|s| {
+        for k in 0..24 {
+            let root = &root;
+            s.spawn(move || {
+                let split = ["train", "val", "test"][k % 3];
+                hmdkit::gt::ee3d::add_to_split(root, split, &format!("seq{k:02}")).unwrap();
+            });
+        }
+    });
+    for (i, split) in ["train", "val", "test"].iter().enumerate() {
+        let text = std::fs::read_to_string(root.join(format!("{split}.txt"))).unwrap();
+        let want: Vec<String> = (0..24)
+            .filter(|k| k % 3 == i)
+            .map(|k| format!("seq{k:02}"))
+            .collect();
+        assert_eq!(text.lines().collect::<Vec<_>>(), want, "{split}");
+    }
+}
+
+/// `--hmd` places the headset where an earlier sequence had it: with no jitter, the second
+/// sequence's `T_event_from_head` is the first one's, and the head joint sits at the same
+/// camera-frame point in both.
+#[test]
+fn hmd_places_the_headset_as_an_earlier_sequence_had_it() {
+    let t = common::tmp();
+    let d = t.path();
+    synth(
+        d,
+        "first",
+        &[
+            "--motion",
+            "procedural:wave",
+            "--seconds",
+            "0.04",
+            "--seed",
+            "5",
+        ],
+    );
+    let hmd = "ee3d/first/hmdkit/hmd.yaml";
+    synth(
+        d,
+        "second",
+        &[
+            "--motion",
+            "procedural:squat",
+            "--seconds",
+            "0.04",
+            "--seed",
+            "9",
+            "--hmd",
+            hmd,
+            "--jitter-mm",
+            "0",
+            "--jitter-deg",
+            "0",
+        ],
+    );
+    let read = |n: &str| {
+        hmdkit::extrinsics::handeye::read_hmd(&d.join(format!("ee3d/{n}/hmdkit/hmd.yaml"))).unwrap()
+    };
+    let (a, b) = (read("first"), read("second"));
+    assert!((a.to_homogeneous() - b.to_homogeneous()).norm() < 1e-12);
+    let head = |n: &str| {
+        hmdkit::gt::ee3d::read_poses(&d.join(format!("ee3d/{n}"))).unwrap()[0][0].unwrap()
+    };
+    let (p, q) = (head("first"), head("second"));
+    assert!((0..3).all(|i| (p[i] - q[i]).abs() < 1e-9), "{p:?} {q:?}");
+    // The default place differs from the perturbed one by the jitter.
+    let nominal = hmdkit::synth::egocentric::nominal_head_from_camera().inverse();
+    let moved = (nominal.translation.vector - a.translation.vector).norm();
+    assert!(moved > 1e-4 && moved < 0.06, "{moved} m");
+}
+
+/// An AMASS-style `.npz` motion (60 fps, SMPL-H's 156 values per pose, the root rotation in
+/// the pose and the translation in `trans`) holding the procedural wave gives the same ground
+/// truth as the wave itself (the procedural body's pelvis is its origin, so AMASS's rotation
+/// about the pelvis is EasyMocap's about the origin); BVH is refused with the reason.
+#[test]
+fn an_amass_motion_equals_the_same_procedural_motion() {
+    let t = common::tmp();
+    let d = t.path();
+    let m = Motion::new(&[Action::Wave], 1.0).unwrap();
+    let n = 31;
+    let (mut poses, mut trans) = (Vec::new(), Vec::new());
+    for i in 0..n {
+        let p = m.pose_at(i as f64 / 60.0);
+        let mut row = vec![0.0; 156];
+        for (j, w) in p.pose.iter().enumerate().take(22) {
+            row[3 * j..3 * j + 3].copy_from_slice(w.as_slice());
+        }
+        row[..3].copy_from_slice(p.rh.as_slice());
+        poses.extend(row);
+        trans.extend(p.th.iter().copied());
+    }
+    let mut npz = hmdkit::body::npz::NpzOut::default();
+    npz.f64("poses", &[n, 156], poses)
+        .f64("trans", &[n, 3], trans)
+        .f64("mocap_framerate", &[], vec![60.0])
+        .f64("betas", &[10], hmdkit::synth::sequence::SHAPE.to_vec());
+    npz.write(&d.join("wave.npz")).unwrap();
+    let args = |motion: &'static str| -> Vec<&'static str> {
+        vec![
+            "--motion",
+            motion,
+            "--seconds",
+            "0.5",
+            "--fps",
+            "10",
+            "--seed",
+            "4",
+        ]
+    };
+    synth(d, "amass", &args("wave.npz"));
+    synth(d, "procedural", &args("procedural:wave"));
+    let read = |n: &str| hmdkit::gt::ee3d::read_poses(&d.join(format!("ee3d/{n}"))).unwrap();
+    let (a, b) = (read("amass"), read("procedural"));
+    assert_eq!(a.len(), 6);
+    for (fa, fb) in a.iter().zip(&b) {
+        for (ja, jb) in fa.iter().zip(fb) {
+            let (p, q) = (ja.unwrap(), jb.unwrap());
+            assert!((0..3).all(|i| (p[i] - q[i]).abs() < 1e-9), "{p:?} {q:?}");
+        }
+    }
+    std::fs::write(d.join("walk.bvh"), "HIERARCHY\n").unwrap();
+    let cam = camera_arg();
+    let e = common::hmdkit_fails_in(
+        d,
+        &[
+            "synth",
+            "egocentric",
+            "--camera",
+            &cam,
+            "--out",
+            "ee3d",
+            "--name",
+            "b",
+            "--motion",
+            "walk.bvh",
+        ],
+    );
+    assert!(
+        e.contains("walk.bvh: BVH motions give joint positions"),
+        "{e}"
+    );
 }

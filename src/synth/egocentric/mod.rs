@@ -77,6 +77,74 @@ impl MotionSource {
         Ok(Self::Frames { poses, fps, betas })
     }
 
+    /// An AMASS-style `.npz` (`poses` N x 66 or more: SMPL, SMPL-H or SMPL-X axis-angle, of
+    /// which the root and the 21 body joints are taken; `trans` N x 3; `mocap_framerate`;
+    /// `betas` optional), in AMASS's z-up world. The root rotation stays in the pose (SMPL
+    /// rotates it about the pelvis, as AMASS does), `trans` becomes `Th`.
+    pub fn from_amass(path: &Path) -> std::result::Result<Self, crate::error::FileError> {
+        Self::from_amass_inner(path).map_err(|e| crate::error::FileError::malformed(path, e))
+    }
+
+    fn from_amass_inner(path: &Path) -> Result<Self> {
+        let mut z = crate::body::npz::Npz::open(path)?;
+        let poses = z.f64("poses")?;
+        ensure!(
+            poses.shape.len() == 2 && poses.shape[1] >= 66 && poses.shape[0] > 0,
+            "'poses' is {:?}, expected N x 66 or more (SMPL, SMPL-H or SMPL-X axis-angle)",
+            poses.shape
+        );
+        let (n, cols) = (poses.shape[0], poses.shape[1]);
+        let trans = z.f64("trans")?;
+        ensure!(
+            trans.shape == [n, 3],
+            "'trans' is {:?}, expected {n} x 3 (one per pose)",
+            trans.shape
+        );
+        let fps = ["mocap_framerate", "mocap_frame_rate"]
+            .iter()
+            .find(|k| z.has(k))
+            .map(|k| z.f64(k))
+            .transpose()?
+            .and_then(|a| a.data.first().copied())
+            .context("no 'mocap_framerate' (frames per second)")?;
+        ensure!(
+            fps.is_finite() && fps > 0.0 && fps <= 10_000.0,
+            "'mocap_framerate' is {fps}, not a rate in frames per second"
+        );
+        let betas = if z.has("betas") {
+            z.f64("betas")?.data
+        } else {
+            Vec::new()
+        };
+        ensure!(
+            poses
+                .data
+                .iter()
+                .chain(&trans.data)
+                .chain(&betas)
+                .all(|x| x.is_finite()),
+            "the motion holds NaN or infinity"
+        );
+        let poses = (0..n)
+            .map(|i| {
+                let row = &poses.data[i * cols..][..66];
+                let mut pose: Vec<Vector3<f64>> = row
+                    .chunks(3)
+                    .map(|c| Vector3::new(c[0], c[1], c[2]))
+                    .collect();
+                // SMPL's hands (22, 23): SMPL-H and SMPL-X carry fingers instead.
+                pose.resize(crate::body::smpl::NUM_JOINTS, Vector3::zeros());
+                let t = &trans.data[i * 3..][..3];
+                BodyPose {
+                    pose,
+                    rh: Vector3::zeros(),
+                    th: Vector3::new(t[0], t[1], t[2]),
+                }
+            })
+            .collect();
+        Ok(Self::Frames { poses, fps, betas })
+    }
+
     /// How long the motion lasts, seconds (unbounded for procedural actions).
     pub fn duration_s(&self) -> f64 {
         match self {
@@ -142,6 +210,9 @@ pub struct EgocentricOptions {
     pub textures: Option<PathBuf>,
     /// A folder of images, one drawn per sequence for the ground, instead of the tiles.
     pub backgrounds: Option<PathBuf>,
+    /// The headset's place on the head, `T_head_from_camera`, instead of
+    /// [`nominal_head_from_camera`] (the jitter is added to either).
+    pub head_from_camera: Option<Isometry3<f64>>,
 }
 
 impl Default for EgocentricOptions {
@@ -167,6 +238,7 @@ impl Default for EgocentricOptions {
             background_events: None,
             textures: None,
             backgrounds: None,
+            head_from_camera: None,
         }
     }
 }
@@ -411,7 +483,10 @@ pub fn generate(
     let cam = camera.model();
     let frames = (opts.seconds * opts.fps).floor() as usize + 1;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
-    let head_from_camera = perturbed(&nominal_head_from_camera(), opts, &mut rng);
+    let nominal = opts
+        .head_from_camera
+        .unwrap_or_else(nominal_head_from_camera);
+    let head_from_camera = perturbed(&nominal, opts, &mut rng);
     let rig = Wearer {
         model: &model,
         betas,
