@@ -12,7 +12,8 @@ synced_local_pose_gt.pickle, with valid_joints/) or pickle. --pred: any of these
 (\"t_us\") and the ground truth does too, each ground-truth frame is paired with the prediction \
 nearest in time within --max-dt-ms (frames with none count as missing); otherwise frames pair \
 by index. --actions: CSV name,start,end (frame ranges, end exclusive); \
-the mean of the per-action means is printed as well (how EE3D-R/W are scored). Joints missing on \
+the mean of the per-action means is printed as well (how EE3D-R/W are scored). \
+--baseline-from GT...: the mean-pose baseline, scored the same way. Joints missing on \
 either side are left out. MPJPE in mm without root alignment; PA-MPJPE after a per-frame \
 similarity Procrustes."
 )]
@@ -38,6 +39,11 @@ pub struct Args {
     /// `run` wrote Unix-microsecond times and sequence.json counts from 0).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     time_offset: f64,
+    /// Also score the mean-pose baseline: the mean camera-frame pose of these ground truths
+    /// (sequence.json files or EE3D sequence folders, typically the training set's), predicted
+    /// for every frame. A network should beat it by far.
+    #[arg(long, num_args = 1.., value_name = "GT")]
+    baseline_from: Vec<PathBuf>,
 }
 
 type Frames = Vec<Vec<Option<[f64; 3]>>>;
@@ -185,8 +191,31 @@ pub fn run(a: Args) -> Result<()> {
         None => Vec::new(),
     };
     let r = crate::eval::evaluate(&pred, &truth, &actions)?;
+    let baseline = if a.baseline_from.is_empty() {
+        None
+    } else {
+        let mut frames = Vec::new();
+        for p in &a.baseline_from {
+            frames.extend(read_poses(p)?.0);
+        }
+        let mean = crate::eval::mean_pose(&frames);
+        ensure!(
+            mean.iter().any(Option::is_some),
+            "--baseline-from: no joint in {} frames",
+            frames.len()
+        );
+        let constant = vec![mean; truth.len()];
+        Some((
+            frames.len(),
+            crate::eval::evaluate(&constant, &truth, &actions)?,
+        ))
+    };
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        let mut v = serde_json::to_value(&r)?;
+        if let Some((n, b)) = &baseline {
+            v["mean_pose_baseline"] = serde_json::json!({"from_frames": n, "report": b});
+        }
+        println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
     println!("| set | frames | MPJPE mm | PA-MPJPE mm |\n|---|---|---|---|");
@@ -214,6 +243,16 @@ pub fn run(a: Args) -> Result<()> {
     }
     for (n, s) in &r.per_joint {
         row(n, s);
+    }
+    if let Some((n, b)) = &baseline {
+        println!(
+            "\nmean-pose baseline (the mean of {n} ground-truth frames, predicted for every frame):"
+        );
+        println!("| set | frames | MPJPE mm | PA-MPJPE mm |\n|---|---|---|---|");
+        row("all", &b.all);
+        if let Some(m) = &b.mean_of_actions {
+            row("mean of actions", m);
+        }
     }
     Ok(())
 }

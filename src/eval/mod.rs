@@ -93,6 +93,24 @@ fn mean(v: &[f64]) -> f64 {
     crate::util::mean(v).unwrap_or(f64::NAN)
 }
 
+/// The mean pose of `frames`: per joint, the mean of the frames that have it (`None` for a
+/// joint no frame has). As a constant prediction it is the baseline a pose network must beat:
+/// it knows where the body usually is in the camera frame and nothing of the input.
+pub fn mean_pose(frames: &[Vec<Option<[f64; 3]>>]) -> Vec<Option<[f64; 3]>> {
+    let joints = frames.iter().map(Vec::len).max().unwrap_or(0);
+    (0..joints)
+        .map(|j| {
+            let (sum, n) = frames
+                .iter()
+                .filter_map(|f| f.get(j).copied().flatten())
+                .fold(([0.0; 3], 0usize), |(s, n), p| {
+                    ([s[0] + p[0], s[1] + p[1], s[2] + p[2]], n + 1)
+                });
+            (n > 0).then(|| sum.map(|x| x / n as f64))
+        })
+        .collect()
+}
+
 /// For each ground-truth time, the index of the prediction nearest in time, if one lies within
 /// `max_dt_us`. Times in microseconds; `pred_t` ascending.
 pub fn match_by_time(pred_t: &[i64], truth_t: &[i64], max_dt_us: i64) -> Vec<Option<usize>> {
@@ -187,6 +205,19 @@ pub fn evaluate(
 
 #[cfg(test)]
 mod tests {
+    /// The mean pose takes each joint over the frames that have it.
+    #[test]
+    fn mean_pose_skips_missing_joints() {
+        let frames = vec![
+            vec![Some([1.0, 0.0, 0.0]), None],
+            vec![Some([3.0, 2.0, 0.0]), Some([0.0, 0.0, 5.0])],
+            vec![],
+        ];
+        let m = super::mean_pose(&frames);
+        assert_eq!(m, vec![Some([2.0, 1.0, 0.0]), Some([0.0, 0.0, 5.0])]);
+        assert!(super::mean_pose(&[]).is_empty());
+    }
+
     #[test]
     fn nearest_prediction_in_time() {
         let m = super::match_by_time(&[0, 33, 66, 99], &[1, 50, 64, 200, -20], 10);

@@ -710,3 +710,77 @@ fn an_amass_motion_equals_the_same_procedural_motion() {
         "{e}"
     );
 }
+
+/// A generated sequence feeds the rest of the tool: `run` reads its events.h5, `eval` pairs
+/// the poses with its sequence.json by time, its EE3D folder scores 0 against its
+/// sequence.json, and `--baseline-from` scores the mean pose, which against its own frames is
+/// the mean distance of each joint from its mean (computed here from the pickle).
+#[test]
+fn a_sequence_feeds_run_and_eval_with_the_mean_pose_baseline() {
+    let t = common::tmp();
+    let d = t.path();
+    synth(d, "w", &["--motion", "procedural:wave", "--seconds", "0.6"]);
+    let model = common::root().join("fixtures/model/stateless_tiny.onnx");
+    common::hmdkit_ok_in(
+        d,
+        &[
+            "run",
+            "--model",
+            &model.display().to_string(),
+            "--events",
+            "ee3d/w/events.h5",
+            "--out",
+            "p.jsonl",
+            "--quiet",
+        ],
+    );
+    let gt = "ee3d/w/hmdkit/gt/sequence.json";
+    let out = common::hmdkit_ok_in(
+        d,
+        &[
+            "eval",
+            "--pred",
+            "p.jsonl",
+            "--gt",
+            gt,
+            "--baseline-from",
+            "ee3d/w",
+        ],
+    );
+    assert!(
+        out.starts_with("15 of 16 ground-truth frames have a prediction (paired by time"),
+        "{out}"
+    );
+    let v: serde_json::Value = serde_json::from_str(&common::hmdkit_ok_in(
+        d,
+        &[
+            "eval",
+            "--pred",
+            "ee3d/w",
+            "--gt",
+            gt,
+            "--json",
+            "--baseline-from",
+            "ee3d/w",
+        ],
+    ))
+    .unwrap();
+    assert_eq!(v["all"]["mpjpe_mm"].as_f64().unwrap(), 0.0);
+    let poses = hmdkit::gt::ee3d::read_poses(&d.join("ee3d/w")).unwrap();
+    let mut errs = Vec::new();
+    for j in 0..16 {
+        let pts: Vec<[f64; 3]> = poses.iter().filter_map(|f| f[j]).collect();
+        let m: Vec<f64> = (0..3)
+            .map(|c| pts.iter().map(|p| p[c]).sum::<f64>() / pts.len() as f64)
+            .collect();
+        errs.extend(pts.iter().map(|p| {
+            ((p[0] - m[0]).powi(2) + (p[1] - m[1]).powi(2) + (p[2] - m[2]).powi(2)).sqrt() * 1e3
+        }));
+    }
+    let want = errs.iter().sum::<f64>() / errs.len() as f64;
+    let got = v["mean_pose_baseline"]["report"]["all"]["mpjpe_mm"]
+        .as_f64()
+        .unwrap();
+    assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+    assert_eq!(v["mean_pose_baseline"]["from_frames"], 16);
+}
