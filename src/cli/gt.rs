@@ -78,15 +78,8 @@ rule)."
         /// hmd.yaml from `hmdkit handeye` (M_CE).
         #[arg(long)]
         hmd: Option<PathBuf>,
-        /// Dataset root.
-        #[arg(long)]
-        out: PathBuf,
-        /// Sequence folder name.
-        #[arg(long)]
-        name: String,
-        /// The split list the sequence joins: train, val or test.
-        #[arg(long, default_value = "train")]
-        split: String,
+        #[command(flatten)]
+        place: super::Ee3dPlace,
         /// Index of the first frame in the allocentric RGB recording.
         #[arg(long, default_value_t = 0)]
         frame_start_index: i64,
@@ -213,9 +206,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
             gt,
             trajectory,
             hmd,
-            out,
-            name,
-            split,
+            place: super::Ee3dPlace { out, name, split },
             frame_start_index,
             events,
             camera,

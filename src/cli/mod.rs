@@ -148,6 +148,20 @@ fn count_in(lo: usize, hi: usize) -> impl Fn(&str) -> Result<usize, String> + Cl
 }
 
 /// `hmdkit completions`: the script clap_complete writes for `shell`.
+/// Where an EE3D sequence is written (`gt ee3d`, `synth egocentric`).
+#[derive(clap::Args)]
+pub struct Ee3dPlace {
+    /// The dataset root; the sequence is written to OUT/NAME and named in OUT/SPLIT.txt.
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// The sequence's folder name.
+    #[arg(long)]
+    name: String,
+    /// The split list the sequence joins: train, val or test.
+    #[arg(long, default_value = "train")]
+    split: String,
+}
+
 /// `--json`, shared by the subcommands that print a summary without a flag of their own.
 #[derive(clap::Args, Clone, Copy, Debug, Default)]
 pub struct JsonSummary {

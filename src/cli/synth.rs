@@ -111,15 +111,8 @@ pub struct EgocentricArgs {
     /// Half the lens's field of view, degrees (joints beyond it are not valid).
     #[arg(long, default_value_t = 95.0)]
     max_off_axis: f64,
-    /// The EE3D root folder; the sequence is written to OUT/NAME.
-    #[arg(long)]
-    out: PathBuf,
-    /// The sequence's folder name.
-    #[arg(long)]
-    name: String,
-    /// The split list the sequence joins: train, val or test.
-    #[arg(long, default_value = "train")]
-    split: String,
+    #[command(flatten)]
+    place: super::Ee3dPlace,
     /// Random seed (the output is a function of the arguments).
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -408,7 +401,7 @@ fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
         supersample: a.supersample as u32,
         step_px: a.step_px,
         max_off_axis_deg: a.max_off_axis,
-        split: a.split.clone(),
+        split: a.place.split.clone(),
         preview: a.preview,
         background_events: a.background_events.clone(),
         textures: a.textures.clone(),
@@ -429,8 +422,8 @@ fn egocentric(a: EgocentricArgs, quiet: bool) -> Result<()> {
         &betas,
         &motion,
         &opts,
-        &a.out,
-        &a.name,
+        &a.place.out,
+        &a.place.name,
         quiet,
     )?;
     let wall = t.elapsed().as_secs_f64();

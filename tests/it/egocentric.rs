@@ -37,6 +37,23 @@ fn synth(dir: &Path, name: &str, extra: &[&str]) -> serde_json::Value {
     serde_json::from_str(&out).unwrap()
 }
 
+/// `synth egocentric` through `camera` into `dir/ee3d/bad`, expected to fail cleanly; its
+/// stderr.
+fn synth_fails(dir: &Path, camera: &str, extra: &[&str]) -> String {
+    let mut args = vec![
+        "synth",
+        "egocentric",
+        "--camera",
+        camera,
+        "--out",
+        "ee3d",
+        "--name",
+        "bad",
+    ];
+    args.extend_from_slice(extra);
+    common::hmdkit_fails_in(dir, &args)
+}
+
 fn events_of(seq: &Path) -> Vec<[i64; 5]> {
     use hmdkit::events::EventSource;
     let mut r = hmdkit::events::h5::EventsH5Reader::open(&seq.join("events.h5")).unwrap();
@@ -337,23 +354,10 @@ fn background_events_are_mixed_in_outside_the_body() {
 
     // A background of another sensor size is refused, naming the file.
     common::write_events(&d.join("small.aedat4"), &bg[..10], (320, 240));
-    let cam = camera_arg();
-    let e = common::hmdkit_fails_in(
+    let e = synth_fails(
         d,
-        &[
-            "synth",
-            "egocentric",
-            "--camera",
-            &cam,
-            "--out",
-            "ee3d",
-            "--name",
-            "x",
-            "--seconds",
-            "0.2",
-            "--background-events",
-            "small.aedat4",
-        ],
+        &camera_arg(),
+        &["--seconds", "0.2", "--background-events", "small.aedat4"],
     );
     assert!(
         e.contains("small.aedat4: cannot be the background of this camera: its sensor is 320x240"),
@@ -414,25 +418,8 @@ fn texture_and_background_folders_replace_the_procedural_ones() {
     };
     assert!(scene.ground_albedo(-1.0, 0.3) < 0.1 && scene.ground_albedo(1.0, 0.3) > 0.85);
 
-    let cam = camera_arg();
     for opt in ["--textures", "--backgrounds"] {
-        let e = common::hmdkit_fails_in(
-            d,
-            &[
-                "synth",
-                "egocentric",
-                "--camera",
-                &cam,
-                "--out",
-                "ee3d",
-                "--name",
-                "bad",
-                "--seconds",
-                "0.04",
-                opt,
-                "empty",
-            ],
-        );
+        let e = synth_fails(d, &camera_arg(), &["--seconds", "0.04", opt, "empty"]);
         assert!(
             e.contains("empty: no images (png, jpg, bmp, tif) in this folder"),
             "{e}"
@@ -456,24 +443,15 @@ fn the_rendered_body_matches_the_ground_truth_mask() {
         motion: &motion,
         head_from_camera: nominal_head_from_camera(),
     };
-    let rays = hmdkit::synth::board::RayCache::new(camera.model(), 1);
-    let scene = render::seeded_scene(3, &nalgebra::Vector3::zeros());
-    let parts = model.parts_by_weights();
-    let rest: Vec<nalgebra::Vector3<f32>> = model.shaped(&betas).iter().map(|v| v.cast()).collect();
+    let renderer = render::Renderer::new(
+        camera.model(),
+        1,
+        render::seeded_scene(3, &nalgebra::Vector3::zeros()),
+        render::BodySurface::of(&model, &betas),
+    );
     for t_s in [0.3, 1.0] {
         let i = wearer.at(t_s).unwrap();
-        let img = render::render(
-            camera.model(),
-            &rays,
-            &scene,
-            &i.t_world_from_camera,
-            &render::BodyFrame {
-                vertices: &i.vertices,
-                faces: &model.faces,
-                parts: &parts,
-                rest: &rest,
-            },
-        );
+        let img = renderer.render(&i.t_world_from_camera, &i.vertices);
         let inv = i.t_world_from_camera.inverse();
         let cam_vertices: Vec<_> = i.vertices.iter().map(|p| inv * p).collect();
         let mask = hmdkit::gt::mask::rasterize_mask(&camera, &cam_vertices, &model.faces);
@@ -497,21 +475,7 @@ fn bad_input_fails_cleanly_without_a_partial_sequence() {
     let d = t.path();
     hmdkit::synth::sequence::write_sequence(&d.join("mocap"), 10, &[]).unwrap();
     let cam = camera_arg();
-    let base = [
-        "synth",
-        "egocentric",
-        "--camera",
-        &cam,
-        "--out",
-        "ee3d",
-        "--name",
-        "x",
-    ];
-    let run = |extra: &[&str]| -> String {
-        let mut a: Vec<&str> = base.to_vec();
-        a.extend_from_slice(extra);
-        common::hmdkit_fails_in(d, &a)
-    };
+    let run = |extra: &[&str]| synth_fails(d, &cam, extra);
     let e = run(&[
         "--motion",
         "mocap/smpl",
@@ -544,14 +508,10 @@ fn bad_input_fails_cleanly_without_a_partial_sequence() {
         .unwrap(),
     )
     .unwrap();
-    let p = pinhole.display().to_string();
-    let mut a: Vec<&str> = base.to_vec();
-    a[3] = &p;
-    a.extend_from_slice(&["--seconds", "0.2"]);
-    let e = common::hmdkit_fails_in(d, &a);
+    let e = synth_fails(d, &pinhole.display().to_string(), &["--seconds", "0.2"]);
     assert!(e.contains("it does not look at the body"), "{e}");
     let ee3d = d.join("ee3d");
-    assert!(!ee3d.join("x").exists());
+    assert!(!ee3d.join("bad").exists());
     if ee3d.exists() {
         let left: Vec<_> = std::fs::read_dir(&ee3d).unwrap().collect();
         assert!(left.is_empty(), "{left:?}");
@@ -689,22 +649,7 @@ fn an_amass_motion_equals_the_same_procedural_motion() {
         }
     }
     std::fs::write(d.join("walk.bvh"), "HIERARCHY\n").unwrap();
-    let cam = camera_arg();
-    let e = common::hmdkit_fails_in(
-        d,
-        &[
-            "synth",
-            "egocentric",
-            "--camera",
-            &cam,
-            "--out",
-            "ee3d",
-            "--name",
-            "b",
-            "--motion",
-            "walk.bvh",
-        ],
-    );
+    let e = synth_fails(d, &camera_arg(), &["--motion", "walk.bvh"]);
     assert!(
         e.contains("walk.bvh: BVH motions give joint positions"),
         "{e}"

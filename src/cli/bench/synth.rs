@@ -55,8 +55,6 @@ pub(super) fn bench_synth(seconds: f64, repeats: usize, root: &std::path::Path) 
     let instants: Vec<_> = (0..20)
         .map(|k| wearer.at(k as f64 * seconds / 20.0))
         .collect::<Result<_>>()?;
-    let parts = model.parts_by_weights();
-    let rest: Vec<nalgebra::Vector3<f32>> = model.shaped(&betas).iter().map(|v| v.cast()).collect();
     let scene = render::seeded_scene(1, &instants[0].t_world_from_camera.translation.vector);
     let per_image = |f: &dyn Fn(&crate::synth::egocentric::Instant) -> usize| -> f64 {
         let t = std::time::Instant::now();
@@ -67,21 +65,11 @@ pub(super) fn bench_synth(seconds: f64, repeats: usize, root: &std::path::Path) 
     let mut img: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     for _ in 0..repeats {
         for (k, ss) in [2u32, 1].into_iter().enumerate() {
-            let rays = crate::synth::board::RayCache::new(camera.model(), ss);
+            let surface = render::BodySurface::of(&model, &betas);
+            let r = render::Renderer::new(camera.model(), ss, scene.clone(), surface);
             img[k].push(per_image(&|i| {
-                let r = render::render(
-                    camera.model(),
-                    &rays,
-                    &scene,
-                    &i.t_world_from_camera,
-                    &render::BodyFrame {
-                        vertices: &i.vertices,
-                        faces: &model.faces,
-                        parts: &parts,
-                        rest: &rest,
-                    },
-                );
-                r.body.iter().filter(|c| **c > 0.5).count()
+                let out = r.render(&i.t_world_from_camera, &i.vertices);
+                out.body.iter().filter(|c| **c > 0.5).count()
             }));
         }
         img[2].push(per_image(&|i| {

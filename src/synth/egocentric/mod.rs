@@ -30,7 +30,7 @@ use crate::gt::visibility::BodyParts;
 use crate::synth::board::RayCache;
 use crate::synth::sensor::{Sensor, SensorOptions};
 use actions::{BodyPose, Motion};
-use render::{BodyFrame, Scene};
+use render::{BodySurface, Renderer, Scene};
 
 /// Where the body's motion comes from.
 pub enum MotionSource {
@@ -580,7 +580,6 @@ pub fn generate(
     )?;
 
     // Render and simulate.
-    let rays = RayCache::new(cam, opts.supersample);
     let start = instants[0].t_world_from_camera.translation.vector;
     let mut scene = Scene::random(&mut rng, &start, opts.ground_m2);
     // Image textures: drawn by the seed, each file read once.
@@ -603,22 +602,8 @@ pub fn generate(
         let files = &texture_files[1];
         scene.ground_image = Some(texture(&files[rng.random_range(0..files.len())])?);
     }
-    let parts = model.parts_by_weights();
-    let rest: Vec<Vector3<f32>> = model.shaped(betas).iter().map(|v| v.cast()).collect();
-    let body_of = |i: &Instant| {
-        render::render(
-            cam,
-            &rays,
-            &scene,
-            &i.t_world_from_camera,
-            &BodyFrame {
-                vertices: &i.vertices,
-                faces: &model.faces,
-                parts: &parts,
-                rest: &rest,
-            },
-        )
-    };
+    let renderer = Renderer::new(cam, opts.supersample, scene, BodySurface::of(&model, betas));
+    let body_of = |i: &Instant| renderer.render(&i.t_world_from_camera, &i.vertices);
     let (w, h) = cam.image_size();
     let first = body_of(&rig.at(0.0)?);
     let mut sensor = Sensor::new(w as usize, log_image(&first), &opts.sensor, &mut rng)?;
@@ -649,7 +634,7 @@ pub fn generate(
             }
         }
         let b = rig.at(tb)?;
-        let ground = ground_points(&rays, &a);
+        let ground = ground_points(renderer.rays(), &a);
         let n = (image_motion(cam, &a, &b, &ground) / opts.step_px)
             .ceil()
             .clamp(1.0, 500.0) as usize;

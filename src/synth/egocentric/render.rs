@@ -221,16 +221,74 @@ fn value_noise(x: f32, y: f32, seed: u32) -> f32 {
     a + sy * (b - a)
 }
 
-/// The body mesh of one instant.
-pub struct BodyFrame<'a> {
-    /// Vertices, world frame, metres.
-    pub vertices: &'a [Point3<f64>],
+/// What stays the same of the body from frame to frame: its triangles, each vertex's part and
+/// its place in the rest pose (where the textures are fixed).
+pub struct BodySurface {
     /// Triangles.
-    pub faces: &'a [[u32; 3]],
+    pub faces: Vec<[u32; 3]>,
     /// Each vertex's body part (SMPL joint).
-    pub parts: &'a [usize],
-    /// Each vertex in the rest pose (texture coordinates), metres.
-    pub rest: &'a [Vector3<f32>],
+    pub parts: Vec<usize>,
+    /// Each vertex in the rest pose of the body's shape (texture coordinates), metres.
+    pub rest: Vec<Vector3<f32>>,
+}
+
+impl BodySurface {
+    /// The surface of `model` with shape `betas`.
+    pub fn of(model: &crate::body::smpl::SmplModel, betas: &[f64]) -> Self {
+        Self {
+            faces: model.faces.clone(),
+            parts: model.parts_by_weights(),
+            rest: model.shaped(betas).iter().map(|v| v.cast()).collect(),
+        }
+    }
+}
+
+/// A camera, its rays, a scene and a body surface: renders the body at any pose.
+pub struct Renderer<'a> {
+    cam: &'a dyn CameraModel,
+    rays: RayCache,
+    /// The scene.
+    pub scene: Scene,
+    surface: BodySurface,
+}
+
+impl<'a> Renderer<'a> {
+    /// A renderer of `supersample` samples per pixel side.
+    pub fn new(
+        cam: &'a dyn CameraModel,
+        supersample: u32,
+        scene: Scene,
+        surface: BodySurface,
+    ) -> Self {
+        Self {
+            cam,
+            rays: RayCache::new(cam, supersample),
+            scene,
+            surface,
+        }
+    }
+
+    /// The per-sample rays of the camera.
+    pub fn rays(&self) -> &RayCache {
+        &self.rays
+    }
+
+    /// The body with world-frame `vertices` (the surface's) and the ground, seen by the camera
+    /// at `t_world_from_camera`.
+    pub fn render(
+        &self,
+        t_world_from_camera: &Isometry3<f64>,
+        vertices: &[Point3<f64>],
+    ) -> Rendered {
+        render(
+            self.cam,
+            &self.rays,
+            &self.scene,
+            t_world_from_camera,
+            &self.surface,
+            vertices,
+        )
+    }
 }
 
 /// A rendered image: linear radiance per pixel (row-major) and which pixels see the body
@@ -248,20 +306,22 @@ const BAND: usize = 16;
 /// can only be ones that wrap around the image circle's edge.
 const MAX_TRIANGLE_SAMPLES: f32 = 256.0;
 
-/// Render `body` and the ground seen by a camera at `t_world_from_camera`.
-pub fn render(
+/// Render the body (`surface` at `vertices`) and the ground seen by a camera at
+/// `t_world_from_camera`.
+fn render(
     cam: &dyn CameraModel,
     rays: &RayCache,
     scene: &Scene,
     t_world_from_camera: &Isometry3<f64>,
-    body: &BodyFrame,
+    surface: &BodySurface,
+    vertices: &[Point3<f64>],
 ) -> Rendered {
     let s = rays.supersample as usize;
     let (w, h) = (rays.width as usize, rays.height as usize);
     let (sw, sh) = (w * s, h * s);
     let t_cw = t_world_from_camera.inverse();
     // Vertices in the camera frame and their sample coordinates.
-    let cam_pts: Vec<Vector3<f64>> = body.vertices.iter().map(|p| (t_cw * p).coords).collect();
+    let cam_pts: Vec<Vector3<f64>> = vertices.iter().map(|p| (t_cw * p).coords).collect();
     let proj: Vec<Option<[f32; 2]>> = cam_pts
         .par_iter()
         .map(|p| {
@@ -279,7 +339,7 @@ pub fn render(
     // Bin the triangles by band.
     let bands = sh.div_ceil(BAND);
     let mut binned: Vec<Vec<u32>> = vec![Vec::new(); bands];
-    for (k, f) in body.faces.iter().enumerate() {
+    for (k, f) in surface.faces.iter().enumerate() {
         let [Some(a), Some(b), Some(c)] = f.map(|i| proj[i as usize]) else {
             continue;
         };
@@ -308,7 +368,7 @@ pub fn render(
             let row0 = band * BAND;
             let rows = depth.len() / sw;
             for &k in &binned[band] {
-                let f = body.faces[k as usize];
+                let f = surface.faces[k as usize];
                 let [a, b, c] = f.map(|i| proj[i as usize].expect("binned"));
                 let [pa, pb, pc] = f.map(|i| cam_pts[i as usize].cast::<f32>());
                 let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
@@ -344,9 +404,9 @@ pub fn render(
             }
         });
     // Vertex normals (area-weighted), world frame.
-    let mut normals = vec![Vector3::<f64>::zeros(); body.vertices.len()];
-    for f in body.faces {
-        let [a, b, c] = f.map(|i| body.vertices[i as usize]);
+    let mut normals = vec![Vector3::<f64>::zeros(); vertices.len()];
+    for f in &surface.faces {
+        let [a, b, c] = f.map(|i| vertices[i as usize]);
         let n = (b - a).cross(&(c - a));
         for i in f {
             normals[*i as usize] += n;
@@ -356,7 +416,7 @@ pub fn render(
         .iter()
         .map(|n| n.try_normalize(1e-12).unwrap_or(Vector3::z()).cast())
         .collect();
-    let world: Vec<Vector3<f32>> = body.vertices.iter().map(|p| p.coords.cast()).collect();
+    let world: Vec<Vector3<f32>> = vertices.iter().map(|p| p.coords.cast()).collect();
     let rot: nalgebra::Matrix3<f32> = t_world_from_camera
         .rotation
         .to_rotation_matrix()
@@ -387,7 +447,7 @@ pub fn render(
                     let (tri, [w1, w2]) = hit[i];
                     if tri != u32::MAX && depth[i] <= ground_t {
                         on_body += 1;
-                        let f = body.faces[tri as usize];
+                        let f = surface.faces[tri as usize];
                         let w0 = 1.0 - w1 - w2;
                         let [a, b, c] = f.map(|j| j as usize);
                         let p = world[a] * w0 + world[b] * w1 + world[c] * w2;
@@ -397,9 +457,10 @@ pub fn render(
                         if nrm.dot(&d) > 0.0 {
                             nrm = -nrm;
                         }
-                        let part = body.parts[[a, b, c]
+                        let part = surface.parts[[a, b, c]
                             [(w1 > w0 && w1 >= w2) as usize + 2 * (w2 > w0 && w2 > w1) as usize]];
-                        let rest = body.rest[a] * w0 + body.rest[b] * w1 + body.rest[c] * w2;
+                        let rest =
+                            surface.rest[a] * w0 + surface.rest[b] * w1 + surface.rest[c] * w2;
                         acc += scene.shade(&p, &nrm, scene.part_albedo(part, &rest));
                     } else if ground_t.is_finite() && ray != [0.0; 3] {
                         let p = centre + d * ground_t;
