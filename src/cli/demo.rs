@@ -21,7 +21,9 @@ board in a 4-camera capture and compares M_WE = M_CE M_WC with the truth on ever
 ground truth (joints, 2D joints, visibility, masks) of a synthetic body seen through the tracked \
 trajectory, in hmdkit's format and the authors' EE3D layout; and a synthetic event stream of \
 that body run through the fixture model (seeded random weights, so its errors say nothing about \
-accuracy) into poses in JSON lines and MCAP, scored with eval against the ground truth.")]
+accuracy) into poses in JSON lines and MCAP, scored with eval against the ground truth; \
+finally a synthetic egocentric training and held-out sequence (synth egocentric), the fixture \
+model scored on the held-out one beside the training sequence's mean-pose baseline.")]
 pub struct Args {
     /// Output folder.
     #[arg(long, default_value = "out/demo")]
@@ -193,6 +195,7 @@ fn run_in(a: Args, root: &std::path::Path, quiet: bool) -> Result<()> {
     );
     let seq = ground_truth_step(&camera, &a.out.join("sequence"), &truth, &rows)?;
     run_step(root, &a.out.join("sequence"), &seq)?;
+    egocentric_step(root, &camera, &a.out.join("EE3D-S"), quiet)?;
     println!("demo outputs in {}", a.out.display());
     Ok(())
 }
@@ -349,6 +352,69 @@ fn run_step(
         r.all.pa_mpjpe_mm,
         poses.display(),
         mcap.display()
+    );
+    Ok(())
+}
+
+/// Synthetic egocentric data through the headset model: a training and a held-out sequence
+/// (other seed and actions), the fixture model run on the held-out one and scored beside the
+/// mean-pose baseline of the training one.
+fn egocentric_step(
+    root: &std::path::Path,
+    camera: &Camera,
+    out: &std::path::Path,
+    quiet: bool,
+) -> Result<()> {
+    use crate::synth::egocentric::{EgocentricOptions, MotionSource, actions, generate};
+    use actions::{Action, Motion};
+    let model = std::sync::Arc::new(crate::synth::body::procedural_body(&Default::default()));
+    let betas = crate::synth::sequence::SHAPE;
+    let mut made = Vec::new();
+    for (name, split, seed, acts, seconds) in [
+        ("train01", "train", 1, [Action::Walk, Action::Wave], 1.0),
+        ("test01", "test", 2, [Action::Squat, Action::Reach], 0.6),
+    ] {
+        let opts = EgocentricOptions {
+            seconds,
+            seed,
+            supersample: 1,
+            split: split.into(),
+            ..EgocentricOptions::default()
+        };
+        let motion = MotionSource::Procedural(Motion::new(&acts, seconds)?);
+        made.push(generate(camera, model.clone(), &betas, &motion, &opts, out, name, quiet)?);
+    }
+    let test = &made[1].sequence;
+    let mut net =
+        crate::infer::tract::TractModel::load(&root.join("fixtures/model/eventego3d_random.onnx"))?;
+    let poses = out.join("test01_poses.jsonl");
+    let mut writer = crate::infer::output::PoseWriter::create(&poses, None, None)?;
+    crate::infer::runner::run_stream(
+        crate::events::open(&test.join("events.h5"))?,
+        &mut net,
+        crate::infer::runner::RunOptions::default(),
+        &mut |w, o| writer.write(w, o),
+    )?;
+    writer.finish()?;
+    let truth = super::eval::read_poses(&test.join("hmdkit/gt/sequence.json"))?;
+    let (pred, matched) = super::eval::pair(super::eval::read_poses(&poses)?, &truth, 20_000)?;
+    let r = crate::eval::evaluate(&pred, &truth.0, &[])?;
+    let train = super::eval::read_poses(&made[0].sequence)?.0;
+    let constant = vec![crate::eval::mean_pose(&train); truth.0.len()];
+    let b = crate::eval::evaluate(&constant, &truth.0, &[])?;
+    println!(
+        "[egocentric] {} ({:.0} events per pose) and {} ({:.0}), rendered through the headset model; \
+         the fixture model on {} ({matched} frames): MPJPE {:.1} mm (random weights), mean-pose \
+         baseline of the training sequence: MPJPE {:.1} mm, PA-MPJPE {:.1} mm -> {}",
+        made[0].sequence.display(),
+        made[0].events_per_pose,
+        made[1].sequence.display(),
+        made[1].events_per_pose,
+        test.display(),
+        r.all.mpjpe_mm,
+        b.all.mpjpe_mm,
+        b.all.pa_mpjpe_mm,
+        out.display()
     );
     Ok(())
 }
