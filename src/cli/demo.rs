@@ -382,7 +382,16 @@ fn egocentric_step(
             ..EgocentricOptions::default()
         };
         let motion = MotionSource::Procedural(Motion::new(&acts, seconds)?);
-        made.push(generate(camera, model.clone(), &betas, &motion, &opts, out, name, quiet)?);
+        made.push(generate(
+            camera,
+            model.clone(),
+            &betas,
+            &motion,
+            &opts,
+            out,
+            name,
+            quiet,
+        )?);
     }
     let test = &made[1].sequence;
     let mut net =

@@ -367,8 +367,8 @@ fn background_events_are_mixed_in_outside_the_body() {
 
 /// Texture and background folders: an image stretched over the ground and images tiled over
 /// the parts change what is rendered (the previews differ from the procedural scene's, the
-/// ground's quadrants show the background image's); a folder without images is an error
-/// before anything is written.
+/// ground's quadrants show the background image's); made again under its name, a sequence
+/// replaces the earlier one; a folder without images is an error before anything is written.
 #[test]
 fn texture_and_background_folders_replace_the_procedural_ones() {
     let t = common::tmp();
@@ -409,6 +409,15 @@ fn texture_and_background_folders_replace_the_procedural_ones() {
         .filter(|(p, q)| p[0].abs_diff(q[0]) > 4)
         .count();
     assert!(differ > 10_000, "{differ} pixels differ");
+    // Made again under the same name, the sequence replaces the earlier one whole.
+    synth(d, "textured", &base);
+    assert_eq!(preview("textured"), a);
+    let hidden: Vec<_> = std::fs::read_dir(d.join("ee3d"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.') && n != ".split.lock")
+        .collect();
+    assert!(hidden.is_empty(), "{hidden:?}");
     // The ground: the image's black half and white half, as the camera sees the square.
     let scene = {
         let mut s = render::seeded_scene(1, &nalgebra::Vector3::zeros());

@@ -397,21 +397,8 @@ fn log_image(r: &render::Rendered) -> Vec<f32> {
     r.radiance.iter().map(|x| (x + EPS).ln()).collect()
 }
 
-/// Make sequence `name` in the EE3D root `root`: `root/name/` (events.h5, event_meta.json,
-/// the pickles, valid_joints/, Blender_Segmentation/) and, under `root/name/hmdkit/`, what it
-/// was made from (the model, `smpl/`, the trajectory, the camera, `gt/`), and add it to the
-/// split list.
-#[allow(clippy::too_many_arguments)]
-pub fn generate(
-    camera: &Camera,
-    model: Arc<SmplModel>,
-    betas: &[f64],
-    motion: &MotionSource,
-    opts: &EgocentricOptions,
-    root: &Path,
-    name: &str,
-    quiet: bool,
-) -> Result<EgocentricSummary> {
+/// Every option in its range, before anything is computed or written.
+fn check_options(opts: &EgocentricOptions, motion: &MotionSource, name: &str) -> Result<()> {
     ensure!(
         !name.is_empty()
             && !name.contains('/')
@@ -472,6 +459,310 @@ pub fn generate(
             opts.seconds
         );
     }
+    Ok(())
+}
+
+/// The random scene of a sequence, with image textures from the listed folders (drawn by
+/// the seed, each file read once) where given.
+fn scene_of<R: Rng>(
+    rng: &mut R,
+    start: &Vector3<f64>,
+    opts: &EgocentricOptions,
+    texture_files: &[Vec<PathBuf>; 2],
+) -> Result<Scene> {
+    let mut scene = Scene::random(rng, start, opts.ground_m2);
+    let mut cache: std::collections::BTreeMap<PathBuf, Arc<render::Texture>> = Default::default();
+    let mut texture = |p: &Path| -> Result<Arc<render::Texture>> {
+        if let Some(t) = cache.get(p) {
+            return Ok(t.clone());
+        }
+        let t = Arc::new(render::Texture::from_image(&crate::imageio::read_gray(p)?));
+        cache.insert(p.to_path_buf(), t.clone());
+        Ok(t)
+    };
+    if opts.textures.is_some() {
+        let files = &texture_files[0];
+        for part in scene.parts.iter_mut() {
+            part.image = Some(texture(&files[rng.random_range(0..files.len())])?);
+        }
+    }
+    if opts.backgrounds.is_some() {
+        let files = &texture_files[1];
+        scene.ground_image = Some(texture(&files[rng.random_range(0..files.len())])?);
+    }
+    Ok(scene)
+}
+
+/// Rename the finished `tmp` folder to `dest`, replacing an earlier sequence of that name only
+/// once the new one is complete (the old one is moved aside first, then removed).
+fn move_into_place(tmp: tempfile::TempDir, dest: &Path) -> Result<()> {
+    let parent = dest.parent().unwrap_or(Path::new("."));
+    let old = if dest.exists() {
+        let aside = tempfile::Builder::new()
+            .prefix(".replaced-")
+            .tempdir_in(parent)
+            .with_context(|| format!("{}: cannot create a temporary folder", parent.display()))?;
+        let at = aside.path().join("old");
+        std::fs::rename(dest, &at).with_context(|| {
+            format!("{}: cannot move the earlier sequence aside", dest.display())
+        })?;
+        Some(aside)
+    } else {
+        None
+    };
+    let kept = tmp.keep();
+    if let Err(e) = std::fs::rename(&kept, dest) {
+        let _ = std::fs::remove_dir_all(&kept);
+        if let Some(aside) = &old {
+            let _ = std::fs::rename(aside.path().join("old"), dest);
+        }
+        return Err(
+            anyhow::Error::new(e).context(format!("{}: cannot move into place", dest.display()))
+        );
+    }
+    // Dropping `old` removes the earlier sequence.
+    drop(old);
+    Ok(())
+}
+
+/// The ground truth of the written sequence (`dir/hmdkit/`), through `hmdkit gt run`'s own
+/// job, so synthetic truth comes from the same code as a real recording's; then the EE3D files
+/// in `dir`.
+fn write_ground_truth(
+    camera: &Camera,
+    model: &Arc<SmplModel>,
+    rows: &[TrajectoryRow],
+    t_camera_from_head: Isometry3<f64>,
+    opts: &EgocentricOptions,
+    dir: &Path,
+) -> Result<()> {
+    let frames = rows.len();
+    let src = dir.join("hmdkit");
+    let files: Vec<PathBuf> = (0..frames)
+        .map(|k| src.join(format!("smpl/{k:06}.json")))
+        .collect();
+    let gt_dir = src.join("gt");
+    let mut job = GtJob {
+        camera: camera.clone(),
+        trajectory: rows.to_vec(),
+        smpl: Some((model.clone(), files)),
+        vertices: false,
+        keypoints: None,
+        table: None,
+        parts: Some(BodyParts::from_weights(model)),
+        align: Alignment::Offset(0),
+        max_off_axis_deg: opts.max_off_axis_deg,
+        masks: true,
+        person: None,
+        mocap_frames: 0,
+    };
+    job.check()?;
+    crate::gt::sequence::run_frames(
+        &job,
+        0..frames,
+        &gt_dir,
+        false,
+        &indicatif::ProgressBar::hidden(),
+    )?;
+    crate::gt::sequence::merge(std::slice::from_ref(&gt_dir), &gt_dir)?;
+    let seq = crate::gt::sequence::Sequence::read(&gt_dir.join("sequence.json"))?;
+    let cam = camera.model();
+    let (width, height) = cam.image_size();
+    crate::gt::ee3d::write_sequence(
+        &crate::gt::ee3d::Ee3dSequence {
+            seq: &seq,
+            gt_dir: &gt_dir,
+            trajectory: rows,
+            t_event_from_head: t_camera_from_head,
+            width,
+            height,
+            frame_start_index: 0,
+            j2d: crate::gt::ee3d::J2dConvention::Authors,
+            camera: Some(cam),
+        },
+        dir,
+    )?;
+    Ok(())
+}
+
+/// What [`simulate`] made.
+struct Simulated {
+    events: usize,
+    sub_frames: usize,
+    background_events: usize,
+}
+
+/// Render the sequence at an adaptive sub-frame rate (each 5 ms step split so that nothing
+/// moves more than `step_px` between two images), run the sensor through the images, mix the
+/// background recording in, and stream the events to `dir/events.h5` with their frames.
+fn simulate<R: Rng>(
+    rig: &Wearer,
+    renderer: &Renderer,
+    opts: &EgocentricOptions,
+    times: &[f64],
+    dir: &Path,
+    quiet: bool,
+    rng: &mut R,
+) -> Result<Simulated> {
+    let cam = renderer.camera();
+    let frames = times.len();
+    let src = dir.join("hmdkit");
+    let body_of = |i: &Instant| renderer.render(&i.t_world_from_camera, &i.vertices);
+    let (w, h) = cam.image_size();
+    let first = body_of(&rig.at(0.0)?);
+    let mut sensor = Sensor::new(w as usize, log_image(&first), &opts.sensor, rng)?;
+    let frame_times_us: Vec<i64> = times.iter().map(|t| (t * 1e6).round() as i64).collect();
+    let mut background = match &opts.background_events {
+        Some(p) => Some(background::Background::open(p, cam.image_size())?),
+        None => None,
+    };
+    let h5_path = dir.join("events.h5");
+    let mut h5 = crate::events::h5::EventsH5Writer::create(&h5_path)?;
+    let mut events: Vec<Event> = Vec::new();
+    let mut sub_frames = 1usize;
+    let coarse_s = 0.005;
+    let steps = (opts.seconds / coarse_s).ceil() as usize;
+    let pb = crate::util::progress(steps as u64, "rendering", quiet);
+    let mut a = rig.at(0.0)?;
+    for c in 0..steps {
+        let (ta, tb) = (
+            c as f64 * coarse_s,
+            ((c + 1) as f64 * coarse_s).min(opts.seconds),
+        );
+        if opts.preview {
+            let k = (ta * opts.fps).round() as usize;
+            if k < times.len() && ((k as f64) / opts.fps - ta).abs() < 1e-9 {
+                let img = body_of(&a);
+                let g = crate::imageio::GrayImage::from_unit_f32(w, h, &img.radiance);
+                crate::imageio::write_png(&src.join(format!("preview/{k:06}.png")), &g)?;
+            }
+        }
+        let b = rig.at(tb)?;
+        let ground = ground_points(renderer.rays(), &a);
+        let n = (image_motion(cam, &a, &b, &ground) / opts.step_px)
+            .ceil()
+            .clamp(1.0, 500.0) as usize;
+        for j in 1..=n {
+            let t0 = ta + (tb - ta) * (j - 1) as f64 / n as f64;
+            let t1 = ta + (tb - ta) * j as f64 / n as f64;
+            let inst = if j == n { None } else { Some(rig.at(t1)?) };
+            let img = body_of(inst.as_ref().unwrap_or(&b));
+            sensor.step(
+                Some(log_image(&img)),
+                t0 * 1e6,
+                t1 * 1e6,
+                0,
+                rng,
+                &mut events,
+            );
+            if let Some(bg) = background.as_mut() {
+                bg.mix((t1 * 1e6).floor() as i64, &img.body, &mut events)?;
+            }
+            sub_frames += 1;
+        }
+        if background.is_some() {
+            // Both sources are in time order; merge them (stable: ties keep their order).
+            events.sort_by_key(|e| e.t_us);
+        }
+        for e in events.drain(..) {
+            h5.push(
+                &e,
+                crate::events::convert::frame_index(e.t_us, &frame_times_us),
+            )?;
+        }
+        a = b;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    if opts.preview && frames > 0 {
+        // The last frame's image (the loop above wrote those at the coarse steps' starts).
+        let k = frames - 1;
+        let path = src.join(format!("preview/{k:06}.png"));
+        if !path.exists() {
+            let img = body_of(&rig.at(times[k])?);
+            let g = crate::imageio::GrayImage::from_unit_f32(w, h, &img.radiance);
+            crate::imageio::write_png(&path, &g)?;
+        }
+    }
+    Ok(Simulated {
+        events: h5.finish()?,
+        sub_frames,
+        background_events: background.map_or(0, |b| b.mixed),
+    })
+}
+
+/// What a sequence is made from, in `src` (`OUT/NAME/hmdkit/`): the model, the camera, the
+/// SMPL parameters of every frame, the headset's trajectory and its place on the head. Returns
+/// the trajectory.
+fn write_sources(
+    src: &Path,
+    camera: &Camera,
+    model: &SmplModel,
+    betas: &[f64],
+    instants: &[Instant],
+    times: &[f64],
+    t_camera_from_head: &Isometry3<f64>,
+) -> Result<Vec<TrajectoryRow>> {
+    model.save(&src.join("model.npz"))?;
+    crate::util::write_atomic(
+        &src.join("camera.yaml"),
+        crate::camera::formats::format_camera(
+            camera,
+            &crate::camera::formats::CameraMeta::default(),
+            crate::camera::formats::CameraFormat::Hmdkit,
+        )?
+        .as_bytes(),
+    )?;
+    let mut rows = Vec::with_capacity(instants.len());
+    for (k, i) in instants.iter().enumerate() {
+        let p = SmplParams {
+            id: 0,
+            rh: vec![i.pose.rh.as_slice().to_vec()],
+            th: vec![i.pose.th.as_slice().to_vec()],
+            poses: vec![i.pose.pose.iter().flat_map(|w| [w.x, w.y, w.z]).collect()],
+            shapes: vec![betas.to_vec()],
+        };
+        write_smpl(&src.join(format!("smpl/{k:06}.json")), &[p])?;
+        rows.push(TrajectoryRow {
+            frame: k,
+            name: format!("{k:06}"),
+            time_s: times[k],
+            status: "solved".into(),
+            views: vec![],
+            residual_px: None,
+            t_head_from_world: Some(i.t_world_from_head.inverse()),
+            t_event_from_world: Some(i.t_world_from_camera.inverse()),
+        });
+    }
+    write_trajectory(&src.join("trajectory.csv"), &rows)?;
+    let hmd = serde_json::json!({
+        "convention": "T_event_from_head (row-major 4x4, metres): the event camera from the \
+            head, SMPL joint 15 with the model's axes (hmdkit synth egocentric)",
+        "T_event_from_head": crate::geometry::iso_to_rows(t_camera_from_head),
+    });
+    crate::util::write_atomic(
+        &src.join("hmd.yaml"),
+        serde_yaml_ng::to_string(&hmd)?.as_bytes(),
+    )?;
+    Ok(rows)
+}
+
+/// Make sequence `name` in the EE3D root `root`: `root/name/` (events.h5, event_meta.json,
+/// the pickles, valid_joints/, Blender_Segmentation/) and, under `root/name/hmdkit/`, what it
+/// was made from (the model, `smpl/`, the trajectory, the camera, `gt/`), and add it to the
+/// split list.
+#[allow(clippy::too_many_arguments)]
+pub fn generate(
+    camera: &Camera,
+    model: Arc<SmplModel>,
+    betas: &[f64],
+    motion: &MotionSource,
+    opts: &EgocentricOptions,
+    root: &Path,
+    name: &str,
+    quiet: bool,
+) -> Result<EgocentricSummary> {
+    check_options(opts, motion, name)?;
     // Texture folders are listed before anything is written: one without images is an error.
     let list = |d: &Option<PathBuf>| -> Result<Vec<PathBuf>> {
         match d {
@@ -536,210 +827,32 @@ pub fn generate(
     if opts.preview {
         std::fs::create_dir_all(src.join("preview"))?;
     }
-    model.save(&src.join("model.npz"))?;
-    crate::util::write_atomic(
-        &src.join("camera.yaml"),
-        crate::camera::formats::format_camera(
-            camera,
-            &crate::camera::formats::CameraMeta::default(),
-            crate::camera::formats::CameraFormat::Hmdkit,
-        )?
-        .as_bytes(),
-    )?;
     let t_camera_from_head = head_from_camera.inverse();
-    let mut rows = Vec::with_capacity(frames);
-    for (k, i) in instants.iter().enumerate() {
-        let p = SmplParams {
-            id: 0,
-            rh: vec![i.pose.rh.as_slice().to_vec()],
-            th: vec![i.pose.th.as_slice().to_vec()],
-            poses: vec![i.pose.pose.iter().flat_map(|w| [w.x, w.y, w.z]).collect()],
-            shapes: vec![betas.to_vec()],
-        };
-        write_smpl(&src.join(format!("smpl/{k:06}.json")), &[p])?;
-        rows.push(TrajectoryRow {
-            frame: k,
-            name: format!("{k:06}"),
-            time_s: times[k],
-            status: "solved".into(),
-            views: vec![],
-            residual_px: None,
-            t_head_from_world: Some(i.t_world_from_head.inverse()),
-            t_event_from_world: Some(i.t_world_from_camera.inverse()),
-        });
-    }
-    write_trajectory(&src.join("trajectory.csv"), &rows)?;
-    let hmd = serde_json::json!({
-        "convention": "T_event_from_head (row-major 4x4, metres): the event camera from the \
-            head, SMPL joint 15 with the model's axes (hmdkit synth egocentric)",
-        "T_event_from_head": crate::geometry::iso_to_rows(&t_camera_from_head),
-    });
-    crate::util::write_atomic(
-        &src.join("hmd.yaml"),
-        serde_yaml_ng::to_string(&hmd)?.as_bytes(),
+    let rows = write_sources(
+        &src,
+        camera,
+        &model,
+        betas,
+        &instants,
+        &times,
+        &t_camera_from_head,
     )?;
 
     // Render and simulate.
     let start = instants[0].t_world_from_camera.translation.vector;
-    let mut scene = Scene::random(&mut rng, &start, opts.ground_m2);
-    // Image textures: drawn by the seed, each file read once.
-    let mut cache: std::collections::BTreeMap<PathBuf, Arc<render::Texture>> = Default::default();
-    let mut texture = |p: &Path| -> Result<Arc<render::Texture>> {
-        if let Some(t) = cache.get(p) {
-            return Ok(t.clone());
-        }
-        let t = Arc::new(render::Texture::from_image(&crate::imageio::read_gray(p)?));
-        cache.insert(p.to_path_buf(), t.clone());
-        Ok(t)
-    };
-    if opts.textures.is_some() {
-        let files = &texture_files[0];
-        for part in scene.parts.iter_mut() {
-            part.image = Some(texture(&files[rng.random_range(0..files.len())])?);
-        }
-    }
-    if opts.backgrounds.is_some() {
-        let files = &texture_files[1];
-        scene.ground_image = Some(texture(&files[rng.random_range(0..files.len())])?);
-    }
+    let scene = scene_of(&mut rng, &start, opts, &texture_files)?;
     let renderer = Renderer::new(cam, opts.supersample, scene, BodySurface::of(&model, betas));
-    let body_of = |i: &Instant| renderer.render(&i.t_world_from_camera, &i.vertices);
-    let (w, h) = cam.image_size();
-    let first = body_of(&rig.at(0.0)?);
-    let mut sensor = Sensor::new(w as usize, log_image(&first), &opts.sensor, &mut rng)?;
-    let frame_times_us: Vec<i64> = times.iter().map(|t| (t * 1e6).round() as i64).collect();
-    let mut background = match &opts.background_events {
-        Some(p) => Some(background::Background::open(p, cam.image_size())?),
-        None => None,
-    };
-    let h5_path = dir.join("events.h5");
-    let mut h5 = crate::events::h5::EventsH5Writer::create(&h5_path)?;
-    let mut events: Vec<Event> = Vec::new();
-    let mut sub_frames = 1usize;
-    let coarse_s = 0.005;
-    let steps = (opts.seconds / coarse_s).ceil() as usize;
-    let pb = crate::util::progress(steps as u64, "rendering", quiet);
-    let mut a = rig.at(0.0)?;
-    for c in 0..steps {
-        let (ta, tb) = (
-            c as f64 * coarse_s,
-            ((c + 1) as f64 * coarse_s).min(opts.seconds),
-        );
-        if opts.preview {
-            let k = (ta * opts.fps).round() as usize;
-            if k < frames && ((k as f64) / opts.fps - ta).abs() < 1e-9 {
-                let img = body_of(&a);
-                let g = crate::imageio::GrayImage::from_unit_f32(w, h, &img.radiance);
-                crate::imageio::write_png(&src.join(format!("preview/{k:06}.png")), &g)?;
-            }
-        }
-        let b = rig.at(tb)?;
-        let ground = ground_points(renderer.rays(), &a);
-        let n = (image_motion(cam, &a, &b, &ground) / opts.step_px)
-            .ceil()
-            .clamp(1.0, 500.0) as usize;
-        for j in 1..=n {
-            let t0 = ta + (tb - ta) * (j - 1) as f64 / n as f64;
-            let t1 = ta + (tb - ta) * j as f64 / n as f64;
-            let inst = if j == n { None } else { Some(rig.at(t1)?) };
-            let img = body_of(inst.as_ref().unwrap_or(&b));
-            sensor.step(
-                Some(log_image(&img)),
-                t0 * 1e6,
-                t1 * 1e6,
-                0,
-                &mut rng,
-                &mut events,
-            );
-            if let Some(bg) = background.as_mut() {
-                bg.mix((t1 * 1e6).floor() as i64, &img.body, &mut events)?;
-            }
-            sub_frames += 1;
-        }
-        if background.is_some() {
-            // Both sources are in time order; merge them (stable: ties keep their order).
-            events.sort_by_key(|e| e.t_us);
-        }
-        for e in events.drain(..) {
-            h5.push(
-                &e,
-                crate::events::convert::frame_index(e.t_us, &frame_times_us),
-            )?;
-        }
-        a = b;
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
-    if opts.preview && frames > 0 {
-        // The last frame's image (the loop above wrote those at the coarse steps' starts).
-        let k = frames - 1;
-        let path = src.join(format!("preview/{k:06}.png"));
-        if !path.exists() {
-            let img = body_of(&rig.at(times[k])?);
-            let g = crate::imageio::GrayImage::from_unit_f32(w, h, &img.radiance);
-            crate::imageio::write_png(&path, &g)?;
-        }
-    }
-    let written = h5.finish()?;
+    let simulated = simulate(&rig, &renderer, opts, &times, dir, quiet, &mut rng)?;
 
-    // The ground truth, through `hmdkit gt run`'s own job.
-    let files: Vec<PathBuf> = (0..frames)
-        .map(|k| src.join(format!("smpl/{k:06}.json")))
-        .collect();
-    let gt_dir = src.join("gt");
-    let mut job = GtJob {
-        camera: camera.clone(),
-        trajectory: rows.clone(),
-        smpl: Some((model.clone(), files)),
-        vertices: false,
-        keypoints: None,
-        table: None,
-        parts: Some(BodyParts::from_weights(&model)),
-        align: Alignment::Offset(0),
-        max_off_axis_deg: opts.max_off_axis_deg,
-        masks: true,
-        person: None,
-        mocap_frames: 0,
-    };
-    job.check()?;
-    crate::gt::sequence::run_frames(
-        &job,
-        0..frames,
-        &gt_dir,
-        false,
-        &indicatif::ProgressBar::hidden(),
-    )?;
-    crate::gt::sequence::merge(std::slice::from_ref(&gt_dir), &gt_dir)?;
-    let seq = crate::gt::sequence::Sequence::read(&gt_dir.join("sequence.json"))?;
-    let (width, height) = cam.image_size();
-    crate::gt::ee3d::write_sequence(
-        &crate::gt::ee3d::Ee3dSequence {
-            seq: &seq,
-            gt_dir: &gt_dir,
-            trajectory: &rows,
-            t_event_from_head: t_camera_from_head,
-            width,
-            height,
-            frame_start_index: 0,
-            j2d: crate::gt::ee3d::J2dConvention::Authors,
-            camera: Some(cam),
-        },
-        dir,
-    )?;
-    if final_dir.exists() {
-        std::fs::remove_dir_all(&final_dir)
-            .with_context(|| format!("{}: cannot replace", final_dir.display()))?;
-    }
-    let kept = tmp.keep();
-    std::fs::rename(&kept, &final_dir)
-        .with_context(|| format!("{}: cannot move into place", final_dir.display()))?;
+    write_ground_truth(camera, &model, &rows, t_camera_from_head, opts, dir)?;
+    move_into_place(tmp, &final_dir)?;
     crate::gt::ee3d::add_to_split(root, &opts.split, name)?;
     Ok(EgocentricSummary {
         sequence: final_dir,
         frames,
-        events: written,
-        sub_frames,
-        events_per_pose: written as f64 / frames as f64,
-        background_events: background.map_or(0, |b| b.mixed),
+        events: simulated.events,
+        sub_frames: simulated.sub_frames,
+        events_per_pose: simulated.events as f64 / frames as f64,
+        background_events: simulated.background_events,
     })
 }

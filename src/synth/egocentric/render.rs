@@ -268,6 +268,11 @@ impl<'a> Renderer<'a> {
         }
     }
 
+    /// The camera.
+    pub fn camera(&self) -> &'a dyn CameraModel {
+        self.cam
+    }
+
     /// The per-sample rays of the camera.
     pub fn rays(&self) -> &RayCache {
         &self.rays
