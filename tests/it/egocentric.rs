@@ -75,7 +75,8 @@ fn events_of(seq: &Path) -> Vec<[i64; 5]> {
 /// parameters, model, trajectory) and the authors' intrinsics, by tools/smpl_reference.py's
 /// numpy forward pass and an exact solve of the forward polynomial: joints to 1e-6 m, pixels
 /// to 0.01 px; the camera is rigid with the head. The sequence is in the EE3D layout the
-/// readers take, in the split list, with no temporary folder left.
+/// readers take (hmdkit's and the authors' training code, re-stated), in the split list, with
+/// no temporary folder left.
 #[test]
 fn ground_truth_matches_an_independent_recomputation() {
     let Some(py) = common::python_with(&["numpy"]) else {
@@ -112,6 +113,11 @@ fn ground_truth_matches_an_independent_recomputation() {
     // Every event carries the frame it belongs to: the first frame at or after it.
     let ev = events_of(&seq);
     assert_eq!(ev.len() as u64, s["summary"]["events"].as_u64().unwrap());
+    // The authors' training code, re-stated (tools/ee3d_authors_check.py), takes the stored
+    // 2D joints and finds a pose for every event.
+    if let Some(py) = common::python_with(&["numpy", "h5py"]) {
+        crate::gt::authors_code_agrees_with_the_stored_layout(&py, &seq, ev.len(), 0);
+    }
     for e in ev.iter().step_by(97) {
         let k = e[4];
         assert!((0..=16).contains(&k), "{e:?}");
