@@ -8,6 +8,7 @@ use std::path::Path;
 
 use anyhow::{Result, bail, ensure};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use rayon::prelude::*;
 
 use super::npz::{Npz, NpzOut};
 
@@ -259,8 +260,9 @@ impl SmplModel {
         let a_t: Vec<Vector3<f64>> = (0..NUM_JOINTS)
             .map(|k| g_t[k] - g_rot[k] * rest_joints[k])
             .collect();
+        // Vertices are independent: skinned in parallel (in order).
         let vertices = shaped
-            .iter()
+            .par_iter()
             .enumerate()
             .map(|(v, s)| {
                 let mut p = *s;
