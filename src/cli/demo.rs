@@ -300,7 +300,6 @@ fn run_step(
     dir: &std::path::Path,
     seq: &crate::gt::sequence::Sequence,
 ) -> Result<()> {
-    use crate::infer::runner::{RunOptions, run_stream};
     let gt_dir = dir.join("gt");
     let times = seq.frame_times_us();
     let mut masks = Vec::new();
@@ -326,28 +325,21 @@ fn run_step(
         (640, 480),
         Some(&times),
     )?;
-    let mut model =
-        crate::infer::tract::TractModel::load(&root.join("fixtures/model/eventego3d_random.onnx"))?;
     let (poses, mcap) = (dir.join("poses.jsonl"), dir.join("poses.mcap"));
-    let mut out = crate::infer::output::PoseWriter::create(&poses, Some(&mcap), None)?;
-    let opts = RunOptions::default();
-    let stats = run_stream(
-        crate::events::open(&ev_path)?,
-        &mut model,
-        opts,
-        &mut |w, o| out.write(w, o),
+    let (stats, truth, matched, r) = run_and_score(
+        root,
+        &ev_path,
+        &poses,
+        Some(&mcap),
+        &gt_dir.join("sequence.json"),
     )?;
-    out.finish()?;
-    let truth = super::eval::read_poses(&gt_dir.join("sequence.json"))?;
-    let (pred, matched) = super::eval::pair(super::eval::read_poses(&poses)?, &truth, 20_000)?;
-    let r = crate::eval::evaluate(&pred, &truth.0, &[])?;
     println!(
         "[run] {} events ({} in EE3D/seq01/events.h5) -> {} poses ({:.2} ms median per step, tract); eval on {matched} of {} frames: MPJPE {:.1} mm, PA-MPJPE {:.1} mm (random weights: not an accuracy figure) -> {} and {}",
         stats.events,
         h5.written,
         stats.steps,
         crate::util::median(&stats.step_ms),
-        truth.0.len(),
+        truth.len(),
         r.all.mpjpe_mm,
         r.all.pa_mpjpe_mm,
         poses.display(),
@@ -394,23 +386,15 @@ fn egocentric_step(
         )?);
     }
     let test = &made[1].sequence;
-    let mut net =
-        crate::infer::tract::TractModel::load(&root.join("fixtures/model/eventego3d_random.onnx"))?;
-    let poses = out.join("test01_poses.jsonl");
-    let mut writer = crate::infer::output::PoseWriter::create(&poses, None, None)?;
-    crate::infer::runner::run_stream(
-        crate::events::open(&test.join("events.h5"))?,
-        &mut net,
-        crate::infer::runner::RunOptions::default(),
-        &mut |w, o| writer.write(w, o),
+    let (_, truth, matched, r) = run_and_score(
+        root,
+        &test.join("events.h5"),
+        &out.join("test01_poses.jsonl"),
+        None,
+        &test.join("hmdkit/gt/sequence.json"),
     )?;
-    writer.finish()?;
-    let truth = super::eval::read_poses(&test.join("hmdkit/gt/sequence.json"))?;
-    let (pred, matched) = super::eval::pair(super::eval::read_poses(&poses)?, &truth, 20_000)?;
-    let r = crate::eval::evaluate(&pred, &truth.0, &[])?;
     let train = super::eval::read_poses(&made[0].sequence)?.0;
-    let constant = vec![crate::eval::mean_pose(&train); truth.0.len()];
-    let b = crate::eval::evaluate(&constant, &truth.0, &[])?;
+    let b = crate::eval::evaluate_mean_pose(&train, &truth, &[])?;
     println!(
         "[egocentric] {} ({:.0} events per pose) and {} ({:.0}), rendered through the headset model; \
          the fixture model on {} ({matched} frames): MPJPE {:.1} mm (random weights), mean-pose \
@@ -426,4 +410,39 @@ fn egocentric_step(
         out.display()
     );
     Ok(())
+}
+
+/// What [`run_and_score`] gives: the run's statistics, the ground truth's frames, how many
+/// of them found a pose, and the scores.
+type Scored = (
+    crate::infer::runner::RunStats,
+    Vec<Vec<Option<[f64; 3]>>>,
+    usize,
+    crate::eval::Report,
+);
+
+/// The fixture model (seeded random weights) run on `events` into `poses` (and `mcap`), and
+/// scored against the ground truth `sequence_json`, pairing by time.
+fn run_and_score(
+    root: &std::path::Path,
+    events: &std::path::Path,
+    poses: &std::path::Path,
+    mcap: Option<&std::path::Path>,
+    sequence_json: &std::path::Path,
+) -> Result<Scored> {
+    use crate::infer::runner::{RunOptions, run_stream};
+    let mut model =
+        crate::infer::tract::TractModel::load(&root.join("fixtures/model/eventego3d_random.onnx"))?;
+    let mut out = crate::infer::output::PoseWriter::create(poses, mcap, None)?;
+    let stats = run_stream(
+        crate::events::open(events)?,
+        &mut model,
+        RunOptions::default(),
+        &mut |w, o| out.write(w, o),
+    )?;
+    out.finish()?;
+    let truth = super::eval::read_poses(sequence_json)?;
+    let (pred, matched) = super::eval::pair(super::eval::read_poses(poses)?, &truth, 20_000)?;
+    let r = crate::eval::evaluate(&pred, &truth.0, &[])?;
+    Ok((stats, truth.0, matched, r))
 }

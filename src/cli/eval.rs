@@ -198,17 +198,9 @@ pub fn run(a: Args) -> Result<()> {
         for p in &a.baseline_from {
             frames.extend(read_poses(p)?.0);
         }
-        let mean = crate::eval::mean_pose(&frames);
-        ensure!(
-            mean.iter().any(Option::is_some),
-            "--baseline-from: no joint in {} frames",
-            frames.len()
-        );
-        let constant = vec![mean; truth.len()];
-        Some((
-            frames.len(),
-            crate::eval::evaluate(&constant, &truth, &actions)?,
-        ))
+        let b = crate::eval::evaluate_mean_pose(&frames, &truth, &actions)
+            .context("--baseline-from")?;
+        Some((frames.len(), b))
     };
     if a.json {
         let mut v = serde_json::to_value(&r)?;

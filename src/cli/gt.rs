@@ -229,10 +229,7 @@ pub fn run(c: Command, quiet: bool) -> Result<()> {
                     ),
                 },
             };
-            anyhow::ensure!(
-                !name.is_empty() && !name.contains('/') && !name.contains('\\'),
-                "--name must be a folder name"
-            );
+            crate::gt::ee3d::check_sequence_name(&name)?;
             let (width, height) = first_mask_size(&gt).unwrap_or((640, 480));
             crate::gt::ee3d::write_sequence(
                 &crate::gt::ee3d::Ee3dSequence {

@@ -111,6 +111,22 @@ pub fn mean_pose(frames: &[Vec<Option<[f64; 3]>>]) -> Vec<Option<[f64; 3]>> {
         .collect()
 }
 
+/// The mean-pose baseline: the mean pose of `train` ([`mean_pose`]) predicted for every frame
+/// of `truth`, scored as [`evaluate`] scores predictions.
+pub fn evaluate_mean_pose(
+    train: &[Vec<Option<[f64; 3]>>],
+    truth: &[Vec<Option<[f64; 3]>>],
+    actions: &[(String, std::ops::Range<usize>)],
+) -> Result<Report> {
+    let mean = mean_pose(train);
+    ensure!(
+        mean.iter().any(Option::is_some),
+        "no joint in the {} frames of the mean pose",
+        train.len()
+    );
+    evaluate(&vec![mean; truth.len()], truth, actions)
+}
+
 /// For each ground-truth time, the index of the prediction nearest in time, if one lies within
 /// `max_dt_us`. Times in microseconds; `pred_t` ascending.
 pub fn match_by_time(pred_t: &[i64], truth_t: &[i64], max_dt_us: i64) -> Vec<Option<usize>> {

@@ -182,13 +182,32 @@ pub fn write_sequence(s: &Ee3dSequence, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Add `name` to the root's split list (`train`, `val` or `test`), once, keeping it sorted;
-/// safe to call from several processes at once.
-pub fn add_to_split(root: &Path, split: &str, name: &str) -> Result<()> {
+/// A sequence's name must be one folder inside the dataset root.
+pub fn check_sequence_name(name: &str) -> Result<()> {
+    ensure!(
+        !name.is_empty()
+            && !name.contains('/')
+            && !name.contains('\\')
+            && name != "."
+            && name != "..",
+        "--name must be a folder name"
+    );
+    Ok(())
+}
+
+/// The split lists of the authors' layout.
+pub fn check_split(split: &str) -> Result<()> {
     ensure!(
         ["train", "val", "test"].contains(&split),
         "--split must be train, val or test, not {split:?}"
     );
+    Ok(())
+}
+
+/// Add `name` to the root's split list (`train`, `val` or `test`), once, keeping it sorted;
+/// safe to call from several processes at once.
+pub fn add_to_split(root: &Path, split: &str, name: &str) -> Result<()> {
+    check_split(split)?;
     // Several jobs (a SLURM array writing one sequence each) may update the lists at once:
     // each read-modify-write holds an exclusive lock on `.split.lock`, so none is lost.
     let lock_path = root.join(".split.lock");

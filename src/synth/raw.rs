@@ -225,11 +225,10 @@ pub fn simulate_session<R: Rng>(
     }
     progress.set_length(pieces.len() as u64);
 
-    let eps = 0.02f32;
     let log_image = |pose: &Isometry3<f64>| -> Result<Vec<f32>> {
         let mut v = render_reflectance(&rays, target, pose, render);
         blur_f32(w, h, &mut v, render.blur_sigma_px)?;
-        Ok(v.into_iter().map(|x| (x + eps).ln()).collect())
+        Ok(super::sensor::log_intensity(v))
     };
     let first = log_image(&pieces[0].0.pose(0.0))?;
     let mut sensor = Sensor::new(w as usize, first, &opts.sensor(), rng)?;

@@ -14,6 +14,18 @@ use rayon::prelude::*;
 
 use crate::events::Event;
 
+/// Added to a linear intensity before the logarithm, so that a black pixel has a finite log
+/// and changes in the dark fire fewer events.
+pub const LOG_OFFSET: f32 = 0.02;
+
+/// The log intensity the sensor sees of a linear image (`radiance`, 0..1 for white).
+pub fn log_intensity(radiance: impl IntoIterator<Item = f32>) -> Vec<f32> {
+    radiance
+        .into_iter()
+        .map(|x| (x + LOG_OFFSET).ln())
+        .collect()
+}
+
 /// The sensor's pixel model.
 #[derive(Debug, Clone, Copy)]
 pub struct SensorOptions {
@@ -77,11 +89,6 @@ impl Sensor {
             pixels,
             prev: first,
         })
-    }
-
-    /// The log image the sensor saw last.
-    pub fn last_image(&self) -> &[f32] {
-        &self.prev
     }
 
     /// Advance from the last image (at `ta_us`) to `cur` at `tb_us` (microseconds after

@@ -28,7 +28,7 @@ use crate::extrinsics::trajectory::{TrajectoryRow, write_trajectory};
 use crate::gt::sequence::{Alignment, GtJob};
 use crate::gt::visibility::BodyParts;
 use crate::synth::board::RayCache;
-use crate::synth::sensor::{Sensor, SensorOptions};
+use crate::synth::sensor::{Sensor, SensorOptions, log_intensity};
 use actions::{BodyPose, Motion};
 use render::{BodySurface, Renderer, Scene};
 
@@ -347,8 +347,8 @@ impl Wearer<'_> {
     }
 }
 
-/// Largest image motion, pixels, of the body's vertices (every `stride`-th) and of ground
-/// points between instants `a` and `b`.
+/// Largest image motion, pixels, of the body's vertices (every fifth) and of ground points
+/// between instants `a` and `b`.
 fn image_motion(cam: &dyn CameraModel, a: &Instant, b: &Instant, ground: &[Vector3<f64>]) -> f64 {
     let (ia, ib) = (
         a.t_world_from_camera.inverse(),
@@ -391,27 +391,10 @@ fn ground_points(rays: &RayCache, a: &Instant) -> Vec<Vector3<f64>> {
     out
 }
 
-const EPS: f32 = 0.02;
-
-fn log_image(r: &render::Rendered) -> Vec<f32> {
-    r.radiance.iter().map(|x| (x + EPS).ln()).collect()
-}
-
 /// Every option in its range, before anything is computed or written.
 fn check_options(opts: &EgocentricOptions, motion: &MotionSource, name: &str) -> Result<()> {
-    ensure!(
-        !name.is_empty()
-            && !name.contains('/')
-            && !name.contains('\\')
-            && name != "."
-            && name != "..",
-        "--name must be a folder name"
-    );
-    ensure!(
-        ["train", "val", "test"].contains(&opts.split.as_str()),
-        "--split must be train, val or test, not {:?}",
-        opts.split
-    );
+    crate::gt::ee3d::check_sequence_name(name)?;
+    crate::gt::ee3d::check_split(&opts.split)?;
     ensure!(
         opts.fps.is_finite() && opts.fps > 0.0 && opts.fps <= 1000.0,
         "--fps must be in (0, 1000]"
@@ -538,9 +521,7 @@ fn write_ground_truth(
 ) -> Result<()> {
     let frames = rows.len();
     let src = dir.join("hmdkit");
-    let files: Vec<PathBuf> = (0..frames)
-        .map(|k| src.join(format!("smpl/{k:06}.json")))
-        .collect();
+    let files: Vec<PathBuf> = (0..frames).map(|k| smpl_file(&src, k)).collect();
     let gt_dir = src.join("gt");
     let mut job = GtJob {
         camera: camera.clone(),
@@ -609,8 +590,9 @@ fn simulate<R: Rng>(
     let src = dir.join("hmdkit");
     let body_of = |i: &Instant| renderer.render(&i.t_world_from_camera, &i.vertices);
     let (w, h) = cam.image_size();
-    let first = body_of(&rig.at(0.0)?);
-    let mut sensor = Sensor::new(w as usize, log_image(&first), &opts.sensor, rng)?;
+    let mut a = rig.at(0.0)?;
+    let first = body_of(&a);
+    let mut sensor = Sensor::new(w as usize, log_intensity(first.radiance), &opts.sensor, rng)?;
     let frame_times_us: Vec<i64> = times.iter().map(|t| (t * 1e6).round() as i64).collect();
     let mut background = match &opts.background_events {
         Some(p) => Some(background::Background::open(p, cam.image_size())?),
@@ -623,7 +605,6 @@ fn simulate<R: Rng>(
     let coarse_s = 0.005;
     let steps = (opts.seconds / coarse_s).ceil() as usize;
     let pb = crate::util::progress(steps as u64, "rendering", quiet);
-    let mut a = rig.at(0.0)?;
     for c in 0..steps {
         let (ta, tb) = (
             c as f64 * coarse_s,
@@ -648,7 +629,7 @@ fn simulate<R: Rng>(
             let inst = if j == n { None } else { Some(rig.at(t1)?) };
             let img = body_of(inst.as_ref().unwrap_or(&b));
             sensor.step(
-                Some(log_image(&img)),
+                Some(log_intensity(img.radiance.iter().copied())),
                 t0 * 1e6,
                 t1 * 1e6,
                 0,
@@ -691,6 +672,11 @@ fn simulate<R: Rng>(
     })
 }
 
+/// Frame `k`'s SMPL parameters in the sources folder `src`.
+fn smpl_file(src: &Path, k: usize) -> PathBuf {
+    src.join(format!("smpl/{k:06}.json"))
+}
+
 /// What a sequence is made from, in `src` (`OUT/NAME/hmdkit/`): the model, the camera, the
 /// SMPL parameters of every frame, the headset's trajectory and its place on the head. Returns
 /// the trajectory.
@@ -722,7 +708,7 @@ fn write_sources(
             poses: vec![i.pose.pose.iter().flat_map(|w| [w.x, w.y, w.z]).collect()],
             shapes: vec![betas.to_vec()],
         };
-        write_smpl(&src.join(format!("smpl/{k:06}.json")), &[p])?;
+        write_smpl(&smpl_file(src, k), &[p])?;
         rows.push(TrajectoryRow {
             frame: k,
             name: format!("{k:06}"),
@@ -791,19 +777,18 @@ pub fn generate(
     let mut instants: Vec<Instant> = Vec::with_capacity(frames);
     for t in &times {
         let mut i = rig.at(*t)?;
-        let inv = i.t_world_from_camera.inverse();
+        // The joints as the ground truth will image them.
         let joints16 = crate::body::skeleton::smpl24()
-            .apply(&i.joints.iter().map(|j| Some(*j)).collect::<Vec<_>>())
-            .unwrap_or([None; 16]);
-        let seen = joints16
-            .iter()
-            .flatten()
-            .filter(|j| {
-                let p = (inv * *j).coords;
-                crate::camera::off_axis_angle(&p).to_degrees() <= opts.max_off_axis_deg
-                    && cam.project(&p).is_some_and(|q| cam.in_image(&q))
-            })
-            .count();
+            .apply(&i.joints.iter().map(|j| Some(*j)).collect::<Vec<_>>())?;
+        let seen = crate::gt::transform::ego_joints(
+            cam,
+            &i.t_world_from_camera.inverse(),
+            &joints16,
+            opts.max_off_axis_deg,
+        )
+        .iter()
+        .filter(|e| e.imaged == crate::gt::transform::Imaged::InImage)
+        .count();
         seeing += (seen >= 8) as usize;
         i.vertices = Vec::new();
         instants.push(i);
